@@ -1,0 +1,61 @@
+/* Identity, size and value-reference layout of the IsolatedShearBuilding FMU.
+ *
+ * This header is the single source of the value references: the modelDescription
+ * generator (hysid/fmubuild.py) reads the VR_* defines below, so C and XML cannot drift.
+ */
+#ifndef HYSID_CONFIG_H
+#define HYSID_CONFIG_H
+
+/* levels.h is written next to the sources for each build; it fixes the number of levels and
+ * the instantiation token.  Without it (a plain compile of the repository) N = 5. */
+#if defined(__has_include)
+#if __has_include("levels.h")
+#include "levels.h"
+#endif
+#endif
+
+#ifndef NLEVELS
+#define NLEVELS 5
+#endif
+#ifndef INSTANTIATION_TOKEN
+#define INSTANTIATION_TOKEN "{hysid-IsolatedShearBuilding-N5}"
+#endif
+
+#define MODEL_IDENTIFIER IsolatedShearBuilding
+#define MODEL_NAME "IsolatedShearBuilding"
+
+#if NLEVELS < 1 || NLEVELS > 999
+#error "NLEVELS must be between 1 and 999"
+#endif
+
+/* number of continuous states: x, v and z of every level */
+#define NX (3 * NLEVELS)
+
+/* value references: scalars below 1000, arrays in blocks of 1000 (element i at base + i - 1) */
+#define VR_TIME 0
+#define VR_AG 1
+#define VR_DAG 2
+#define VR_HMAX 3
+#define VR_M 1000
+#define VR_K 2000
+#define VR_C 3000
+#define VR_ALPHA 4000
+#define VR_BETA 5000
+#define VR_GAMMA 6000
+#define VR_N 7000
+#define VR_A 8000
+#define VR_ACC 11000
+#define VR_X 12000
+#define VR_V 13000
+#define VR_Z 14000
+#define VR_FS 15000
+#define VR_DER_X 16000
+#define VR_DER_V 17000
+#define VR_DER_Z 18000
+
+/* default internal Runge-Kutta step of co-simulation [s]; chosen so that RK4 stays within
+ * 1e-6 relative RMS of a tight reference for n = 1 and n = 2 at 0.02 s sampling
+ * (docs/performance.md has the measurement) */
+#define DEFAULT_HMAX 2.5e-4
+
+#endif

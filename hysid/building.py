@@ -1,0 +1,177 @@
+"""The building description: FMU parameter arrays by name, the paper's case, TOML files."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: the FMU's parameter arrays, in the order of the modelDescription
+PARAMETER_ARRAYS = ("m", "k", "c", "alpha", "beta", "gamma", "n", "A")
+#: units of the parameter arrays (beta and gamma are in m^-n, which depends on n)
+PARAMETER_UNITS = {"m": "kg", "k": "N/m", "c": "N.s/m", "alpha": "1", "beta": "m^-n", "gamma": "m^-n",
+                   "n": "1", "A": "1"}
+PARAMETER_DESCRIPTIONS = {
+    "m": "mass of level i",
+    "k": "initial stiffness of story i",
+    "c": "viscous damping of story i",
+    "alpha": "post- to pre-yield stiffness ratio of story i (1 = linear)",
+    "beta": "Bouc-Wen beta of story i",
+    "gamma": "Bouc-Wen gamma of story i",
+    "n": "Bouc-Wen exponent of story i",
+    "A": "Bouc-Wen A of story i",
+}
+#: the FMU's per-level outputs
+OUTPUT_ARRAYS = ("a", "x", "v", "z", "fs")
+OUTPUT_UNITS = {"a": "m/s2", "x": "m", "v": "m/s", "z": "m", "fs": "N"}
+OUTPUT_DESCRIPTIONS = {
+    "a": "absolute acceleration of level i",
+    "x": "displacement of level i relative to the ground",
+    "v": "velocity of level i relative to the ground",
+    "z": "Bouc-Wen hysteretic displacement of story i",
+    "fs": "restoring force of story i without the viscous part",
+}
+
+
+class BuildingError(ValueError):
+    """A building description that the model cannot take."""
+
+
+@dataclass
+class Building:
+    """A shear building of N levels, level 1 the isolation layer, as the FMU's parameter arrays."""
+
+    m: np.ndarray
+    k: np.ndarray
+    c: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    gamma: np.ndarray
+    n: np.ndarray
+    A: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        levels = len(np.atleast_1d(self.m))
+        if self.A is None:
+            self.A = np.ones(levels)
+        for name in PARAMETER_ARRAYS:
+            value = np.array(getattr(self, name), dtype=float).ravel()
+            if value.size != levels:
+                raise BuildingError(f"'{name}' has {value.size} values, 'm' has {levels}: one per level is needed")
+            setattr(self, name, value)
+        self.validate()
+
+    @property
+    def levels(self) -> int:
+        """Number of levels N."""
+        return int(self.m.size)
+
+    def validate(self) -> None:
+        """Raise BuildingError naming the first value the model would refuse."""
+        if self.levels < 1:
+            raise BuildingError("a building needs at least one level")
+        rules = {
+            "m": (lambda v: v > 0, "must be > 0"),
+            "k": (lambda v: v > 0, "must be > 0"),
+            "c": (lambda v: v >= 0, "must be >= 0"),
+            "alpha": (lambda v: 0 <= v <= 1, "must lie in [0, 1]"),
+            "n": (lambda v: v >= 1, "must be >= 1"),
+        }
+        for name in PARAMETER_ARRAYS:
+            for i, v in enumerate(getattr(self, name)):
+                if not math.isfinite(v):
+                    raise BuildingError(f"{name}[{i + 1}] = {v} is not a finite number")
+                ok, rule = rules.get(name, (lambda v: True, ""))
+                if not ok(v):
+                    raise BuildingError(f"{name}[{i + 1}] = {v} {rule}")
+
+    @classmethod
+    def paper(cls, levels: int = 5) -> Building:
+        """The seed paper's building (Han & Zhang 2018): isolation story at level 1."""
+        def per_story(first: float, rest: float) -> np.ndarray:
+            return np.array([first] + [rest] * (levels - 1))
+        return cls(m=np.full(levels, 500.0), k=per_story(200e3, 240e3), c=per_story(50.0, 100.0),
+                   alpha=per_story(0.2, 1.0), beta=np.full(levels, 0.5), gamma=np.full(levels, 0.5),
+                   n=np.full(levels, 2.0), A=np.ones(levels))
+
+    @classmethod
+    def yielding(cls, levels: int = 5) -> Building:
+        """The paper's building with an isolator that yields at about 1 cm (beta = gamma = 5000 m^-2)."""
+        b = cls.paper(levels)
+        b.beta[0] = b.gamma[0] = 5000.0
+        return b
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Building:
+        """Build from a mapping of the FMU parameter arrays (`A` optional, default 1)."""
+        unknown = set(data) - set(PARAMETER_ARRAYS)
+        if unknown:
+            raise BuildingError(f"unknown building keys {sorted(unknown)}; expected {list(PARAMETER_ARRAYS)}")
+        missing = [name for name in PARAMETER_ARRAYS[:-1] if name not in data]
+        if missing:
+            raise BuildingError(f"building is missing {missing}")
+        try:
+            arrays = {name: np.array(data[name], dtype=float).ravel() for name in data}
+        except (TypeError, ValueError) as exc:
+            raise BuildingError(f"building arrays must hold numbers: {exc}") from None
+        return cls(**arrays)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Building:
+        """Read a building file whose top-level keys are the FMU parameter arrays."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise BuildingError(f"{path}: not valid TOML: {exc}") from None
+        except OSError as exc:
+            raise BuildingError(f"{path}: cannot read the building file: {exc}") from None
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """The parameter arrays as lists."""
+        return {name: getattr(self, name).tolist() for name in PARAMETER_ARRAYS}
+
+    def to_toml(self) -> str:
+        """The building file text that from_toml reads back."""
+        lines = [f"# hysid building, {self.levels} levels (level 1 = isolation layer)"]
+        for name in PARAMETER_ARRAYS:
+            lines.append(f"{name} = [{', '.join(repr(float(v)) for v in getattr(self, name))}]")
+        return "\n".join(lines) + "\n"
+
+    def parameters(self) -> dict[str, float]:
+        """Every parameter by FMU name ("k[1]", ...)."""
+        return {f"{name}[{i + 1}]": float(v) for name in PARAMETER_ARRAYS for i, v in enumerate(getattr(self, name))}
+
+    def copy(self) -> Building:
+        """An independent copy."""
+        return Building(**{name: getattr(self, name).copy() for name in PARAMETER_ARRAYS})
+
+    def with_values(self, values: dict[str, float]) -> Building:
+        """A copy with some parameters replaced, by FMU name."""
+        b = self.copy()
+        for name, value in values.items():
+            array, index = parse_name(name, b.levels, PARAMETER_ARRAYS)
+            getattr(b, array)[index] = value
+        b.validate()
+        return b
+
+    def nonlinear_stories(self) -> list[int]:
+        """Indices (0-based) of the stories with a hysteretic part (alpha < 1)."""
+        return [i for i, a in enumerate(self.alpha) if a < 1.0]
+
+
+def parse_name(name: str, levels: int, arrays: tuple[str, ...]) -> tuple[str, int]:
+    """Split an FMU name like "k[2]" into ("k", 1), checking it exists in a model of `levels`."""
+    head, sep, tail = name.partition("[")
+    if not sep or not tail.endswith("]") or head not in arrays:
+        raise BuildingError(f"unknown name {name!r}; expected one of {list(arrays)} indexed like 'k[1]'")
+    try:
+        index = int(tail[:-1])
+    except ValueError:
+        raise BuildingError(f"unknown name {name!r}: the index must be an integer") from None
+    if not 1 <= index <= levels:
+        raise BuildingError(f"{name!r}: index out of range, the building has {levels} levels")
+    return head, index - 1

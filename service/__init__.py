@@ -1,0 +1,1 @@
+"""hysid's zenoh identification service (installed as `hysid_service`)."""
