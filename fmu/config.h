@@ -58,4 +58,8 @@
  * (docs/performance.md has the measurement) */
 #define DEFAULT_HMAX 2.5e-4
 
+/* nominal values of the states, also written into the modelDescription */
+#define NOMINAL_X 1e-2 /* x and z [m] */
+#define NOMINAL_V 1e-1 /* v [m/s] */
+
 #endif

@@ -16,11 +16,20 @@ typedef struct {
     char name[128];
 } Instance2;
 
+/* The message goes as the format with '%' doubled, so that importers which cannot format variadic
+ * arguments (ctypes callbacks, for one) still receive the whole text. */
 static void forward_log(ModelInstance *comp, Status status, const char *category, const char *message) {
     Instance2 *inst = (Instance2 *)comp;
-    if (inst->callbacks.logger)
-        inst->callbacks.logger(inst->callbacks.componentEnvironment, comp->instanceName, (fmi2Status)status, category,
-                               "%s", message);
+    char escaped[2 * sizeof(comp->message)];
+    size_t i, j = 0;
+    if (!inst->callbacks.logger) return;
+    for (i = 0; message[i] && j + 2 < sizeof(escaped); i++) {
+        if (message[i] == '%') escaped[j++] = '%';
+        escaped[j++] = message[i];
+    }
+    escaped[j] = '\0';
+    inst->callbacks.logger(inst->callbacks.componentEnvironment, comp->instanceName, (fmi2Status)status, category,
+                           escaped);
 }
 
 /* record a failure: an error leaves the instance in the Failed state, as FMI 2 prescribes */
@@ -438,7 +447,7 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal
                   "fmi2GetNominalsOfContinuousStates: nx = %lu, the model has %d states", (unsigned long)nx, NX);
         return fmi2Error;
     }
-    for (i = 0; i < nx; i++) x_nominal[i] = 1.0;
+    for (i = 0; i < nx; i++) x_nominal[i] = model_nominal((int)i);
     return fmi2OK;
 }
 

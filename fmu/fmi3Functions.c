@@ -498,7 +498,7 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
     if (model_null_pointer(comp, "fmi3GetNominalsOfContinuousStates", "nominals", nominals) ||
         wrong_count(comp, "fmi3GetNominalsOfContinuousStates", nx))
         return fmi3Error;
-    for (i = 0; i < nx; i++) nominals[i] = 1.0;
+    for (i = 0; i < nx; i++) nominals[i] = model_nominal((int)i);
     return fmi3OK;
 }
 

@@ -80,18 +80,28 @@ Status model_check_parameters(ModelInstance *comp) {
     return StatusOK;
 }
 
-void model_rhs(const Parameters *p, const double *s, double ag, double *ds, double *f, double *fs) {
+void model_derive(const Parameters *p, Derived *d) {
+    int i;
+    for (i = 0; i < NLEVELS; i++) {
+        d->alphaK[i] = p->alpha[i] * p->k[i];
+        d->hystK[i] = (1.0 - p->alpha[i]) * p->k[i];
+        d->inverseM[i] = 1.0 / p->m[i];
+        d->exponent[i] = p->n[i] == 1.0 ? 1 : p->n[i] == 2.0 ? 2 : 0;
+    }
+}
+
+void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs) {
     const double *x = s, *v = s + NLEVELS, *z = s + 2 * NLEVELS;
     double *dx = ds, *dv = ds + NLEVELS, *dz = ds + 2 * NLEVELS;
     double xPrev = 0.0, vPrev = 0.0;
     int i;
     for (i = 0; i < NLEVELS; i++) {
         const double d = x[i] - xPrev, dd = v[i] - vPrev;
-        const double zi = z[i], az = fabs(zi), ni = p->n[i];
+        const double zi = z[i], az = fabs(zi);
         /* |z|^(n-1): the common exponents without pow, which dominates the cost otherwise */
-        const double pz = ni == 2.0 ? az : ni == 1.0 ? 1.0 : pow(az, ni - 1.0);
-        dz[i] = p->A[i] * dd - p->beta[i] * fabs(dd) * pz * zi - p->gamma[i] * dd * pz * az;
-        fs[i] = p->alpha[i] * p->k[i] * d + (1.0 - p->alpha[i]) * p->k[i] * zi;
+        const double pz = dp->exponent[i] == 2 ? az : dp->exponent[i] == 1 ? 1.0 : pow(az, p->n[i] - 1.0);
+        dz[i] = p->A[i] * dd - (p->beta[i] * fabs(dd) * zi + p->gamma[i] * dd * az) * pz;
+        fs[i] = dp->alphaK[i] * d + dp->hystK[i] * zi;
         f[i] = p->c[i] * dd + fs[i];
         xPrev = x[i];
         vPrev = v[i];
@@ -99,34 +109,42 @@ void model_rhs(const Parameters *p, const double *s, double ag, double *ds, doub
     for (i = 0; i < NLEVELS; i++) {
         const double fAbove = i + 1 < NLEVELS ? f[i + 1] : 0.0;
         dx[i] = v[i];
-        dv[i] = (fAbove - f[i]) / p->m[i] - ag;
+        dv[i] = (fAbove - f[i]) * dp->inverseM[i] - ag;
     }
 }
 
+double model_nominal(int j) {
+    /* a building sways by centimetres at decimetres per second */
+    return j >= NLEVELS && j < 2 * NLEVELS ? NOMINAL_V : NOMINAL_X;
+}
+
 void model_update(ModelInstance *comp) {
+    Derived dp;
     if (comp->cacheValid) return;
-    model_rhs(&comp->st.p, comp->st.s, comp->st.ag, comp->der, comp->f, comp->fs);
+    model_derive(&comp->st.p, &dp);
+    model_rhs(&comp->st.p, &dp, comp->st.s, comp->st.ag, comp->der, comp->f, comp->fs);
     comp->cacheValid = 1;
 }
 
 /* one classical RK4 step of size h from t0; the ground acceleration is ag0 + dag*(t - t0) */
-static void rk4(const Parameters *p, double *s, double h, double ag0, double dag) {
+static void rk4(const Parameters *p, const Derived *dp, double *s, double h, double ag0, double dag) {
     double k1[NX], k2[NX], k3[NX], k4[NX], tmp[NX], f[NLEVELS], fs[NLEVELS];
     const double agMid = ag0 + 0.5 * h * dag, agEnd = ag0 + h * dag;
     int j;
-    model_rhs(p, s, ag0, k1, f, fs);
+    model_rhs(p, dp, s, ag0, k1, f, fs);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k1[j];
-    model_rhs(p, tmp, agMid, k2, f, fs);
+    model_rhs(p, dp, tmp, agMid, k2, f, fs);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k2[j];
-    model_rhs(p, tmp, agMid, k3, f, fs);
+    model_rhs(p, dp, tmp, agMid, k3, f, fs);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + h * k3[j];
-    model_rhs(p, tmp, agEnd, k4, f, fs);
+    model_rhs(p, dp, tmp, agEnd, k4, f, fs);
     for (j = 0; j < NX; j++) s[j] += h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
 }
 
 Status model_do_step(ModelInstance *comp, double currentTime, double h) {
     ModelState *st = &comp->st;
     double s[NX];
+    Derived dp;
     long nSub, j;
     double hSub;
     if (!(isfinite(h) && h > 0)) {
@@ -147,8 +165,9 @@ Status model_do_step(ModelInstance *comp, double currentTime, double h) {
     nSub = (long)ceil(h / st->p.hmax * (1.0 - 1e-12));
     if (nSub < 1) nSub = 1;
     hSub = h / (double)nSub;
+    model_derive(&st->p, &dp);
     memcpy(s, st->s, sizeof(s));
-    for (j = 0; j < nSub; j++) rk4(&st->p, s, hSub, st->ag + st->dag * (double)j * hSub, st->dag);
+    for (j = 0; j < nSub; j++) rk4(&st->p, &dp, s, hSub, st->ag + st->dag * (double)j * hSub, st->dag);
     for (j = 0; j < NX; j++) {
         if (!isfinite(s[j])) {
             model_log(comp, StatusError, LOG_STATUS_ERROR,

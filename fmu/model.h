@@ -70,10 +70,21 @@ typedef struct ModelInstance {
 void model_set_defaults(ModelInstance *comp);
 /* Check every parameter; on failure logs the reason and returns StatusError. */
 Status model_check_parameters(ModelInstance *comp);
+/* products of parameters that the right-hand side needs at every evaluation, formed once per step */
+typedef struct {
+    double alphaK[NLEVELS];   /* alpha*k */
+    double hystK[NLEVELS];    /* (1 - alpha)*k */
+    double inverseM[NLEVELS]; /* 1/m */
+    int exponent[NLEVELS];    /* 1 or 2 when n is exactly that (no pow needed), else 0 */
+} Derived;
+
+void model_derive(const Parameters *p, Derived *d);
 /* right-hand side of the equations of motion for state s and ground acceleration ag */
-void model_rhs(const Parameters *p, const double *s, double ag, double *ds, double *f, double *fs);
+void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs);
 /* Advance the state by one communication step [t, t+h] with ag linear over it (fixed-step RK4). */
 Status model_do_step(ModelInstance *comp, double currentTime, double h);
+/* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
+double model_nominal(int j);
 /* make f, fs and der current */
 void model_update(ModelInstance *comp);
 

@@ -20,14 +20,12 @@ from hysid.modeldescription import (
     MODEL_IDENTIFIER,
     SOURCE_FILES,
     build_description,
-    default_hmax,
     instantiation_token,
     model_description,
-    value_references,
 )
 
 #: the warnings the model is held to (the Reference-FMUs' set); -O2 and no fast-math keep IEEE results
-CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-fPIC", "-fvisibility=hidden")
+CFLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-fPIC", "-fvisibility=hidden")
 HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
            3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 
@@ -66,8 +64,6 @@ def compiler() -> str:
 def write_sources(building: Building, fmi: int, root: Path) -> None:
     """Lay out an unzipped source FMU for `building` in `root` (no binary yet)."""
     src = c_sources()
-    config = src / "config.h"
-    vr = value_references(config)
     (root / "sources").mkdir(parents=True, exist_ok=True)
     for name in ("config.h", "model.h", *SOURCE_FILES[fmi]):
         shutil.copy2(src / name, root / "sources" / name)
@@ -78,7 +74,7 @@ def write_sources(building: Building, fmi: int, root: Path) -> None:
         f"#define NLEVELS {building.levels}\n"
         f'#define INSTANTIATION_TOKEN "{instantiation_token(building.levels)}"\n'
     )
-    (root / "modelDescription.xml").write_text(model_description(building, fmi, vr, default_hmax(config)))
+    (root / "modelDescription.xml").write_text(model_description(building, fmi, src / "config.h"))
     if fmi == 3:
         (root / "sources" / "buildDescription.xml").write_text(build_description())
 

@@ -35,11 +35,11 @@ def value_references(config_h: Path) -> dict[str, int]:
     return {name: int(value) for name, value in found}
 
 
-def default_hmax(config_h: Path) -> float:
-    """DEFAULT_HMAX of fmu/config.h."""
-    match = re.search(r"^#define\s+DEFAULT_HMAX\s+(\S+)\s*$", config_h.read_text(), flags=re.M)
+def config_number(config_h: Path, name: str) -> float:
+    """The number #defined as `name` in fmu/config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
+    match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", config_h.read_text(), flags=re.M)
     if not match:
-        raise RuntimeError(f"{config_h}: DEFAULT_HMAX not found")
+        raise RuntimeError(f"{config_h}: {name} not found")
     return float(match.group(1))
 
 
@@ -62,11 +62,16 @@ class Variable:
     initial: str | None = None
     derivative_of: Variable | None = None
     depends_on: tuple[Variable, ...] | None = None
+    nominal: float | None = None
 
 
-def model_variables(building: Building, vr: dict[str, int], hmax: float, fmi: int) -> list[Variable]:
-    """All variables in modelDescription order, with the dependencies of outputs and derivatives."""
+def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, float], fmi: int) -> list[Variable]:
+    """All variables in modelDescription order, with the dependencies of outputs and derivatives.
+
+    `numbers` holds DEFAULT_HMAX, NOMINAL_X and NOMINAL_V of fmu/config.h.
+    """
     N = building.levels
+    hmax = numbers["DEFAULT_HMAX"]
     time = Variable("time", vr["TIME"], "independent", "continuous", "simulation time", "s")
     ag = Variable("ag", vr["AG"], "input", "continuous", "ground acceleration", "m/s2", 0.0)
     out: list[Variable] = [time, ag]
@@ -87,7 +92,8 @@ def model_variables(building: Building, vr: dict[str, int], hmax: float, fmi: in
     for name in ("x", "v", "z"):
         states[name] = [Variable(f"{name}[{i + 1}]", vr[name.upper()] + i, "output", "continuous",
                                  OUTPUT_DESCRIPTIONS[name].replace(" i", f" {i + 1}"), OUTPUT_UNITS[name], 0.0,
-                                 "exact") for i in range(N)]
+                                 "exact", nominal=numbers["NOMINAL_V" if name == "v" else "NOMINAL_X"])
+                        for i in range(N)]
     x, v, z = states["x"], states["v"], states["z"]
 
     def near(arr: list[Variable], lo: int, hi: int) -> list[Variable]:
@@ -152,12 +158,13 @@ def _attrs(v: Variable) -> str:
     return " ".join(parts)
 
 
-def model_description(building: Building, fmi: int, vr: dict[str, int], hmax: float,
-                      stop_time: float = 4.0, step: float = 0.02) -> str:
+def model_description(building: Building, fmi: int, config_h: Path, stop_time: float = 4.0,
+                      step: float = 0.02) -> str:
     """The modelDescription.xml text for FMI `fmi` (2 or 3) with the building's values as start values."""
     if fmi not in (2, 3):
         raise ValueError(f"FMI version must be 2 or 3, not {fmi}")
-    variables = model_variables(building, vr, hmax, fmi)
+    numbers = {name: config_number(config_h, name) for name in ("DEFAULT_HMAX", "NOMINAL_X", "NOMINAL_V")}
+    variables = model_variables(building, value_references(config_h), numbers, fmi)
     index = {v.vr: i + 1 for i, v in enumerate(variables)}  # FMI 2 refers to variables by 1-based index
     lines = _header(fmi, building)
     caps = 'canGetAndSetFMUstate="true" canSerializeFMUstate="true"' if fmi == 2 else \
@@ -194,6 +201,8 @@ def model_description(building: Building, fmi: int, vr: dict[str, int], hmax: fl
                 inner.append(f'unit="{v.unit}"')
             if v.start is not None:
                 inner.append(f'start="{v.start!r}"')
+            if v.nominal is not None:
+                inner.append(f'nominal="{v.nominal!r}"')
             if v.derivative_of is not None:
                 inner.append(f'derivative="{index[v.derivative_of.vr]}"')
             lines.append(f"    <ScalarVariable {attrs}><Real {' '.join(inner)}/></ScalarVariable>")
@@ -203,6 +212,8 @@ def model_description(building: Building, fmi: int, vr: dict[str, int], hmax: fl
                 extra.append(f'unit="{v.unit}"')
             if v.start is not None:
                 extra.append(f'start="{v.start!r}"')
+            if v.nominal is not None:
+                extra.append(f'nominal="{v.nominal!r}"')
             if v.derivative_of is not None:
                 extra.append(f'derivative="{v.derivative_of.vr}"')
             lines.append(f"    <Float64 {attrs} {' '.join(extra)}/>")

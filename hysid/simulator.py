@@ -5,7 +5,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 from collections.abc import Sequence
-from ctypes import CFUNCTYPE, byref, c_double, c_int, c_size_t, c_void_p
+from ctypes import CFUNCTYPE, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,8 +108,8 @@ class Simulator:
             cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: self._log(status, cat, msg))
             cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
             cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-            from fmpy.logging import addLoggerProxy  # formats the FMI 2 logger's variadic arguments
-            addLoggerProxy(byref(cb))
+            # no fmpy.logging.addLoggerProxy: it keeps one logger for the whole process, so a second
+            # instance would receive the first one's messages; the FMU sends preformatted text instead
             self._callbacks = cb
             self.fmu.instantiate(callbacks=cb)
             f = self.fmu._functions

@@ -1,0 +1,293 @@
+"""The FMU as other tools see it: validation, both interfaces, both FMI versions, a second importer,
+FMU state, bad calls, and the energy balance."""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from conftest import as_params
+from fmi_drivers import simulate_me
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+from reference import reference_response, relative_rms
+
+from hysid import Building, GroundMotion, SimulationError, Simulator
+from hysid.fmubuild import build_fmu
+
+FMUTOOL = Path(sys.executable).with_name("fmutool")
+FMUCONTAINER = Path(sys.executable).with_name("fmucontainer")
+ACC = [f"a[{i + 1}]" for i in range(5)]
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_validates_with_fmpy(fmus, fmi):
+    assert validate_fmu(str(fmus[fmi])) == []
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_validates_with_fmu_manipulation_toolbox(fmus, fmi):
+    out = subprocess.run([str(FMUTOOL), "-input", str(fmus[fmi]), "-check"], capture_output=True, text=True)
+    log = out.stdout + out.stderr
+    assert out.returncode == 0, log
+    assert f"compliant with FMI-{fmi}.0" in log, log
+    assert "No semantic error" in log, log
+    assert "ERROR" not in log, log
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_model_description_lists_the_interface(fmus, fmi):
+    md = fmpy.read_model_description(str(fmus[fmi]))
+    names = {v.name: v for v in md.modelVariables}
+    for base in ("m", "k", "c", "alpha", "beta", "gamma", "n", "A"):
+        assert names[f"{base}[5]"].causality == "parameter"
+    for base in ("a", "x", "v", "z", "fs"):
+        assert names[f"{base}[1]"].causality == "output"
+    assert names["ag"].causality == "input" and names["ag"].unit == "m/s2"
+    assert names["k[1]"].unit == "N/m" and names["c[2]"].unit == "N.s/m" and names["fs[1]"].unit == "N"
+    assert float(names["k[1]"].start) == 200e3 and float(names["alpha[1]"].start) == 0.2
+    assert md.defaultExperiment.stopTime == "4.0" or float(md.defaultExperiment.stopTime) == 4.0
+    # no output depends directly on ag; every der(v) does
+    ag = names["ag"]
+    assert all(ag not in (u.dependencies or []) for u in md.outputs)
+    der_v = [u for u in md.derivatives if u.variable.name.startswith("der(v")]
+    assert len(der_v) == 5 and all(ag in u.dependencies for u in der_v)
+    assert md.coSimulation is not None and md.modelExchange is not None
+
+
+@pytest.mark.parametrize("levels", [1, 2, 12])
+def test_generated_for_other_sizes(tmp_path, levels):
+    path = build_fmu(Building.yielding(levels), 2, tmp_path / "b.fmu")
+    assert validate_fmu(str(path)) == []
+    md = fmpy.read_model_description(str(path))
+    assert len(md.derivatives) == 3 * levels and len(md.outputs) == 5 * levels
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_model_exchange_with_cvode_matches_reference(fmus, fmi, record):
+    b = Building.yielding()
+    ref = reference_response(as_params(b), record.ag, record.dt)
+    a = simulate_me(fmus[fmi], b, record, ACC, rtol=1e-10)
+    for i in range(5):
+        assert relative_rms(a[:, i], ref["a"][:, i]) <= 1e-6
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_cosimulation_through_fmpy_simulate(fmus, fmi, sim, record):
+    """fmpy's own master holds ag over each step (no input derivatives): compare with our hold run."""
+    signal = np.array(list(zip(record.t, record.ag)), dtype=[("time", float), ("ag", float)])
+    res = fmpy.simulate_fmu(str(fmus[fmi]), fmi_type="CoSimulation", stop_time=record.duration,
+                            output_interval=record.dt, input=signal, output=ACC,
+                            start_values={"dag": 0.0} if fmi == 3 else {})
+    held = sim.run(Building.paper(), record, interpolation="hold")
+    for name in ACC:
+        assert np.allclose(res[name], held[name], rtol=0, atol=1e-12 * np.abs(held[name]).max())
+
+
+def test_second_importer_fmu_container(fmus, sim, record, tmp_path):
+    """fmu-manipulation-toolbox's container (its own C master) drives our FMU: same numbers as fmpy."""
+    shutil.copy(fmus[2], tmp_path / "IsolatedShearBuilding.fmu")
+    rules = ["rule;from_fmu;from_port;to_fmu;to_port", "FMU;IsolatedShearBuilding.fmu;;;",
+             "INPUT;;ag;IsolatedShearBuilding.fmu;ag"]
+    rules += [f"OUTPUT;IsolatedShearBuilding.fmu;{n};;a{n[2]}" for n in ACC]
+    (tmp_path / "box.csv").write_text("\n".join(rules) + "\n")
+    out = subprocess.run([str(FMUCONTAINER), "-container", f"box.csv:{record.dt}", "-fmu-directory", str(tmp_path),
+                          "-no-auto-output", "-no-auto-input"], capture_output=True, text=True, cwd=tmp_path)
+    assert (tmp_path / "box.fmu").is_file(), out.stdout + out.stderr
+    signal = np.array(list(zip(record.t, record.ag)), dtype=[("time", float), ("ag", float)])
+    res = fmpy.simulate_fmu(str(tmp_path / "box.fmu"), stop_time=record.duration, output_interval=record.dt,
+                            input=signal, output=[f"a{i + 1}" for i in range(5)])
+    held = sim.run(Building.paper(), record, interpolation="hold")
+    for i, name in enumerate(ACC):
+        assert np.allclose(res[f"a{i + 1}"], held[name], rtol=0, atol=1e-12 * np.abs(held[name]).max())
+        assert np.abs(held[name]).max() > 1.0  # the building really moved
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_source_fmu_builds_with_fmpy(tmp_path, fmi, sim, record):
+    """The sources inside the FMU compile with fmpy's own cmake build and give the same response."""
+    from fmpy.build import build_platform_binary
+    src = build_fmu(fmi=fmi, out=tmp_path / "src.fmu", binary=False)
+    unzipdir = tmp_path / "unzipped"
+    fmpy.extract(str(src), str(unzipdir))
+    options = {"CMAKE_C_FLAGS:STRING": "-DDISABLE_PREFIX"} if fmi == 3 else None
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzipdir, build_dir=tmp_path / "build", cmake_options=options)
+    with Simulator(5, fmi, fmu=_zip(unzipdir, tmp_path / "built.fmu")) as other:
+        r = other.run(Building.paper(), record)
+    ours = sim.run(Building.paper(), record)
+    assert relative_rms(r.values, ours.values) < 1e-13
+
+
+def _zip(root: Path, out: Path) -> Path:
+    from hysid.fmubuild import zip_fmu
+    return zip_fmu(root, out)
+
+
+# ---- FMU state, bad parameters, bad calls ----
+
+def _slave(path: Path):
+    unzipdir = fmpy.extract(str(path))
+    md = fmpy.read_model_description(unzipdir)
+    fmu = FMU2Slave(guid=md.guid, modelIdentifier=md.coSimulation.modelIdentifier, unzipDirectory=unzipdir)
+    messages = []
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: messages.append(msg.decode()))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    fmu.instantiate(callbacks=cb)
+    fmu._keep = cb
+    return fmu, {v.name: v.valueReference for v in md.modelVariables}, messages
+
+
+def _steps(fmu, vr, ag, t0, dt, k0, n):
+    rows = []
+    for k in range(k0, k0 + n):
+        fmu.setReal([vr["ag"]], [ag[k]])
+        fmu.setRealInputDerivatives([vr["ag"]], [1], [(ag[k + 1] - ag[k]) / dt])
+        fmu.doStep(t0 + k * dt, dt)
+        rows.append(fmu.getReal([vr[n] for n in ACC + ["z[1]"]]))
+    return np.array(rows)
+
+
+def test_fmu_state_round_trip_is_bit_exact(fmus, record):
+    fmu, vr, _ = _slave(fmus[2])
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["beta[1]"], vr["gamma[1]"]], [5000.0, 5000.0])
+    fmu.exitInitializationMode()
+    ag, dt = record.ag, record.dt
+    _steps(fmu, vr, ag, 0.0, dt, 0, 60)
+    state = fmu.getFMUstate()
+    blob = fmu.serializeFMUstate(state)
+    first = _steps(fmu, vr, ag, 0.0, dt, 60, 100)
+    fmu.setFMUstate(state)
+    again = _steps(fmu, vr, ag, 0.0, dt, 60, 100)
+    assert np.array_equal(first, again)
+    restored = fmu.deSerializeFMUstate(blob)
+    fmu.setFMUstate(restored)
+    third = _steps(fmu, vr, ag, 0.0, dt, 60, 100)
+    assert np.array_equal(first, third)
+    assert np.abs(first).max() > 0
+    with pytest.raises(FMICallException):
+        fmu.deSerializeFMUstate(blob[:-1])  # truncated state: refused
+    fmu.freeFMUstate(state)
+    fmu.freeFMUstate(restored)
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+@pytest.mark.parametrize("name, value, reason", [
+    ("m[1]", 0.0, "mass must be > 0"), ("m[3]", -500.0, "mass must be > 0"), ("n[1]", 0.5, "must be >= 1"),
+    ("k[2]", 0.0, "stiffness must be > 0"), ("alpha[1]", 1.5, "[0, 1]"), ("c[1]", -1.0, "damping"),
+    ("hmax", 0.0, "internal step must be > 0"),
+])
+def test_bad_parameter_is_refused_with_reason(fmus, name, value, reason):
+    fmu, vr, messages = _slave(fmus[2])
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr[name]], [value])
+    with pytest.raises(FMICallException) as err:
+        fmu.exitInitializationMode()
+    assert err.value.status == 3
+    assert any(name.split("[")[0] in m and reason in m for m in messages), messages
+    fmu.freeInstance()
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_values_are_refused(fmus, value):
+    fmu, vr, messages = _slave(fmus[2])
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        fmu.setReal([vr["k[1]"]], [value])
+    fmu.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        fmu.setReal([vr["ag"]], [value])
+    assert any("non-finite" in m for m in messages)
+    fmu.freeInstance()
+
+
+def test_bad_calls_get_error_status(fmus):
+    fmu, vr, messages = _slave(fmus[2])
+    c = fmu.component
+    f = fmu._functions
+    assert f["fmi2DoStep"](c, 0.0, 0.02, 1) == 3  # before initialization
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert f["fmi2DoStep"](c, 0.0, 0.0, 1) == 3  # zero step
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert f["fmi2DoStep"](c, 0.0, -0.02, 1) == 3  # negative step
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert f["fmi2DoStep"](c, 1.0, 0.02, 1) == 3  # not the FMU's time
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    assert f["fmi2GetReal"](c, None, 1, None) == 3  # NULL arrays
+    assert f["fmi2GetFMUstate"](c, None) == 3
+    unknown = (ctypes.c_uint * 1)(999_999)
+    value = (ctypes.c_double * 1)()
+    assert f["fmi2GetReal"](c, unknown, 1, value) == 3
+    fmu.exitInitializationMode()
+    k = (ctypes.c_uint * 1)(vr["k[1]"])
+    assert f["fmi2SetReal"](c, k, 1, (ctypes.c_double * 1)(1.0)) == 3  # fixed parameter after init
+    assert f["fmi2SetRealInputDerivatives"](c, k, 1, (ctypes.c_int * 1)(1), value) == 3
+    assert any("unknown value reference 999999" in m for m in messages)
+    assert any("fixed parameter" in m for m in messages)
+    fmu.freeInstance()
+
+
+def test_simulator_reports_the_fmu_reason(sim, record):
+    with pytest.raises(SimulationError, match="hmax"):
+        sim.run(Building.paper(), record, hmax=-1.0)
+    # a Bouc-Wen law that runs away (beta + gamma < 0) makes the response non-finite: refused, not NaN
+    runaway = Building.paper()
+    runaway.beta[0] = runaway.gamma[0] = -1e9
+    with pytest.raises(SimulationError, match="non-finite"):
+        sim.run(runaway, record)
+    ok = sim.run(Building.paper(), record)  # and the instance is usable again
+    assert np.all(np.isfinite(ok.values))
+
+
+def test_energy_balance_closes(sim, record):
+    """Work of the ground on the structure = kinetic + elastic + hysteretic + viscous energy."""
+    b = Building.yielding()
+    fine_dt = record.dt / 20  # the same piecewise-linear ag, sampled finer to integrate accurately
+    t = np.arange(0, record.duration + fine_dt / 2, fine_dt)
+    fine = GroundMotion(np.interp(t, record.t, record.ag), fine_dt)
+    r = sim.run(b, fine)
+    N = b.levels
+    x = r.matrix([f"x[{i + 1}]" for i in range(N)])
+    v = r.matrix([f"v[{i + 1}]" for i in range(N)])
+    z = r.matrix([f"z[{i + 1}]" for i in range(N)])
+    d = np.diff(np.column_stack([np.zeros(t.size), x]), axis=1)
+    dd = np.diff(np.column_stack([np.zeros(t.size), v]), axis=1)
+    from scipy.integrate import simpson
+    w_ground = simpson(-(fine.ag[:, None] * v * b.m).sum(axis=1), x=t)
+    kinetic = 0.5 * (b.m * v[-1] ** 2).sum()
+    elastic = 0.5 * (b.alpha * b.k * d[-1] ** 2).sum()
+    hysteretic = simpson(((1 - b.alpha) * b.k * z * dd).sum(axis=1), x=t)
+    viscous = simpson((b.c * dd ** 2).sum(axis=1), x=t)
+    scale = simpson(np.abs(fine.ag[:, None] * v * b.m).sum(axis=1), x=t)
+    assert hysteretic > 0.05 * scale  # the isolator really dissipates
+    assert abs(w_ground - (kinetic + elastic + hysteretic + viscous)) <= 1e-6 * scale
