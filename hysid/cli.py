@@ -1,4 +1,4 @@
-"""The `hysid` command line: demo, simulate, fmu build, export modelica."""
+"""The `hysid` command line: demo, simulate, identify, fmu build, export modelica."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import numpy as np
 
 from hysid.building import Building, BuildingError
 from hysid.fmubuild import FMUBuildError, build_fmu
-from hysid.records import RecordError, load_record
+from hysid.problem import ProblemError
+from hysid.records import GroundMotion, RecordError, load_record, read_csv_columns, uniform_step
 from hysid.simulator import Response, SimulationError, Simulator
 
 
@@ -47,6 +48,119 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"wrote {plot_accelerations(response, fig_dir / 'accelerations.png', record.name)}")
         print(f"wrote {plot_hysteresis(response, building, fig_dir / 'hysteresis.png', record.name)}")
     return 0
+
+
+def read_measurements(path: str) -> tuple[GroundMotion, dict[str, np.ndarray]]:
+    """Read `t,ag,<measured output names>` (ag in m/s2) into a record and measured channels."""
+    cols = read_csv_columns(path)
+    names = list(cols)
+    if names[:2] != ["t", "ag"]:
+        raise RecordError(f"{path}: the header must start with t,ag then the measured outputs, found {names}")
+    if len(names) < 3:
+        raise RecordError(f"{path}: no measured channel after t,ag")
+    record = GroundMotion(cols["ag"], uniform_step(cols["t"], path), Path(path).stem, float(cols["t"][0]))
+    return record, {n: cols[n] for n in names[2:]}
+
+
+def _pairs(text: str | None, what: str) -> dict[str, str]:
+    """Parse "name=value,name=value" (names may hold brackets)."""
+    out: dict[str, str] = {}
+    for item in filter(None, (t.strip() for t in (text or "").split(","))):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise ProblemError(f"{what}: expected name=value, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
+    """--bounds "alpha[1]=0:1,k[1]=1e3:" into {name: (lower, upper)}; an empty side is unbounded."""
+    bounds = {}
+    for name, value in _pairs(text, "--bounds").items():
+        lo, sep, hi = value.partition(":")
+        try:
+            bounds[name] = (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
+        except ValueError:
+            raise ProblemError(f"--bounds {name}: expected lower:upper numbers, got {value!r}") from None
+        if not sep:
+            raise ProblemError(f"--bounds {name}: expected lower:upper, got {value!r}")
+    return bounds
+
+
+def parse_noise(text: str | None) -> dict[str, float]:
+    """--noise "a[1]=0.05,a[2]=0.04": noise standard deviation of each channel in its units."""
+    try:
+        return {n: float(v) for n, v in _pairs(text, "--noise").items()}
+    except ValueError as exc:
+        raise ProblemError(f"--noise: {exc}") from None
+
+
+def default_parameters(building: Building) -> list[str]:
+    """Every stiffness and damping, and alpha, beta, gamma, n of each nonlinear story."""
+    N = building.levels
+    names = [f"k[{i + 1}]" for i in range(N)] + [f"c[{i + 1}]" for i in range(N)]
+    for i in building.nonlinear_stories():
+        names += [f"{a}[{i + 1}]" for a in ("alpha", "beta", "gamma", "n")]
+    return names
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    import json
+
+    from hysid.identify import Options, identify, multistart
+    from hysid.problem import Problem
+    from hysid.sensitivity import default_workers
+
+    building = _building(args.building)
+    record, measured = read_measurements(args.measured)
+    names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
+        default_parameters(building)
+    problem = Problem.create(building, record, measured, names, parse_bounds(args.bounds), parse_noise(args.noise))
+    rule, value = args.lambda_rule, None
+    if rule not in ("lcurve", "gcv"):
+        try:
+            rule, value = "fixed", float(rule)
+        except ValueError:
+            raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
+    opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
+                   max_iterations=args.max_iterations, workers=args.workers or default_workers(),
+                   progress=not args.no_progress)
+    if args.starts > 1:
+        result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
+        agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
+        print(f"multi-start: {agree} of {len(runs)} starts reached the best fit")
+    else:
+        result = identify(problem, opts)
+    out = result.to_dict()
+    out["measured"] = problem.channels
+    out["building"] = problem.building_with(result.values).to_dict()
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    status = "converged" if result.converged else "NOT converged"
+    print(f"{status} ({result.reason}) after {result.iterations} iterations, {result.simulations} simulations, "
+          f"{result.wall_time:.2f} s")
+    for n, v, e in zip(result.names, result.values, result.std):
+        flag = "  not determined by the data" if n in result.undetermined else ""
+        print(f"  {n:10s} {v:14.6g} +- {e:.3g}{flag}")
+    print(f"wrote {args.out}")
+    if args.figures:
+        from hysid.figures import plot_errors, plot_fit, plot_hysteresis, plot_lcurve
+        d = Path(args.figures)
+        d.mkdir(parents=True, exist_ok=True)
+        fitted = dict(zip(problem.channels, result.fitted.T))
+        plot_fit(record.t, measured, fitted, d / "fit.png", "measured and identified response")
+        plot_lcurve(result.history, d / "lcurve.png")
+        with Simulator(building.levels) as sim:
+            loops = {"initial": sim.run(building, record), "identified": sim.run(problem.building_with(result.values),
+                                                                               record)}
+            truth = _building(args.truth) if args.truth else None
+            if truth is not None:
+                loops["true"] = sim.run(truth, record)
+        plot_hysteresis(loops, building, d / "hysteresis.png", "identified and initial hysteresis")
+        if truth is not None:
+            tv = truth.parameters()
+            plot_errors(result.names, result.values, result.std, [tv[n] for n in result.names], d / "errors.png")
+        print(f"wrote figures to {d}/")
+    return 0 if result.converged else 1
 
 
 def cmd_fmu_build(args: argparse.Namespace) -> int:
@@ -96,6 +210,27 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--hmax", type=float, help="internal RK4 step [s] (default: the FMU's)")
     s.set_defaults(func=cmd_simulate)
 
+    i = sub.add_parser("identify", help="identify parameters from measured responses")
+    i.add_argument("--building", help="building TOML file: the initial guesses (default: the paper's)")
+    i.add_argument("--measured", required=True, help="CSV with header t,ag,<measured outputs> (ag in m/s2)")
+    i.add_argument("--identify", help='parameters by FMU name, e.g. "k[1],c[1],alpha[1]" (default: every k and '
+                                      "c, and the Bouc-Wen parameters of each nonlinear story)")
+    i.add_argument("--out", default="result.json", help="result JSON (default result.json)")
+    i.add_argument("--bounds", help='e.g. "alpha[1]=0:1,k[1]=1e3:" (defaults: k, c > 0; 0 <= alpha <= 1; '
+                                    "n >= 1; beta >= 0; gamma free)")
+    i.add_argument("--noise", help='noise std per channel in its units, e.g. "a[1]=0.05" (default: channel RMS)')
+    i.add_argument("--lambda", dest="lambda_rule", default="lcurve", help="lcurve (default), gcv, or a number")
+    i.add_argument("--differences", choices=["auto", "forward", "central"], default="auto")
+    i.add_argument("--max-iterations", type=int, default=50)
+    i.add_argument("--workers", type=int, help="processes for the sensitivities (default: the cores)")
+    i.add_argument("--starts", type=int, default=1, help="random initial guesses (multi-start)")
+    i.add_argument("--spread", type=float, default=0.3, help="relative spread of the random starts")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--figures", help="folder for fit.png, lcurve.png, hysteresis.png (and errors.png)")
+    i.add_argument("--truth", help="building TOML with the true values, for errors.png")
+    i.add_argument("--no-progress", action="store_true", help="no progress bar")
+    i.set_defaults(func=cmd_identify)
+
     f = sub.add_parser("fmu", help="the FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True)
     fb = fsub.add_parser("build", help="write the FMU (C sources inside, Linux binary)")
@@ -123,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except (BuildingError, RecordError, FMUBuildError, SimulationError, OSError) as exc:
+    except (BuildingError, RecordError, ProblemError, FMUBuildError, SimulationError, OSError) as exc:
         print(f"hysid: error: {exc}", file=sys.stderr)
         return 2
 

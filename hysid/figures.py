@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no screen is assumed
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from hysid.building import Building  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
@@ -45,6 +46,65 @@ def plot_hysteresis(responses: Response | dict[str, Response], building: Buildin
         if len(labelled) > 1:
             ax.legend()
     fig.suptitle(title or "hysteresis")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_fit(t, measured: dict, fitted: dict, path: str | Path, title: str = "") -> Path:
+    """Measured against fitted response for each channel."""
+    names = list(measured)
+    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.6 * len(names) + 1), squeeze=False)
+    for ax, name in zip(axes[:, 0], names):
+        ax.plot(t, measured[name], lw=0.6, color="0.6", label="measured")
+        ax.plot(t, fitted[name], lw=0.9, color="C3", label="identified model")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(title or "measured and fitted response")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_lcurve(history: list, path: str | Path, title: str = "") -> Path:
+    """The L-curves of the first and last iterations, the chosen lambda marked on each."""
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    picks = [history[0], history[-1]] if len(history) > 1 else history[:1]
+    for h, color in zip(picks, ("C0", "C3")):
+        c = h.lcurve
+        ax.loglog(c["residual_norm"], c["solution_norm"], color=color, lw=1, label=f"iteration {h.iteration}")
+        j = int(np.argmin(np.abs(np.log(c["lambda"]) - np.log(max(h.lam_rule, 1e-300)))))
+        ax.loglog(c["residual_norm"][j], c["solution_norm"][j], "o", color=color,
+                  label=f"lambda = {h.lam_rule:.2g}")
+    ax.set_xlabel("residual norm |S d - r|")
+    ax.set_ylabel("step norm |d|")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "L-curve")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_errors(names: list[str], values, std, truth, path: str | Path, title: str = "") -> Path:
+    """Relative error of each identified parameter with its 95 % interval, on a symmetric log scale."""
+    values, std, truth = (np.asarray(a, float) for a in (values, std, truth))
+    err = (values - truth) / np.abs(truth) * 100
+    half = 1.96 * std / np.abs(truth) * 100
+    fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(names) + 2), 4))
+    x = np.arange(len(names))
+    ax.errorbar(x, err, yerr=np.where(np.isfinite(half), half, 0), fmt="o", capsize=3)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xticks(x, names, rotation=60)
+    ax.set_ylabel("error [%] (95 % interval)")
+    ax.grid(alpha=0.3)
+    ax.set_title(title or "identified - true")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

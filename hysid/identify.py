@@ -43,7 +43,7 @@ class Options:
     stall_chi2: float = 0.05  # this: a drift along parameters the data do not determine
     max_retries: int = 16  # lambda x 4 per retry
     adapt_lambda: bool = True  # scale the rule's lambda by a factor learnt from the gain ratio (see identify)
-    max_step: float = 1.0  # largest change of a scaled parameter in one iteration
+    max_step: float = 1.0  # largest change of a scaled parameter in one iteration, relative to max(|theta|, 1)
     geodesic: bool = True  # second-order (geodesic acceleration) correction of each step, one more run
     geodesic_ratio: float = 0.75  # a step whose correction exceeds this fraction of it is refused
     geodesic_min_step: float = 1e-3  # smaller steps are in the quadratic regime: no correction
@@ -134,7 +134,8 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     Each iteration: residual r = W (measured - computed), sensitivities S by finite differences,
     step d = argmin |W S d - r|^2 + lambda^2 |d|^2 in scaled parameters (SVD), lambda by the rule;
     a step that does not lower the cost is not taken (lambda x 4, retry); bounds by projection
-    with an active set; no scaled parameter moves more than `max_step` in one iteration.
+    with an active set; no scaled parameter theta moves more than `max_step` * max(|theta|, 1) in one
+    iteration (the whole step is shortened).
 
     With `adapt_lambda` the rule's lambda is multiplied by a factor mu learnt as in
     Levenberg-Marquardt: mu / 4 after a step whose cost reduction matches the linear prediction
@@ -290,7 +291,7 @@ def _damped_step(J, r, y, w, theta, lo, hi, cost, opts, model, scale, residual, 
     for retry in range(opts.max_retries + 1):
         d = np.zeros(p)
         d[free] = svd.step(lam)
-        biggest = float(np.max(np.abs(d)))
+        biggest = float(np.max(np.abs(d) / np.maximum(np.abs(theta), 1.0)))
         if biggest > opts.max_step:
             d *= opts.max_step / biggest
         y_new = None
