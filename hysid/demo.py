@@ -90,9 +90,9 @@ def run_demo(out: Path, seed: int = 1) -> int:
              "Fig. 2 analogue: measured (5 % noise) and identified floor accelerations")
     problem, result = yielding[0.05]
     with Simulator(5) as sim:
-        loops = {"true": sim.run(Building.yielding(), problem.record),
+        loops = {"initial guess": sim.run(problem.building, problem.record),
                  "identified (5 % noise)": sim.run(problem.building_with(result.values), problem.record),
-                 "initial guess": sim.run(problem.building, problem.record)}
+                 "true": sim.run(Building.yielding(), problem.record)}
     plot_hysteresis(loops, Building.yielding(), out / "fig3_hysteresis.png",
                     "Fig. 3 analogue: isolator hysteresis, yielding case")
     print(f"\nwrote {out}/fig2_accelerations.png and {out}/fig3_hysteresis.png "

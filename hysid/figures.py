@@ -1,4 +1,4 @@
-"""Figures (matplotlib, PNG): floor accelerations and hysteresis loops."""
+"""Figures (matplotlib, PNG): responses, hysteresis loops, L-curves, parameter errors."""
 
 from __future__ import annotations
 
@@ -14,20 +14,31 @@ from hysid.building import Building  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
 
 
-def plot_accelerations(response: Response, path: str | Path, title: str = "") -> Path:
-    """Absolute floor accelerations a[i] against time, one panel per level, roof on top."""
-    names = [n for n in response.names if n.startswith("a[")]
+def plot_channels(t, series: dict[str, dict[str, np.ndarray]], path: str | Path, title: str) -> Path:
+    """Channels against time, one panel each; several labelled series overlaid (first one grey)."""
+    names = list(next(iter(series.values())))
     fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.6 * len(names) + 1), squeeze=False)
-    for ax, name in zip(axes[:, 0], reversed(names)):
-        ax.plot(response.t, response[name], lw=0.8)
-        ax.set_ylabel(f"{name}\n[m/s²]")
+    styles = [dict(lw=0.6, color="0.5"), dict(lw=0.9, color="C3")] if len(series) > 1 else [dict(lw=0.8)]
+    for ax, name in zip(axes[:, 0], names):
+        for (label, data), style in zip(series.items(), styles):
+            ax.plot(t, data[name], label=label or None, **style)
+        ax.set_ylabel(name)
         ax.grid(alpha=0.3)
+    if len(series) > 1:
+        axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(title or "absolute floor accelerations")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def plot_accelerations(response: Response, path: str | Path, title: str = "") -> Path:
+    """Absolute floor accelerations a[i] [m/s2] against time, one panel per level, roof on top."""
+    names = [n for n in response.names if n.startswith("a[")]
+    return plot_channels(response.t, {"": {n: response[n] for n in reversed(names)}}, path,
+                         title or "absolute floor accelerations [m/s2]")
 
 
 def plot_hysteresis(responses: Response | dict[str, Response], building: Building, path: str | Path,
@@ -39,7 +50,9 @@ def plot_hysteresis(responses: Response | dict[str, Response], building: Buildin
     for ax, i in zip(axes[0], stories):
         for label, r in labelled.items():
             drift = r[f"x[{i + 1}]"] - (r[f"x[{i}]"] if i > 0 else 0.0)
-            ax.plot(drift * 1e3, r[f"fs[{i + 1}]"] / 1e3, lw=0.8, label=label or None)
+            # the truth on top, dashed, so that an identified loop lying on it stays visible
+            style = dict(color="k", ls="--", lw=0.7, zorder=3) if label.startswith("true") else dict(lw=0.9)
+            ax.plot(drift * 1e3, r[f"fs[{i + 1}]"] / 1e3, label=label or None, **style)
         ax.set_xlabel(f"drift of story {i + 1} [mm]")
         ax.set_ylabel(f"fs[{i + 1}] [kN]")
         ax.grid(alpha=0.3)
@@ -54,20 +67,8 @@ def plot_hysteresis(responses: Response | dict[str, Response], building: Buildin
 
 def plot_fit(t, measured: dict, fitted: dict, path: str | Path, title: str = "") -> Path:
     """Measured against fitted response for each channel."""
-    names = list(measured)
-    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.6 * len(names) + 1), squeeze=False)
-    for ax, name in zip(axes[:, 0], names):
-        ax.plot(t, measured[name], lw=0.6, color="0.6", label="measured")
-        ax.plot(t, fitted[name], lw=0.9, color="C3", label="identified model")
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(title or "measured and fitted response")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return plot_channels(t, {"measured": measured, "identified model": fitted}, path,
+                         title or "measured and fitted response")
 
 
 def plot_lcurve(history: list, path: str | Path, title: str = "") -> Path:

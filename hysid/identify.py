@@ -25,8 +25,9 @@ class Options:
     direction the data do not determine; those parameters are flagged); or when an accepted step
     changes no scaled parameter by more than `xtol`,
     or lowers the cost by less than `ftol` of it; or when no step lowers the cost (lambda raised
-    `max_retries` times) and the residual is orthogonal to every sensitivity column within `gtol`
-    (max_j |J_j . r| / (|J_j| |r|), MINPACK's measure). Not converged after `max_iterations`.
+    `max_retries` times) and either the residual is orthogonal to every sensitivity column within
+    `gtol` (max_j |J_j . r| / (|J_j| |r|), MINPACK's measure) or its RMS is below `floor` times the
+    weighted data's (noise-free data fitted to round-off). Not converged after `max_iterations`.
     """
 
     lambda_rule: str = "lcurve"  # "lcurve", "gcv" or "fixed"
@@ -39,10 +40,11 @@ class Options:
     ftol: float = 1e-10
     gtol: float = 1e-6
     chi2_tol: float = 1e-2  # converged when even the undamped step would lower chi-square by less
+    floor: float = 1e-9  # a weighted residual this small relative to the weighted data is the model's round-off
     stall_window: int = 5  # ... or when the last this many steps together lowered it by less than
     stall_chi2: float = 0.05  # this: a drift along parameters the data do not determine
     max_retries: int = 16  # lambda x 4 per retry
-    adapt_lambda: bool = True  # scale the rule's lambda by a factor learnt from the gain ratio (see identify)
+    adapt_lambda: bool = True  # damp less than the rule where the gain ratio allows (see identify)
     max_step: float = 1.0  # largest change of a scaled parameter in one iteration, relative to max(|theta|, 1)
     geodesic: bool = True  # second-order (geodesic acceleration) correction of each step, one more run
     geodesic_ratio: float = 0.75  # a step whose correction exceeds this fraction of it is refused
@@ -137,11 +139,12 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     with an active set; no scaled parameter theta moves more than `max_step` * max(|theta|, 1) in one
     iteration (the whole step is shortened).
 
-    With `adapt_lambda` the rule's lambda is multiplied by a factor mu learnt as in
-    Levenberg-Marquardt: mu / 4 after a step whose cost reduction matches the linear prediction
-    (gain ratio > 0.75), mu x 2 after a poor one (< 0.25), mu x 4 per rejected try. The L-curve
-    corner is a noise-level argument; near the solution of a well-fitting model it over-damps the
-    weakly determined directions and the iteration crawls. Damping the step (not the
+    With `adapt_lambda` the lambda used is min(rule's lambda, remembered lambda), the memory kept
+    as in Levenberg-Marquardt: the lambda used / 4 after a step whose cost reduction matches the
+    linear prediction (gain ratio > 0.75), x 2 after a poor one (< 0.25). The L-curve corner is a
+    noise-level argument; near the solution of a well-fitting model it over-damps the weakly
+    determined directions and the iteration crawls. A step that needed retries (a raised lambda)
+    never counts as convergence: a tiny step is then evidence of damping, not of a minimum. Damping the step (not the
     parameters) leaves the solution unbiased: the iteration stops only where S^T r = 0.
 
     With `geodesic` each step d gets the geodesic-acceleration correction of Transtrum & Sethna
@@ -192,7 +195,7 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
     weights_rows = np.repeat(w[None, :], data.shape[0], axis=0).ravel()[:, None]
     iteration = 0
     J = None
-    mu = 1.0
+    lam_memory = math.inf
     # forward differences are accurate enough far from the solution; near it the weakest directions
     # (singular values ~1e-6 of the largest for the paper's isolator) need central ones
     method = "forward" if opts.differences == "auto" else opts.differences
@@ -204,11 +207,9 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
             converged, reason = True, f"predicted chi-square decrease below chi2_tol ({opts.chi2_tol:g})"
             break
         step, lam_rule, lam, curve, retries, new, gain = _damped_step(J, r, y, w, theta, lo, hi, cost, opts,
-                                                                      model, scale, residual, mu)
+                                                                      model, scale, residual, lam_memory)
         if opts.adapt_lambda:
-            mu = lam / lam_rule if lam_rule > 0 else mu
-            mu = mu / 4 if gain > 0.75 else mu * 2 if gain < 0.25 else mu
-            mu = min(max(mu, 1e-12), 1e12)
+            lam_memory = lam / 4 if gain > 0.75 else lam * 2 if gain < 0.25 else lam
         if new is None and method == "forward" and opts.differences == "auto":
             method = "central"  # a failed search with forward differences: retry with better ones
             history.append(Iteration(iteration, cost, cost, lam_rule, lam, 0.0, retries, [], chi2_gain, curve))
@@ -216,10 +217,15 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
         if new is None:
             norms = np.linalg.norm(J, axis=0) * max(float(np.linalg.norm(r)), 1e-300)
             grad = float(np.max(np.abs(J.T @ r) / np.maximum(norms, 1e-300)))
-            converged = grad <= opts.gtol
-            reason = (f"no step lowers the cost at a stationary point (gradient measure {grad:.1e})" if converged
-                      else f"no step lowers the cost (lambda raised {opts.max_retries} times), "
-                           f"gradient measure {grad:.1e} above gtol")
+            relative = float(np.linalg.norm(r) / np.linalg.norm(data * w))
+            converged = grad <= opts.gtol or relative <= opts.floor
+            if grad <= opts.gtol:
+                reason = f"no step lowers the cost at a stationary point (gradient measure {grad:.1e})"
+            elif relative <= opts.floor:
+                reason = f"no step lowers the cost: residual at round-off ({relative:.1e} of the data)"
+            else:
+                reason = (f"no step lowers the cost (lambda raised {opts.max_retries} times), "
+                          f"gradient measure {grad:.1e} above gtol")
             history.append(Iteration(iteration, cost, cost, lam_rule, lam, 0.0, retries, [], chi2_gain, curve))
             break
         theta_new, y_new, r_new, cost_new = new
@@ -234,11 +240,13 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
         if bar is not None:
             bar.update(1)
             bar.set_postfix(cost=f"{cost:.3e}", lam=f"{lam:.1e}")
+        if retries:
+            continue  # a step shortened by raising lambda says nothing about convergence
         if moved <= opts.xtol:
             converged, reason = True, f"step below xtol ({opts.xtol:g})"
             break
         window = history[-opts.stall_window:]
-        if len(window) == opts.stall_window and all(h.step > 0 for h in window):
+        if len(window) == opts.stall_window and all(h.step > 0 and h.retries == 0 for h in window):
             fallen = (window[0].cost - window[-1].new_cost) * dof / max(cost, 1e-300)
             if fallen < opts.stall_chi2:
                 converged = True
@@ -267,8 +275,8 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
         channels=problem.channels, noise_estimate=noise, fitted=y, history=history)
 
 
-def _damped_step(J, r, y, w, theta, lo, hi, cost, opts, model, scale, residual, mu):
-    """A step that lowers the cost: lambda from the rule (times mu), raised until one does.
+def _damped_step(J, r, y, w, theta, lo, hi, cost, opts, model, scale, residual, lam_memory):
+    """A step that lowers the cost: lambda from the rule (or the smaller remembered one), raised until one does.
 
     Returns (step, rule's lambda, lambda used, curve data, retries, accepted point or None, gain ratio).
     """
@@ -278,7 +286,7 @@ def _damped_step(J, r, y, w, theta, lo, hi, cost, opts, model, scale, residual, 
     for _ in range(p):
         svd = SVDProblem.from_matrix(J[:, free], r)
         lam_rule, curve = choose_lambda(svd, opts.lambda_rule, r.size, opts.lambda_value)
-        lam = lam_rule * (mu if opts.adapt_lambda else 1.0)
+        lam = min(lam_rule, lam_memory) if opts.adapt_lambda else lam_rule
         d = np.zeros(p)
         d[free] = svd.step(lam)
         out = free & (((theta <= lo) & (d < 0)) | ((theta >= hi) & (d > 0)))
