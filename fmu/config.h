@@ -21,6 +21,22 @@
 #define INSTANTIATION_TOKEN "{hysid-IsolatedShearBuilding-N5}"
 #endif
 
+/* start values of the parameter arrays (written into levels.h with the modelDescription's, so that
+ * the FMU's defaults are the XML's); without levels.h, the seed paper's 5-level building */
+#ifndef START_M
+#if NLEVELS != 5
+#error "levels.h must define the START_* arrays for NLEVELS other than 5"
+#endif
+#define START_M {500.0, 500.0, 500.0, 500.0, 500.0}
+#define START_K {200e3, 240e3, 240e3, 240e3, 240e3}
+#define START_C {50.0, 100.0, 100.0, 100.0, 100.0}
+#define START_ALPHA {0.2, 1.0, 1.0, 1.0, 1.0}
+#define START_BETA {0.5, 0.5, 0.5, 0.5, 0.5}
+#define START_GAMMA {0.5, 0.5, 0.5, 0.5, 0.5}
+#define START_N {2.0, 2.0, 2.0, 2.0, 2.0}
+#define START_A {1.0, 1.0, 1.0, 1.0, 1.0}
+#endif
+
 #define MODEL_IDENTIFIER IsolatedShearBuilding
 #define MODEL_NAME "IsolatedShearBuilding"
 

@@ -8,19 +8,20 @@
 
 const char *const logCategoryNames[N_LOG_CATEGORIES] = {"logEvents", "logStatusWarning", "logStatusError"};
 
+static const double startM[NLEVELS] = START_M, startK[NLEVELS] = START_K, startC[NLEVELS] = START_C;
+static const double startAlpha[NLEVELS] = START_ALPHA, startBeta[NLEVELS] = START_BETA;
+static const double startGamma[NLEVELS] = START_GAMMA, startN[NLEVELS] = START_N, startA[NLEVELS] = START_A;
+
 void model_set_defaults(ModelInstance *comp) {
     Parameters *p = &comp->st.p;
-    int i;
-    for (i = 0; i < NLEVELS; i++) {
-        p->m[i] = 500.0;
-        p->k[i] = i == 0 ? 200e3 : 240e3;
-        p->c[i] = i == 0 ? 50.0 : 100.0;
-        p->alpha[i] = i == 0 ? 0.2 : 1.0;
-        p->beta[i] = 0.5;
-        p->gamma[i] = 0.5;
-        p->n[i] = 2.0;
-        p->A[i] = 1.0;
-    }
+    memcpy(p->m, startM, sizeof(p->m));
+    memcpy(p->k, startK, sizeof(p->k));
+    memcpy(p->c, startC, sizeof(p->c));
+    memcpy(p->alpha, startAlpha, sizeof(p->alpha));
+    memcpy(p->beta, startBeta, sizeof(p->beta));
+    memcpy(p->gamma, startGamma, sizeof(p->gamma));
+    memcpy(p->n, startN, sizeof(p->n));
+    memcpy(p->A, startA, sizeof(p->A));
     p->hmax = DEFAULT_HMAX;
     comp->st.time = 0.0;
     comp->st.ag = 0.0;

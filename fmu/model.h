@@ -66,7 +66,7 @@ typedef struct ModelInstance {
     char message[512];
 } ModelInstance;
 
-/* the seed paper's building (Han & Zhang 2018), scaled to NLEVELS */
+/* the start values of the modelDescription (START_* of levels.h / config.h), at rest, time 0 */
 void model_set_defaults(ModelInstance *comp);
 /* Check every parameter; on failure logs the reason and returns StatusError. */
 Status model_check_parameters(ModelInstance *comp);

@@ -15,7 +15,7 @@ from pathlib import Path
 import fmpy
 
 from hysid import __version__
-from hysid.building import Building
+from hysid.building import PARAMETER_ARRAYS, Building
 from hysid.modeldescription import (
     MODEL_IDENTIFIER,
     SOURCE_FILES,
@@ -69,10 +69,12 @@ def write_sources(building: Building, fmi: int, root: Path) -> None:
         shutil.copy2(src / name, root / "sources" / name)
     for name in HEADERS[fmi]:
         shutil.copy2(fmi_headers() / name, root / "sources" / name)
+    starts = "".join(f"#define START_{name.upper()} {{{', '.join(repr(float(v)) for v in getattr(building, name))}}}\n"
+                     for name in PARAMETER_ARRAYS)
     (root / "sources" / "levels.h").write_text(
-        "/* written by hysid for this FMU: number of levels and instantiation token */\n"
+        "/* written by hysid for this FMU: number of levels, instantiation token, start values */\n"
         f"#define NLEVELS {building.levels}\n"
-        f'#define INSTANTIATION_TOKEN "{instantiation_token(building.levels)}"\n'
+        f'#define INSTANTIATION_TOKEN "{instantiation_token(building.levels)}"\n' + starts
     )
     (root / "modelDescription.xml").write_text(model_description(building, fmi, src / "config.h"))
     if fmi == 3:

@@ -56,10 +56,12 @@ class ResponseModel:
     """
 
     def __init__(self, building: Building, record: GroundMotion, channels: list[str], names: list[str],
-                 workers: int = 1, fmi: int = 2, hmax: float | None = None) -> None:
+                 workers: int = 1, fmi: int = 2, hmax: float | None = None, simulator: Simulator | None = None) -> None:
         self.building, self.record, self.channels, self.names = building, record, channels, names
         self.hmax = hmax
-        self.sim = Simulator(building.levels, fmi, outputs=channels)
+        # a simulator handed in (with these outputs) is reused and left open; else one is made here
+        self._own_sim = simulator is None
+        self.sim = simulator if simulator is not None else Simulator(building.levels, fmi, outputs=channels)
         self.simulations = 0
         self.workers = max(1, int(workers))
         self._pool: ProcessPoolExecutor | None = None
@@ -134,7 +136,8 @@ class ResponseModel:
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
-        self.sim.close()
+        if self._own_sim:
+            self.sim.close()
 
     def __enter__(self) -> ResponseModel:
         return self

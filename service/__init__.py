@@ -1,1 +1,1 @@
-"""hysid's zenoh identification service (installed as `hysid_service`)."""
+"""hysid's zenoh identification service (installed as `hysid_service`): schema, store, server, client."""

@@ -291,3 +291,17 @@ def test_energy_balance_closes(sim, record):
     scale = simpson(np.abs(fine.ag[:, None] * v * b.m).sum(axis=1), x=t)
     assert hysteretic > 0.05 * scale  # the isolator really dissipates
     assert abs(w_ground - (kinetic + elastic + hysteretic + viscous)) <= 1e-6 * scale
+
+
+def test_built_fmu_defaults_are_its_start_values(tmp_path):
+    """An FMU built for a building runs that building when an importer sets no parameter at all."""
+    b = Building.yielding(3).with_values({"k[2]": 123e3, "c[3]": 77.0})
+    path = build_fmu(b, 2, tmp_path / "b.fmu")
+    rec = GroundMotion(np.sin(np.linspace(0, 20, 101)), 0.02)
+    signal = np.array(list(zip(rec.t, rec.ag)), dtype=[("time", float), ("ag", float)])
+    res = fmpy.simulate_fmu(str(path), stop_time=rec.duration, output_interval=rec.dt, input=signal,
+                            output=["a[1]", "a[3]"])
+    with Simulator(3, fmu=path) as sim:
+        ours = sim.run(b, rec, interpolation="hold")
+    for name in ("a[1]", "a[3]"):
+        assert np.allclose(res[name], ours[name], rtol=0, atol=1e-12 * np.abs(ours[name]).max())

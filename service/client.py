@@ -1,0 +1,126 @@
+"""A data box's side of the service: register, send records (acknowledged, retried), stream, watch, query."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+
+import numpy as np
+import zenoh
+import zenoh.ext
+
+from hysid_service.schema import SCHEMA_VERSION, dumps, key
+from hysid_service.server import DEFAULT_LISTEN, zenoh_config
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class ServiceError(RuntimeError):
+    """The service answered with an error (the message is its reason), or never answered."""
+
+
+class Client:
+    """A zenoh session in client mode connected to the service's endpoint (or configured by a JSON5 file)."""
+
+    def __init__(self, connect: str = DEFAULT_LISTEN, config_file: str | None = None, timeout: float = 10.0):
+        conf = zenoh_config(config_file, connect=None if config_file else [connect],
+                            mode=None if config_file else "client")
+        self.session = zenoh.open(conf)
+        self.timeout = timeout
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.session.close()
+
+    def get(self, key_expr: str, payload: bytes | None = None,
+            timeout: float | None = None) -> list[tuple[bool, bytes]]:
+        """All replies to a query: (ok, payload bytes)."""
+        replies = self.session.get(key_expr, payload=payload, encoding=JSON if payload is not None else None,
+                                   timeout=timeout or self.timeout)
+        out = []
+        for r in replies:
+            if r.ok is not None:
+                out.append((True, r.ok.payload.to_bytes()))
+            else:
+                out.append((False, r.err.payload.to_bytes()))
+        return out
+
+    def request(self, key_expr: str, payload: dict | bytes | None = None, timeout: float | None = None) -> dict:
+        """One JSON answer; ServiceError with the service's reason on an error reply or no reply."""
+        body = dumps(payload) if isinstance(payload, dict) else payload
+        replies = self.get(key_expr, body, timeout)
+        if not replies:
+            raise ServiceError(f"no reply on {key_expr} within {timeout or self.timeout:g} s")
+        ok, data = replies[0]
+        try:
+            answer = json.loads(data)
+        except ValueError:
+            raise ServiceError(f"reply on {key_expr} is not JSON") from None
+        if not ok:
+            raise ServiceError(answer.get("error", str(answer)))
+        return answer
+
+    def configure(self, structure: str, config: dict) -> dict:
+        """Register or update a structure."""
+        return self.request(key(structure, "config"), dict(config, schema=SCHEMA_VERSION))
+
+    def send(self, structure: str, record: dict, retries: int = 5, backoff: float = 0.5) -> dict:
+        """Send a record and wait for its acknowledgement (stored durably); retry when there is no reply
+        or the service's queue is full. Re-sending is safe: the record id makes it idempotent."""
+        body = dumps(dict(record, schema=SCHEMA_VERSION))
+        last = ""
+        for attempt in range(retries + 1):
+            try:
+                return self.request(key(structure, "ingest"), body)
+            except ServiceError as exc:
+                last = str(exc)
+                if not (last.startswith("no reply") or "queue is full" in last):
+                    raise
+            time.sleep(backoff * 2 ** attempt)
+        raise ServiceError(f"record {record.get('record_id')!r} not acknowledged after {retries + 1} tries: {last}")
+
+    def stream(self, structure: str, record: dict, box: str = "box", chunk_samples: int = 100,
+               skip: set[int] | None = None, linger: float = 1.0) -> int:
+        """Publish a record as chunks from an advanced publisher (cache and sample-miss detection, so a
+        subscriber recovers what it missed). `skip` leaves chunks out, as a box that lost them would."""
+        n = len(record["ag"])
+        starts = list(range(0, n, chunk_samples))
+        pub = zenoh.ext.declare_advanced_publisher(
+            self.session, key(structure, "stream", box), encoding=JSON,
+            cache=zenoh.ext.CacheConfig(max_samples=len(starts)),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=0.5), publisher_detection=True)
+        try:
+            for i, a in enumerate(starts):
+                if skip and i in skip:
+                    continue
+                chunk = {"schema": SCHEMA_VERSION, "record_id": record["record_id"], "index": i,
+                         "count": len(starts), "dt": record["dt"], "t0": record.get("t0", 0.0),
+                         "ag": list(record["ag"][a:a + chunk_samples]),
+                         "channels": {k: list(v[a:a + chunk_samples]) for k, v in record["channels"].items()}}
+                pub.put(dumps(chunk))
+            time.sleep(linger)  # stay up so that late subscribers can recover from the cache
+        finally:
+            pub.undeclare()
+        return len(starts)
+
+    def watch(self, structure: str, callback: Callable[[str, dict], None]):
+        """Call callback(kind, payload) for every estimate and alert published for `structure`;
+        returns the subscribers (undeclare them, or close the client, to stop)."""
+        subs = []
+        for kind in ("estimate", "alert"):
+            def handler(sample, kind=kind):
+                callback(kind, json.loads(sample.payload.to_bytes()))
+            subs.append(self.session.declare_subscriber(key(structure, kind), handler))
+        return subs
+
+
+def record_from_arrays(record_id: str, dt: float, ag, channels: dict, t0: float = 0.0) -> dict:
+    """A record payload from numpy arrays."""
+    return {"record_id": record_id, "dt": float(dt), "t0": float(t0), "ag": np.asarray(ag, float).tolist(),
+            "channels": {k: np.asarray(v, float).tolist() for k, v in channels.items()}}

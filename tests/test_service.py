@@ -1,0 +1,291 @@
+"""The zenoh service with real sessions on loopback: the service in its own process, clients here."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hysid import Building, Simulator, el_centro
+from hysid.identify import Options, identify
+from hysid.problem import Problem, add_noise
+
+zenoh = pytest.importorskip("zenoh")
+from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
+
+IDENTIFY = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "n[1]"]
+CHANNELS = [f"a[{i}]" for i in range(1, 6)]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServiceProcess:
+    """`hysid serve` in a subprocess on a free loopback port."""
+
+    def __init__(self, db, *extra: str) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.db, self.extra = str(db), extra
+        self.proc = None
+
+    def start(self) -> ServiceProcess:
+        self.proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--listen", self.endpoint,
+                                      "--db", self.db, *self.extra], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True)
+        for _ in range(150):  # the endpoint exists once the service's session is open
+            if self.proc.poll() is not None:
+                break
+            try:
+                with Client(self.endpoint, timeout=2.0) as c:
+                    if list(c.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
+                        return self
+            except zenoh.ZError:
+                time.sleep(0.2)
+        raise RuntimeError("service did not come up: " + self.stop())
+
+    def stop(self, sig=signal.SIGTERM) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            out, _ = self.proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return out or ""
+
+
+@pytest.fixture
+def service(tmp_path):
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--gap-timeout", "2").start()
+    yield svc
+    log = svc.stop()
+    assert svc.proc.returncode == 0, log  # SIGTERM closes every declaration and the session
+
+
+def config(building: Building) -> dict:
+    return {"building": building.to_dict(), "identify": IDENTIFY, "measured": CHANNELS}
+
+
+def make_record(rid: str, building: Building, seed: int, duration: float = 4.0) -> dict:
+    rec = el_centro(duration)
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r = sim.run(building, rec)
+    noisy = add_noise({c: r[c] for c in CHANNELS}, 0.05, np.random.default_rng(seed))
+    return record_from_arrays(rid, rec.dt, rec.ag, noisy)
+
+
+def wait_for(fn, timeout: float = 90.0, every: float = 0.3):
+    end = time.time() + timeout
+    while time.time() < end:
+        value = fn()
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError("condition not met in time")
+
+
+def estimates(client: Client, structure: str) -> list[dict]:
+    return client.request(f"hysid/{structure}/estimates")["estimates"]
+
+
+def test_record_in_estimate_out_equal_to_the_library(service):
+    truth = Building.yielding()
+    record = make_record("r1", truth, seed=1)
+    got = []
+    with Client(service.endpoint) as c:
+        c.watch("b1", lambda kind, p: got.append((kind, p)))
+        assert c.configure("b1", config(truth))["ok"]
+        ack = c.send("b1", record)
+        assert ack == {"ok": True, "record_id": "r1", "status": "stored"}
+        assert c.send("b1", record)["status"] == "duplicate"  # a re-send is not stored twice
+        wait_for(lambda: got)
+        latest = c.request("hysid/b1/estimate")
+        assert [r["record_id"] for r in c.request("hysid/b1/records")["records"]] == ["r1"]
+        assert len(estimates(c, "b1")) == 1
+    kind, published = got[0]
+    assert kind == "estimate" and published["record_ids"] == ["r1"] and published["id"] == latest["id"]
+    problem = Problem.create(truth, el_centro(4.0), {k: np.array(v) for k, v in record["channels"].items()},
+                             IDENTIFY)
+    ours = identify(problem, Options())
+    for name, value in ours.parameters.items():
+        assert published["parameters"][name] == pytest.approx(value, rel=1e-9)
+        assert published["std"][name] == pytest.approx(ours.std[ours.names.index(name)], rel=1e-6)
+    assert published["converged"] == ours.converged and "timing" in published
+
+
+def _bad(c: Client, key: str, payload: bytes) -> str:
+    replies = c.get(key, payload)
+    assert len(replies) == 1 and not replies[0][0], replies
+    return json.loads(replies[0][1])["error"]
+
+
+def test_every_bad_input_gets_an_error_reply_and_the_service_goes_on(service):
+    truth = Building.paper()
+    good = make_record("ok", truth, seed=2)
+    with Client(service.endpoint) as c:
+        c.configure("b2", config(truth))
+        ingest = "hysid/b2/ingest"
+        assert "not JSON" in _bad(c, ingest, b"{not json")
+        assert "schema version 7" in _bad(c, ingest, json.dumps(dict(good, schema=7)).encode())
+        nan = json.dumps(good).replace(str(good["ag"][3]), "NaN", 1).encode()
+        assert "NaN is not a number" in _bad(c, ingest, nan)
+        short = dict(good, channels=dict(good["channels"], **{"a[2]": good["channels"]["a[2]"][:-5]}))
+        assert "196 samples, ag has 201" in _bad(c, ingest, json.dumps(short).encode())
+        assert "dt = 0" in _bad(c, ingest, json.dumps(dict(good, dt=0)).encode())
+        assert "dt = -0.02" in _bad(c, ingest, json.dumps(dict(good, dt=-0.02)).encode())
+        big = json.dumps(dict(good, ag=[0.1] * 2_000_000)).encode()
+        assert "exceeds the limit max_payload" in _bad(c, ingest, big)
+        assert "unknown structure 'nobody'" in _bad(c, "hysid/nobody/ingest", json.dumps(good).encode())
+        odd = dict(good, channels=dict(good["channels"], **{"v[9]": good["ag"]}))
+        assert "not among the structure's measured channels" in _bad(c, ingest, json.dumps(odd).encode())
+        assert "missing field 'dt'" in _bad(c, ingest, json.dumps({k: v for k, v in good.items() if k != "dt"})
+                                                  .encode())
+        assert "config: building" in _bad(c, "hysid/b3/config", json.dumps(
+            {"building": {"m": [1.0]}, "identify": ["k[1]"], "measured": ["a[1]"]}).encode())
+        assert "index out of range" in _bad(c, "hysid/b3/config", json.dumps(
+            dict(config(truth), measured=["a[9]"])).encode())
+        assert c.send("b2", good)["status"] == "stored"  # still serving
+        records = c.request("hysid/b2/records")["records"]
+        assert [r["record_id"] for r in records] == ["ok"]  # nothing refused was stored
+
+
+def test_kill_9_and_restart_loses_no_acknowledged_record(tmp_path):
+    svc = ServiceProcess(tmp_path / "db.sqlite").start()
+    acked = []
+    with Client(svc.endpoint) as c:
+        c.configure("b4", config(Building.paper()))
+        for i in range(6):
+            acked.append(c.send("b4", make_record(f"r{i}", Building.paper(), seed=i))["record_id"])
+    os.kill(svc.proc.pid, signal.SIGKILL)
+    svc.proc.wait()
+    svc2 = ServiceProcess(tmp_path / "db.sqlite").start()
+    try:
+        with Client(svc2.endpoint) as c:
+            stored = [r["record_id"] for r in c.request("hysid/b4/records")["records"]]
+            assert sorted(stored) == sorted(acked)
+            # and the ones not yet identified when the service died are identified after the restart
+            wait_for(lambda: len(estimates(c, "b4")) == len(acked), timeout=180)
+    finally:
+        assert svc2.stop() is not None
+
+
+def test_streamed_chunks_recovered_and_gaps_reported(tmp_path):
+    """The service misses the chunks a box published before it came up and recovers them from the
+    box's advanced-publisher cache; a record with a chunk that never came is a gap, never identified."""
+    db = tmp_path / "db.sqlite"
+    svc = ServiceProcess(db, "--gap-timeout", "2").start()
+    with Client(svc.endpoint) as c:
+        c.configure("b5", config(Building.paper()))
+    svc.stop()
+    record = make_record("streamed", Building.paper(), seed=5)
+    (tmp_path / "r.json").write_text(json.dumps(record))
+    svc = ServiceProcess(db, "--gap-timeout", "2")
+    hub = svc.endpoint.replace("tcp/", "")
+    # the box: its own process, a peer listening where the service will connect... the service listens,
+    # so the box waits for it, publishes into its cache, and lingers for the late subscriber
+    box = subprocess.Popen([sys.executable, "-c", f"""
+import json, time
+from hysid_service.client import Client
+record = json.load(open({str(tmp_path / 'r.json')!r}))
+while True:
+    try:
+        c = Client('tcp/{hub}', timeout=2.0)
+        break
+    except Exception:
+        time.sleep(0.2)
+with c:
+    print(c.stream('b5', record, chunk_samples=50, linger=8.0), flush=True)
+"""], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(0.5)
+    svc.start()
+    try:
+        with Client(svc.endpoint) as c:
+            wait_for(lambda: any(r["record_id"] == "streamed" for r in c.request("hysid/b5/records")["records"]),
+                     timeout=60)
+            gap = dict(record, record_id="holey")
+            c.stream("b5", gap, chunk_samples=50, skip={2}, linger=0.5)
+            status = wait_for(lambda: (s := c.request("hysid/b5/status"))["gaps"] and s, timeout=30)
+            assert status["gaps"][0]["record_id"] == "holey" and "3 of 5 chunks" not in status["gaps"][0]["error"]
+            assert "4 of 5 chunks" in status["gaps"][0]["error"]
+            wait_for(lambda: len(estimates(c, "b5")) == 1, timeout=90)
+            assert [e["record_ids"] for e in estimates(c, "b5")] == [["streamed"]]  # the gap is not identified
+        out, _ = box.communicate(timeout=60)
+        assert "5" in out
+    finally:
+        svc.stop()
+
+
+def test_exported_fmu_and_modelica(service, tmp_path):
+    import fmpy
+    truth = Building.yielding()
+    with Client(service.endpoint) as c:
+        c.configure("b6", config(truth))
+        c.send("b6", make_record("r1", truth, seed=6))
+        wait_for(lambda: estimates(c, "b6"))
+        est = c.request("hysid/b6/estimate")
+        fmu = c.get("hysid/b6/export/fmu", timeout=60)
+        mo = c.get("hysid/b6/export/modelica", timeout=60)
+    assert fmu[0][0] and mo[0][0]
+    path = tmp_path / "identified.fmu"
+    path.write_bytes(fmu[0][1])
+    md = fmpy.read_model_description(str(path))
+    start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.name != "hmax"}
+    for name, value in est["parameters"].items():
+        assert start[name] == pytest.approx(value, rel=1e-15)
+    identified = truth.with_values(est["parameters"])
+    rec = el_centro(4.0)
+    signal_ = np.array(list(zip(rec.t, rec.ag)), dtype=[("time", float), ("ag", float)])
+    res = fmpy.simulate_fmu(str(path), stop_time=rec.duration, output_interval=rec.dt, input=signal_,
+                            output=CHANNELS)
+    with Simulator(5) as sim:
+        ours = sim.run(identified, rec, interpolation="hold")
+    for name in CHANNELS:
+        assert np.allclose(res[name], ours[name], rtol=0, atol=1e-12 * np.abs(ours[name]).max())
+    import pymoca.parser
+    tree = pymoca.parser.parse(mo[0][1].decode())
+    assert "IsolatedShearBuilding" in tree.classes
+
+
+def test_queue_full_is_refused_and_says_so(tmp_path):
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--queue", "1").start()
+    try:
+        with Client(svc.endpoint) as c:
+            c.configure("b7", config(Building.paper()))
+            answers = []
+            for i in range(4):
+                try:
+                    answers.append(c.send("b7", make_record(f"q{i}", Building.paper(), seed=i), retries=0)["status"])
+                except ServiceError as exc:
+                    answers.append(str(exc))
+            assert any("queue is full (limit queue_size = 1" in a for a in answers), answers
+            stored = {r["record_id"] for r in c.request("hysid/b7/records")["records"]}
+            assert stored == {f"q{i}" for i, a in enumerate(answers) if a == "stored"}
+    finally:
+        svc.stop()
+
+
+def test_stiffness_drop_raises_an_alert(service):
+    healthy = Building.yielding()
+    damaged = healthy.with_values({"k[2]": 0.7 * healthy.k[1]})
+    alerts = []
+    with Client(service.endpoint) as c:
+        c.watch("b8", lambda kind, p: kind == "alert" and alerts.append(p))
+        c.configure("b8", dict(config(healthy), alert_drop=0.1))
+        c.send("b8", make_record("before", healthy, seed=8))
+        wait_for(lambda: len(estimates(c, "b8")) == 1)
+        c.send("b8", make_record("after", damaged, seed=9))
+        wait_for(lambda: alerts)
+        status = c.request("hysid/b8/status")
+    assert alerts[0]["parameter"] == "k[2]" and alerts[0]["drop"] == pytest.approx(0.3, abs=0.02)
+    assert status["alerts"][0]["parameter"] == "k[2]"
