@@ -7,6 +7,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from hysid.problem import Problem
 from hysid.regularization import SVDProblem, choose_lambda
@@ -164,7 +165,10 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
                               workers=opts.workers, hmax=opts.hmax)
     sims_before = model.simulations
     try:
-        return _loop(problem, opts, model, start, t_start, sims_before)
+        # the matrices are small (samples x parameters): threaded BLAS gains nothing here, and its
+        # idle threads spin on the cores the sensitivity workers need (seen: 0.65 s -> 0.45 s)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return _loop(problem, opts, model, start, t_start, sims_before)
     finally:
         if own_model:
             model.close()
