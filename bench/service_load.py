@@ -58,7 +58,10 @@ def records(n: int, seed: int = 0) -> list[dict]:
 
 
 def config() -> dict:
-    return {"building": Building.yielding().to_dict(), "identify": IDENTIFY, "measured": CHANNELS}
+    """The yielding building as initial guesses, each identified parameter 10 % off."""
+    truth = Building.yielding()
+    guess = truth.with_values({n: truth.parameters()[n] * (1.1 if i % 2 else 0.9) for i, n in enumerate(IDENTIFY)})
+    return {"building": guess.to_dict(), "identify": IDENTIFY, "measured": CHANNELS}
 
 
 def ingest_latency(endpoint: str, payloads: list[dict]) -> None:
@@ -72,7 +75,7 @@ def ingest_latency(endpoint: str, payloads: list[dict]) -> None:
             lat.append(time.perf_counter() - t)
         total = time.perf_counter() - t0
     lat = np.array(lat) * 1e3
-    print(f"acknowledged ingest, one client, {len(lat)} records of 201 samples x 6 channels: "
+    print(f"acknowledged ingest, one client, {len(lat)} records of 201 samples x 6 channels, each its own noise: "
           f"p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"{len(lat) / total:.0f} records/s (identifications running behind)")
 
@@ -84,7 +87,7 @@ def estimate_latency(endpoint: str, payload: dict, repeats: int = 5) -> None:
             s = f"lat{i}"
             c.configure(s, config())
             got = threading.Event()
-            subs = c.watch(s, lambda kind, p: got.set())
+            subs = c.watch(s, lambda kind, p, got=got: got.set())
             t = time.perf_counter()
             c.send(s, dict(payload, record_id="x"))
             got.wait(120)
@@ -95,8 +98,9 @@ def estimate_latency(endpoint: str, payload: dict, repeats: int = 5) -> None:
           f"median {np.median(times):.2f} s, max {np.max(times):.2f} s")
 
 
-def real_time(endpoint: str, payload: dict, structures: int, rounds: int = 5, period: float = 4.0) -> tuple:
-    """Each structure sends one record every `period` s; returns (kept up, worst lag s)."""
+def real_time(endpoint: str, payloads: list[dict], structures: int, rounds: int = 5, period: float = 4.0) -> tuple:
+    """Each structure sends one record every `period` s (each its own noise); returns (kept up, worst
+    lag s, estimates): kept up when every estimate came and none later than one period."""
     sent: dict[tuple[str, str], float] = {}
     lags: list[float] = []
     lock = threading.Lock()
@@ -116,14 +120,14 @@ def real_time(endpoint: str, payload: dict, structures: int, rounds: int = 5, pe
             for s in names:
                 rid = f"t{k}"
                 sent[(s, rid)] = time.perf_counter()
-                c.send(s, dict(payload, record_id=rid))
+                c.send(s, dict(payloads[(k * structures + names.index(s)) % len(payloads)], record_id=rid))
             time.sleep(max(0.0, t0 + (k + 1) * period - time.perf_counter()))
         deadline = time.perf_counter() + 3 * period
         while len(lags) < rounds * structures and time.perf_counter() < deadline:
             time.sleep(0.1)
         for sub in subs:
             sub.undeclare()
-    kept = len(lags) == rounds * structures and max(lags) < 2 * period
+    kept = len(lags) == rounds * structures and max(lags) < period
     return kept, (max(lags) if lags else float("inf")), len(lags)
 
 
@@ -147,8 +151,8 @@ def main() -> None:
             estimate_latency(endpoint, payloads[0])
             print("| structures (one 4 s record every 4 s each) | estimates | worst lag s | keeps up |")
             print("|---|---|---|---|")
-            for n in (1, 2, 4, 6, 8, 12):
-                kept, worst, got = real_time(endpoint, payloads[0], n)
+            for n in (1, 2, 4, 8, 12, 16, 24, 32, 48, 64):
+                kept, worst, got = real_time(endpoint, payloads, n)
                 print(f"| {n} | {got} of {5 * n} | {worst:.2f} | {'yes' if kept else 'no'} |", flush=True)
                 if not kept:
                     break

@@ -289,3 +289,23 @@ def test_stiffness_drop_raises_an_alert(service):
         status = c.request("hysid/b8/status")
     assert alerts[0]["parameter"] == "k[2]" and alerts[0]["drop"] == pytest.approx(0.3, abs=0.02)
     assert status["alerts"][0]["parameter"] == "k[2]"
+
+
+def test_published_schema_is_the_code_s_and_describes_the_payloads():
+    """docs/schema.json is the service's JSON_SCHEMA, and real payloads validate against it."""
+    import jsonschema
+
+    from hysid_service.schema import JSON_SCHEMA
+    from conftest import REPO
+    assert json.loads((REPO / "docs" / "schema.json").read_text()) == JSON_SCHEMA
+    defs = JSON_SCHEMA["$defs"]
+    record = make_record("r", Building.paper(), seed=0)
+
+    def check(name, payload):
+        jsonschema.validate(payload, {"$defs": defs, "$ref": f"#/$defs/{name}"})
+    check("record", dict(record, schema=1))
+    check("config", dict(config(Building.paper()), schema=1))
+    with pytest.raises(jsonschema.ValidationError):
+        check("record", dict(record, dt=0))
+    with pytest.raises(jsonschema.ValidationError):
+        check("config", dict(config(Building.paper()), schema=2))
