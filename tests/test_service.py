@@ -294,9 +294,9 @@ def test_stiffness_drop_raises_an_alert(service):
 def test_published_schema_is_the_code_s_and_describes_the_payloads():
     """docs/schema.json is the service's JSON_SCHEMA, and real payloads validate against it."""
     import jsonschema
+    from conftest import REPO
 
     from hysid_service.schema import JSON_SCHEMA
-    from conftest import REPO
     assert json.loads((REPO / "docs" / "schema.json").read_text()) == JSON_SCHEMA
     defs = JSON_SCHEMA["$defs"]
     record = make_record("r", Building.paper(), seed=0)
