@@ -1,0 +1,201 @@
+"""Faults the service survives: SIGKILL during ingest, the hub going away and back while clients send,
+a locked database, a full disk, a crashed worker; and a record that cannot be fitted."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from test_service import CHANNELS, ServiceProcess, config, estimates, make_record, wait_for
+
+from hysid import Building
+from hysid_service.client import Client, ServiceError
+
+
+def _senders(endpoint: str, structure: str, n_clients: int, per_client: int, payload: dict) -> tuple:
+    """Clients sending records concurrently with retries; returns (threads, acked ids, errors)."""
+    acked, errors, lock = [], [], threading.Lock()
+
+    def run(k: int) -> None:
+        with Client(endpoint, timeout=3.0) as c:
+            for i in range(per_client):
+                rid = f"c{k}-{i}"
+                try:
+                    ack = c.send(structure, dict(payload, record_id=rid), retries=12, backoff=0.25)
+                    with lock:
+                        acked.append((rid, ack["status"]))
+                except ServiceError as exc:
+                    with lock:
+                        errors.append((rid, str(exc)))
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(n_clients)]
+    for t in threads:
+        t.start()
+    return threads, acked, errors
+
+
+def _stored(db) -> list[str]:
+    with sqlite3.connect(db) as con:
+        return [r[0] for r in con.execute("SELECT record_id FROM records WHERE structure = 'f'")]
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+def test_service_lost_during_ingest_loses_and_duplicates_nothing(tmp_path, how):
+    """SIGKILL (a crash) or SIGTERM (the hub link dropped) while 3 clients send; the service comes back
+    on the same endpoint, the clients retry: every record acknowledged, each stored exactly once."""
+    db = tmp_path / "db.sqlite"
+    svc = ServiceProcess(db).start()
+    with Client(svc.endpoint) as c:
+        c.configure("f", config(Building.paper()))
+    payload = make_record("x", Building.paper(), seed=1)
+    threads, acked, errors = _senders(svc.endpoint, "f", 3, 80, payload)
+    wait_for(lambda: len(acked) >= 30, every=0.005)
+    svc.proc.send_signal(how)
+    at_loss = len(acked)
+    svc.proc.wait(timeout=60)
+    time.sleep(1.0)
+    again = ServiceProcess(db)
+    again.port, again.endpoint = svc.port, svc.endpoint  # the same endpoint the clients know
+    again.start()
+    try:
+        for t in threads:
+            t.join(timeout=240)
+        assert not errors, errors[:3]
+        ids = [rid for rid, _ in acked]
+        assert at_loss < 3 * 80  # the service went away in the middle of the sending
+        assert sorted(ids) == sorted(f"c{k}-{i}" for k in range(3) for i in range(80))
+        stored = _stored(db)
+        assert sorted(stored) == sorted(ids)  # every acknowledged record, once
+        assert any(status == "stored" for _, status in acked)
+    finally:
+        again.stop()
+
+
+def test_locked_database_refuses_ingest_clearly_and_keeps_earlier_data(tmp_path):
+    db = tmp_path / "db.sqlite"
+    svc = ServiceProcess(db).start()
+    try:
+        with Client(svc.endpoint, timeout=30) as c:
+            c.configure("f", config(Building.paper()))
+            first = make_record("before", Building.paper(), seed=2)
+            assert c.send("f", first)["status"] == "stored"
+            locker = sqlite3.connect(db, isolation_level=None, timeout=1)
+            locker.execute("BEGIN EXCLUSIVE")  # another program holds the database
+            with pytest.raises(ServiceError, match="storage refused the write .*locked.*nothing was stored"):
+                c.send("f", dict(first, record_id="during"), retries=0)
+            locker.execute("ROLLBACK")
+            locker.close()
+            assert c.send("f", dict(first, record_id="after"))["status"] == "stored"
+            ids = [r["record_id"] for r in c.request("hysid/f/records")["records"]]
+            assert ids == ["before", "after"]
+    finally:
+        svc.stop()
+
+
+def test_full_disk_refuses_ingest_clearly_and_keeps_earlier_data(tmp_path):
+    """The service's files may not grow past 600 kB (RLIMIT_FSIZE, as a full disk): ingest is
+    refused with the storage's reason, the service stays up, earlier records survive a restart."""
+    db = tmp_path / "db.sqlite"
+    port_holder = ServiceProcess(db)
+    code = (
+        "import resource, signal, sys\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000))\n"
+        "from hysid.cli import main\n"
+        f"sys.exit(main(['serve', '--listen', {port_holder.endpoint!r}, '--db', {str(db)!r}]))\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    port_holder.proc = proc
+    try:
+        wait_for(lambda: _up(port_holder.endpoint), timeout=60)
+        acked, refused = [], None
+        with Client(port_holder.endpoint, timeout=30) as c:
+            c.configure("f", config(Building.paper()))
+            payload = make_record("x", Building.paper(), seed=3)
+            for i in range(60):
+                try:
+                    acked.append(c.send("f", dict(payload, record_id=f"r{i}"), retries=0)["record_id"])
+                except ServiceError as exc:
+                    refused = str(exc)
+                    break
+            assert refused and "storage refused the write" in refused, refused
+            assert c.request("hysid/f/status")["structure"] == "f"  # still serving
+    finally:
+        port_holder.stop()
+    assert acked and sorted(_stored(db)) == sorted(acked)
+    svc = ServiceProcess(db).start()  # no limit now
+    try:
+        with Client(svc.endpoint) as c:
+            assert sorted(r["record_id"] for r in c.request("hysid/f/records")["records"]) == sorted(acked)
+    finally:
+        svc.stop()
+
+
+def _up(endpoint: str) -> bool:
+    try:
+        with Client(endpoint, timeout=1.0) as c:
+            return bool(list(c.session.liveliness().get("hysid/_alive/**", timeout=1.0)))
+    except Exception:
+        return False
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in out]
+
+
+def test_crashed_worker_is_reported_and_replaced(tmp_path):
+    svc = ServiceProcess(tmp_path / "db.sqlite").start()
+    try:
+        with Client(svc.endpoint, timeout=30) as c:
+            cfg = dict(config(Building.yielding()), identify=["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]",
+                                                            "alpha[1]", "beta[1]", "gamma[1]", "n[1]"])
+            c.configure("f", cfg)
+            c.send("f", make_record("warm", Building.yielding(), seed=4))  # starts the worker process
+            wait_for(lambda: estimates(c, "f"))
+            long = make_record("long", Building.yielding(), seed=5, duration=30.0)
+            c.send("f", long)
+            wait_for(lambda: c.request("hysid/f/status")["running"] == "long", timeout=30, every=0.05)
+            for pid in _children(svc.proc.pid):
+                cmd = open(f"/proc/{pid}/cmdline", "rb").read()
+                if b"multiprocessing" in cmd and b"resource_tracker" not in cmd:
+                    os.kill(pid, signal.SIGKILL)
+            status = wait_for(lambda: (s := c.request("hysid/f/status"))["last_error"] and s, timeout=60)
+            assert "worker crashed; it was replaced" in status["last_error"]
+            assert status["records"].get("failed") == 1
+            c.send("f", make_record("after", Building.yielding(), seed=6))
+            wait_for(lambda: len(estimates(c, "f")) == 2, timeout=120)
+            assert c.request("hysid/f/status")["last_error"] is None
+    finally:
+        svc.stop()
+
+
+def test_record_that_cannot_be_fitted_is_reported(tmp_path):
+    """White noise in place of the floor accelerations: the estimate says it did not converge or flags
+    the parameters as undetermined, with finite numbers, and the service goes on."""
+    svc = ServiceProcess(tmp_path / "db.sqlite").start()
+    try:
+        with Client(svc.endpoint, timeout=30) as c:
+            c.configure("f", config(Building.paper()))
+            rec = make_record("noise", Building.paper(), seed=7)
+            rng = np.random.default_rng(0)
+            rec["channels"] = {k: rng.standard_normal(len(v)).tolist() for k, v in rec["channels"].items()}
+            c.send("f", rec)
+            est = wait_for(lambda: estimates(c, "f"), timeout=120)[0]
+            assert all(np.isfinite(v) for v in est["parameters"].values())
+            assert (not est["converged"]) or est["undetermined"], json.dumps(est)[:500]
+            assert est["reason"]
+            assert c.request("hysid/f/status")["records"] == {"identified": 1}
+    finally:
+        svc.stop()
+
+
+assert CHANNELS
