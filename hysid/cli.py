@@ -195,7 +195,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from hysid_service.server import serve
     structures = [x.strip() for x in args.structures.split(",")] if args.structures else None
     return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, structures,
-                 Limits(max_payload=args.max_payload), args.gap_timeout)
+                 Limits(max_payload=args.max_payload, max_samples=args.max_samples,
+                        max_channels=args.max_channels, max_structures=args.max_structures,
+                        rate_limit=args.rate_limit), args.gap_timeout)
 
 
 def _client(args: argparse.Namespace):
@@ -351,6 +353,11 @@ def parser() -> argparse.ArgumentParser:
     sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
     sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
     sv.add_argument("--max-payload", type=int, default=8 * 1024 * 1024, help="largest payload in bytes")
+    sv.add_argument("--max-samples", type=int, default=200_000, help="most samples per channel of a record")
+    sv.add_argument("--max-channels", type=int, default=64, help="most channels of a record")
+    sv.add_argument("--max-structures", type=int, default=1000, help="most structures served")
+    sv.add_argument("--rate-limit", type=float, default=0.0,
+                    help="records per second per client, bursts of twice that (default 0: no limit)")
     sv.add_argument("--gap-timeout", type=float, default=10.0,
                     help="seconds after its last chunk that an incomplete streamed record is reported as a gap")
     sv.set_defaults(func=cmd_serve)

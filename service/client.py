@@ -72,7 +72,8 @@ class Client:
 
     def send(self, structure: str, record: dict, retries: int = 5, backoff: float = 0.5) -> dict:
         """Send a record and wait for its acknowledgement (stored durably); retry when there is no reply
-        or the service's queue is full. Re-sending is safe: the record id makes it idempotent."""
+        or the service's queue is full or its rate limit is reached. Re-sending is safe: the record id
+        makes it idempotent."""
         body = dumps(dict(record, schema=SCHEMA_VERSION))
         last = ""
         for attempt in range(retries + 1):
@@ -80,7 +81,7 @@ class Client:
                 return self.request(key(structure, "ingest"), body)
             except ServiceError as exc:
                 last = str(exc)
-                if not (last.startswith("no reply") or "queue is full" in last):
+                if not (last.startswith("no reply") or "queue is full" in last or last.startswith("rate limit")):
                     raise
             time.sleep(backoff * 2 ** attempt)
         raise ServiceError(f"record {record.get('record_id')!r} not acknowledged after {retries + 1} tries: {last}")

@@ -88,6 +88,7 @@ class Limits:
     max_channels: int = 64
     max_structures: int = 1000
     max_chunks: int = 10_000  # per streamed record
+    rate_limit: float = 0.0  # records per second per client (0: no limit); burst of twice that
 
 
 def key(structure: str, *parts: str) -> str:

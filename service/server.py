@@ -77,6 +77,7 @@ class Service:
         for name in self.store.structures():
             self.configs[name] = parse_config(self.store.config(name), self.limits)
         self.jobs: queue.Queue = queue.Queue()
+        self.buckets: dict[str, list[float]] = {}  # client -> [tokens, last refill time]
         self.admit = threading.Lock()
         self.structure_locks: dict[str, threading.Lock] = {}
         self.last_error: dict[str, str] = {}
@@ -185,8 +186,37 @@ class Service:
         self.configs[s] = cfg
         return {"ok": True, "structure": s}
 
+    def _client_of(self, query, structure: str) -> str:
+        """Who sent a query: the querier's zenoh id when it says, else the structure (a data box writes
+        only its own structure's keys, see the ACL example)."""
+        info = getattr(query, "source_info", None)
+        if info is not None:
+            try:
+                return str(info.source_id.zid)
+            except AttributeError:
+                pass
+        return f"structure:{structure}"
+
+    def _rate_limited(self, client: str) -> bool:
+        rate = self.limits.rate_limit
+        if rate <= 0:
+            return False
+        now = time.monotonic()
+        with self.admit:
+            tokens, last = self.buckets.get(client, [2 * rate, now])
+            tokens = min(2 * rate, tokens + (now - last) * rate)
+            if tokens < 1.0:
+                self.buckets[client] = [tokens, now]
+                return True
+            self.buckets[client] = [tokens - 1.0, now]
+        return False
+
     def _on_ingest(self, query):
         s, cfg = self._known(query)
+        if self._rate_limited(self._client_of(query, s)):
+            raise SchemaError(f"rate limit: at most {self.limits.rate_limit:g} records per second per client "
+                              f"(limit rate_limit = {self.limits.rate_limit:g}); the record was not stored, send "
+                              "it again later")
         data = parse_json(query.payload.to_bytes() if query.payload else None, self.limits, "record")
         rec = parse_record(data, cfg, self.limits)
         return self._accept(s, rec)

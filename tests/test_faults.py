@@ -199,3 +199,35 @@ def test_record_that_cannot_be_fitted_is_reported(tmp_path):
 
 
 assert CHANNELS
+
+
+def test_limits_are_refused_with_their_name_and_value(tmp_path):
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--rate-limit", "2", "--max-samples", "150", "--max-channels", "5",
+                         "--max-structures", "2").start()
+    try:
+        with Client(svc.endpoint, timeout=30) as c:
+            c.configure("f", config(Building.paper()))
+            c.configure("g", config(Building.paper()))
+            with pytest.raises(ServiceError, match="limit max_structures = 2"):
+                c.configure("h", config(Building.paper()))
+            rec = make_record("x", Building.paper(), seed=8)
+            with pytest.raises(ServiceError, match="limit max_samples = 150"):
+                c.send("f", rec, retries=0)
+            short = dict(rec, ag=rec["ag"][:100], channels={k: v[:100] for k, v in rec["channels"].items()})
+            with pytest.raises(ServiceError, match="limit max_channels = 5"):
+                c.configure("f", dict(config(Building.paper()), measured=[f"a[{i}]" for i in range(1, 6)] +
+                                      ["x[1]"]))
+            answers = []
+            for i in range(8):
+                try:
+                    answers.append(c.send("f", dict(short, record_id=f"r{i}"), retries=0)["status"])
+                except ServiceError as exc:
+                    answers.append(str(exc))
+            refused = [a for a in answers if a != "stored"]
+            assert refused and all("rate limit: at most 2 records per second" in a for a in refused), answers
+            stored = {r["record_id"] for r in c.request("hysid/f/records")["records"]}
+            assert stored == {f"r{i}" for i, a in enumerate(answers) if a == "stored"}
+            time.sleep(1.0)
+            assert c.send("f", dict(short, record_id="later"), retries=0)["status"] == "stored"
+    finally:
+        svc.stop()
