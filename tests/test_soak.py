@@ -1,0 +1,77 @@
+"""Load and soak: 10 concurrent clients x 100 records on loopback, bounded in count and time."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+
+import numpy as np
+from test_service import ServiceProcess, config, make_record, wait_for
+
+from hysid import Building
+from hysid_service.client import Client
+
+
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_ten_clients_hundred_records_each(tmp_path):
+    db = tmp_path / "db.sqlite"
+    svc = ServiceProcess(db, "--workers", "2", "--queue", "2000").start()
+    clients, per_client = 10, 100
+    payload = make_record("x", Building.yielding(), seed=1)
+    latencies, acked, failures, lock = [], [], [], threading.Lock()
+    try:
+        with Client(svc.endpoint) as c:
+            c.configure("soak", dict(config(Building.yielding()), identify=["k[1]", "k[2]"]))
+        rss = []
+
+        def client(k: int) -> None:
+            with Client(svc.endpoint, timeout=10) as c:
+                for i in range(per_client):
+                    t = time.perf_counter()
+                    try:
+                        ack = c.send("soak", dict(payload, record_id=f"{k}-{i}"), retries=3)
+                    except Exception as exc:  # counted, then asserted to be none
+                        with lock:
+                            failures.append(str(exc))
+                        continue
+                    with lock:
+                        latencies.append(time.perf_counter() - t)
+                        acked.append((ack["record_id"], ack["status"]))
+                    if k == 0 and i % 20 == 0:
+                        rss.append(_rss_mb(svc.proc.pid))
+
+        t0 = time.perf_counter()
+        threads = [threading.Thread(target=client, args=(k,)) for k in range(clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=300)
+        elapsed = time.perf_counter() - t0
+        assert not failures, failures[:3]
+        assert sorted(r for r, _ in acked) == sorted(f"{k}-{i}" for k in range(clients) for i in range(per_client))
+        assert all(status == "stored" for _, status in acked)  # each acknowledged once, none a duplicate
+        with sqlite3.connect(db) as con:
+            assert con.execute("SELECT COUNT(*), COUNT(DISTINCT record_id) FROM records").fetchone() == (1000, 1000)
+        with Client(svc.endpoint, timeout=30) as c:
+            wait_for(lambda: c.request("hysid/soak/status")["records"].get("identified", 0) == 1000, timeout=600,
+                     every=1.0)
+            n_est = len(c.request("hysid/soak/estimates")["estimates"])
+        rss.append(_rss_mb(svc.proc.pid))
+        lat = np.array(latencies) * 1e3
+        print(f"\nsoak: {len(acked)} records from {clients} clients in {elapsed:.1f} s "
+              f"({len(acked) / elapsed:.0f} records/s), ack latency p50 {np.percentile(lat, 50):.1f} ms "
+              f"p99 {np.percentile(lat, 99):.1f} ms, {n_est} estimates, service RSS {rss[0]:.0f} -> "
+              f"{rss[1]:.0f} (after 20 records) -> {max(rss):.0f} MB")
+        assert n_est == 1000
+        # memory flat over the run: after the first 20 records (sessions, buffers, caches in place) the
+        # service's resident memory grows by less than 40 MB through the remaining 980 and their estimates
+        assert max(rss[1:]) - rss[1] < 40, rss
+    finally:
+        svc.stop()
