@@ -14,6 +14,14 @@ from hysid.building import Building  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
 
 
+def _save(fig, path: str | Path) -> Path:
+    """Lay out, write as PNG and free a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
 def plot_channels(t, series: dict[str, dict[str, np.ndarray]], path: str | Path, title: str) -> Path:
     """Channels against time, one panel each; several labelled series overlaid (first one grey)."""
     names = list(next(iter(series.values())))
@@ -28,10 +36,7 @@ def plot_channels(t, series: dict[str, dict[str, np.ndarray]], path: str | Path,
         axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_accelerations(response: Response, path: str | Path, title: str = "") -> Path:
@@ -59,10 +64,7 @@ def plot_hysteresis(responses: Response | dict[str, Response], building: Buildin
         if len(labelled) > 1:
             ax.legend()
     fig.suptitle(title or "hysteresis")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_fit(t, measured: dict, fitted: dict, path: str | Path, title: str = "") -> Path:
@@ -86,10 +88,7 @@ def plot_lcurve(history: list, path: str | Path, title: str = "") -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title(title or "L-curve")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_errors(names: list[str], values, std, truth, path: str | Path, title: str = "") -> Path:
@@ -106,7 +105,4 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
     ax.set_ylabel("error [%] (95 % interval)")
     ax.grid(alpha=0.3)
     ax.set_title(title or "identified - true")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)

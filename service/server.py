@@ -261,6 +261,8 @@ class Service:
         latest = self.store.latest_estimate(s)
         return {"structure": s, "service": self.instance, "records": counts, "queue": self.jobs.qsize(),
                 "running": self.running.get(s), "latest_estimate": latest["id"] if latest else None,
+                "latest_converged": latest["converged"] if latest else None,
+                "latest_reason": latest["reason"] if latest else None,
                 "last_error": self.last_error.get(s),
                 "gaps": [{"record_id": r["record_id"], "error": r["error"]} for r in recs if r["status"] == "gap"],
                 "alerts": self.store.alerts(s)}

@@ -193,7 +193,9 @@ def test_record_that_cannot_be_fitted_is_reported(tmp_path):
             assert all(np.isfinite(v) for v in est["parameters"].values())
             assert (not est["converged"]) or est["undetermined"], json.dumps(est)[:500]
             assert est["reason"]
-            assert c.request("hysid/f/status")["records"] == {"identified": 1}
+            status = c.request("hysid/f/status")
+            assert status["records"] == {"identified": 1}
+            assert status["latest_converged"] == est["converged"] and status["latest_reason"] == est["reason"]
     finally:
         svc.stop()
 

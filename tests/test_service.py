@@ -309,3 +309,31 @@ def test_published_schema_is_the_code_s_and_describes_the_payloads():
         check("record", dict(record, dt=0))
     with pytest.raises(jsonschema.ValidationError):
         check("config", dict(config(Building.paper()), schema=2))
+
+
+def test_command_line_clients(service, tmp_path):
+    """hysid configure, send (simulated and from a CSV), watch, query: as a data box would use them."""
+    def hysid(*args, timeout=120):
+        return subprocess.run([sys.executable, "-m", "hysid.cli", *args, "--connect", service.endpoint],
+                              capture_output=True, text=True, timeout=timeout)
+    (tmp_path / "b.toml").write_text(Building.paper().to_toml())
+    out = hysid("configure", "cli", "--building", str(tmp_path / "b.toml"), "--identify", "k[1],k[2]")
+    assert out.returncode == 0 and json.loads(out.stdout)["ok"], out.stderr
+    watcher = subprocess.Popen([sys.executable, "-m", "hysid.cli", "watch", "cli", "--count", "1", "--connect",
+                                service.endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    out = hysid("send", "cli", "--record-id", "sim1")
+    assert out.returncode == 0 and json.loads(out.stdout)["status"] == "stored", out.stderr
+    printed, _ = watcher.communicate(timeout=120)
+    assert "estimate" in printed and "k[1]=" in printed
+    from hysid.cli import write_response_csv
+    with Simulator(5, outputs=CHANNELS) as sim:
+        write_response_csv(sim.run(Building.paper(), el_centro(4.0)), tmp_path / "m.csv")
+    out = hysid("send", "cli", "--record", str(tmp_path / "m.csv"), "--record-id", "csv1")
+    assert out.returncode == 0 and json.loads(out.stdout)["record_id"] == "csv1", out.stderr
+    out = hysid("query", "hysid/cli/records")
+    assert out.returncode == 0 and {"sim1", "csv1"} <= {r["record_id"] for r in json.loads(out.stdout)["records"]}
+    out = hysid("query", "hysid/nobody/status")
+    assert out.returncode == 2 and "unknown structure" in out.stdout
+    out = hysid("send", "nobody", "--record-id", "x")
+    assert out.returncode == 2 and "unknown structure" in out.stderr
