@@ -48,27 +48,8 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
-    size_t i;
-    int j;
     GUARD("fmi2SetDebugLogging", ALL_MODES)
-    if (nCategories > 0 && model_null_pointer(comp, "fmi2SetDebugLogging", "categories", categories)) return fmi2Error;
-    comp->loggingOn = loggingOn;
-    for (j = 0; j < N_LOG_CATEGORIES; j++) comp->logCategory[j] = nCategories == 0 ? loggingOn : 0;
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (j = 0; j < N_LOG_CATEGORIES; j++) {
-            if (categories[i] && strcmp(categories[i], logCategoryNames[j]) == 0) {
-                comp->logCategory[j] = loggingOn;
-                found = 1;
-            }
-        }
-        if (!found) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetDebugLogging: unknown log category \"%s\"",
-                      categories[i] ? categories[i] : "(null)");
-            return fmi2Error;
-        }
-    }
-    return fmi2OK;
+    return (fmi2Status)model_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi2SetDebugLogging");
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -273,49 +254,24 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
-    SerializedState s;
     GUARD("fmi2SerializeFMUstate", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2SerializeFMUstate", "FMUstate", FMUstate) ||
-        model_null_pointer(comp, "fmi2SerializeFMUstate", "serializedState", serializedState))
-        return fmi2Error;
-    if (size < sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SerializeFMUstate: buffer of %lu bytes, %lu needed",
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return fmi2Error;
-    }
-    memset(&s, 0, sizeof(s));
-    s.magic = SERIALIZED_MAGIC;
-    s.nlevels = NLEVELS;
-    memcpy(&s.st, FMUstate, sizeof(ModelState));
-    memcpy(serializedState, &s, sizeof(s));
-    return fmi2OK;
+    return (fmi2Status)model_serialize(comp, FMUstate, (unsigned char *)serializedState, size, "fmi2SerializeFMUstate");
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance2 *inst = (Instance2 *)c;
-    SerializedState s;
+    ModelState st;
     GUARD("fmi2DeSerializeFMUstate", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2DeSerializeFMUstate", "serializedState", serializedState) ||
-        model_null_pointer(comp, "fmi2DeSerializeFMUstate", "FMUstate", FMUstate))
+    if (model_null_pointer(comp, "fmi2DeSerializeFMUstate", "FMUstate", FMUstate) ||
+        model_deserialize(comp, (const unsigned char *)serializedState, size, &st, "fmi2DeSerializeFMUstate"))
         return fmi2Error;
-    if (size != sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2DeSerializeFMUstate: %lu bytes given, %lu expected",
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return fmi2Error;
-    }
-    memcpy(&s, serializedState, sizeof(s));
-    if (s.magic != SERIALIZED_MAGIC || s.nlevels != NLEVELS) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR,
-                  "fmi2DeSerializeFMUstate: not a state of this FMU (%u levels expected)", NLEVELS);
-        return fmi2Error;
-    }
     if (!*FMUstate) *FMUstate = inst->callbacks.allocateMemory(1, sizeof(ModelState));
     if (!*FMUstate) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2DeSerializeFMUstate: out of memory");
         return fmi2Error;
     }
-    memcpy(*FMUstate, &s.st, sizeof(ModelState));
+    memcpy(*FMUstate, &st, sizeof(ModelState));
     return fmi2OK;
 }
 
@@ -383,37 +339,13 @@ fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    size_t i;
     GUARD("fmi2SetContinuousStates", ContinuousTimeMode)
-    if (model_null_pointer(comp, "fmi2SetContinuousStates", "x", x)) return fmi2Error;
-    if (nx != NX) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetContinuousStates: nx = %lu, the model has %d states",
-                  (unsigned long)nx, NX);
-        return fmi2Error;
-    }
-    for (i = 0; i < nx; i++) {
-        if (!isfinite(x[i])) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetContinuousStates: state %lu is not finite",
-                      (unsigned long)i);
-            return fmi2Error;
-        }
-    }
-    memcpy(comp->st.s, x, sizeof(comp->st.s));
-    comp->cacheValid = 0;
-    return fmi2OK;
+    return (fmi2Status)model_set_states(comp, x, nx, "fmi2SetContinuousStates");
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
     GUARD("fmi2GetDerivatives", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi2GetDerivatives", "derivatives", derivatives)) return fmi2Error;
-    if (nx != NX) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetDerivatives: nx = %lu, the model has %d states",
-                  (unsigned long)nx, NX);
-        return fmi2Error;
-    }
-    model_update(comp);
-    memcpy(derivatives, comp->der, sizeof(comp->der));
-    return fmi2OK;
+    return (fmi2Status)model_get_derivatives(comp, derivatives, nx, "fmi2GetDerivatives");
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
@@ -428,27 +360,12 @@ fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], s
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
     GUARD("fmi2GetContinuousStates", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi2GetContinuousStates", "x", x)) return fmi2Error;
-    if (nx != NX) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetContinuousStates: nx = %lu, the model has %d states",
-                  (unsigned long)nx, NX);
-        return fmi2Error;
-    }
-    memcpy(x, comp->st.s, sizeof(comp->st.s));
-    return fmi2OK;
+    return (fmi2Status)model_get_states(comp, x, nx, "fmi2GetContinuousStates");
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    size_t i;
     GUARD("fmi2GetNominalsOfContinuousStates", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi2GetNominalsOfContinuousStates", "x_nominal", x_nominal)) return fmi2Error;
-    if (nx != NX) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR,
-                  "fmi2GetNominalsOfContinuousStates: nx = %lu, the model has %d states", (unsigned long)nx, NX);
-        return fmi2Error;
-    }
-    for (i = 0; i < nx; i++) x_nominal[i] = model_nominal((int)i);
-    return fmi2OK;
+    return (fmi2Status)model_get_nominals(comp, x_nominal, nx, "fmi2GetNominalsOfContinuousStates");
 }
 
 /* ---- Co-Simulation ---- */

@@ -58,27 +58,8 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    size_t i;
-    int j;
     GUARD("fmi3SetDebugLogging", ALL_MODES)
-    if (nCategories > 0 && model_null_pointer(comp, "fmi3SetDebugLogging", "categories", categories)) return fmi3Error;
-    comp->loggingOn = loggingOn;
-    for (j = 0; j < N_LOG_CATEGORIES; j++) comp->logCategory[j] = nCategories == 0 ? loggingOn : 0;
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (j = 0; j < N_LOG_CATEGORIES; j++) {
-            if (categories[i] && strcmp(categories[i], logCategoryNames[j]) == 0) {
-                comp->logCategory[j] = loggingOn;
-                found = 1;
-            }
-        }
-        if (!found) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi3SetDebugLogging: unknown log category \"%s\"",
-                      categories[i] ? categories[i] : "(null)");
-            return fmi3Error;
-        }
-    }
-    return fmi3OK;
+    return (fmi3Status)model_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi3SetDebugLogging");
 }
 
 static fmi3Instance instantiate(InterfaceType type, fmi3String instanceName, fmi3String instantiationToken,
@@ -350,48 +331,23 @@ fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUSta
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size) {
-    SerializedState s;
     GUARD("fmi3SerializeFMUState", ALL_MODES)
-    if (model_null_pointer(comp, "fmi3SerializeFMUState", "FMUState", FMUState) ||
-        model_null_pointer(comp, "fmi3SerializeFMUState", "serializedState", serializedState))
-        return fmi3Error;
-    if (size < sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi3SerializeFMUState: buffer of %lu bytes, %lu needed",
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return fmi3Error;
-    }
-    memset(&s, 0, sizeof(s));
-    s.magic = SERIALIZED_MAGIC;
-    s.nlevels = NLEVELS;
-    memcpy(&s.st, FMUState, sizeof(ModelState));
-    memcpy(serializedState, &s, sizeof(s));
-    return fmi3OK;
+    return (fmi3Status)model_serialize(comp, FMUState, serializedState, size, "fmi3SerializeFMUState");
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
-    SerializedState s;
+    ModelState st;
     GUARD("fmi3DeserializeFMUState", ALL_MODES)
-    if (model_null_pointer(comp, "fmi3DeserializeFMUState", "serializedState", serializedState) ||
-        model_null_pointer(comp, "fmi3DeserializeFMUState", "FMUState", FMUState))
+    if (model_null_pointer(comp, "fmi3DeserializeFMUState", "FMUState", FMUState) ||
+        model_deserialize(comp, serializedState, size, &st, "fmi3DeserializeFMUState"))
         return fmi3Error;
-    if (size != sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi3DeserializeFMUState: %lu bytes given, %lu expected",
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return fmi3Error;
-    }
-    memcpy(&s, serializedState, sizeof(s));
-    if (s.magic != SERIALIZED_MAGIC || s.nlevels != NLEVELS) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR,
-                  "fmi3DeserializeFMUState: not a state of this FMU (%u levels expected)", NLEVELS);
-        return fmi3Error;
-    }
     if (!*FMUState) *FMUState = malloc(sizeof(ModelState));
     if (!*FMUState) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi3DeserializeFMUState: out of memory");
         return fmi3Error;
     }
-    memcpy(*FMUState, &s.st, sizeof(ModelState));
+    memcpy(*FMUState, &st, sizeof(ModelState));
     return fmi3OK;
 }
 
@@ -440,39 +396,14 @@ fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
     return fmi3OK;
 }
 
-static int wrong_count(ModelInstance *comp, const char *function, size_t n) {
-    if (n == NX) return 0;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: %lu states given, the model has %d", function,
-              (unsigned long)n, NX);
-    return 1;
-}
-
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 x[], size_t nx) {
-    size_t i;
     GUARD("fmi3SetContinuousStates", ContinuousTimeMode)
-    if (model_null_pointer(comp, "fmi3SetContinuousStates", "continuousStates", x) ||
-        wrong_count(comp, "fmi3SetContinuousStates", nx))
-        return fmi3Error;
-    for (i = 0; i < nx; i++) {
-        if (!isfinite(x[i])) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi3SetContinuousStates: state %lu is not finite",
-                      (unsigned long)i);
-            return fmi3Error;
-        }
-    }
-    memcpy(comp->st.s, x, sizeof(comp->st.s));
-    comp->cacheValid = 0;
-    return fmi3OK;
+    return (fmi3Status)model_set_states(comp, x, nx, "fmi3SetContinuousStates");
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nx) {
     GUARD("fmi3GetContinuousStateDerivatives", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi3GetContinuousStateDerivatives", "derivatives", derivatives) ||
-        wrong_count(comp, "fmi3GetContinuousStateDerivatives", nx))
-        return fmi3Error;
-    model_update(comp);
-    memcpy(derivatives, comp->der, sizeof(comp->der));
-    return fmi3OK;
+    return (fmi3Status)model_get_derivatives(comp, derivatives, nx, "fmi3GetContinuousStateDerivatives");
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t ni) {
@@ -485,21 +416,12 @@ fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndica
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) {
     GUARD("fmi3GetContinuousStates", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi3GetContinuousStates", "continuousStates", x) ||
-        wrong_count(comp, "fmi3GetContinuousStates", nx))
-        return fmi3Error;
-    memcpy(x, comp->st.s, sizeof(comp->st.s));
-    return fmi3OK;
+    return (fmi3Status)model_get_states(comp, x, nx, "fmi3GetContinuousStates");
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nx) {
-    size_t i;
     GUARD("fmi3GetNominalsOfContinuousStates", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi3GetNominalsOfContinuousStates", "nominals", nominals) ||
-        wrong_count(comp, "fmi3GetNominalsOfContinuousStates", nx))
-        return fmi3Error;
-    for (i = 0; i < nx; i++) nominals[i] = model_nominal((int)i);
-    return fmi3OK;
+    return (fmi3Status)model_get_nominals(comp, nominals, nx, "fmi3GetNominalsOfContinuousStates");
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {

@@ -279,3 +279,110 @@ Status model_set_float64(ModelInstance *comp, unsigned vr, double value) {
     }
     return unknown_vr(comp, "set", vr);
 }
+
+Status model_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCategories, const char *const categories[],
+                               const char *function) {
+    size_t i;
+    int j;
+    if (nCategories > 0 && model_null_pointer(comp, function, "categories", categories)) return StatusError;
+    comp->loggingOn = loggingOn;
+    for (j = 0; j < N_LOG_CATEGORIES; j++) comp->logCategory[j] = nCategories == 0 ? loggingOn : 0;
+    for (i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (j = 0; j < N_LOG_CATEGORIES; j++) {
+            if (categories[i] && strcmp(categories[i], logCategoryNames[j]) == 0) {
+                comp->logCategory[j] = loggingOn;
+                found = 1;
+            }
+        }
+        if (!found) {
+            model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: unknown log category \"%s\"", function,
+                      categories[i] ? categories[i] : "(null)");
+            return StatusError;
+        }
+    }
+    return StatusOK;
+}
+
+int model_wrong_count(ModelInstance *comp, const char *function, size_t n) {
+    if (n == NX) return 0;
+    model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: %lu states given, the model has %d", function,
+              (unsigned long)n, NX);
+    return 1;
+}
+
+Status model_set_states(ModelInstance *comp, const double *x, size_t nx, const char *function) {
+    size_t i;
+    if (model_null_pointer(comp, function, "continuous states", x) || model_wrong_count(comp, function, nx))
+        return StatusError;
+    for (i = 0; i < nx; i++) {
+        if (!isfinite(x[i])) {
+            model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: state %lu is not finite", function, (unsigned long)i);
+            return StatusError;
+        }
+    }
+    memcpy(comp->st.s, x, sizeof(comp->st.s));
+    comp->cacheValid = 0;
+    return StatusOK;
+}
+
+Status model_get_states(ModelInstance *comp, double *x, size_t nx, const char *function) {
+    if (model_null_pointer(comp, function, "continuous states", x) || model_wrong_count(comp, function, nx))
+        return StatusError;
+    memcpy(x, comp->st.s, sizeof(comp->st.s));
+    return StatusOK;
+}
+
+Status model_get_derivatives(ModelInstance *comp, double *dx, size_t nx, const char *function) {
+    if (model_null_pointer(comp, function, "derivatives", dx) || model_wrong_count(comp, function, nx))
+        return StatusError;
+    model_update(comp);
+    memcpy(dx, comp->der, sizeof(comp->der));
+    return StatusOK;
+}
+
+Status model_get_nominals(ModelInstance *comp, double *nominals, size_t nx, const char *function) {
+    size_t i;
+    if (model_null_pointer(comp, function, "nominals", nominals) || model_wrong_count(comp, function, nx))
+        return StatusError;
+    for (i = 0; i < nx; i++) nominals[i] = model_nominal((int)i);
+    return StatusOK;
+}
+
+Status model_serialize(ModelInstance *comp, const void *state, unsigned char *buffer, size_t size,
+                       const char *function) {
+    SerializedState s;
+    if (model_null_pointer(comp, function, "FMU state", state) ||
+        model_null_pointer(comp, function, "serializedState", buffer))
+        return StatusError;
+    if (size < sizeof(SerializedState)) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: buffer of %lu bytes, %lu needed", function,
+                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
+        return StatusError;
+    }
+    memset(&s, 0, sizeof(s));
+    s.magic = SERIALIZED_MAGIC;
+    s.nlevels = NLEVELS;
+    memcpy(&s.st, state, sizeof(ModelState));
+    memcpy(buffer, &s, sizeof(s));
+    return StatusOK;
+}
+
+Status model_deserialize(ModelInstance *comp, const unsigned char *buffer, size_t size, ModelState *state,
+                         const char *function) {
+    SerializedState s;
+    if (model_null_pointer(comp, function, "serializedState", buffer)) return StatusError;
+    if (size != sizeof(SerializedState)) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: %lu bytes given, %lu expected", function,
+                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
+        return StatusError;
+    }
+    memcpy(&s, buffer, sizeof(s));
+    if (s.magic != SERIALIZED_MAGIC || s.nlevels != NLEVELS) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: not a state of this FMU (%u levels expected)", function,
+                  NLEVELS);
+        return StatusError;
+    }
+    *state = s.st;
+    return StatusOK;
+}

@@ -102,6 +102,21 @@ int model_invalid_state(ModelInstance *comp, const char *function, int allowed);
 /* Refuse a NULL argument (returns nonzero and logs why). */
 int model_null_pointer(ModelInstance *comp, const char *function, const char *arg, const void *p);
 
+/* What the FMI 2 and FMI 3 entry points share; `function` names the caller in the log. */
+Status model_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCategories, const char *const categories[],
+                               const char *function);
+/* Refuse a state vector of the wrong length (returns nonzero and logs why). */
+int model_wrong_count(ModelInstance *comp, const char *function, size_t n);
+Status model_set_states(ModelInstance *comp, const double *x, size_t nx, const char *function);
+Status model_get_states(ModelInstance *comp, double *x, size_t nx, const char *function);
+Status model_get_derivatives(ModelInstance *comp, double *dx, size_t nx, const char *function);
+Status model_get_nominals(ModelInstance *comp, double *nominals, size_t nx, const char *function);
+/* FMU state (a ModelState) to bytes and back, checked for size and origin */
+Status model_serialize(ModelInstance *comp, const void *state, unsigned char *buffer, size_t size,
+                       const char *function);
+Status model_deserialize(ModelInstance *comp, const unsigned char *buffer, size_t size, ModelState *state,
+                         const char *function);
+
 /* plain-data FMU state: what get/set and (de)serialize copy */
 #define SERIALIZED_MAGIC 0x48595344u /* "HYSD" */
 typedef struct {
