@@ -1,7 +1,7 @@
 /* Identity, size and value-reference layout of the IsolatedShearBuilding FMU.
  *
  * This header is the single source of the value references: the modelDescription
- * generator (hysid/fmubuild.py) reads the VR_* defines below, so C and XML cannot drift.
+ * generator (hysid/modeldescription.py) reads the VR_* defines below, so C and XML cannot drift.
  */
 #ifndef HYSID_CONFIG_H
 #define HYSID_CONFIG_H

@@ -363,12 +363,14 @@ def _uncertainty(S: np.ndarray, residual: np.ndarray, scale: np.ndarray, w: np.n
     p = S.shape[1]
     dof = max(n - p / nc, 1.0)
     sigma = np.sqrt((residual ** 2).sum(axis=0) / dof)
-    sigma = np.maximum(sigma, 1e-300)
-    Jw = S * np.repeat(1.0 / sigma[None, :], n, axis=0).ravel()[:, None]
+    # weights relative to the quietest channel keep the SVD in range when the fit is exact
+    # (sigma at round-off); the covariance is scaled back by that channel's variance
+    ref = max(float(sigma.min()), 1e-300)
+    Jw = S * np.repeat(ref / np.maximum(sigma, 1e-300)[None, :], n, axis=0).ravel()[:, None]
     U, s, Vt = np.linalg.svd(Jw, full_matrices=False)
-    floor = s[0] * 1e-14 if s.size and s[0] > 0 else 1e-300
+    floor = s[0] * 1e-14 if s.size and s[0] > 0 else 1.0
     inv = 1.0 / np.maximum(s, floor) ** 2
-    cov = (Vt.T * inv) @ Vt
+    cov = (Vt.T * inv) @ Vt * ref ** 2
     std_scaled = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std_scaled, std_scaled)

@@ -385,9 +385,9 @@ class Service:
             if not all(math.isfinite(v) for v in est["parameters"].values()):
                 raise RuntimeError("identification returned non-finite values; rejected")
             est["structure"] = s
-            eid = self.store.add_estimate(s, [rid], est)
+            eid, created = self.store.add_estimate(s, [rid], est)
             self.store.set_status(s, rid, "identified")
-            est = dict(est, id=eid)
+            est = dict(est, id=eid, created=created)
             self.session.put(key(s, "estimate"), dumps(est), encoding=JSON,
                              congestion_control=zenoh.CongestionControl.BLOCK)
             self._check_alert(s, est)

@@ -145,10 +145,12 @@ class Store:
         self._write("DELETE FROM chunks WHERE structure = ? AND record_id = ?", (structure, record_id))
 
     # ---- estimates and alerts ----
-    def add_estimate(self, structure: str, record_ids: list[str], data: dict) -> int:
+    def add_estimate(self, structure: str, record_ids: list[str], data: dict) -> tuple[int, float]:
+        """Store an estimate; returns its id and creation time."""
+        created = time.time()
         cur = self._write("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
-                          (structure, time.time(), json.dumps(record_ids), json.dumps(data)))
-        return int(cur.lastrowid)
+                          (structure, created, json.dumps(record_ids), json.dumps(data)))
+        return int(cur.lastrowid), created
 
     def estimates(self, structure: str, since: float | None = None, until: float | None = None) -> list[dict]:
         rows = self._read("SELECT id, created, data FROM estimates WHERE structure = ? AND created >= ? AND "
