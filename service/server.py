@@ -84,7 +84,7 @@ class Service:
         self.running: dict[str, str] = {}
         self.stop = threading.Event()
         self.exports = ThreadPoolExecutor(2, thread_name_prefix="hysid-export")
-        self._export_cache: dict[tuple[str, int, str], bytes] = {}
+        self._export_cache: dict[tuple[str, str], tuple[int, bytes]] = {}  # (structure, kind) -> latest
         self._pool = self._new_pool()
         self.instance = uuid.uuid4().hex[:12]
         self.session: zenoh.Session | None = None
@@ -278,19 +278,22 @@ class Service:
         return DEFERRED
 
     def _export(self, query, building, tag) -> None:
+        structure, eid, kind = tag
         try:
-            if tag not in self._export_cache:
-                if tag[2] == "fmu":
+            cached = self._export_cache.get((structure, kind))
+            if cached is None or cached[0] != eid:  # only the latest estimate's export is kept
+                if kind == "fmu":
                     import tempfile
 
                     from hysid.fmubuild import build_fmu
                     with tempfile.TemporaryDirectory() as d:
-                        self._export_cache[tag] = build_fmu(building, 2, Path(d) / "x.fmu").read_bytes()
+                        data = build_fmu(building, 2, Path(d) / "x.fmu").read_bytes()
                 else:
                     from hysid.modelica import modelica_source
-                    self._export_cache[tag] = modelica_source(building).encode()
-            enc = zenoh.Encoding("application/octet-stream") if tag[2] == "fmu" else zenoh.Encoding.TEXT_PLAIN
-            query.reply(query.key_expr, self._export_cache[tag], encoding=enc)
+                    data = modelica_source(building).encode()
+                cached = self._export_cache[(structure, kind)] = (eid, data)
+            enc = zenoh.Encoding("application/octet-stream") if kind == "fmu" else zenoh.Encoding.TEXT_PLAIN
+            query.reply(query.key_expr, cached[1], encoding=enc)
         except Exception as exc:
             log.exception("export failed")
             query.reply_err(dumps({"error": f"export failed: {exc}"}), encoding=JSON)
