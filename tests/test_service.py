@@ -262,10 +262,11 @@ def test_queue_full_is_refused_and_says_so(tmp_path):
     try:
         with Client(svc.endpoint) as c:
             c.configure("b7", config(Building.paper()))
+            records = [make_record(f"q{i}", Building.paper(), seed=i) for i in range(4)]  # made first: a burst
             answers = []
-            for i in range(4):
+            for rec in records:
                 try:
-                    answers.append(c.send("b7", make_record(f"q{i}", Building.paper(), seed=i), retries=0)["status"])
+                    answers.append(c.send("b7", rec, retries=0)["status"])
                 except ServiceError as exc:
                     answers.append(str(exc))
             assert any("queue is full (limit queue_size = 1" in a for a in answers), answers
