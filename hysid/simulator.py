@@ -177,7 +177,7 @@ class Simulator:
         if interpolation not in ("linear", "hold"):
             raise ValueError(f"interpolation must be 'linear' or 'hold', not {interpolation!r}")
         self._initialize(building, record.t0, hmax)
-        ag, dt, t0 = record.ag, float(record.dt), float(record.t0)
+        ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
         n, nout = ag.size, self._out_vr.size
         out = np.empty((n, nout))
         rate = np.diff(ag) / dt if interpolation == "linear" else np.zeros(n - 1)
@@ -187,10 +187,10 @@ class Simulator:
         if self.fmi == 2:
             get, set_, set_der, step = self._get, self._set, self._set_der, self._step2
             order, status = self._order.ctypes.data, get(c, out_vr, nout, out_ptr)
-            rate_ptr = rate.ctypes.data
+            rate_ptr, ag_ptr = rate.ctypes.data, ag.ctypes.data
             for k in range(n - 1):
-                buf[0] = ag[k]
-                status |= set_(c, ag_vr, 1, buf_ptr)
+                # pointers into the record itself: no copy per step
+                status |= set_(c, ag_vr, 1, ag_ptr + 8 * k)
                 status |= set_der(c, ag_vr, 1, order, rate_ptr + 8 * k)
                 status |= step(c, t0 + k * dt, dt, 1)
                 status |= get(c, out_vr, nout, out_ptr + row * (k + 1))
