@@ -305,3 +305,13 @@ def test_built_fmu_defaults_are_its_start_values(tmp_path):
         ours = sim.run(b, rec, interpolation="hold")
     for name in ("a[1]", "a[3]"):
         assert np.allclose(res[name], ours[name], rtol=0, atol=1e-12 * np.abs(ours[name]).max())
+
+
+def test_missing_compiler_is_named(tmp_path, monkeypatch):
+    from hysid.fmubuild import FMUBuildError
+    monkeypatch.setenv("PATH", str(tmp_path))  # no cc, gcc or clang to be found
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(FMUBuildError, match="no C compiler found: install gcc"):
+        build_fmu(out=tmp_path / "x.fmu")
+    path = build_fmu(out=tmp_path / "src.fmu", binary=False)  # a source FMU needs none
+    assert "sources/model.c" in __import__("zipfile").ZipFile(path).namelist()
