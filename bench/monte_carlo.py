@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from hysid import Building, Simulator, el_centro
+from hysid.demo import initial_guess
 from hysid.identify import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Problem, add_noise
 from hysid.sensitivity import ResponseModel, default_workers
@@ -51,7 +52,7 @@ def run(seeds: int, starts: int, workers: int, noise: float = 0.05, duration: fl
         est, std, cover, conv = [], [], np.zeros(true.size), 0
         for _ in range(seeds):
             measured = add_noise(clean, noise, rng)
-            guess = truth.with_values({n: v * (1 + rng.uniform(-0.3, 0.3)) for n, v in zip(PAPER_PARAMETERS, true)})
+            guess = initial_guess(truth, rng)
             res = identify(Problem.create(guess, record, measured, PAPER_PARAMETERS), opts, model)
             conv += res.converged
             est.append(res.values)

@@ -126,6 +126,11 @@ class IdentificationResult:
         }
 
 
+def _per_row(channel_values: np.ndarray, samples: int) -> np.ndarray:
+    """A per-channel factor as a column over the flattened (sample, channel) rows of S and r."""
+    return np.tile(channel_values, samples)[:, None]
+
+
 def _cost(r: np.ndarray) -> float:
     return 0.5 * float(r @ r)
 
@@ -196,7 +201,7 @@ def _loop(problem: Problem, opts: Options, model: ResponseModel, start: np.ndarr
     if opts.progress:
         from tqdm import tqdm
         bar = tqdm(total=opts.max_iterations, desc="identify", unit="it", leave=False)
-    weights_rows = np.repeat(w[None, :], data.shape[0], axis=0).ravel()[:, None]
+    weights_rows = _per_row(w, data.shape[0])
     iteration = 0
     J = None
     lam_memory = math.inf
@@ -366,7 +371,7 @@ def _uncertainty(S: np.ndarray, residual: np.ndarray, scale: np.ndarray, w: np.n
     # weights relative to the quietest channel keep the SVD in range when the fit is exact
     # (sigma at round-off); the covariance is scaled back by that channel's variance
     ref = max(float(sigma.min()), 1e-300)
-    Jw = S * np.repeat(ref / np.maximum(sigma, 1e-300)[None, :], n, axis=0).ravel()[:, None]
+    Jw = S * _per_row(ref / np.maximum(sigma, 1e-300), n)
     U, s, Vt = np.linalg.svd(Jw, full_matrices=False)
     floor = s[0] * 1e-14 if s.size and s[0] > 0 else 1.0
     inv = 1.0 / np.maximum(s, floor) ** 2
@@ -374,7 +379,7 @@ def _uncertainty(S: np.ndarray, residual: np.ndarray, scale: np.ndarray, w: np.n
     std_scaled = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std_scaled, std_scaled)
-    sv = np.linalg.svd(S * np.repeat(w[None, :], n, axis=0).ravel()[:, None], compute_uv=False)
+    sv = np.linalg.svd(S * _per_row(w, n), compute_uv=False)
     return std_scaled * scale, corr, sv, dict(zip(channels, map(float, sigma)))
 
 
