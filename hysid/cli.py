@@ -13,7 +13,7 @@ import numpy as np
 
 from hysid.building import Building, BuildingError
 from hysid.fmubuild import FMUBuildError, build_fmu
-from hysid.problem import ProblemError
+from hysid.problem import DEFAULT_PRIOR, ProblemError
 from hysid.records import GroundMotion, RecordError, load_record, read_csv_columns, uniform_step
 from hysid.simulator import Response, SimulationError, Simulator
 
@@ -113,10 +113,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.sensitivity import default_workers
 
     building = _building(args.building)
-    record, measured = read_measurements(args.measured)
+    pairs = [read_measurements(path) for path in args.measured]
+    records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
         default_parameters(building)
-    problem = Problem.create(building, record, measured, names, parse_bounds(args.bounds), parse_noise(args.noise))
+    problem = Problem.create(building, records, measured, names, parse_bounds(args.bounds), parse_noise(args.noise),
+                             prior=args.prior)
     rule, value = args.lambda_rule, None
     if rule not in ("lcurve", "gcv"):
         try:
@@ -125,7 +127,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
     opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
                    max_iterations=args.max_iterations, workers=args.workers or default_workers(),
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, restarts=args.restarts)
     if args.starts > 1:
         result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
         agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
@@ -133,23 +135,30 @@ def cmd_identify(args: argparse.Namespace) -> int:
     else:
         result = identify(problem, opts)
     out = result.to_dict()
-    out["measured"] = problem.channels
+    out["measured"] = [e.channels for e in problem.experiments]
+    out["records"] = list(args.measured)
+    out["prior"] = problem.prior.to_dict() if problem.prior is not None else None
     out["building"] = problem.building_with(result.values).to_dict()
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     status = "converged" if result.converged else "NOT converged"
     print(f"{status} ({result.reason}) after {result.iterations} iterations, {result.simulations} simulations, "
-          f"{result.wall_time:.2f} s")
-    for n, v, e in zip(result.names, result.values, result.std):
-        flag = "  not determined by the data" if n in result.undetermined else ""
-        print(f"  {n:10s} {v:14.6g} +- {e:.3g}{flag}")
+          f"{result.wall_time:.2f} s; {len(records)} record(s), prior: "
+          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}")
+    flags = result.flags
+    for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
+        share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
+        print(f"  {n:10s} {v:14.6g} +- {e:<10.3g} {share}  {', '.join(flags[n])}")
     print(f"wrote {args.out}")
     if args.figures:
         from hysid.figures import plot_errors, plot_fit, plot_hysteresis, plot_lcurve
         d = Path(args.figures)
         d.mkdir(parents=True, exist_ok=True)
-        fitted = dict(zip(problem.channels, result.fitted.T))
-        plot_fit(record.t, measured, fitted, d / "fit.png", "measured and identified response")
+        for k, (e, y) in enumerate(zip(problem.experiments, result.fitted)):
+            name = "fit.png" if k == 0 else f"fit_{k + 1}.png"
+            plot_fit(e.record.t, e.measured, dict(zip(e.channels, y.T)), d / name,
+                     f"measured and identified response ({args.measured[k]})")
         plot_lcurve(result.history, d / "lcurve.png")
+        record = records[0]
         with Simulator(building.levels) as sim:
             loops = {"initial": sim.run(building, record), "identified": sim.run(problem.building_with(result.values),
                                                                                record)}
@@ -321,17 +330,26 @@ def parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("identify", help="identify parameters from measured responses")
     i.add_argument("--building", help="building TOML file: the initial guesses (default: the paper's)")
-    i.add_argument("--measured", required=True, help="CSV with header t,ag,<measured outputs> (ag in m/s2)")
+    i.add_argument("--measured", required=True, action="append",
+                   help="CSV with header t,ag,<measured outputs> (ag in m/s2); repeat it for several records of the "
+                        "same structure (one parameter set)")
     i.add_argument("--identify", help='parameters by FMU name, e.g. "k[1],c[1],alpha[1]" (default: every k and '
                                       "c, and the Bouc-Wen parameters of each nonlinear story)")
     i.add_argument("--out", default="result.json", help="result JSON (default result.json)")
     i.add_argument("--bounds", help='e.g. "alpha[1]=0:1,k[1]=1e3:" (defaults: k, c > 0; 0 <= alpha <= 1; '
                                     "n >= 1; beta >= 0; gamma free)")
-    i.add_argument("--noise", help='noise std per channel in its units, e.g. "a[1]=0.05" (default: channel RMS)')
+    i.add_argument("--noise", help='noise std per channel in its units, e.g. "a[1]=0.05" (default: estimated with '
+                                   "the parameters)")
+    i.add_argument("--prior", default=str(DEFAULT_PRIOR),
+                   help=f"Gaussian prior centred on the building file's values: a relative std for every parameter "
+                        f"(default {DEFAULT_PRIOR}), per parameter e.g. \"k[1]=0.5,alpha[1]=+-0.05\" (+-: absolute, "
+                        "in the parameter's units; parameters not named get none), or none (maximum likelihood)")
+    i.add_argument("--restarts", type=int, default=3, help="restarts from prior draws of a fit whose residual the "
+                                                           "noise does not explain (default 3)")
     i.add_argument("--lambda", dest="lambda_rule", default="lcurve", help="lcurve (default), gcv, or a number")
     i.add_argument("--differences", choices=["auto", "forward", "central"], default="auto")
     i.add_argument("--max-iterations", type=int, default=50)
-    i.add_argument("--workers", type=int, help="processes for the sensitivities (default: the cores)")
+    i.add_argument("--workers", type=int, help="FMU threads for the sensitivities (default: the cores)")
     i.add_argument("--starts", type=int, default=1, help="random initial guesses (multi-start)")
     i.add_argument("--spread", type=float, default=0.3, help="relative spread of the random starts")
     i.add_argument("--seed", type=int, default=0)

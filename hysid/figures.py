@@ -106,3 +106,54 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
     ax.grid(alpha=0.3)
     ax.set_title(title or "identified - true")
     return _save(fig, path)
+
+
+#: parameter kinds, grouped as an engineer reads them
+KINDS = {"stiffness": ("k",), "damping": ("c",), "Bouc-Wen": ("alpha", "beta", "gamma", "n", "A"), "mass": ("m",)}
+
+
+def plot_sequence(x, estimates: list[dict], path: str | Path, truth: dict[str, float] | None = None,
+                  alerts: list[dict] | None = None, xlabel: str = "record", title: str = "") -> Path:
+    """Each parameter's estimate +- 2 std against the record number (or time `x`), one panel per parameter,
+    rows grouped by kind; prior-dominated estimates drawn hollow, the truth dashed, alerts as red lines.
+
+    `estimates` are result dicts (IdentificationResult.to_dict() or the service's estimates): `parameters`,
+    `std`, and optionally `prior_dominated`; `alerts` carry `parameter` and the `x` they were raised at.
+    """
+    x = np.asarray(x, float)
+    names = list(estimates[0]["parameters"])
+    rows = [(kind, [n for n in names if n.split("[")[0] in heads]) for kind, heads in KINDS.items()]
+    rows = [(kind, ns) for kind, ns in rows if ns]
+    cols = max(len(ns) for _, ns in rows)
+    fig, axes = plt.subplots(len(rows), cols, figsize=(2.6 * cols, 2.1 * len(rows) + 0.6), squeeze=False)
+    for r, (kind, ns) in enumerate(rows):
+        for c in range(cols):
+            ax = axes[r, c]
+            if c >= len(ns):
+                ax.axis("off")
+                continue
+            name = ns[c]
+            v = np.array([e["parameters"][name] for e in estimates], float)
+            s = np.array([e["std"].get(name) if e["std"].get(name) is not None else np.nan for e in estimates], float)
+            weak = np.array([name in e.get("prior_dominated", []) for e in estimates])
+            ax.fill_between(x, v - 2 * s, v + 2 * s, color="C0", alpha=0.2, lw=0)
+            ax.plot(x, v, color="C0", lw=1)
+            ax.plot(x[~weak], v[~weak], "o", color="C0", ms=3)
+            ax.plot(x[weak], v[weak], "o", mfc="white", color="C0", ms=4,
+                    label="prior-dominated" if weak.any() else None)
+            if truth and name in truth:
+                ax.axhline(truth[name], color="k", ls="--", lw=0.7)
+            for a in alerts or []:
+                if a["parameter"] == name:
+                    ax.axvline(a["x"], color="C3", lw=1)
+            ax.set_title(name, fontsize=9)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+            if c == 0:
+                ax.set_ylabel(kind, fontsize=9)
+            if r == len(rows) - 1:
+                ax.set_xlabel(xlabel, fontsize=8)
+            if weak.any():
+                ax.legend(fontsize=6, loc="best")
+    fig.suptitle(title or "estimates +- 2 std")
+    return _save(fig, path)

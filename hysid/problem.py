@@ -1,8 +1,10 @@
-"""An identification problem: building (initial guess), record, measured channels, parameters, bounds, noise."""
+"""An identification problem: building (initial guess), records with their measured channels, parameters,
+bounds, noise and a Gaussian prior."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +21,9 @@ STRICT = ("m", "k", "c")
 #: the paper's 14 parameters for a building whose story 1 is the isolator
 PAPER_PARAMETERS = [f"k[{i}]" for i in range(1, 6)] + [f"c[{i}]" for i in range(1, 6)] + \
     ["alpha[1]", "beta[1]", "gamma[1]", "n[1]"]
+#: the prior of the CLI, the demo and the service: each identified parameter's design value known to
+#: within a relative standard deviation of 30 % (see the README, "Prior information")
+DEFAULT_PRIOR = 0.3
 
 
 class ProblemError(ValueError):
@@ -26,15 +31,176 @@ class ProblemError(ValueError):
 
 
 @dataclass
+class Experiment:
+    """One record of the structure: its ground motion, the measured channels and their noise.
+
+    `noise[c]` is channel c's noise standard deviation in its units, or None where it is unknown
+    and estimated with the parameters (its variance marginalized under a Jeffreys prior).
+    """
+
+    record: GroundMotion
+    measured: dict[str, np.ndarray]
+    noise: dict[str, float | None]
+
+    @property
+    def channels(self) -> list[str]:
+        """Measured channel names, in order."""
+        return list(self.measured)
+
+    @property
+    def samples(self) -> int:
+        """Samples per channel."""
+        return int(self.record.ag.size)
+
+    def data(self) -> np.ndarray:
+        """Measured samples, samples by row, channels by column."""
+        return np.column_stack([self.measured[c] for c in self.channels])
+
+
+@dataclass
+class Prior:
+    """A Gaussian prior of the identified parameters in their own units: mean and covariance.
+
+    A parameter without prior information has an infinite variance (and no covariance).
+    """
+
+    names: list[str]
+    mean: np.ndarray
+    cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.mean = np.asarray(self.mean, float).ravel()
+        self.cov = np.asarray(self.cov, float)
+        p = len(self.names)
+        if self.mean.shape != (p,) or self.cov.shape != (p, p):
+            raise ProblemError(f"prior: {p} names need a mean of {p} values and a {p} x {p} covariance")
+        if not np.all(np.isfinite(self.mean)):
+            raise ProblemError("prior: the mean must be finite")
+        var = np.diag(self.cov)
+        if np.any(np.isnan(self.cov)) or np.any(var <= 0):
+            raise ProblemError("prior: every variance must be > 0 (infinite for no information)")
+        flat = ~np.isfinite(var)
+        off = self.cov.copy()
+        np.fill_diagonal(off, 0.0)
+        if np.any(off[flat, :] != 0) or np.any(off[:, flat] != 0) or np.any(~np.isfinite(off)):
+            raise ProblemError("prior: a parameter without prior information cannot be correlated")
+        finite = ~flat
+        if finite.any():
+            block = self.cov[np.ix_(finite, finite)]
+            if not np.allclose(block, block.T, rtol=1e-10, atol=0):
+                raise ProblemError("prior: the covariance must be symmetric")
+            if np.linalg.eigvalsh((block + block.T) / 2).min() <= 0:
+                raise ProblemError("prior: the covariance must be positive definite")
+
+    @classmethod
+    def independent(cls, names: list[str], mean: np.ndarray, std: np.ndarray) -> Prior:
+        """Independent parameters with standard deviations `std` (inf: no information)."""
+        std = np.asarray(std, float)
+        return cls(list(names), mean, np.diag(np.where(np.isfinite(std), std ** 2, np.inf)))
+
+    @property
+    def std(self) -> np.ndarray:
+        """Prior standard deviations (inf where there is no information)."""
+        return np.sqrt(np.diag(self.cov))
+
+    def precision(self, scale: np.ndarray) -> np.ndarray:
+        """Inverse covariance of the scaled parameters value / scale (zero rows without information)."""
+        finite = np.isfinite(np.diag(self.cov))
+        out = np.zeros_like(self.cov)
+        if finite.any():
+            block = self.cov[np.ix_(finite, finite)] / np.outer(scale[finite], scale[finite])
+            out[np.ix_(finite, finite)] = np.linalg.inv(block)
+        return (out + out.T) / 2
+
+    def to_dict(self) -> dict:
+        """JSON-ready: mean and std by name, and the correlation matrix."""
+        std = self.std
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = self.cov / np.outer(std, std)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        np.fill_diagonal(corr, 1.0)
+        return {"mean": dict(zip(self.names, map(float, self.mean))),
+                "std": {n: (float(s) if math.isfinite(s) else None) for n, s in zip(self.names, std)},
+                "correlation": corr.tolist()}
+
+
+def _prior_std(text: str | float, name: str, value: float) -> float:
+    """One prior std: a number (or "30%") is relative to the value, "+-X" is absolute."""
+    if isinstance(text, bool):
+        raise ProblemError(f"prior of {name}: expected a number, got {text!r}")
+    if isinstance(text, (int, float)):
+        rel, absolute = float(text), None
+    else:
+        s = str(text).strip()
+        try:
+            if s.startswith("+-") or s.startswith("±"):
+                rel, absolute = None, float(s.lstrip("+-±").strip())
+            elif s.endswith("%"):
+                rel, absolute = float(s[:-1]) / 100.0, None
+            else:
+                rel, absolute = float(s), None
+        except ValueError:
+            raise ProblemError(f"prior of {name}: expected a relative std like 0.3 or 30%, or an absolute one "
+                               f"like +-0.05, got {text!r}") from None
+    if absolute is not None:
+        if not (math.isfinite(absolute) and absolute > 0):
+            raise ProblemError(f"prior of {name}: the absolute std must be a positive number, got {absolute}")
+        return absolute
+    if not (math.isfinite(rel) and rel > 0):
+        raise ProblemError(f"prior of {name}: the relative std must be a positive number, got {rel}")
+    if value == 0:
+        raise ProblemError(f"prior of {name}: a relative std of a parameter whose value is 0 means nothing; "
+                           "give it as an absolute std, e.g. +-0.1")
+    return rel * abs(value)
+
+
+def parse_prior(spec, names: list[str], values: np.ndarray) -> Prior | None:
+    """A prior centred on `values` from its user form.
+
+    None or "none": no prior (maximum likelihood). A number (or "30%"): that relative std for every
+    parameter. A mapping, or the text "k[1]=0.3,alpha[1]=+-0.05": per parameter, relative (a number or
+    "30%") or absolute ("+-X" in the parameter's units); parameters it does not name get no prior.
+    A Prior is returned as it is (after checking its names).
+    """
+    if spec is None or (isinstance(spec, str) and spec.strip().lower() == "none"):
+        return None
+    if isinstance(spec, Prior):
+        if list(spec.names) != list(names):
+            raise ProblemError(f"prior is for {spec.names}, the parameters identified are {names}")
+        return spec
+    values = np.asarray(values, float)
+    if isinstance(spec, str) and "=" not in spec:
+        spec = spec.strip()
+        per = {n: spec for n in names}
+    elif isinstance(spec, (int, float)) and not isinstance(spec, bool):
+        per = {n: spec for n in names}
+    elif isinstance(spec, str):
+        per = {}
+        for item in filter(None, (t.strip() for t in spec.split(","))):
+            name, sep, value = item.partition("=")
+            if not sep or not name.strip() or not value.strip():
+                raise ProblemError(f"prior: expected name=std, got {item!r}")
+            per[name.strip()] = value.strip()
+    elif isinstance(spec, Mapping):
+        per = dict(spec)
+    else:
+        raise ProblemError(f"prior: expected none, a number, 'name=std,...' or a mapping, got {type(spec).__name__}")
+    for name in per:
+        if name not in names:
+            raise ProblemError(f"prior given for {name!r}, which is not identified")
+    std = np.array([_prior_std(per[n], n, v) if n in per else math.inf for n, v in zip(names, values)])
+    return Prior.independent(names, values, std)
+
+
+@dataclass
 class Problem:
     """What to identify from what: use Problem.create, which checks everything."""
 
     building: Building
-    record: GroundMotion
-    measured: dict[str, np.ndarray]
+    experiments: list[Experiment]
     identify: list[str]
     bounds: dict[str, tuple[float, float]]
-    noise: dict[str, float]
+    prior: Prior | None = None
     scale: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
@@ -43,41 +209,51 @@ class Problem:
         self.scale = np.where(x0 != 0, np.abs(x0), 1.0)
 
     @classmethod
-    def create(cls, building: Building, record: GroundMotion, measured: dict[str, np.ndarray],
-               identify: list[str], bounds: dict[str, tuple[float, float]] | None = None,
-               noise: dict[str, float] | None = None) -> Problem:
+    def create(cls, building: Building, record: GroundMotion | Sequence[GroundMotion],
+               measured: Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]], identify: list[str],
+               bounds: Mapping[str, tuple[float, float]] | None = None,
+               noise: Mapping[str, float] | Sequence[Mapping[str, float] | None] | None = None,
+               prior=None) -> Problem:
         """Check and build a problem.
 
-        `measured` maps FMU output names ("a[1]", "x[3]", ...) to samples at the record's times;
-        `bounds` overrides the defaults by name; `noise` gives each channel's noise standard
-        deviation in its units (default: the channel's RMS, i.e. equal relative noise).
-        Raises ProblemError naming the first thing that is wrong.
+        `record` is one GroundMotion or a list of them (several records of one structure, one parameter
+        set); `measured` maps FMU output names ("a[1]", "x[3]", ...) to samples at the record's times,
+        one mapping per record; `bounds` overrides the defaults by name; `noise` gives channels' noise
+        standard deviations in their units (one mapping for every record, or one per record); a channel
+        without one has its noise level estimated with the parameters. `prior` is anything
+        `parse_prior` takes, centred on the building's values. Raises ProblemError naming the first
+        thing that is wrong.
         """
-        if not isinstance(record, GroundMotion):
-            raise ProblemError("record must be a GroundMotion")
-        if not measured:
-            raise ProblemError("no measured channels")
+        records = [record] if isinstance(record, GroundMotion) else list(record) if \
+            isinstance(record, Sequence) else [record]
+        if not records:
+            raise ProblemError("no record")
+        for i, rec in enumerate(records):
+            if not isinstance(rec, GroundMotion):
+                raise ProblemError(f"record {i + 1} must be a GroundMotion")
+        many = len(records) > 1
+        measured_list = [measured] if isinstance(measured, Mapping) else list(measured)
+        if len(measured_list) != len(records):
+            raise ProblemError(f"{len(records)} records but {len(measured_list)} sets of measured channels")
+        shared = noise is None or isinstance(noise, Mapping)
+        if shared:
+            noise_list = [noise] * len(records)
+        else:
+            noise_list = list(noise)
+            if len(noise_list) != len(records):
+                raise ProblemError(f"{len(records)} records but {len(noise_list)} sets of noise levels")
+        levels = building.levels
+        experiments = []
+        for i, (rec, meas, nz) in enumerate(zip(records, measured_list, noise_list)):
+            where = f" of record {i + 1}" if many else ""
+            experiments.append(_experiment(rec, meas, nz, levels, where, check_names=not (shared and many)))
+        if shared and many:
+            for name in (noise or {}):
+                if not any(name in e.measured for e in experiments):
+                    raise ProblemError(f"noise level given for {name!r}, which no record measures")
+        names = list(dict.fromkeys(identify))
         if not identify:
             raise ProblemError("no parameters to identify")
-        levels = building.levels
-        clean: dict[str, np.ndarray] = {}
-        for name, values in measured.items():
-            try:
-                parse_name(name, levels, OUTPUT_ARRAYS)
-            except BuildingError:
-                raise ProblemError(f"measured channel {name!r}: the model has no such output; it has "
-                                   f"{', '.join(f'{a}[1..{levels}]' for a in OUTPUT_ARRAYS)}") from None
-            arr = np.asarray(values, dtype=float).ravel()
-            if arr.size != record.ag.size:
-                raise ProblemError(f"measured channel {name!r} has {arr.size} samples, the record {record.ag.size}")
-            try:
-                check_samples(arr, f"measured channel {name!r}")
-            except RecordError as exc:
-                raise ProblemError(str(exc)) from None
-            if not np.any(arr != 0):
-                raise ProblemError(f"measured channel {name!r} is identically zero")
-            clean[name] = arr
-        names = list(dict.fromkeys(identify))
         if len(names) != len(identify):
             raise ProblemError("a parameter is named twice in the list to identify")
         for name in names:
@@ -89,7 +265,11 @@ class Problem:
         for name in names:
             lo, hi = DEFAULT_BOUNDS[name.split("[")[0]]
             if bounds and name in bounds:
-                lo, hi = (float(v) for v in bounds[name])
+                try:
+                    lo, hi = (float(v) for v in bounds[name])
+                except (TypeError, ValueError):
+                    raise ProblemError(f"bounds of {name}: need two numbers [lower, upper], got "
+                                       f"{bounds[name]!r}") from None
             if not lo < hi or math.isnan(lo) or math.isnan(hi):
                 raise ProblemError(f"bounds of {name}: need lower < upper, got [{lo}, {hi}]")
             value = building.parameters()[name]
@@ -99,34 +279,39 @@ class Problem:
         for name in (bounds or {}):
             if name not in names:
                 raise ProblemError(f"bounds given for {name!r}, which is not identified")
-        sigma = {}
-        for name, arr in clean.items():
-            s = float(noise[name]) if noise and name in noise else float(np.sqrt(np.mean(arr ** 2)))
-            if not (math.isfinite(s) and s > 0):
-                raise ProblemError(f"noise level of {name!r} must be a positive number, got {s}")
-            sigma[name] = s
-        for name in (noise or {}):
-            if name not in clean:
-                raise ProblemError(f"noise level given for {name!r}, which is not measured")
-        return cls(building, record, clean, names, all_bounds, sigma)
+        values = np.array([building.parameters()[n] for n in names])
+        return cls(building, experiments, names, all_bounds, parse_prior(prior, names, values))
+
+    # ---- one record (the common case) ----
+    def _single(self) -> Experiment:
+        if len(self.experiments) != 1:
+            raise ProblemError(f"the problem has {len(self.experiments)} records: use problem.experiments")
+        return self.experiments[0]
+
+    @property
+    def record(self) -> GroundMotion:
+        """The record of a one-record problem."""
+        return self._single().record
+
+    @property
+    def measured(self) -> dict[str, np.ndarray]:
+        """The measured channels of a one-record problem."""
+        return self._single().measured
 
     @property
     def channels(self) -> list[str]:
-        """Measured channel names, in order."""
-        return list(self.measured)
+        """Measured channel names of a one-record problem, in order."""
+        return self._single().channels
 
+    def data(self) -> np.ndarray:
+        """Measured samples of a one-record problem, samples by row, channels by column."""
+        return self._single().data()
+
+    # ---- parameters ----
     def initial_values(self) -> np.ndarray:
         """Initial guesses of the identified parameters (the building's values)."""
         p = self.building.parameters()
         return np.array([p[n] for n in self.identify])
-
-    def data(self) -> np.ndarray:
-        """Measured samples, samples by row, channels by column."""
-        return np.column_stack([self.measured[c] for c in self.channels])
-
-    def weights(self) -> np.ndarray:
-        """1 / noise standard deviation of each channel."""
-        return np.array([1.0 / self.noise[c] for c in self.channels])
 
     def scaled_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the scaled parameters; exclusive lower bounds moved just inside."""
@@ -139,6 +324,57 @@ class Problem:
     def building_with(self, values: np.ndarray) -> Building:
         """The building with the identified parameters set to `values`."""
         return self.building.with_values(dict(zip(self.identify, map(float, values))))
+
+    def window(self, duration: float) -> Problem:
+        """The same problem on the first `duration` seconds of each record (whole records that are shorter)."""
+        experiments = []
+        for e in self.experiments:
+            n = min(e.samples, int(round(duration / e.record.dt)) + 1)
+            rec = GroundMotion(e.record.ag[:n], e.record.dt, e.record.name, e.record.t0)
+            experiments.append(Experiment(rec, {c: v[:n] for c, v in e.measured.items()}, dict(e.noise)))
+        return Problem(self.building, experiments, self.identify, self.bounds, self.prior)
+
+    def with_start(self, values: np.ndarray) -> Problem:
+        """The same problem (same prior) with the building's identified values, the start, set to `values`."""
+        return Problem(self.building_with(values), self.experiments, self.identify, self.bounds, self.prior)
+
+
+def _experiment(record: GroundMotion, measured: Mapping[str, np.ndarray], noise: Mapping[str, float] | None,
+                levels: int, where: str, check_names: bool = True) -> Experiment:
+    if not measured:
+        raise ProblemError(f"no measured channels{where}")
+    clean: dict[str, np.ndarray] = {}
+    for name, values in measured.items():
+        try:
+            parse_name(name, levels, OUTPUT_ARRAYS)
+        except BuildingError:
+            raise ProblemError(f"measured channel {name!r}{where}: the model has no such output; it has "
+                               f"{', '.join(f'{a}[1..{levels}]' for a in OUTPUT_ARRAYS)}") from None
+        arr = np.asarray(values, dtype=float).ravel()
+        if arr.size != record.ag.size:
+            raise ProblemError(f"measured channel {name!r}{where} has {arr.size} samples, the record {record.ag.size}")
+        try:
+            check_samples(arr, f"measured channel {name!r}{where}")
+        except RecordError as exc:
+            raise ProblemError(str(exc)) from None
+        if not np.any(arr != 0):
+            raise ProblemError(f"measured channel {name!r}{where} is identically zero")
+        clean[name] = arr
+    sigma: dict[str, float | None] = {}
+    for name in clean:
+        s = noise.get(name) if noise else None
+        if s is not None:
+            try:
+                s = float(s)
+            except (TypeError, ValueError):
+                raise ProblemError(f"noise level of {name!r}{where} must be a positive number, got {s!r}") from None
+            if not (math.isfinite(s) and s > 0):
+                raise ProblemError(f"noise level of {name!r}{where} must be a positive number, got {s}")
+        sigma[name] = s
+    for name in (noise or {}) if check_names else ():
+        if name not in clean:
+            raise ProblemError(f"noise level given for {name!r}{where}, which is not measured")
+    return Experiment(record, clean, sigma)
 
 
 def add_noise(response: dict[str, np.ndarray], fraction: float, rng: np.random.Generator) -> dict[str, np.ndarray]:

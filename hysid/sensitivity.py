@@ -1,15 +1,15 @@
-"""Responses of the measured channels and their finite-difference sensitivities, on a pool of FMU workers."""
+"""Responses of a problem's measured channels and their finite-difference sensitivities, on FMU threads."""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+import queue
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from hysid.building import PARAMETER_ARRAYS, Building
-from hysid.records import GroundMotion
+from hysid.building import Building
+from hysid.problem import Experiment, Problem
 from hysid.simulator import SimulationError, Simulator
 
 #: default relative finite-difference steps (of the scaled parameters, which are of order one):
@@ -18,81 +18,153 @@ from hysid.simulator import SimulationError, Simulator
 #: differences balance at about (1e-15)^(1/3) ~ 1e-5
 FD_STEPS = {"forward": 1e-6, "central": 1e-4}
 
-_worker: dict = {}
-
-
-def _init_worker(levels: int, fmi: int, fmu: str, channels: list[str], building: dict, names: list[str],
-                 ag: np.ndarray, dt: float, t0: float) -> None:
-    # each worker process loads its FMU once and keeps it for every column it is sent
-    _worker["sim"] = Simulator(levels, fmi, fmu=fmu, outputs=channels)
-    _worker["building"] = Building.from_dict(building)
-    _worker["names"] = names
-    _worker["record"] = GroundMotion(ag, dt, t0=t0)
-
-
-def run_points(sim: Simulator, building: Building, names: list[str], record: GroundMotion,
-               points: list[np.ndarray], hmax: float | None) -> list[np.ndarray | str]:
-    """Responses at parameter vectors `points`; the FMU's reason in place of a response it refused."""
-    out: list[np.ndarray | str] = []
-    for values in points:
-        try:
-            b = building.with_values(dict(zip(names, map(float, values))))
-            out.append(sim.run(b, record, hmax).values)
-        except (SimulationError, ValueError) as exc:
-            out.append(str(exc))
-    return out
-
-
-def _run_batch(batch: list[np.ndarray], hmax: float | None) -> list[np.ndarray | str]:
-    w = _worker
-    return run_points(w["sim"], w["building"], w["names"], w["record"], batch, hmax)
+#: what a response is for the loop: the computed channels of each record (samples by row)
+Responses = list[np.ndarray]
 
 
 class ResponseModel:
-    """The measured channels as a function of the identified parameters' values.
+    """The measured channels of a problem's records as a function of the identified parameters' values.
 
-    Simulates in this process, and spreads batches (finite-difference columns) over `workers`
-    processes that each load the FMU once. `simulations` counts every FMU run.
+    Built from the Problem it serves (records, channels, identified names and the building's other
+    values), so that the two cannot disagree; `check(problem)` tells whether it serves another one.
+    Runs go to `workers` FMU instances, one per thread: the simulator's record loop is one foreign
+    call, during which ctypes releases the GIL, so the threads run in parallel with nothing to
+    spawn, pickle or copy. `simulations` counts every FMU run (one per record). Outputs are collected
+    for the union of the records' channels; the other outputs are not read.
     """
 
-    def __init__(self, building: Building, record: GroundMotion, channels: list[str], names: list[str],
-                 workers: int = 1, fmi: int = 2, hmax: float | None = None, simulator: Simulator | None = None) -> None:
-        self.building, self.record, self.channels, self.names = building, record, channels, names
-        self.hmax = hmax
-        # a simulator handed in (with these outputs) is reused and left open; else one is made here
-        self._own_sim = simulator is None
-        self.sim = simulator if simulator is not None else Simulator(building.levels, fmi, outputs=channels)
-        self.simulations = 0
+    def __init__(self, problem: Problem, workers: int = 1, fmi: int = 2, hmax: float | None = None,
+                 simulator: Simulator | None = None, input: str | None = None) -> None:
+        self._setup(problem, hmax, input)
         self.workers = max(1, int(workers))
-        self._pool: ProcessPoolExecutor | None = None
-        if self.workers > 1:
-            # spawn: safe beside the threads of a zenoh session, and the FMU is loaded anew per worker
-            ctx = multiprocessing.get_context("spawn")
-            self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=ctx, initializer=_init_worker,
-                initargs=(building.levels, fmi, str(self.sim.fmu_path), channels,
-                          {a: getattr(building, a).tolist() for a in PARAMETER_ARRAYS}, names,
-                          record.ag, record.dt, record.t0))
+        self._own: list[Simulator] = []
+        self._parent: ResponseModel | None = None
+        self._count = 0
+        sims = []
+        if simulator is not None:
+            if simulator.levels != self.building.levels or not set(self.outputs) <= set(simulator.outputs):
+                raise ValueError(f"the simulator handed in collects {simulator.outputs} of {simulator.levels} "
+                                 f"levels; this problem needs {self.outputs} of {self.building.levels}")
+            sims.append(simulator)  # reused and left open
+        try:
+            while len(sims) < self.workers:
+                sim = Simulator(self.building.levels, fmi, outputs=self.outputs)
+                self._own.append(sim)
+                sims.append(sim)
+        except Exception:
+            self.close()
+            raise
+        self._sims = sims
+        self._free: queue.SimpleQueue[Simulator] = queue.SimpleQueue()
+        for sim in sims:
+            self._free.put(sim)
+        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="hysid-fmu") if self.workers > 1 else None
 
-    def simulate(self, values: np.ndarray) -> np.ndarray:
-        """Channels (samples by row) for parameter values; SimulationError if the FMU refuses them."""
-        self.simulations += 1
-        b = self.building.with_values(dict(zip(self.names, map(float, values))))
-        return self.sim.run(b, self.record, self.hmax).values
+    def _setup(self, problem: Problem, hmax: float | None, input: str | None) -> None:
+        self.building: Building = problem.building
+        self.experiments: list[Experiment] = list(problem.experiments)
+        self.names = list(problem.identify)
+        self.hmax = hmax
+        self._run_kw = {} if input is None else {"input": input}
+        self.outputs = list(dict.fromkeys(c for e in self.experiments for c in e.channels))
+        self._cols = [[self.outputs.index(c) for c in e.channels] for e in self.experiments]
 
-    def simulate_many(self, points: list[np.ndarray]) -> list[np.ndarray | str]:
-        """Channels for several parameter vectors (in parallel when there are workers); an error
-        message in place of a response the FMU refused."""
-        self.simulations += len(points)
-        if self._pool is None or len(points) < 2:
-            return run_points(self.sim, self.building, self.names, self.record, points, self.hmax)
-        chunks = np.array_split(np.arange(len(points)), self.workers)
-        futures = [self._pool.submit(_run_batch, [points[i] for i in c], self.hmax) for c in chunks if c.size]
-        return [y for f in futures for y in f.result()]
+    def view(self, problem: Problem) -> ResponseModel:
+        """A model of another problem on the same FMU instances and threads (e.g. the first seconds of the
+        records), counting its runs here; it must measure a subset of this model's outputs."""
+        root = self._parent or self
+        other = object.__new__(ResponseModel)
+        other._setup(problem, self.hmax, self._run_kw.get("input"))
+        if not set(other.outputs) <= set(root.outputs):
+            raise ValueError(f"a view can compute {root.outputs}, not {other.outputs}")
+        other._cols = [[root.outputs.index(c) for c in e.channels] for e in other.experiments]
+        other.workers, other._own, other._parent, other._count = root.workers, [], root, 0
+        other._sims, other._free, other._pool = root._sims, root._free, root._pool
+        return other
 
-    def sensitivities(self, values: np.ndarray, base: np.ndarray, scale: np.ndarray, lo: np.ndarray,
+    @property
+    def simulations(self) -> int:
+        """FMU runs so far (one per record), those of its views included."""
+        return (self._parent or self)._count
+
+    def _add_runs(self, n: int) -> None:
+        (self._parent or self)._count += n
+
+    def check(self, problem: Problem) -> None:
+        """Raise ValueError unless this model computes `problem`'s responses (records, channels, names, and
+        the values of the parameters it does not identify)."""
+        if list(problem.identify) != self.names:
+            raise ValueError(f"the response model identifies {self.names}, the problem {problem.identify}")
+        if len(problem.experiments) != len(self.experiments):
+            raise ValueError(f"the response model has {len(self.experiments)} records, the problem "
+                             f"{len(problem.experiments)}")
+        for i, (a, b) in enumerate(zip(self.experiments, problem.experiments)):
+            if a.channels != b.channels:
+                raise ValueError(f"record {i + 1}: the response model computes {a.channels}, the problem "
+                                 f"measures {b.channels}")
+            if a.record is not b.record and not (a.record.dt == b.record.dt and a.record.t0 == b.record.t0 and
+                                                 np.array_equal(a.record.ag, b.record.ag)):
+                raise ValueError(f"record {i + 1}: the response model was built for another ground motion")
+        mine, theirs = self.building.parameters(), problem.building.parameters()
+        fixed = [n for n in mine if n not in self.names and mine[n] != theirs[n]]
+        if fixed:
+            raise ValueError(f"the response model was built for other values of {', '.join(fixed[:4])} "
+                             "(parameters that are not identified)")
+
+    # ---- runs ----
+    def _run(self, building: Building, e: int) -> np.ndarray:
+        sim = self._free.get()
+        try:
+            return sim.run(building, self.experiments[e].record, self.hmax, **self._run_kw).values[:, self._cols[e]]
+        finally:
+            self._free.put(sim)
+
+    def _building(self, values: np.ndarray) -> Building:
+        return self.building.with_values(dict(zip(self.names, map(float, values))))
+
+    def simulate(self, values: np.ndarray) -> Responses:
+        """Channels of every record for parameter values; SimulationError if the FMU refuses them."""
+        out = self.simulate_many([values])[0]
+        if isinstance(out, str):
+            raise SimulationError(out)
+        return out
+
+    def simulate_many(self, points: list[np.ndarray]) -> list[Responses | str]:
+        """Channels of every record for several parameter vectors, all runs spread over the threads; an
+        error message in place of a point the FMU refused."""
+        n_exp = len(self.experiments)
+        self._add_runs(len(points) * n_exp)
+        buildings: list[Building | str] = []
+        for values in points:
+            try:
+                buildings.append(self._building(values))
+            except ValueError as exc:
+                buildings.append(str(exc))
+
+        def task(j: int, e: int) -> np.ndarray | str:
+            b = buildings[j]
+            if isinstance(b, str):
+                return b
+            try:
+                return self._run(b, e)
+            except (SimulationError, ValueError) as exc:
+                return str(exc)
+
+        jobs = [(j, e) for j in range(len(points)) for e in range(n_exp)]
+        if self._pool is None or len(jobs) < 2:
+            flat = [task(j, e) for j, e in jobs]
+        else:
+            flat = list(self._pool.map(lambda je: task(*je), jobs))
+        out: list[Responses | str] = []
+        for j in range(len(points)):
+            runs = flat[j * n_exp:(j + 1) * n_exp]
+            errors = [r for r in runs if isinstance(r, str)]
+            out.append(errors[0] if errors else runs)
+        return out
+
+    def sensitivities(self, values: np.ndarray, base: Responses, scale: np.ndarray, lo: np.ndarray,
                       hi: np.ndarray, method: str = "forward", rel_step: float | None = None) -> np.ndarray:
-        """d channels / d scaled parameters, shape (samples*channels, parameters).
+        """d channels / d scaled parameters, shape (rows, parameters), rows as in `stack`.
 
         The step of scaled parameter j is rel_step * max(|theta_j|, 1); a forward step that would
         leave the bounds goes backward instead; a central difference next to a bound falls back
@@ -117,6 +189,7 @@ class ResponseModel:
                 points.append(t * scale)
             plan.append(steps)
         results = self.simulate_many(points)
+        base_rows = stack(base)
         columns, k = [], 0
         for j, steps in enumerate(plan):
             ys = results[k:k + len(steps)]
@@ -125,19 +198,22 @@ class ResponseModel:
                 if isinstance(y, str):
                     raise SimulationError(f"sensitivity to {self.names[j]}: {y}")
             if len(steps) == 2:
-                col = (ys[0] - ys[1]) / (2 * steps[0])
+                col = (stack(ys[0]) - stack(ys[1])) / (2 * steps[0])
             else:
-                col = (ys[0] - base) / steps[0]
-            columns.append(col.ravel())
+                col = (stack(ys[0]) - base_rows) / steps[0]
+            columns.append(col)
         return np.column_stack(columns)
 
     def close(self) -> None:
-        """Stop the workers and free the FMU."""
-        if self._pool is not None:
+        """Stop the threads and free the FMU instances this model made (a view leaves them to its model)."""
+        if getattr(self, "_parent", None) is not None:
+            return
+        if getattr(self, "_pool", None) is not None:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
-        if self._own_sim:
-            self.sim.close()
+        for sim in self._own:
+            sim.close()
+        self._own = []
 
     def __enter__(self) -> ResponseModel:
         return self
@@ -146,8 +222,13 @@ class ResponseModel:
         self.close()
 
 
+def stack(responses: Responses) -> np.ndarray:
+    """Every record's channels as one vector: record by record, each sample by sample (row-major)."""
+    return np.concatenate([np.asarray(y).ravel() for y in responses])
+
+
 def default_workers() -> int:
-    """Worker processes for the sensitivities: the cores this process may use, at most 8."""
+    """FMU threads for the sensitivities: the cores this process may use, at most 8."""
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:

@@ -32,7 +32,7 @@ def run_identification(config: dict, record: dict, start: dict[str, float] | Non
     problem = Problem.create(building, rec.ground_motion(), rec.channels, cfg.identify, cfg.bounds,
                              cfg.noise or None)
     sim = _simulator(building.levels, problem.channels)
-    with ResponseModel(building, problem.record, problem.channels, problem.identify, simulator=sim) as model:
+    with ResponseModel(problem, simulator=sim) as model:
         result = identify(problem, Options(lambda_rule=cfg.lambda_rule), model)
     out = result.to_dict()
     out.pop("history")

@@ -55,8 +55,9 @@ def test_data_from_another_integrator(record):
     assert res.converged, res.reason
     true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
     lo, hi = problem.scaled_bounds()
-    w = problem.weights()
-    with ResponseModel(truth, record, CHANNELS, PAPER_PARAMETERS) as model:
+    # the noise levels are estimated with the parameters: the fit weights each channel by 1 / its own
+    w = np.array([1 / res.noise_estimate[0][c] for c in CHANNELS])
+    with ResponseModel(problem) as model:
         y = model.simulate(true)
         J = model.sensitivities(true, y, problem.scale, lo, hi, "central") * np.tile(w, record.ag.size)[:, None]
     diff = ((problem.data() - np.column_stack([fmu[c] for c in CHANNELS])) * w).ravel()
@@ -113,7 +114,7 @@ def test_sensitivities_against_finer_differences_and_the_reference(record):
     names = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "n[1]", "k[3]"]
     x = np.array([truth.parameters()[n] for n in names])
     lo, hi = np.full(6, -np.inf), np.full(6, np.inf)
-    with ResponseModel(truth, record, CHANNELS, names) as model:
+    with ResponseModel(Problem.create(truth, record, _measure(truth, record), names)) as model:
         y = model.simulate(x)
         fwd = model.sensitivities(x, y, x, lo, hi, "forward")
         cen = model.sensitivities(x, y, x, lo, hi, "central")
@@ -132,15 +133,16 @@ def test_sensitivities_against_finer_differences_and_the_reference(record):
         assert np.linalg.norm(ref_col - cen[:, j]) <= 1e-3 * np.linalg.norm(ref_col)
 
 
-def test_workers_give_the_same_sensitivities(record):
+def test_threads_give_the_same_sensitivities(record):
     truth = Building.yielding()
     names = PAPER_PARAMETERS
     x = np.array([truth.parameters()[n] for n in names])
     lo, hi = np.full(14, -np.inf), np.full(14, np.inf)
-    with ResponseModel(truth, record, CHANNELS, names) as serial:
+    problem = Problem.create(truth, record, _measure(truth, record), names)
+    with ResponseModel(problem) as serial:
         y = serial.simulate(x)
         a = serial.sensitivities(x, y, x, lo, hi)
-    with ResponseModel(truth, record, CHANNELS, names, workers=2) as pooled:
+    with ResponseModel(problem, workers=2) as pooled:
         b = pooled.sensitivities(x, y, x, lo, hi)
         assert pooled.simulations == 14
     assert np.array_equal(a, b)
@@ -157,7 +159,7 @@ def test_standard_errors_match_the_scatter(record):
     true = np.array([truth.parameters()[n] for n in names])
     estimates, stds, covered = [], [], 0
     rng = np.random.default_rng(7)
-    with ResponseModel(truth, record, CHANNELS, names) as model:
+    with ResponseModel(Problem.create(truth, record, clean, names)) as model:
         for _ in range(24):
             problem = Problem.create(truth, record, add_noise(clean, 0.05, rng), names)
             res = identify(problem, model=model)

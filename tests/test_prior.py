@@ -1,0 +1,254 @@
+"""The prior, several records and sequential updating, against closed forms and statistical bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hysid import Building, GroundMotion, Simulator
+from hysid.demo import initial_guess
+from hysid.identify import Options, identify
+from hysid.problem import PAPER_PARAMETERS, Prior, Problem, ProblemError, parse_prior
+from hysid.sensitivity import ResponseModel, stack
+from hysid.sequential import CUSUM_KAPPA, Posterior, cusum_threshold, fold, innovations, siegmund_arl
+from hysid.synthetic import kanai_tajimi
+
+CHANNELS = [f"a[{i}]" for i in range(1, 6)]
+NAMES = ["k[1]", "k[2]", "c[1]"]
+
+
+class LinearModel:
+    """y = H theta (theta the identified values), per record: a model whose posterior is known in closed form."""
+
+    def __init__(self, H: list[np.ndarray], channels: list[int]):
+        self.H, self.nc, self.simulations = H, channels, 0
+
+    def check(self, problem):
+        pass
+
+    def simulate(self, values):
+        self.simulations += len(self.H)
+        return [(H @ values).reshape(-1, nc) for H, nc in zip(self.H, self.nc)]
+
+    def sensitivities(self, values, base, scale, lo, hi, method="forward", rel_step=None):
+        return np.vstack(self.H) * scale  # exact: d y / d (value / scale)
+
+
+def linear_problem(rng, samples=(60,), noise=0.3, prior_std=(4e3, 5e3, 20.0)):
+    """Records of two channels whose values are H theta_true + noise, with a prior off the truth."""
+    truth = np.array([2.0e5, 2.4e5, 50.0])
+    H, records, measured = [], [], []
+    for n in samples:
+        Hk = rng.normal(size=(2 * n, 3)) / np.array([1e4, 1e4, 10.0])
+        H.append(Hk)
+        y = Hk @ truth + noise * rng.standard_normal(2 * n)
+        records.append(GroundMotion(rng.normal(size=n), 0.02))
+        measured.append({"a[1]": y[0::2], "a[2]": y[1::2]})
+    mean = truth + np.array(prior_std) * rng.standard_normal(3)
+    building = Building.paper().with_values(dict(zip(NAMES, mean)))
+    prior = Prior.independent(NAMES, mean, prior_std)
+    problem = Problem.create(building, records, measured, NAMES, noise={"a[1]": noise, "a[2]": noise}, prior=prior)
+    return problem, H, mean, np.diag(np.array(prior_std) ** 2), noise
+
+
+def closed_form(H, y, sigma, mean, P):
+    """The Gaussian posterior of y = H theta + N(0, sigma^2) with prior N(mean, P)."""
+    A = H.T @ H / sigma ** 2 + np.linalg.inv(P)
+    cov = np.linalg.inv(A)
+    return cov @ (H.T @ y / sigma ** 2 + np.linalg.inv(P) @ mean), cov
+
+
+# tight stopping: on a linear model the loop can reach the closed form to round-off
+LINEAR = Options(continuation=0.0, geodesic=False, chi2_tol=1e-16, ftol=1e-16)
+
+
+def test_map_equals_the_closed_form_on_a_linear_problem():
+    problem, H, mean, P, sigma = linear_problem(np.random.default_rng(4))
+    y = stack([e.data() for e in problem.experiments])
+    expected, cov = closed_form(H[0], y, sigma, mean, P)
+    res = identify(problem, LINEAR, LinearModel(H, [2]))
+    assert res.converged, res.reason
+    assert np.allclose(res.values, expected, rtol=1e-9)
+    assert np.allclose(res.covariance, cov, rtol=1e-8)
+    share = 1 - np.diag(cov) / np.diag(P)
+    assert np.allclose(res.data_share, share, atol=1e-9)
+    # the prior pulls: without it the answer is the least-squares one, which differs
+    ml = np.linalg.lstsq(H[0], y, rcond=None)[0]
+    assert np.max(np.abs(ml - expected) / np.sqrt(np.diag(cov))) > 0.01
+
+
+def test_two_records_stacked_equal_the_closed_form_and_two_sequential_updates():
+    """Several records, one parameter set: stacked, the MAP is the closed form of both; folded one at a time
+    (the posterior after the first is the prior of the second, no forgetting), the same (Kalman)."""
+    problem, H, mean, P, sigma = linear_problem(np.random.default_rng(5), samples=(40, 70))
+    y = stack([e.data() for e in problem.experiments])
+    expected, cov = closed_form(np.vstack(H), y, sigma, mean, P)
+    both = identify(problem, LINEAR, LinearModel(H, [2, 2]))
+    assert np.allclose(both.values, expected, rtol=1e-9) and np.allclose(both.covariance, cov, rtol=1e-8)
+    first = Problem(problem.building, problem.experiments[:1], NAMES, problem.bounds, problem.prior)
+    r1 = identify(first, LINEAR, LinearModel(H[:1], [2]))
+    post, _ = fold(None, problem.prior, r1, "r1", threshold=1e9)
+    prior2 = post.prior(forgetting=0.0)
+    second = Problem(problem.building.with_values(dict(zip(NAMES, prior2.mean))), problem.experiments[1:], NAMES,
+                     problem.bounds, prior2)
+    r2 = identify(second, LINEAR, LinearModel(H[1:], [2]))
+    assert np.allclose(r2.values, expected, rtol=1e-8) and np.allclose(r2.covariance, cov, rtol=1e-7)
+
+
+def test_innovations_are_standard_normal_on_a_linear_model():
+    """Under no change, each record's standardized shift of the estimate is N(0, 1): mean and variance
+    inside their 99.9 % bands over 300 records folded one at a time (no forgetting: with it, and a truth
+    that stays put, the shifts are smaller than the filter allows for, and the test only more cautious)."""
+    rng = np.random.default_rng(6)
+    problem, H, mean, P, sigma = linear_problem(rng, samples=(30,))
+    truth = np.array([2.0e5, 2.4e5, 50.0])
+    post, prior, us = None, problem.prior, []
+    for j in range(300):
+        Hk = rng.normal(size=(60, 3)) / np.array([1e4, 1e4, 10.0])
+        y = Hk @ truth + sigma * rng.standard_normal(60)
+        exp = problem.experiments[0]
+        rec = Problem.create(problem.building.with_values(dict(zip(NAMES, prior.mean))), exp.record,
+                             {"a[1]": y[0::2], "a[2]": y[1::2]}, NAMES, noise={"a[1]": sigma, "a[2]": sigma},
+                             prior=prior)
+        res = identify(rec, LINEAR, LinearModel([Hk], [2]))
+        us.append([innovations(prior, res)[n] for n in NAMES])
+        post, _ = fold(post, prior, res, f"r{j}", threshold=1e9)
+        prior = post.prior(forgetting=0.0)
+    u = np.array(us)
+    assert np.all(np.abs(u.mean(axis=0)) < 3.3 / np.sqrt(len(u)))
+    assert np.all(np.abs(u.var(axis=0) - 1) < 3.3 * np.sqrt(2 / len(u)))
+
+
+def test_cusum_false_alarms_match_the_stated_rate():
+    """The threshold from the stated rate: simulated in-control CUSUMs (kappa 1.25) over 5 parameters raise
+    alarms at that rate within the accuracy of Siegmund's approximation (a factor of 1.5 either way)."""
+    rate, m = 0.01, 5
+    h = cusum_threshold(rate, m)
+    assert siegmund_arl(CUSUM_KAPPA, h) == pytest.approx(m / rate, rel=1e-6)
+    rng = np.random.default_rng(7)
+    n = 200_000
+    u = rng.standard_normal((n, m))
+    s = np.zeros(m)
+    alarms = 0
+    for row in u:
+        s = np.maximum(0.0, s - row - CUSUM_KAPPA)
+        hit = s > h
+        if hit.any():
+            alarms += 1
+            s[hit] = 0.0
+    assert rate / 1.5 < alarms / n < rate * 1.5
+    # and a shift of 2.5 std per record is found in about two records
+    assert siegmund_arl(CUSUM_KAPPA, h, shift=2.5) < 3
+
+
+def test_a_parameter_without_sensitivity_returns_its_prior(record):
+    """beta[2] of a linear story (alpha[2] = 1) does not touch the response: its estimate is its prior
+    mean, its std the prior's, its data share 0, and it is flagged."""
+    truth = Building.paper()
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r = sim.run(truth, record)
+    guess = truth.with_values({"k[1]": 210e3, "beta[2]": 0.8})
+    problem = Problem.create(guess, record, {c: r[c] for c in CHANNELS}, ["k[1]", "beta[2]"],
+                             prior="k[1]=0.3,beta[2]=+-0.2")
+    res = identify(problem)
+    assert res.converged, res.reason
+    assert res.parameters["beta[2]"] == 0.8
+    assert res.std[1] == pytest.approx(0.2, rel=1e-9) and res.data_share[1] == pytest.approx(0.0, abs=1e-9)
+    assert res.flags["beta[2]"] == ["prior-dominated"] and res.flags["k[1]"] == []
+    assert res.parameters["k[1]"] == pytest.approx(200e3, rel=1e-6)
+
+
+def test_noise_free_two_records_give_back_all_14(record):
+    """Two records of one building, each its own ground motion, length and measured channels: the 14
+    parameters of the paper's case back to 1e-6 from a guess up to 30 % off, with the default prior."""
+    truth = Building.paper()
+    second = kanai_tajimi(3.0, 0.01, np.random.default_rng(8))
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r1, r2 = sim.run(truth, record), sim.run(truth, second)
+    measured = [{c: r1[c] for c in CHANNELS}, {c: r2[c] for c in ("a[1]", "a[3]", "a[5]")}]
+    guess = initial_guess(truth, np.random.default_rng(9))
+    problem = Problem.create(guess, [record, second], measured, PAPER_PARAMETERS, prior=0.3)
+    res = identify(problem, Options(workers=2))
+    assert res.converged, res.reason
+    true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
+    assert np.max(np.abs(res.values / true - 1)) <= 1e-6
+    assert [len(c) for c in res.channels] == [5, 3] and len(res.fitted) == 2
+    assert res.fitted[1].shape == (second.ag.size, 3)
+
+
+def test_response_model_refuses_another_problem(record):
+    truth = Building.paper()
+    measured = {"a[1]": np.ones(record.ag.size)}
+    model_problem = Problem.create(truth, record, measured, ["k[1]"])
+    other = Problem.create(truth.with_values({"c[3]": 120.0}), record, measured, ["k[1]"])
+    with ResponseModel(model_problem) as model:
+        with pytest.raises(ValueError, match="other values of c\\[3\\]"):
+            identify(other, model=model)
+        with pytest.raises(ValueError, match="identifies"):
+            identify(Problem.create(truth, record, measured, ["k[2]"]), model=model)
+
+
+def test_every_parameter_held_at_a_bound_ends_cleanly(record):
+    """The truth (alpha = 0.2) lies above the bounds, so the only parameter is held at its upper bound: the
+    loop ends there (no IndexError), and says that this model cannot explain the data."""
+    truth = Building.paper()
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r = sim.run(truth, record)
+    guess = truth.with_values({"alpha[1]": 0.1})
+    problem = Problem.create(guess, record, {c: r[c] for c in CHANNELS}, ["alpha[1]"], bounds={"alpha[1]": (0, 0.1)})
+    res = identify(problem, Options(continuation=0.0, restarts=1))
+    assert res.parameters["alpha[1]"] == 0.1 and res.flags["alpha[1]"] == ["at-bound"]
+    assert not res.converged and "residual is not what the noise explains" in res.reason
+    assert res.restarts == 1 and np.isfinite(res.std[0])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(lambda_rule="lcruve"), "lambda_rule"),
+    (dict(lambda_rule="fixed"), "lambda_value"),
+    (dict(differences="centered"), "differences"),
+    (dict(max_iterations=0), "max_iterations"),
+    (dict(chi2_tol=-1.0), "chi2_tol"),
+    (dict(fit_alpha=2.0), "fit_alpha"),
+    (dict(restarts=-1), "restarts"),
+])
+def test_options_are_checked_when_made(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Options(**kwargs)
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("k[1]=-0.3", "positive"),
+    ("k[1]=abc", "relative std"),
+    ("q[1]=0.3", "not identified"),
+    ({"k[1]": 0.3, "c[9]": 0.1}, "not identified"),
+    ("k[1]=+-0", "absolute std must be a positive"),
+    (True, "got bool"),
+    ([0.3], "expected none"),
+])
+def test_bad_priors_are_refused_with_reason(spec, message):
+    with pytest.raises(ProblemError, match=message):
+        parse_prior(spec, ["k[1]", "gamma[1]"], np.array([2e5, 0.5]))
+
+
+def test_prior_forms():
+    names, values = ["k[1]", "gamma[1]"], np.array([2e5, 0.0])
+    assert parse_prior("none", names, values) is None and parse_prior(None, names, values) is None
+    p = parse_prior("k[1]=30%,gamma[1]=+-0.1", names, values)
+    assert np.allclose(p.std, [6e4, 0.1]) and np.array_equal(p.mean, values)
+    p = parse_prior({"k[1]": 0.5}, names, values)
+    assert p.std[0] == 1e5 and np.isinf(p.std[1])
+    with pytest.raises(ProblemError, match="value is 0"):
+        parse_prior(0.3, names, values)  # a relative std of gamma = 0 means nothing
+
+
+def test_posterior_round_trip_and_forgetting_cap():
+    post = Posterior(["k[1]", "c[1]"], np.array([2e5, 50.0]), np.diag([1e6, 4.0]), ["a", "b"],
+                     {"k[1]": {"S": 1.5, "since": "b", "before": 2e5, "before_std": 1e3}})
+    back = Posterior.from_dict(post.to_dict())
+    assert back.to_dict() == post.to_dict()
+    cap = Prior.independent(["k[1]", "c[1]"], [2e5, 50.0], [6e4, 2.0])
+    prior = post.prior(forgetting=0.01, cap=cap)
+    assert prior.cov[0, 0] == pytest.approx(1e6 + (0.01 * 2e5) ** 2)  # the random walk
+    assert prior.cov[1, 1] == pytest.approx(4.0)  # 4 + 0.5^2 would exceed the structure's initial prior
+    post.reopen = ["k[1]"]
+    assert post.prior(0.01, cap).cov[0, 0] == pytest.approx(6e4 ** 2)  # an alarm re-opens the parameter
