@@ -30,6 +30,7 @@ from hysid import Building, Simulator, el_centro
 from hysid.identify import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, add_noise
 from hysid.sensitivity import ResponseModel, default_workers, stack
+from hysid.synthetic import kanai_tajimi
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
 
@@ -79,9 +80,13 @@ def baseline(problem: Problem, model: ResponseModel) -> tuple[np.ndarray, np.nda
     return sol.x * scale, np.sqrt(np.diag(cov)) * scale, runs[0], bool(sol.success)
 
 
-def run(seeds: int, noises: list[float], workers: int, with_baseline: bool = False) -> bool:
+def run(seeds: int, noises: list[float], workers: int, with_baseline: bool = False,
+        excitation: str = "elcentro") -> bool:
     truth = Building.paper()
-    record = el_centro(4.0)
+    if excitation == "elcentro":
+        record = el_centro(4.0)
+    else:  # one synthetic earthquake for every seed, as the sequential study's records
+        record = kanai_tajimi(4.0, 0.02, np.random.default_rng(2027))
     with Simulator(5, outputs=CHANNELS) as sim:
         r = sim.run(truth, record)
     clean = {c: r[c] for c in CHANNELS}
@@ -122,9 +127,9 @@ def run(seeds: int, noises: list[float], workers: int, with_baseline: bool = Fal
             z, cover, share = np.array(z), np.array(cover), np.array(share)
             zrms = np.sqrt(np.mean(z ** 2, axis=0))
             coverage = cover.mean(axis=0)
-            print(f"\npaper's building, El Centro 4 s, {noise:.0%} noise, {seeds} seeds: {conv} converged, "
-                  f"{glob} at the global minimum, FMU runs median {np.median(runs):.0f} (max {max(runs)}), "
-                  f"{time.perf_counter() - t0:.0f} s")
+            print(f"\npaper's building, {record.name or excitation} 4 s, {noise:.0%} noise, {seeds} seeds: "
+                  f"{conv} converged, {glob} at the global minimum, FMU runs median {np.median(runs):.0f} "
+                  f"(max {max(runs)}), {time.perf_counter() - t0:.0f} s")
             print("| parameter | RMS z | 95 % coverage | mean data share |" + (" baseline RMS z | baseline coverage |"
                                                                            if with_baseline else ""))
             print("|---|---|---|---|" + ("---|---|" if with_baseline else ""))
@@ -160,8 +165,9 @@ def main() -> None:
     ap.add_argument("--noise", type=float, nargs="+", default=[0.05, 0.10])
     ap.add_argument("--workers", type=int, default=default_workers())
     ap.add_argument("--baseline", action="store_true", help="also fit every seed with scipy least_squares")
+    ap.add_argument("--excitation", choices=["elcentro", "kanai-tajimi"], default="elcentro")
     args = ap.parse_args()
-    sys.exit(0 if run(args.seeds, args.noise, args.workers, args.baseline) else 1)
+    sys.exit(0 if run(args.seeds, args.noise, args.workers, args.baseline, args.excitation) else 1)
 
 
 if __name__ == "__main__":

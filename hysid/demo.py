@@ -13,7 +13,7 @@ from hysid.identify import IdentificationResult, Options, identify
 from hysid.problem import DEFAULT_PRIOR, PAPER_PARAMETERS, Problem, add_noise, parse_prior
 from hysid.records import el_centro
 from hysid.sensitivity import ResponseModel, default_workers
-from hysid.sequential import CUSUM_KAPPA, cusum_threshold, update
+from hysid.sequential import BLOCK, CUSUM_KAPPA, Monitor, cusum_threshold
 from hysid.simulator import Simulator
 from hysid.synthetic import kanai_tajimi
 
@@ -88,21 +88,21 @@ def _sequence(out: Path, rng: np.random.Generator, opts: Options) -> None:
     prior0 = parse_prior(DEFAULT_PRIOR, names, x0)
     threshold = cusum_threshold(ALERT_RATE, sum(n.startswith("k[") for n in names))
     print(f"\nmonitoring: {RECORDS} records of 4 s (Kanai-Tajimi ground motions, 0.3 g, 5 % noise), each fitted with "
-          f"the posterior so far as its prior (forgetting {FORGETTING:g} per record); story {LOSS_STORY} loses "
+          f"the posterior so far as its prior (the last {BLOCK} records fitted together; forgetting {FORGETTING:g} "
+          f"per record); story {LOSS_STORY} loses "
           f"{LOSS:.0%} of its stiffness from record {LOSS_FROM} on; alarm: CUSUM of the stiffness innovations, "
           f"kappa {CUSUM_KAPPA:g}, h {threshold:.2f} (false alarms {ALERT_RATE:g} per record)")
     print(f"  {'record':>6s} {'k[1] kN/m':>16s} {'k[2] kN/m':>16s} {'k[3] kN/m':>16s} {'c[1] N.s/m':>14s}  alarms")
-    posterior, estimates, alerts = None, [], []
+    estimates, alerts = [], []
     key = f"k[{LOSS_STORY}]"
     with Simulator(5, outputs=CHANNELS) as sim:
+        monitor = Monitor(design, names, prior0, FORGETTING, threshold, options=opts, simulator=sim)
         for j in range(1, RECORDS + 1):
             building = truth.with_values({key: truth.parameters()[key] * (1 - LOSS)}) if j >= LOSS_FROM else truth
             record = kanai_tajimi(4.0, 0.02, rng)
             response = sim.run(building, record)
             measured = add_noise({c: response[c] for c in CHANNELS}, 0.05, rng)
-            up = update(design, names, prior0, posterior, record, measured, f"r{j}", FORGETTING, threshold,
-                        options=opts, simulator=sim)
-            posterior = up.posterior
+            up = monitor.add(f"r{j}", record, measured)
             est = dict(up.result.to_dict(), prior_dominated=up.prior_dominated)
             estimates.append(est)
             for a in up.alarms:

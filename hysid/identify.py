@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
+from scipy.stats import truncnorm
 from threadpoolctl import threadpool_limits
 
 from hysid.problem import Problem
@@ -146,6 +147,7 @@ class IdentificationResult:
     fitted: Responses = field(repr=False)
     history: list[Iteration] = field(repr=False)
     at_bounds: list[str] = field(default_factory=list)
+    bounds: list[tuple[float, float]] = field(default_factory=list)  # of each parameter, for the intervals
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -164,10 +166,19 @@ class IdentificationResult:
             out[n] = f
         return out
 
-    def interval(self, name: str, z: float = 1.959964) -> tuple[float, float]:
-        """Credible interval of a parameter (95 % by default) from its posterior standard deviation."""
+    def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
+        """Central credible interval of a parameter (95 % by default): the Gaussian posterior restricted to
+        the parameter's bounds (a truncated normal), so that an estimate near a bound such as n >= 1 gets
+        the skewed interval it has, not a symmetric one reaching past the bound."""
         j = self.names.index(name)
-        return float(self.values[j] - z * self.std[j]), float(self.values[j] + z * self.std[j])
+        mu, sd = float(self.values[j]), float(self.std[j])
+        lo, hi = self.bounds[j] if self.bounds else (-math.inf, math.inf)
+        if not (math.isfinite(sd) and sd > 0):
+            return (mu, mu) if sd == 0 else (lo, hi)
+        q = (1 - level) / 2
+        a, b = (lo - mu) / sd, (hi - mu) / sd
+        low, high = truncnorm.ppf([q, 1 - q], a, b, loc=mu, scale=sd)
+        return float(low), float(high)
 
     def to_dict(self) -> dict:
         """JSON-ready summary: parameters, std, data share, flags, converged, and the diagnostics."""
@@ -176,6 +187,7 @@ class IdentificationResult:
         return {
             "parameters": {n: float(v) for n, v in zip(self.names, self.values)},
             "std": {n: num(s) for n, s in zip(self.names, self.std)},
+            "interval": {n: [num(v) for v in self.interval(n)] for n in self.names},
             "prior_std": {n: num(s) for n, s in zip(self.names, self.prior_std)},
             "data_share": {n: float(s) for n, s in zip(self.names, self.data_share)},
             "flags": self.flags,
@@ -721,7 +733,7 @@ def _result(problem: Problem, objective: _Objective, state: _State, opts: Option
         prior_dominated=prior_dominated, converged=converged, reason=reason, iterations=iteration, simulations=0,
         wall_time=0.0, cost=pt.objective, chi2=pt.chi2, channels=[e.channels for e in problem.experiments],
         noise_estimate=noise, fit_test=_fit_test(objective, pt, p_eff, opts), restarts=0, fitted=pt.y,
-        history=history, at_bounds=at_bounds)
+        history=history, at_bounds=at_bounds, bounds=[problem.bounds[n] for n in names])
 
 
 def multistart(problem: Problem, starts: int, spread: float, rng: np.random.Generator,

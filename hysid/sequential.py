@@ -52,19 +52,26 @@ def cusum_threshold(rate: float, monitored: int, kappa: float = CUSUM_KAPPA) -> 
 
 @dataclass
 class Posterior:
-    """A structure's state of knowledge: mean and covariance of the identified parameters, the records
-    folded in, and the change statistics."""
+    """A structure's state of knowledge: mean and covariance of the identified parameters after every
+    record so far, the records folded in, the base (the posterior before the current block of records,
+    which are fitted again, stacked, with each new one) and the change statistics."""
 
     names: list[str]
     mean: np.ndarray
     cov: np.ndarray
     records: list[str] = field(default_factory=list)
     cusum: dict[str, dict] = field(default_factory=dict)  # per watched parameter, see fold
-    reopen: list[str] = field(default_factory=list)  # parameters that changed: the next prior forgets them
+    reopen: list[str] = field(default_factory=list)  # parameters that changed: the next base forgets them
+    base_mean: np.ndarray | None = None  # None: the structure's initial prior
+    base_cov: np.ndarray | None = None
+    block: list[str] = field(default_factory=list)  # records since the base, fitted with the next one
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
         self.cov = np.asarray(self.cov, float)
+        if self.base_mean is not None:
+            self.base_mean = np.asarray(self.base_mean, float)
+            self.base_cov = np.asarray(self.base_cov, float)
 
     @property
     def std(self) -> np.ndarray:
@@ -74,35 +81,52 @@ class Posterior:
     def to_dict(self) -> dict:
         """JSON-ready (for the service's database)."""
         return {"names": self.names, "mean": self.mean.tolist(), "cov": self.cov.tolist(), "records": self.records,
-                "cusum": self.cusum, "reopen": self.reopen}
+                "cusum": self.cusum, "reopen": self.reopen, "block": self.block,
+                "base_mean": None if self.base_mean is None else self.base_mean.tolist(),
+                "base_cov": None if self.base_cov is None else self.base_cov.tolist()}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
         """Back from to_dict."""
+        base = data.get("base_mean")
         return cls(list(data["names"]), np.array(data["mean"], float), np.array(data["cov"], float),
-                   list(data.get("records", [])), dict(data.get("cusum", {})), list(data.get("reopen", [])))
+                   list(data.get("records", [])), dict(data.get("cusum", {})), list(data.get("reopen", [])),
+                   None if base is None else np.array(base, float),
+                   None if base is None else np.array(data["base_cov"], float), list(data.get("block", [])))
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
-        """The prior of the next record: this posterior with each variance raised by (forgetting x |mean|)^2
-        (a random walk of relative std `forgetting` per record, so that real change can be followed),
-        no variance above the `cap` prior's (the information a structure started with). Parameters in `reopen`
-        (an alarm was raised on them) take the cap's variance, uncorrelated: the next record sets them afresh."""
-        if not (math.isfinite(forgetting) and forgetting >= 0):
-            raise ValueError(f"forgetting must be a number >= 0, got {forgetting}")
-        cov = self.cov + np.diag((forgetting * np.abs(self.mean)) ** 2)
-        if cap is not None and self.reopen:
-            # a parameter that changed starts afresh from the initial prior's variance, uncorrelated
-            j = [self.names.index(n) for n in self.reopen]
-            keep = np.diag(cov)[j].copy()
-            cov[j, :] = 0.0
-            cov[:, j] = 0.0
-            cov[j, j] = np.maximum(np.diag(cap.cov)[j], keep)
-        if cap is not None:
-            limit = np.diag(cap.cov)
-            var = np.diag(cov)
-            shrink = np.sqrt(np.where(var > limit, limit / var, 1.0))
-            cov = cov * np.outer(shrink, shrink)
-        return Prior(list(self.names), self.mean.copy(), (cov + cov.T) / 2)
+        """The prior of the next record on its own: this posterior with each variance raised by
+        (forgetting x |mean|)^2 (a random walk of relative std `forgetting` per record, so that real change
+        can be followed), no variance above the `cap` prior's (the information the structure started with).
+        It is what each record's innovation is measured against."""
+        return _inflated(self.names, self.mean, self.cov, forgetting, 1, cap, [])
+
+    def base_prior(self, forgetting: float, cap: Prior, records: int) -> Prior:
+        """The prior of the next fit (the block's records and the new one, `records` in all): the base raised
+        by the random walk of `records` records, capped by the initial prior `cap`. Parameters in `reopen` (an
+        alarm was raised on them) take the cap's variance, uncorrelated: the next record sets them afresh."""
+        if self.base_mean is None:
+            return cap
+        return _inflated(self.names, self.base_mean, self.base_cov, forgetting, records, cap, self.reopen)
+
+
+def _inflated(names: list[str], mean: np.ndarray, cov: np.ndarray, forgetting: float, records: int,
+              cap: Prior | None, reopen: list[str]) -> Prior:
+    if not (math.isfinite(forgetting) and forgetting >= 0):
+        raise ValueError(f"forgetting must be a number >= 0, got {forgetting}")
+    cov = cov + np.diag(records * (forgetting * np.abs(mean)) ** 2)
+    if cap is not None and reopen:
+        j = [names.index(n) for n in reopen]
+        keep = np.diag(cov)[j].copy()
+        cov[j, :] = 0.0
+        cov[:, j] = 0.0
+        cov[j, j] = np.maximum(np.diag(cap.cov)[j], keep)
+    if cap is not None:
+        limit = np.diag(cap.cov)
+        var = np.diag(cov)
+        shrink = np.sqrt(np.where(var > limit, limit / var, 1.0))
+        cov = cov * np.outer(shrink, shrink)
+    return Prior(list(names), mean.copy(), (cov + cov.T) / 2)
 
 
 def innovations(prior: Prior, result: IdentificationResult) -> dict[str, float]:
@@ -145,12 +169,14 @@ class ChangeAlarm:
 
 
 def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
-         threshold: float, monitor: tuple[str, ...] = ("k",)) -> tuple[Posterior, list[ChangeAlarm]]:
-    """The posterior after a record fitted with `prior`, and the alarms its innovations raise.
+         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1) -> tuple[Posterior, list[ChangeAlarm]]:
+    """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
+    (the previous posterior, inflated) raise.
 
     `monitor` names the parameter kinds whose losses are watched (story stiffness by default). Each
     watched parameter keeps its CUSUM S, the record its current run began with and its value and std
-    then; an alarm reports that value as "before" and this record's estimate as "after".
+    then; an alarm reports that value as "before" and this record's estimate as "after". Records are
+    fitted in blocks of `block`: when the block is full, or an alarm is raised, the fit becomes the base.
     """
     cusum = {k: dict(v) for k, v in (posterior.cusum if posterior else {}).items()}
     records = (list(posterior.records) if posterior else []) + [record_id]
@@ -169,8 +195,21 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
                                       records[records.index(state["since"]):]))
             state = {"S": 0.0}  # the posterior follows the new value: watch afresh from here
         cusum[name] = state
-    return Posterior(list(result.names), result.values.copy(), result.covariance.copy(), records, cusum,
-                     [a.parameter for a in alarms]), alarms
+    pending = (list(posterior.block) if posterior else []) + [record_id]
+    base_mean = posterior.base_mean if posterior else None
+    base_cov = posterior.base_cov if posterior else None
+    reopen = list(posterior.reopen) if posterior else []
+    if len(pending) >= block or alarms:
+        base_mean, base_cov, pending, reopen = result.values.copy(), result.covariance.copy(), [], []
+    reopen += [a.parameter for a in alarms if a.parameter not in reopen]
+    return Posterior(list(result.names), result.values.copy(), result.covariance.copy(), records, cusum, reopen,
+                     base_mean, base_cov, pending), alarms
+
+
+#: records fitted together before their information is summarized as a Gaussian: one record's posterior
+#: of a weakly determined Bouc-Wen parameter can be far from Gaussian (a narrow peak and a long tail),
+#: that of a few stacked records much less so (docs/performance.md, the sequential study)
+BLOCK = 4
 
 
 @dataclass
@@ -189,22 +228,52 @@ class Update:
 def update(building: Building, names: list[str], initial_prior: Prior, posterior: Posterior | None,
            record: GroundMotion, measured: dict[str, np.ndarray], record_id: str, forgetting: float,
            threshold: float, bounds: dict | None = None, noise: dict | None = None, options: Options | None = None,
-           simulator: Simulator | None = None) -> Update:
-    """Fit one record with the current posterior (inflated by `forgetting`, or `initial_prior` for the first
-    record) as its prior, starting at the prior mean; fold it into the posterior and test for change.
+           simulator: Simulator | None = None, earlier: list[tuple[GroundMotion, dict]] = (),
+           block: int = BLOCK) -> Update:
+    """Fold one record into a structure's posterior and test for change.
 
-    `building` holds the values of the parameters that are not identified; `threshold` is the CUSUM's
-    (see cusum_threshold).
+    The record is fitted stacked with the records of the current block (`earlier`, the data of
+    posterior.block, in order), with the base posterior inflated by `forgetting` as the prior (the
+    initial prior for the first block), starting at the latest estimate. `building` holds the values of
+    the parameters that are not identified; `threshold` is the CUSUM's (see cusum_threshold).
     """
-    prior = initial_prior if posterior is None else posterior.prior(forgetting, initial_prior)
-    start = building.with_values(dict(zip(names, map(float, prior.mean))))
-    problem = Problem.create(start, record, measured, names, bounds, noise, prior=prior)
+    pending = list(posterior.block) if posterior else []
+    if len(earlier) != len(pending):
+        raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
+    prior = initial_prior if posterior is None else posterior.base_prior(forgetting, initial_prior, len(pending) + 1)
+    against = initial_prior if posterior is None else posterior.prior(forgetting, initial_prior)
+    start = building.with_values(dict(zip(names, map(float, against.mean))))
+    recs = [r for r, _ in earlier] + [record]
+    meas = [m for _, m in earlier] + [measured]
+    problem = Problem.create(start, recs, meas, names, bounds, noise, prior=prior)
     opts = options or Options()
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
         result = identify(problem, opts, model)
-    new, alarms = fold(posterior, prior, result, record_id, threshold)
+    new, alarms = fold(posterior, against, result, record_id, threshold, block=block)
     var0 = np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
-    limit = opts.prior_dominated
     return Update(result, prior, new, alarms, dict(zip(names, map(float, share))),
-                  [n for n, s in zip(names, share) if s < limit])
+                  [n for n, s in zip(names, share) if s < opts.prior_dominated])
+
+
+class Monitor:
+    """A structure watched record by record in memory (the service keeps the same state in its database)."""
+
+    def __init__(self, building: Building, names: list[str], initial_prior: Prior, forgetting: float,
+                 threshold: float, bounds: dict | None = None, noise: dict | None = None,
+                 options: Options | None = None, simulator: Simulator | None = None, block: int = BLOCK) -> None:
+        self.building, self.names, self.initial_prior = building, names, initial_prior
+        self.forgetting, self.threshold, self.block = forgetting, threshold, block
+        self.bounds, self.noise, self.options, self.simulator = bounds, noise, options, simulator
+        self.posterior: Posterior | None = None
+        self._data: dict[str, tuple[GroundMotion, dict]] = {}
+
+    def add(self, record_id: str, record: GroundMotion, measured: dict[str, np.ndarray]) -> Update:
+        """Fold one record in."""
+        earlier = [self._data[r] for r in (self.posterior.block if self.posterior else [])]
+        up = update(self.building, self.names, self.initial_prior, self.posterior, record, measured, record_id,
+                    self.forgetting, self.threshold, self.bounds, self.noise, self.options, self.simulator,
+                    earlier, self.block)
+        self.posterior = up.posterior
+        self._data = {r: ((record, measured) if r == record_id else self._data[r]) for r in up.posterior.block}
+        return up

@@ -250,5 +250,36 @@ def test_posterior_round_trip_and_forgetting_cap():
     prior = post.prior(forgetting=0.01, cap=cap)
     assert prior.cov[0, 0] == pytest.approx(1e6 + (0.01 * 2e5) ** 2)  # the random walk
     assert prior.cov[1, 1] == pytest.approx(4.0)  # 4 + 0.5^2 would exceed the structure's initial prior
-    post.reopen = ["k[1]"]
-    assert post.prior(0.01, cap).cov[0, 0] == pytest.approx(6e4 ** 2)  # an alarm re-opens the parameter
+    post.base_mean, post.base_cov, post.reopen = post.mean, post.cov, ["k[1]"]
+    base = post.base_prior(0.01, cap, records=2)
+    assert base.cov[0, 0] == pytest.approx(6e4 ** 2)  # an alarm re-opens the parameter
+    assert base.cov[1, 1] == pytest.approx(4.0) and base.cov[0, 1] == 0
+
+
+def test_a_block_of_records_is_fitted_stacked(record):
+    """Within a block the monitor's estimate after each record is the stacked fit of all records so far
+    with the initial prior (same data, same prior: equal within the stopping tolerance, 0.1 std); the
+    block then becomes the base and the next record is fitted against it."""
+    from hysid.sequential import Monitor
+    truth = Building.paper()
+    rng = np.random.default_rng(10)
+    names = ["k[1]", "k[2]", "c[1]", "c[2]"]
+    prior0 = parse_prior(0.3, names, np.array([truth.parameters()[n] for n in names]))
+    records, measured = [], []
+    with Simulator(5, outputs=CHANNELS) as sim:
+        for _ in range(3):
+            rec = kanai_tajimi(2.0, 0.02, rng)
+            r = sim.run(truth, rec)
+            records.append(rec)
+            measured.append({c: r[c] + 0.05 * np.sqrt(np.mean(r[c] ** 2)) * rng.standard_normal(r[c].size)
+                             for c in CHANNELS})
+        monitor = Monitor(truth, names, prior0, forgetting=0.0, threshold=1e9, simulator=sim, block=2)
+        for j in range(3):
+            up = monitor.add(f"r{j}", records[j], measured[j])
+            assert len(up.result.channels) == (j % 2) + 1  # records 1-2 a block, record 3 on the new base
+            if j < 2:
+                stacked = identify(Problem.create(truth, records[:j + 1], measured[:j + 1], names, prior=prior0))
+                assert np.all(np.abs(up.result.values - stacked.values) <= 0.1 * stacked.std)
+                assert np.allclose(up.result.std, stacked.std, rtol=0.02)
+    assert monitor.posterior.block == ["r2"] and monitor.posterior.records == ["r0", "r1", "r2"]
+    assert np.array_equal(monitor.posterior.base_mean, up.prior.mean)
