@@ -6,24 +6,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from hysid.building import Building, BuildingError
 from hysid.fmubuild import FMUBuildError, build_fmu
-from hysid.problem import ProblemError
-from hysid.records import GroundMotion, RecordError, load_record, read_csv_columns, uniform_step
-from hysid.simulator import Response, SimulationError, Simulator
+from hysid.measurements import read_measurements, write_response_csv
+from hysid.problem import ProblemError, default_parameters
+from hysid.records import RecordError, load_record
+from hysid.simulator import SimulationError, Simulator
 
-
-def write_response_csv(response: Response, path: str | Path) -> Path:
-    """Write `t,ag,<outputs>` with full double precision."""
-    data = np.column_stack([response.t, response.ag, response.values])
-    header = ",".join(["t", "ag", *response.names])
-    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.17g")
-    return Path(path)
+__all__ = ["main", "parser", "parse_bounds", "parse_noise", "read_measurements", "write_response_csv"]
 
 
 def _building(path: str | None, levels: int | None = None) -> Building:
@@ -51,18 +45,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"wrote {plot_accelerations(response, fig_dir / 'accelerations.png', record.name)}")
         print(f"wrote {plot_hysteresis(response, building, fig_dir / 'hysteresis.png', record.name)}")
     return 0
-
-
-def read_measurements(path: str) -> tuple[GroundMotion, dict[str, np.ndarray]]:
-    """Read `t,ag,<measured output names>` (ag in m/s2) into a record and measured channels."""
-    cols = read_csv_columns(path)
-    names = list(cols)
-    if names[:2] != ["t", "ag"]:
-        raise RecordError(f"{path}: the header must start with t,ag then the measured outputs, found {names}")
-    if len(names) < 3:
-        raise RecordError(f"{path}: no measured channel after t,ag")
-    record = GroundMotion(cols["ag"], uniform_step(cols["t"], path), Path(path).stem, float(cols["t"][0]))
-    return record, {n: cols[n] for n in names[2:]}
 
 
 def _pairs(text: str | None, what: str) -> dict[str, str]:
@@ -96,15 +78,6 @@ def parse_noise(text: str | None) -> dict[str, float]:
         return {n: float(v) for n, v in _pairs(text, "--noise").items()}
     except ValueError as exc:
         raise ProblemError(f"--noise: {exc}") from None
-
-
-def default_parameters(building: Building) -> list[str]:
-    """Every stiffness and damping, and alpha, beta, gamma, n of each nonlinear story."""
-    N = building.levels
-    names = [f"k[{i + 1}]" for i in range(N)] + [f"c[{i + 1}]" for i in range(N)]
-    for i in building.nonlinear_stories():
-        names += [f"{a}[{i + 1}]" for a in ("alpha", "beta", "gamma", "n")]
-    return names
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -190,114 +163,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(Path(args.out), seed=args.seed)
 
 
-def cmd_serve(args: argparse.Namespace) -> int:
-    from hysid_service.schema import Limits
-    from hysid_service.server import serve
-    structures = [x.strip() for x in args.structures.split(",")] if args.structures else None
-    return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, structures,
-                 Limits(max_payload=args.max_payload, max_samples=args.max_samples,
-                        max_channels=args.max_channels, max_structures=args.max_structures,
-                        rate_limit=args.rate_limit), args.gap_timeout)
-
-
-def _client(args: argparse.Namespace):
-    from hysid_service.client import Client
-    return Client(args.connect, args.zenoh_config, timeout=args.timeout)
-
-
-def cmd_configure(args: argparse.Namespace) -> int:
-    from hysid_service.client import ServiceError
-    building = _building(args.building)
-    measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
-        [f"a[{i + 1}]" for i in range(building.levels)]
-    identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
-    config = {"building": building.to_dict(), "identify": identify, "measured": measured,
-              "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
-    with _client(args) as client:
-        try:
-            print(json.dumps(client.configure(args.structure, config)))
-        except ServiceError as exc:
-            print(f"hysid: error: {exc}", file=sys.stderr)
-            return 2
-    return 0
-
-
-def cmd_send(args: argparse.Namespace) -> int:
-    from hysid_service.client import ServiceError, record_from_arrays
-    if args.record:
-        record, channels = read_measurements(args.record)
-    else:  # a simulated record of the building with noise, as a data box would send
-        from hysid.problem import add_noise
-        from hysid.records import el_centro
-        building = _building(args.building)
-        record = el_centro(args.duration)
-        with Simulator(building.levels, outputs=[f"a[{i + 1}]" for i in range(building.levels)]) as sim:
-            r = sim.run(building, record)
-        channels = add_noise({n: r[n] for n in r.names}, args.noise, np.random.default_rng(args.seed))
-    rid = args.record_id or f"{args.structure}-{int(time.time() * 1000)}"
-    payload = record_from_arrays(rid, record.dt, record.ag, channels, record.t0)
-    with _client(args) as client:
-        try:
-            if args.stream:
-                n = client.stream(args.structure, payload, box=args.box, chunk_samples=args.chunk)
-                print(json.dumps({"record_id": rid, "streamed_chunks": n}))
-            else:
-                print(json.dumps(client.send(args.structure, payload, retries=args.retries)))
-        except ServiceError as exc:
-            print(f"hysid: error: {exc}", file=sys.stderr)
-            return 2
-    return 0
-
-
-def cmd_watch(args: argparse.Namespace) -> int:
-    import threading
-    seen = threading.Semaphore(0)
-
-    def show(kind: str, payload: dict) -> None:
-        if kind == "estimate":
-            values = "  ".join(f"{n}={v:.6g}" for n, v in payload.get("parameters", {}).items())
-            print(f"estimate {payload.get('id')} of {payload.get('record_ids')}: converged="
-                  f"{payload.get('converged')} {values}", flush=True)
-        else:
-            print(f"ALERT {json.dumps(payload)}", flush=True)
-        seen.release()
-
-    with _client(args) as client:
-        subs = client.watch(args.structure, show)
-        try:
-            for _ in range(args.count) if args.count else iter(int, 1):
-                seen.acquire()
-        except KeyboardInterrupt:
-            pass
-        for sub in subs:
-            sub.undeclare()
-    return 0
-
-
-def cmd_query(args: argparse.Namespace) -> int:
-    payload = None
-    if args.payload:
-        payload = Path(args.payload[1:]).read_bytes() if args.payload.startswith("@") else args.payload.encode()
-    with _client(args) as client:
-        replies = client.get(args.key, payload)
-    if not replies:
-        print(f"hysid: error: no reply on {args.key}", file=sys.stderr)
-        return 2
-    code = 0
-    for ok, data in replies:
-        if args.out and ok:
-            Path(args.out).write_bytes(data)
-            print(f"wrote {args.out} ({len(data)} bytes)")
-            continue
-        try:
-            text = json.dumps(json.loads(data), indent=2)
-        except ValueError:
-            text = data.decode(errors="replace")
-        print(text if ok else f"error: {text}")
-        code = code if ok else 2
-    return code
-
-
 def parser() -> argparse.ArgumentParser:
     """The argument parser of `hysid`."""
     p = argparse.ArgumentParser(prog="hysid", description=__doc__)
@@ -340,65 +205,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
     i.set_defaults(func=cmd_identify)
 
-    def zenoh_args(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the service's endpoint")
-        q.add_argument("--zenoh-config", help="a zenoh JSON5 config file (mode, endpoints, TLS, auth)")
-        q.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a reply")
-
-    sv = sub.add_parser("serve", help="run the zenoh identification service")
-    sv.add_argument("--listen", help="endpoint to listen on (default tcp/127.0.0.1:7447 without --zenoh-config)")
-    sv.add_argument("--db", default="hysid-service.db", help="SQLite database (default hysid-service.db)")
-    sv.add_argument("--zenoh-config", help="a zenoh JSON5 config file (peer/client/router, endpoints, TLS, ACL)")
-    sv.add_argument("--workers", type=int, default=1, help="identification worker processes (default 1)")
-    sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
-    sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
-    sv.add_argument("--max-payload", type=int, default=8 * 1024 * 1024, help="largest payload in bytes")
-    sv.add_argument("--max-samples", type=int, default=200_000, help="most samples per channel of a record")
-    sv.add_argument("--max-channels", type=int, default=64, help="most channels of a record")
-    sv.add_argument("--max-structures", type=int, default=1000, help="most structures served")
-    sv.add_argument("--rate-limit", type=float, default=0.0,
-                    help="records per second per client, bursts of twice that (default 0: no limit)")
-    sv.add_argument("--gap-timeout", type=float, default=10.0,
-                    help="seconds after its last chunk that an incomplete streamed record is reported as a gap")
-    sv.set_defaults(func=cmd_serve)
-
-    cf = sub.add_parser("configure", help="register or update a structure with the service")
-    cf.add_argument("structure")
-    cf.add_argument("--building", help="building TOML (initial guesses; default the paper's)")
-    cf.add_argument("--identify", help="parameters by FMU name (default: every k, c and Bouc-Wen parameter)")
-    cf.add_argument("--measured", help="measured channels (default a[1..N])")
-    cf.add_argument("--bounds")
-    cf.add_argument("--noise")
-    zenoh_args(cf)
-    cf.set_defaults(func=cmd_configure)
-
-    se = sub.add_parser("send", help="send a record (acknowledged, retried) or stream it in chunks")
-    se.add_argument("structure")
-    se.add_argument("--record", help="CSV t,ag,<channels> (default: simulate one)")
-    se.add_argument("--record-id", help="id of the record (default: structure and time)")
-    se.add_argument("--building", help="building to simulate (default the paper's)")
-    se.add_argument("--duration", type=float, default=4.0)
-    se.add_argument("--noise", type=float, default=0.05, help="relative noise of a simulated record")
-    se.add_argument("--seed", type=int, default=0)
-    se.add_argument("--retries", type=int, default=5)
-    se.add_argument("--stream", action="store_true", help="publish chunks from an advanced publisher")
-    se.add_argument("--box", default="box", help="data box name (stream key hysid/<structure>/stream/<box>)")
-    se.add_argument("--chunk", type=int, default=100, help="samples per chunk")
-    zenoh_args(se)
-    se.set_defaults(func=cmd_send)
-
-    wa = sub.add_parser("watch", help="print estimates and alerts of a structure as they arrive")
-    wa.add_argument("structure")
-    wa.add_argument("--count", type=int, help="stop after this many messages")
-    zenoh_args(wa)
-    wa.set_defaults(func=cmd_watch)
-
-    qu = sub.add_parser("query", help="query a key, e.g. hysid/<structure>/status")
-    qu.add_argument("key")
-    qu.add_argument("--payload", help="JSON text, or @file")
-    qu.add_argument("--out", help="write the reply bytes to this file (e.g. export/fmu)")
-    zenoh_args(qu)
-    qu.set_defaults(func=cmd_query)
+    from hysid_service.cli import add_commands
+    add_commands(sub)  # serve, configure, send, watch, query: the service's own commands
 
     f = sub.add_parser("fmu", help="the FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True)

@@ -144,3 +144,12 @@ class Problem:
 def add_noise(response: dict[str, np.ndarray], fraction: float, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Add Gaussian white noise of standard deviation `fraction` times each channel's RMS."""
     return {name: v + fraction * np.sqrt(np.mean(v ** 2)) * rng.standard_normal(v.size) for name, v in response.items()}
+
+
+def default_parameters(building: Building) -> list[str]:
+    """Every stiffness and damping, and alpha, beta, gamma, n of each nonlinear story."""
+    N = building.levels
+    names = [f"k[{i + 1}]" for i in range(N)] + [f"c[{i + 1}]" for i in range(N)]
+    for i in building.nonlinear_stories():
+        names += [f"{a}[{i + 1}]" for a in ("alpha", "beta", "gamma", "n")]
+    return names

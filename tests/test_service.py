@@ -327,7 +327,7 @@ def test_command_line_clients(service, tmp_path):
     assert out.returncode == 0 and json.loads(out.stdout)["status"] == "stored", out.stderr
     printed, _ = watcher.communicate(timeout=120)
     assert "estimate" in printed and "k[1]=" in printed
-    from hysid.cli import write_response_csv
+    from hysid.measurements import write_response_csv
     with Simulator(5, outputs=CHANNELS) as sim:
         write_response_csv(sim.run(Building.paper(), el_centro(4.0)), tmp_path / "m.csv")
     out = hysid("send", "cli", "--record", str(tmp_path / "m.csv"), "--record-id", "csv1")
