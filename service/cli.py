@@ -6,17 +6,22 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import fields
 from pathlib import Path
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from hysid_service.ownership import OwnershipError
     from hysid_service.schema import Limits
     from hysid_service.server import serve
     structures = [x.strip() for x in args.structures.split(",")] if args.structures else None
-    return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, structures,
-                 Limits(max_payload=args.max_payload, max_samples=args.max_samples,
-                        max_channels=args.max_channels, max_structures=args.max_structures,
-                        rate_limit=args.rate_limit), args.gap_timeout)
+    limits = Limits(**{f.name: getattr(args, f.name) for f in fields(Limits)})
+    try:
+        return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, structures, limits,
+                     args.gap_timeout)
+    except OwnershipError as exc:
+        print(f"hysid: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def _client(args: argparse.Namespace):
@@ -24,10 +29,23 @@ def _client(args: argparse.Namespace):
     return Client(args.connect, args.zenoh_config, timeout=args.timeout)
 
 
+def _client_command(command):
+    """A client command that exits 2 with one line (naming the endpoint) when the service refuses,
+    does not answer, or cannot be reached."""
+    def run(args: argparse.Namespace) -> int:
+        from hysid_service.client import ServiceError
+        try:
+            return command(args)
+        except ServiceError as exc:
+            print(f"hysid: error: {exc}", file=sys.stderr)
+            return 2
+    run.__doc__ = command.__doc__
+    return run
+
+
 def cmd_configure(args: argparse.Namespace) -> int:
     from hysid.cli import _building, parse_bounds, parse_noise
     from hysid.problem import default_parameters
-    from hysid_service.client import ServiceError
     building = _building(args.building)
     measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
         [f"a[{i + 1}]" for i in range(building.levels)]
@@ -35,11 +53,7 @@ def cmd_configure(args: argparse.Namespace) -> int:
     config = {"building": building.to_dict(), "identify": identify, "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
     with _client(args) as client:
-        try:
-            print(json.dumps(client.configure(args.structure, config)))
-        except ServiceError as exc:
-            print(f"hysid: error: {exc}", file=sys.stderr)
-            return 2
+        print(json.dumps(client.configure(args.structure, config)))
     return 0
 
 
@@ -48,7 +62,7 @@ def cmd_send(args: argparse.Namespace) -> int:
 
     from hysid.cli import _building
     from hysid.measurements import read_measurements
-    from hysid_service.client import ServiceError, record_from_arrays
+    from hysid_service.client import record_from_arrays
     if args.record:
         record, channels = read_measurements(args.record)
     else:  # a simulated record of the building with noise, as a data box would send
@@ -63,15 +77,10 @@ def cmd_send(args: argparse.Namespace) -> int:
     rid = args.record_id or f"{args.structure}-{int(time.time() * 1000)}"
     payload = record_from_arrays(rid, record.dt, record.ag, channels, record.t0)
     with _client(args) as client:
-        try:
-            if args.stream:
-                n = client.stream(args.structure, payload, box=args.box, chunk_samples=args.chunk)
-                print(json.dumps({"record_id": rid, "streamed_chunks": n}))
-            else:
-                print(json.dumps(client.send(args.structure, payload, retries=args.retries)))
-        except ServiceError as exc:
-            print(f"hysid: error: {exc}", file=sys.stderr)
-            return 2
+        if args.stream:  # the service's receipt: stored or duplicate, else ServiceError
+            print(json.dumps(client.stream(args.structure, payload, box=args.box, chunk_samples=args.chunk)))
+        else:
+            print(json.dumps(client.send(args.structure, payload, retries=args.retries)))
     return 0
 
 
@@ -107,7 +116,8 @@ def cmd_query(args: argparse.Namespace) -> int:
     with _client(args) as client:
         replies = client.get(args.key, payload)
     if not replies:
-        print(f"hysid: error: no reply on {args.key}", file=sys.stderr)
+        print(f"hysid: error: no reply on {args.key} from {client.endpoint} within {args.timeout:g} s",
+              file=sys.stderr)
         return 2
     code = 0
     for ok, data in replies:
@@ -138,12 +148,31 @@ def add_commands(sub) -> None:
     sv.add_argument("--workers", type=int, default=1, help="identification worker processes (default 1)")
     sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
     sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
-    sv.add_argument("--max-payload", type=int, default=8 * 1024 * 1024, help="largest payload in bytes")
-    sv.add_argument("--max-samples", type=int, default=200_000, help="most samples per channel of a record")
-    sv.add_argument("--max-channels", type=int, default=64, help="most channels of a record")
-    sv.add_argument("--max-structures", type=int, default=1000, help="most structures served")
-    sv.add_argument("--rate-limit", type=float, default=0.0,
-                    help="records per second per client, bursts of twice that (default 0: no limit)")
+    from hysid_service.schema import Limits
+    d = Limits()
+    sv.add_argument("--max-payload", type=int, default=d.max_payload, help="largest payload in bytes (default 8 MiB)")
+    sv.add_argument("--max-samples", type=int, default=d.max_samples,
+                    help=f"most samples per channel of a record (default {d.max_samples})")
+    sv.add_argument("--max-channels", type=int, default=d.max_channels,
+                    help=f"most channels of a record (default {d.max_channels})")
+    sv.add_argument("--max-structures", type=int, default=d.max_structures,
+                    help=f"most structures served (default {d.max_structures})")
+    sv.add_argument("--max-levels", type=int, default=d.max_levels,
+                    help=f"most levels of a structure's building (default {d.max_levels})")
+    sv.add_argument("--max-duration", type=float, default=d.max_duration,
+                    help=f"longest record in seconds (default {d.max_duration:g})")
+    sv.add_argument("--max-steps", type=int, default=d.max_steps,
+                    help=f"most RK4 steps of one simulation of a record, samples x substeps of hmax "
+                         f"(default {d.max_steps})")
+    sv.add_argument("--max-chunks", type=int, default=d.max_chunks,
+                    help=f"most chunks of a streamed record (default {d.max_chunks})")
+    sv.add_argument("--max-streams", type=int, default=d.max_streams,
+                    help=f"most streamed records of one structure incomplete at a time (default {d.max_streams})")
+    sv.add_argument("--rate-limit", type=float, default=d.rate_limit,
+                    help="records per second per structure, bursts of twice that (default 0: no limit)")
+    sv.add_argument("--job-timeout", type=float, default=d.job_timeout,
+                    help=f"wall-clock seconds one identification may take before it is cancelled "
+                         f"(default {d.job_timeout:g})")
     sv.add_argument("--gap-timeout", type=float, default=10.0,
                     help="seconds after its last chunk that an incomplete streamed record is reported as a gap")
     sv.set_defaults(func=cmd_serve)
@@ -156,7 +185,7 @@ def add_commands(sub) -> None:
     cf.add_argument("--bounds")
     cf.add_argument("--noise")
     zenoh_args(cf)
-    cf.set_defaults(func=cmd_configure)
+    cf.set_defaults(func=_client_command(cmd_configure))
 
     se = sub.add_parser("send", help="send a record (acknowledged, retried) or stream it in chunks")
     se.add_argument("structure")
@@ -171,17 +200,17 @@ def add_commands(sub) -> None:
     se.add_argument("--box", default="box", help="data box name (stream key hysid/<structure>/stream/<box>)")
     se.add_argument("--chunk", type=int, default=100, help="samples per chunk")
     zenoh_args(se)
-    se.set_defaults(func=cmd_send)
+    se.set_defaults(func=_client_command(cmd_send))
 
     wa = sub.add_parser("watch", help="print estimates and alerts of a structure as they arrive")
     wa.add_argument("structure")
     wa.add_argument("--count", type=int, help="stop after this many messages")
     zenoh_args(wa)
-    wa.set_defaults(func=cmd_watch)
+    wa.set_defaults(func=_client_command(cmd_watch))
 
     qu = sub.add_parser("query", help="query a key, e.g. hysid/<structure>/status")
     qu.add_argument("key")
     qu.add_argument("--payload", help="JSON text, or @file")
     qu.add_argument("--out", help="write the reply bytes to this file (e.g. export/fmu)")
     zenoh_args(qu)
-    qu.set_defaults(func=cmd_query)
+    qu.set_defaults(func=_client_command(cmd_query))

@@ -1,8 +1,10 @@
-"""A data box's side of the service: register, send records (acknowledged, retried), stream, watch, query."""
+"""A data box's side of the service: register, send records (acknowledged, retried on codes), stream
+with an end-to-end receipt, watch, query. Depends on the wire protocol (schema) only."""
 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections.abc import Callable
 
@@ -10,23 +12,38 @@ import numpy as np
 import zenoh
 import zenoh.ext
 
-from hysid_service.schema import SCHEMA_VERSION, dumps, key
-from hysid_service.server import DEFAULT_LISTEN, zenoh_config
+from hysid_service.schema import DEFAULT_LISTEN, RETRYABLE, SCHEMA_VERSION, dumps, key, zenoh_config
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 
 class ServiceError(RuntimeError):
-    """The service answered with an error (the message is its reason), or never answered."""
+    """The service answered with an error, never answered, or cannot be reached. `code` is the
+    reply's code (schema.CODES), or "no_reply" or "unreachable"."""
+
+    def __init__(self, message: str, code: str | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+
+    @property
+    def retryable(self) -> bool:
+        """Whether sending the same thing again later may succeed."""
+        return self.code in RETRYABLE or self.code == "no_reply"
 
 
 class Client:
     """A zenoh session in client mode connected to the service's endpoint (or configured by a JSON5 file)."""
 
     def __init__(self, connect: str = DEFAULT_LISTEN, config_file: str | None = None, timeout: float = 10.0):
+        self.endpoint = config_file or connect
         conf = zenoh_config(config_file, connect=None if config_file else [connect],
                             mode=None if config_file else "client")
-        self.session = zenoh.open(conf)
+        try:
+            self.session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            where = f"the endpoints of {config_file}" if config_file else connect
+            raise ServiceError(f"cannot reach the service at {where}: {str(exc).splitlines()[0]}",
+                               "unreachable") from None
         self.timeout = timeout
 
     def __enter__(self) -> Client:
@@ -52,18 +69,19 @@ class Client:
         return out
 
     def request(self, key_expr: str, payload: dict | bytes | None = None, timeout: float | None = None) -> dict:
-        """One JSON answer; ServiceError with the service's reason on an error reply or no reply."""
+        """One JSON answer; ServiceError with the service's reason and code on an error reply or no reply."""
         body = dumps(payload) if isinstance(payload, dict) else payload
         replies = self.get(key_expr, body, timeout)
         if not replies:
-            raise ServiceError(f"no reply on {key_expr} within {timeout or self.timeout:g} s")
+            raise ServiceError(f"no reply on {key_expr} from {self.endpoint} within {timeout or self.timeout:g} s",
+                               "no_reply")
         ok, data = replies[0]
         try:
             answer = json.loads(data)
         except ValueError:
-            raise ServiceError(f"reply on {key_expr} is not JSON") from None
+            raise ServiceError(f"reply on {key_expr} is not JSON", "internal") from None
         if not ok:
-            raise ServiceError(answer.get("error", str(answer)))
+            raise ServiceError(answer.get("error", str(answer)), answer.get("code"))
         return answer
 
     def configure(self, structure: str, config: dict) -> dict:
@@ -71,44 +89,69 @@ class Client:
         return self.request(key(structure, "config"), dict(config, schema=SCHEMA_VERSION))
 
     def send(self, structure: str, record: dict, retries: int = 5, backoff: float = 0.5) -> dict:
-        """Send a record and wait for its acknowledgement (stored durably); retry when there is no reply
-        or the service's queue is full or its rate limit is reached. Re-sending is safe: the record id
-        makes it idempotent."""
+        """Send a record and wait for its acknowledgement (stored durably); retry, with exponential backoff,
+        when there is no reply or the reply's code says to (queue full, rate limit, storage, busy).
+        Re-sending is safe: the record id makes it idempotent."""
         body = dumps(dict(record, schema=SCHEMA_VERSION))
-        last = ""
         for attempt in range(retries + 1):
             try:
                 return self.request(key(structure, "ingest"), body)
             except ServiceError as exc:
-                last = str(exc)
-                if not (last.startswith("no reply") or "queue is full" in last or last.startswith("rate limit")):
+                if not exc.retryable:
                     raise
+                if attempt == retries:  # no sleep after the last try
+                    raise ServiceError(f"record {record.get('record_id')!r} not acknowledged after {retries + 1} "
+                                       f"tries: {exc}", exc.code) from None
             time.sleep(backoff * 2 ** attempt)
-        raise ServiceError(f"record {record.get('record_id')!r} not acknowledged after {retries + 1} tries: {last}")
+        raise AssertionError("unreachable")
 
     def stream(self, structure: str, record: dict, box: str = "box", chunk_samples: int = 100,
-               skip: set[int] | None = None, linger: float = 1.0) -> int:
+               skip: set[int] | None = None, linger: float = 1.0, receipt_timeout: float | None = None) -> dict:
         """Publish a record as chunks from an advanced publisher (cache and sample-miss detection, so a
-        subscriber recovers what it missed). `skip` leaves chunks out, as a box that lost them would."""
+        subscriber recovers what it missed) and wait for the service's receipt on
+        hysid/<structure>/receipt/<box>: returns it when the record is stored (or a duplicate), raises
+        ServiceError when it was refused or no receipt came. `skip` leaves chunks out, as a box that
+        lost them would; the publisher stays up (serving its cache) until the receipt, at least `linger` s."""
         n = len(record["ag"])
         starts = list(range(0, n, chunk_samples))
+        rid = record["record_id"]
+        got: dict = {}
+        arrived = threading.Event()
+
+        def on_receipt(sample) -> None:
+            try:
+                body = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            if body.get("record_id") == rid:
+                got.update(body)
+                arrived.set()
+
+        sub = self.session.declare_subscriber(key(structure, "receipt", box), on_receipt)
         pub = zenoh.ext.declare_advanced_publisher(
             self.session, key(structure, "stream", box), encoding=JSON,
             cache=zenoh.ext.CacheConfig(max_samples=len(starts)),
             sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=0.5), publisher_detection=True)
         try:
+            t0 = time.monotonic()
             for i, a in enumerate(starts):
                 if skip and i in skip:
                     continue
-                chunk = {"schema": SCHEMA_VERSION, "record_id": record["record_id"], "index": i,
-                         "count": len(starts), "dt": record["dt"], "t0": record.get("t0", 0.0),
-                         "ag": list(record["ag"][a:a + chunk_samples]),
+                chunk = {"schema": SCHEMA_VERSION, "record_id": rid, "index": i, "count": len(starts),
+                         "dt": record["dt"], "t0": record.get("t0", 0.0), "ag": list(record["ag"][a:a + chunk_samples]),
                          "channels": {k: list(v[a:a + chunk_samples]) for k, v in record["channels"].items()}}
                 pub.put(dumps(chunk))
-            time.sleep(linger)  # stay up so that late subscribers can recover from the cache
+            arrived.wait(receipt_timeout if receipt_timeout is not None else self.timeout)
+            time.sleep(max(0.0, linger - (time.monotonic() - t0)))  # late subscribers recover from the cache
         finally:
             pub.undeclare()
-        return len(starts)
+            sub.undeclare()
+        if not got:
+            raise ServiceError(f"no receipt for streamed record {rid!r} ({len(starts)} chunks) on "
+                               f"{key(structure, 'receipt', box)} from {self.endpoint}", "no_reply")
+        if got["status"] == "refused":
+            raise ServiceError(got.get("error", "refused"), got.get("code"))
+        return dict(got, chunks=len(starts))
 
     def watch(self, structure: str, callback: Callable[[str, dict], None]):
         """Call callback(kind, payload) for every estimate and alert published for `structure`;

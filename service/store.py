@@ -31,7 +31,16 @@ CREATE INDEX IF NOT EXISTS estimates_by_structure ON estimates (structure, creat
 
 
 class StoreError(RuntimeError):
-    """The database refused a write (locked, full, read-only...); nothing of that write was kept."""
+    """The database refused a write (locked, full, read-only...); nothing of that write was kept.
+    `code` is the error code of the reply (see hysid_service.schema.CODES)."""
+
+    code = "storage"
+
+
+class ConflictError(StoreError):
+    """A record id already stored with other data."""
+
+    code = "conflict"
 
 
 def digest(data: dict) -> str:
@@ -54,12 +63,16 @@ class Store:
         self._db.executescript(SCHEMA)
 
     def _write(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
+        return self._transaction([(sql, args)])[0]
+
+    def _transaction(self, statements: list[tuple[str, tuple]]) -> list[sqlite3.Cursor]:
+        """Run the statements in one transaction: all committed, or none (StoreError)."""
         with self._lock:
             try:
                 self._db.execute("BEGIN IMMEDIATE")
-                cur = self._db.execute(sql, args)
+                cursors = [self._db.execute(sql, args) for sql, args in statements]
                 self._db.execute("COMMIT")
-                return cur
+                return cursors
             except sqlite3.Error as exc:
                 try:
                     self._db.execute("ROLLBACK")
@@ -90,15 +103,21 @@ class Store:
     def add_record(self, structure: str, data: dict) -> str:
         """Store a record; returns "stored", or "duplicate" for a re-send of the same content.
 
-        Raises StoreError for an id already used by different data.
+        Raises ConflictError for an id already used by different data. A record that was a gap (a
+        stream never completed) may be sent again under its id.
         """
         rid, h = data["record_id"], digest(data)
         with self._lock:
-            rows = self._read("SELECT digest FROM records WHERE structure = ? AND record_id = ?", (structure, rid))
+            rows = self._read("SELECT digest, status FROM records WHERE structure = ? AND record_id = ?",
+                              (structure, rid))
+            if rows and rows[0][1] == "gap":
+                self._write("UPDATE records SET received = ?, digest = ?, data = ?, status = 'pending', error = NULL "
+                            "WHERE structure = ? AND record_id = ?", (time.time(), h, json.dumps(data), structure, rid))
+                return "stored"
             if rows:
                 if rows[0][0] == h:
                     return "duplicate"
-                raise StoreError(f"record_id {rid!r} is already stored with different data; use a new id")
+                raise ConflictError(f"record_id {rid!r} is already stored with different data; use a new id")
             self._write("INSERT INTO records (structure, record_id, received, digest, data, status) "
                         "VALUES (?, ?, ?, ?, ?, 'pending')", (structure, rid, time.time(), h, json.dumps(data)))
         return "stored"
@@ -112,14 +131,17 @@ class Store:
                           "ORDER BY received, record_id", (structure,))
         return [{"record_id": r[0], "received": r[1], "status": r[2], "error": r[3]} for r in rows]
 
-    def pending(self) -> list[tuple[str, str]]:
-        """(structure, record_id) of every record stored but not yet identified, oldest first."""
-        return [(r[0], r[1]) for r in self._read(
-            "SELECT structure, record_id FROM records WHERE status = 'pending' ORDER BY received")]
+    def pending(self, structures: list[str] | None = None) -> list[tuple[str, str]]:
+        """(structure, record_id) of every record stored but not yet identified, in arrival order
+        (of `structures` only, when given)."""
+        rows = self._read("SELECT structure, record_id FROM records WHERE status = 'pending' "
+                          "ORDER BY received, rowid")
+        return [(r[0], r[1]) for r in rows if structures is None or r[0] in structures]
 
-    def set_status(self, structure: str, record_id: str, status: str, error: str | None = None) -> None:
-        self._write("UPDATE records SET status = ?, error = ? WHERE structure = ? AND record_id = ?",
-                    (status, error, structure, record_id))
+    def fail(self, structure: str, record_id: str, error: str) -> None:
+        """Mark a pending record failed with the reason (an identified record stays identified)."""
+        self._write("UPDATE records SET status = 'failed', error = ? WHERE structure = ? AND record_id = ? "
+                    "AND status = 'pending'", (error, structure, record_id))
 
     def add_gap(self, structure: str, record_id: str, error: str) -> None:
         """Remember a streamed record that cannot be completed (never identified)."""
@@ -135,10 +157,10 @@ class Store:
         return [json.loads(r[0]) for r in self._read(
             "SELECT data FROM chunks WHERE structure = ? AND record_id = ? ORDER BY idx", (structure, record_id))]
 
-    def open_streams(self) -> list[tuple[str, str, int, int, float]]:
-        """(structure, record_id, chunks received, chunks expected, last arrival) of incomplete streams."""
+    def open_streams(self) -> list[tuple[str, str, int, float, str]]:
+        """(structure, record_id, chunks expected, last arrival, box) of the streams whose chunks are stored."""
         return [tuple(r) for r in self._read(
-            "SELECT structure, record_id, COUNT(*), MAX(count), MAX(received) FROM chunks "
+            "SELECT structure, record_id, MAX(count), MAX(received), MAX(json_extract(data, '$.box')) FROM chunks "
             "GROUP BY structure, record_id")]
 
     def drop_chunks(self, structure: str, record_id: str) -> None:
@@ -146,10 +168,14 @@ class Store:
 
     # ---- estimates and alerts ----
     def add_estimate(self, structure: str, record_ids: list[str], data: dict) -> tuple[int, float]:
-        """Store an estimate; returns its id and creation time."""
+        """Store an estimate and mark its records identified, in one transaction; returns its id and
+        creation time."""
         created = time.time()
-        cur = self._write("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
-                          (structure, created, json.dumps(record_ids), json.dumps(data)))
+        statements = [("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
+                       (structure, created, json.dumps(record_ids), json.dumps(data)))]
+        statements += [("UPDATE records SET status = 'identified', error = NULL WHERE structure = ? AND "
+                        "record_id = ?", (structure, rid)) for rid in record_ids]
+        cur = self._transaction(statements)[0]
         return int(cur.lastrowid), created
 
     def estimates(self, structure: str, since: float | None = None, until: float | None = None) -> list[dict]:

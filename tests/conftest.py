@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,11 +14,54 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
 
+#: every process this test session starts inherits this marker, so that the end of the session can
+#: tell its own leftovers from the processes of anyone else on the machine
+MARKER = "HYSID_TEST_SESSION"
+
+
 def pytest_configure(config):
     # build into a private cache so that the tests exercise the build, not a stale copy
     if "HYSID_CACHE" not in os.environ:
         import tempfile
         os.environ["HYSID_CACHE"] = tempfile.mkdtemp(prefix="hysid-test-cache-")
+    os.environ[MARKER] = f"{os.getpid()}-{time.time_ns()}"
+
+
+def leftover_processes() -> dict[int, str]:
+    """pid -> command line of every live process that carries this session's marker, but this one."""
+    tag = f"{MARKER}={os.environ.get(MARKER)}".encode()
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if tag in (entry / "environ").read_bytes().split(b"\0"):
+                found[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return found
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the session if a test left a process behind (a service, a worker, a pool): none may
+    outlive the test that started it. The leftovers are ended here, by pid."""
+    if not Path("/proc").is_dir() or MARKER not in os.environ:
+        return
+    end = time.monotonic() + 10.0  # processes being shut down get a moment
+    left = leftover_processes()
+    while left and time.monotonic() < end:
+        time.sleep(0.2)
+        left = leftover_processes()
+    if left:
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        lines = "\n".join(f"  {pid}: {cmd}" for pid, cmd in sorted(left.items()))
+        session.config.get_terminal_writer().line(f"\nprocesses left behind by the tests (now killed):\n{lines}",
+                                                  red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 @pytest.fixture(scope="session")

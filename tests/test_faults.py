@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import closing
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ def _senders(endpoint: str, structure: str, n_clients: int, per_client: int, pay
 
 
 def _stored(db) -> list[str]:
-    with sqlite3.connect(db) as con:
+    with closing(sqlite3.connect(db)) as con:
         return [r[0] for r in con.execute("SELECT record_id FROM records WHERE structure = 'f'")]
 
 
@@ -165,11 +166,10 @@ def test_crashed_worker_is_reported_and_replaced(tmp_path):
             c.send("f", long)
             wait_for(lambda: c.request("hysid/f/status")["running"] == "long", timeout=30, every=0.05)
             for pid in _children(svc.proc.pid):
-                cmd = open(f"/proc/{pid}/cmdline", "rb").read()
-                if b"multiprocessing" in cmd and b"resource_tracker" not in cmd:
+                if b"hysid_service.worker" in open(f"/proc/{pid}/cmdline", "rb").read():
                     os.kill(pid, signal.SIGKILL)
             status = wait_for(lambda: (s := c.request("hysid/f/status"))["last_error"] and s, timeout=60)
-            assert "worker crashed; it was replaced" in status["last_error"]
+            assert "worker crashed (exit status -9); it was replaced" in status["last_error"]
             assert status["records"].get("failed") == 1
             c.send("f", make_record("after", Building.yielding(), seed=6))
             wait_for(lambda: len(estimates(c, "f")) == 2, timeout=120)

@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 
 from hysid import Building, BuildingError, RecordError, read_at2, read_csv
 from hysid.cli import main
-from hysid_service.schema import Limits, SchemaError, parse_config, parse_json, parse_record
-from hysid_service.server import Service, zenoh_config
+from hysid_service.payloads import parse_config, parse_record
+from hysid_service.schema import Limits, SchemaError, parse_json, validate, zenoh_config
+from hysid_service.server import Service
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
@@ -66,20 +67,57 @@ def test_json_parsing_never_crashes(payload):
         assert str(exc)
 
 
+PARAMETER_NAMES = st.sampled_from(["k[1]", "k[2]", "c[1]", "alpha[1]", "beta[1]", "n[1]", "zeta[1]", "k[9]"])
+NUMBERS = st.floats(allow_nan=False, allow_infinity=False, width=32) | st.integers(-10 ** 6, 10 ** 6)
+REACHED: dict[str, int] = {"accepted": 0, "past the schema": 0}
+#: prior forms of issue 8 (relative std for all, per parameter, "none"); refused until the config has one
+PRIOR = st.just("none") | NUMBERS | st.dictionaries(PARAMETER_NAMES, NUMBERS, max_size=3)
+
+
+def mostly(valid, junk=json_values):
+    """Valid seven times in eight: most examples must get past the field to test what follows."""
+    return st.sampled_from([valid] * 7 + [junk]).flatmap(lambda strategy: strategy)
+
+
+CONFIGS = st.fixed_dictionaries({
+    "building": mostly(st.just(Building.paper().to_dict())),
+    "identify": mostly(st.lists(PARAMETER_NAMES, min_size=1, max_size=3)),
+    "measured": mostly(st.lists(st.sampled_from(["a[1]", "a[6]", "fs[2]", "q"]), min_size=1, max_size=3)),
+}, optional={
+    # mostly well-formed, so that the cases reach the meaning checks past the schema and the building
+    "bounds": mostly(st.dictionaries(PARAMETER_NAMES, st.lists(st.none() | NUMBERS, min_size=2, max_size=2),
+                                     max_size=3), NUMBERS | st.lists(NUMBERS, max_size=3)),
+    "noise": mostly(st.dictionaries(st.sampled_from(["a[1]", "a[6]", "fs[2]", "v[1]"]),
+                                    st.floats(1e-6, 1e3), max_size=3), st.dictionaries(st.just("a[1]"), NUMBERS)),
+    "lambda": mostly(st.sampled_from(["lcurve", "gcv"])), "alert_drop": mostly(st.floats(0.01, 0.99)),
+}).flatmap(lambda d: mostly(st.just(d), PRIOR.map(lambda p: dict(d, prior=p))))
+
+
 @FUZZ
-@given(st.fixed_dictionaries({}, optional={
-    "building": json_values | st.just(Building.paper().to_dict()),
-    "identify": json_values | st.lists(st.sampled_from(["k[1]", "c[9]", "zeta[1]", "alpha[1]"]), max_size=3),
-    "measured": json_values | st.lists(st.sampled_from(["a[1]", "a[6]", "fs[2]", "q"]), max_size=3),
-    "bounds": json_values, "noise": json_values, "lambda": json_values, "alert_drop": json_values,
-    "schema": st.sampled_from([1, 3])}))
+@given(CONFIGS)
 def test_config_schema_never_crashes(data):
+    try:
+        validate(data, "config")
+    except SchemaError:
+        pass
+    else:
+        REACHED["past the schema"] += 1
     try:
         cfg = parse_config(data, Limits())
     except SchemaError as exc:
-        assert str(exc)
+        assert str(exc) and exc.code in ("bad_request", "limit")
     else:
+        REACHED["accepted"] += 1
         assert cfg.identify and cfg.measured
+        values = cfg.building.parameters()
+        for name, (lo, hi) in cfg.bounds.items():  # accepted bounds hold the initial value
+            assert name in cfg.identify and lo <= values[name] <= hi
+        assert all(v > 0 for v in cfg.noise.values())
+
+
+def test_config_fuzzing_reached_the_meaning_checks():
+    """The fuzzing above was not all stopped by the schema: bounds and noise met Problem.create."""
+    assert REACHED["past the schema"] >= 20 and REACHED["accepted"] >= 5, REACHED
 
 
 @FUZZ
@@ -169,12 +207,12 @@ class FakeQuery:
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
-    svc = Service(tmp_path_factory.mktemp("db") / "db.sqlite", zenoh_config(), workers=1)
-    handler = svc._guard(svc._on_config)
+    svc = Service(tmp_path_factory.mktemp("db") / "db.sqlite", zenoh_config(), workers=1)  # not started
+    handler = svc.handlers.guard(svc.handlers.config)
     handler(FakeQuery("hysid/f1/config", json.dumps(CONFIG).encode()))
     yield svc
     svc.store.close()
-    svc._pool.shutdown()
+    svc.exports.close()
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -182,12 +220,12 @@ def service(tmp_path_factory):
 def test_refused_input_leaves_the_database_unchanged(service, payload):
     before = service.store.records("f1")
     q = FakeQuery("hysid/f1/ingest", payload)
-    service._guard(service._on_ingest)(q)
+    service.handlers.guard(service.handlers.ingest)(q)
     assert q.dropped and len(q.replies) == 1
     kind, body = q.replies[0]
     answer = json.loads(body)
     if kind == "err":
-        assert answer["error"] and "internal error" not in answer["error"]
+        assert answer["error"] and answer["code"] in ("bad_request", "limit", "conflict"), answer
         assert service.store.records("f1") == before
     else:
         assert answer["ok"] and answer["record_id"] in {r["record_id"] for r in service.store.records("f1")}

@@ -10,6 +10,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -60,10 +61,19 @@ def _client(conf: Path, timeout: float = 3.0, wait: float = 60.0) -> Client:
     while True:
         try:
             return Client(config_file=str(conf), timeout=timeout)
-        except zenoh.ZError:
+        except ServiceError:
             if time.time() > end:
                 raise
             time.sleep(0.2)
+
+
+def _wait_up(client: Client, proc: subprocess.Popen) -> None:
+    """Until the service's liveliness token shows (it declares it last, once its keys are declared)."""
+    for _ in range(100):
+        if list(client.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
+            return
+        time.sleep(0.2)
+    raise AssertionError("service not up: " + _stop(proc))
 
 
 def _stop(proc: subprocess.Popen) -> str:
@@ -79,6 +89,7 @@ def test_mutual_tls(tmp_path):
     try:
         box = _example("box-mtls.json5", tmp_path, port)
         with _client(box) as c:
+            _wait_up(c, proc)
             assert c.configure("b1", config(Building.paper()))["ok"]
             assert c.send("b1", make_record("tls", Building.paper(), seed=1))["status"] == "stored"
         # a client with no certificate, and one whose certificate no trusted CA signed, cannot connect
@@ -87,15 +98,15 @@ def test_mutual_tls(tmp_path):
                               f'connect_private_key: "{tmp_path}/box1-key.pem",': ""})
         rogue = _example("box-mtls.json5", tmp_path, port, "rogue.json5", **{"box1": "rogue"})
         for conf in (no_cert, rogue):
-            with pytest.raises(zenoh.ZError):
+            with pytest.raises(ServiceError, match="cannot reach the service"):
                 Client(config_file=str(conf), timeout=2.0)
         plain = tmp_path / "plain.json5"
         plain.write_text(f'{{mode: "client", connect: {{endpoints: ["tcp/127.0.0.1:{port}"]}}}}')
-        with pytest.raises(zenoh.ZError):
+        with pytest.raises(ServiceError, match="cannot reach the service"):
             Client(config_file=str(plain), timeout=2.0)
     finally:
         _stop(proc)
-    with sqlite3.connect(tmp_path / "db.sqlite") as con:
+    with closing(sqlite3.connect(tmp_path / "db.sqlite")) as con:
         assert [r[0] for r in con.execute("SELECT record_id FROM records")] == ["tls"]
 
 
@@ -111,12 +122,7 @@ def test_user_password_and_access_control(tmp_path):
         wrong = tmp_path / "wrong.json5"
         wrong.write_text(box_conf.read_text().replace("box1-secret", "guess"))
         with _client(admin_conf) as admin:
-            for _ in range(100):  # the service announces itself once its keys are declared
-                if list(admin.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
-                    break
-                time.sleep(0.2)
-            else:
-                raise AssertionError("service not up: " + _stop(proc))
+            _wait_up(admin, proc)
             assert admin.configure("b1", config(Building.paper()))["ok"]
             assert admin.configure("b2", config(Building.paper()))["ok"]
             with _client(box_conf) as box:
@@ -134,9 +140,9 @@ def test_user_password_and_access_control(tmp_path):
             assert [r["record_id"] for r in admin.request("hysid/b1/records")["records"]] == ["mine"]
             assert admin.request("hysid/b2/records")["records"] == []
             assert admin.request("hysid/b1/config")["identify"] == config(Building.paper())["identify"]
-        with pytest.raises(zenoh.ZError):  # a wrong password cannot connect
+        with pytest.raises(ServiceError, match="cannot reach the service"):  # a wrong password cannot connect
             Client(config_file=str(wrong), timeout=2.0)
     finally:
         _stop(proc)
-    with sqlite3.connect(db) as con:
+    with closing(sqlite3.connect(db)) as con:
         assert sorted(r[0] for r in con.execute("SELECT structure || '/' || record_id FROM records")) == ["b1/mine"]

@@ -43,15 +43,17 @@ class ServiceProcess:
         self.proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--listen", self.endpoint,
                                       "--db", self.db, *self.extra], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
-        for _ in range(150):  # the endpoint exists once the service's session is open
+        end = time.monotonic() + 90
+        while time.monotonic() < end:  # up once its liveliness token is there (declared last)
             if self.proc.poll() is not None:
                 break
             try:
                 with Client(self.endpoint, timeout=2.0) as c:
                     if list(c.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
                         return self
-            except zenoh.ZError:
-                time.sleep(0.2)
+            except ServiceError:
+                pass
+            time.sleep(0.2)
         raise RuntimeError("service did not come up: " + self.stop())
 
     def stop(self, sig=signal.SIGTERM) -> str:
@@ -124,13 +126,16 @@ def test_record_in_estimate_out_equal_to_the_library(service):
     assert published["converged"] == ours.converged and "timing" in published
 
 
-def _bad(c: Client, key: str, payload: bytes) -> str:
+def _bad(c: Client, key: str, payload: bytes, code: str = "bad_request") -> str:
+    """The error reply's message, after checking there is one reply, an error, with this code."""
     replies = c.get(key, payload)
     assert len(replies) == 1 and not replies[0][0], replies
-    return json.loads(replies[0][1])["error"]
+    answer = json.loads(replies[0][1])
+    assert answer["code"] == code, answer
+    return answer["error"]
 
 
-def test_every_bad_input_gets_an_error_reply_and_the_service_goes_on(service):
+def test_every_bad_input_gets_an_error_reply_with_a_code_and_the_service_goes_on(service):
     truth = Building.paper()
     good = make_record("ok", truth, seed=2)
     with Client(service.endpoint) as c:
@@ -140,24 +145,41 @@ def test_every_bad_input_gets_an_error_reply_and_the_service_goes_on(service):
         assert "schema version 7" in _bad(c, ingest, json.dumps(dict(good, schema=7)).encode())
         nan = json.dumps(good).replace(str(good["ag"][3]), "NaN", 1).encode()
         assert "NaN is not a number" in _bad(c, ingest, nan)
+        huge = json.dumps(good).replace(str(good["ag"][3]), "1e400", 1).encode()  # valid JSON, inf in Python
+        assert "non-finite" in _bad(c, ingest, huge)
         short = dict(good, channels=dict(good["channels"], **{"a[2]": good["channels"]["a[2]"][:-5]}))
         assert "196 samples, ag has 201" in _bad(c, ingest, json.dumps(short).encode())
-        assert "dt = 0" in _bad(c, ingest, json.dumps(dict(good, dt=0)).encode())
-        assert "dt = -0.02" in _bad(c, ingest, json.dumps(dict(good, dt=-0.02)).encode())
+        assert "record.dt" in _bad(c, ingest, json.dumps(dict(good, dt=0)).encode())
+        assert "record.dt" in _bad(c, ingest, json.dumps(dict(good, dt=-0.02)).encode())
+        assert "record.dt" in _bad(c, ingest, json.dumps(dict(good, dt="0.02")).encode())
+        assert "record.ag" in _bad(c, ingest, json.dumps(dict(good, ag=[True] * 201)).encode())
         big = json.dumps(dict(good, ag=[0.1] * 2_000_000)).encode()
-        assert "exceeds the limit max_payload" in _bad(c, ingest, big)
-        assert "unknown structure 'nobody'" in _bad(c, "hysid/nobody/ingest", json.dumps(good).encode())
+        assert "above the limit max_payload" in _bad(c, ingest, big, "limit")
+        assert "unknown structure 'nobody'" in _bad(c, "hysid/nobody/ingest", json.dumps(good).encode(), "not_found")
         odd = dict(good, channels=dict(good["channels"], **{"v[9]": good["ag"]}))
         assert "not among the structure's measured channels" in _bad(c, ingest, json.dumps(odd).encode())
-        assert "missing field 'dt'" in _bad(c, ingest, json.dumps({k: v for k, v in good.items() if k != "dt"})
-                                                  .encode())
-        assert "config: building" in _bad(c, "hysid/b3/config", json.dumps(
+        assert "must contain ['dt']" in _bad(
+            c, ingest, json.dumps({k: v for k, v in good.items() if k != "dt"}).encode())
+        conf = "hysid/b3/config"
+        assert "config.building" in _bad(c, conf, json.dumps(
             {"building": {"m": [1.0]}, "identify": ["k[1]"], "measured": ["a[1]"]}).encode())
-        assert "index out of range" in _bad(c, "hysid/b3/config", json.dumps(
-            dict(config(truth), measured=["a[9]"])).encode())
+        assert "index out of range" in _bad(c, conf, json.dumps(dict(config(truth), measured=["a[9]"])).encode())
+        # numbers of the wrong type in bounds and noise: refused by the schema, not a crash in a conversion
+        assert "config.bounds.k[1][0]" in _bad(c, conf, json.dumps(dict(config(truth), bounds={"k[1]": ["a", 1]}))
+                                                .encode())
+        assert "config.noise.a[1]" in _bad(c, conf, json.dumps(dict(config(truth), noise={"a[1]": None})).encode())
+        assert "config.noise.a[1]" in _bad(c, conf, json.dumps(dict(config(truth), noise={"a[1]": -1})).encode())
+        # a bound's null is an unbounded side, as `hysid configure --bounds "k[1]=1e3:"` sends it
+        assert c.configure("b3", dict(config(truth), bounds={"k[1]": [1e3, None]}))["ok"]
+        assert c.request("hysid/b3/config")["bounds"] == {"k[1]": [1e3, None]}
         assert c.send("b2", good)["status"] == "stored"  # still serving
+        with pytest.raises(ServiceError) as err:
+            c.send("b2", dict(good, ag=[0.0] + good["ag"][1:]))
+        assert err.value.code == "conflict" and "already stored with different data" in str(err.value)
         records = c.request("hysid/b2/records")["records"]
         assert [r["record_id"] for r in records] == ["ok"]  # nothing refused was stored
+    out = service.stop()
+    assert "Traceback" not in out and "internal error" not in out, out
 
 
 def test_kill_9_and_restart_loses_no_acknowledged_record(tmp_path):
@@ -214,14 +236,15 @@ with c:
             wait_for(lambda: any(r["record_id"] == "streamed" for r in c.request("hysid/b5/records")["records"]),
                      timeout=60)
             gap = dict(record, record_id="holey")
-            c.stream("b5", gap, chunk_samples=50, skip={2}, linger=0.5)
+            with pytest.raises(ServiceError, match="stream incomplete: 4 of 5 chunks"):  # the receipt says so
+                c.stream("b5", gap, chunk_samples=50, skip={2}, linger=0.5)
             status = wait_for(lambda: (s := c.request("hysid/b5/status"))["gaps"] and s, timeout=30)
             assert status["gaps"][0]["record_id"] == "holey" and "3 of 5 chunks" not in status["gaps"][0]["error"]
             assert "4 of 5 chunks" in status["gaps"][0]["error"]
             wait_for(lambda: len(estimates(c, "b5")) == 1, timeout=90)
             assert [e["record_ids"] for e in estimates(c, "b5")] == [["streamed"]]  # the gap is not identified
         out, _ = box.communicate(timeout=60)
-        assert "5" in out
+        assert "'status': 'stored'" in out and "'chunks': 5" in out, out  # the box got its receipt
     finally:
         svc.stop()
 
@@ -293,23 +316,35 @@ def test_stiffness_drop_raises_an_alert(service):
 
 
 def test_published_schema_is_the_code_s_and_describes_the_payloads():
-    """docs/schema.json is the service's JSON_SCHEMA, and real payloads validate against it."""
+    """docs/schema.json is the service's JSON_SCHEMA; real payloads validate against it with jsonschema
+    (a second implementation of the draft beside the service's fastjsonschema), bad ones do not."""
     import jsonschema
     from conftest import REPO
 
-    from hysid_service.schema import JSON_SCHEMA
+    from hysid_service.schema import JSON_SCHEMA, SchemaError, validate
     assert json.loads((REPO / "docs" / "schema.json").read_text()) == JSON_SCHEMA
+    jsonschema.Draft7Validator.check_schema(JSON_SCHEMA)
     defs = JSON_SCHEMA["$defs"]
     record = make_record("r", Building.paper(), seed=0)
 
-    def check(name, payload):
-        jsonschema.validate(payload, {"$defs": defs, "$ref": f"#/$defs/{name}"})
-    check("record", dict(record, schema=1))
-    check("config", dict(config(Building.paper()), schema=1))
-    with pytest.raises(jsonschema.ValidationError):
-        check("record", dict(record, dt=0))
-    with pytest.raises(jsonschema.ValidationError):
-        check("config", dict(config(Building.paper()), schema=2))
+    def check(name, payload, valid):
+        ref = jsonschema.Draft7Validator({"$defs": defs, "$ref": f"#/$defs/{name}"}).is_valid(payload)
+        try:
+            validate(payload, name)
+            ours = True
+        except SchemaError:
+            ours = False
+        assert ref == ours == valid, (name, payload if len(str(payload)) < 300 else str(payload)[:300])
+    check("record", dict(record, schema=1), True)
+    check("config", dict(config(Building.paper()), schema=1), True)
+    check("config", dict(config(Building.paper()), bounds={"k[1]": [0, None]}), True)
+    check("record", dict(record, dt=0), False)
+    check("record", dict(record, dt=True), False)
+    check("config", dict(config(Building.paper()), schema=2), False)
+    check("config", dict(config(Building.paper()), noise={"a[1]": "x"}), False)
+    check("chunk", {"record_id": "r", "index": 0, "count": 1, "dt": 0.02, "ag": [1.0], "channels": {"a[1]": [1]}},
+          True)
+    check("chunk", {"record_id": "r", "index": -1, "count": 1, "dt": 0.02, "ag": [1.0], "channels": {}}, False)
 
 
 def test_command_line_clients(service, tmp_path):

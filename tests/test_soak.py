@@ -5,6 +5,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 import time
+from contextlib import closing
 
 import numpy as np
 from test_service import ServiceProcess, config, make_record, wait_for
@@ -57,7 +58,7 @@ def test_ten_clients_hundred_records_each(tmp_path):
         assert not failures, failures[:3]
         assert sorted(r for r, _ in acked) == sorted(f"{k}-{i}" for k in range(clients) for i in range(per_client))
         assert all(status == "stored" for _, status in acked)  # each acknowledged once, none a duplicate
-        with sqlite3.connect(db) as con:
+        with closing(sqlite3.connect(db)) as con:
             assert con.execute("SELECT COUNT(*), COUNT(DISTINCT record_id) FROM records").fetchone() == (1000, 1000)
         with Client(svc.endpoint, timeout=30) as c:
             wait_for(lambda: c.request("hysid/soak/status")["records"].get("identified", 0) == 1000, timeout=600,

@@ -1,0 +1,150 @@
+"""The service's queryables: each answers a query with JSON, or an error reply that carries a code."""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+import zenoh
+
+from hysid_service.exports import KINDS
+from hysid_service.payloads import Config, parse_config, parse_record
+from hysid_service.schema import SchemaError, dumps, key, limit_error, parse_json, structure_of
+from hysid_service.store import StoreError
+
+if TYPE_CHECKING:
+    from hysid_service.server import Service
+
+log = logging.getLogger("hysid.service")
+JSON = zenoh.Encoding.APPLICATION_JSON
+DEFERRED = object()  # a handler's answer when another thread replies and releases the query
+SUFFIXES = ("config", "ingest", "estimate", "estimates", "records", "status", "export/fmu", "export/modelica")
+
+
+class Handlers:
+    """Query handlers of one service; `guard(handler)` makes one a zenoh callback."""
+
+    def __init__(self, service: Service) -> None:
+        self.svc = service
+
+    def table(self) -> dict:
+        """key suffix -> zenoh callback."""
+        h = {"config": self.config, "ingest": self.ingest, "estimate": self.estimate, "estimates": self.estimates,
+             "records": self.records, "status": self.status, "export/fmu": self.export,
+             "export/modelica": self.export}
+        return {suffix: self.guard(h[suffix]) for suffix in SUFFIXES}
+
+    def guard(self, handler):
+        """A callback that replies with the handler's answer, or an error reply {"error", "code"}."""
+        def serve(query: zenoh.Query) -> None:
+            deferred = False
+            try:
+                answer = handler(query)
+                if answer is DEFERRED:
+                    deferred = True
+                    return
+                payload, encoding = answer if isinstance(answer, tuple) else (dumps(answer), JSON)
+                query.reply(query.key_expr, payload, encoding=encoding)
+            except SchemaError as exc:
+                query.reply_err(dumps(exc.reply()), encoding=JSON)
+            except StoreError as exc:
+                query.reply_err(dumps({"error": str(exc), "code": exc.code}), encoding=JSON)
+            except Exception as exc:  # a bug must not take the service down: say so and go on
+                log.exception("internal error serving %s", query.key_expr)
+                query.reply_err(dumps({"error": f"internal error: {exc}", "code": "internal"}), encoding=JSON)
+            finally:
+                if not deferred:
+                    query.drop()  # released at once: the querier need not wait out its timeout
+        return serve
+
+    def _known(self, query) -> tuple[str, Config]:
+        s = structure_of(query.key_expr)
+        cfg = self.svc.configs.get(s)
+        if cfg is None:
+            raise SchemaError(f"unknown structure {s!r}: register it first with a query on {key(s, 'config')}",
+                              "not_found")
+        return s, cfg
+
+    def config(self, query):
+        s = structure_of(query.key_expr)
+        svc = self.svc
+        if query.payload is None:
+            if s not in svc.configs:
+                raise SchemaError(f"unknown structure {s!r}", "not_found")
+            return svc.configs[s].to_json()
+        cfg = parse_config(parse_json(query.payload.to_bytes(), svc.limits, "config"), svc.limits)
+        with svc.config_lock:
+            if s not in svc.configs and len(svc.configs) >= svc.limits.max_structures:
+                raise limit_error(f"{len(svc.configs)} structures registered; {s!r} not registered",
+                                  "max_structures", svc.limits.max_structures)
+            svc.store.put_config(s, cfg.to_json())
+            svc.configs[s] = cfg
+        return {"ok": True, "structure": s}
+
+    def ingest(self, query):
+        s, cfg = self._known(query)
+        svc = self.svc
+        svc.admission.rate_limited(s)
+        data = parse_json(query.payload.to_bytes() if query.payload else None, svc.limits, "record")
+        return svc.admission.accept(s, parse_record(data, cfg, svc.limits, validated=True))
+
+    def estimate(self, query):
+        s, _ = self._known(query)
+        est = self.svc.store.latest_estimate(s)
+        if est is None:
+            raise SchemaError(f"no estimate yet for {s!r}", "not_found")
+        return est
+
+    def estimates(self, query):
+        s, _ = self._known(query)
+        p = query.parameters
+        try:
+            since = float(p.get("since")) if p.get("since") else None
+            until = float(p.get("until")) if p.get("until") else None
+        except ValueError:
+            raise SchemaError("estimates: since and until are seconds since the epoch") from None
+        return {"structure": s, "estimates": self.svc.store.estimates(s, since, until)}
+
+    def records(self, query):
+        s, _ = self._known(query)
+        return {"structure": s, "records": self.svc.store.records(s)}
+
+    def status(self, query):
+        s, _ = self._known(query)
+        svc = self.svc
+        recs = svc.store.records(s)
+        counts: dict[str, int] = {}
+        for r in recs:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        latest = svc.store.latest_estimate(s)
+        return {"structure": s, "service": svc.instance, "records": counts, "queue": svc.scheduler.size(),
+                "running": svc.scheduler.running(s), "latest_estimate": latest["id"] if latest else None,
+                "latest_converged": latest["converged"] if latest else None,
+                "latest_reason": latest["reason"] if latest else None,
+                "last_error": svc.last_error.get(s), "limits": svc.limits.to_json(),
+                "gaps": [{"record_id": r["record_id"], "error": r["error"]} for r in recs if r["status"] == "gap"],
+                "alerts": svc.store.alerts(s)}
+
+    def export(self, query):
+        s, cfg = self._known(query)
+        kind = str(query.key_expr).rsplit("/", 1)[-1]
+        assert kind in KINDS, kind
+        est = self.svc.store.latest_estimate(s)
+        building = cfg.building.with_values(est["parameters"]) if est else cfg.building
+        enc = zenoh.Encoding("application/octet-stream") if kind == "fmu" else zenoh.Encoding.TEXT_PLAIN
+
+        def reply(data: bytes) -> None:
+            try:
+                query.reply(query.key_expr, data, encoding=enc)
+            finally:
+                query.drop()
+
+        def fail(exc: Exception) -> None:
+            try:
+                query.reply_err(dumps({"error": f"export failed: {exc}", "code": "internal"}), encoding=JSON)
+            finally:
+                query.drop()
+
+        # building an FMU compiles C for about a second: off the zenoh thread, the query goes along
+        self.svc.exports.submit(s, kind, est["id"] if est else 0, building, reply, fail)
+        return DEFERRED
