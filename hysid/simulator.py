@@ -76,14 +76,18 @@ class Simulator:
         self.levels, self.fmi = levels, fmi
         self.fmu_path = Path(fmu) if fmu else cached_fmu(levels, fmi)
         self.unzipdir = Path(fmpy.extract(str(self.fmu_path))).resolve()
-        md = fmpy.read_model_description(str(self.unzipdir))
+        try:  # a refused FMU or output name must not leave the unzipped FMU behind
+            md = fmpy.read_model_description(str(self.unzipdir))
+            self.vr = {v.name: v.valueReference for v in md.modelVariables}
+            if f"m[{levels}]" not in self.vr or f"m[{levels + 1}]" in self.vr:
+                raise BuildingError(f"{self.fmu_path} is not an FMU of {levels} levels")
+            self.outputs = list(outputs) if outputs is not None else all_outputs(levels)
+            for name in self.outputs:
+                parse_name(name, levels, OUTPUT_ARRAYS)
+        except BaseException:
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+            raise
         self.model_description = md
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        if f"m[{levels}]" not in self.vr or f"m[{levels + 1}]" in self.vr:
-            raise BuildingError(f"{self.fmu_path} is not an FMU of {levels} levels")
-        self.outputs = list(outputs) if outputs is not None else all_outputs(levels)
-        for name in self.outputs:
-            parse_name(name, levels, OUTPUT_ARRAYS)
         self.messages: list[str] = []
         self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + ["hmax"]
         self._param_vr = np.array([self.vr[n] for n in self.parameter_names], dtype=np.uint32)
