@@ -107,51 +107,12 @@ class Client:
 
     def stream(self, structure: str, record: dict, box: str = "box", chunk_samples: int = 100,
                skip: set[int] | None = None, linger: float = 1.0, receipt_timeout: float | None = None) -> dict:
-        """Publish a record as chunks from an advanced publisher (cache and sample-miss detection, so a
-        subscriber recovers what it missed) and wait for the service's receipt on
-        hysid/<structure>/receipt/<box>: returns it when the record is stored (or a duplicate), raises
-        ServiceError when it was refused or no receipt came. `skip` leaves chunks out, as a box that
-        lost them would; the publisher stays up (serving its cache) until the receipt, at least `linger` s."""
-        n = len(record["ag"])
-        starts = list(range(0, n, chunk_samples))
-        rid = record["record_id"]
-        got: dict = {}
-        arrived = threading.Event()
-
-        def on_receipt(sample) -> None:
-            try:
-                body = json.loads(sample.payload.to_bytes())
-            except ValueError:
-                return
-            if body.get("record_id") == rid:
-                got.update(body)
-                arrived.set()
-
-        sub = self.session.declare_subscriber(key(structure, "receipt", box), on_receipt)
-        pub = zenoh.ext.declare_advanced_publisher(
-            self.session, key(structure, "stream", box), encoding=JSON,
-            cache=zenoh.ext.CacheConfig(max_samples=len(starts)),
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=0.5), publisher_detection=True)
-        try:
-            t0 = time.monotonic()
-            for i, a in enumerate(starts):
-                if skip and i in skip:
-                    continue
-                chunk = {"schema": SCHEMA_VERSION, "record_id": rid, "index": i, "count": len(starts),
-                         "dt": record["dt"], "t0": record.get("t0", 0.0), "ag": list(record["ag"][a:a + chunk_samples]),
-                         "channels": {k: list(v[a:a + chunk_samples]) for k, v in record["channels"].items()}}
-                pub.put(dumps(chunk))
-            arrived.wait(receipt_timeout if receipt_timeout is not None else self.timeout)
-            time.sleep(max(0.0, linger - (time.monotonic() - t0)))  # late subscribers recover from the cache
-        finally:
-            pub.undeclare()
-            sub.undeclare()
-        if not got:
-            raise ServiceError(f"no receipt for streamed record {rid!r} ({len(starts)} chunks) on "
-                               f"{key(structure, 'receipt', box)} from {self.endpoint}", "no_reply")
-        if got["status"] == "refused":
-            raise ServiceError(got.get("error", "refused"), got.get("code"))
-        return dict(got, chunks=len(starts))
+        """Publish a record as chunks and wait for the service's receipt (see Stream): returns it when
+        the record is stored (or a duplicate), raises ServiceError when it was refused or no receipt came.
+        `skip` leaves chunks out, as a box that lost them would."""
+        with Stream(self, structure, record, box, chunk_samples) as st:
+            st.send(i for i in range(st.count) if not (skip and i in skip))
+            return st.receipt(receipt_timeout if receipt_timeout is not None else self.timeout, linger)
 
     def watch(self, structure: str, callback: Callable[[str, dict], None]):
         """Call callback(kind, payload) for every estimate and alert published for `structure`;
@@ -162,6 +123,68 @@ class Client:
                 callback(kind, json.loads(sample.payload.to_bytes()))
             subs.append(self.session.declare_subscriber(key(structure, kind), handler))
         return subs
+
+
+class Stream:
+    """A record streamed as chunks on hysid/<structure>/stream/<box> from an advanced publisher (a cache
+    of every chunk, sample-miss detection, so that a subscriber recovers what it missed), and the
+    service's receipt on hysid/<structure>/receipt/<box>, subscribed to before the first chunk."""
+
+    def __init__(self, client: Client, structure: str, record: dict, box: str = "box", chunk_samples: int = 100):
+        self.client, self.structure, self.record, self.box = client, structure, record, box
+        self.starts = list(range(0, len(record["ag"]), chunk_samples))
+        self.chunk_samples, self.count = chunk_samples, len(self.starts)
+        self._got: dict = {}
+        self._arrived = threading.Event()
+        self._sub = self._pub = None
+        self._t0 = time.monotonic()
+
+    def __enter__(self) -> Stream:
+        session, rid = self.client.session, self.record["record_id"]
+
+        def on_receipt(sample) -> None:
+            try:
+                body = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            if isinstance(body, dict) and body.get("record_id") == rid:
+                self._got.update(body)
+                self._arrived.set()
+
+        self._sub = session.declare_subscriber(key(self.structure, "receipt", self.box), on_receipt)
+        self._pub = zenoh.ext.declare_advanced_publisher(
+            session, key(self.structure, "stream", self.box), encoding=JSON,
+            cache=zenoh.ext.CacheConfig(max_samples=self.count),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=0.5), publisher_detection=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._pub.undeclare()
+        self._sub.undeclare()
+
+    def send(self, indices) -> None:
+        """Publish the chunks with these indices (each goes into the publisher's cache too)."""
+        r = self.record
+        for i in indices:
+            a, n = self.starts[i], self.chunk_samples
+            chunk = {"schema": SCHEMA_VERSION, "record_id": r["record_id"], "index": i, "count": self.count,
+                     "dt": r["dt"], "t0": r.get("t0", 0.0), "ag": list(r["ag"][a:a + n]),
+                     "channels": {k: list(v[a:a + n]) for k, v in r["channels"].items()}}
+            self._pub.put(dumps(chunk))
+
+    def receipt(self, timeout: float, linger: float = 1.0) -> dict:
+        """Wait up to `timeout` s for the receipt, keeping the cache up at least `linger` s from the
+        start; the receipt, or ServiceError (refused, or none came)."""
+        self._arrived.wait(timeout)
+        time.sleep(max(0.0, linger - (time.monotonic() - self._t0)))  # late subscribers recover from the cache
+        got, rid = dict(self._got), self.record["record_id"]
+        if not got:
+            raise ServiceError(f"no receipt for streamed record {rid!r} ({self.count} chunks) on "
+                               f"{key(self.structure, 'receipt', self.box)} from {self.client.endpoint}",
+                               "no_reply")
+        if got["status"] == "refused":
+            raise ServiceError(got.get("error", "refused"), got.get("code"))
+        return dict(got, chunks=self.count)
 
 
 def record_from_arrays(record_id: str, dt: float, ag, channels: dict, t0: float = 0.0) -> dict:

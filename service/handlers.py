@@ -79,6 +79,7 @@ class Handlers:
                                   "max_structures", svc.limits.max_structures)
             svc.store.put_config(s, cfg.to_json())
             svc.configs[s] = cfg
+        svc.subscribe_stream(s)
         return {"ok": True, "structure": s}
 
     def ingest(self, query):

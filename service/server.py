@@ -57,6 +57,7 @@ class Service:
         self.stop = threading.Event()
         self.session: zenoh.Session | None = None
         self._declared: list = []
+        self._streams: dict[str, object] = {}  # structure -> its stream subscriber
         self._janitor: threading.Thread | None = None
 
     # ---------------------------------------------------------------- lifecycle
@@ -80,13 +81,8 @@ class Service:
         for name in self.only or ["*"]:
             for suffix, callback in self.handlers.table().items():
                 self._declared.append(s.declare_queryable(key(name, suffix), callback))
-            sub = zenoh.ext.declare_advanced_subscriber(
-                s, key(name, "stream", "**"), lambda sample: self.streams.on_chunk(sample.key_expr,
-                                                                                   sample.payload.to_bytes()),
-                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
-                recovery=zenoh.ext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
-            self._declared.append(sub.sample_miss_listener(self._on_miss))
-            self._declared.append(sub)
+        for name in self.only or sorted(self.configs):
+            self.subscribe_stream(name)
         for st, rid in self.store.pending(self.only):
             self.scheduler.put(st, rid)
         self.dispatcher.start()
@@ -115,6 +111,21 @@ class Service:
             self.session.close()
             self.session = None
         self.store.close()
+
+    def subscribe_stream(self, structure: str) -> None:
+        """Declare the advanced subscriber of hysid/<structure>/stream/** (once): one per structure, so
+        that an access control rule can let a box see only its own structure's subscription."""
+        with self.config_lock:
+            if structure in self._streams or self.session is None:
+                return
+            sub = zenoh.ext.declare_advanced_subscriber(
+                self.session, key(structure, "stream", "**"),
+                lambda sample: self.streams.on_chunk(sample.key_expr, sample.payload.to_bytes()),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh.ext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
+            self._streams[structure] = sub
+            self._declared.append(sub.sample_miss_listener(self._on_miss))
+            self._declared.append(sub)
 
     # ---------------------------------------------------------------- publications
     def publish(self, key_expr: str, payload: dict) -> None:
@@ -176,6 +187,7 @@ def serve(db: str, listen: str | None, config_file: str | None, workers: int, qu
           structures: list[str] | None = None, limits: Limits | None = None, gap_timeout: float = 10.0) -> int:
     """Run until SIGINT or SIGTERM; exits within a few seconds of either, even while a job runs."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    zenoh.init_log_from_env_or("error")  # RUST_LOG shows zenoh's own log (e.g. access control decisions)
     conf = zenoh_config(config_file, listen=[listen] if listen else ([DEFAULT_LISTEN] if not config_file else None),
                         mode=None if config_file else "peer")
     done = threading.Event()

@@ -18,7 +18,7 @@ from conftest import REPO
 from test_service import config, free_port, make_record
 
 from hysid import Building
-from hysid_service.client import Client, ServiceError
+from hysid_service.client import Client, ServiceError, Stream
 
 zenoh = pytest.importorskip("zenoh")
 EXAMPLES = REPO / "docs" / "security"
@@ -136,8 +136,13 @@ def test_user_password_and_access_control(tmp_path):
                     box.request("hysid/b2/records")
                 with pytest.raises(ServiceError, match="no reply"):  # even its own estimates
                     box.request("hysid/b1/estimates")
+                with pytest.raises(ServiceError, match="no receipt"):  # streaming to another structure
+                    box.stream("b2", dict(record, record_id="streamed-theirs"), box="box1", chunk_samples=50,
+                               receipt_timeout=3.0)
+                assert box.stream("b1", dict(record, record_id="streamed-mine"), box="box1",
+                                  chunk_samples=50)["status"] == "stored"
             # the outcome, through the admin and the database: nothing denied got in
-            assert [r["record_id"] for r in admin.request("hysid/b1/records")["records"]] == ["mine"]
+            assert [r["record_id"] for r in admin.request("hysid/b1/records")["records"]] == ["mine", "streamed-mine"]
             assert admin.request("hysid/b2/records")["records"] == []
             assert admin.request("hysid/b1/config")["identify"] == config(Building.paper())["identify"]
         with pytest.raises(ServiceError, match="cannot reach the service"):  # a wrong password cannot connect
@@ -145,4 +150,69 @@ def test_user_password_and_access_control(tmp_path):
     finally:
         _stop(proc)
     with closing(sqlite3.connect(db)) as con:
-        assert sorted(r[0] for r in con.execute("SELECT structure || '/' || record_id FROM records")) == ["b1/mine"]
+        assert sorted(r[0] for r in con.execute("SELECT structure || '/' || record_id FROM records")) == \
+            ["b1/mine", "b1/streamed-mine"]
+
+
+def _record_ids(db: Path) -> list[str]:
+    with closing(sqlite3.connect(db)) as con:
+        return sorted(r[0] for r in con.execute("SELECT structure || '/' || record_id FROM records"))
+
+
+def _stream_through_a_restart(db: Path, service_conf: Path, admin_conf: Path, box_conf: Path) -> dict:
+    """box1 streams a record of 5 chunks: two reach the service, which is then killed (SIGKILL); the
+    third is published while it is down (lost); the service restarts on the same endpoint, the box
+    reconnects and sends the last two. The lost chunk comes from the box's cache; the receipt says stored."""
+    proc = _serve(db, service_conf)
+    try:
+        with _client(admin_conf) as admin:
+            _wait_up(admin, proc)
+            assert admin.configure("b1", config(Building.paper()))["ok"]
+        record = make_record("streamed", Building.paper(), seed=3)
+        with _client(box_conf, timeout=10.0) as box, Stream(box, "b1", record, box="box1", chunk_samples=50) as st:
+            st.send([0, 1])
+            deadline = time.time() + 30
+            while _chunks(db) < 2 and time.time() < deadline:
+                time.sleep(0.1)
+            assert _chunks(db) == 2, "the first two chunks never reached the service"
+            proc.kill()
+            proc.wait()
+            st.send([2])  # lost: nobody is there
+            proc = _serve(db, service_conf)
+            with _client(admin_conf) as admin:
+                _wait_up(admin, proc)
+            time.sleep(1.0)  # the box's session reconnects
+            st.send([3, 4])
+            receipt = st.receipt(timeout=30)
+        with _client(admin_conf) as admin:
+            assert [r["record_id"] for r in admin.request("hysid/b1/records")["records"]] == ["streamed"]
+        return receipt
+    finally:
+        _stop(proc)
+
+
+def _chunks(db: Path) -> int:
+    with closing(sqlite3.connect(db)) as con:
+        return con.execute("SELECT COUNT(*) FROM chunks").fetchone()[0]
+
+
+def test_streaming_under_access_control_recovers_a_lost_chunk(tmp_path):
+    port = free_port()
+    (tmp_path / "users.txt").write_text("admin:admin-secret\nbox1:box1-secret\n")
+    service_conf = _example("service-acl.json5", tmp_path, port)
+    admin_conf = _example("box-usrpwd.json5", tmp_path, port, "admin.json5",
+                          **{'"box1"': '"admin"', "box1-secret": "admin-secret"})
+    receipt = _stream_through_a_restart(tmp_path / "db.sqlite", service_conf, admin_conf,
+                                        _example("box-usrpwd.json5", tmp_path, port))
+    assert receipt["status"] == "stored" and receipt["chunks"] == 5
+    assert _record_ids(tmp_path / "db.sqlite") == ["b1/streamed"] and _chunks(tmp_path / "db.sqlite") == 0
+
+
+def test_streaming_under_mutual_tls_recovers_a_lost_chunk(tmp_path):
+    _certificates(tmp_path)
+    port = free_port()
+    box = _example("box-mtls.json5", tmp_path, port)
+    receipt = _stream_through_a_restart(tmp_path / "db.sqlite", _example("service-mtls.json5", tmp_path, port), box,
+                                        box)
+    assert receipt["status"] == "stored" and receipt["chunks"] == 5
+    assert _record_ids(tmp_path / "db.sqlite") == ["b1/streamed"]
