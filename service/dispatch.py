@@ -185,6 +185,8 @@ class Dispatcher:
                     self._run(i, s, rid)
                 finally:
                     self.scheduler.done(s)
+                if not self.stop.is_set():
+                    self._worker(i)  # a worker ended or crashed is replaced now, ready for the next job
         finally:
             w = self.workers[i]
             if w is not None:

@@ -233,3 +233,102 @@ def test_limits_are_refused_with_their_name_and_value(tmp_path):
             assert c.send("f", dict(short, record_id="later"), retries=0)["status"] == "stored"
     finally:
         svc.stop()
+
+
+YIELDING_ALL = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]"]
+
+
+def heavy_record(rid: str, seed: int = 0) -> dict:
+    """Within every default limit but heavy: 999 s sampled every 1 s is about 4e6 RK4 steps per
+    simulation, and noise for data keeps the iteration going: a minute or more of a worker."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(1000.0)
+    return {"record_id": rid, "dt": 1.0, "ag": (0.5 * np.sin(0.7 * t)).tolist(),
+            "channels": {ch: rng.standard_normal(1000).tolist() for ch in CHANNELS}}
+
+
+def _worker_pids(service_pid: int) -> list[int]:
+    return [p for p in _children(service_pid) if b"hysid_service.worker" in open(f"/proc/{p}/cmdline", "rb").read()]
+
+
+def _gone(pid: int) -> bool:
+    """The process has ended (gone, or a zombie waiting for a reaper)."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def test_job_over_its_budget_is_cancelled_while_other_structures_are_served(tmp_path):
+    """A heavy record (heavy_record) would keep a worker for a minute; with --job-timeout 10 it is
+    cancelled at 10 s, its worker ended and replaced, the record failed with the reason, and two other
+    structures' records sent meanwhile are identified before that, on the other worker."""
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2", "--job-timeout", "10").start()
+    try:
+        with Client(svc.endpoint, timeout=30) as c:
+            c.configure("slow", config(Building.paper()))
+            for s in ("fa", "fb"):
+                c.configure(s, config(Building.paper()))
+            records = {s: make_record("r", Building.paper(), seed=6) for s in ("fa", "fb")}  # made beforehand
+            c.send("slow", heavy_record("long"))
+            wait_for(lambda: c.request("hysid/slow/status")["running"] == "long", timeout=30, every=0.05)
+            workers = _worker_pids(svc.proc.pid)
+            t0 = time.monotonic()
+            for s in ("fa", "fb"):
+                c.send(s, records[s])
+            for s in ("fa", "fb"):  # served while the long job runs
+                wait_for(lambda s=s: estimates(c, s), timeout=60, every=0.05)
+            took = time.monotonic() - t0
+            status = c.request("hysid/slow/status")
+            assert status["running"] == "long", (took, status)
+            status = wait_for(lambda: (s := c.request("hysid/slow/status"))["records"].get("failed") and s,
+                              timeout=60)
+            assert "cancelled at its wall-clock budget (limit job_timeout = 10 s)" in status["last_error"]
+            assert [r["error"] for r in c.request("hysid/slow/records")["records"]] == [
+                "identification cancelled at its wall-clock budget (limit job_timeout = 10 s); the worker was "
+                "ended and replaced"]
+            wait_for(lambda: len(_worker_pids(svc.proc.pid)) == 2, timeout=30)
+            assert len(set(workers) - set(_worker_pids(svc.proc.pid))) == 1  # exactly one replaced
+            c.send("slow", make_record("short", Building.paper(), seed=7, duration=2.0))
+            wait_for(lambda: estimates(c, "slow"), timeout=120)
+    finally:
+        svc.stop()
+
+
+def test_sigterm_during_a_job_exits_within_seconds_and_the_record_is_identified_after_restart(tmp_path):
+    db = tmp_path / "db.sqlite"
+    svc = ServiceProcess(db).start()
+    with Client(svc.endpoint, timeout=30) as c:
+        c.configure("t", dict(config(Building.yielding()), identify=YIELDING_ALL))
+        c.send("t", make_record("long", Building.yielding(), seed=8, duration=30.0))
+        wait_for(lambda: c.request("hysid/t/status")["running"] == "long", timeout=30, every=0.05)
+    workers = _worker_pids(svc.proc.pid)
+    t0 = time.monotonic()
+    svc.proc.send_signal(signal.SIGTERM)
+    svc.proc.wait(timeout=30)
+    took = time.monotonic() - t0
+    print(f"\nSIGTERM during a job: exited after {took:.2f} s")
+    assert svc.proc.returncode == 0 and took < 10, took
+    assert workers and all(_gone(p) for p in workers)
+    with closing(sqlite3.connect(db)) as con:
+        assert con.execute("SELECT status FROM records").fetchall() == [("pending",)]  # abandoned, not failed
+    again = ServiceProcess(db).start()
+    try:
+        with Client(again.endpoint, timeout=30) as c:
+            est = wait_for(lambda: estimates(c, "t"), timeout=180)
+            assert est[0]["record_ids"] == ["long"]
+    finally:
+        again.stop()
+
+
+def test_workers_end_with_their_service_even_when_it_is_killed(tmp_path):
+    """SIGKILL gives the service no chance to end its workers: they end by themselves (PR_SET_PDEATHSIG)."""
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2").start()
+    with Client(svc.endpoint, timeout=30) as c:
+        c.configure("k", config(Building.paper()))
+        c.send("k", heavy_record("long"))
+        wait_for(lambda: c.request("hysid/k/status")["running"] == "long", timeout=30, every=0.05)
+    workers = wait_for(lambda: len(w := _worker_pids(svc.proc.pid)) == 2 and w, timeout=30)
+    os.kill(svc.proc.pid, signal.SIGKILL)
+    svc.proc.wait()
+    wait_for(lambda: all(_gone(p) for p in workers), timeout=5, every=0.05)

@@ -373,3 +373,87 @@ def test_command_line_clients(service, tmp_path):
     assert out.returncode == 2 and "unknown structure" in out.stdout
     out = hysid("send", "nobody", "--record-id", "x")
     assert out.returncode == 2 and "unknown structure" in out.stderr
+
+
+def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_path):
+    """2000 samples every 100 s would be 8e8 RK4 steps per simulation: refused at ingest, as are a
+    record over the step limit and a building over the level limit."""
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--max-steps", "100000", "--max-levels", "6").start()
+    try:
+        with Client(svc.endpoint) as c:
+            c.configure("w", config(Building.paper()))
+            rec = make_record("r", Building.paper(), seed=1)
+            slow = {"record_id": "slow", "dt": 100.0, "ag": [0.1] * 2000,
+                    "channels": {ch: [0.1] * 2000 for ch in CHANNELS}}
+            replies = c.get("hysid/w/ingest", json.dumps(slow).encode())
+            answer = json.loads(replies[0][1])
+            assert answer["code"] == "limit" and answer["limit"] == {"name": "max_duration", "value": 1000}
+            assert "199900 s of record" in answer["error"]
+            with pytest.raises(ServiceError, match=r"120000 RK4 steps .* above the limit max_steps = 100000") as e:
+                c.send("w", make_record("long", Building.paper(), seed=1, duration=30.0), retries=0)
+            assert e.value.code == "limit"
+            with pytest.raises(ServiceError, match="a building of 7 levels, above the limit max_levels = 6"):
+                c.configure("tall", {"building": Building.paper(7).to_dict(), "identify": ["k[1]"],
+                                     "measured": ["a[1]"]})
+            assert c.send("w", rec)["status"] == "stored"  # an ordinary record goes through
+            assert [r["record_id"] for r in c.request("hysid/w/records")["records"]] == ["r"]
+            assert c.request("hysid/w/status")["limits"]["max_steps"] == 100000
+    finally:
+        svc.stop()
+
+
+def test_records_of_a_structure_are_applied_in_arrival_order_under_two_workers(tmp_path):
+    """Two structures, five records each sent in a burst, two workers: each structure's estimates follow
+    its records' arrival order, each started from the estimate before it."""
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2").start()
+    try:
+        with Client(svc.endpoint) as c:
+            for s in ("o1", "o2"):
+                c.configure(s, dict(config(Building.paper()), identify=["k[1]", "k[2]"]))
+            payloads = [make_record(f"r{i}", Building.paper(), seed=i, duration=2.0) for i in range(5)]
+            order = {"o1": [], "o2": []}
+            for i, p in enumerate(payloads):
+                for s in ("o1", "o2"):
+                    rid = f"{s}-{i}"
+                    c.send(s, dict(p, record_id=rid))
+                    order[s].append(rid)
+            for s in ("o1", "o2"):
+                wait_for(lambda s=s: len(estimates(c, s)) == 5, timeout=180)
+                est = estimates(c, s)
+                assert [e["record_ids"][0] for e in est] == order[s]
+                assert [e["previous_estimate"] for e in est] == [None] + [e["id"] for e in est[:-1]]
+    finally:
+        svc.stop()
+
+
+def test_workers_use_the_service_s_limits(tmp_path):
+    """A service started with --max-channels above the default identifies what it acknowledged (the
+    workers once re-checked records against the default limits and failed them)."""
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--max-channels", "70").start()
+    try:
+        truth = Building.paper(13)
+        names = [f"{a}[{i}]" for a in ("a", "x", "v", "z", "fs") for i in range(1, 14)]  # 65 channels
+        rec = el_centro(2.0)
+        with Simulator(13, outputs=names) as sim:
+            r = sim.run(truth, rec)
+        with Client(svc.endpoint, timeout=30) as c:
+            c.configure("wide", {"building": truth.with_values({"k[1]": 1.05 * truth.k[0]}).to_dict(),
+                                 "identify": ["k[1]"], "measured": names})
+            assert c.send("wide", record_from_arrays("r", rec.dt, rec.ag, {n: r[n] for n in names}))["status"] == \
+                "stored"
+            est = wait_for(lambda: estimates(c, "wide"), timeout=120)[0]
+            assert c.request("hysid/wide/status")["records"] == {"identified": 1}
+        assert est["parameters"]["k[1]"] == pytest.approx(truth.k[0], rel=1e-6)
+    finally:
+        svc.stop()
+
+
+@pytest.mark.parametrize("command", [["query", "hysid/b1/status"], ["send", "b1", "--record-id", "x"],
+                                     ["configure", "b1"], ["watch", "b1", "--count", "1"]])
+def test_client_commands_without_a_service_exit_2_with_one_line_naming_the_endpoint(command):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", *command, "--connect", endpoint, "--timeout", "2"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hysid: error: cannot reach the service at " + endpoint), lines
