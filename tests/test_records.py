@@ -16,11 +16,11 @@ def test_el_centro_is_the_shared_record():
     rec = el_centro()
     assert rec.dt == 0.02 and rec.t[0] == 0.0
     assert np.isclose(np.abs(rec.ag).max() / G, 0.3188, atol=5e-5)  # PGA 0.3188 g
-    path = SHARED / "data" / "elcentro_ns.txt"
-    if path.is_file():  # the project's copy, sample k at t = k*0.02 s
-        shared = np.loadtxt(path)
-        n = min(shared.size, rec.ag.size)
-        assert n >= 1559 and np.allclose(rec.ag[:n] / G, shared[:n], rtol=0, atol=1e-12)
+    path = SHARED / "data" / "elcentro_ns.txt"  # the project's copy beside the checkout (CI has it)
+    assert path.is_file(), f"{path} is missing: the record cannot be checked against the project's copy"
+    shared = np.loadtxt(path)  # sample k at t = k*0.02 s
+    n = min(shared.size, rec.ag.size)
+    assert n >= 1559 and np.allclose(rec.ag[:n] / G, shared[:n], rtol=0, atol=1e-12)
 
 
 def test_truncate_to_four_seconds():

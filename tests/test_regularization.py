@@ -56,11 +56,19 @@ def test_gcv_is_the_closed_form_minimum():
     svd = SVDProblem.from_matrix(A, b)
     lams = svd.lambda_grid(60)
     lam, curve = gcv_lambda(svd, b.size, lams)
-    for j in (0, 20, 40, 59):
-        H = A @ np.linalg.solve(A.T @ A + lams[j] ** 2 * np.eye(A.shape[1]), A.T)
-        g = np.linalg.norm(b - H @ b) ** 2 / np.trace(np.eye(b.size) - H) ** 2
-        assert np.isclose(curve["gcv"][j], g, rtol=1e-6)
-    assert lam == lams[int(np.argmin(curve["gcv"]))]
+    explicit = []
+    m, n = A.shape
+    for lam_j in lams:
+        # the influence matrix H = A (A^T A + lam^2 I)^-1 A^T from the stacked least-squares problem
+        # [A; lam I] X = [I; 0], solved by QR (lstsq): stable where the normal equations are singular
+        X = np.linalg.lstsq(np.vstack([A, lam_j * np.eye(n)]), np.vstack([np.eye(m), np.zeros((n, m))]),
+                            rcond=None)[0]
+        H = A @ X
+        explicit.append(np.linalg.norm(b - H @ b) ** 2 / (m - np.trace(H)) ** 2)
+    explicit = np.array(explicit)
+    assert np.allclose(curve["gcv"], explicit, rtol=1e-5)
+    # the chosen lambda is the minimum of the GCV function built explicitly, not of the code's own curve
+    assert lam == lams[int(np.argmin(explicit))]
 
 
 def test_fixed_rule_and_errors():
