@@ -1,14 +1,18 @@
 """Load on the zenoh service over loopback: acknowledged-ingest latency (p50, p99) and records per
-second, time from record to published estimate, and how many structures it keeps up with in real
-time (one 4 s record every 4 s each). The service runs in its own process, as deployed.
+second, directly and across two linked routers; a streamed record's receipt; time from record to
+published estimate; a job cancelled at its budget while two other structures are served; the exit
+time on SIGTERM during a job; a refusal at the work limit; and how many structures it keeps up with
+in real time (one 4 s record every 4 s each). The service runs in its own process, as deployed.
 
-usage: python bench/service_load.py [--workers 2] [--records 200]
+usage: python bench/service_load.py [--workers 2] [--records 200] [--skip-real-time]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
+import signal
 import socket
 import subprocess
 import sys
@@ -21,7 +25,7 @@ import numpy as np
 
 from hysid import Building, Simulator, el_centro
 from hysid.problem import add_noise
-from hysid_service.client import Client, record_from_arrays
+from hysid_service.client import Client, ServiceError, record_from_arrays
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
 IDENTIFY = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "n[1]"]
@@ -33,19 +37,54 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_service(db: Path, workers: int, queue: int) -> tuple[subprocess.Popen, str]:
+ROUTER = """
+import json, signal, sys, threading, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"router"')
+conf.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
+conf.insert_json5("connect/endpoints", json.dumps(sys.argv[2:]))
+conf.insert_json5("scouting/multicast/enabled", "false")
+done = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: done.set())
+with zenoh.open(conf):
+    print("up", flush=True)
+    done.wait()
+"""
+
+
+def start_router(*connect: str) -> tuple[subprocess.Popen, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--listen", endpoint, "--db", str(db),
-                             "--workers", str(workers), "--queue", str(queue)],
+    proc = subprocess.Popen([sys.executable, "-c", ROUTER, endpoint, *connect], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "up"
+    return proc, endpoint
+
+
+def start_service(db: Path, workers: int, queue: int, *extra: str, via: str | None = None,
+                  box: str | None = None) -> tuple[subprocess.Popen, str]:
+    """The service listening on a free port, or a zenoh client of router `via` (boxes then use `box`)."""
+    endpoint = box or f"tcp/127.0.0.1:{free_port()}"
+    where = ["--listen", endpoint]
+    if via:
+        conf = db.with_suffix(".json5")
+        conf.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [via]}}))
+        where = ["--zenoh-config", str(conf)]
+    proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", *where, "--db", str(db),
+                             "--workers", str(workers), "--queue", str(queue), *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    for _ in range(200):
+    for _ in range(300):
         try:
             with Client(endpoint, timeout=2.0) as c:
                 if list(c.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
                     return proc, endpoint
         except Exception:
-            time.sleep(0.1)
+            pass
+        time.sleep(0.1)
     raise RuntimeError("service did not start")
+
+
+def stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
 
 
 def records(n: int, seed: int = 0) -> list[dict]:
@@ -64,7 +103,8 @@ def config() -> dict:
     return {"building": guess.to_dict(), "identify": IDENTIFY, "measured": CHANNELS}
 
 
-def ingest_latency(endpoint: str, payloads: list[dict]) -> None:
+def ingest_latency(endpoint: str, payloads: list[dict], what: str = "direct") -> float:
+    """Acknowledged ingest of `payloads` by one client; prints and returns the p50 in ms."""
     with Client(endpoint) as c:
         c.configure("load", config())
         lat = []
@@ -75,9 +115,113 @@ def ingest_latency(endpoint: str, payloads: list[dict]) -> None:
             lat.append(time.perf_counter() - t)
         total = time.perf_counter() - t0
     lat = np.array(lat) * 1e3
-    print(f"acknowledged ingest, one client, {len(lat)} records of 201 samples x 6 channels, each its own noise: "
-          f"p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
+    print(f"acknowledged ingest ({what}), one client, {len(lat)} records of 201 samples x 6 channels, each its "
+          f"own noise: p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"{len(lat) / total:.0f} records/s (identifications running behind)")
+    return float(np.percentile(lat, 50))
+
+
+def stream_receipt(endpoint: str, payload: dict, what: str, repeats: int = 10) -> float:
+    """Median seconds from the first chunk of a 5-chunk record to its receipt."""
+    times = []
+    with Client(endpoint) as c:
+        c.configure("streams", config())
+        for i in range(repeats):
+            t = time.perf_counter()
+            assert c.stream("streams", dict(payload, record_id=f"s{i}"), chunk_samples=50, linger=0.0)["status"] == \
+                "stored"
+            times.append(time.perf_counter() - t)
+    print(f"streamed record (5 chunks) to its receipt ({what}): median {np.median(times) * 1e3:.1f} ms, "
+          f"max {np.max(times) * 1e3:.1f} ms")
+    return float(np.median(times))
+
+
+def heavy_record(rid: str) -> dict:
+    """Within the default limits but heavy: 999 s every 1 s (4e6 RK4 steps a run), noise for data."""
+    rng = np.random.default_rng(0)
+    t = np.arange(1000.0)
+    return {"record_id": rid, "dt": 1.0, "ag": (0.5 * np.sin(0.7 * t)).tolist(),
+            "channels": {ch: rng.standard_normal(1000).tolist() for ch in CHANNELS}}
+
+
+def estimate_times(c: Client, structure: str, payloads: list[dict]) -> list[float]:
+    """Seconds from each send to its published estimate, one record at a time."""
+    out = []
+    for p in payloads:
+        got = threading.Event()
+        subs = c.watch(structure, lambda kind, e, got=got, rid=p["record_id"]: rid in e.get("record_ids", ()) and
+                       got.set())
+        t = time.perf_counter()
+        c.send(structure, p)
+        got.wait(120)
+        out.append(time.perf_counter() - t)
+        for sub in subs:
+            sub.undeclare()
+    return out
+
+
+def budget(d: Path, workers: int, payloads: list[dict], job_timeout: float = 10.0) -> None:
+    """A heavy job cancelled at its budget while two other structures are served: their latency to
+    estimate then, against the same service idle."""
+    proc, endpoint = start_service(d / "budget.sqlite", workers, 100, "--job-timeout", f"{job_timeout:g}")
+    try:
+        with Client(endpoint, timeout=30) as c:
+            for s in ("heavy", "a", "b"):
+                c.configure(s, config())
+            estimate_times(c, "a", [dict(payloads[0], record_id="warm")])  # the workers' first job loads the FMU
+            idle = estimate_times(c, "a", [dict(p, record_id=f"idle{i}") for i, p in enumerate(payloads[1:6])])
+            t0 = time.perf_counter()
+            c.send("heavy", heavy_record("heavy"))
+            while c.request("hysid/heavy/status")["running"] != "heavy":
+                time.sleep(0.05)
+            during = []
+            for i in range(3):
+                for s in ("a", "b"):
+                    during += estimate_times(c, s, [dict(payloads[6 + i], record_id=f"{s}during{i}")])
+            served_by = time.perf_counter() - t0
+            while not c.request("hysid/heavy/status")["records"].get("failed"):
+                time.sleep(0.05)
+            cancelled = time.perf_counter() - t0
+            reason = c.request("hysid/heavy/records")["records"][0]["error"]
+    finally:
+        stop(proc)
+    ratio = np.median(during) / np.median(idle)
+    print(f"job budget {job_timeout:g} s: heavy record cancelled {cancelled:.1f} s after it was sent ({reason!r}); "
+          f"meanwhile 6 records of two other structures identified by {served_by:.1f} s, record to estimate median "
+          f"{np.median(during):.2f} s against {np.median(idle):.2f} s idle (ratio {ratio:.2f})")
+
+
+def sigterm_exit(d: Path, repeats: int = 5) -> None:
+    """Seconds from SIGTERM to exit while a worker runs a job."""
+    times = []
+    for i in range(repeats):
+        proc, endpoint = start_service(d / f"term{i}.sqlite", 1, 10)
+        with Client(endpoint, timeout=30) as c:
+            c.configure("t", config())
+            c.send("t", heavy_record("heavy"))
+            while c.request("hysid/t/status")["running"] != "heavy":
+                time.sleep(0.05)
+        t = time.perf_counter()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        times.append(time.perf_counter() - t)
+    print(f"SIGTERM during a job, {repeats} times: exit after median {np.median(times):.2f} s, max {max(times):.2f} s")
+
+
+def work_limit(endpoint: str) -> None:
+    """The refusal of 2000 samples every 100 s (8e8 RK4 steps a simulation)."""
+    slow = {"record_id": "slow", "dt": 100.0, "ag": [0.1] * 2000, "channels": {ch: [0.1] * 2000 for ch in CHANNELS}}
+    with Client(endpoint) as c:
+        c.configure("limits", config())
+        times = []
+        for _ in range(20):
+            t = time.perf_counter()
+            try:
+                c.send("limits", slow, retries=0)
+            except ServiceError as exc:
+                times.append(time.perf_counter() - t)
+                msg, code = str(exc), exc.code
+    print(f"work limit: {code} in median {np.median(times) * 1e3:.1f} ms: {msg}")
 
 
 def estimate_latency(endpoint: str, payload: dict, repeats: int = 5) -> None:
@@ -135,18 +279,37 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--records", type=int, default=200)
+    ap.add_argument("--skip-real-time", action="store_true", help="leave out the structures-in-real-time table")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
           f"service with {args.workers} worker processes")
     payloads = records(args.records)
     with tempfile.TemporaryDirectory() as d:
-        proc, endpoint = start_service(Path(d) / "db.sqlite", args.workers, queue=100_000)
+        d = Path(d)
+        proc, endpoint = start_service(d / "db.sqlite", args.workers, queue=100_000)
         try:
-            ingest_latency(endpoint, payloads)
+            direct = ingest_latency(endpoint, payloads)
+            receipt_direct = stream_receipt(endpoint, payloads[0], "direct")
+            work_limit(endpoint)
         finally:
-            proc.kill()
-            proc.wait()
-        proc, endpoint = start_service(Path(d) / "db2.sqlite", args.workers, queue=1000)
+            stop(proc)
+        ra, a = start_router()
+        rb, b = start_router(a)
+        proc, _ = start_service(d / "routed.sqlite", args.workers, 100_000, via=a, box=b)
+        try:
+            routed = ingest_latency(b, payloads, "service a client of router A, the box a client of router B")
+            receipt_routed = stream_receipt(b, payloads[0], "across the two routers")
+        finally:
+            stop(proc)
+            for r in (rb, ra):
+                stop(r)
+        print(f"across two routers / direct: ingest p50 {routed / direct:.2f}, stream receipt "
+              f"{receipt_routed / receipt_direct:.2f}")
+        budget(d, args.workers, payloads)
+        sigterm_exit(d)
+        if args.skip_real_time:
+            return
+        proc, endpoint = start_service(d / "db2.sqlite", args.workers, queue=1000)
         try:
             estimate_latency(endpoint, payloads[0])
             print("| structures (one 4 s record every 4 s each) | estimates | worst lag s | keeps up |")
@@ -157,8 +320,7 @@ def main() -> None:
                 if not kept:
                     break
         finally:
-            proc.terminate()
-            proc.wait(timeout=60)
+            stop(proc)
 
 
 if __name__ == "__main__":

@@ -158,12 +158,12 @@ class Service:
         if est is not None and not all(math.isfinite(v) for v in est["parameters"].values()):
             est, error = None, "identification returned non-finite values; rejected"
         if est is None:
-            self.last_error[s] = f"record {rid}: {error}"
             log.warning("identification of %s/%s failed: %s", s, rid, error)
             try:
                 self.store.fail(s, rid, error or "failed")
             except StoreError as exc:
                 log.warning("could not mark %s/%s failed: %s", s, rid, exc)
+            self.last_error[s] = f"record {rid}: {error}"  # after the record: status shows both or neither
             return
         est["structure"] = s
         try:

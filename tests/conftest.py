@@ -30,9 +30,12 @@ def pytest_configure(config):
 def leftover_processes() -> dict[int, str]:
     """pid -> command line of every live process that carries this session's marker, but this one."""
     tag = f"{MARKER}={os.environ.get(MARKER)}".encode()
+    # this process's own multiprocessing resource tracker lives as long as it does, and then ends
+    from multiprocessing import resource_tracker
+    own = {os.getpid(), getattr(resource_tracker._resource_tracker, "_pid", None)}
     found = {}
     for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+        if not entry.name.isdigit() or int(entry.name) in own:
             continue
         try:
             if tag in (entry / "environ").read_bytes().split(b"\0"):
