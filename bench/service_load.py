@@ -48,7 +48,8 @@ done = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: done.set())
 with zenoh.open(conf):
     print("up", flush=True)
-    done.wait()
+    while not done.wait(0.2):  # timed: a signal caught on a zenoh thread is acted on here
+        pass
 """
 
 
@@ -119,6 +120,29 @@ def ingest_latency(endpoint: str, payloads: list[dict], what: str = "direct") ->
           f"own noise: p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"{len(lat) / total:.0f} records/s (identifications running behind)")
     return float(np.percentile(lat, 50))
+
+
+def ingest_components(payload: dict, d: Path, n: int = 200) -> None:
+    """Where an acknowledged record's time goes, in this process: JSON decoding, the schema, the meaning
+    checks, and the durable commit (SQLite WAL, synchronous=FULL)."""
+    from hysid_service.payloads import parse_config, parse_record
+    from hysid_service.schema import Limits, validate
+    from hysid_service.store import Store
+    body, limits = json.dumps(payload).encode(), Limits()
+    cfg, data = parse_config(config(), limits), json.loads(body)
+    store = Store(d / "components.sqlite")
+
+    def ms(f) -> float:
+        t = time.perf_counter()
+        for i in range(n):
+            f(i)
+        return (time.perf_counter() - t) / n * 1e3
+    parts = {"JSON decode": ms(lambda i: json.loads(body)), "schema (fastjsonschema)": ms(lambda i: validate(data,
+                                                                                                           "record")),
+             "meaning checks": ms(lambda i: parse_record(data, cfg, limits, validated=True)),
+             "commit": ms(lambda i: store.add_record("c", dict(data, record_id=f"c{i}")))}
+    store.close()
+    print("ingest components, ms per record: " + ", ".join(f"{k} {v:.2f}" for k, v in parts.items()))
 
 
 def stream_receipt(endpoint: str, payload: dict, what: str, repeats: int = 10) -> float:
@@ -289,6 +313,7 @@ def main() -> None:
         proc, endpoint = start_service(d / "db.sqlite", args.workers, queue=100_000)
         try:
             direct = ingest_latency(endpoint, payloads)
+            ingest_components(payloads[0], d)
             receipt_direct = stream_receipt(endpoint, payloads[0], "direct")
             work_limit(endpoint)
         finally:

@@ -101,7 +101,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
         subs = client.watch(args.structure, show)
         try:
             for _ in range(args.count) if args.count else iter(int, 1):
-                seen.acquire()
+                while not seen.acquire(timeout=0.2):  # timed: Ctrl-C caught on a zenoh thread acts here
+                    pass
         except KeyboardInterrupt:
             pass
         for sub in subs:
@@ -136,8 +137,9 @@ def cmd_query(args: argparse.Namespace) -> int:
 
 def add_commands(sub) -> None:
     """Add serve, configure, send, watch and query to the `hysid` subparsers `sub`."""
+    from hysid_service.schema import DEFAULT_LISTEN, Limits
     def zenoh_args(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the service's endpoint")
+        q.add_argument("--connect", default=DEFAULT_LISTEN, help=f"the service's endpoint (default {DEFAULT_LISTEN})")
         q.add_argument("--zenoh-config", help="a zenoh JSON5 config file (mode, endpoints, TLS, auth)")
         q.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a reply")
 
@@ -148,7 +150,6 @@ def add_commands(sub) -> None:
     sv.add_argument("--workers", type=int, default=1, help="identification worker processes (default 1)")
     sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
     sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
-    from hysid_service.schema import Limits
     d = Limits()
     sv.add_argument("--max-payload", type=int, default=d.max_payload, help="largest payload in bytes (default 8 MiB)")
     sv.add_argument("--max-samples", type=int, default=d.max_samples,

@@ -196,5 +196,8 @@ def serve(db: str, listen: str | None, config_file: str | None, workers: int, qu
     with Service(db, conf, workers=workers, queue_size=queue_size, limits=limits, structures=structures,
                  gap_timeout=gap_timeout) as service:
         print(f"hysid service {service.instance} serving {PREFIX}/** (db {db})", flush=True)
-        done.wait()
+        # a timed wait: a signal that lands on one of zenoh's threads only sets a flag, which the main
+        # thread acts on when it next runs Python code; an untimed wait would never return
+        while not done.wait(0.2):
+            pass
     return 0

@@ -457,3 +457,12 @@ def test_client_commands_without_a_service_exit_2_with_one_line_naming_the_endpo
     assert out.returncode == 2, out
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("hysid: error: cannot reach the service at " + endpoint), lines
+
+
+def test_a_data_box_loads_no_identification_code():
+    """The client depends on the wire protocol only: no fmpy, no hysid library, no jobs."""
+    code = ("import sys, hysid_service.client\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('fmpy', 'hysid', 'scipy') or "
+            "m in ('hysid_service.jobs', 'hysid_service.server', 'hysid_service.payloads')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out

@@ -22,7 +22,8 @@ def main(listen: str, connect: list[str]) -> int:
         signal.signal(sig, lambda *_: done.set())
     with zenoh.open(conf):
         print("router up", flush=True)
-        done.wait()
+        while not done.wait(0.2):  # timed: a signal caught on a zenoh thread is acted on here
+            pass
     return 0
 
 
