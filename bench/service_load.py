@@ -215,7 +215,7 @@ def budget(d: Path, workers: int, payloads: list[dict], job_timeout: float = 10.
           f"{np.median(during):.2f} s against {np.median(idle):.2f} s idle (ratio {ratio:.2f})")
 
 
-def sigterm_exit(d: Path, repeats: int = 5) -> None:
+def sigterm_exit(d: Path, repeats: int = 10) -> None:
     """Seconds from SIGTERM to exit while a worker runs a job."""
     times = []
     for i in range(repeats):
