@@ -169,6 +169,8 @@ def add_commands(sub) -> None:
                     help=f"most chunks of a streamed record (default {d.max_chunks})")
     sv.add_argument("--max-streams", type=int, default=d.max_streams,
                     help=f"most streamed records of one structure incomplete at a time (default {d.max_streams})")
+    sv.add_argument("--max-listing", type=int, default=d.max_listing,
+                    help=f"most entries of a records, estimates or alerts reply, the latest (default {d.max_listing})")
     sv.add_argument("--rate-limit", type=float, default=d.rate_limit,
                     help="records per second per structure, bursts of twice that (default 0: no limit)")
     sv.add_argument("--job-timeout", type=float, default=d.job_timeout,

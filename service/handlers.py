@@ -104,27 +104,29 @@ class Handlers:
             until = float(p.get("until")) if p.get("until") else None
         except ValueError:
             raise SchemaError("estimates: since and until are seconds since the epoch") from None
-        return {"structure": s, "estimates": self.svc.store.estimates(s, since, until)}
+        n = self.svc.limits.max_listing
+        est = self.svc.store.estimates(s, since, until, n + 1)
+        return {"structure": s, "estimates": est[-n:], "truncated": len(est) > n}
 
     def records(self, query):
         s, _ = self._known(query)
-        return {"structure": s, "records": self.svc.store.records(s)}
+        n = self.svc.limits.max_listing
+        recs = self.svc.store.records(s, n + 1)
+        return {"structure": s, "records": recs[-n:], "truncated": len(recs) > n}
 
     def status(self, query):
         s, _ = self._known(query)
         svc = self.svc
-        recs = svc.store.records(s)
-        counts: dict[str, int] = {}
-        for r in recs:
-            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        n = svc.limits.max_listing
         latest = svc.store.latest_estimate(s)
-        return {"structure": s, "service": svc.instance, "records": counts, "queue": svc.scheduler.size(),
+        return {"structure": s, "service": svc.instance, "records": svc.store.counts(s), "queue": svc.scheduler.size(),
                 "running": svc.scheduler.running(s), "latest_estimate": latest["id"] if latest else None,
                 "latest_converged": latest["converged"] if latest else None,
                 "latest_reason": latest["reason"] if latest else None,
                 "last_error": svc.last_error.get(s), "limits": svc.limits.to_json(),
-                "gaps": [{"record_id": r["record_id"], "error": r["error"]} for r in recs if r["status"] == "gap"],
-                "alerts": svc.store.alerts(s)}
+                "gaps": [{"record_id": r["record_id"], "error": r["error"]}
+                         for r in svc.store.records(s, n, status="gap")],
+                "alerts": svc.store.alerts(s, n)}
 
     def export(self, query):
         s, cfg = self._known(query)

@@ -157,6 +157,7 @@ class Limits:
     max_streams: int = 16  # streamed records of one structure incomplete at a time
     rate_limit: float = 0.0  # records per second per client (0: no limit); burst of twice that
     job_timeout: float = 600.0  # wall-clock seconds one identification may take
+    max_listing: int = 1000  # entries of a records, estimates or alerts reply (the latest ones)
 
     def to_json(self) -> dict:
         return asdict(self)

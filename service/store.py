@@ -126,10 +126,18 @@ class Store:
         rows = self._read("SELECT data FROM records WHERE structure = ? AND record_id = ?", (structure, record_id))
         return json.loads(rows[0][0]) if rows else None
 
-    def records(self, structure: str) -> list[dict]:
-        rows = self._read("SELECT record_id, received, status, error FROM records WHERE structure = ? "
-                          "ORDER BY received, record_id", (structure,))
+    def records(self, structure: str, limit: int = -1, status: str | None = None) -> list[dict]:
+        """The structure's records in arrival order: the latest `limit` (all when negative), of one status
+        when given."""
+        rows = self._read("SELECT * FROM (SELECT record_id, received, status, error, rowid FROM records WHERE "
+                          "structure = ? AND (? IS NULL OR status = ?) ORDER BY received DESC, rowid DESC LIMIT ?) "
+                          "ORDER BY received, rowid", (structure, status, status, limit))
         return [{"record_id": r[0], "received": r[1], "status": r[2], "error": r[3]} for r in rows]
+
+    def counts(self, structure: str) -> dict[str, int]:
+        """Records of the structure by status."""
+        return dict(self._read("SELECT status, COUNT(*) FROM records WHERE structure = ? GROUP BY status",
+                               (structure,)))
 
     def pending(self, structures: list[str] | None = None) -> list[tuple[str, str]]:
         """(structure, record_id) of every record stored but not yet identified, in arrival order
@@ -178,9 +186,13 @@ class Store:
         cur = self._transaction(statements)[0]
         return int(cur.lastrowid), created
 
-    def estimates(self, structure: str, since: float | None = None, until: float | None = None) -> list[dict]:
-        rows = self._read("SELECT id, created, data FROM estimates WHERE structure = ? AND created >= ? AND "
-                          "created <= ? ORDER BY id", (structure, since or 0.0, until or 1e300))
+    def estimates(self, structure: str, since: float | None = None, until: float | None = None,
+                  limit: int = -1) -> list[dict]:
+        """Estimates created between since and until, oldest first: the latest `limit` of them (all when
+        negative)."""
+        rows = self._read("SELECT * FROM (SELECT id, created, data FROM estimates WHERE structure = ? AND created >= ? "
+                          "AND created <= ? ORDER BY id DESC LIMIT ?) ORDER BY id",
+                          (structure, since or 0.0, until or 1e300, limit))
         return [dict(json.loads(r[2]), id=r[0], created=r[1]) for r in rows]
 
     def latest_estimate(self, structure: str) -> dict | None:
@@ -197,9 +209,11 @@ class Store:
         self._write("INSERT INTO alerts (structure, created, data) VALUES (?, ?, ?)",
                     (structure, time.time(), json.dumps(data)))
 
-    def alerts(self, structure: str) -> list[dict]:
-        return [json.loads(r[0]) for r in self._read("SELECT data FROM alerts WHERE structure = ? ORDER BY id",
-                                                     (structure,))]
+    def alerts(self, structure: str, limit: int = -1) -> list[dict]:
+        """The latest `limit` alerts (all when negative), oldest first."""
+        return [json.loads(r[0]) for r in self._read(
+            "SELECT data FROM (SELECT id, data FROM alerts WHERE structure = ? ORDER BY id DESC LIMIT ?) ORDER BY id",
+            (structure, limit))]
 
     def close(self) -> None:
         with self._lock:

@@ -150,3 +150,24 @@ def test_client_retries_on_codes_and_does_not_sleep_after_the_last_try(monkeypat
     with pytest.raises(ServiceError, match="bad"):
         c.send("b1", {"record_id": "r"}, retries=5)
     assert sleeps == []  # a refusal that sending again cannot change is not retried
+
+
+def test_listings_are_bounded_to_the_latest(tmp_path):
+    svc = Service(tmp_path / "db.sqlite", zenoh_config(), limits=Limits(max_listing=3))  # not started
+    try:
+        svc.configs["b1"] = parse_config(CONFIG, svc.limits)
+        for i in range(5):
+            svc.store.add_record("b1", {"record_id": f"r{i}", "dt": 0.02, "ag": [0.1, 0.2],
+                                        "channels": {"a[1]": [0.3, float(i)]}})
+        svc.store.add_gap("b1", "g", "stream incomplete")
+
+        class Query:
+            key_expr, parameters = "hysid/b1/records", {}
+        listing = svc.handlers.records(Query())
+        assert [r["record_id"] for r in listing["records"]] == ["r3", "r4", "g"] and listing["truncated"]
+        Query.key_expr = "hysid/b1/status"
+        status = svc.handlers.status(Query())
+        assert status["records"] == {"pending": 5, "gap": 1} and [g["record_id"] for g in status["gaps"]] == ["g"]
+    finally:
+        svc.store.close()
+        svc.exports.close()
