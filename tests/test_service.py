@@ -367,8 +367,12 @@ def test_command_line_clients(service, tmp_path):
         write_response_csv(sim.run(Building.paper(), el_centro(4.0)), tmp_path / "m.csv")
     out = hysid("send", "cli", "--record", str(tmp_path / "m.csv"), "--record-id", "csv1")
     assert out.returncode == 0 and json.loads(out.stdout)["record_id"] == "csv1", out.stderr
+    out = hysid("send", "cli", "--stream", "--record-id", "st1", "--box", "cli-box", "--chunk", "50")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == {"record_id": "st1", "status": "stored", "chunks": 5}  # the receipt
     out = hysid("query", "hysid/cli/records")
-    assert out.returncode == 0 and {"sim1", "csv1"} <= {r["record_id"] for r in json.loads(out.stdout)["records"]}
+    assert out.returncode == 0
+    assert {"sim1", "csv1", "st1"} <= {r["record_id"] for r in json.loads(out.stdout)["records"]}
     out = hysid("query", "hysid/nobody/status")
     assert out.returncode == 2 and "unknown structure" in out.stdout
     out = hysid("send", "nobody", "--record-id", "x")
