@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from contextlib import closing
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -332,3 +333,33 @@ def test_workers_end_with_their_service_even_when_it_is_killed(tmp_path):
     os.kill(svc.proc.pid, signal.SIGKILL)
     svc.proc.wait()
     wait_for(lambda: all(_gone(p) for p in workers), timeout=5, every=0.05)
+
+
+def _tgkill(pid: int, tid: int, sig: int) -> None:
+    """Send `sig` to one thread of another process (tgkill: glibc's wrapper, else the x86_64/aarch64 syscall)."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    if hasattr(libc, "tgkill"):
+        rc = libc.tgkill(pid, tid, sig)
+    else:
+        number = {"x86_64": 234, "aarch64": 131}.get(os.uname().machine)
+        if number is None:
+            pytest.skip("no tgkill on this machine")
+        rc = libc.syscall(number, pid, tid, sig)
+    assert rc == 0, ctypes.get_errno()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_landing_on_a_zenoh_thread_still_ends_the_service(tmp_path, sig):
+    """The kernel may hand a process-directed signal to any thread; on one of zenoh's, Python's handler
+    only sets a flag. The service once sat in an untimed wait and never exited (1 SIGTERM in 10 in the
+    bench); here the signal is sent to a zenoh thread on purpose."""
+    svc = ServiceProcess(tmp_path / "db.sqlite").start()
+    try:
+        tasks = {int(p.name): (p / "comm").read_text().strip() for p in Path(f"/proc/{svc.proc.pid}/task").iterdir()}
+        tid = next(t for t, name in sorted(tasks.items()) if name.startswith(("net-", "rx-", "tx-")))
+        _tgkill(svc.proc.pid, tid, sig)
+        svc.proc.wait(timeout=10)
+        assert svc.proc.returncode == 0
+    finally:
+        svc.stop(signal.SIGKILL)
