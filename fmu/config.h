@@ -1,10 +1,13 @@
-/* Identity, size and value-reference layout of the IsolatedShearBuilding FMU.
+/* Identity, size, value-reference layout and parameter domains of the IsolatedShearBuilding FMU.
  *
- * This header is the single source of the value references: the modelDescription
- * generator (hysid/modeldescription.py) reads the VR_* defines below, so C and XML cannot drift.
+ * This header is the single source of the model identifier, the log categories, the value
+ * references, the parameter domains and the numbers below: hysid/fmuconfig.py reads it, so that
+ * C, the modelDescription and hysid's own checks cannot drift apart.
  */
 #ifndef HYSID_CONFIG_H
 #define HYSID_CONFIG_H
+
+#include <math.h>
 
 /* levels.h is written next to the sources for each build; it fixes the number of levels and
  * the instantiation token.  Without it (a plain compile of the repository) N = 5. */
@@ -38,7 +41,15 @@
 #endif
 
 #define MODEL_IDENTIFIER IsolatedShearBuilding
-#define MODEL_NAME "IsolatedShearBuilding"
+#define HYSID_STRING_(x) #x
+#define HYSID_STRING(x) HYSID_STRING_(x)
+#define MODEL_NAME HYSID_STRING(MODEL_IDENTIFIER)
+
+/* log categories: X(index constant, name in the modelDescription) */
+#define LOG_CATEGORIES(X)                   \
+    X(LOG_EVENTS, "logEvents")               \
+    X(LOG_STATUS_WARNING, "logStatusWarning") \
+    X(LOG_STATUS_ERROR, "logStatusError")
 
 #if NLEVELS < 1 || NLEVELS > 999
 #error "NLEVELS must be between 1 and 999"
@@ -52,6 +63,8 @@
 #define VR_AG 1
 #define VR_DAG 2
 #define VR_HMAX 3
+#define VR_D2AG 4
+#define VR_D3AG 5
 #define VR_M 1000
 #define VR_K 2000
 #define VR_C 3000
@@ -69,10 +82,27 @@
 #define VR_DER_V 17000
 #define VR_DER_Z 18000
 
-/* default internal Runge-Kutta step of co-simulation [s]; chosen so that RK4 stays within
- * 1e-6 relative RMS of a tight reference for n = 1 and n = 2 at 0.02 s sampling
- * (docs/performance.md has the measurement) */
-#define DEFAULT_HMAX 2.5e-4
+/* Domains of the parameter arrays, one row per array:
+ *   X(array, quantity, lower, lowerOpen, upper, rule, boundLower, boundLowerOpen)
+ * The model refuses a value below `lower` (or equal to it when lowerOpen) or above `upper`, and
+ * says "<quantity> <rule>".  boundLower/boundLowerOpen are identification's default lower bound
+ * where it is tighter than the model's domain (beta >= 0; c > 0, since a scaled damping of zero
+ * cannot be told from a vanishing one); the upper default bound is `upper`. */
+#define PARAMETER_DOMAINS(X)                                                                 \
+    X(m, "mass", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                                     \
+    X(k, "stiffness", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                                \
+    X(c, "damping", 0.0, 0, INFINITY, "must be >= 0", 0.0, 1)                                 \
+    X(alpha, "alpha", 0.0, 0, 1.0, "must lie in [0, 1]", 0.0, 0)                              \
+    X(beta, "beta", -INFINITY, 0, INFINITY, "must be finite", 0.0, 0)                         \
+    X(gamma, "gamma", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0)                 \
+    X(n, "exponent", 1.0, 0, INFINITY, "must be >= 1", 1.0, 0)                                \
+    X(A, "A", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0)
+
+/* default internal Runge-Kutta step of co-simulation [s]: with the steps split at the kinks RK4
+ * keeps its fourth order, and every case of bench/rk4_accuracy.py stays within 1e-6 relative RMS
+ * of the DOP853 reference up to about 1.5e-3 s; 1.25e-3 s keeps a factor 2 below that and divides
+ * 0.02, 0.01 and 0.005 s samples evenly (docs/performance.md has the measurement) */
+#define DEFAULT_HMAX 1.25e-3
 
 /* nominal values of the states, also written into the modelDescription */
 #define NOMINAL_X 1e-2 /* x and z [m] */

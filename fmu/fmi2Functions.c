@@ -1,14 +1,9 @@
-/* FMI 2.0 wrapper (Model Exchange and Co-Simulation) around the model core. */
-#include <math.h>
+/* FMI 2.0 entry points (Model Exchange and Co-Simulation): FMI 2 types in, instance.c's bodies called. */
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
-#include "model.h"
-
-#define ALL_MODES (StartAndEnd | Instantiated | InitializationMode | EventMode | ContinuousTimeMode | StepMode | Terminated | Failed)
-#define CONFIGURING (Instantiated | InitializationMode)
-#define RUNNING (EventMode | ContinuousTimeMode | StepMode)
+#include "instance.h"
 
 typedef struct {
     ModelInstance comp; /* first member: an fmi2Component is a ModelInstance* */
@@ -32,31 +27,40 @@ static void forward_log(ModelInstance *comp, Status status, const char *category
                            escaped);
 }
 
-/* record a failure: an error leaves the instance in the Failed state, as FMI 2 prescribes */
-static fmi2Status done(ModelInstance *comp, Status status) {
-    if (status >= StatusError) comp->st.mode = Failed;
-    return (fmi2Status)status;
+static void *allocate(ModelInstance *comp, size_t size) {
+    return ((Instance2 *)comp)->callbacks.allocateMemory(1, size);
 }
 
-#define GUARD(function, allowed)                                                                    \
-    ModelInstance *comp = (ModelInstance *)c;                                                       \
-    if (!comp) return fmi2Error;                                                                    \
-    if (model_invalid_state(comp, function, allowed)) return fmi2Error;
+static void release(ModelInstance *comp, void *p) { ((Instance2 *)comp)->callbacks.freeMemory(p); }
+
+/* every entry point: the shared guard first, the shared error state on the way out */
+#define BEGIN(function, mask)                                                \
+    ModelInstance *comp = (ModelInstance *)c;                                \
+    if (instance_refuse(comp, function, mask)) return fmi2Error;
+#define END(status) return (fmi2Status)instance_done(comp, (status))
+
+/* a get or set of a type the model has no variables of */
+#define NO_VARIABLES(function, mask, ctype, constness)                                                   \
+    fmi2Status function(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, constness ctype value[]) { \
+        BEGIN(#function, mask)                                                                           \
+        (void)vr;                                                                                        \
+        (void)value;                                                                                     \
+        END(instance_no_variables(comp, nvr, #function));                                                \
+    }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
-    GUARD("fmi2SetDebugLogging", ALL_MODES)
-    return (fmi2Status)model_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi2SetDebugLogging");
+    BEGIN("fmi2SetDebugLogging", MASK_ANY)
+    END(instance_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi2SetDebugLogging"));
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Instance2 *inst;
-    int j;
     (void)fmuResourceLocation;
     (void)visible;
     if (!functions || !functions->allocateMemory || !functions->freeMemory) return NULL;
@@ -73,13 +77,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     memset(inst, 0, sizeof(*inst));
     inst->callbacks = *functions;
     strncpy(inst->name, instanceName, sizeof(inst->name) - 1);
-    inst->comp.instanceName = inst->name;
     inst->comp.log = forward_log;
-    inst->comp.type = fmuType == fmi2CoSimulation ? CoSimulation : ModelExchange;
-    inst->comp.loggingOn = loggingOn;
-    for (j = 0; j < N_LOG_CATEGORIES; j++) inst->comp.logCategory[j] = loggingOn;
-    model_set_defaults(&inst->comp);
-    inst->comp.st.mode = Instantiated;
+    inst->comp.allocate = allocate;
+    inst->comp.release = release;
+    instance_init(&inst->comp, fmuType == fmi2CoSimulation ? CoSimulation : ModelExchange, 2, inst->name, loggingOn);
     return inst;
 }
 
@@ -90,216 +91,112 @@ void fmi2FreeInstance(fmi2Component c) {
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    GUARD("fmi2SetupExperiment", Instantiated)
+    BEGIN("fmi2SetupExperiment", MASK_SETUP)
     (void)toleranceDefined;
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    if (!isfinite(startTime)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetupExperiment: start time must be finite");
-        return fmi2Error;
-    }
-    comp->st.time = startTime;
-    return fmi2OK;
+    END(instance_set_time(comp, startTime, "fmi2SetupExperiment"));
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    GUARD("fmi2EnterInitializationMode", Instantiated)
+    BEGIN("fmi2EnterInitializationMode", MASK_ENTER_INITIALIZATION)
     comp->st.mode = InitializationMode;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    GUARD("fmi2ExitInitializationMode", InitializationMode)
-    if (model_check_parameters(comp) != StatusOK) return done(comp, StatusError);
-    comp->cacheValid = 0;
-    comp->st.mode = comp->type == CoSimulation ? StepMode : EventMode;
-    return fmi2OK;
+    BEGIN("fmi2ExitInitializationMode", MASK_EXIT_INITIALIZATION)
+    END(instance_exit_initialization(comp));
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    GUARD("fmi2Terminate", RUNNING)
+    BEGIN("fmi2Terminate", MASK_TERMINATE)
     comp->st.mode = Terminated;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
-    GUARD("fmi2Reset", ALL_MODES)
-    model_set_defaults(comp);
-    comp->st.mode = Instantiated;
-    return fmi2OK;
+    BEGIN("fmi2Reset", MASK_ANY)
+    END(instance_reset(comp));
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    size_t i;
-    GUARD("fmi2GetReal", CONFIGURING | RUNNING | Terminated)
-    if (nvr > 0 && (model_null_pointer(comp, "fmi2GetReal", "vr", vr) ||
-                    model_null_pointer(comp, "fmi2GetReal", "value", value)))
-        return fmi2Error;
-    for (i = 0; i < nvr; i++)
-        if (model_get_float64(comp, vr[i], &value[i]) != StatusOK) return fmi2Error;
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    GUARD("fmi2GetInteger", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetInteger: the model has no Integer variables");
-    return fmi2Error;
-}
-
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    GUARD("fmi2GetBoolean", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetBoolean: the model has no Boolean variables");
-    return fmi2Error;
-}
-
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    GUARD("fmi2GetString", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetString: the model has no String variables");
-    return fmi2Error;
+    BEGIN("fmi2GetReal", MASK_GET)
+    END(instance_get_float64(comp, vr, nvr, value, nvr, "fmi2GetReal"));
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    size_t i;
-    GUARD("fmi2SetReal", CONFIGURING | RUNNING)
-    if (nvr > 0 && (model_null_pointer(comp, "fmi2SetReal", "vr", vr) ||
-                    model_null_pointer(comp, "fmi2SetReal", "value", value)))
-        return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (vr[i] == VR_DAG) { /* FMI 2 gives the rate through fmi2SetRealInputDerivatives */
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetReal: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
-        if (model_set_float64(comp, vr[i], value[i]) != StatusOK) return fmi2Error;
-    }
-    return fmi2OK;
+    BEGIN("fmi2SetReal", MASK_SET)
+    END(instance_set_float64(comp, vr, nvr, value, nvr, "fmi2SetReal"));
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    GUARD("fmi2SetInteger", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetInteger: the model has no Integer variables");
-    return fmi2Error;
-}
+NO_VARIABLES(fmi2GetInteger, MASK_GET, fmi2Integer, )
+NO_VARIABLES(fmi2GetBoolean, MASK_GET, fmi2Boolean, )
+NO_VARIABLES(fmi2GetString, MASK_GET, fmi2String, )
+NO_VARIABLES(fmi2SetInteger, MASK_SET, fmi2Integer, const)
+NO_VARIABLES(fmi2SetBoolean, MASK_SET, fmi2Boolean, const)
+NO_VARIABLES(fmi2SetString, MASK_SET, fmi2String, const)
 
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    GUARD("fmi2SetBoolean", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetBoolean: the model has no Boolean variables");
-    return fmi2Error;
-}
-
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    GUARD("fmi2SetString", ALL_MODES)
-    (void)vr;
-    (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetString: the model has no String variables");
-    return fmi2Error;
-}
-
-/* ---- FMU state: a plain copy of ModelState ---- */
+/* ---- FMU state ---- */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    Instance2 *inst = (Instance2 *)c;
-    GUARD("fmi2GetFMUstate", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi2GetFMUstate", "FMUstate", FMUstate)) return fmi2Error;
-    if (!*FMUstate) {
-        *FMUstate = inst->callbacks.allocateMemory(1, sizeof(ModelState));
-        if (!*FMUstate) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetFMUstate: out of memory");
-            return fmi2Error;
-        }
-    }
-    memcpy(*FMUstate, &comp->st, sizeof(ModelState));
-    return fmi2OK;
+    BEGIN("fmi2GetFMUstate", MASK_FMU_STATE)
+    END(instance_get_fmu_state(comp, FMUstate, "fmi2GetFMUstate"));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    GUARD("fmi2SetFMUstate", CONFIGURING | RUNNING | Terminated)
-    if (model_null_pointer(comp, "fmi2SetFMUstate", "FMUstate", FMUstate)) return fmi2Error;
-    memcpy(&comp->st, FMUstate, sizeof(ModelState));
-    comp->cacheValid = 0;
-    return fmi2OK;
+    BEGIN("fmi2SetFMUstate", MASK_FMU_STATE)
+    END(instance_set_fmu_state(comp, FMUstate, "fmi2SetFMUstate"));
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    Instance2 *inst = (Instance2 *)c;
-    GUARD("fmi2FreeFMUstate", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2FreeFMUstate", "FMUstate", FMUstate)) return fmi2Error;
-    if (*FMUstate) inst->callbacks.freeMemory(*FMUstate);
-    *FMUstate = NULL;
-    return fmi2OK;
+    BEGIN("fmi2FreeFMUstate", MASK_ANY)
+    END(instance_free_fmu_state(comp, FMUstate, "fmi2FreeFMUstate"));
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    GUARD("fmi2SerializedFMUstateSize", ALL_MODES)
+    BEGIN("fmi2SerializedFMUstateSize", MASK_ANY)
     (void)FMUstate;
-    if (model_null_pointer(comp, "fmi2SerializedFMUstateSize", "size", size)) return fmi2Error;
-    *size = sizeof(SerializedState);
-    return fmi2OK;
+    END(instance_serialized_size(comp, size, "fmi2SerializedFMUstateSize"));
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
-    GUARD("fmi2SerializeFMUstate", ALL_MODES)
-    return (fmi2Status)model_serialize(comp, FMUstate, (unsigned char *)serializedState, size, "fmi2SerializeFMUstate");
+    BEGIN("fmi2SerializeFMUstate", MASK_ANY)
+    END(instance_serialize(comp, FMUstate, (unsigned char *)serializedState, size, "fmi2SerializeFMUstate"));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
-    Instance2 *inst = (Instance2 *)c;
-    ModelState st;
-    GUARD("fmi2DeSerializeFMUstate", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2DeSerializeFMUstate", "FMUstate", FMUstate) ||
-        model_deserialize(comp, (const unsigned char *)serializedState, size, &st, "fmi2DeSerializeFMUstate"))
-        return fmi2Error;
-    if (!*FMUstate) *FMUstate = inst->callbacks.allocateMemory(1, sizeof(ModelState));
-    if (!*FMUstate) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2DeSerializeFMUstate: out of memory");
-        return fmi2Error;
-    }
-    memcpy(*FMUstate, &st, sizeof(ModelState));
-    return fmi2OK;
+    BEGIN("fmi2DeSerializeFMUstate", MASK_ANY)
+    END(instance_deserialize(comp, (const unsigned char *)serializedState, size, FMUstate,
+                             "fmi2DeSerializeFMUstate"));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    GUARD("fmi2GetDirectionalDerivative", ALL_MODES)
+    BEGIN("fmi2GetDirectionalDerivative", MASK_ANY)
     (void)vUnknown_ref;
     (void)nUnknown;
     (void)vKnown_ref;
     (void)nKnown;
     (void)dvKnown;
     (void)dvUnknown;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetDirectionalDerivative: not provided by this FMU");
-    return fmi2Error;
+    END(instance_unsupported(comp, "fmi2GetDirectionalDerivative"));
 }
 
 /* ---- Model Exchange ---- */
 
 fmi2Status fmi2EnterEventMode(fmi2Component c) {
-    GUARD("fmi2EnterEventMode", EventMode | ContinuousTimeMode)
+    BEGIN("fmi2EnterEventMode", MASK_ENTER_EVENT_MODE)
     comp->st.mode = EventMode;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
-    GUARD("fmi2NewDiscreteStates", EventMode)
-    if (model_null_pointer(comp, "fmi2NewDiscreteStates", "eventInfo", eventInfo)) return fmi2Error;
+    BEGIN("fmi2NewDiscreteStates", MASK_EVENT_MODE)
+    if (model_null_pointer(comp, "fmi2NewDiscreteStates", "eventInfo", eventInfo)) END(StatusError);
     /* no discrete states and no time events: the model is smooth apart from the Bouc-Wen kinks */
     eventInfo->newDiscreteStatesNeeded = fmi2False;
     eventInfo->terminateSimulation = fmi2False;
@@ -307,147 +204,121 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
     eventInfo->valuesOfContinuousStatesChanged = fmi2False;
     eventInfo->nextEventTimeDefined = fmi2False;
     eventInfo->nextEventTime = 0.0;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
-    GUARD("fmi2EnterContinuousTimeMode", EventMode)
+    BEGIN("fmi2EnterContinuousTimeMode", MASK_EVENT_MODE)
     comp->st.mode = ContinuousTimeMode;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
-    GUARD("fmi2CompletedIntegratorStep", ContinuousTimeMode)
+    BEGIN("fmi2CompletedIntegratorStep", MASK_CONTINUOUS_TIME_MODE)
     (void)noSetFMUStatePriorToCurrentPoint;
     if (model_null_pointer(comp, "fmi2CompletedIntegratorStep", "enterEventMode", enterEventMode) ||
         model_null_pointer(comp, "fmi2CompletedIntegratorStep", "terminateSimulation", terminateSimulation))
-        return fmi2Error;
+        END(StatusError);
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
-    GUARD("fmi2SetTime", EventMode | ContinuousTimeMode)
-    if (!isfinite(time)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2SetTime: time must be finite");
-        return fmi2Error;
-    }
-    comp->st.time = time;
-    return fmi2OK;
+    BEGIN("fmi2SetTime", MASK_SET_TIME)
+    END(instance_set_time(comp, time, "fmi2SetTime"));
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    GUARD("fmi2SetContinuousStates", ContinuousTimeMode)
-    return (fmi2Status)model_set_states(comp, x, nx, "fmi2SetContinuousStates");
+    BEGIN("fmi2SetContinuousStates", MASK_CONTINUOUS_TIME_MODE)
+    END(instance_set_states(comp, x, nx, "fmi2SetContinuousStates"));
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
-    GUARD("fmi2GetDerivatives", CONFIGURING | RUNNING | Terminated)
-    return (fmi2Status)model_get_derivatives(comp, derivatives, nx, "fmi2GetDerivatives");
+    BEGIN("fmi2GetDerivatives", MASK_GET)
+    END(instance_get_derivatives(comp, derivatives, nx, "fmi2GetDerivatives"));
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
-    GUARD("fmi2GetEventIndicators", CONFIGURING | RUNNING | Terminated)
+    BEGIN("fmi2GetEventIndicators", MASK_GET)
     (void)eventIndicators;
-    if (ni != 0) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetEventIndicators: the model has no event indicators");
-        return fmi2Error;
-    }
-    return fmi2OK;
+    END(instance_get_event_indicators(comp, ni, "fmi2GetEventIndicators"));
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    GUARD("fmi2GetContinuousStates", CONFIGURING | RUNNING | Terminated)
-    return (fmi2Status)model_get_states(comp, x, nx, "fmi2GetContinuousStates");
+    BEGIN("fmi2GetContinuousStates", MASK_GET)
+    END(instance_get_states(comp, x, nx, "fmi2GetContinuousStates"));
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    GUARD("fmi2GetNominalsOfContinuousStates", CONFIGURING | RUNNING | Terminated)
-    return (fmi2Status)model_get_nominals(comp, x_nominal, nx, "fmi2GetNominalsOfContinuousStates");
+    BEGIN("fmi2GetNominalsOfContinuousStates", MASK_GET)
+    END(instance_get_nominals(comp, x_nominal, nx, "fmi2GetNominalsOfContinuousStates"));
 }
 
 /* ---- Co-Simulation ---- */
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
-    size_t i;
-    GUARD("fmi2SetRealInputDerivatives", CONFIGURING | StepMode)
-    if (nvr > 0 && (model_null_pointer(comp, "fmi2SetRealInputDerivatives", "vr", vr) ||
-                    model_null_pointer(comp, "fmi2SetRealInputDerivatives", "order", order) ||
-                    model_null_pointer(comp, "fmi2SetRealInputDerivatives", "value", value)))
-        return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (vr[i] != VR_AG || order[i] != 1) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR,
-                      "fmi2SetRealInputDerivatives: only the first derivative of ag (vr %d) is accepted, got vr %u order %d",
-                      VR_AG, vr[i], order[i]);
-            return fmi2Error;
-        }
-        if (model_set_float64(comp, VR_DAG, value[i]) != StatusOK) return fmi2Error;
-    }
-    return fmi2OK;
+    BEGIN("fmi2SetRealInputDerivatives", MASK_SET_INPUT_DERIVATIVES)
+    END(instance_set_input_derivatives(comp, vr, nvr, order, value, "fmi2SetRealInputDerivatives"));
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
-    GUARD("fmi2GetRealOutputDerivatives", ALL_MODES)
+    BEGIN("fmi2GetRealOutputDerivatives", MASK_GET)
     (void)vr;
     (void)order;
     (void)value;
-    if (nvr == 0) return fmi2OK;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2GetRealOutputDerivatives: not provided by this FMU");
-    return fmi2Error;
+    END(nvr == 0 ? StatusOK : instance_unsupported(comp, "fmi2GetRealOutputDerivatives"));
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    GUARD("fmi2DoStep", StepMode)
+    BEGIN("fmi2DoStep", MASK_DO_STEP)
     (void)noSetFMUStatePriorToCurrentPoint;
-    return done(comp, model_do_step(comp, currentCommunicationPoint, communicationStepSize));
+    END(model_do_step(comp, currentCommunicationPoint, communicationStepSize));
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
-    GUARD("fmi2CancelStep", ALL_MODES)
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "fmi2CancelStep: doStep never runs asynchronously here");
-    return fmi2Error;
+    BEGIN("fmi2CancelStep", MASK_ANY)
+    END(instance_unsupported(comp, "fmi2CancelStep (doStep never runs asynchronously here)"));
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    GUARD("fmi2GetStatus", ALL_MODES)
+    BEGIN("fmi2GetStatus", MASK_ANY)
     (void)s;
-    if (model_null_pointer(comp, "fmi2GetStatus", "value", value)) return fmi2Error;
+    if (model_null_pointer(comp, "fmi2GetStatus", "value", value)) END(StatusError);
     *value = comp->st.mode == Failed ? fmi2Error : fmi2OK;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    GUARD("fmi2GetRealStatus", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2GetRealStatus", "value", value)) return fmi2Error;
-    if (s != fmi2LastSuccessfulTime) return fmi2Discard;
+    BEGIN("fmi2GetRealStatus", MASK_ANY)
+    if (model_null_pointer(comp, "fmi2GetRealStatus", "value", value)) END(StatusError);
+    if (s != fmi2LastSuccessfulTime) END(StatusDiscard);
     *value = comp->st.time;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    GUARD("fmi2GetIntegerStatus", ALL_MODES)
+    BEGIN("fmi2GetIntegerStatus", MASK_ANY)
     (void)s;
     (void)value;
-    return fmi2Discard;
+    END(StatusDiscard);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    GUARD("fmi2GetBooleanStatus", ALL_MODES)
-    if (model_null_pointer(comp, "fmi2GetBooleanStatus", "value", value)) return fmi2Error;
-    if (s != fmi2Terminated) return fmi2Discard;
+    BEGIN("fmi2GetBooleanStatus", MASK_ANY)
+    if (model_null_pointer(comp, "fmi2GetBooleanStatus", "value", value)) END(StatusError);
+    if (s != fmi2Terminated) END(StatusDiscard);
     *value = fmi2False;
-    return fmi2OK;
+    END(StatusOK);
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    GUARD("fmi2GetStringStatus", ALL_MODES)
+    BEGIN("fmi2GetStringStatus", MASK_ANY)
     (void)s;
     (void)value;
-    return fmi2Discard;
+    END(StatusDiscard);
 }

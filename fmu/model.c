@@ -1,4 +1,5 @@
-/* The isolated shear building: Bouc-Wen stories, equations of motion, checks and RK4. */
+/* The isolated shear building: Bouc-Wen stories, equations of motion, checks, and RK4 that splits
+ * its steps at the kinks of the Bouc-Wen law. */
 #include "model.h"
 
 #include <math.h>
@@ -6,7 +7,8 @@
 #include <stdio.h>
 #include <string.h>
 
-const char *const logCategoryNames[N_LOG_CATEGORIES] = {"logEvents", "logStatusWarning", "logStatusError"};
+#define HYSID_LOG_NAME(constant, name) name,
+const char *const logCategoryNames[N_LOG_CATEGORIES] = {LOG_CATEGORIES(HYSID_LOG_NAME)};
 
 static const double startM[NLEVELS] = START_M, startK[NLEVELS] = START_K, startC[NLEVELS] = START_C;
 static const double startAlpha[NLEVELS] = START_ALPHA, startBeta[NLEVELS] = START_BETA;
@@ -24,8 +26,7 @@ void model_set_defaults(ModelInstance *comp) {
     memcpy(p->A, startA, sizeof(p->A));
     p->hmax = DEFAULT_HMAX;
     comp->st.time = 0.0;
-    comp->st.ag = 0.0;
-    comp->st.dag = 0.0;
+    memset(comp->st.ag, 0, sizeof(comp->st.ag));
     memset(comp->st.s, 0, sizeof(comp->st.s));
     comp->cacheValid = 0;
 }
@@ -41,14 +42,6 @@ void model_log(ModelInstance *comp, Status status, int category, const char *for
     comp->log(comp, status, logCategoryNames[category], comp->message);
 }
 
-int model_invalid_state(ModelInstance *comp, const char *function, int allowed) {
-    if (!comp) return 1;
-    if (comp->st.mode & allowed) return 0;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: not allowed in the current state (mode %d)", function,
-              comp->st.mode);
-    return 1;
-}
-
 int model_null_pointer(ModelInstance *comp, const char *function, const char *arg, const void *p) {
     if (p) return 0;
     model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: argument %s must not be NULL", function, arg);
@@ -60,20 +53,18 @@ static Status bad_parameter(ModelInstance *comp, const char *name, int i, double
     return StatusError;
 }
 
+/* one check per row of PARAMETER_DOMAINS (config.h) */
+#define CHECK_DOMAIN(name, quantity, lower, lowerOpen, upper, rule, boundLower, boundLowerOpen)          \
+    for (i = 0; i < NLEVELS; i++) {                                                                 \
+        const double v = p->name[i];                                                                \
+        if (!(isfinite(v) && ((lowerOpen) ? v > (lower) : v >= (lower)) && v <= (upper)))           \
+            return bad_parameter(comp, #name, i, v, quantity " " rule);                             \
+    }
+
 Status model_check_parameters(ModelInstance *comp) {
     const Parameters *p = &comp->st.p;
     int i;
-    for (i = 0; i < NLEVELS; i++) {
-        if (!(isfinite(p->m[i]) && p->m[i] > 0)) return bad_parameter(comp, "m", i, p->m[i], "mass must be > 0");
-        if (!(isfinite(p->k[i]) && p->k[i] > 0)) return bad_parameter(comp, "k", i, p->k[i], "stiffness must be > 0");
-        if (!(isfinite(p->c[i]) && p->c[i] >= 0)) return bad_parameter(comp, "c", i, p->c[i], "damping must be >= 0");
-        if (!(isfinite(p->alpha[i]) && p->alpha[i] >= 0 && p->alpha[i] <= 1))
-            return bad_parameter(comp, "alpha", i, p->alpha[i], "must lie in [0, 1]");
-        if (!isfinite(p->beta[i])) return bad_parameter(comp, "beta", i, p->beta[i], "must be finite");
-        if (!isfinite(p->gamma[i])) return bad_parameter(comp, "gamma", i, p->gamma[i], "must be finite");
-        if (!(isfinite(p->n[i]) && p->n[i] >= 1)) return bad_parameter(comp, "n", i, p->n[i], "exponent must be >= 1");
-        if (!isfinite(p->A[i])) return bad_parameter(comp, "A", i, p->A[i], "must be finite");
-    }
+    PARAMETER_DOMAINS(CHECK_DOMAIN)
     if (!(isfinite(p->hmax) && p->hmax > 0)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "parameter hmax = %g: internal step must be > 0", p->hmax);
         return StatusError;
@@ -83,11 +74,13 @@ Status model_check_parameters(ModelInstance *comp) {
 
 void model_derive(const Parameters *p, Derived *d) {
     int i;
+    d->nKinked = 0;
     for (i = 0; i < NLEVELS; i++) {
         d->alphaK[i] = p->alpha[i] * p->k[i];
         d->hystK[i] = (1.0 - p->alpha[i]) * p->k[i];
         d->inverseM[i] = 1.0 / p->m[i];
         d->exponent[i] = p->n[i] == 1.0 ? 1 : p->n[i] == 2.0 ? 2 : 0;
+        if (d->hystK[i] != 0.0 && (p->beta[i] != 0.0 || p->gamma[i] != 0.0)) d->kinked[d->nKinked++] = i;
     }
 }
 
@@ -123,29 +116,163 @@ void model_update(ModelInstance *comp) {
     Derived dp;
     if (comp->cacheValid) return;
     model_derive(&comp->st.p, &dp);
-    model_rhs(&comp->st.p, &dp, comp->st.s, comp->st.ag, comp->der, comp->f, comp->fs);
+    model_rhs(&comp->st.p, &dp, comp->st.s, comp->st.ag[0], comp->der, comp->f, comp->fs);
     comp->cacheValid = 1;
 }
 
-/* one classical RK4 step of size h from t0; the ground acceleration is ag0 + dag*(t - t0) */
-static void rk4(const Parameters *p, const Derived *dp, double *s, double h, double ag0, double dag) {
-    double k1[NX], k2[NX], k3[NX], k4[NX], tmp[NX], f[NLEVELS], fs[NLEVELS];
-    const double agMid = ag0 + 0.5 * h * dag, agEnd = ag0 + h * dag;
+/* ---- co-simulation: RK4 split at the kinks ---- */
+
+/* ag at tau after the start of the communication step: the Taylor polynomial of its derivatives */
+static double input_at(const double *a, double tau) {
+    return a[0] + tau * (a[1] + tau * (0.5 * a[2] + tau * (a[3] / 6.0)));
+}
+
+/* What one integration of a communication step works with. */
+typedef struct {
+    const Parameters *p;
+    Derived d;
+    const double *a; /* ag and its derivatives at the start of the communication step */
+    double f[NLEVELS], fs[NLEVELS]; /* scratch of the right-hand side */
+} Stepper;
+
+static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
+    model_rhs(w->p, &w->d, s, input_at(w->a, tau), ds, w->f, w->fs);
+}
+
+/* one classical RK4 step from s at tau0 to tau1 (k1: the rates at the start); the state at tau1 to out */
+static void rk4(Stepper *w, const double *s, const double *k1, double tau0, double tau1, double *out) {
+    double k2[NX], k3[NX], k4[NX], tmp[NX];
+    const double h = tau1 - tau0, tauMid = tau0 + 0.5 * h;
     int j;
-    model_rhs(p, dp, s, ag0, k1, f, fs);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k1[j];
-    model_rhs(p, dp, tmp, agMid, k2, f, fs);
+    rhs_at(w, tmp, tauMid, k2);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k2[j];
-    model_rhs(p, dp, tmp, agMid, k3, f, fs);
+    rhs_at(w, tmp, tauMid, k3);
     for (j = 0; j < NX; j++) tmp[j] = s[j] + h * k3[j];
-    model_rhs(p, dp, tmp, agEnd, k4, f, fs);
-    for (j = 0; j < NX; j++) s[j] += h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+    rhs_at(w, tmp, tau1, k4);
+    for (j = 0; j < NX; j++) out[j] = s[j] + h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+}
+
+/* Kink indicator j (two per hysteretic story: its drift rate, then its z) and its time derivative,
+ * for state s with rates k. The right-hand side is smooth where no indicator changes sign. */
+static void indicator(const Derived *d, const double *s, const double *k, int j, double *g, double *dg) {
+    const int i = d->kinked[j / 2];
+    if (j % 2 == 0) {
+        *g = s[NLEVELS + i] - (i > 0 ? s[NLEVELS + i - 1] : 0.0);
+        *dg = k[NLEVELS + i] - (i > 0 ? k[NLEVELS + i - 1] : 0.0);
+    } else {
+        *g = s[2 * NLEVELS + i];
+        *dg = k[2 * NLEVELS + i];
+    }
+}
+
+/* the cubic Hermite interpolant of g over a piece of length h, at theta in [0, 1] */
+static double hermite(double g0, double dg0, double g1, double dg1, double h, double theta) {
+    const double t2 = theta * theta, t3 = t2 * theta;
+    return (2 * t3 - 3 * t2 + 1) * g0 + (t3 - 2 * t2 + theta) * h * dg0 + (3 * t2 - 2 * t3) * g1 + (t3 - t2) * h * dg1;
+}
+
+/* The first theta in (0, 1] where the interpolant leaves side `side` (+1 or -1): a scan of the
+ * cubic, then regula falsi (Illinois) on the bracket. */
+static double first_crossing(double g0, double dg0, double g1, double dg1, double h, double side) {
+    enum { SCAN = 8, ITERATIONS = 40 };
+    double lo = 0.0, hi = 1.0, flo = side * g0, fhi, mid, fmid;
+    int m, it, kept = 0;
+    for (m = 1; m <= SCAN; m++) {
+        hi = (double)m / SCAN;
+        fhi = side * hermite(g0, dg0, g1, dg1, h, hi);
+        if (fhi <= 0.0) break;
+        lo = hi;
+        flo = fhi;
+    }
+    if (m > SCAN) return 1.0; /* not reached: the end value says it crosses, so the crossing is at the end */
+    if (lo == 0.0) flo = fabs(flo) > 0.0 ? flo : 1e-300; /* leaving a zero: the side is the slope's */
+    for (it = 0; it < ITERATIONS && fhi < 0.0; it++) {
+        mid = (lo * fhi - hi * flo) / (fhi - flo);
+        if (!(mid > lo && mid < hi)) mid = 0.5 * (lo + hi);
+        fmid = side * hermite(g0, dg0, g1, dg1, h, mid);
+        if (fmid > 0.0) {
+            lo = mid;
+            flo = fmid;
+            if (kept == -1) fhi *= 0.5;
+            kept = -1;
+        } else {
+            hi = mid;
+            fhi = fmid;
+            if (kept == 1) flo *= 0.5;
+            kept = 1;
+        }
+        if (hi - lo < 1e-13) break;
+    }
+    return hi;
+}
+
+/* which side of its kink indicator j is on at the start of a piece: the sign of g, or of its rate
+ * when g is zero or was just crossed; 0 when neither says */
+static double side_of(double g, double dg, int justCrossed) {
+    if (!justCrossed && g != 0.0) return g > 0.0 ? 1.0 : -1.0;
+    return dg > 0.0 ? 1.0 : dg < 0.0 ? -1.0 : 0.0;
+}
+
+enum { MAX_PIECES = 16, NEWTON_ITERATIONS = 4 };
+
+/* Integrate s from tau0 to tau1 (k: the rates at tau0, updated to those at tau1). Where a kink
+ * indicator changes sign inside, the interval is cut at the crossing, located on the dense output
+ * and then by Newton iterations on the RK4 step to it, so that each piece is smooth. */
+static void advance(Stepper *w, double *s, double *k, double tau0, double tau1) {
+    double trial[NX], kTrial[NX], piece[NX], kPiece[NX];
+    double tau = tau0;
+    int pieces, j, justCrossed = -1;
+    const int nInd = 2 * w->d.nKinked;
+    for (pieces = 0;; pieces++) {
+        double theta = 2.0, h = tau1 - tau;
+        int first = -1;
+        rk4(w, s, k, tau, tau1, trial);
+        rhs_at(w, trial, tau1, kTrial);
+        if (pieces < MAX_PIECES) {
+            for (j = 0; j < nInd; j++) {
+                double g0, dg0, g1, dg1, side, t;
+                indicator(&w->d, s, k, j, &g0, &dg0);
+                indicator(&w->d, trial, kTrial, j, &g1, &dg1);
+                side = side_of(g0, dg0, j == justCrossed);
+                if (!(side * g1 < 0.0)) continue;
+                t = first_crossing(j == justCrossed ? 0.0 : g0, dg0, g1, dg1, h, side);
+                if (t < theta) {
+                    theta = t;
+                    first = j;
+                }
+            }
+        }
+        if (first < 0 || !(theta > 0.0 && theta < 1.0)) {
+            memcpy(s, trial, sizeof(trial));
+            memcpy(k, kTrial, sizeof(kTrial));
+            return;
+        }
+        /* Newton on the indicator at the end of the RK4 step to the crossing */
+        for (j = 0;; j++) {
+            double g, dg, delta, next;
+            rk4(w, s, k, tau, tau + theta * h, piece);
+            rhs_at(w, piece, tau + theta * h, kPiece);
+            if (j == NEWTON_ITERATIONS) break;
+            indicator(&w->d, piece, kPiece, first, &g, &dg);
+            delta = -g / (dg * h);
+            if (!(fabs(delta) > 1e-12)) break;
+            next = theta + delta;
+            if (!(next > 0.0 && next < 1.0)) break;
+            theta = next;
+        }
+        memcpy(s, piece, sizeof(piece));
+        memcpy(k, kPiece, sizeof(kPiece));
+        tau += theta * h;
+        justCrossed = first;
+    }
 }
 
 Status model_do_step(ModelInstance *comp, double currentTime, double h) {
     ModelState *st = &comp->st;
-    double s[NX];
-    Derived dp;
+    Stepper w;
+    double s[NX], k[NX];
+    const double *a = st->ag;
     long nSub, j;
     double hSub;
     if (!(isfinite(h) && h > 0)) {
@@ -162,13 +289,16 @@ Status model_do_step(ModelInstance *comp, double currentTime, double h) {
                   h, st->p.hmax);
         return StatusError;
     }
-    /* equal substeps no larger than hmax; times are t + j*hSub, never accumulated */
+    /* equal substeps no larger than hmax; times are j*hSub from the communication point, never accumulated */
     nSub = (long)ceil(h / st->p.hmax * (1.0 - 1e-12));
     if (nSub < 1) nSub = 1;
     hSub = h / (double)nSub;
-    model_derive(&st->p, &dp);
+    w.p = &st->p;
+    w.a = a;
+    model_derive(&st->p, &w.d);
     memcpy(s, st->s, sizeof(s));
-    for (j = 0; j < nSub; j++) rk4(&st->p, &dp, s, hSub, st->ag + st->dag * (double)j * hSub, st->dag);
+    rhs_at(&w, s, 0.0, k);
+    for (j = 0; j < nSub; j++) advance(&w, s, k, (double)j * hSub, j + 1 == nSub ? h : (double)(j + 1) * hSub);
     for (j = 0; j < NX; j++) {
         if (!isfinite(s[j])) {
             model_log(comp, StatusError, LOG_STATUS_ERROR,
@@ -179,13 +309,17 @@ Status model_do_step(ModelInstance *comp, double currentTime, double h) {
     }
     memcpy(st->s, s, sizeof(s));
     st->time = currentTime + h;
-    /* the input at the new time, by the same linear law, until the importer sets another */
-    st->ag += st->dag * h;
+    /* the input at the new time, by the same polynomial, until the importer sets another */
+    st->ag[0] = input_at(a, h);
+    st->ag[1] += h * (st->ag[2] + 0.5 * h * st->ag[3]);
+    st->ag[2] += h * st->ag[3];
     comp->cacheValid = 0;
     return StatusOK;
 }
 
-/* the parameter array and its name behind an array value reference, or NULL */
+/* ---- variables ---- */
+
+/* the parameter array behind an array value reference, or NULL */
 static double *parameter_array(Parameters *p, unsigned base) {
     switch (base) {
         case VR_M: return p->m;
@@ -200,6 +334,12 @@ static double *parameter_array(Parameters *p, unsigned base) {
     }
 }
 
+/* the order of the ag derivative behind a value reference (FMI 3 inputs dag, d2ag, d3ag), else 0 */
+static int input_derivative(const ModelInstance *comp, unsigned vr) {
+    if (comp->fmiVersion == 2) return 0; /* FMI 2 gives them as input derivatives, not variables */
+    return vr == VR_DAG ? 1 : vr == VR_D2AG ? 2 : vr == VR_D3AG ? 3 : 0;
+}
+
 static Status unknown_vr(ModelInstance *comp, const char *what, unsigned vr) {
     model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: unknown value reference %u", what, vr);
     return StatusError;
@@ -208,11 +348,16 @@ static Status unknown_vr(ModelInstance *comp, const char *what, unsigned vr) {
 Status model_get_float64(ModelInstance *comp, unsigned vr, double *value) {
     const unsigned base = vr / 1000 * 1000, i = vr % 1000;
     const double *arr;
+    int order;
     if (vr < 1000) {
+        order = input_derivative(comp, vr);
+        if (order) {
+            *value = comp->st.ag[order];
+            return StatusOK;
+        }
         switch (vr) {
             case VR_TIME: *value = comp->st.time; return StatusOK;
-            case VR_AG: *value = comp->st.ag; return StatusOK;
-            case VR_DAG: *value = comp->st.dag; return StatusOK;
+            case VR_AG: *value = comp->st.ag[0]; return StatusOK;
             case VR_HMAX: *value = comp->st.p.hmax; return StatusOK;
             default: return unknown_vr(comp, "get", vr);
         }
@@ -241,19 +386,20 @@ Status model_get_float64(ModelInstance *comp, unsigned vr, double *value) {
 Status model_set_float64(ModelInstance *comp, unsigned vr, double value) {
     const unsigned base = vr / 1000 * 1000, i = vr % 1000;
     const int configuring = comp->st.mode & (Instantiated | InitializationMode);
+    const int order = input_derivative(comp, vr);
     if (!isfinite(value)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "set: value reference %u given a non-finite value", vr);
         return StatusError;
     }
     comp->cacheValid = 0;
     if (vr == VR_AG) {
-        comp->st.ag = value;
-        /* a new value without a new rate means: hold it (FMI 2 resets input derivatives) */
-        comp->st.dag = 0.0;
+        comp->st.ag[0] = value;
+        /* a new value without new derivatives means: hold it (FMI 2 resets input derivatives) */
+        memset(comp->st.ag + 1, 0, INPUT_ORDER * sizeof(double));
         return StatusOK;
     }
-    if (vr == VR_DAG) {
-        comp->st.dag = value;
+    if (order) {
+        comp->st.ag[order] = value;
         return StatusOK;
     }
     if (vr == VR_HMAX || (vr >= 1000 && i < NLEVELS && parameter_array(&comp->st.p, base))) {
@@ -278,111 +424,4 @@ Status model_set_float64(ModelInstance *comp, unsigned vr, double value) {
         return StatusOK;
     }
     return unknown_vr(comp, "set", vr);
-}
-
-Status model_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCategories, const char *const categories[],
-                               const char *function) {
-    size_t i;
-    int j;
-    if (nCategories > 0 && model_null_pointer(comp, function, "categories", categories)) return StatusError;
-    comp->loggingOn = loggingOn;
-    for (j = 0; j < N_LOG_CATEGORIES; j++) comp->logCategory[j] = nCategories == 0 ? loggingOn : 0;
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (j = 0; j < N_LOG_CATEGORIES; j++) {
-            if (categories[i] && strcmp(categories[i], logCategoryNames[j]) == 0) {
-                comp->logCategory[j] = loggingOn;
-                found = 1;
-            }
-        }
-        if (!found) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: unknown log category \"%s\"", function,
-                      categories[i] ? categories[i] : "(null)");
-            return StatusError;
-        }
-    }
-    return StatusOK;
-}
-
-int model_wrong_count(ModelInstance *comp, const char *function, size_t n) {
-    if (n == NX) return 0;
-    model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: %lu states given, the model has %d", function,
-              (unsigned long)n, NX);
-    return 1;
-}
-
-Status model_set_states(ModelInstance *comp, const double *x, size_t nx, const char *function) {
-    size_t i;
-    if (model_null_pointer(comp, function, "continuous states", x) || model_wrong_count(comp, function, nx))
-        return StatusError;
-    for (i = 0; i < nx; i++) {
-        if (!isfinite(x[i])) {
-            model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: state %lu is not finite", function, (unsigned long)i);
-            return StatusError;
-        }
-    }
-    memcpy(comp->st.s, x, sizeof(comp->st.s));
-    comp->cacheValid = 0;
-    return StatusOK;
-}
-
-Status model_get_states(ModelInstance *comp, double *x, size_t nx, const char *function) {
-    if (model_null_pointer(comp, function, "continuous states", x) || model_wrong_count(comp, function, nx))
-        return StatusError;
-    memcpy(x, comp->st.s, sizeof(comp->st.s));
-    return StatusOK;
-}
-
-Status model_get_derivatives(ModelInstance *comp, double *dx, size_t nx, const char *function) {
-    if (model_null_pointer(comp, function, "derivatives", dx) || model_wrong_count(comp, function, nx))
-        return StatusError;
-    model_update(comp);
-    memcpy(dx, comp->der, sizeof(comp->der));
-    return StatusOK;
-}
-
-Status model_get_nominals(ModelInstance *comp, double *nominals, size_t nx, const char *function) {
-    size_t i;
-    if (model_null_pointer(comp, function, "nominals", nominals) || model_wrong_count(comp, function, nx))
-        return StatusError;
-    for (i = 0; i < nx; i++) nominals[i] = model_nominal((int)i);
-    return StatusOK;
-}
-
-Status model_serialize(ModelInstance *comp, const void *state, unsigned char *buffer, size_t size,
-                       const char *function) {
-    SerializedState s;
-    if (model_null_pointer(comp, function, "FMU state", state) ||
-        model_null_pointer(comp, function, "serializedState", buffer))
-        return StatusError;
-    if (size < sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: buffer of %lu bytes, %lu needed", function,
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return StatusError;
-    }
-    memset(&s, 0, sizeof(s));
-    s.magic = SERIALIZED_MAGIC;
-    s.nlevels = NLEVELS;
-    memcpy(&s.st, state, sizeof(ModelState));
-    memcpy(buffer, &s, sizeof(s));
-    return StatusOK;
-}
-
-Status model_deserialize(ModelInstance *comp, const unsigned char *buffer, size_t size, ModelState *state,
-                         const char *function) {
-    SerializedState s;
-    if (model_null_pointer(comp, function, "serializedState", buffer)) return StatusError;
-    if (size != sizeof(SerializedState)) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: %lu bytes given, %lu expected", function,
-                  (unsigned long)size, (unsigned long)sizeof(SerializedState));
-        return StatusError;
-    }
-    memcpy(&s, buffer, sizeof(s));
-    if (s.magic != SERIALIZED_MAGIC || s.nlevels != NLEVELS) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: not a state of this FMU (%u levels expected)", function,
-                  NLEVELS);
-        return StatusError;
-    }
-    *state = s.st;
-    return StatusOK;
 }

@@ -29,12 +29,17 @@ typedef struct {
     double hmax;
 } Parameters;
 
+/* number of derivatives of ag an importer may give (FMI 2 input derivatives of orders 1..3, the
+ * FMI 3 inputs dag, d2ag, d3ag) */
+#define INPUT_ORDER 3
+
 /* Everything that defines where a simulation stands: plain data, copied whole by get/set and
  * serialize FMU state. */
 typedef struct {
     double time;
-    double ag;  /* ground acceleration at `time` [m/s2] */
-    double dag; /* its rate over the current communication step [m/s3] */
+    /* ag and its derivatives of orders 1..INPUT_ORDER at `time`: over a communication step the
+     * ground acceleration is their Taylor polynomial (a cubic at most) [m/s2, m/s3, m/s4, m/s5] */
+    double ag[INPUT_ORDER + 1];
     double s[NX]; /* x[0..N-1], v[0..N-1], z[0..N-1] */
     Parameters p;
     int mode;
@@ -43,19 +48,20 @@ typedef struct {
 struct ModelInstance;
 typedef void (*LogFunction)(struct ModelInstance *comp, Status status, const char *category, const char *message);
 
-#define LOG_EVENTS 0
-#define LOG_STATUS_WARNING 1
-#define LOG_STATUS_ERROR 2
-#define N_LOG_CATEGORIES 3
+#define HYSID_LOG_ENUM(constant, name) constant,
+enum { LOG_CATEGORIES(HYSID_LOG_ENUM) N_LOG_CATEGORIES };
 extern const char *const logCategoryNames[N_LOG_CATEGORIES];
 
 typedef struct ModelInstance {
     ModelState st;
     InterfaceType type;
+    int fmiVersion; /* 2 or 3: FMI 2 has input derivatives where FMI 3 has the inputs dag, d2ag, d3ag */
     const char *instanceName; /* owned by the wrapper, copied at instantiation */
     void *environment;
     LogFunction log;
-    void *logger; /* the importer's callback, called through `log` */
+    /* memory for FMU states: the importer's allocator in FMI 2, malloc in FMI 3 */
+    void *(*allocate)(struct ModelInstance *comp, size_t size);
+    void (*release)(struct ModelInstance *comp, void *p);
     int loggingOn;
     int logCategory[N_LOG_CATEGORIES];
     /* cached algebraic quantities for the current state and input */
@@ -70,18 +76,24 @@ typedef struct ModelInstance {
 void model_set_defaults(ModelInstance *comp);
 /* Check every parameter; on failure logs the reason and returns StatusError. */
 Status model_check_parameters(ModelInstance *comp);
+
 /* products of parameters that the right-hand side needs at every evaluation, formed once per step */
 typedef struct {
     double alphaK[NLEVELS];   /* alpha*k */
     double hystK[NLEVELS];    /* (1 - alpha)*k */
     double inverseM[NLEVELS]; /* 1/m */
     int exponent[NLEVELS];    /* 1 or 2 when n is exactly that (no pow needed), else 0 */
+    /* the stories whose hysteresis acts (alpha < 1 and beta or gamma nonzero): their drift rate
+     * and z kink the right-hand side where they change sign */
+    int kinked[NLEVELS];
+    int nKinked;
 } Derived;
 
 void model_derive(const Parameters *p, Derived *d);
 /* right-hand side of the equations of motion for state s and ground acceleration ag */
 void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs);
-/* Advance the state by one communication step [t, t+h] with ag linear over it (fixed-step RK4). */
+/* Advance the state by one communication step [t, t+h]: RK4 in equal substeps no larger than hmax,
+ * each split where a drift rate or a z of a hysteretic story changes sign. */
 Status model_do_step(ModelInstance *comp, double currentTime, double h);
 /* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
 double model_nominal(int j);
@@ -97,32 +109,7 @@ void model_log(ModelInstance *comp, Status status, int category, const char *for
     __attribute__((format(printf, 4, 5)))
 #endif
     ;
-/* Refuse a call made in the wrong state (returns nonzero and logs why). */
-int model_invalid_state(ModelInstance *comp, const char *function, int allowed);
 /* Refuse a NULL argument (returns nonzero and logs why). */
 int model_null_pointer(ModelInstance *comp, const char *function, const char *arg, const void *p);
-
-/* What the FMI 2 and FMI 3 entry points share; `function` names the caller in the log. */
-Status model_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCategories, const char *const categories[],
-                               const char *function);
-/* Refuse a state vector of the wrong length (returns nonzero and logs why). */
-int model_wrong_count(ModelInstance *comp, const char *function, size_t n);
-Status model_set_states(ModelInstance *comp, const double *x, size_t nx, const char *function);
-Status model_get_states(ModelInstance *comp, double *x, size_t nx, const char *function);
-Status model_get_derivatives(ModelInstance *comp, double *dx, size_t nx, const char *function);
-Status model_get_nominals(ModelInstance *comp, double *nominals, size_t nx, const char *function);
-/* FMU state (a ModelState) to bytes and back, checked for size and origin */
-Status model_serialize(ModelInstance *comp, const void *state, unsigned char *buffer, size_t size,
-                       const char *function);
-Status model_deserialize(ModelInstance *comp, const unsigned char *buffer, size_t size, ModelState *state,
-                         const char *function);
-
-/* plain-data FMU state: what get/set and (de)serialize copy */
-#define SERIALIZED_MAGIC 0x48595344u /* "HYSD" */
-typedef struct {
-    unsigned magic;
-    unsigned nlevels;
-    ModelState st;
-} SerializedState;
 
 #endif

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hysid.fmuconfig import parameter_domains
+
 #: the FMU's parameter arrays, in the order of the modelDescription
 PARAMETER_ARRAYS = ("m", "k", "c", "alpha", "beta", "gamma", "n", "A")
 #: units of the parameter arrays (beta and gamma are in m^-n, which depends on n)
@@ -70,23 +72,16 @@ class Building:
         return int(self.m.size)
 
     def validate(self) -> None:
-        """Raise BuildingError naming the first value the model would refuse."""
+        """Raise BuildingError naming the first value the model would refuse (config.h's domains)."""
         if self.levels < 1:
             raise BuildingError("a building needs at least one level")
-        rules = {
-            "m": (lambda v: v > 0, "must be > 0"),
-            "k": (lambda v: v > 0, "must be > 0"),
-            "c": (lambda v: v >= 0, "must be >= 0"),
-            "alpha": (lambda v: 0 <= v <= 1, "must lie in [0, 1]"),
-            "n": (lambda v: v >= 1, "must be >= 1"),
-        }
+        domains = parameter_domains()
         for name in PARAMETER_ARRAYS:
             for i, v in enumerate(getattr(self, name)):
                 if not math.isfinite(v):
                     raise BuildingError(f"{name}[{i + 1}] = {v} is not a finite number")
-                ok, rule = rules.get(name, (lambda v: True, ""))
-                if not ok(v):
-                    raise BuildingError(f"{name}[{i + 1}] = {v} {rule}")
+                if not domains[name].accepts(v):
+                    raise BuildingError(f"{name}[{i + 1}] = {v} {domains[name].rule}")
 
     @classmethod
     def paper(cls, levels: int = 5) -> Building:

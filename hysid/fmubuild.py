@@ -1,4 +1,5 @@
-"""Build the IsolatedShearBuilding FMU (source + Linux binary) from the C model in fmu/, with a cache."""
+"""Build the IsolatedShearBuilding FMU (sources, Linux binary, and a win64 binary when a mingw-w64 cross
+compiler is at hand) and the record-loop library from the C sources in fmu/, with a cache."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ from pathlib import Path
 
 import fmpy
 
-from hysid import __version__
+from hysid import __version__, fmuconfig
 from hysid.building import PARAMETER_ARRAYS, Building
 from hysid.modeldescription import (
+    HEADER_FILES,
     MODEL_IDENTIFIER,
     SOURCE_FILES,
     build_description,
@@ -24,10 +26,19 @@ from hysid.modeldescription import (
     model_description,
 )
 
-#: the warnings the model is held to (the Reference-FMUs' set); -O2 and no fast-math keep IEEE results
+#: the warnings the model is held to (the Reference-FMUs' set); -O3 without fast-math keeps IEEE results
 CFLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-fPIC", "-fvisibility=hidden")
+#: the same for the mingw-w64 cross compiler (a DLL exports what FMI2_Export marks; no -fPIC on Windows)
+WINDOWS_CFLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-static-libgcc")
+#: Debian's cross compiler for 64-bit Windows (package gcc-mingw-w64-x86-64)
+WINDOWS_CC = "x86_64-w64-mingw32-gcc"
 HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
            3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+#: the binaries/ folder of a win64 binary, by FMI version
+WINDOWS_PLATFORM = {2: "win64", 3: "x86_64-windows"}
+#: the importer-side loop (fmu/record_loop.c), its library's file name
+RECORD_LOOP_SOURCE = "record_loop.c"
+RECORD_LOOP_LIBRARY = "libhysid_record_loop.so"
 
 
 class FMUBuildError(RuntimeError):
@@ -36,10 +47,10 @@ class FMUBuildError(RuntimeError):
 
 def c_sources() -> Path:
     """The folder holding the C model: installed as hysid/_csrc, or fmu/ in a checkout."""
-    for candidate in (Path(__file__).parent / "_csrc", Path(__file__).parents[1] / "fmu"):
-        if (candidate / "model.c").is_file():
-            return candidate
-    raise FMUBuildError("the C sources of the FMU (model.c) are not installed with hysid")
+    try:
+        return fmuconfig.c_sources()
+    except FileNotFoundError as exc:
+        raise FMUBuildError(str(exc)) from None
 
 
 def fmi_headers() -> Path:
@@ -61,11 +72,26 @@ def compiler() -> str:
     raise FMUBuildError("no C compiler found: install gcc (or clang) or set CC to build the FMU's binary")
 
 
+def windows_compiler() -> str | None:
+    """The mingw-w64 cross compiler ($CC_WIN64, else x86_64-w64-mingw32-gcc on PATH), or None."""
+    for name in filter(None, (os.environ.get("CC_WIN64"), WINDOWS_CC)):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def _compile(command: list[str], what: str) -> None:
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise FMUBuildError(f"compiling {what} failed ({' '.join(command)}):\n{result.stderr}")
+
+
 def write_sources(building: Building, fmi: int, root: Path) -> None:
     """Lay out an unzipped source FMU for `building` in `root` (no binary yet)."""
     src = c_sources()
     (root / "sources").mkdir(parents=True, exist_ok=True)
-    for name in ("config.h", "model.h", *SOURCE_FILES[fmi]):
+    for name in (*HEADER_FILES, *SOURCE_FILES[fmi]):
         shutil.copy2(src / name, root / "sources" / name)
     for name in HEADERS[fmi]:
         shutil.copy2(fmi_headers() / name, root / "sources" / name)
@@ -76,7 +102,7 @@ def write_sources(building: Building, fmi: int, root: Path) -> None:
         f"#define NLEVELS {building.levels}\n"
         f'#define INSTANTIATION_TOKEN "{instantiation_token(building.levels)}"\n' + starts
     )
-    (root / "modelDescription.xml").write_text(model_description(building, fmi, src / "config.h"))
+    (root / "modelDescription.xml").write_text(model_description(building, fmi))
     if fmi == 3:
         (root / "sources" / "buildDescription.xml").write_text(build_description())
 
@@ -89,10 +115,22 @@ def compile_binary(root: Path, fmi: int) -> Path:
     out = root / "binaries" / binary_dir(fmi) / f"{MODEL_IDENTIFIER}.so"
     out.parent.mkdir(parents=True, exist_ok=True)
     sources = [str(root / "sources" / f) for f in SOURCE_FILES[fmi]]
-    command = [compiler(), *CFLAGS, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out), "-lm"]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise FMUBuildError(f"compiling the FMU failed ({' '.join(command)}):\n{result.stderr}")
+    _compile([compiler(), *CFLAGS, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out), "-lm"],
+             "the FMU")
+    return out
+
+
+def compile_windows_binary(root: Path, fmi: int) -> Path:
+    """Cross-compile the sources in `root` into binaries/win64 (FMI 2) or x86_64-windows (FMI 3)."""
+    cc = windows_compiler()
+    if cc is None:
+        raise FMUBuildError(f"no mingw-w64 cross compiler found: install {WINDOWS_CC} (Debian package "
+                            "gcc-mingw-w64-x86-64) or set CC_WIN64 to build the win64 binary")
+    out = root / "binaries" / WINDOWS_PLATFORM[fmi] / f"{MODEL_IDENTIFIER}.dll"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sources = [str(root / "sources" / f) for f in SOURCE_FILES[fmi]]
+    _compile([cc, *WINDOWS_CFLAGS, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out)],
+             "the FMU's win64 binary")
     return out
 
 
@@ -110,8 +148,12 @@ def zip_fmu(root: Path, filename: Path) -> Path:
 
 
 def build_fmu(building: Building | None = None, fmi: int = 2, out: str | Path | None = None,
-              binary: bool = True) -> Path:
-    """Write the FMU for `building` (default: the paper's) to `out`: sources, and the binary if `binary`."""
+              binary: bool = True, windows: bool | None = None) -> Path:
+    """Write the FMU for `building` (default: the paper's) to `out`: sources, and the binaries if `binary`.
+
+    `windows`: also cross-compile the win64 binary; None does so when the cross compiler is found,
+    True requires it (FMUBuildError naming the missing compiler), False skips it.
+    """
     building = building or Building.paper()
     if fmi not in (2, 3):
         raise FMUBuildError(f"FMI version must be 2 or 3, not {fmi}")
@@ -121,7 +163,15 @@ def build_fmu(building: Building | None = None, fmi: int = 2, out: str | Path | 
         write_sources(building, fmi, root)
         if binary:
             compile_binary(root, fmi)
+            if windows or (windows is None and windows_compiler() is not None):
+                compile_windows_binary(root, fmi)
         return zip_fmu(root, out)
+
+
+def fmu_platforms(path: str | Path) -> list[str]:
+    """The binaries/ platforms an FMU carries."""
+    with zipfile.ZipFile(path) as zf:
+        return sorted({n.split("/")[1] for n in zf.namelist() if n.startswith("binaries/") and n.count("/") >= 2})
 
 
 def cache_dir() -> Path:
@@ -132,23 +182,44 @@ def cache_dir() -> Path:
     return Path(base) / "hysid"
 
 
-def _source_digest(fmi: int) -> str:
-    h = hashlib.sha256(f"{__version__} {CFLAGS} {platform.machine()} {fmi}".encode())
+def _digest(*names: str, extra: str = "") -> str:
+    h = hashlib.sha256(f"{__version__} {CFLAGS} {platform.machine()} {extra}".encode())
     src = c_sources()
-    for name in ("config.h", "model.h", *SOURCE_FILES[fmi]):
+    for name in names:
         h.update((src / name).read_bytes())
-    for name in ("modeldescription.py", "fmubuild.py"):
+    for name in ("modeldescription.py", "fmubuild.py", "fmuconfig.py"):
         h.update((Path(__file__).parent / name).read_bytes())
     return h.hexdigest()[:16]
 
 
 def cached_fmu(levels: int = 5, fmi: int = 2) -> Path:
-    """The FMU of `levels` levels from the cache, built on first use.
+    """The FMU of `levels` levels from the cache (Linux binary only), built on first use.
 
     Start values in the cached FMU are the paper building's; the simulator sets every parameter
     before each run, so one binary serves every building with that number of levels.
     """
-    path = cache_dir() / _source_digest(fmi) / f"{MODEL_IDENTIFIER}_N{levels}_fmi{fmi}.fmu"
+    digest = _digest(*HEADER_FILES, *SOURCE_FILES[fmi], extra=str(fmi))
+    path = cache_dir() / digest / f"{MODEL_IDENTIFIER}_N{levels}_fmi{fmi}.fmu"
     if not path.is_file():
-        build_fmu(Building.paper(levels), fmi, path)
+        build_fmu(Building.paper(levels), fmi, path, windows=False)
+    return path
+
+
+def record_loop_library() -> Path:
+    """The record-loop library (fmu/record_loop.c) from the cache, compiled on first use."""
+    path = cache_dir() / _digest(RECORD_LOOP_SOURCE, extra="loop") / RECORD_LOOP_LIBRARY
+    if path.is_file():
+        return path
+    if sys.platform != "linux":
+        raise FMUBuildError(f"building the record loop is supported on Linux only, not {sys.platform}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".so.part")
+    os.close(fd)
+    try:
+        _compile([compiler(), *CFLAGS, "-shared", "-I", str(fmi_headers()), str(c_sources() / RECORD_LOOP_SOURCE),
+                  "-o", tmp], "the record loop")
+        os.replace(tmp, path)  # atomic: a concurrent builder never loads half a library
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     return path

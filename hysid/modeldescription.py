@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
-from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from hysid import __version__
@@ -16,31 +14,22 @@ from hysid.building import (
     PARAMETER_UNITS,
     Building,
 )
+from hysid.fmuconfig import config_number, log_categories, model_identifier, value_references
 
-MODEL_IDENTIFIER = "IsolatedShearBuilding"
-SOURCE_FILES = {2: ("model.c", "fmi2Functions.c"), 3: ("model.c", "fmi3Functions.c")}
-LOG_CATEGORIES = ("logEvents", "logStatusWarning", "logStatusError")
+MODEL_IDENTIFIER = model_identifier()
+LOG_CATEGORIES = log_categories()
+#: the C files compiled into the FMU's binary for each FMI version
+SOURCE_FILES = {2: ("model.c", "instance.c", "fmi2Functions.c"), 3: ("model.c", "instance.c", "fmi3Functions.c")}
+#: the headers of fmu/ that the sources include
+HEADER_FILES = ("config.h", "model.h", "instance.h")
 
 # SI base-unit exponents of the units the model uses
 UNITS = {
     "kg": {"kg": 1}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "m": {"m": 1},
     "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "m/s3": {"m": 1, "s": -3},
+    "m/s4": {"m": 1, "s": -4}, "m/s5": {"m": 1, "s": -5},
     "N": {"kg": 1, "m": 1, "s": -2}, "s": {"s": 1},
 }
-
-
-def value_references(config_h: Path) -> dict[str, int]:
-    """The VR_* defines of fmu/config.h: the one place value references are fixed."""
-    found = re.findall(r"^#define\s+VR_(\w+)\s+(\d+)\s*$", config_h.read_text(), flags=re.M)
-    return {name: int(value) for name, value in found}
-
-
-def config_number(config_h: Path, name: str) -> float:
-    """The number #defined as `name` in fmu/config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
-    match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", config_h.read_text(), flags=re.M)
-    if not match:
-        raise RuntimeError(f"{config_h}: {name} not found")
-    return float(match.group(1))
 
 
 def instantiation_token(levels: int) -> str:
@@ -76,10 +65,13 @@ def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, f
     ag = Variable("ag", vr["AG"], "input", "continuous", "ground acceleration", "m/s2", 0.0)
     out: list[Variable] = [time, ag]
     if fmi == 3:
-        # FMI 3 has no input derivatives: the rate of ag over a communication step is an input of its own
-        out.append(Variable("dag", vr["DAG"], "input", "continuous",
-                            "rate of ag over the next communication step (co-simulation); set after ag",
-                            "m/s3", 0.0))
+        # FMI 3 has no input derivatives: those of ag at the communication point are inputs of their own
+        for name, key, order, unit in (("dag", "DAG", "first", "m/s3"), ("d2ag", "D2AG", "second", "m/s4"),
+                                       ("d3ag", "D3AG", "third", "m/s5")):
+            out.append(Variable(name, vr[key], "input", "continuous",
+                                f"{order} derivative of ag at the communication point: over the next step ag is"
+                                " the Taylor polynomial of ag, dag, d2ag, d3ag (co-simulation); set after ag,"
+                                " which resets them to 0", unit, 0.0))
     out.append(Variable("hmax", vr["HMAX"], "parameter", "fixed",
                         "largest internal Runge-Kutta 4 step of co-simulation", "s", hmax, "exact"))
     for name in PARAMETER_ARRAYS:
@@ -158,13 +150,12 @@ def _attrs(v: Variable) -> str:
     return " ".join(parts)
 
 
-def model_description(building: Building, fmi: int, config_h: Path, stop_time: float = 4.0,
-                      step: float = 0.02) -> str:
+def model_description(building: Building, fmi: int, stop_time: float = 4.0, step: float = 0.02) -> str:
     """The modelDescription.xml text for FMI `fmi` (2 or 3) with the building's values as start values."""
     if fmi not in (2, 3):
         raise ValueError(f"FMI version must be 2 or 3, not {fmi}")
-    numbers = {name: config_number(config_h, name) for name in ("DEFAULT_HMAX", "NOMINAL_X", "NOMINAL_V")}
-    variables = model_variables(building, value_references(config_h), numbers, fmi)
+    numbers = {name: config_number(name) for name in ("DEFAULT_HMAX", "NOMINAL_X", "NOMINAL_V")}
+    variables = model_variables(building, value_references(), numbers, fmi)
     index = {v.vr: i + 1 for i, v in enumerate(variables)}  # FMI 2 refers to variables by 1-based index
     lines = _header(fmi, building)
     caps = 'canGetAndSetFMUstate="true" canSerializeFMUstate="true"' if fmi == 2 else \

@@ -8,14 +8,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hysid.building import OUTPUT_ARRAYS, PARAMETER_ARRAYS, Building, BuildingError, parse_name
+from hysid.fmuconfig import default_bounds, strict_lower_bounds
 from hysid.records import GroundMotion, RecordError, check_samples
 
-#: default bounds by parameter array; a lower bound in STRICT is exclusive (k, c > 0)
-DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "m": (0.0, math.inf), "k": (0.0, math.inf), "c": (0.0, math.inf), "alpha": (0.0, 1.0),
-    "beta": (0.0, math.inf), "gamma": (-math.inf, math.inf), "n": (1.0, math.inf), "A": (-math.inf, math.inf),
-}
-STRICT = ("m", "k", "c")
+#: default bounds by parameter array; a lower bound in STRICT is exclusive (k, c > 0): fmu/config.h's domain table
+DEFAULT_BOUNDS: dict[str, tuple[float, float]] = default_bounds()
+STRICT = strict_lower_bounds()
 #: the paper's 14 parameters for a building whose story 1 is the isolator
 PAPER_PARAMETERS = [f"k[{i}]" for i in range(1, 6)] + [f"c[{i}]" for i in range(1, 6)] + \
     ["alpha[1]", "beta[1]", "gamma[1]", "n[1]"]

@@ -1,12 +1,14 @@
-"""Run the FMU over whole records many times: load once, reset, set parameters, step, collect outputs."""
+"""Run the FMU over whole records many times: load once, reset, set parameters, then the whole record in
+one call into the C record loop (fmu/record_loop.c), which releases the GIL."""
 
 from __future__ import annotations
 
 import ctypes
 import shutil
 from collections.abc import Sequence
-from ctypes import CFUNCTYPE, c_double, c_int, c_size_t, c_void_p
+from ctypes import CFUNCTYPE, POINTER, c_bool, c_double, c_int, c_long, c_size_t, c_uint, c_void_p
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import fmpy
@@ -21,10 +23,17 @@ from fmpy.fmi2 import (
 from fmpy.fmi3 import FMU3Slave
 
 from hysid.building import OUTPUT_ARRAYS, PARAMETER_ARRAYS, Building, BuildingError, parse_name
-from hysid.fmubuild import cached_fmu
+from hysid.fmubuild import cached_fmu, record_loop_library
 from hysid.records import GroundMotion
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+#: how ag is reconstructed between samples (the record loop's INPUT_* kinds): "linear" and "cubic" are
+#: the two a user picks; "cubic" is the not-a-knot spline (docs/performance.md has the measurement
+#: that chose it); "hold" is what an importer without input derivatives does; "natural" and
+#: "catmull-rom" are the other cubic forms measured against it
+INPUTS = {"hold": 0, "linear": 1, "cubic": 2, "not-a-knot": 2, "natural": 3, "catmull-rom": 4}
+#: the record loop's names of the call that failed
+_CALLS = ("getting the initial outputs", "setting ag", "setting the derivatives of ag", "doStep", "getting outputs")
 
 
 class SimulationError(RuntimeError):
@@ -56,24 +65,71 @@ def all_outputs(levels: int) -> list[str]:
     return [f"{name}[{i + 1}]" for name in OUTPUT_ARRAYS for i in range(levels)]
 
 
-def _raw(function, *argtypes):
-    """A ctypes prototype on the address of an FMI function: plain ints for pointers, no wrapper."""
-    return CFUNCTYPE(c_int, *argtypes)(ctypes.cast(function, c_void_p).value)
+def input_kind(input: str) -> int:
+    """The record loop's number for an input reconstruction name, or ValueError naming the choices."""
+    try:
+        return INPUTS[input]
+    except (KeyError, TypeError):
+        raise ValueError(f"input must be one of {list(INPUTS)}, not {input!r}") from None
+
+
+def fmi_function(fmu: FMU2Slave | FMU3Slave, name: str) -> int:
+    """The address of FMI function `name` in the binary that fmpy loaded for `fmu`.
+
+    The one place hysid relies on fmpy beyond its documented calls: `fmu.dll`, the ctypes library
+    that fmpy's FMU classes load the binary into (tests/test_fmi.py checks that it is that binary and
+    that the address is the exported symbol's). fmpy's private `_functions` is not used.
+    """
+    return ctypes.cast(getattr(fmu.dll, name), c_void_p).value
+
+
+def _raw(address: int, *argtypes):
+    """A ctypes prototype on a function address: plain ints for pointers, no fmpy wrapper, GIL released."""
+    return CFUNCTYPE(c_int, *argtypes)(address)
+
+
+@cache
+def _record_loop() -> ctypes.CDLL:
+    # a CDLL (not a PyDLL): each call releases the GIL for the whole record
+    lib = ctypes.CDLL(str(record_loop_library()))
+    P, S, D = c_void_p, c_size_t, c_double
+    lib.hysid_run_fmi2.argtypes = [P, P, P, P, P, c_uint, P, S, D, D, c_int, P, P, S, P, POINTER(c_long),
+                                   POINTER(c_int)]
+    lib.hysid_run_fmi3.argtypes = [P, P, P, P, P, P, S, D, D, c_int, P, P, S, P, POINTER(c_long), POINTER(c_int)]
+    lib.hysid_input_derivatives.argtypes = [c_int, P, S, D, P, P]
+    for f in (lib.hysid_run_fmi2, lib.hysid_run_fmi3, lib.hysid_input_derivatives):
+        f.restype = c_int
+    return lib
+
+
+def input_derivatives(record: GroundMotion, input: str) -> np.ndarray:
+    """Derivatives of orders 1..3 of the reconstruction of ag at the start of each interval, as the
+    record loop gives them to the FMU: shape (samples - 1, 3)."""
+    ag = np.ascontiguousarray(record.ag, dtype=float)
+    work, d = np.empty(2 * ag.size), np.empty((ag.size - 1, 3))
+    if _record_loop().hysid_input_derivatives(input_kind(input), ag.ctypes.data, ag.size, float(record.dt),
+                                              work.ctypes.data, d.ctypes.data) != 0:
+        raise ValueError(f"cannot reconstruct {record.name or 'the record'} as {input!r}")
+    return d
 
 
 class Simulator:
     """One FMU instance (co-simulation) that runs records for any building with its number of levels.
 
-    The FMU is unzipped, loaded and instantiated once; `run` resets it, sets every parameter, and
-    steps it sample by sample with the ground acceleration linear between samples (FMI 2 input
-    derivatives, or the FMI 3 input `dag`).
+    The FMU is unzipped, loaded and instantiated once (by fmpy, which keeps the callbacks); `run`
+    resets it, sets every parameter and hands the whole record to the C record loop, which sets ag
+    and its derivatives (FMI 2 input derivatives, or the FMI 3 inputs dag, d2ag, d3ag), steps and
+    reads the requested outputs. One instance per thread: separate instances run in parallel.
+    `input` is the default reconstruction of ag between samples for `run` (see INPUTS).
     """
 
     def __init__(self, levels: int = 5, fmi: int = 2, fmu: str | Path | None = None,
-                 outputs: Sequence[str] | None = None) -> None:
+                 outputs: Sequence[str] | None = None, input: str = "linear") -> None:
         if fmi not in (2, 3):
             raise ValueError(f"FMI version must be 2 or 3, not {fmi}")
-        self.levels, self.fmi = levels, fmi
+        input_kind(input)
+        self.levels, self.fmi, self.input = levels, fmi, input
+        self.fmu = None
         self.fmu_path = Path(fmu) if fmu else cached_fmu(levels, fmi)
         self.unzipdir = Path(fmpy.extract(str(self.fmu_path))).resolve()
         md = fmpy.read_model_description(str(self.unzipdir))
@@ -86,13 +142,15 @@ class Simulator:
             parse_name(name, levels, OUTPUT_ARRAYS)
         self.messages: list[str] = []
         self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + ["hmax"]
+        self._default_hmax = float(next(v for v in md.modelVariables if v.name == "hmax").start)
         self._param_vr = np.array([self.vr[n] for n in self.parameter_names], dtype=np.uint32)
         self._param_val = np.zeros(len(self.parameter_names))
         self._out_vr = np.array([self.vr[n] for n in self.outputs], dtype=np.uint32)
-        self._ag_vr = np.array([self.vr["ag"]], dtype=np.uint32)
-        self._dag_vr = np.array([self.vr.get("dag", 0)], dtype=np.uint32)
-        self._order = np.array([1], dtype=np.int32)
-        self._buf = np.zeros(1)
+        # FMI 3: ag then the inputs that carry its derivatives (an FMU without them takes hold input only)
+        self._input_vr = np.array([self.vr.get(n, 0) for n in ("ag", "dag", "d2ag", "d3ag")], dtype=np.uint32)
+        self._work = np.empty(0)
+        self._failed_step, self._failed_call = c_long(), c_int()
+        self._loop = _record_loop()
         self._instantiate(md)
 
     def _log(self, status: int, category: bytes, message: bytes) -> None:
@@ -102,6 +160,7 @@ class Simulator:
     def _instantiate(self, md) -> None:
         common = dict(guid=md.guid, modelIdentifier=md.coSimulation.modelIdentifier,
                       unzipDirectory=str(self.unzipdir), instanceName="hysid")
+        P, S, D = c_void_p, c_size_t, c_double
         if self.fmi == 2:
             self.fmu = FMU2Slave(**common)
             cb = fmi2CallbackFunctions()
@@ -112,22 +171,25 @@ class Simulator:
             # instance would receive the first one's messages; the FMU sends preformatted text instead
             self._callbacks = cb
             self.fmu.instantiate(callbacks=cb)
-            f = self.fmu._functions
-            P = c_void_p
-            self._set = _raw(f["fmi2SetReal"], P, P, c_size_t, P)
-            self._get = _raw(f["fmi2GetReal"], P, P, c_size_t, P)
-            self._set_der = _raw(f["fmi2SetRealInputDerivatives"], P, P, c_size_t, P, P)
-            self._step2 = _raw(f["fmi2DoStep"], P, c_double, c_double, c_int)
+            f = {name: fmi_function(self.fmu, name) for name in (
+                "fmi2Reset", "fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2SetReal",
+                "fmi2ExitInitializationMode", "fmi2SetRealInputDerivatives", "fmi2DoStep", "fmi2GetReal")}
+            self._reset = _raw(f["fmi2Reset"], P)
+            self._setup = _raw(f["fmi2SetupExperiment"], P, c_int, D, D, c_int, D)
+            self._enter = _raw(f["fmi2EnterInitializationMode"], P)
+            self._set = _raw(f["fmi2SetReal"], P, P, S, P)
+            self._exit = _raw(f["fmi2ExitInitializationMode"], P)
         else:
             self.fmu = FMU3Slave(**common)
             self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._log(status, cat, msg))
-            f = self.fmu._functions
-            P = c_void_p
-            self._set3 = _raw(f["fmi3SetFloat64"], P, P, c_size_t, P, c_size_t)
-            self._get3 = _raw(f["fmi3GetFloat64"], P, P, c_size_t, P, c_size_t)
-            self._step3 = _raw(f["fmi3DoStep"], P, c_double, c_double, c_int, P, P, P, P)
-            self._flags = np.zeros(4, dtype=np.int64)  # three fmi3Booleans and lastSuccessfulTime
-            self._flags_f = np.zeros(1)
+            f = {name: fmi_function(self.fmu, name) for name in (
+                "fmi3Reset", "fmi3EnterInitializationMode", "fmi3SetFloat64", "fmi3ExitInitializationMode",
+                "fmi3DoStep", "fmi3GetFloat64")}
+            self._reset = _raw(f["fmi3Reset"], P)
+            self._enter3 = _raw(f["fmi3EnterInitializationMode"], P, c_bool, D, D, c_bool, D)
+            self._set3 = _raw(f["fmi3SetFloat64"], P, P, S, P, S)
+            self._exit = _raw(f["fmi3ExitInitializationMode"], P)
+        self._f = f
         self._c = self.fmu.component
 
     def _fail(self, what: str, status: int) -> SimulationError:
@@ -141,77 +203,68 @@ class Simulator:
     def _initialize(self, building: Building, t0: float, hmax: float | None) -> None:
         if building.levels != self.levels:
             raise BuildingError(f"the simulator's FMU has {self.levels} levels, the building {building.levels}")
+        if self.fmu is None:
+            raise SimulationError("the simulator is closed")
         self.messages.clear()
-        fmu = self.fmu
-        fmu.reset()
-        self._param_val[:-1] = np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
-        self._param_val[-1] = hmax if hmax is not None else self.default_hmax
+        c, val = self._c, self._param_val
+        val[:-1] = np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
+        val[-1] = hmax if hmax is not None else self._default_hmax
+        self._check("reset", self._reset(c))
         if self.fmi == 2:
-            self._check("fmi2SetupExperiment", fmu.fmi2SetupExperiment(self._c, 0, 0.0, t0, 0, 0.0))
-            self._check("fmi2EnterInitializationMode", fmu.fmi2EnterInitializationMode(self._c))
-            self._check("fmi2SetReal(parameters)", self._set(self._c, self._param_vr.ctypes.data,
-                                                            self._param_vr.size, self._param_val.ctypes.data))
-            status = fmu._functions["fmi2ExitInitializationMode"](self._c)
-            self._check("fmi2ExitInitializationMode", status)
+            self._check("fmi2SetupExperiment", self._setup(c, 0, 0.0, t0, 0, 0.0))
+            self._check("fmi2EnterInitializationMode", self._enter(c))
+            self._check("fmi2SetReal(parameters)", self._set(c, self._param_vr.ctypes.data, val.size,
+                                                            val.ctypes.data))
+            self._check("fmi2ExitInitializationMode", self._exit(c))
         else:
-            status = fmu._functions["fmi3EnterInitializationMode"](self._c, 0, 0.0, t0, 0, 0.0)
-            self._check("fmi3EnterInitializationMode", status)
-            self._check("fmi3SetFloat64(parameters)", self._set3(self._c, self._param_vr.ctypes.data,
-                                                                self._param_vr.size, self._param_val.ctypes.data,
-                                                                self._param_val.size))
-            self._check("fmi3ExitInitializationMode", fmu._functions["fmi3ExitInitializationMode"](self._c))
+            self._check("fmi3EnterInitializationMode", self._enter3(c, False, 0.0, t0, False, 0.0))
+            self._check("fmi3SetFloat64(parameters)", self._set3(c, self._param_vr.ctypes.data, val.size,
+                                                                val.ctypes.data, val.size))
+            self._check("fmi3ExitInitializationMode", self._exit(c))
 
     @property
     def default_hmax(self) -> float:
         """The FMU's default internal step [s] (start value of `hmax`)."""
-        var = next(v for v in self.model_description.modelVariables if v.name == "hmax")
-        return float(var.start)
+        return self._default_hmax
 
-    def run(self, building: Building, record: GroundMotion, hmax: float | None = None,
-            interpolation: str = "linear") -> Response:
+    def run(self, building: Building, record: GroundMotion, hmax: float | None = None, input: str | None = None,
+            interpolation: str | None = None) -> Response:
         """Simulate `building` under `record`; outputs at every sample of the record.
 
-        `interpolation` is "linear" (the model's convention: ag linear between samples) or "hold"
-        (ag constant over each sample interval, as an importer without input derivatives does).
+        `input` reconstructs ag between samples (default: the simulator's): "linear", "cubic" (the
+        not-a-knot spline through the samples), or "hold" (constant over each interval, as an
+        importer without input derivatives does); see INPUTS. `interpolation` is its older name.
+        Raises SimulationError with the FMU's log when the FMU refuses a call.
         """
-        if interpolation not in ("linear", "hold"):
-            raise ValueError(f"interpolation must be 'linear' or 'hold', not {interpolation!r}")
+        if interpolation is not None and input is not None and interpolation != input:
+            raise ValueError(f"input={input!r} and interpolation={interpolation!r} disagree")
+        kind = input_kind(input or interpolation or self.input)
         self._initialize(building, record.t0, hmax)
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
         n, nout = ag.size, self._out_vr.size
         out = np.empty((n, nout))
-        rate = np.diff(ag) / dt if interpolation == "linear" else np.zeros(n - 1)
-        c, out_vr, out_ptr, row = self._c, self._out_vr.ctypes.data, out.ctypes.data, 8 * nout
-        ag_vr, buf = self._ag_vr.ctypes.data, self._buf
-        buf_ptr = buf.ctypes.data
+        if self._work.size < 5 * n:
+            self._work = np.empty(5 * n)
+        failed_step, failed_call = self._failed_step, self._failed_call
         if self.fmi == 2:
-            get, set_, set_der, step = self._get, self._set, self._set_der, self._step2
-            order, status = self._order.ctypes.data, get(c, out_vr, nout, out_ptr)
-            rate_ptr, ag_ptr = rate.ctypes.data, ag.ctypes.data
-            for k in range(n - 1):
-                # pointers into the record itself: no copy per step
-                status |= set_(c, ag_vr, 1, ag_ptr + 8 * k)
-                status |= set_der(c, ag_vr, 1, order, rate_ptr + 8 * k)
-                status |= step(c, t0 + k * dt, dt, 1)
-                status |= get(c, out_vr, nout, out_ptr + row * (k + 1))
-                if status > 1:
-                    break
+            f = self._f
+            status = self._loop.hysid_run_fmi2(
+                self._c, f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"], f["fmi2DoStep"], f["fmi2GetReal"],
+                int(self._input_vr[0]), ag.ctypes.data, n, t0, dt, kind, self._work.ctypes.data,
+                self._out_vr.ctypes.data, nout, out.ctypes.data, failed_step, failed_call)
         else:
-            get, set_, step = self._get3, self._set3, self._step3
-            dag_vr, flags = self._dag_vr.ctypes.data, self._flags.ctypes.data
-            f0, f1, f2, f3 = flags, flags + 8, flags + 16, flags + 24
-            status = get(c, out_vr, nout, out_ptr, nout)
-            for k in range(n - 1):
-                buf[0] = ag[k]
-                status |= set_(c, ag_vr, 1, buf_ptr, 1)
-                buf[0] = rate[k]
-                status |= set_(c, dag_vr, 1, buf_ptr, 1)
-                status |= step(c, t0 + k * dt, dt, 1, f0, f1, f2, f3)
-                status |= get(c, out_vr, nout, out_ptr + row * (k + 1), nout)
-                if status > 1:
-                    break
+            if kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:1 if kind == 1 else 3]):
+                raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
+                                      f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
+            f = self._f
+            status = self._loop.hysid_run_fmi3(
+                self._c, f["fmi3SetFloat64"], f["fmi3DoStep"], f["fmi3GetFloat64"], self._input_vr.ctypes.data,
+                ag.ctypes.data, n, t0, dt, kind, self._work.ctypes.data, self._out_vr.ctypes.data, nout,
+                out.ctypes.data, failed_step, failed_call)
         if status > 1:
-            raise self._fail(f"simulating {record.name or 'the record'}", 3)
+            k, call = max(failed_step.value, 0), failed_call.value
+            where = f" ({_CALLS[call]} at sample {k}, t = {t0 + k * dt:g} s)" if 0 <= call < len(_CALLS) else ""
+            raise self._fail(f"simulating {record.name or 'the record'}{where}", status)
         return Response(record.t, ag, list(self.outputs), out)
 
     def close(self) -> None:
@@ -237,7 +290,7 @@ class Simulator:
 
 
 def simulate(building: Building, record: GroundMotion, outputs: Sequence[str] | None = None,
-             fmi: int = 2, hmax: float | None = None) -> Response:
+             fmi: int = 2, hmax: float | None = None, input: str = "linear") -> Response:
     """One simulation (loads the FMU for this call; use Simulator for many)."""
-    with Simulator(building.levels, fmi, outputs=outputs) as sim:
+    with Simulator(building.levels, fmi, outputs=outputs, input=input) as sim:
         return sim.run(building, record, hmax)

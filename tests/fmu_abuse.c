@@ -11,6 +11,10 @@
 #include "fmi3Functions.h"
 #include "model.h"
 
+/* the FMI 2 and FMI 3 entry points share fmu/instance.c; tests/test_hardening.py's build line names
+ * model.c and the two wrappers, so the shared part is compiled into this translation unit */
+#include "instance.c"
+
 static int checks = 0, failures = 0;
 
 #define EXPECT(cond)                                                         \
@@ -51,6 +55,24 @@ static fmi2Component cs2(void) {
     return fmi2Instantiate("abuse", fmi2CoSimulation, INSTANTIATION_TOKEN, "", &callbacks, fmi2False, fmi2True);
 }
 
+/* whether an instance is in the error state (fmi2GetStatus answers fmi2Error) */
+static int failed2(fmi2Component c) {
+    fmi2Status s = fmi2OK;
+    return fmi2GetStatus(c, fmi2DoStepStatus, &s) == fmi2OK && s == fmi2Error;
+}
+
+/* reset and initialize, so that the next bad call starts from step mode */
+static int ready2(fmi2Component c) {
+    return fmi2Reset(c) == fmi2OK && !failed2(c) && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK &&
+           fmi2EnterInitializationMode(c) == fmi2OK && fmi2ExitInitializationMode(c) == fmi2OK;
+}
+
+/* a Model Exchange instance from reset to continuous-time mode */
+static int ready_me2(fmi2Component c) {
+    return fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK && fmi2EnterInitializationMode(c) == fmi2OK &&
+           fmi2ExitInitializationMode(c) == fmi2OK && fmi2EnterContinuousTimeMode(c) == fmi2OK;
+}
+
 static void fmi2_abuse(void) {
     fmi2Component c;
     fmi2ValueReference vr = VR_K, bad = 999999, ag = VR_AG, hmax = VR_HMAX;
@@ -77,15 +99,26 @@ static void fmi2_abuse(void) {
     c = cs2();
     EXPECT(c != NULL);
     EXPECT(fmi2SetDebugLogging(c, fmi2True, 1, weird) == fmi2Error); /* the '%'s reach the logger escaped */
+    EXPECT(failed2(c));                                               /* every error: the error state */
     EXPECT(fmi2SetDebugLogging(c, fmi2True, 1, NULL) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK && !failed2(c));
     EXPECT(fmi2DoStep(c, 0.0, 0.02, 1) == fmi2Error); /* before initialization */
+    EXPECT(failed2(c));
     EXPECT(fmi2NewDiscreteStates(c, NULL) == fmi2Error);
     EXPECT(fmi2SetReal(c, NULL, 1, NULL) == fmi2Error);
     EXPECT(fmi2GetReal(c, &vr, 1, NULL) == fmi2Error);
     EXPECT(fmi2GetReal(c, &bad, 1, &v) == fmi2Error);
     EXPECT(fmi2SetReal(c, &bad, 1, &v) == fmi2Error);
     EXPECT(fmi2SetReal(c, &vr, 1, &nan) == fmi2Error);
+    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2Error); /* refused in the error state */
+    EXPECT(fmi2GetReal(c, &vr, 1, &v) == fmi2OK);                     /* reading is not */
+    EXPECT(fmi2Reset(c) == fmi2OK);
+    EXPECT(fmi2SetReal(c, &vr, 1, &nan) == fmi2Error && failed2(c)); /* a bad value: the error state too */
+    EXPECT(fmi2Reset(c) == fmi2OK);
+    EXPECT(fmi2GetInteger(c, &vr, 1, NULL) == fmi2Error && failed2(c));
+    EXPECT(fmi2Reset(c) == fmi2OK);
     EXPECT(fmi2SetupExperiment(c, 0, 0.0, NAN, 0, 0.0) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK);
     EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
     EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
     v = 0.0;
@@ -101,39 +134,44 @@ static void fmi2_abuse(void) {
     EXPECT(fmi2SetReal(c, &hmax, 1, &v) == fmi2OK);
     EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
     EXPECT(fmi2DoStep(c, 0.0, 1.0, 1) == fmi2Error); /* 1e300 internal steps refused */
-    EXPECT(fmi2Reset(c) == fmi2OK);
 
-    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
-    EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
+    EXPECT(ready2(c));
     vr = VR_K;
     v = 1.0;
     EXPECT(fmi2SetReal(c, &vr, 1, &v) == fmi2Error); /* fixed parameter after initialization */
+    EXPECT(ready2(c));
     EXPECT(fmi2SetRealInputDerivatives(c, &vr, 1, &order, &v) == fmi2Error);
+    EXPECT(ready2(c));
     EXPECT(fmi2SetRealInputDerivatives(c, &ag, 1, NULL, &v) == fmi2Error);
+    EXPECT(ready2(c));
+    order = 4;
+    EXPECT(fmi2SetRealInputDerivatives(c, &ag, 1, &order, &v) == fmi2Error); /* orders 1..3 only */
+    EXPECT(ready2(c));
+    order = 3;
+    EXPECT(fmi2SetRealInputDerivatives(c, &ag, 1, &order, &nan) == fmi2Error);
+    EXPECT(ready2(c));
+    EXPECT(fmi2SetRealInputDerivatives(c, &ag, 1, &order, &v) == fmi2OK);
+    vr = VR_DAG;
+    EXPECT(fmi2SetReal(c, &vr, 1, &v) == fmi2Error); /* dag is FMI 3's: FMI 2 gives input derivatives */
+    EXPECT(ready2(c));
     v = 5.0;
     EXPECT(fmi2SetReal(c, &ag, 1, &v) == fmi2OK);
     EXPECT(fmi2DoStep(c, 0.0, -0.02, 1) == fmi2Error);
-    EXPECT(fmi2Reset(c) == fmi2OK);
-    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
-    EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
+    EXPECT(ready2(c));
     EXPECT(fmi2DoStep(c, 0.0, NAN, 1) == fmi2Error);
-    EXPECT(fmi2Reset(c) == fmi2OK);
-    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
-    EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
+    EXPECT(ready2(c));
     EXPECT(fmi2DoStep(c, 3.0, 0.02, 1) == fmi2Error); /* not the FMU's time */
-    EXPECT(fmi2Reset(c) == fmi2OK);
-    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
-    EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
+    EXPECT(ready2(c));
     EXPECT(fmi2DoStep(c, 0.0, 1e300, 1) == fmi2Error); /* huge step */
+    EXPECT(ready2(c));
+    EXPECT(fmi2Terminate(c) == fmi2OK);
+    EXPECT(fmi2SetReal(c, &ag, 1, &v) == fmi2Error); /* terminated: no more input */
     EXPECT(fmi2Reset(c) == fmi2OK);
 
     /* FMU state: NULLs, short buffers, garbage */
     EXPECT(fmi2GetFMUstate(c, NULL) == fmi2Error);
     EXPECT(fmi2SetFMUstate(c, NULL) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK);
     EXPECT(fmi2GetFMUstate(c, &state) == fmi2OK);
     EXPECT(fmi2SerializedFMUstateSize(c, state, &size) == fmi2OK && size > sizeof(blob));
     EXPECT(fmi2SerializeFMUstate(c, state, blob, sizeof(blob)) == fmi2Error);
@@ -144,9 +182,12 @@ static void fmi2_abuse(void) {
         EXPECT(fmi2DeSerializeFMUstate(c, big, size, &state) == fmi2Error); /* wrong magic */
         free(big);
     }
+    EXPECT(failed2(c));
+    EXPECT(fmi2SetFMUstate(c, state) == fmi2OK && !failed2(c)); /* a state saved before the error restores */
     EXPECT(fmi2FreeFMUstate(c, &state) == fmi2OK && state == NULL);
     EXPECT(fmi2FreeFMUstate(c, NULL) == fmi2Error);
-    EXPECT(fmi2GetDirectionalDerivative(c, &vr, 1, &vr, 1, &v, &v) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK);
+    EXPECT(fmi2GetDirectionalDerivative(c, &vr, 1, &vr, 1, &v, &v) == fmi2Error && failed2(c));
     EXPECT(fmi2CancelStep(c) == fmi2Error);
     fmi2FreeInstance(c);
 
@@ -154,22 +195,25 @@ static void fmi2_abuse(void) {
     c = fmi2Instantiate("me", fmi2ModelExchange, INSTANTIATION_TOKEN, "", &callbacks, 0, 0);
     EXPECT(c != NULL);
     EXPECT(fmi2SetContinuousStates(c, x, NX) == fmi2Error); /* wrong state */
-    EXPECT(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
-    EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
-    EXPECT(fmi2EnterContinuousTimeMode(c) == fmi2OK);
+    EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
     memset(x, 0, sizeof(x));
     EXPECT(fmi2SetContinuousStates(c, x, NX + 1) == fmi2Error);
     EXPECT(fmi2SetContinuousStates(c, NULL, NX) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
     x[3] = INFINITY;
     EXPECT(fmi2SetContinuousStates(c, x, NX) == fmi2Error);
     EXPECT(fmi2GetDerivatives(c, NULL, NX) == fmi2Error);
     EXPECT(fmi2GetDerivatives(c, x, 2) == fmi2Error);
     EXPECT(fmi2GetEventIndicators(c, x, 3) == fmi2Error);
-    EXPECT(fmi2SetTime(c, NAN) == fmi2Error);
-    EXPECT(fmi2CompletedIntegratorStep(c, 1, NULL, NULL) == fmi2Error);
+    EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
+    EXPECT(fmi2SetTime(c, NAN) == fmi2Error && failed2(c));
+    EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
+    EXPECT(fmi2CompletedIntegratorStep(c, 1, NULL, NULL) == fmi2Error && failed2(c));
     fmi2FreeInstance(c);
 }
+
+/* whether an FMI 3 instance is in the error state (FMI 3 has no GetStatus: the harness looks inside) */
+static int failed3(fmi3Instance c) { return ((ModelInstance *)c)->st.mode == Failed; }
 
 static void fmi3_abuse(void) {
     fmi3Instance c;
@@ -192,13 +236,20 @@ static void fmi3_abuse(void) {
     c = fmi3InstantiateCoSimulation("cs", INSTANTIATION_TOKEN, "", 0, 1, 0, 0, NULL, 0, NULL, logger3, NULL);
     EXPECT(c != NULL);
     EXPECT(fmi3GetFloat64(c, &vr, 1, &v, 2) == fmi3Error); /* values for scalars mismatch */
+    EXPECT(failed3(c));
     EXPECT(fmi3GetFloat64(c, &bad, 1, &v, 1) == fmi3Error);
-    EXPECT(fmi3SetFloat64(c, &vr, 1, &nan, 1) == fmi3Error);
+    EXPECT(fmi3Reset(c) == fmi3OK && !failed3(c));
+    EXPECT(fmi3SetFloat64(c, &vr, 1, &nan, 1) == fmi3Error && failed3(c));
     EXPECT(fmi3SetFloat64(c, NULL, 1, NULL, 1) == fmi3Error);
-    EXPECT(fmi3GetInt32(c, &vr, 1, NULL, 1) == fmi3Error);
-    EXPECT(fmi3GetBinary(c, &vr, 1, NULL, NULL, 1) == fmi3Error);
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3GetInt32(c, &vr, 1, NULL, 1) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3GetBinary(c, &vr, 1, NULL, NULL, 1) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
     EXPECT(fmi3GetClock(c, &vr, 1, NULL) == fmi3Error);
-    EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, NAN, 0, 0.0) == fmi3Error);
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, NAN, 0, 0.0) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
     EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0) == fmi3OK);
     v = 0.5;
     vr = VR_N;
@@ -207,14 +258,31 @@ static void fmi3_abuse(void) {
     EXPECT(fmi3Reset(c) == fmi3OK);
     EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0) == fmi3OK);
     EXPECT(fmi3ExitInitializationMode(c) == fmi3OK);
+    vr = VR_D3AG;
+    EXPECT(fmi3SetFloat64(c, &vr, 1, &v, 1) == fmi3OK); /* the derivatives of ag are inputs in FMI 3 */
+    EXPECT(fmi3SetFloat64(c, &vr, 1, &nan, 1) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0) == fmi3OK);
+    EXPECT(fmi3ExitInitializationMode(c) == fmi3OK);
     EXPECT(fmi3DoStep(c, 0.0, 0.02, 1, NULL, &b2, &b3, &last) == fmi3Error);
-    EXPECT(fmi3DoStep(c, 0.0, -1.0, 1, &b1, &b2, &b3, &last) == fmi3Error);
+    EXPECT(fmi3DoStep(c, 0.0, 0.02, 1, &b1, &b2, &b3, &last) == fmi3Error); /* failed: no more steps */
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0) == fmi3OK);
+    EXPECT(fmi3ExitInitializationMode(c) == fmi3OK);
+    EXPECT(fmi3DoStep(c, 0.0, -1.0, 1, &b1, &b2, &b3, &last) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
+    EXPECT(fmi3EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0) == fmi3OK);
+    EXPECT(fmi3ExitInitializationMode(c) == fmi3OK);
+    EXPECT(fmi3Terminate(c) == fmi3OK);
+    EXPECT(fmi3SetInt32(c, &vr, 0, NULL, 0) == fmi3Error && failed3(c)); /* the stubs keep the state guard */
     EXPECT(fmi3Reset(c) == fmi3OK);
     EXPECT(fmi3GetFMUState(c, &state) == fmi3OK);
     EXPECT(fmi3DeserializeFMUState(c, blob, sizeof(blob), &state) == fmi3Error);
     EXPECT(fmi3SerializeFMUState(c, state, blob, sizeof(blob)) == fmi3Error);
+    EXPECT(fmi3SetFMUState(c, state) == fmi3OK && !failed3(c));
     EXPECT(fmi3FreeFMUState(c, &state) == fmi3OK);
-    EXPECT(fmi3GetDirectionalDerivative(c, &vr, 1, &vr, 1, &v, 1, &v, 1) == fmi3Error);
+    EXPECT(fmi3GetDirectionalDerivative(c, &vr, 1, &vr, 1, &v, 1, &v, 1) == fmi3Error && failed3(c));
+    EXPECT(fmi3Reset(c) == fmi3OK);
     EXPECT(fmi3UpdateDiscreteStates(c, NULL, NULL, NULL, NULL, NULL, NULL) == fmi3Error); /* not in event mode */
     fmi3FreeInstance(c);
     fmi3FreeInstance(NULL);

@@ -58,14 +58,16 @@ def test_hold_input_is_not_the_model(sim, record):
     assert err > 0.05
 
 
-def test_accuracy_converges_with_hmax(sim, record):
-    """RK4 error falls as the internal step shrinks: with the n = 1 kinks at every velocity reversal
-    the order is about 2 over 2e-3 .. 1.25e-4 s, erratic from one halving to the next."""
+def test_fourth_order_at_the_kinks(sim, record):
+    """With the steps split where a drift rate or z changes sign, RK4 keeps its fourth order on the
+    n = 1 isolator, whose law kinks at every velocity reversal (about 16x per halving of hmax); the
+    reference restarts at the same kinks, so that its own error (~1e-11) is far below."""
     b = _n1_yielding()
-    ref = reference_response(as_params(b), record.ag, record.dt)
-    errs = [relative_rms(sim.run(b, record, hmax=h)["a[1]"], ref["a"][:, 0]) for h in (2e-3, 1.25e-4)]
-    order = np.log(errs[0] / errs[1]) / np.log(16.0)
-    assert order >= 1.5, f"observed order {order:.2f}"
+    ref = reference_response(as_params(b), record.ag, record.dt, rtol=1e-12, atol=1e-15, kinks=True)
+    errs = [relative_rms(sim.run(b, record, hmax=h)["a[1]"], ref["a"][:, 0]) for h in (5e-3, 2.5e-3, 1.25e-3)]
+    for coarse, fine in zip(errs, errs[1:]):
+        assert 13 < coarse / fine < 19, f"errors {errs}: not fourth order"
+    assert errs[-1] < 1e-6
 
 
 def test_outputs_at_samples_only_depend_on_state(sim, record):

@@ -21,6 +21,7 @@ from reference import reference_response, relative_rms
 
 from hysid import Building, GroundMotion, SimulationError, Simulator
 from hysid.fmubuild import build_fmu
+from hysid.simulator import fmi_function
 
 FMUTOOL = Path(sys.executable).with_name("fmutool")
 FMUCONTAINER = Path(sys.executable).with_name("fmucontainer")
@@ -183,7 +184,12 @@ def test_fmu_state_round_trip_is_bit_exact(fmus, record):
     assert np.array_equal(first, third)
     assert np.abs(first).max() > 0
     with pytest.raises(FMICallException):
-        fmu.deSerializeFMUstate(blob[:-1])  # truncated state: refused
+        fmu.deSerializeFMUstate(blob[:-1])  # truncated state: refused, and the instance is in the error state
+    assert fmu.getStatus(0) == 3  # fmi2DoStepStatus: error
+    with pytest.raises(FMICallException):
+        fmu.doStep(0.0, 0.02)
+    fmu.setFMUstate(state)  # the standard's way out of the error state: a state saved before it
+    assert np.array_equal(_steps(fmu, vr, ag, 0.0, dt, 60, 100), first)
     fmu.freeFMUstate(state)
     fmu.freeFMUstate(restored)
     fmu.terminate()
@@ -207,6 +213,13 @@ def test_bad_parameter_is_refused_with_reason(fmus, name, value, reason):
     fmu.freeInstance()
 
 
+def _initialized(fmu):
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+
+
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_values_are_refused(fmus, value):
     fmu, vr, messages = _slave(fmus[2])
@@ -214,46 +227,77 @@ def test_non_finite_values_are_refused(fmus, value):
     fmu.enterInitializationMode()
     with pytest.raises(FMICallException):
         fmu.setReal([vr["k[1]"]], [value])
-    fmu.exitInitializationMode()
+    _initialized(fmu)
     with pytest.raises(FMICallException):
         fmu.setReal([vr["ag"]], [value])
-    assert any("non-finite" in m for m in messages)
+    _initialized(fmu)
+    with pytest.raises(FMICallException):
+        fmu.setRealInputDerivatives([vr["ag"]], [2], [value])
+    assert sum("non-finite" in m or "not finite" in m for m in messages) == 3, messages
     fmu.freeInstance()
 
 
 def test_bad_calls_get_error_status(fmus):
+    """Every refused call returns fmi2Error and leaves the instance in the error state, where only
+    reading, FMU state, reset and freeing remain; reset brings it back."""
     fmu, vr, messages = _slave(fmus[2])
     c = fmu.component
-    f = fmu._functions
-    assert f["fmi2DoStep"](c, 0.0, 0.02, 1) == 3  # before initialization
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    assert f["fmi2DoStep"](c, 0.0, 0.0, 1) == 3  # zero step
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    assert f["fmi2DoStep"](c, 0.0, -0.02, 1) == 3  # negative step
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    assert f["fmi2DoStep"](c, 1.0, 0.02, 1) == 3  # not the FMU's time
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    assert f["fmi2GetReal"](c, None, 1, None) == 3  # NULL arrays
-    assert f["fmi2GetFMUstate"](c, None) == 3
-    unknown = (ctypes.c_uint * 1)(999_999)
-    value = (ctypes.c_double * 1)()
-    assert f["fmi2GetReal"](c, unknown, 1, value) == 3
-    fmu.exitInitializationMode()
+    do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)(
+        fmi_function(fmu, "fmi2DoStep"))
+    get_real = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)(
+        fmi_function(fmu, "fmi2GetReal"))
     k = (ctypes.c_uint * 1)(vr["k[1]"])
-    assert f["fmi2SetReal"](c, k, 1, (ctypes.c_double * 1)(1.0)) == 3  # fixed parameter after init
-    assert f["fmi2SetRealInputDerivatives"](c, k, 1, (ctypes.c_int * 1)(1), value) == 3
+    value = (ctypes.c_double * 1)()
+
+    def failed() -> bool:
+        return fmu.getStatus(0) == 3
+
+    assert do_step(c, 0.0, 0.02, 1) == 3 and failed()  # before initialization
+    bad_steps = [(0.0, 0.0), (0.0, -0.02), (1.0, 0.02), (0.0, float("nan"))]  # zero, negative, wrong time, NaN
+    for t, h in bad_steps:
+        _initialized(fmu)
+        assert not failed()
+        assert do_step(c, t, h, 1) == 3 and failed()
+        assert get_real(c, k, 1, value) == 0 and value[0] == 200e3  # reading is still allowed
+        with pytest.raises(FMICallException):
+            fmu.doStep(0.0, 0.02)  # nothing else is
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    assert get_real(c, None, 1, None) == 3 and failed()  # NULL arrays
+    for call in (lambda: fmu.setReal([vr["k[1]"]], [1.0]), lambda: fmu.exitInitializationMode()):
+        with pytest.raises(FMICallException):
+            call()
+    unknown = (ctypes.c_uint * 1)(999_999)
+    fmu.reset()
+    assert get_real(c, unknown, 1, value) == 3 and failed()
+    _initialized(fmu)
+    with pytest.raises(FMICallException):
+        fmu.setReal([vr["k[1]"]], [1.0])  # fixed parameter after initialization
+    _initialized(fmu)
+    for order in (0, 4):  # ag has derivatives of orders 1 to 3 only
+        with pytest.raises(FMICallException):
+            fmu.setRealInputDerivatives([vr["ag"]], [order], [1.0])
+        _initialized(fmu)
+    with pytest.raises(FMICallException):
+        fmu.setRealInputDerivatives([vr["k[1]"]], [1], [1.0])
     assert any("unknown value reference 999999" in m for m in messages)
     assert any("fixed parameter" in m for m in messages)
+    assert any("orders 1 to 3 of ag" in m for m in messages)
+    assert any("fmi2DoStep: not allowed in the current state" in m for m in messages)
+    fmu.freeInstance()
+
+
+def test_fmi_function_is_the_loaded_binary(fmus):
+    """The one reliance on fmpy beyond its documented calls (hysid.simulator.fmi_function): `fmu.dll` is
+    the ctypes library holding the FMU's binary. If fmpy renames or changes it, this fails first."""
+    fmu, vr, _ = _slave(fmus[2])
+    assert isinstance(fmu.dll, ctypes.CDLL), "fmpy's FMU classes no longer keep the binary as .dll"
+    binary = Path(fmu.unzipDirectory) / "binaries" / fmpy.platform / "IsolatedShearBuilding.so"
+    assert Path(fmu.dll._name).resolve() == binary.resolve()
+    own = ctypes.CDLL(str(binary))  # the same file, loaded again: the same symbol
+    for name in ("fmi2DoStep", "fmi2SetRealInputDerivatives", "fmi2GetReal"):
+        assert fmi_function(fmu, name) == ctypes.cast(getattr(own, name), ctypes.c_void_p).value
     fmu.freeInstance()
 
 

@@ -1,0 +1,107 @@
+"""The FMU's fmu/config.h read from Python: its one source of identity, log categories, value
+references, parameter domains and default numbers."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+
+def c_sources() -> Path:
+    """The folder holding the C model: installed as hysid/_csrc, or fmu/ in a checkout."""
+    for candidate in (Path(__file__).parent / "_csrc", Path(__file__).parents[1] / "fmu"):
+        if (candidate / "model.c").is_file():
+            return candidate
+    raise FileNotFoundError("the C sources of the FMU (model.c) are not installed with hysid")
+
+
+def config_h() -> Path:
+    """fmu/config.h."""
+    return c_sources() / "config.h"
+
+
+def value_references(path: Path | None = None) -> dict[str, int]:
+    """The VR_* defines of config.h: the one place value references are fixed."""
+    found = re.findall(r"^#define\s+VR_(\w+)\s+(\d+)\s*$", (path or config_h()).read_text(), flags=re.M)
+    return {name: int(value) for name, value in found}
+
+
+def config_number(name: str, path: Path | None = None) -> float:
+    """The number #defined as `name` in config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
+    match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", (path or config_h()).read_text(), flags=re.M)
+    if not match:
+        raise RuntimeError(f"{path or config_h()}: {name} not found")
+    return float(match.group(1))
+
+
+def _macro(name: str, text: str) -> str:
+    """The body of a multi-line #define `name`(...) with its continuation lines joined."""
+    match = re.search(rf"^#define\s+{name}\b(.*?)(?<!\\)\n", text, flags=re.M | re.S)
+    if not match:
+        raise RuntimeError(f"config.h: macro {name} not found")
+    return match.group(1).replace("\\\n", " ")
+
+
+def _number(text: str) -> float:
+    text = text.strip()
+    if text in ("INFINITY", "-INFINITY"):
+        return math.inf if text[0] != "-" else -math.inf
+    return float(text)
+
+
+@cache
+def model_identifier() -> str:
+    """MODEL_IDENTIFIER of config.h: the FMU's model identifier and binary name."""
+    match = re.search(r"^#define\s+MODEL_IDENTIFIER\s+(\w+)\s*$", config_h().read_text(), flags=re.M)
+    if not match:
+        raise RuntimeError("config.h: MODEL_IDENTIFIER not found")
+    return match.group(1)
+
+
+@cache
+def log_categories() -> tuple[str, ...]:
+    """The log category names of config.h's LOG_CATEGORIES, in order."""
+    return tuple(re.findall(r'X\(\s*\w+\s*,\s*"(\w+)"\s*\)', _macro("LOG_CATEGORIES", config_h().read_text())))
+
+
+@dataclass(frozen=True)
+class Domain:
+    """Where the model accepts a parameter array's values, and identification's default bounds."""
+
+    quantity: str
+    lower: float
+    lower_open: bool
+    upper: float
+    rule: str
+    bound_lower: float
+    bound_lower_open: bool
+
+    def accepts(self, value: float) -> bool:
+        """Whether the FMU takes `value` (finite and inside the domain)."""
+        above = value > self.lower if self.lower_open else value >= self.lower
+        return math.isfinite(value) and above and value <= self.upper
+
+
+_DOMAIN_ROW = re.compile(r'X\(\s*(\w+)\s*,\s*"([^"]*)"\s*,\s*([^,]+),\s*(\d)\s*,\s*([^,]+),\s*"([^"]*)"\s*,'
+                         r"\s*([^,]+),\s*(\d)\s*\)")
+
+
+@cache
+def parameter_domains() -> dict[str, Domain]:
+    """The PARAMETER_DOMAINS table of config.h by parameter array: what model.c checks."""
+    rows = _DOMAIN_ROW.findall(_macro("PARAMETER_DOMAINS", config_h().read_text()))
+    return {name: Domain(quantity, _number(lo), lo_open == "1", _number(hi), rule, _number(blo), blo_open == "1")
+            for name, quantity, lo, lo_open, hi, rule, blo, blo_open in rows}
+
+
+def default_bounds() -> dict[str, tuple[float, float]]:
+    """Identification's default bounds by parameter array (from the domain table)."""
+    return {name: (d.bound_lower, d.upper) for name, d in parameter_domains().items()}
+
+
+def strict_lower_bounds() -> tuple[str, ...]:
+    """The parameter arrays whose default lower bound is exclusive."""
+    return tuple(name for name, d in parameter_domains().items() if d.bound_lower_open)
