@@ -100,9 +100,10 @@
 
 /* default internal Runge-Kutta step of co-simulation [s]: with the steps split at the kinks RK4
  * keeps its fourth order, and every case of bench/rk4_accuracy.py stays within 1e-6 relative RMS
- * of the DOP853 reference up to about 1.5e-3 s; 1.25e-3 s keeps a factor 2 below that and divides
- * 0.02, 0.01 and 0.005 s samples evenly (docs/performance.md has the measurement) */
-#define DEFAULT_HMAX 1.25e-3
+ * of the DOP853 reference up to about 1.5e-3 s; 1e-3 s keeps them within 2e-7 (a factor 5 of
+ * margin, for stiffer buildings and for fits that need the response to 1e-8) and divides 0.02,
+ * 0.01 and 0.005 s samples evenly (docs/performance.md has the measurement) */
+#define DEFAULT_HMAX 1e-3
 
 /* nominal values of the states, also written into the modelDescription */
 #define NOMINAL_X 1e-2 /* x and z [m] */

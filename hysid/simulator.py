@@ -124,7 +124,7 @@ class Simulator:
     """
 
     def __init__(self, levels: int = 5, fmi: int = 2, fmu: str | Path | None = None,
-                 outputs: Sequence[str] | None = None, input: str = "linear") -> None:
+                 outputs: Sequence[str] | None = None, input: str = "cubic") -> None:
         if fmi not in (2, 3):
             raise ValueError(f"FMI version must be 2 or 3, not {fmi}")
         input_kind(input)
@@ -231,9 +231,9 @@ class Simulator:
             interpolation: str | None = None) -> Response:
         """Simulate `building` under `record`; outputs at every sample of the record.
 
-        `input` reconstructs ag between samples (default: the simulator's): "linear", "cubic" (the
-        not-a-knot spline through the samples), or "hold" (constant over each interval, as an
-        importer without input derivatives does); see INPUTS. `interpolation` is its older name.
+        `input` reconstructs ag between samples (default: the simulator's, "cubic"): "cubic" (the
+        not-a-knot spline through the samples), "linear", or "hold" (constant over each interval,
+        as an importer without input derivatives does); see INPUTS. `interpolation` is its older name.
         Raises SimulationError with the FMU's log when the FMU refuses a call.
         """
         if interpolation is not None and input is not None and interpolation != input:
@@ -290,7 +290,7 @@ class Simulator:
 
 
 def simulate(building: Building, record: GroundMotion, outputs: Sequence[str] | None = None,
-             fmi: int = 2, hmax: float | None = None, input: str = "linear") -> Response:
+             fmi: int = 2, hmax: float | None = None, input: str = "cubic") -> Response:
     """One simulation (loads the FMU for this call; use Simulator for many)."""
     with Simulator(building.levels, fmi, outputs=outputs, input=input) as sim:
         return sim.run(building, record, hmax)

@@ -1,4 +1,5 @@
-"""Importer-side helpers for the tests: run an FMU as Model Exchange with fmpy's CVode, ag linear."""
+"""Importer-side helpers for the tests: run an FMU as Model Exchange with fmpy's CVode, ag(t) a cubic
+spline through the samples (scipy's, not-a-knot: hysid's default) or linear."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import numpy as np
 from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
 from fmpy.sundials import CVodeSolver
+from scipy.interpolate import CubicSpline
 
 
 class _NoInput:
@@ -16,8 +18,8 @@ class _NoInput:
         pass
 
 
-def simulate_me(path, building, record, outputs, rtol=1e-10):
-    """Integrate the FMU as Model Exchange with fmpy's CVode; ag(t) linear between samples."""
+def simulate_me(path, building, record, outputs, rtol=1e-10, input="cubic"):
+    """Integrate the FMU as Model Exchange with fmpy's CVode; ag(t) set with the time, by `input`."""
     unzipdir = fmpy.extract(str(path))
     md = fmpy.read_model_description(unzipdir)
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -42,10 +44,11 @@ def simulate_me(path, building, record, outputs, rtol=1e-10):
         set_real, get_real, get_dx = fmu.setReal, fmu.getReal, fmu.getDerivatives
     fmu.enterContinuousTimeMode()
     t_rec, ag = record.t, record.ag
+    spline = CubicSpline(t_rec, ag, bc_type="not-a-knot")
 
     def set_time(t):
         fmu.setTime(t)
-        set_real([vr["ag"]], [float(np.interp(t, t_rec, ag))])
+        set_real([vr["ag"]], [float(spline(t) if input == "cubic" else np.interp(t, t_rec, ag))])
 
     solver = CVodeSolver(nx=3 * building.levels, nz=0, get_x=fmu.getContinuousStates,
                          set_x=fmu.setContinuousStates, get_dx=get_dx, get_z=fmu.getEventIndicators,

@@ -1,5 +1,5 @@
-"""An independent model of the same equations for the tests: scipy DOP853, ag linear between samples
-or any continuous function of time.
+"""An independent model of the same equations for the tests: scipy DOP853, with ag reconstructed between
+samples by scipy's not-a-knot cubic spline (hysid's default), linearly, or any continuous function of time.
 
 Written from ../shared/DESIGN.md without using hysid's code, so that agreement means something.
 """
@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
 
 
 def story_rates(p: dict, x: np.ndarray, v: np.ndarray, z: np.ndarray):
@@ -40,15 +41,21 @@ def _kink_events(p: dict, N: int) -> list:
 
 
 def reference_response(p: dict, ag: np.ndarray, dt: float, rtol: float = 1e-10, atol: float = 1e-13,
-                       agfun: Callable[[float], float] | None = None, kinks: bool = False) -> dict:
-    """Integrate interval by interval (restarting at each sample, where a linear ag has a kink).
+                       agfun: Callable[[float], float] | None = None, kinks: bool = False,
+                       input: str = "cubic") -> dict:
+    """Integrate interval by interval (restarting at each sample, where the input's derivatives jump).
 
-    `agfun(t)` replaces the linear interpolation of the samples `ag` by a continuous input (the
-    samples then only fix the output times). With `kinks` the integration also stops and restarts
-    where a yielding story's drift rate or z changes sign, so that every piece is smooth.
+    The samples `ag` (from t = 0, every `dt`) are joined by scipy's not-a-knot cubic spline
+    (`input="cubic"`) or by straight lines (`"linear"`); `agfun(t)` replaces them by a continuous
+    input (the samples then only fix the output times). With `kinks` the integration also stops and
+    restarts where a yielding story's drift rate or z changes sign, so that every piece is smooth.
     """
     N = len(p["m"])
     m = np.asarray(p["m"], float)
+    if agfun is None and input == "cubic":
+        agfun = CubicSpline(dt * np.arange(ag.size), ag, bc_type="not-a-knot")
+    elif agfun is None and input != "linear":
+        raise ValueError(f"input must be 'cubic' or 'linear', not {input!r}")
 
     def rhs(t, y, t0, ag0, rate):
         x, v, z = y[:N], y[N:2 * N], y[2 * N:]

@@ -319,7 +319,7 @@ def test_energy_balance_closes(sim, record):
     fine_dt = record.dt / 20  # the same piecewise-linear ag, sampled finer to integrate accurately
     t = np.arange(0, record.duration + fine_dt / 2, fine_dt)
     fine = GroundMotion(np.interp(t, record.t, record.ag), fine_dt)
-    r = sim.run(b, fine)
+    r = sim.run(b, fine, input="linear")
     N = b.levels
     x = r.matrix([f"x[{i + 1}]" for i in range(N)])
     v = r.matrix([f"v[{i + 1}]" for i in range(N)])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from reference import relative_rms
+from scipy.interpolate import CubicSpline
 
 from hysid import Building
 from hysid.modelica import modelica_source
@@ -57,8 +58,10 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
     values = [p.value if isinstance(p.value, ca.MX) else ca.MX(ca.DM(p.value)) for p in model.parameters]
     for _ in range(3):
         residual = ca.substitute([residual], symbols, values)[0]
-    t, p = ca.MX.sym("t"), ca.MX.sym("p", 2)  # ag = p0 + p1*t over one sample interval
-    residual = ca.substitute(residual, ag, p[0] + p[1] * t)
+    # ag over one sample interval: the cubic p0 + p1*t + p2*t^2 + p3*t^3 of scipy's not-a-knot spline
+    # through the samples, the reconstruction the FMU is driven with by default
+    t, p = ca.MX.sym("t"), ca.MX.sym("p", 4)
+    residual = ca.substitute(residual, ag, p[0] + t * (p[1] + t * (p[2] + t * p[3])))
     # the DAE is index 1 and linear in the derivatives: solve it for them and the algebraic variables
     W = ca.vertcat(DX, Z)
     solve = ca.rootfinder("solve", "newton", {"x": W, "p": ca.vertcat(X, p, t), "g": residual},
@@ -71,8 +74,9 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
     accel = ca.Function("accel", [X, p, t], [w[offset:offset + 5]])
     x = np.zeros(X.numel())
     rows = [np.zeros(5)]
+    spline = CubicSpline(record.t, record.ag, bc_type="not-a-knot")
     for k in range(record.ag.size - 1):
-        pk = [record.ag[k], (record.ag[k + 1] - record.ag[k]) / record.dt]
+        pk = spline.c[::-1, k]
         x = np.array(step(x0=x, p=pk)["xf"]).ravel()
         rows.append(np.array(accel(x, pk, record.dt)).ravel())
     a = np.array(rows)
