@@ -40,7 +40,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     record = load_record(args.record, args.units)
     if args.duration:
         record = record.truncated(args.duration)
-    with Simulator(building.levels, args.fmi) as sim:
+    with Simulator(building.levels, args.fmi, input=args.input) as sim:
         response = sim.run(building, record, hmax=args.hmax)
     out = write_response_csv(response, args.out)
     print(f"wrote {out} ({record.ag.size} samples, {len(response.names)} outputs)")
@@ -125,7 +125,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
     opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
                    max_iterations=args.max_iterations, workers=args.workers or default_workers(),
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, input=args.input)
     if args.starts > 1:
         result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
         agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
@@ -150,7 +150,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         fitted = dict(zip(problem.channels, result.fitted.T))
         plot_fit(record.t, measured, fitted, d / "fit.png", "measured and identified response")
         plot_lcurve(result.history, d / "lcurve.png")
-        with Simulator(building.levels) as sim:
+        with Simulator(building.levels, input=args.input) as sim:
             loops = {"initial": sim.run(building, record), "identified": sim.run(problem.building_with(result.values),
                                                                                record)}
             truth = _building(args.truth) if args.truth else None
@@ -317,6 +317,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--figures", help="folder for accelerations.png and hysteresis.png")
     s.add_argument("--fmi", type=int, choices=[2, 3], default=2, help="FMI version of the FMU to run")
     s.add_argument("--hmax", type=float, help="internal RK4 step [s] (default: the FMU's)")
+    s.add_argument("--input", choices=["cubic", "linear"], default="cubic",
+                   help="ag between samples: cubic (not-a-knot spline, default) or linear")
     s.set_defaults(func=cmd_simulate)
 
     i = sub.add_parser("identify", help="identify parameters from measured responses")
@@ -338,6 +340,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--figures", help="folder for fit.png, lcurve.png, hysteresis.png (and errors.png)")
     i.add_argument("--truth", help="building TOML with the true values, for errors.png")
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
+    i.add_argument("--input", choices=["cubic", "linear"], default="cubic",
+                   help="ag between samples in the model: cubic (not-a-knot spline, default) or linear")
     i.set_defaults(func=cmd_identify)
 
     def zenoh_args(q: argparse.ArgumentParser) -> None:

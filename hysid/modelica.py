@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from hysid.building import PARAMETER_ARRAYS, PARAMETER_DESCRIPTIONS, PARAMETER_UNITS, Building
+from hysid.records import GroundMotion
+from hysid.simulator import input_derivatives
 
 PACKAGE = "IsolatedShearBuilding"
 STORY_PARAMETERS = ("k", "c", "alpha", "beta", "gamma", "n", "A")
@@ -41,12 +43,44 @@ def _array(values) -> str:
     return "{" + ", ".join(repr(float(v)) for v in values) + "}"
 
 
-def modelica_source(building: Building, stop_time: float = 4.0, interval: float = 0.02) -> str:
+def _excitation(record: GroundMotion, input: str) -> list[str]:
+    """Model Excitation: the record's ag between samples as the runner gives it to the FMU."""
+    d = input_derivatives(record, input)
+    rows = ",\n      ".join("{" + ", ".join(repr(float(v)) for v in (a, *dk)) + "}" for a, dk in zip(record.ag, d))
+    return [f'  model Excitation "{record.name or "record"}: ag between samples as hysid reconstructs it ({input})"',
+            f'    parameter Real t0(unit="s") = {float(record.t0)!r} "time of the first sample";',
+            f'    parameter Real dt(unit="s") = {float(record.dt)!r} "sample interval";',
+            f"    parameter Integer n = {record.ag.size - 1} \"number of intervals\";",
+            '    parameter Real c[n, 4] = {' + rows + '}',
+            '      "per interval: ag and its derivatives of orders 1 to 3 at its start";',
+            '    output Real ag(unit="m/s2") "ground acceleration";',
+            "  protected",
+            '    Integer k "the interval time is in";',
+            '    Real tau(unit="s") "time since its start";',
+            "  equation",
+            "    k = min(max(integer((time - t0)/dt), 0), n - 1) + 1;",
+            "    tau = time - t0 - (k - 1)*dt;",
+            "    ag = c[k, 1] + tau*(c[k, 2] + tau*(c[k, 3]/2 + tau*c[k, 4]/6));",
+            "  end Excitation;",
+            '  model Simulation "The building under the record"',
+            "    Building building;",
+            "    Excitation excitation;",
+            "  equation",
+            "    building.ag = excitation.ag;",
+            f"  annotation(experiment(StartTime={float(record.t0)!r}, StopTime={float(record.t0 + record.duration)!r},"
+            f" Interval={float(record.dt)!r}));",
+            "  end Simulation;"]
+
+
+def modelica_source(building: Building, stop_time: float = 4.0, interval: float = 0.02,
+                    record: GroundMotion | None = None, input: str = "cubic") -> str:
     """Modelica source of package IsolatedShearBuilding for `building` (same equations as the FMU).
 
     Model `Building` has the FMU's variable names (parameters m[i] .. A[i], input ag, outputs
     a[i], x[i], v[i], z[i], fs[i]); its stories are written out per level, which every Modelica
-    tool, pymoca's CasADi backend included, translates alike.
+    tool, pymoca's CasADi backend included, translates alike. With a `record`, the package also
+    holds `Excitation` (the record's ag between samples as hysid's runner gives it to the FMU:
+    `input` "cubic", the not-a-knot spline, or "linear") and `Simulation` (the building under it).
     """
     N = building.levels
     lines = [f'package {PACKAGE} "Base-isolated shear building with Bouc-Wen stories, written by hysid"']
@@ -82,5 +116,8 @@ def modelica_source(building: Building, stop_time: float = 4.0, interval: float 
                   # the accelerometer reading, from the forces: like the FMU's a[i], it does not depend on ag
                   f"    m[{j}]*a[{j}] = -f[{j}]{above};"]
     lines += [f"  annotation(experiment(StartTime=0, StopTime={stop_time!r}, Interval={interval!r}));",
-              "  end Building;", f"end {PACKAGE};"]
+              "  end Building;"]
+    if record is not None:
+        lines += _excitation(record, input)
+    lines.append(f"end {PACKAGE};")
     return "\n".join(lines) + "\n"

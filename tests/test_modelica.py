@@ -85,3 +85,29 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
         err = relative_rms(a[:, i], fmu[f"a[{i + 1}]"])
         assert err <= 1e-6, f"a[{i + 1}]: {err:.2e}"
     assert np.abs(a).max() > 1.0
+
+
+def test_excitation_follows_the_runners_input(record):
+    """With a record, the package holds Excitation (ag between samples as the runner gives it to the
+    FMU) and Simulation (the building under it): both tools load it, and Excitation's cubic is
+    scipy's not-a-knot spline through the samples."""
+    import re
+
+    import pymoca.ast
+    import pymoca.parser
+    import pymoca.tree
+    import rumoca
+    short = record.truncated(0.5)
+    source = modelica_source(Building.yielding(), record=short)
+    assert rumoca.validate_source(source, model="IsolatedShearBuilding.Simulation") == []
+    flat = pymoca.tree.flatten(pymoca.parser.parse(source),
+                               pymoca.ast.ComponentRef.from_string("IsolatedShearBuilding.Simulation"))
+    assert "excitation.ag" in flat.classes["IsolatedShearBuilding.Simulation"].symbols
+    table = source[source.index("parameter Real c[n, 4] = {"):source.index('"per interval')]
+    c = np.array([[float(v) for v in row.split(",")] for row in re.findall(r"\{([^{}]+)\}", table)])
+    spline = CubicSpline(short.t, short.ag, bc_type="not-a-knot")
+    tau = 0.37 * short.dt
+    modelica = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] / 2 + tau * c[:, 3] / 6))
+    assert np.allclose(modelica, spline(short.t[:-1] + tau), rtol=0, atol=1e-12 * np.abs(short.ag).max())
+    linear = modelica_source(Building.yielding(), record=short, input="linear")
+    assert "(linear)" in linear and "(cubic)" in source

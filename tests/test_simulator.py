@@ -202,3 +202,17 @@ def test_continuous_multisine_at_750_hz():
                   for form in ("cubic", "linear")}
     assert errors["cubic"] <= 1e-5, errors
     assert 1e-3 <= errors["linear"] <= 5e-3, errors
+
+
+def test_cli_simulate_input(tmp_path, record):
+    """`hysid simulate --input` reaches the runner: the CSV holds the cubic or the linear response."""
+    from hysid.cli import main
+    written = {}
+    for form in ("cubic", "linear"):
+        out = tmp_path / f"{form}.csv"
+        assert main(["simulate", "--duration", "4", "--input", form, "--out", str(out)]) == 0
+        written[form] = np.loadtxt(out, delimiter=",", skiprows=1)[:, 2:]
+    with Simulator(5) as s:
+        for form, values in written.items():
+            assert np.array_equal(values, s.run(Building.paper(), record, input=form).values)
+    assert not np.allclose(written["cubic"], written["linear"], rtol=1e-3)
