@@ -148,7 +148,13 @@ class Simulator:
         self._out_vr = np.array([self.vr[n] for n in self.outputs], dtype=np.uint32)
         # FMI 3: ag then the inputs that carry its derivatives (an FMU without them takes hold input only)
         self._input_vr = np.array([self.vr.get(n, 0) for n in ("ag", "dag", "d2ag", "d3ag")], dtype=np.uint32)
+        # addresses of the buffers every run uses (each .ctypes access costs a microsecond or two)
+        self._param_vr_ptr, self._param_val_ptr = self._param_vr.ctypes.data, self._param_val.ctypes.data
+        self._out_vr_ptr, self._nout = self._out_vr.ctypes.data, self._out_vr.size
         self._work = np.empty(0)
+        self._work_ptr = self._work.ctypes.data
+        self._t_key, self._t = None, np.empty(0)
+        self._ag, self._ag_ptr = None, 0
         self._failed_step, self._failed_call = c_long(), c_int()
         self._loop = _record_loop()
         self._instantiate(md)
@@ -189,16 +195,24 @@ class Simulator:
             self._enter3 = _raw(f["fmi3EnterInitializationMode"], P, c_bool, D, D, c_bool, D)
             self._set3 = _raw(f["fmi3SetFloat64"], P, P, S, P, S)
             self._exit = _raw(f["fmi3ExitInitializationMode"], P)
-        self._f = f
         self._c = self.fmu.component
+        # the record loop's leading arguments, fixed for this instance
+        if self.fmi == 2:
+            self._run_record = self._loop.hysid_run_fmi2
+            self._loop_head = (self._c, f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"], f["fmi2DoStep"],
+                               f["fmi2GetReal"], int(self._input_vr[0]))
+            self._init_names = ("fmi2Reset", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+                                "fmi2SetReal(parameters)", "fmi2ExitInitializationMode")
+        else:
+            self._run_record = self._loop.hysid_run_fmi3
+            self._loop_head = (self._c, f["fmi3SetFloat64"], f["fmi3DoStep"], f["fmi3GetFloat64"],
+                               self._input_vr.ctypes.data)
+            self._init_names = ("fmi3Reset", "fmi3EnterInitializationMode", "fmi3SetFloat64(parameters)",
+                                "fmi3ExitInitializationMode")
 
     def _fail(self, what: str, status: int) -> SimulationError:
         log = "\n".join(self.messages[-10:]) or "(the FMU logged nothing)"
         return SimulationError(f"{what} returned {STATUS[status] if 0 <= status < 6 else status}:\n{log}")
-
-    def _check(self, what: str, status: int) -> None:
-        if status > 1:
-            raise self._fail(what, status)
 
     def _initialize(self, building: Building, t0: float, hmax: float | None) -> None:
         if building.levels != self.levels:
@@ -209,18 +223,26 @@ class Simulator:
         c, val = self._c, self._param_val
         val[:-1] = np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
         val[-1] = hmax if hmax is not None else self._default_hmax
-        self._check("reset", self._reset(c))
+        # every call made, then checked once (a refused call leaves the FMU failed, so the later ones
+        # are refused too): the first failure is the one reported
+        vr, nval, pval = self._param_vr_ptr, val.size, self._param_val_ptr
         if self.fmi == 2:
-            self._check("fmi2SetupExperiment", self._setup(c, 0, 0.0, t0, 0, 0.0))
-            self._check("fmi2EnterInitializationMode", self._enter(c))
-            self._check("fmi2SetReal(parameters)", self._set(c, self._param_vr.ctypes.data, val.size,
-                                                            val.ctypes.data))
-            self._check("fmi2ExitInitializationMode", self._exit(c))
+            statuses = (self._reset(c), self._setup(c, 0, 0.0, t0, 0, 0.0), self._enter(c),
+                        self._set(c, vr, nval, pval), self._exit(c))
         else:
-            self._check("fmi3EnterInitializationMode", self._enter3(c, False, 0.0, t0, False, 0.0))
-            self._check("fmi3SetFloat64(parameters)", self._set3(c, self._param_vr.ctypes.data, val.size,
-                                                                val.ctypes.data, val.size))
-            self._check("fmi3ExitInitializationMode", self._exit(c))
+            statuses = (self._reset(c), self._enter3(c, False, 0.0, t0, False, 0.0),
+                        self._set3(c, vr, nval, pval, nval), self._exit(c))
+        if max(statuses) > 1:
+            k = next(i for i, status in enumerate(statuses) if status > 1)
+            raise self._fail(self._init_names[k], statuses[k])
+
+    def _times(self, record: GroundMotion) -> np.ndarray:
+        """The record's sample times, shared read-only by the responses of records with the same grid."""
+        key = (record.t0, record.dt, record.ag.size)
+        if self._t_key != key:
+            self._t_key, self._t = key, record.t
+            self._t.setflags(write=False)
+        return self._t
 
     @property
     def default_hmax(self) -> float:
@@ -239,33 +261,27 @@ class Simulator:
         if interpolation is not None and input is not None and interpolation != input:
             raise ValueError(f"input={input!r} and interpolation={interpolation!r} disagree")
         kind = input_kind(input or interpolation or self.input)
+        if self.fmi == 3 and kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:min(kind, 3)]):
+            raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
+                                  f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
         self._initialize(building, record.t0, hmax)
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
-        n, nout = ag.size, self._out_vr.size
+        n, nout = ag.size, self._nout
         out = np.empty((n, nout))
         if self._work.size < 5 * n:
             self._work = np.empty(5 * n)
-        failed_step, failed_call = self._failed_step, self._failed_call
-        if self.fmi == 2:
-            f = self._f
-            status = self._loop.hysid_run_fmi2(
-                self._c, f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"], f["fmi2DoStep"], f["fmi2GetReal"],
-                int(self._input_vr[0]), ag.ctypes.data, n, t0, dt, kind, self._work.ctypes.data,
-                self._out_vr.ctypes.data, nout, out.ctypes.data, failed_step, failed_call)
-        else:
-            if kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:1 if kind == 1 else 3]):
-                raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
-                                      f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
-            f = self._f
-            status = self._loop.hysid_run_fmi3(
-                self._c, f["fmi3SetFloat64"], f["fmi3DoStep"], f["fmi3GetFloat64"], self._input_vr.ctypes.data,
-                ag.ctypes.data, n, t0, dt, kind, self._work.ctypes.data, self._out_vr.ctypes.data, nout,
-                out.ctypes.data, failed_step, failed_call)
+            self._work_ptr = self._work.ctypes.data
+        if ag is not self._ag:  # the same record run again (identification): its address is known
+            self._ag, self._ag_ptr = ag, ag.ctypes.data
+        # one call for the whole record: the GIL is released until it returns
+        status = self._run_record(*self._loop_head, self._ag_ptr, n, t0, dt, kind, self._work_ptr, self._out_vr_ptr,
+                                  nout, ctypes.addressof(ctypes.c_char.from_buffer(out)), self._failed_step,
+                                  self._failed_call)
         if status > 1:
-            k, call = max(failed_step.value, 0), failed_call.value
+            k, call = max(self._failed_step.value, 0), self._failed_call.value
             where = f" ({_CALLS[call]} at sample {k}, t = {t0 + k * dt:g} s)" if 0 <= call < len(_CALLS) else ""
             raise self._fail(f"simulating {record.name or 'the record'}{where}", status)
-        return Response(record.t, ag, list(self.outputs), out)
+        return Response(self._times(record), ag, list(self.outputs), out)
 
     def close(self) -> None:
         """Free the instance and remove the unzipped FMU."""
