@@ -207,6 +207,15 @@ static double first_crossing(double g0, double dg0, double g1, double dg1, doubl
     return hi;
 }
 
+/* whether the cubic Hermite interpolant of g might reach zero inside the piece: its distance from
+ * the chord is at most theta (1 - theta) times the larger mismatch of the end slopes with it */
+static int near_zero(double g0, double dg0, double g1, double dg1, double h, int justCrossed) {
+    const double chord = g1 - g0;
+    const double bulge = 0.25 * (fabs(h * dg0 - chord) > fabs(h * dg1 - chord) ? fabs(h * dg0 - chord)
+                                                                                : fabs(h * dg1 - chord));
+    return justCrossed || fmin(fabs(g0), fabs(g1)) <= bulge;
+}
+
 /* which side of its kink indicator j is on at the start of a piece: the sign of g, or of its rate
  * when g is zero or was just crossed; 0 when neither says */
 static double side_of(double g, double dg, int justCrossed) {
@@ -235,7 +244,11 @@ static void advance(Stepper *w, double *s, double *k, double tau0, double tau1) 
                 indicator(&w->d, s, k, j, &g0, &dg0);
                 indicator(&w->d, trial, kTrial, j, &g1, &dg1);
                 side = side_of(g0, dg0, j == justCrossed);
-                if (!(side * g1 < 0.0)) continue;
+                /* a crossing: the end is on the other side, or the indicator comes near enough zero
+                 * that the interpolant may dip across and back (two crossings inside one piece: the
+                 * response would jump where the dip starts to cross as parameters change) */
+                if (!(side * g1 < 0.0) && !(side != 0.0 && near_zero(g0, dg0, g1, dg1, h, j == justCrossed)))
+                    continue;
                 t = first_crossing(j == justCrossed ? 0.0 : g0, dg0, g1, dg1, h, side);
                 if (t < theta) {
                     theta = t;
