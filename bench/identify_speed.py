@@ -1,15 +1,18 @@
 """Wall time and FMU runs to identify the paper's case, against scipy.optimize.least_squares (trf,
-2-point Jacobian) driving the same runner, measured to the same final cost; then a scaling table.
+2-point Jacobian) driving the same runner, measured to the same final cost, and against the code
+before this change (git main, in a subprocess, the same problem); then a scaling table.
 
-usage: python bench/identify_speed.py [--skip-scaling]
+usage: python bench/identify_speed.py [--skip-scaling] [--no-baseline]
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -20,7 +23,24 @@ from hysid.identify import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Problem
 from hysid.sensitivity import ResponseModel
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import baseline  # noqa: E402
+
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
+
+# main's own bench functions on the same problem (main's defaults: linear input, hmax 2.5e-4)
+OLD = """
+import numpy as np
+from identify_speed import CHANNELS, hysid_run, measured
+from hysid import Building, el_centro
+from hysid.demo import initial_guess
+from hysid.problem import PAPER_PARAMETERS, Problem
+truth, record = getattr(Building, PAYLOAD["case"])(), el_centro(4.0)
+problem = Problem.create(initial_guess(truth, np.random.default_rng(PAYLOAD["seed"])), record,
+                         measured(truth, record, CHANNELS), PAPER_PARAMETERS)
+RESULT = {w: {k: getattr(r, k) for k in ("wall_time", "simulations", "iterations", "cost")}
+          for w, r in ((1, hysid_run(problem, 1)), (2, hysid_run(problem, 2)))}
+"""
 
 
 def measured(truth: Building, record: GroundMotion, channels: list[str]) -> dict:
@@ -67,7 +87,7 @@ def lsq_run(problem: Problem, target_cost: float):
     return out, total, state["n"], state["hit"], err
 
 
-def compare(label: str, truth: Building, record: GroundMotion, seed: int) -> None:
+def compare(label: str, truth: Building, record: GroundMotion, seed: int, case: str | None = None) -> None:
     problem = Problem.create(initial_guess(truth, np.random.default_rng(seed)), record,
                              measured(truth, record, CHANNELS), PAPER_PARAMETERS)
     true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
@@ -86,6 +106,15 @@ def compare(label: str, truth: Building, record: GroundMotion, seed: int) -> Non
     if hit:
         print(f"  time to the same cost: least_squares / hysid 2 workers = {hit[0] / pooled.wall_time:.2f}, "
               f"runs {hit[1] / pooled.simulations:.2f}")
+    if case:
+        old = baseline.run(OLD, {"case": case, "seed": seed})
+        for workers, r in old.items():
+            name = "main, " + ("1 process" if workers == "1" else f"{workers} workers")
+            print(f"  {name:24s} {r['wall_time']:6.2f} s  {r['simulations']:5d} runs  cost {r['cost']:.1e}"
+                  f"  {r['iterations']} iterations")
+        print(f"  main / this: 1 process {old['1']['wall_time'] / serial.wall_time:.2f}, "
+              f"2 workers {old['2']['wall_time'] / pooled.wall_time:.2f}; 2 workers / 1 process here "
+              f"{serial.wall_time / pooled.wall_time:.2f}")
 
 
 def scaling() -> None:
@@ -113,10 +142,13 @@ def scaling() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the comparison with git main")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}")
-    compare("paper's building, 4 s El Centro", Building.paper(), el_centro(4.0), 1)
-    compare("yielding isolator, 4 s El Centro", Building.yielding(), el_centro(4.0), 1)
+    compare("paper's building, 4 s El Centro", Building.paper(), el_centro(4.0), 1,
+            None if args.no_baseline else "paper")
+    compare("yielding isolator, 4 s El Centro", Building.yielding(), el_centro(4.0), 1,
+            None if args.no_baseline else "yielding")
     if not args.skip_scaling:
         scaling()
 

@@ -53,7 +53,6 @@ class Options:
     undetermined_rse: float = 0.10  # flag parameters whose relative standard error exceeds this
     workers: int = 1
     hmax: float | None = None
-    input: str = "cubic"  # ag between samples: "cubic" (not-a-knot spline) or "linear" (hysid.simulator.INPUTS)
     progress: bool = False
 
 
@@ -168,7 +167,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     own_model = model is None
     if model is None:
         model = ResponseModel(problem.building, problem.record, problem.channels, problem.identify,
-                              workers=opts.workers, hmax=opts.hmax, input=opts.input)
+                              workers=opts.workers, hmax=opts.hmax)
     sims_before = model.simulations
     try:
         # the matrices are small (samples x parameters): threaded BLAS gains nothing here, and its
@@ -393,7 +392,7 @@ def multistart(problem: Problem, starts: int, spread: float, rng: np.random.Gene
     x0 = problem.initial_values()
     results = []
     with ResponseModel(problem.building, problem.record, problem.channels, problem.identify,
-                       workers=opts.workers, hmax=opts.hmax, input=opts.input) as model:
+                       workers=opts.workers, hmax=opts.hmax) as model:
         for _ in range(starts):
             theta = np.clip(x0 / problem.scale * (1 + rng.uniform(-spread, spread, x0.size)), lo, hi)
             results.append(identify(problem, opts, model, start=theta * problem.scale))

@@ -22,9 +22,9 @@ _worker: dict = {}
 
 
 def _init_worker(levels: int, fmi: int, fmu: str, channels: list[str], building: dict, names: list[str],
-                 ag: np.ndarray, dt: float, t0: float, input: str = "cubic") -> None:
+                 ag: np.ndarray, dt: float, t0: float) -> None:
     # each worker process loads its FMU once and keeps it for every column it is sent
-    _worker["sim"] = Simulator(levels, fmi, fmu=fmu, outputs=channels, input=input)
+    _worker["sim"] = Simulator(levels, fmi, fmu=fmu, outputs=channels)
     _worker["building"] = Building.from_dict(building)
     _worker["names"] = names
     _worker["record"] = GroundMotion(ag, dt, t0=t0)
@@ -56,14 +56,12 @@ class ResponseModel:
     """
 
     def __init__(self, building: Building, record: GroundMotion, channels: list[str], names: list[str],
-                 workers: int = 1, fmi: int = 2, hmax: float | None = None, simulator: Simulator | None = None,
-                 input: str = "cubic") -> None:
+                 workers: int = 1, fmi: int = 2, hmax: float | None = None, simulator: Simulator | None = None) -> None:
         self.building, self.record, self.channels, self.names = building, record, channels, names
         self.hmax = hmax
         # a simulator handed in (with these outputs) is reused and left open; else one is made here
         self._own_sim = simulator is None
-        self.sim = simulator if simulator is not None else Simulator(building.levels, fmi, outputs=channels,
-                                                                     input=input)
+        self.sim = simulator if simulator is not None else Simulator(building.levels, fmi, outputs=channels)
         self.simulations = 0
         self.workers = max(1, int(workers))
         self._pool: ProcessPoolExecutor | None = None
@@ -74,7 +72,7 @@ class ResponseModel:
                 self.workers, mp_context=ctx, initializer=_init_worker,
                 initargs=(building.levels, fmi, str(self.sim.fmu_path), channels,
                           {a: getattr(building, a).tolist() for a in PARAMETER_ARRAYS}, names,
-                          record.ag, record.dt, record.t0, self.sim.input))
+                          record.ag, record.dt, record.t0))
 
     def simulate(self, values: np.ndarray) -> np.ndarray:
         """Channels (samples by row) for parameter values; SimulationError if the FMU refuses them."""
