@@ -1,5 +1,6 @@
-"""The code before a change, for side-by-side benchmarks: a git revision (default `main`) unpacked into a
-temporary folder, and Python code run against it in a subprocess with its own FMU cache."""
+"""The code before a change, for side-by-side benchmarks: a git revision (default BEFORE, main when the
+speed work began) unpacked into a temporary folder, and Python code run against it in a subprocess
+with its own FMU cache."""
 
 from __future__ import annotations
 
@@ -14,10 +15,12 @@ from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: main when the speed work (issue 10) began: the code before this change
+BEFORE = "9f69246"
 
 
 @cache
-def tree(rev: str = "main") -> Path:
+def tree(rev: str = BEFORE) -> Path:
     """`rev` of this repository unpacked into a temporary folder (removed at exit)."""
     folder = Path(tempfile.mkdtemp(prefix=f"hysid-{rev}-"))
     atexit.register(shutil.rmtree, folder, True)
@@ -26,7 +29,7 @@ def tree(rev: str = "main") -> Path:
     return folder
 
 
-def run(code: str, payload: object = None, rev: str = "main") -> object:
+def run(code: str, payload: object = None, rev: str = BEFORE) -> object:
     """Run `code` with `rev`'s hysid first on the path: it finds the JSON `payload` as PAYLOAD and
     leaves its answer, JSON-ready, in RESULT."""
     old = tree(rev)

@@ -1,7 +1,8 @@
 """How smooth is the computed response in the parameters? Central differences of the five floor
 accelerations at two step sizes, built here through the Simulator (no sensitivity code), compared
 column by column: |S_h1 - S_h2| / |S_h2| for each of the 14 parameters of the yielding case
-(4 s El Centro), for this code and, side by side, the code before this change (git main).
+(4 s El Centro), for this code and, side by side, the code before this change (bench/baseline.py's
+BEFORE: main when this work began).
 
 A response that is smooth in the parameters gives differences that shrink as h^2 (the truncation
 error of the larger step); kinks that move RK4's error about give noise that does not. (The n[1]
@@ -26,7 +27,7 @@ from hysid.problem import PAPER_PARAMETERS  # noqa: E402
 STEPS = (2e-3, 1e-3, 1e-4, 1e-5)
 PAIRS = ((1e-3, 1e-4), (2e-3, 1e-4), (1e-4, 1e-5))
 
-# the same computation, run by this code and by main's
+# the same computation, run by this code and by the code before it
 CODE = """
 import numpy as np
 from hysid import Building, Simulator, el_centro
@@ -58,14 +59,14 @@ def differences(payload: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--no-baseline", action="store_true", help="skip the rows of git main")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the rows of the code before this change")
     args = ap.parse_args()
     payload = {"building": Building.yielding().to_dict(), "names": PAPER_PARAMETERS, "steps": STEPS, "pairs": PAIRS}
     with Simulator(5) as sim:
         hmax = sim.default_hmax
     rows = {f"this code (hmax {hmax:g} s, cubic)": differences(payload)}
     if not args.no_baseline:
-        rows["main (hmax 2.5e-4 s, linear)"] = baseline.run(CODE, payload)
+        rows["before (hmax 2.5e-4 s, linear)"] = baseline.run(CODE, payload)
     print("central differences of a[1..5] at steps h1 and h2 of the scaled parameters, yielding case, 4 s El Centro:"
           " |S_h1 - S_h2| / |S_h2| per column")
     print("| code | h1, h2 | " + " | ".join(PAPER_PARAMETERS) + " | largest |")

@@ -1,5 +1,5 @@
 """Time forward runs as ratios in one run: the runner (hysid.Simulator: fmpy instance, C record loop)
-against the same C core looped natively, against the code before this change (git `main`, run in
+against the same C core looped natively, against the code before this change (bench/baseline.py's BEFORE, run in
 a subprocess), and against scipy solve_ivp; then the yielding n = 1 isolator at equal accuracy.
 
 Paper's building (5 levels), 4 s of El Centro (201 samples), all 25 outputs at every sample.
@@ -32,7 +32,7 @@ from reference import reference_response, relative_rms, story_rates  # noqa: E40
 from hysid import Building, Simulator, el_centro  # noqa: E402
 from hysid.fmubuild import CFLAGS, c_sources, compiler, fmi_headers  # noqa: E402
 
-# run against main's tree: its own bench/forward_run.py gives best_of and native_time
+# run against the tree before this change: its own bench/forward_run.py gives best_of and native_time
 OLD_RUNNER = """
 from forward_run import best_of, native_time
 from hysid import Building, Simulator, el_centro
@@ -108,7 +108,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--no-baseline", action="store_true", help="skip the comparison with git main")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the comparison with the code before this change")
     args = ap.parse_args()
     b, rec = Building.paper(), el_centro(4.0)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_implementation()} "
@@ -120,7 +120,7 @@ def main() -> None:
         checksum = ctypes.c_double()
         hmax = sim.default_hmax
         settings = {"default (cubic)": (hmax, "cubic", 2), "default hmax, linear": (hmax, "linear", 1),
-                    "hmax 2.5e-4, linear (main's settings)": (2.5e-4, "linear", 1)}
+                    "hmax 2.5e-4, linear (the settings before)": (2.5e-4, "linear", 1)}
         rows = {name: {"runner": [], "native": [], "old": [], "old native": []} for name in settings}
         for _ in range(args.rounds):
             for name, (h, form, kind) in settings.items():
@@ -137,7 +137,7 @@ def main() -> None:
                     r["old"].append(old["time"])
                     r["old native"].append(old["native"])
         print(f"\nforward run, this code (default hmax {hmax:g} s):")
-        print("| settings | runner ms | native ms | runner / native | main's runner / this runner |")
+        print("| settings | runner ms | native ms | runner / native | before's runner / this runner |")
         print("|---|---|---|---|---|")
         for name, r in rows.items():
             ratio = statistics.median(a / c for a, c in zip(r["runner"], r["native"]))
@@ -146,14 +146,14 @@ def main() -> None:
                   f"{speedup:.2f} |")
         if not args.no_baseline:
             r = next(iter(rows.values()))
-            print(f"main (hmax 2.5e-4, linear, Python per-sample loop): runner {min(r['old']) * 1e3:.3f} ms, "
+            print(f"before (hmax 2.5e-4, linear, Python per-sample loop): runner {min(r['old']) * 1e3:.3f} ms, "
                   f"native {min(r['old native']) * 1e3:.3f} ms, runner / native "
                   f"{statistics.median(a / c for a, c in zip(r['old'], r['old native'])):.2f}")
         ivp = best_of(lambda: solve_ivp_run(b, rec.t, rec.ag), 1, rounds=3)
         runner = min(rows["default (cubic)"]["runner"])
         print(f"scipy solve_ivp RK45 1e-8: {ivp * 1e3:.1f} ms, solve_ivp / runner = {ivp / runner:.0f}")
 
-        # the yielding n = 1 isolator at equal accuracy: the step this code needs to match main's error
+        # the yielding n = 1 isolator at equal accuracy: the step this code needs to match the error before
         y1 = yielding_n1()
         p = {k: np.asarray(v, float) for k, v in y1.to_dict().items()}
         ref = reference_response(p, rec.ag, rec.dt, rtol=1e-12, atol=1e-15, kinks=True, input="linear")
@@ -172,9 +172,9 @@ def main() -> None:
             h = next(s for s in steps if error(sim.run(y1, rec, hmax=s, input="linear").values) <= target)
             new_times.append(best_of(lambda h=h: sim.run(y1, rec, hmax=h, input="linear"), args.repeats))
             old_times.append(old["time"])
-        print(f"main at hmax {old['hmax']:g} s: error {target:.2e}, {min(old_times) * 1e3:.3f} ms; this code needs "
+        print(f"before, at hmax {old['hmax']:g} s: error {target:.2e}, {min(old_times) * 1e3:.3f} ms; this code needs "
               f"hmax {h:.3g} s (error {error(sim.run(y1, rec, hmax=h, input='linear').values):.2e}): "
-              f"{min(new_times) * 1e3:.3f} ms; main / this = "
+              f"{min(new_times) * 1e3:.3f} ms; before / this = "
               f"{statistics.median(o / n for o, n in zip(old_times, new_times)):.2f}")
 
 

@@ -1,6 +1,7 @@
 """Wall time and FMU runs to identify the paper's case, against scipy.optimize.least_squares (trf,
-2-point Jacobian) driving the same runner, measured to the same final cost, and against the code
-before this change (git main, in a subprocess, the same problem); then a scaling table.
+2-point Jacobian) driving the same runner, measured to the same accuracy (noise-free data: the
+largest parameter error), and against the code before this change (bench/baseline.py's BEFORE, in a
+subprocess, the same problem); then a scaling table.
 
 usage: python bench/identify_speed.py [--skip-scaling] [--no-baseline]
 """
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
 
 from hysid import Building, GroundMotion, Simulator, el_centro, read_at2
 from hysid.demo import initial_guess
@@ -28,7 +30,8 @@ import baseline  # noqa: E402
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
 
-# main's own bench functions on the same problem (main's defaults: linear input, hmax 2.5e-4)
+# the code before this change (its own bench functions, linear input, hmax 2.5e-4, process pool) on the
+# same problem
 OLD = """
 import numpy as np
 from identify_speed import CHANNELS, hysid_run, measured
@@ -51,9 +54,8 @@ def measured(truth: Building, record: GroundMotion, channels: list[str]) -> dict
 
 def hysid_run(problem: Problem, workers: int, repeats: int = 3):
     """Best wall time of `repeats` identifications on a warm model (FMU loaded, workers started)."""
-    with ResponseModel(problem.building, problem.record, problem.channels, problem.identify,
-                       workers=workers) as model:
-        model.simulate_many([problem.initial_values()] * max(workers, 2))  # start the workers
+    with ResponseModel(problem, workers=workers) as model:
+        model.simulate_many([problem.initial_values()] * max(workers, 2))  # warm every FMU instance
         best = None
         for _ in range(repeats):
             res = identify(problem, Options(workers=workers), model)
@@ -61,11 +63,13 @@ def hysid_run(problem: Problem, workers: int, repeats: int = 3):
     return best
 
 
-def lsq_run(problem: Problem, target_cost: float):
-    """least_squares (trf, 2-point) on the same scaled parameters and weights; time and runs until its
-    cost first reaches `target_cost` (or its end)."""
+def lsq_run(problem: Problem, target_error: float, true: np.ndarray):
+    """least_squares (trf, 2-point) on the same scaled parameters and bounds, each channel weighted by
+    1/RMS; its time and runs until its largest parameter error first falls to `target_error` (the
+    data are noise-free, so that the error is a measure both fits share)."""
     sim = Simulator(problem.building.levels, outputs=problem.channels)
-    data, w, scale = problem.data(), problem.weights(), problem.scale
+    data, scale = problem.data(), problem.scale
+    w = 1 / np.sqrt(np.mean(data ** 2, axis=0))
     lo, hi = problem.scaled_bounds()
     x0 = problem.initial_values() / scale
     state = {"n": 0, "hit": None, "t0": 0.0}
@@ -73,47 +77,46 @@ def lsq_run(problem: Problem, target_cost: float):
     def fun(theta):
         state["n"] += 1
         y = sim.run(problem.building_with(theta * scale), problem.record).values
-        r = ((data - y) * w).ravel()
-        if state["hit"] is None and 0.5 * r @ r <= target_cost:
+        if state["hit"] is None and np.abs(theta * scale / true - 1).max() <= target_error:
             state["hit"] = (time.perf_counter() - state["t0"], state["n"])
-        return r
+        return ((data - y) * w).ravel()
 
     state["t0"] = time.perf_counter()
-    out = least_squares(fun, x0, bounds=(lo, hi), method="trf", jac="2-point", xtol=1e-15, ftol=1e-15,
-                        gtol=1e-15, max_nfev=4000)
+    # single-threaded BLAS, as in hysid's loop: idle BLAS threads would spin on the cores the runs need
+    with threadpool_limits(limits=1, user_api="blas"):
+        out = least_squares(fun, x0, bounds=(lo, hi), method="trf", jac="2-point", xtol=1e-15, ftol=1e-15,
+                            gtol=1e-15, max_nfev=4000)
     total = time.perf_counter() - state["t0"]
     sim.close()
-    err = np.abs(out.x * scale / problem.truth - 1).max() if hasattr(problem, "truth") else np.nan
-    return out, total, state["n"], state["hit"], err
+    return out, total, state["n"], state["hit"], np.abs(out.x * scale / true - 1).max()
 
 
 def compare(label: str, truth: Building, record: GroundMotion, seed: int, case: str | None = None) -> None:
     problem = Problem.create(initial_guess(truth, np.random.default_rng(seed)), record,
                              measured(truth, record, CHANNELS), PAPER_PARAMETERS)
     true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
-    problem.truth = true
     serial = hysid_run(problem, 1)
     pooled = hysid_run(problem, 2)
-    out, total, nfev, hit, err = lsq_run(problem, pooled.cost)
+    target = max(np.abs(r.values / true - 1).max() for r in (serial, pooled))
+    out, total, nfev, hit, err = lsq_run(problem, max(target, 1e-9), true)
     print(f"\n{label} (noise-free, 14 parameters, start seed {seed})")
-    for name, r in (("hysid, 1 process", serial), ("hysid, 2 workers", pooled)):
+    for name, r in (("hysid, 1 thread", serial), ("hysid, 2 workers", pooled)):
         e = np.abs(r.values / true - 1).max()
-        print(f"  {name:24s} {r.wall_time:6.2f} s  {r.simulations:5d} runs  cost {r.cost:.1e}  max error {e:.1e}"
-              f"  {r.iterations} iterations")
-    reached = f"reached that cost after {hit[0]:.2f} s, {hit[1]} runs" if hit else "never reached that cost"
-    print(f"  {'least_squares trf':24s} {total:6.2f} s  {nfev:5d} runs  cost {out.cost:.1e}  max error {err:.1e}"
-          f"  ({reached})")
+        print(f"  {name:24s} {r.wall_time:6.2f} s  {r.simulations:5d} runs  max error {e:.1e}"
+              f"  {r.iterations} iterations, {'converged' if r.converged else 'NOT converged'}")
+    reached = f"reached that error after {hit[0]:.2f} s, {hit[1]} runs" if hit else "never reached that error"
+    print(f"  {'least_squares trf':24s} {total:6.2f} s  {nfev:5d} runs  max error {err:.1e}  ({reached})")
     if hit:
-        print(f"  time to the same cost: least_squares / hysid 2 workers = {hit[0] / pooled.wall_time:.2f}, "
+        print(f"  time to the same accuracy: least_squares / hysid 2 workers = {hit[0] / pooled.wall_time:.2f}, "
               f"runs {hit[1] / pooled.simulations:.2f}")
     if case:
-        old = baseline.run(OLD, {"case": case, "seed": seed})
+        old = baseline.run(OLD, {"case": case, "seed": seed}, rev=baseline.BEFORE)
         for workers, r in old.items():
-            name = "main, " + ("1 process" if workers == "1" else f"{workers} workers")
+            name = "before, " + ("1 process" if workers == "1" else f"{workers} workers")
             print(f"  {name:24s} {r['wall_time']:6.2f} s  {r['simulations']:5d} runs  cost {r['cost']:.1e}"
                   f"  {r['iterations']} iterations")
-        print(f"  main / this: 1 process {old['1']['wall_time'] / serial.wall_time:.2f}, "
-              f"2 workers {old['2']['wall_time'] / pooled.wall_time:.2f}; 2 workers / 1 process here "
+        print(f"  before / this: 1 process {old['1']['wall_time'] / serial.wall_time:.2f}, "
+              f"2 workers {old['2']['wall_time'] / pooled.wall_time:.2f}; 2 workers / 1 thread here "
               f"{serial.wall_time / pooled.wall_time:.2f}")
 
 
@@ -142,7 +145,7 @@ def scaling() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skip-scaling", action="store_true")
-    ap.add_argument("--no-baseline", action="store_true", help="skip the comparison with git main")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the comparison with the code before this change")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}")
     compare("paper's building, 4 s El Centro", Building.paper(), el_centro(4.0), 1,

@@ -4,8 +4,8 @@ by internal step; the basis of the default hmax in fmu/config.h.
 The reference (tests/reference.py) restarts at every sample and at every zero of a yielding story's
 drift rate and z, rtol 1e-12: its own error is about 1e-11. Printed: the largest relative RMS error
 over a[1..N] on 4 s of El Centro for each case, at this code's steps and, side by side, for the code
-before this change (git main, linear input, its Python loop); then the order table of the yielding
-n = 1 case.
+before this change (bench/baseline.py's BEFORE: linear input, no kink location, its Python loop);
+then the order table of the yielding n = 1 case.
 
 usage: python bench/rk4_accuracy.py [--no-baseline]
 """
@@ -59,7 +59,7 @@ def error(values: np.ndarray, ref: dict) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--no-baseline", action="store_true", help="skip the columns of git main")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the columns of the code before this change")
     args = ap.parse_args()
     rec = el_centro(4.0)
     refs = {}
@@ -79,8 +79,8 @@ def main() -> None:
 
     if not args.no_baseline:
         old = baseline.run(OLD, {"cases": {n: b.to_dict() for n, b in cases().items()}, "steps": MAIN_STEPS})
-        print("\nthe same cases, linear input: git main (no kink location) against this code")
-        print("| case | " + " | ".join(f"main {h:g} s | this {h:g} s" for h in MAIN_STEPS) + " |")
+        print("\nthe same cases, linear input: before this change (no kink location) against this code")
+        print("| case | " + " | ".join(f"before {h:g} s | this {h:g} s" for h in MAIN_STEPS) + " |")
         print("|---|" + "---|---|" * len(MAIN_STEPS))
         for name, b in cases().items():
             acc = [f"a[{i + 1}]" for i in range(b.levels)]

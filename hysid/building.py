@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -36,6 +37,15 @@ OUTPUT_DESCRIPTIONS = {
     "z": "Bouc-Wen hysteretic displacement of story i",
     "fs": "restoring force of story i without the viscous part",
 }
+
+
+@functools.cache
+def _domain_vectors(levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower bounds, whether each is exclusive, and upper bounds of every parameter of a building of
+    `levels` levels, in PARAMETER_ARRAYS order (config.h's domains, repeated per level)."""
+    domains = [parameter_domains()[name] for name in PARAMETER_ARRAYS]
+    return (np.repeat([d.lower for d in domains], levels), np.repeat([d.lower_open for d in domains], levels),
+            np.repeat([d.upper for d in domains], levels))
 
 
 class BuildingError(ValueError):
@@ -75,13 +85,17 @@ class Building:
         """Raise BuildingError naming the first value the model would refuse (config.h's domains)."""
         if self.levels < 1:
             raise BuildingError("a building needs at least one level")
-        domains = parameter_domains()
-        for name in PARAMETER_ARRAYS:
-            for i, v in enumerate(getattr(self, name)):
-                if not math.isfinite(v):
-                    raise BuildingError(f"{name}[{i + 1}] = {v} is not a finite number")
-                if not domains[name].accepts(v):
-                    raise BuildingError(f"{name}[{i + 1}] = {v} {domains[name].rule}")
+        lower, lower_open, upper = _domain_vectors(self.levels)
+        x = np.concatenate([getattr(self, name) for name in PARAMETER_ARRAYS])
+        # one vectorized test (a building is validated at every run of an identification)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(x) & np.where(lower_open, x > lower, x >= lower) & (x <= upper)
+        if not ok.all():
+            j = int(np.argmin(ok))
+            name, i, v = PARAMETER_ARRAYS[j // self.levels], j % self.levels, float(x[j])
+            if not math.isfinite(v):
+                raise BuildingError(f"{name}[{i + 1}] = {v} is not a finite number")
+            raise BuildingError(f"{name}[{i + 1}] = {v} {parameter_domains()[name].rule}")
 
     @classmethod
     def paper(cls, levels: int = 5) -> Building:
@@ -141,8 +155,11 @@ class Building:
         return {f"{name}[{i + 1}]": float(v) for name in PARAMETER_ARRAYS for i, v in enumerate(getattr(self, name))}
 
     def copy(self) -> Building:
-        """An independent copy."""
-        return Building(**{name: getattr(self, name).copy() for name in PARAMETER_ARRAYS})
+        """An independent copy (of a building already checked: no second validation)."""
+        new = object.__new__(Building)
+        for name in PARAMETER_ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        return new
 
     def with_values(self, values: dict[str, float]) -> Building:
         """A copy with some parameters replaced, by FMU name."""
