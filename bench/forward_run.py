@@ -17,6 +17,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -149,6 +150,29 @@ def main() -> None:
             print(f"before (hmax 2.5e-4, linear, Python per-sample loop): runner {min(r['old']) * 1e3:.3f} ms, "
                   f"native {min(r['old native']) * 1e3:.3f} ms, runner / native "
                   f"{statistics.median(a / c for a, c in zip(r['old'], r['old native'])):.2f}")
+        # threads: the same runs on one thread and split over two (one Simulator each); the record loop
+        # releases the GIL, so on two free cores the two threads take about half the time
+        with Simulator(5) as other:
+            sims = (sim, other)
+
+            def runs(s: Simulator, count: int) -> None:
+                for _ in range(count):
+                    s.run(b, rec)
+
+            one, two = [], []
+            for _ in range(3 * args.rounds):  # the least disturbed of several: other engineers share the cores
+                t0 = time.perf_counter()
+                runs(sim, args.repeats)
+                one.append(time.perf_counter() - t0)
+                threads = [threading.Thread(target=runs, args=(s, args.repeats // 2)) for s in sims]
+                t0 = time.perf_counter()
+                for t in threads:
+                    t.start()
+                for t in threads:
+                    t.join()
+                two.append(time.perf_counter() - t0)
+        print(f"two threads (one Simulator each) against one, the same {args.repeats} runs: best "
+              f"{min(one) * 1e3:.0f} ms against {min(two) * 1e3:.0f} ms, speed-up {min(one) / min(two):.2f}")
         ivp = best_of(lambda: solve_ivp_run(b, rec.t, rec.ag), 1, rounds=3)
         runner = min(rows["default (cubic)"]["runner"])
         print(f"scipy solve_ivp RK45 1e-8: {ivp * 1e3:.1f} ms, solve_ivp / runner = {ivp / runner:.0f}")

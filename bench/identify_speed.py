@@ -137,7 +137,11 @@ def scaling() -> None:
         rng = np.random.default_rng(3)
         guess = truth.with_values({n: truth.parameters()[n] * (1 + rng.uniform(-0.2, 0.2)) for n in names})
         problem = Problem.create(guess, record, measured(truth, record, channels), names)
-        res = hysid_run(problem, 2, repeats=1)
+        try:
+            res = hysid_run(problem, 2, repeats=1)
+        except Exception as exc:  # a row that fails is reported, the table goes on
+            print(f"| {levels} | {record.ag.size} | {len(names)} | failed: {type(exc).__name__}: {exc} | | | |")
+            continue
         print(f"| {levels} | {record.ag.size} | {len(names)} | {res.wall_time:.2f} | {res.simulations} | "
               f"{res.wall_time / res.simulations * 1e3:.1f} | {res.iterations} |")
 
