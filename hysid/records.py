@@ -22,7 +22,8 @@ class RecordError(ValueError):
 
 @dataclass(frozen=True)
 class GroundMotion:
-    """A ground acceleration sampled every `dt` seconds from `t0`, in m/s2, linear between samples."""
+    """A ground acceleration sampled every `dt` seconds from `t0`, in m/s2 (between samples the simulator
+    reconstructs it: the not-a-knot cubic spline through the samples by default, or straight lines)."""
 
     ag: np.ndarray
     dt: float
