@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from reference import relative_rms
+from scipy.interpolate import CubicSpline
 
 from hysid import Building
 from hysid.modelica import modelica_source
@@ -57,8 +58,10 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
     values = [p.value if isinstance(p.value, ca.MX) else ca.MX(ca.DM(p.value)) for p in model.parameters]
     for _ in range(3):
         residual = ca.substitute([residual], symbols, values)[0]
-    t, p = ca.MX.sym("t"), ca.MX.sym("p", 2)  # ag = p0 + p1*t over one sample interval
-    residual = ca.substitute(residual, ag, p[0] + p[1] * t)
+    # ag over one sample interval: the cubic p0 + p1*t + p2*t^2 + p3*t^3 of scipy's not-a-knot spline
+    # through the samples, the reconstruction the FMU is driven with by default
+    t, p = ca.MX.sym("t"), ca.MX.sym("p", 4)
+    residual = ca.substitute(residual, ag, p[0] + t * (p[1] + t * (p[2] + t * p[3])))
     # the DAE is index 1 and linear in the derivatives: solve it for them and the algebraic variables
     W = ca.vertcat(DX, Z)
     solve = ca.rootfinder("solve", "newton", {"x": W, "p": ca.vertcat(X, p, t), "g": residual},
@@ -71,8 +74,9 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
     accel = ca.Function("accel", [X, p, t], [w[offset:offset + 5]])
     x = np.zeros(X.numel())
     rows = [np.zeros(5)]
+    spline = CubicSpline(record.t, record.ag, bc_type="not-a-knot")
     for k in range(record.ag.size - 1):
-        pk = [record.ag[k], (record.ag[k + 1] - record.ag[k]) / record.dt]
+        pk = spline.c[::-1, k]
         x = np.array(step(x0=x, p=pk)["xf"]).ravel()
         rows.append(np.array(accel(x, pk, record.dt)).ravel())
     a = np.array(rows)
@@ -81,3 +85,29 @@ def test_casadi_translation_reproduces_the_fmu(source, sim, record):
         err = relative_rms(a[:, i], fmu[f"a[{i + 1}]"])
         assert err <= 1e-6, f"a[{i + 1}]: {err:.2e}"
     assert np.abs(a).max() > 1.0
+
+
+def test_excitation_follows_the_runners_input(record):
+    """With a record, the package holds Excitation (ag between samples as the runner gives it to the
+    FMU) and Simulation (the building under it): both tools load it, and Excitation's cubic is
+    scipy's not-a-knot spline through the samples."""
+    import re
+
+    import pymoca.ast
+    import pymoca.parser
+    import pymoca.tree
+    import rumoca
+    short = record.truncated(0.5)
+    source = modelica_source(Building.yielding(), record=short)
+    assert rumoca.validate_source(source, model="IsolatedShearBuilding.Simulation") == []
+    flat = pymoca.tree.flatten(pymoca.parser.parse(source),
+                               pymoca.ast.ComponentRef.from_string("IsolatedShearBuilding.Simulation"))
+    assert "excitation.ag" in flat.classes["IsolatedShearBuilding.Simulation"].symbols
+    table = source[source.index("parameter Real c[n, 4] = {"):source.index('"per interval')]
+    c = np.array([[float(v) for v in row.split(",")] for row in re.findall(r"\{([^{}]+)\}", table)])
+    spline = CubicSpline(short.t, short.ag, bc_type="not-a-knot")
+    tau = 0.37 * short.dt
+    modelica = c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] / 2 + tau * c[:, 3] / 6))
+    assert np.allclose(modelica, spline(short.t[:-1] + tau), rtol=0, atol=1e-12 * np.abs(short.ag).max())
+    linear = modelica_source(Building.yielding(), record=short, input="linear")
+    assert "(linear)" in linear and "(cubic)" in source
