@@ -18,9 +18,8 @@ from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, limit_erro
 @cache
 def default_hmax() -> float:
     """The FMU's largest internal RK4 step [s] (DEFAULT_HMAX of fmu/config.h): sets a record's steps."""
-    from hysid.fmubuild import c_sources
-    from hysid.modeldescription import config_number
-    return config_number(c_sources() / "config.h", "DEFAULT_HMAX")
+    from hysid.fmuconfig import config_number
+    return config_number("DEFAULT_HMAX")
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -380,9 +381,12 @@ def test_command_line_clients(service, tmp_path):
 
 
 def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_path):
-    """2000 samples every 100 s would be 8e8 RK4 steps per simulation: refused at ingest, as are a
+    """2000 samples every 100 s would be 2e8 RK4 steps per simulation: refused at ingest, as are a
     record over the step limit and a building over the level limit."""
-    svc = ServiceProcess(tmp_path / "db.sqlite", "--max-steps", "100000", "--max-levels", "6").start()
+    from hysid_service.payloads import default_hmax
+    steps = 1500 * math.ceil(0.02 / default_hmax())  # 30 s at 50 Hz, in substeps of at most hmax
+    limit = steps * 5 // 6
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--max-steps", str(limit), "--max-levels", "6").start()
     try:
         with Client(svc.endpoint) as c:
             c.configure("w", config(Building.paper()))
@@ -393,7 +397,7 @@ def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_p
             answer = json.loads(replies[0][1])
             assert answer["code"] == "limit" and answer["limit"] == {"name": "max_duration", "value": 1000}
             assert "199900 s of record" in answer["error"]
-            with pytest.raises(ServiceError, match=r"120000 RK4 steps .* above the limit max_steps = 100000") as e:
+            with pytest.raises(ServiceError, match=rf"{steps} RK4 steps .* above the limit max_steps = {limit}") as e:
                 c.send("w", make_record("long", Building.paper(), seed=1, duration=30.0), retries=0)
             assert e.value.code == "limit"
             with pytest.raises(ServiceError, match="a building of 7 levels, above the limit max_levels = 6"):
@@ -401,7 +405,7 @@ def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_p
                                      "measured": ["a[1]"]})
             assert c.send("w", rec)["status"] == "stored"  # an ordinary record goes through
             assert [r["record_id"] for r in c.request("hysid/w/records")["records"]] == ["r"]
-            assert c.request("hysid/w/status")["limits"]["max_steps"] == 100000
+            assert c.request("hysid/w/status")["limits"]["max_steps"] == limit
     finally:
         svc.stop()
 
