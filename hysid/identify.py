@@ -671,8 +671,14 @@ def _fit_test(objective: _Objective, pt: _Point, p_eff: float, opts: Options) ->
     by a model that does not describe the data) is a smooth signal: rho1 near 1.
     """
     relative = objective.relative_residual(pt)
+    # the share of each channel's sum of squares that the fit explains, averaged: near 0 for data the
+    # model does not describe at all (noise in place of a response), whatever the test says
+    explained = float(np.mean([1 - float(pt.resid[idx] @ pt.resid[idx]) / max(float(objective.data[idx] @
+                                                                                  objective.data[idx]), 1e-300)
+                               for idx in objective.rows]))
     if relative <= opts.exact_fit:
-        return {"test": "exact fit", "passed": True, "statistic": relative, "threshold": opts.exact_fit}
+        return {"test": "exact fit", "passed": True, "statistic": relative, "threshold": opts.exact_fit,
+                "explained": explained}
     q = 0.0
     for idx in objective.rows:
         e = pt.resid[idx]
@@ -682,7 +688,7 @@ def _fit_test(objective: _Objective, pt: _Point, p_eff: float, opts: Options) ->
     dof = len(objective.rows)
     threshold = float(chi2_dist.ppf(1 - opts.fit_alpha, dof))
     out = {"test": "residual whiteness (sum of n rho1^2)", "statistic": q, "threshold": threshold, "dof": dof,
-           "passed": q <= threshold}
+           "passed": q <= threshold, "explained": explained}
     if objective.known.any():
         rows = np.concatenate([objective.rows[g] for g in np.flatnonzero(objective.known)])
         chi2 = float(np.sum((pt.resid[rows] / pt.sigma[objective.group[rows]]) ** 2))

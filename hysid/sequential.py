@@ -12,7 +12,7 @@ set from the false-alarm rate asked for (Siegmund's approximation of the in-cont
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -129,12 +129,15 @@ def _inflated(names: list[str], mean: np.ndarray, cov: np.ndarray, forgetting: f
     return Prior(list(names), mean.copy(), (cov + cov.T) / 2)
 
 
-def innovations(prior: Prior, result: IdentificationResult) -> dict[str, float]:
+def innovations(prior: Prior | None, result: IdentificationResult) -> dict[str, float]:
     """Standardized shift of each parameter's estimate that a record caused: N(0, 1) under no change.
 
-    Parameters the record barely informs (posterior variance within MIN_GAIN of the prior's) are left out.
+    Parameters the record barely informs (posterior variance within MIN_GAIN of the prior's) are left out,
+    and all of them when there was no prior (the first record of a maximum-likelihood structure).
     """
-    out = {}
+    out: dict[str, float] = {}
+    if prior is None:
+        return out
     var_before = np.diag(prior.cov)
     var_after = np.diag(result.covariance)
     for j, name in enumerate(result.names):
@@ -142,6 +145,14 @@ def innovations(prior: Prior, result: IdentificationResult) -> dict[str, float]:
         if math.isfinite(var_before[j]) and gain > MIN_GAIN * var_before[j]:
             out[name] = float((result.values[j] - prior.mean[j]) / math.sqrt(gain))
     return out
+
+
+def differences(before: Prior, result: IdentificationResult) -> dict[str, float]:
+    """(after - before) / sqrt(var_before + var_after) of each parameter: N(0, 1) under no change for two
+    estimates from separate information."""
+    var = np.diag(before.cov) + np.diag(result.covariance)
+    return {n: float((result.values[j] - before.mean[j]) / math.sqrt(var[j]))
+            for j, n in enumerate(result.names) if math.isfinite(var[j]) and var[j] > 0}
 
 
 @dataclass
@@ -169,7 +180,8 @@ class ChangeAlarm:
 
 
 def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
-         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1) -> tuple[Posterior, list[ChangeAlarm]]:
+         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1,
+         conflict: bool = False) -> tuple[Posterior, list[ChangeAlarm]]:
     """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
     (the previous posterior, inflated) raise.
 
@@ -177,11 +189,14 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     watched parameter keeps its CUSUM S, the record its current run began with and its value and std
     then; an alarm reports that value as "before" and this record's estimate as "after". Records are
     fitted in blocks of `block`: when the block is full, or an alarm is raised, the fit becomes the base.
+    A `conflict` fit (a record that `prior` could not explain, fitted afresh) is tested by the difference
+    of the two estimates in units of their combined std, and becomes the base.
     """
     cusum = {k: dict(v) for k, v in (posterior.cusum if posterior else {}).items()}
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
-    for name, u in innovations(prior, result).items():
+    shifts = differences(prior, result) if conflict else innovations(prior, result)
+    for name, u in shifts.items():
         if name.split("[")[0] not in monitor:
             continue
         j, jp = result.names.index(name), prior.names.index(name)
@@ -199,7 +214,7 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     base_mean = posterior.base_mean if posterior else None
     base_cov = posterior.base_cov if posterior else None
     reopen = list(posterior.reopen) if posterior else []
-    if len(pending) >= block or alarms:
+    if len(pending) >= block or alarms or conflict:
         base_mean, base_cov, pending, reopen = result.values.copy(), result.covariance.copy(), [], []
     reopen += [a.parameter for a in alarms if a.parameter not in reopen]
     return Posterior(list(result.names), result.values.copy(), result.covariance.copy(), records, cusum, reopen,
@@ -218,14 +233,17 @@ class Update:
     parameter's share of information from all the data so far against the structure's initial prior."""
 
     result: IdentificationResult
-    prior: Prior
-    posterior: Posterior
+    prior: Prior | None
+    posterior: Posterior | None
     alarms: list[ChangeAlarm]
     data_share: dict[str, float]
     prior_dominated: list[str]
+    fitted: list[str] = field(default_factory=list)  # the records the fit used (the block's and this one)
+    folded: bool = True  # False: no parameter set explained the record; the posterior is unchanged
+    conflict: bool = False  # the record disagreed with the posterior and was fitted afresh (a large change)
 
 
-def update(building: Building, names: list[str], initial_prior: Prior, posterior: Posterior | None,
+def update(building: Building, names: list[str], initial_prior: Prior | None, posterior: Posterior | None,
            record: GroundMotion, measured: dict[str, np.ndarray], record_id: str, forgetting: float,
            threshold: float, bounds: dict | None = None, noise: dict | None = None, options: Options | None = None,
            simulator: Simulator | None = None, earlier: list[tuple[GroundMotion, dict]] = (),
@@ -234,26 +252,59 @@ def update(building: Building, names: list[str], initial_prior: Prior, posterior
 
     The record is fitted stacked with the records of the current block (`earlier`, the data of
     posterior.block, in order), with the base posterior inflated by `forgetting` as the prior (the
-    initial prior for the first block), starting at the latest estimate. `building` holds the values of
-    the parameters that are not identified; `threshold` is the CUSUM's (see cusum_threshold).
+    initial prior for the first block), starting at the latest estimate. When the stacked fit fails the
+    residual test, the block ends at the latest estimate and the record is fitted alone against it; when
+    that fails too, it is fitted afresh from the initial prior, and if it then fits it is a change (a
+    conflict: its estimate is tested against the posterior's and becomes the base); a record that no
+    fit explains is not folded in (Update.folded is False).
+    `building` holds the values of the parameters that are not identified; `threshold` is the CUSUM's
+    (see cusum_threshold). Without an initial prior (maximum likelihood) the first fit has none, and the
+    posteriors that follow are the fits'.
     """
     pending = list(posterior.block) if posterior else []
     if len(earlier) != len(pending):
         raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
     prior = initial_prior if posterior is None else posterior.base_prior(forgetting, initial_prior, len(pending) + 1)
     against = initial_prior if posterior is None else posterior.prior(forgetting, initial_prior)
-    start = building.with_values(dict(zip(names, map(float, against.mean))))
+    start = building if against is None else building.with_values(dict(zip(names, map(float, against.mean))))
     recs = [r for r, _ in earlier] + [record]
     meas = [m for _, m in earlier] + [measured]
     problem = Problem.create(start, recs, meas, names, bounds, noise, prior=prior)
     opts = options or Options()
-    with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
-        result = identify(problem, opts, model)
-    new, alarms = fold(posterior, against, result, record_id, threshold, block=block)
-    var0 = np.diag(initial_prior.cov)
+    result = _fit(problem, opts, simulator)
+    fitted = pending + [record_id]
+    if earlier and not result.fit_test["passed"]:
+        # the new record and the block's do not share one parameter set (a change, or a record the model
+        # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
+        # that its innovation shows what it says (stacked, its misfit would be taken for noise)
+        posterior = replace(posterior, base_mean=posterior.mean, base_cov=posterior.cov, block=[], reopen=[])
+        prior = against
+        result = _fit(Problem.create(start, [record], [measured], names, bounds, noise, prior=prior), opts,
+                      simulator)
+        fitted = [record_id]
+    conflict = False
+    if posterior is not None and not result.fit_test["passed"]:
+        # still not explained: the structure may have changed by more than the random walk allows (an
+        # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
+        fresh = _fit(Problem.create(start, [record], [measured], names, bounds, noise, prior=initial_prior), opts,
+                     simulator)
+        if fresh.fit_test["passed"]:
+            result, prior, conflict, fitted = fresh, initial_prior, True, [record_id]
+    var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
-    return Update(result, prior, new, alarms, dict(zip(names, map(float, share))),
-                  [n for n, s in zip(names, share) if s < opts.prior_dominated])
+    dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
+    if not result.fit_test["passed"]:
+        # no parameter set explains this record: it is reported, and the posterior stays as it was
+        return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
+                      folded=False)
+    new, alarms = fold(posterior, against, result, record_id, threshold, block=block, conflict=conflict)
+    return Update(result, prior, new, alarms, dict(zip(names, map(float, share))), dominated, fitted,
+                  conflict=conflict)
+
+
+def _fit(problem: Problem, opts: Options, simulator: Simulator | None) -> IdentificationResult:
+    with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
+        return identify(problem, opts, model)
 
 
 class Monitor:
@@ -275,5 +326,6 @@ class Monitor:
                     self.forgetting, self.threshold, self.bounds, self.noise, self.options, self.simulator,
                     earlier, self.block)
         self.posterior = up.posterior
-        self._data = {r: ((record, measured) if r == record_id else self._data[r]) for r in up.posterior.block}
+        if up.posterior is not None:
+            self._data = {r: ((record, measured) if r == record_id else self._data[r]) for r in up.posterior.block}
         return up

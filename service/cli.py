@@ -52,6 +52,14 @@ def cmd_configure(args: argparse.Namespace) -> int:
     identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
     config = {"building": building.to_dict(), "identify": identify, "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
+    for name in ("prior", "forgetting", "alert_rate", "block", "input"):
+        if getattr(args, name) is not None:
+            config[name] = getattr(args, name)
+    if isinstance(config.get("prior"), str):
+        try:  # a bare number is a relative std for every parameter
+            config["prior"] = float(config["prior"])
+        except ValueError:
+            pass
     with _client(args) as client:
         print(json.dumps(client.configure(args.structure, config)))
     return 0
@@ -90,11 +98,21 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
     def show(kind: str, payload: dict) -> None:
         if kind == "estimate":
-            values = "  ".join(f"{n}={v:.6g}" for n, v in payload.get("parameters", {}).items())
-            print(f"estimate {payload.get('id')} of {payload.get('record_ids')}: converged="
-                  f"{payload.get('converged')} {values}", flush=True)
+            std, flags = payload.get("std", {}), payload.get("flags", {})
+            print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
+                  f"({payload.get('records_folded', 1)} records folded in): converged={payload.get('converged')}",
+                  flush=True)
+            for n, v in payload.get("parameters", {}).items():
+                sd = std.get(n)
+                note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
+                print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
+                      flush=True)
         else:
-            print(f"ALERT {json.dumps(payload)}", flush=True)
+            lo, hi = payload.get("before_interval", [None, None]), payload.get("after_interval", [None, None])
+            print(f"ALERT {payload.get('parameter')}: {payload.get('before'):.6g} [{lo[0]:.6g}, {lo[1]:.6g}] -> "
+                  f"{payload.get('after'):.6g} [{hi[0]:.6g}, {hi[1]:.6g}] ({payload.get('change', 0) * 100:+.2f} %), "
+                  f"CUSUM {payload.get('statistic'):.2f} > {payload.get('threshold'):.2f}, records "
+                  f"{', '.join(payload.get('records', []))}", flush=True)
         seen.release()
 
     with _client(args) as client:
@@ -187,6 +205,12 @@ def add_commands(sub) -> None:
     cf.add_argument("--measured", help="measured channels (default a[1..N])")
     cf.add_argument("--bounds")
     cf.add_argument("--noise")
+    cf.add_argument("--prior", help='as for hysid identify: 0.3 (the default), "k[1]=0.5,alpha[1]=+-0.05" or none')
+    cf.add_argument("--forgetting", type=float, help="relative std of a random walk per record (default 0.001)")
+    cf.add_argument("--alert-rate", dest="alert_rate", type=float,
+                    help="false alarms per record of the stiffness-loss test (default 0.001)")
+    cf.add_argument("--block", type=int, help="records fitted together before they are summarized (default 4)")
+    cf.add_argument("--input", choices=["cubic", "linear"], help="ag between samples (default cubic)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))
 

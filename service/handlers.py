@@ -18,7 +18,8 @@ if TYPE_CHECKING:
 log = logging.getLogger("hysid.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 DEFERRED = object()  # a handler's answer when another thread replies and releases the query
-SUFFIXES = ("config", "ingest", "estimate", "estimates", "records", "status", "export/fmu", "export/modelica")
+SUFFIXES = ("config", "ingest", "estimate", "estimates", "records", "record", "posterior", "status", "export/fmu",
+            "export/modelica")
 
 
 class Handlers:
@@ -30,7 +31,8 @@ class Handlers:
     def table(self) -> dict:
         """key suffix -> zenoh callback."""
         h = {"config": self.config, "ingest": self.ingest, "estimate": self.estimate, "estimates": self.estimates,
-             "records": self.records, "status": self.status, "export/fmu": self.export,
+             "records": self.records, "record": self.record, "posterior": self.posterior, "status": self.status,
+             "export/fmu": self.export,
              "export/modelica": self.export}
         return {suffix: self.guard(h[suffix]) for suffix in SUFFIXES}
 
@@ -77,7 +79,10 @@ class Handlers:
             if s not in svc.configs and len(svc.configs) >= svc.limits.max_structures:
                 raise limit_error(f"{len(svc.configs)} structures registered; {s!r} not registered",
                                   "max_structures", svc.limits.max_structures)
-            svc.store.put_config(s, cfg.to_json())
+            old = svc.configs.get(s)
+            # a config that changes the model (building, names, bounds, noise, prior) starts afresh
+            svc.store.put_config(s, cfg.to_json(), reset_posterior=old is not None and
+                                 old.model_key() != cfg.model_key())
             svc.configs[s] = cfg
         svc.subscribe_stream(s)
         return {"ok": True, "structure": s}
@@ -114,6 +119,28 @@ class Handlers:
         recs = self.svc.store.records(s, n + 1)
         return {"structure": s, "records": recs[-n:], "truncated": len(recs) > n}
 
+    def record(self, query):
+        """One stored record's data: parameter id (default: the latest record identified)."""
+        s, _ = self._known(query)
+        rid = query.parameters.get("id")
+        if not rid:
+            latest = self.svc.store.records(s, 1, status="identified")
+            if not latest:
+                raise SchemaError(f"no identified record yet for {s!r}", "not_found")
+            rid = latest[-1]["record_id"]
+        data = self.svc.store.record(s, rid)
+        if data is None:
+            raise SchemaError(f"no record {rid!r} of {s!r}", "not_found")
+        return dict(data, record_id=rid)
+
+    def posterior(self, query):
+        """The structure's posterior: mean, covariance, the records folded in, the block, the change statistics."""
+        s, _ = self._known(query)
+        post = self.svc.store.posterior(s)
+        if post is None:
+            raise SchemaError(f"no posterior yet for {s!r}: no record identified", "not_found")
+        return dict(post, structure=s)
+
     def status(self, query):
         s, _ = self._known(query)
         svc = self.svc
@@ -126,7 +153,14 @@ class Handlers:
                 "last_error": svc.last_error.get(s), "limits": svc.limits.to_json(),
                 "gaps": [{"record_id": r["record_id"], "error": r["error"]}
                          for r in svc.store.records(s, n, status="gap")],
-                "alerts": svc.store.alerts(s, n)}
+                "alerts": svc.store.alerts(s, n), "posterior": self._posterior_summary(s)}
+
+    def _posterior_summary(self, s: str) -> dict | None:
+        post = self.svc.store.posterior(s)
+        if post is None:
+            return None
+        return {"records_folded": len(post["records"]), "block": post["block"],
+                "cusum": {n: st["S"] for n, st in post["cusum"].items()}}
 
     def export(self, query):
         s, cfg = self._known(query)

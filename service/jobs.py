@@ -5,9 +5,8 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 
-from hysid.identify import Options, identify
-from hysid.problem import Problem
-from hysid.sensitivity import ResponseModel
+from hysid.identify import Options
+from hysid.sequential import Posterior, cusum_threshold, update
 from hysid.simulator import Simulator
 from hysid_service.payloads import Config, Record
 
@@ -30,24 +29,47 @@ def simulator(levels: int, channels: list[str]) -> Simulator:
 
 
 def run_identification(config: Config, record: Record, state: dict | None) -> dict:
-    """Identify one record of a structure; the estimate as the JSON-ready dict the service publishes.
+    """Fold one record of a structure into its posterior; the estimate as the JSON-ready dict the service
+    publishes, with the new posterior (`posterior`, stored by the service, not published) and the alarms.
 
-    `state` is what the structure's earlier records left (today: the latest estimate, `{"id",
-    "parameters", "converged"}`); the values of a converged one warm-start the iteration.
+    `state` is what the structure's earlier records left: `{"posterior": Posterior.to_dict() or None,
+    "earlier": [Record of the posterior's block], "estimate": id of the latest estimate or None}`.
+    The record is fitted with the current posterior (inflated by the config's forgetting) as its prior,
+    stacked with the records of the current block (hysid.sequential.update).
     """
     t0 = time.perf_counter()
-    start = state["parameters"] if state and state.get("converged") else None
-    building = config.building.with_values(start) if start else config.building
-    problem = Problem.create(building, record.ground_motion(), record.channels, config.identify, config.bounds,
-                             config.noise or None)
-    sim = simulator(building.levels, problem.channels)
-    with ResponseModel(problem, simulator=sim) as model:
-        result = identify(problem, Options(lambda_rule=config.lambda_rule), model)
+    state = state or {}
+    posterior = Posterior.from_dict(state["posterior"]) if state.get("posterior") else None
+    if posterior is not None and posterior.names != config.identify:
+        posterior = None  # a posterior of other parameters (an older config): start afresh
+    earlier = [(r.ground_motion(), r.channels) for r in state.get("earlier", [])] if posterior else []
+    prior0 = config.initial_prior()
+    monitored = sum(n.startswith("k[") for n in config.identify)
+    threshold = cusum_threshold(config.alert_rate, monitored)
+    sim = simulator(config.building.levels, config.measured)
+    up = update(config.building, config.identify, prior0, posterior, record.ground_motion(), record.channels,
+                record.record_id, config.forgetting, threshold, config.bounds, config.noise or None,
+                Options(lambda_rule=config.lambda_rule, input=config.input), sim, earlier, config.block)
+    result = up.result
     out = result.to_dict()
-    out.pop("history")
-    out.pop("correlation")
-    out["record_ids"] = [record.record_id]
-    out["warm_start"] = bool(start)
-    out["previous_estimate"] = state["id"] if state else None
+    for bulky in ("history", "covariance"):
+        out.pop(bulky)
+    # the data share and the flags against the structure's initial prior: what all its records told
+    out["data_share"] = up.data_share
+    out["prior_dominated"] = up.prior_dominated
+    out["flags"] = {n: [f for f in flags if f != "prior-dominated"] + (["prior-dominated"] if n in up.prior_dominated
+                                                                       else [])
+                    for n, flags in out["flags"].items()}
+    out["record_ids"] = up.fitted
+    out["folded"], out["conflict"] = up.folded, up.conflict
+    post = up.posterior
+    out["records_folded"] = len(post.records) if post else 0
+    out["first_record"] = post.records[0] if post else None
+    out["alerts"] = [a.to_dict() for a in up.alarms]
+    out["cusum"] = {n: st["S"] for n, st in post.cusum.items()} if post else {}
+    out["alert_threshold"] = threshold
+    out["alert_rate"] = config.alert_rate
+    out["posterior"] = post.to_dict() if post and up.folded else None
+    out["previous_estimate"] = state.get("estimate")
     out["timing"] = {"identify_s": result.wall_time, "job_s": time.perf_counter() - t0}
     return out

@@ -3,6 +3,7 @@ noise as an identification would check them, and the work a record asks for agai
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from functools import cache
@@ -10,9 +11,15 @@ from functools import cache
 import numpy as np
 
 from hysid.building import OUTPUT_ARRAYS, Building, BuildingError, parse_name
-from hysid.problem import Problem, ProblemError
+from hysid.problem import DEFAULT_PRIOR, Prior, Problem, ProblemError, parse_prior
 from hysid.records import GroundMotion, RecordError
+from hysid.sequential import BLOCK
 from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, limit_error, validate
+
+#: the service's defaults for following a structure record by record (README, "The zenoh service"): a
+#: random walk of 0.1 % per record, and a stiffness-loss test that errs once in 1000 records
+FORGETTING = 0.001
+ALERT_RATE = 0.001
 
 
 @cache
@@ -32,14 +39,31 @@ class Config:
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
     lambda_rule: str = "lcurve"
-    alert_drop: float = 0.1
+    prior: object = DEFAULT_PRIOR  # as given: see hysid.problem.parse_prior
+    forgetting: float = FORGETTING
+    alert_rate: float = ALERT_RATE
+    block: int = BLOCK
+    input: str = "cubic"
 
     def to_json(self) -> dict:
         """The config as stored and served (an infinite bound is null)."""
         return {"schema": SCHEMA_VERSION, "building": self.building.to_dict(), "identify": self.identify,
                 "measured": self.measured,
                 "bounds": {k: [v if math.isfinite(v) else None for v in b] for k, b in self.bounds.items()},
-                "noise": self.noise, "lambda": self.lambda_rule, "alert_drop": self.alert_drop}
+                "noise": self.noise, "lambda": self.lambda_rule, "prior": self.prior, "forgetting": self.forgetting,
+                "alert_rate": self.alert_rate, "block": self.block, "input": self.input}
+
+    def initial_prior(self) -> Prior | None:
+        """The structure's prior before any record: centred on the building's values."""
+        values = np.array([self.building.parameters()[n] for n in self.identify])
+        return parse_prior(self.prior, self.identify, values)
+
+    def model_key(self) -> str:
+        """What a posterior depends on (building, names, bounds, prior): a config that changes it starts
+        the structure's history afresh; forgetting, alert rate, block and input do not."""
+        j = self.to_json()
+        return json.dumps({k: j[k] for k in ("building", "identify", "measured", "bounds", "noise", "prior")},
+                          sort_keys=True)
 
 
 def parse_config(data, limits: Limits) -> Config:
@@ -61,13 +85,15 @@ def parse_config(data, limits: Limits) -> Config:
               for k, (lo, hi) in (data.get("bounds") or {}).items()}
     noise = {k: float(v) for k, v in (data.get("noise") or {}).items()}
     cfg = Config(building, list(data["identify"]), list(data["measured"]), bounds, noise,
-                 data.get("lambda", "lcurve"), float(data.get("alert_drop", 0.1)))
+                 data.get("lambda", "lcurve"), data.get("prior", DEFAULT_PRIOR),
+                 float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
+                 int(data.get("block", BLOCK)), data.get("input", "cubic"))
     dummy = GroundMotion(np.zeros(3), 0.01)
     try:
         for name in cfg.measured:
             parse_name(name, building.levels, OUTPUT_ARRAYS)
         Problem.create(building, dummy, {c: np.ones(3) for c in cfg.measured}, cfg.identify, cfg.bounds,
-                       cfg.noise or None)
+                       cfg.noise or None, prior=cfg.prior)
     except (BuildingError, ProblemError) as exc:
         raise SchemaError(f"config: {exc}") from None
     return cfg

@@ -64,9 +64,29 @@ JSON_SCHEMA = {
                 "noise": {"type": "object", "description": "noise standard deviation of a channel, in its units",
                           "additionalProperties": {"type": "number", "exclusiveMinimum": 0}},
                 "lambda": {"enum": ["lcurve", "gcv"]},
+                "prior": {"description": "Gaussian prior centred on the building's values: a relative std for "
+                                         "every identified parameter (default 0.3), \"none\", the text "
+                                         "\"k[1]=0.3,alpha[1]=+-0.05\" (+-: absolute), or an object name -> "
+                                         "relative std (number, or \"30%\") or absolute (\"+-0.05\")",
+                          "anyOf": [{"type": "number", "exclusiveMinimum": 0},
+                                    {"type": "string", "minLength": 1, "maxLength": 4096},
+                                    {"type": "object", "additionalProperties": {
+                                        "anyOf": [{"type": "number", "exclusiveMinimum": 0},
+                                                  {"type": "string", "minLength": 1, "maxLength": 64}]}}]},
+                "forgetting": {"type": "number", "minimum": 0, "maximum": 1,
+                               "description": "relative std of a random walk per record of every parameter, so "
+                                              "that real change can be followed (default 0.001)"},
+                "alert_rate": {"type": "number", "exclusiveMinimum": 0, "maximum": 0.5,
+                               "description": "false alarms per record of the stiffness-loss test, over all "
+                                              "stories (default 0.001)"},
+                "block": {"type": "integer", "minimum": 1, "maximum": 16,
+                          "description": "records fitted together before their information is summarized as "
+                                         "a Gaussian posterior (default 4)"},
+                "input": {"enum": ["cubic", "linear"],
+                          "description": "ground acceleration between samples (default cubic)"},
                 "alert_drop": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1,
-                               "description": "alert when a story stiffness falls by more than this fraction "
-                                              "of its first estimate, outside the 95 % interval (default 0.1)"},
+                               "description": "no longer used (alerts come from the CUSUM test, see alert_rate); "
+                                              "accepted so that configs of earlier versions still load"},
             },
             "additionalProperties": False,
         },

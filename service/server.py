@@ -18,7 +18,7 @@ import zenoh
 import zenoh.ext
 
 from hysid_service.admission import Admission
-from hysid_service.alerts import stiffness_alerts
+from hysid_service.alerts import alert_payloads
 from hysid_service.dispatch import Dispatcher, Scheduler
 from hysid_service.exports import Exports
 from hysid_service.handlers import JSON, Handlers
@@ -144,13 +144,20 @@ class Service:
 
     # ---------------------------------------------------------------- jobs (dispatch threads)
     def _job(self, s: str, rid: str) -> tuple | None:
-        """(config, record, state) of a queued record; state is the structure's latest estimate."""
+        """(config, record, state) of a queued record; state is the structure's posterior and the records of
+        its current block (fitted again with this one), and the latest estimate's id."""
         data, cfg = self.store.record(s, rid), self.configs.get(s)
         if data is None or cfg is None:
             return None
+        posterior = self.store.posterior(s)
+        earlier = []
+        for other in (posterior or {}).get("block", []):
+            stored = self.store.record(s, other)
+            if stored is None:
+                raise RuntimeError(f"record {other} of the posterior's block is not in the database")
+            earlier.append(parse_record(stored, cfg, self.limits, validated=True))
         latest = self.store.latest_estimate(s)
-        state = {"id": latest["id"], "parameters": latest["parameters"], "converged": latest["converged"]} \
-            if latest else None
+        state = {"posterior": posterior, "earlier": earlier, "estimate": latest["id"] if latest else None}
         return cfg, parse_record(data, cfg, self.limits, validated=True), state
 
     def _finished(self, s: str, rid: str, est: dict | None, error: str | None) -> None:
@@ -166,21 +173,28 @@ class Service:
             self.last_error[s] = f"record {rid}: {error}"  # after the record: status shows both or neither
             return
         est["structure"] = s
+        posterior = est.pop("posterior", None)
         try:
-            eid, created = self.store.add_estimate(s, [rid], est)
+            alerts = alert_payloads(s, est)
+            problem = None
+        except Exception as exc:  # the estimate is still committed: an alert that fails is reported
+            alerts, problem = [], f"record {rid}: alert check failed: {exc}"
+            log.warning("alert check of %s/%s failed: %s", s, rid, exc)
+        try:
+            # estimate, record status, posterior and alerts in one transaction: all of them or none
+            eid, created = self.store.add_estimate(s, [rid], est, posterior, alerts)
         except StoreError as exc:  # not committed: the record stays pending, identified after a restart
             self.last_error[s] = f"record {rid}: estimate not stored: {exc}"
             log.warning("estimate of %s/%s not stored: %s", s, rid, exc)
             return
-        self.last_error.pop(s, None)
+        if problem:
+            self.last_error[s] = problem
+        else:
+            self.last_error.pop(s, None)
         est = dict(est, id=eid, created=created)
         self.publish(key(s, "estimate"), est)
-        try:
-            for alert in stiffness_alerts(self.store, s, self.configs[s], est):
-                self.publish(key(s, "alert"), alert)
-        except Exception as exc:  # the estimate is committed: an alert that fails is reported, not the record
-            self.last_error[s] = f"record {rid}: alert check failed: {exc}"
-            log.warning("alert check of %s/%s failed: %s", s, rid, exc)
+        for alert in alerts:
+            self.publish(key(s, "alert"), dict(alert, estimate_id=eid))
 
 
 def serve(db: str, listen: str | None, config_file: str | None, workers: int, queue_size: int,

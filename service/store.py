@@ -11,6 +11,7 @@ import json
 import sqlite3
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 SCHEMA = """
@@ -27,6 +28,7 @@ CREATE TABLE IF NOT EXISTS estimates (
 CREATE TABLE IF NOT EXISTS alerts (
     id INTEGER PRIMARY KEY AUTOINCREMENT, structure TEXT NOT NULL, created REAL NOT NULL, data TEXT NOT NULL);
 CREATE INDEX IF NOT EXISTS estimates_by_structure ON estimates (structure, created);
+CREATE TABLE IF NOT EXISTS posteriors (structure TEXT PRIMARY KEY, data TEXT NOT NULL, updated REAL NOT NULL);
 """
 
 
@@ -67,12 +69,18 @@ class Store:
 
     def _transaction(self, statements: list[tuple[str, tuple]]) -> list[sqlite3.Cursor]:
         """Run the statements in one transaction: all committed, or none (StoreError)."""
+        with self._atomic() as db:
+            return [db.execute(sql, args) for sql, args in statements]
+
+    @contextmanager
+    def _atomic(self):
+        """A transaction on the database: committed when the block ends, rolled back (StoreError) if a
+        statement fails."""
         with self._lock:
             try:
                 self._db.execute("BEGIN IMMEDIATE")
-                cursors = [self._db.execute(sql, args) for sql, args in statements]
+                yield self._db
                 self._db.execute("COMMIT")
-                return cursors
             except sqlite3.Error as exc:
                 try:
                     self._db.execute("ROLLBACK")
@@ -88,9 +96,15 @@ class Store:
                 raise StoreError(f"storage could not be read ({exc})") from None
 
     # ---- structures ----
-    def put_config(self, name: str, config: dict) -> None:
-        self._write("INSERT INTO structures (name, config, updated) VALUES (?, ?, ?) ON CONFLICT(name) DO UPDATE "
-                    "SET config = excluded.config, updated = excluded.updated", (name, json.dumps(config), time.time()))
+    def put_config(self, name: str, config: dict, reset_posterior: bool = False) -> None:
+        """Store a structure's config; with `reset_posterior` its posterior goes in the same transaction (a
+        config that changes the model starts the structure's history afresh)."""
+        statements = [("INSERT INTO structures (name, config, updated) VALUES (?, ?, ?) ON CONFLICT(name) DO UPDATE "
+                       "SET config = excluded.config, updated = excluded.updated",
+                       (name, json.dumps(config), time.time()))]
+        if reset_posterior:
+            statements.append(("DELETE FROM posteriors WHERE structure = ?", (name,)))
+        self._transaction(statements)
 
     def config(self, name: str) -> dict | None:
         rows = self._read("SELECT config FROM structures WHERE name = ?", (name,))
@@ -175,16 +189,30 @@ class Store:
         self._write("DELETE FROM chunks WHERE structure = ? AND record_id = ?", (structure, record_id))
 
     # ---- estimates and alerts ----
-    def add_estimate(self, structure: str, record_ids: list[str], data: dict) -> tuple[int, float]:
-        """Store an estimate and mark its records identified, in one transaction; returns its id and
-        creation time."""
+    def add_estimate(self, structure: str, record_ids: list[str], data: dict, posterior: dict | None = None,
+                     alerts: list[dict] = ()) -> tuple[int, float]:
+        """Store an estimate, mark its records identified, and replace the structure's posterior and add its
+        alerts, all in one transaction; returns the estimate's id and creation time."""
         created = time.time()
-        statements = [("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
-                       (structure, created, json.dumps(record_ids), json.dumps(data)))]
-        statements += [("UPDATE records SET status = 'identified', error = NULL WHERE structure = ? AND "
-                        "record_id = ?", (structure, rid)) for rid in record_ids]
-        cur = self._transaction(statements)[0]
-        return int(cur.lastrowid), created
+        with self._atomic() as db:
+            eid = int(db.execute("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
+                                 (structure, created, json.dumps(record_ids), json.dumps(data))).lastrowid)
+            for rid in record_ids:
+                db.execute("UPDATE records SET status = 'identified', error = NULL WHERE structure = ? AND "
+                           "record_id = ?", (structure, rid))
+            if posterior is not None:
+                db.execute("INSERT INTO posteriors (structure, data, updated) VALUES (?, ?, ?) ON CONFLICT(structure) "
+                           "DO UPDATE SET data = excluded.data, updated = excluded.updated",
+                           (structure, json.dumps(posterior), created))
+            for alert in alerts:
+                db.execute("INSERT INTO alerts (structure, created, data) VALUES (?, ?, ?)",
+                           (structure, created, json.dumps(dict(alert, estimate_id=eid))))
+        return eid, created
+
+    def posterior(self, structure: str) -> dict | None:
+        """The structure's posterior (hysid.sequential.Posterior.to_dict), None before its first estimate."""
+        rows = self._read("SELECT data FROM posteriors WHERE structure = ?", (structure,))
+        return json.loads(rows[0][0]) if rows else None
 
     def estimates(self, structure: str, since: float | None = None, until: float | None = None,
                   limit: int = -1) -> list[dict]:

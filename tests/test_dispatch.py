@@ -117,7 +117,7 @@ def test_committed_estimate_is_never_marked_failed(tmp_path, monkeypatch):
                 raise RuntimeError("session closed")
         svc.session = Broken()
         import hysid_service.server as server
-        monkeypatch.setattr(server, "stiffness_alerts", lambda *a: (_ for _ in ()).throw(RuntimeError("alert")))
+        monkeypatch.setattr(server, "alert_payloads", lambda *a: (_ for _ in ()).throw(RuntimeError("alert")))
         est = {"parameters": {"k[1]": 2e5}, "std": {"k[1]": 1.0}, "record_ids": ["r1"], "converged": True}
         svc._finished("b1", "r1", est, None)
         assert svc.store.records("b1")[0]["status"] == "identified"

@@ -180,8 +180,9 @@ def test_crashed_worker_is_reported_and_replaced(tmp_path):
 
 
 def test_record_that_cannot_be_fitted_is_reported(tmp_path):
-    """White noise in place of the floor accelerations: the estimate says it did not converge or flags
-    the parameters as undetermined, with finite numbers, and the service goes on."""
+    """White noise in place of the floor accelerations: the estimate says that the fit explains almost
+    nothing of the data, and that it did not converge or that the prior dominates, with finite numbers,
+    and the service goes on."""
     svc = ServiceProcess(tmp_path / "db.sqlite").start()
     try:
         with Client(svc.endpoint, timeout=30) as c:
@@ -192,7 +193,8 @@ def test_record_that_cannot_be_fitted_is_reported(tmp_path):
             c.send("f", rec)
             est = wait_for(lambda: estimates(c, "f"), timeout=120)[0]
             assert all(np.isfinite(v) for v in est["parameters"].values())
-            assert (not est["converged"]) or est["undetermined"], json.dumps(est)[:500]
+            assert (not est["converged"]) or est["prior_dominated"], json.dumps(est)[:500]
+            assert est["fit_test"]["explained"] < 0.05
             assert est["reason"]
             status = c.request("hysid/f/status")
             assert status["records"] == {"identified": 1}

@@ -113,6 +113,8 @@ def test_config_schema_never_crashes(data):
         for name, (lo, hi) in cfg.bounds.items():  # accepted bounds hold the initial value
             assert name in cfg.identify and lo <= values[name] <= hi
         assert all(v > 0 for v in cfg.noise.values())
+        prior = cfg.initial_prior()  # an accepted prior is one the identification can use
+        assert prior is None or np.all(prior.std > 0)
 
 
 def test_config_fuzzing_reached_the_meaning_checks():

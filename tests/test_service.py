@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -16,7 +17,7 @@ import pytest
 
 from hysid import Building, Simulator, el_centro
 from hysid.identify import Options, identify
-from hysid.problem import Problem, add_noise
+from hysid.problem import DEFAULT_PRIOR, Problem, add_noise
 
 zenoh = pytest.importorskip("zenoh")
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
@@ -118,13 +119,17 @@ def test_record_in_estimate_out_equal_to_the_library(service):
         assert len(estimates(c, "b1")) == 1
     kind, published = got[0]
     assert kind == "estimate" and published["record_ids"] == ["r1"] and published["id"] == latest["id"]
+    # the first record of a structure: the library's fit with the default prior, centred on the config's values
     problem = Problem.create(truth, el_centro(4.0), {k: np.array(v) for k, v in record["channels"].items()},
-                             IDENTIFY)
+                             IDENTIFY, prior=DEFAULT_PRIOR)
     ours = identify(problem, Options())
     for name, value in ours.parameters.items():
         assert published["parameters"][name] == pytest.approx(value, rel=1e-9)
         assert published["std"][name] == pytest.approx(ours.std[ours.names.index(name)], rel=1e-6)
+        assert published["data_share"][name] == pytest.approx(ours.data_share[ours.names.index(name)], abs=1e-9)
     assert published["converged"] == ours.converged and "timing" in published
+    assert published["records_folded"] == 1 and published["flags"] == ours.flags
+    assert len(published["correlation"]) == len(IDENTIFY) and published["alerts"] == []
 
 
 def _bad(c: Client, key: str, payload: bytes, code: str = "bad_request") -> str:
@@ -199,8 +204,16 @@ def test_kill_9_and_restart_loses_no_acknowledged_record(tmp_path):
             assert sorted(stored) == sorted(acked)
             # and the ones not yet identified when the service died are identified after the restart
             wait_for(lambda: len(estimates(c, "b4")) == len(acked), timeout=180)
+            # each folded into the posterior once, in arrival order, which the database kept across the kill
+            post = c.request("hysid/b4/posterior")
+            est = estimates(c, "b4")
     finally:
         assert svc2.stop() is not None
+    assert post["records"] == acked
+    assert post["mean"] == [est[-1]["parameters"][n] for n in post["names"]]
+    # records accumulate: every story stiffness is known better after six records than after the first
+    for n in ("k[1]", "k[2]", "k[3]", "k[4]", "k[5]"):
+        assert est[-1]["std"][n] < 0.7 * est[0]["std"][n]
 
 
 def test_streamed_chunks_recovered_and_gaps_reported(tmp_path):
@@ -301,19 +314,27 @@ def test_queue_full_is_refused_and_says_so(tmp_path):
 
 
 def test_stiffness_drop_raises_an_alert(service):
+    """A 30 % loss of k[2] (an earthquake's damage, far beyond the random walk): the record does not fit
+    the posterior, fits afresh, and its k[2] differs from the posterior's by far more than both stds."""
     healthy = Building.yielding()
     damaged = healthy.with_values({"k[2]": 0.7 * healthy.k[1]})
     alerts = []
     with Client(service.endpoint) as c:
         c.watch("b8", lambda kind, p: kind == "alert" and alerts.append(p))
-        c.configure("b8", dict(config(healthy), alert_drop=0.1))
+        c.configure("b8", config(healthy))
         c.send("b8", make_record("before", healthy, seed=8))
         wait_for(lambda: len(estimates(c, "b8")) == 1)
         c.send("b8", make_record("after", damaged, seed=9))
         wait_for(lambda: alerts)
         status = c.request("hysid/b8/status")
-    assert alerts[0]["parameter"] == "k[2]" and alerts[0]["drop"] == pytest.approx(0.3, abs=0.02)
-    assert status["alerts"][0]["parameter"] == "k[2]"
+        est = c.request("hysid/b8/estimate")
+    a = alerts[0]
+    assert [x["parameter"] for x in alerts] == ["k[2]"] and a["change"] == pytest.approx(-0.3, abs=0.01)
+    assert a["before_interval"][0] < a["before"] < a["before_interval"][1] and a["after_interval"][1] < a["before"]
+    assert a["statistic"] > a["threshold"] > 0 and a["records"] == ["after"] and a["estimate_id"] == est["id"]
+    assert "CUSUM" in a["test"] and a["false_alarm_rate"] == 0.001
+    assert est["conflict"] is True and est["converged"] and est["parameters"]["k[2]"] == pytest.approx(168e3, rel=0.01)
+    assert status["alerts"][0]["parameter"] == "k[2]" and status["alerts"][0]["estimate_id"] == est["id"]
 
 
 def test_published_schema_is_the_code_s_and_describes_the_payloads():
@@ -362,7 +383,8 @@ def test_command_line_clients(service, tmp_path):
     out = hysid("send", "cli", "--record-id", "sim1")
     assert out.returncode == 0 and json.loads(out.stdout)["status"] == "stored", out.stderr
     printed, _ = watcher.communicate(timeout=120)
-    assert "estimate" in printed and "k[1]=" in printed
+    assert "estimate 1 after record sim1" in printed
+    assert re.search(r"^  k\[1\] +\d+ \+- \d", printed, re.M), printed  # value +- std per parameter
     from hysid.measurements import write_response_csv
     with Simulator(5, outputs=CHANNELS) as sim:
         write_response_csv(sim.run(Building.paper(), el_centro(4.0)), tmp_path / "m.csv")
@@ -428,8 +450,10 @@ def test_records_of_a_structure_are_applied_in_arrival_order_under_two_workers(t
             for s in ("o1", "o2"):
                 wait_for(lambda s=s: len(estimates(c, s)) == 5, timeout=180)
                 est = estimates(c, s)
-                assert [e["record_ids"][0] for e in est] == order[s]
+                assert [e["record_ids"][-1] for e in est] == order[s]
                 assert [e["previous_estimate"] for e in est] == [None] + [e["id"] for e in est[:-1]]
+                # and folded into the structure's posterior in that order
+                assert c.request(f"hysid/{s}/posterior")["records"] == order[s]
     finally:
         svc.stop()
 
