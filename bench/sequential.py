@@ -13,7 +13,10 @@ B. Change: default forgetting and alert rate; k[2] loses 1 % from record 11 on, 
 C. False alarms: `--null-records` records of unchanged buildings (sequences of 50): alarms per record
    (asked: at most 1 %).
 
-usage: python bench/sequential.py [--sequences 5] [--records 20] [--change-runs 5] [--null-records 200]
+Each sequence draws its own prior (start) once for all its records, so coverage over a few sequences
+is dominated by a few draws: 10 sequences by default.
+
+usage: python bench/sequential.py [--sequences 10] [--records 20] [--change-runs 5] [--null-records 200]
 """
 
 from __future__ import annotations
@@ -113,7 +116,8 @@ def part_a(sequences: int, count: int, opts: Options) -> bool:
         lit = ratio_lit[:, j][:, determined]
         ps = ratio_sum[:, j][:, determined]
         dev = np.abs(np.median(lit, axis=0) - 1).max()
-        worst_lit = max(worst_lit, dev)
+        if j > 0:  # after one record the ratio only says how the first record compares with the average one
+            worst_lit = max(worst_lit, dev)
         print(f"| {j + 1} | {np.median(lit, axis=0).min():.2f}-{np.median(lit, axis=0).max():.2f} | "
               f"{np.median(ps, axis=0).min():.2f}-{np.median(ps, axis=0).max():.2f} | "
               f"{cover[:, j].mean() * 100:.0f} % | {np.sqrt(np.mean(z[:, j] ** 2)):.2f} |")
@@ -130,7 +134,7 @@ def part_a(sequences: int, count: int, opts: Options) -> bool:
                                                                   zip(NAMES, per_param)))
     ok_std = worst_lit <= 0.25
     ok_cover = bool(np.all(cover.mean(axis=(0, 2)) >= 0.88))
-    print(f"median std_n within 25 % of std_1/sqrt(n) for every determined parameter and n: "
+    print(f"median std_n within 25 % of std_1/sqrt(n) for every determined parameter and n >= 2: "
           f"{'PASS' if ok_std else 'FAIL'} (worst {worst_lit * 100:.0f} %)")
     print(f"coverage >= 88 % at every record: {'PASS' if ok_cover else 'FAIL'} "
           f"(lowest {cover.mean(axis=(0, 2)).min() * 100:.0f} %)")
@@ -185,7 +189,7 @@ def part_c(count: int, opts: Options) -> bool:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sequences", type=int, default=5)
+    ap.add_argument("--sequences", type=int, default=10)
     ap.add_argument("--records", type=int, default=20)
     ap.add_argument("--change-runs", type=int, default=5)
     ap.add_argument("--null-records", type=int, default=200)
