@@ -208,8 +208,34 @@ def test_cli_identify_writes_the_result(tmp_path, record, capsys):
         assert (tmp_path / "figs" / fig).stat().st_size > 5000
 
 
+def test_cli_identify_two_records_and_a_prior(tmp_path, record, capsys):
+    """--measured twice (each record its own ground motion and channels) and a per-parameter prior: one
+    parameter set from both, the prior in the result, the data share of each parameter."""
+    from hysid.synthetic import kanai_tajimi
+    truth = Building.paper()
+    second = kanai_tajimi(3.0, 0.01, np.random.default_rng(3))
+    with Simulator(5, outputs=["a[1]", "a[3]", "a[5]"]) as sim:
+        write_response_csv(sim.run(truth, record), tmp_path / "m1.csv")
+        write_response_csv(sim.run(truth, second), tmp_path / "m2.csv")
+    (tmp_path / "b.toml").write_text(truth.with_values({"k[1]": 230e3, "c[2]": 140.0}).to_toml())
+    code = main(["identify", "--building", str(tmp_path / "b.toml"), "--measured", str(tmp_path / "m1.csv"),
+                 "--measured", str(tmp_path / "m2.csv"), "--identify", "k[1],k[2],c[2]",
+                 "--prior", "k[1]=0.3,k[2]=30%,c[2]=+-50", "--out", str(tmp_path / "R.json"), "--workers", "2",
+                 "--no-progress"])
+    assert code == 0, capsys.readouterr().out
+    out = json.loads((tmp_path / "R.json").read_text())
+    assert out["records"] == [str(tmp_path / "m1.csv"), str(tmp_path / "m2.csv")]
+    assert len(out["noise_estimate"]) == 2 and out["measured"] == [["a[1]", "a[3]", "a[5]"]] * 2
+    assert out["prior"]["std"] == {"k[1]": pytest.approx(69e3), "k[2]": pytest.approx(72e3), "c[2]": 50.0}
+    assert out["parameters"]["k[1]"] == pytest.approx(200e3, rel=1e-6)
+    assert set(out["data_share"]) == {"k[1]", "k[2]", "c[2]"} and out["data_share"]["k[1]"] > 0.99
+    assert "data share" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("args, message", [
     (["--identify", "k[1],q[2]"], "unknown name"),
+    (["--prior", "k[1]=-1"], "prior of k[1]"),
+    (["--measured", "MISSING", "--prior", "0.3"], "cannot read"),
     (["--bounds", "k[1]=abc"], "lower:upper"),
     (["--lambda", "sometimes"], "--lambda"),
     (["--measured", "MISSING"], "cannot read"),
