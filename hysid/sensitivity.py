@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from hysid.building import Building
+from hysid.building import PARAMETER_ARRAYS, Building, parse_name
 from hysid.problem import Experiment, Problem
 from hysid.simulator import SimulationError, Simulator
 
@@ -68,6 +68,10 @@ class ResponseModel:
         self._run_kw = {} if input is None else {"input": input}
         self.outputs = list(dict.fromkeys(c for e in self.experiments for c in e.channels))
         self._cols = [[self.outputs.index(c) for c in e.channels] for e in self.experiments]
+        levels = self.building.levels
+        self._base = np.concatenate([getattr(self.building, a) for a in PARAMETER_ARRAYS])
+        self._where = np.array([PARAMETER_ARRAYS.index(a) * levels + i
+                                for a, i in (parse_name(n, levels, PARAMETER_ARRAYS) for n in self.names)], int)
 
     def view(self, problem: Problem) -> ResponseModel:
         """A model of another problem on the same FMU instances and threads (e.g. the first seconds of the
@@ -112,15 +116,20 @@ class ResponseModel:
                              "(parameters that are not identified)")
 
     # ---- runs ----
-    def _run(self, building: Building, e: int) -> np.ndarray:
+    def _run(self, parameters: np.ndarray, e: int) -> np.ndarray:
         sim = self._free.get()
         try:
-            return sim.run(building, self.experiments[e].record, self.hmax, **self._run_kw).values[:, self._cols[e]]
+            return sim.run_parameters(parameters, self.experiments[e].record, self.hmax,
+                                      **self._run_kw).values[:, self._cols[e]]
         finally:
             self._free.put(sim)
 
-    def _building(self, values: np.ndarray) -> Building:
-        return self.building.with_values(dict(zip(self.names, map(float, values))))
+    def _parameters(self, values: np.ndarray) -> np.ndarray:
+        # the building's parameter vector with the identified ones replaced; the FMU checks their domains
+        # (and refuses with the reason), so no Building is made per run
+        vec = self._base.copy()
+        vec[self._where] = values
+        return vec
 
     def simulate(self, values: np.ndarray) -> Responses:
         """Channels of every record for parameter values; SimulationError if the FMU refuses them."""
@@ -134,19 +143,10 @@ class ResponseModel:
         error message in place of a point the FMU refused."""
         n_exp = len(self.experiments)
         self._add_runs(len(points) * n_exp)
-        buildings: list[Building | str] = []
-        for values in points:
-            try:
-                buildings.append(self._building(values))
-            except ValueError as exc:
-                buildings.append(str(exc))
 
         def task(j: int, e: int) -> np.ndarray | str:
-            b = buildings[j]
-            if isinstance(b, str):
-                return b
             try:
-                return self._run(b, e)
+                return self._run(self._parameters(np.asarray(points[j], float)), e)
             except (SimulationError, ValueError) as exc:
                 return str(exc)
 

@@ -218,14 +218,12 @@ class Simulator:
         log = "\n".join(self.messages[-10:]) or "(the FMU logged nothing)"
         return SimulationError(f"{what} returned {STATUS[status] if 0 <= status < 6 else status}:\n{log}")
 
-    def _initialize(self, building: Building, t0: float, hmax: float | None) -> None:
-        if building.levels != self.levels:
-            raise BuildingError(f"the simulator's FMU has {self.levels} levels, the building {building.levels}")
+    def _initialize(self, parameters: np.ndarray, t0: float, hmax: float | None) -> None:
         if self.fmu is None:
             raise SimulationError("the simulator is closed")
         self.messages.clear()
         c, val = self._c, self._param_val
-        val[:-1] = np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
+        val[:-1] = parameters
         val[-1] = hmax if hmax is not None else self._default_hmax
         # every call made, then checked once (a refused call leaves the FMU failed, so the later ones
         # are refused too): the first failure is the one reported
@@ -253,6 +251,12 @@ class Simulator:
         """The FMU's default internal step [s] (start value of `hmax`)."""
         return self._default_hmax
 
+    def parameter_vector(self, building: Building) -> np.ndarray:
+        """The building's parameters as `run_parameters` takes them: the FMU's arrays m, k, ..., A end to end."""
+        if building.levels != self.levels:
+            raise BuildingError(f"the simulator's FMU has {self.levels} levels, the building {building.levels}")
+        return np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
+
     def run(self, building: Building, record: GroundMotion, hmax: float | None = None, input: str | None = None,
             interpolation: str | None = None) -> Response:
         """Simulate `building` under `record`; outputs at every sample of the record.
@@ -262,13 +266,19 @@ class Simulator:
         as an importer without input derivatives does); see INPUTS. `interpolation` is its older name.
         Raises SimulationError with the FMU's log when the FMU refuses a call.
         """
+        return self.run_parameters(self.parameter_vector(building), record, hmax, input, interpolation)
+
+    def run_parameters(self, parameters: np.ndarray, record: GroundMotion, hmax: float | None = None,
+                       input: str | None = None, interpolation: str | None = None) -> Response:
+        """`run` for a parameter vector (see parameter_vector) that the FMU itself checks: what a loop that
+        changes a few parameters of one building calls, without a Building per run."""
         if interpolation is not None and input is not None and interpolation != input:
             raise ValueError(f"input={input!r} and interpolation={interpolation!r} disagree")
         kind = input_kind(input or interpolation or self.input)
         if self.fmi == 3 and kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:min(kind, 3)]):
             raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
                                   f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
-        self._initialize(building, record.t0, hmax)
+        self._initialize(parameters, record.t0, hmax)
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
         n, nout = ag.size, self._nout
         out = np.empty((n, nout))
