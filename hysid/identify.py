@@ -64,6 +64,8 @@ class Options:
     continuation: float = 1.0  # first window [s] of the warm-up fits on the records' first seconds (0: none)
     restarts: int = 3  # fits that fail the residual test are restarted from this many draws of the prior
     restart_spread: float = 0.3  # without a prior, restarts are drawn this far (relative, uniform) off the start
+    profile: tuple[str, ...] = ("n",)  # kinds whose marginal is profiled where the Gaussian fails (hysid.profile)
+    profile_share: tuple[float, float] = (0.05, 0.995)  # ... when their data share lies in between
     seed: int = 0  # of the restart draws
     workers: int = 1
     hmax: float | None = None
@@ -93,6 +95,9 @@ class Options:
                 raise ValueError(f"{name} must be a positive number, not {v!r}")
         if not 0 < self.fit_alpha < 1:
             raise ValueError(f"fit_alpha must lie in (0, 1), not {self.fit_alpha!r}")
+        lo, hi = self.profile_share
+        if not 0 <= lo < hi <= 1:
+            raise ValueError(f"profile_share must be (low, high) with 0 <= low < high <= 1, not {self.profile_share!r}")
         if not 0 <= self.prior_dominated <= 1:
             raise ValueError(f"prior_dominated must lie in [0, 1], not {self.prior_dominated!r}")
         if self.fd_step is not None and not (math.isfinite(self.fd_step) and self.fd_step > 0):
@@ -148,6 +153,7 @@ class IdentificationResult:
     history: list[Iteration] = field(repr=False)
     at_bounds: list[str] = field(default_factory=list)
     bounds: list[tuple[float, float]] = field(default_factory=list)  # of each parameter, for the intervals
+    profiles: dict[str, dict] = field(default_factory=dict)  # marginals profiled where the Gaussian fails
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -171,6 +177,8 @@ class IdentificationResult:
         the parameter's bounds (a truncated normal), so that an estimate near a bound such as n >= 1 gets
         the skewed interval it has, not a symmetric one reaching past the bound."""
         j = self.names.index(name)
+        if name in self.profiles and level == 0.95:
+            return tuple(self.profiles[name]["interval"])
         mu, sd = float(self.values[j]), float(self.std[j])
         lo, hi = self.bounds[j] if self.bounds else (-math.inf, math.inf)
         if not (math.isfinite(sd) and sd > 0):
@@ -207,6 +215,7 @@ class IdentificationResult:
             "noise_estimate": self.noise_estimate,
             "fit_test": self.fit_test,
             "restarts": self.restarts,
+            "profiles": self.profiles,
             "history": [{k: v for k, v in asdict(h).items() if k != "lcurve"} for h in self.history],
         }
 
@@ -387,12 +396,37 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
                                  f"{test['statistic']:.3g} > {test['threshold']:.3g}) after {restarts} restarts: a "
                                  f"local minimum, or a model that does not describe the data; the optimizer's stop: "
                                  f"{result.reason}")
+            if opts.profile and result.fit_test["passed"]:
+                _profiled(problem, result, opts, model)
             result.simulations = model.simulations - sims_before
             result.wall_time = time.perf_counter() - t_start
             return result
     finally:
         if own_model:
             model.close()
+
+
+def _profiled(problem: Problem, result: IdentificationResult, opts: Options, model: ResponseModel) -> None:
+    """Replace the Gaussian std and interval of the parameters of the kinds in opts.profile by their
+    profiled marginal's, where the profile shows the Gaussian one fails (hysid.profile)."""
+    from hysid.profile import profile
+    lo, hi = opts.profile_share
+    for j, name in enumerate(result.names):
+        if name.split("[")[0] not in opts.profile or not lo < result.data_share[j] < hi:
+            continue
+        found = profile(problem, result, j, opts, model)
+        if found is None:
+            continue
+        ratio = found["std"] / result.std[j]
+        result.covariance[j, :] *= ratio
+        result.covariance[:, j] *= ratio
+        result.std[j] = found["std"]
+        prior_var = result.prior_std[j] ** 2
+        if math.isfinite(prior_var):
+            result.data_share[j] = 1 - found["std"] ** 2 / prior_var
+            if result.data_share[j] < opts.prior_dominated and name not in result.prior_dominated:
+                result.prior_dominated.append(name)
+        result.profiles[name] = found
 
 
 def _windows(problem: Problem, opts: Options) -> list[float]:
