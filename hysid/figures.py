@@ -1,4 +1,5 @@
-"""Figures (matplotlib, PNG): responses, hysteresis loops, L-curves, parameter errors."""
+"""Figures (matplotlib, PNG): responses, hysteresis loops, L-curves, parameter errors, and a structure's
+history: estimates record by record (or in time) and the change test's statistic."""
 
 from __future__ import annotations
 
@@ -7,17 +8,23 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only: no screen is assumed
+import matplotlib.dates as mdates  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hysid.building import Building  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
 
+#: resolution of every figure: enough to read a 6-point label, small enough to embed several in a page
+DPI = 100
+#: panels per row of a figure with one panel per parameter; a kind with more parameters wraps
+MAX_COLUMNS = 6
+
 
 def _save(fig, path: str | Path) -> Path:
     """Lay out, write as PNG and free a figure."""
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return Path(path)
 
@@ -112,48 +119,132 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
 KINDS = {"stiffness": ("k",), "damping": ("c",), "Bouc-Wen": ("alpha", "beta", "gamma", "n", "A"), "mass": ("m",)}
 
 
-def plot_sequence(x, estimates: list[dict], path: str | Path, truth: dict[str, float] | None = None,
-                  alerts: list[dict] | None = None, xlabel: str = "record", title: str = "") -> Path:
-    """Each parameter's estimate +- 2 std against the record number (or time `x`), one panel per parameter,
-    rows grouped by kind; prior-dominated estimates drawn hollow, the truth dashed, alerts as red lines.
+def _as_dict(estimate) -> dict:
+    """An estimate as a result dict: IdentificationResult.to_dict() of a result, a dict as it is."""
+    return estimate if isinstance(estimate, dict) else estimate.to_dict()
 
-    `estimates` are result dicts (IdentificationResult.to_dict() or the service's estimates): `parameters`,
-    `std`, and optionally `prior_dominated`; `alerts` carry `parameter` and the `x` they were raised at.
-    """
+
+def _time_axis(x, dates: bool) -> np.ndarray:
+    """The x values to plot: numbers, or epoch seconds as UTC dates."""
     x = np.asarray(x, float)
-    names = list(estimates[0]["parameters"])
-    rows = [(kind, [n for n in names if n.split("[")[0] in heads]) for kind, heads in KINDS.items()]
-    rows = [(kind, ns) for kind, ns in rows if ns]
+    return (x * 1e3).astype("datetime64[ms]") if dates else x
+
+
+def _panels(groups: list[tuple[str, list[str]]], width: float = 2.6, height: float = 2.1):
+    """A figure of one panel per name, each group on its own rows (at most MAX_COLUMNS a row); the axes by
+    name, and the first axes of each group's first row with the group's label."""
+    rows = [(label if k == 0 else "", names[k:k + MAX_COLUMNS]) for label, names in groups
+            for k in range(0, len(names), MAX_COLUMNS)]
     cols = max(len(ns) for _, ns in rows)
-    fig, axes = plt.subplots(len(rows), cols, figsize=(2.6 * cols, 2.1 * len(rows) + 0.6), squeeze=False)
-    for r, (kind, ns) in enumerate(rows):
+    fig, axes = plt.subplots(len(rows), cols, figsize=(max(width * cols, 7.0), height * len(rows) + 0.9),
+                             squeeze=False)
+    by_name, firsts = {}, []
+    for r, (label, ns) in enumerate(rows):
         for c in range(cols):
-            ax = axes[r, c]
             if c >= len(ns):
-                ax.axis("off")
-                continue
-            name = ns[c]
-            v = np.array([e["parameters"][name] for e in estimates], float)
-            s = np.array([e["std"].get(name) if e["std"].get(name) is not None else np.nan for e in estimates], float)
-            weak = np.array([name in e.get("prior_dominated", []) for e in estimates])
-            ax.fill_between(x, v - 2 * s, v + 2 * s, color="C0", alpha=0.2, lw=0)
-            ax.plot(x, v, color="C0", lw=1)
-            ax.plot(x[~weak], v[~weak], "o", color="C0", ms=3)
-            ax.plot(x[weak], v[weak], "o", mfc="white", color="C0", ms=4,
-                    label="prior-dominated" if weak.any() else None)
-            if truth and name in truth:
-                ax.axhline(truth[name], color="k", ls="--", lw=0.7)
-            for a in alerts or []:
-                if a["parameter"] == name:
-                    ax.axvline(a["x"], color="C3", lw=1)
-            ax.set_title(name, fontsize=9)
-            ax.tick_params(labelsize=7)
-            ax.grid(alpha=0.3)
-            if c == 0:
-                ax.set_ylabel(kind, fontsize=9)
-            if r == len(rows) - 1:
-                ax.set_xlabel(xlabel, fontsize=8)
-            if weak.any():
-                ax.legend(fontsize=6, loc="best")
+                axes[r, c].axis("off")
+            else:
+                by_name[ns[c]] = axes[r, c]
+        firsts.append((axes[r, 0], label))
+    return fig, by_name, firsts
+
+
+def _mark_alert(ax, x, alert: dict, y=None) -> None:
+    """A red line at an alert, labelled with its statistic and threshold when it carries them."""
+    ax.axvline(x, color="C3", lw=1)
+    if alert.get("statistic") is not None and alert.get("threshold") is not None:
+        ax.annotate(f"S {alert['statistic']:.1f} > h {alert['threshold']:.1f}", (x, 1.0 if y is None else y),
+                    xycoords=("data", "axes fraction") if y is None else "data", xytext=(2, -2),
+                    textcoords="offset points", ha="left", va="top", fontsize=6, color="C3",
+                    bbox=dict(fc="white", ec="none", alpha=0.8, pad=0.5))
+
+
+def plot_sequence(x, estimates: list, path: str | Path, truth: dict[str, float] | None = None,
+                  alerts: list[dict] | None = None, xlabel: str = "record", title: str = "",
+                  dates: bool = False) -> Path:
+    """Each parameter's estimate +- 2 std against the record number (or time `x`), one panel per parameter,
+    rows grouped by kind; prior-dominated estimates drawn hollow, the truth dashed, alerts as red lines
+    labelled with their statistic and threshold.
+
+    `estimates` are IdentificationResults or result dicts (IdentificationResult.to_dict() or the service's
+    estimates): `parameters`, `std`, and optionally `prior_dominated` (a parameter an estimate lacks is not
+    drawn there); `alerts` carry `parameter`, the `x` they were raised at and optionally `statistic` and
+    `threshold`. With `dates`, x are seconds since the epoch, drawn as UTC dates.
+    """
+    estimates = [_as_dict(e) for e in estimates]
+    x = _time_axis(x, dates)
+    # every parameter any estimate has (a structure's config may have changed), missing values not drawn
+    names = list(dict.fromkeys(n for e in estimates for n in e["parameters"]))
+    groups = [(kind, [n for n in names if n.split("[")[0] in heads]) for kind, heads in KINDS.items()]
+    fig, axes, firsts = _panels([(kind, ns) for kind, ns in groups if ns])
+    for name, ax in axes.items():
+        v = np.array([e["parameters"].get(name, np.nan) for e in estimates], float)
+        s = np.array([e["std"].get(name) if e["std"].get(name) is not None else np.nan for e in estimates], float)
+        weak = np.array([name in e.get("prior_dominated", []) for e in estimates])
+        ax.fill_between(x, v - 2 * s, v + 2 * s, color="C0", alpha=0.2, lw=0)
+        ax.plot(x, v, color="C0", lw=1)
+        ax.plot(x[~weak], v[~weak], "o", color="C0", ms=3)
+        ax.plot(x[weak], v[weak], "o", mfc="white", color="C0", ms=4, label="prior-dominated" if weak.any() else None)
+        if truth and name in truth:
+            ax.axhline(truth[name], color="k", ls="--", lw=0.7)
+        for a in alerts or []:
+            if a["parameter"] == name:
+                _mark_alert(ax, _time_axis([a["x"]], dates)[0], a)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        if weak.any():
+            ax.legend(fontsize=6, loc="best")
+    _label_axes(fig, axes.values(), firsts, xlabel, dates)
     fig.suptitle(title or "estimates +- 2 std")
+    return _save(fig, path)
+
+
+def _label_axes(fig, axes, firsts, xlabel: str, dates: bool) -> None:
+    """Group labels on the left, one x label for the figure, dates as short UTC ticks."""
+    for ax, label in firsts:
+        if label:
+            ax.set_ylabel(label, fontsize=9)
+    fig.supxlabel(xlabel, fontsize=9)
+    if dates:
+        for ax in axes:
+            locator = mdates.AutoDateLocator(minticks=2, maxticks=4)
+            formatter = mdates.ConciseDateFormatter(locator)
+            ax.xaxis.set_major_locator(locator)
+            ax.xaxis.set_major_formatter(formatter)
+            ax.xaxis.get_offset_text().set_fontsize(6)
+
+
+def plot_cusum(x, estimates: list[dict], path: str | Path, alerts: list[dict] | None = None,
+               xlabel: str = "record", title: str = "", dates: bool = False) -> Path:
+    """The change test record by record: each watched parameter's CUSUM statistic S against its alarm
+    threshold h (dashed), an alert as a red line with the statistic it reached (S restarts from 0 after it).
+
+    `estimates` are dicts with `cusum` (name -> S) and `alert_threshold`, as the service's estimates;
+    `alerts` as for plot_sequence. ValueError when no estimate carries a CUSUM.
+    """
+    x = _time_axis(x, dates)
+    names = sorted({n for e in estimates for n in e.get("cusum") or {}},
+                   key=lambda n: (n.split("[")[0], int(n.split("[")[1].rstrip("]")) if "[" in n else 0))
+    if not names:
+        raise ValueError("no estimate carries a CUSUM statistic (field cusum)")
+    fig, axes, firsts = _panels([("CUSUM S", names)], height=1.9)
+    h = np.array([e["alert_threshold"] if e.get("alert_threshold") is not None else np.nan for e in estimates], float)
+    for name, ax in axes.items():
+        s = np.array([(e.get("cusum") or {}).get(name, np.nan) for e in estimates], float)
+        ax.plot(x, s, "o-", color="C0", lw=1, ms=2.5)
+        ax.step(x, h, where="post", color="k", ls="--", lw=0.8, label="threshold h")
+        for a in alerts or []:
+            if a["parameter"] == name:
+                xa = _time_axis([a["x"]], dates)[0]
+                _mark_alert(ax, xa, a, a.get("statistic"))
+                if a.get("statistic") is not None:
+                    ax.plot([xa], [a["statistic"]], "o", color="C3", ms=4)
+        ax.set_ylim(bottom=0)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    next(iter(axes.values())).legend(fontsize=6, loc="upper left")
+    _label_axes(fig, axes.values(), firsts, xlabel, dates)
+    fig.suptitle(title or "change test: CUSUM of the standardized innovations against its threshold")
     return _save(fig, path)
