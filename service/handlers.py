@@ -67,6 +67,12 @@ class Handlers:
                               "not_found")
         return s, cfg
 
+    def structures(self, query):
+        """The structures this instance serves (registered), sorted, the first --max-listing of them."""
+        n = self.svc.limits.max_listing
+        names = sorted(self.svc.configs)
+        return {"service": self.svc.instance, "structures": names[:n], "truncated": len(names) > n}
+
     def config(self, query):
         s = structure_of(query.key_expr)
         svc = self.svc

@@ -19,6 +19,7 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 STRUCTURE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 ALIVE = f"{PREFIX}/_alive"  # liveliness tokens of running services: hysid/_alive/<instance>
 OWNER = f"{PREFIX}/_owner"  # liveliness tokens of owned structures: hysid/_owner/<structure>/<claim>
+STRUCTURES = f"{PREFIX}/_structures"  # query: the structures an instance serves (each instance answers)
 ALL = "_all"  # the structure chunk of an instance that serves every structure
 
 #: error codes of error replies; True where a client should retry later (the record was not stored)

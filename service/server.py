@@ -24,7 +24,7 @@ from hysid_service.exports import Exports
 from hysid_service.handlers import JSON, Handlers
 from hysid_service.ownership import claim
 from hysid_service.payloads import Config, parse_config, parse_record
-from hysid_service.schema import ALIVE, DEFAULT_LISTEN, PREFIX, Limits, dumps, key, zenoh_config
+from hysid_service.schema import ALIVE, DEFAULT_LISTEN, PREFIX, STRUCTURES, Limits, dumps, key, zenoh_config
 from hysid_service.store import Store, StoreError
 from hysid_service.streams import Streams
 
@@ -81,6 +81,7 @@ class Service:
         for name in self.only or ["*"]:
             for suffix, callback in self.handlers.table().items():
                 self._declared.append(s.declare_queryable(key(name, suffix), callback))
+        self._declared.append(s.declare_queryable(STRUCTURES, self.handlers.guard(self.handlers.structures)))
         for name in self.only or sorted(self.configs):
             self.subscribe_stream(name)
         for st, rid in self.store.pending(self.only):
