@@ -1,5 +1,5 @@
 """The `hysid` command line: demo, simulate, identify, fmu build, export modelica, and the zenoh
-service: serve, configure, send, watch, query."""
+service: serve, configure, send, watch, query, report."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The service's commands of `hysid`: serve, configure, send, watch, query (`hysid.cli` dispatches here)."""
+"""The service's commands of `hysid`: serve, configure, send, watch, query, report (`hysid.cli` dispatches here)."""
 
 from __future__ import annotations
 
@@ -153,8 +153,34 @@ def cmd_query(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from hysid_service.report import gather, parse_when, write_all, write_report
+    if bool(args.structure) == args.all:
+        print("hysid: error: name one STRUCTURE, or give --all", file=sys.stderr)
+        return 2
+    try:
+        since, until = parse_when(args.since), parse_when(args.until)
+    except ValueError as exc:
+        print(f"hysid: error: --since/--until: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out or (args.structure and f"hysid-report-{args.structure}") or "hysid-report")
+    with _client(args) as client:
+        if args.all:
+            page, rows = write_all(client, out, since, until, args.by)
+            failed = [r for r in rows if r.error]
+            print(f"wrote {page} ({len(rows)} structures)")
+            for r in failed:
+                print(f"hysid: error: {r.structure}: {r.error}", file=sys.stderr)
+            return 2 if failed else 0
+        snap = gather(client, args.structure, since, until)
+    page = write_report(snap, out, args.by)
+    n, r = len(snap.estimates), len(snap.records)
+    print(f"wrote {page} ({page.stat().st_size} bytes; {n} estimate{'s' * (n != 1)}, {r} record{'s' * (r != 1)})")
+    return 0
+
+
 def add_commands(sub) -> None:
-    """Add serve, configure, send, watch and query to the `hysid` subparsers `sub`."""
+    """Add serve, configure, send, watch, query and report to the `hysid` subparsers `sub`."""
     from hysid_service.schema import DEFAULT_LISTEN, Limits
     def zenoh_args(q: argparse.ArgumentParser) -> None:
         q.add_argument("--connect", default=DEFAULT_LISTEN, help=f"the service's endpoint (default {DEFAULT_LISTEN})")
@@ -241,3 +267,16 @@ def add_commands(sub) -> None:
     qu.add_argument("--out", help="write the reply bytes to this file (e.g. export/fmu)")
     zenoh_args(qu)
     qu.set_defaults(func=_client_command(cmd_query))
+
+    rp = sub.add_parser("report", help="write a structure's history as a self-contained HTML page and PNG figures")
+    rp.add_argument("structure", nargs="?", help="the structure (or --all)")
+    rp.add_argument("--all", action="store_true", help="every structure the service serves, and an index page")
+    rp.add_argument("--out", help="folder of index.html and the figures (default hysid-report-STRUCTURE, or "
+                                  "hysid-report with --all)")
+    rp.add_argument("--since", help="estimates from: epoch seconds, ISO 8601 (UTC unless an offset is given), or a "
+                                    "span back from now: 90m, 24h, 7d, 2w")
+    rp.add_argument("--until", help="estimates until (the same forms)")
+    rp.add_argument("--by", choices=["time", "record"], default="time",
+                    help="x axis of the histories: time (UTC, default) or record number in arrival order")
+    zenoh_args(rp)
+    rp.set_defaults(func=_client_command(cmd_report))

@@ -1,0 +1,213 @@
+"""The HTML of `hysid report`: a structure's page and the index of many, self-contained (inline style,
+figures as PNG data URIs, no script, nothing fetched). Every text from the service is escaped: record ids
+and errors come from data boxes."""
+
+from __future__ import annotations
+
+import base64
+import datetime as dt
+import html
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hysid.building import PARAMETER_UNITS
+
+if TYPE_CHECKING:
+    from hysid_service.report import RecordFit, Row, Snapshot
+
+STATUSES = ("identified", "failed", "gap", "pending")
+CSS = """
+body { font: 14px/1.4 system-ui, sans-serif; margin: 1.5em auto; max-width: 1400px; padding: 0 1em; color: #222; }
+h1 { font-size: 1.6em; margin-bottom: .2em; }
+h2 { font-size: 1.25em; margin-top: 1.6em; border-bottom: 1px solid #ccc; }
+.meta { color: #555; } table { border-collapse: collapse; margin: .5em 0; }
+td, th { border: 1px solid #ccc; padding: .2em .6em; text-align: left; vertical-align: top; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+th { background: #f0f0f0; } img { max-width: 100%; height: auto; display: block; margin: .5em 0; }
+.alert { background: #fde2e1; border: 1px solid #d33; padding: .6em 1em; }
+.ok { background: #e6f4e6; border: 1px solid #393; padding: .6em 1em; }
+.failed, .gap, .worse { color: #b00; } .worse { font-weight: bold; } .pending, .flag { color: #a60; }
+"""
+
+
+def utc(t: float | None) -> str:
+    """A time as the pages show it: UTC, to the second."""
+    return "" if t is None else dt.datetime.fromtimestamp(t, dt.UTC).strftime("%Y-%m-%d %H:%M:%S")
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _num(x, fmt: str) -> str:
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def _interval(value, bounds) -> str:
+    lo, hi = bounds if bounds else (None, None)
+    return f"{_num(value, '.6g')} [{_num(lo, '.6g')}, {_num(hi, '.6g')}]"
+
+
+def _percent(x) -> str:
+    return _num(None if x is None else x * 100, "+.2f")
+
+
+def _table(table_id: str, head: list[str], rows: list[list[str]], numeric: set[int] = frozenset()) -> str:
+    """A table with id `table_id`; cells are HTML already, the `numeric` columns right-aligned."""
+    th = "".join(f"<th>{_e(h)}</th>" for h in head)
+    body = "".join("<tr>" + "".join(f'<td class="num">{c}</td>' if j in numeric else f"<td>{c}</td>"
+                                    for j, c in enumerate(row)) + "</tr>\n" for row in rows)
+    return f'<table id="{table_id}"><thead><tr>{th}</tr></thead><tbody>\n{body}</tbody></table>'
+
+
+def _img(name: str, path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<figure><img id="fig-{name}" src="data:image/png;base64,{data}" alt="{_e(alt)}"></figure>'
+
+
+def alert_text(a: dict) -> str:
+    """One alert in a sentence: before and after with their 95 % intervals, the change, statistic > threshold."""
+    return (f"{_e(a.get('parameter'))}: {_interval(a.get('before'), a.get('before_interval'))} &rarr; "
+            f"{_interval(a.get('after'), a.get('after_interval'))} ({_percent(a.get('change'))} %), CUSUM "
+            f"{_num(a.get('statistic'), '.2f')} &gt; {_num(a.get('threshold'), '.2f')}")
+
+
+def _counts(counts: dict) -> str:
+    return ", ".join(f"{counts.get(k, 0)} {k}" for k in STATUSES)
+
+
+def latest_rows(est: dict) -> list[list[str]]:
+    """The latest estimate's table: parameter, unit, value, std, 95 % interval, prior std, data share, flags."""
+    rows = []
+    for n, v in est["parameters"].items():
+        lo, hi = (est.get("interval") or {}).get(n) or (None, None)
+        flags = (est.get("flags") or {}).get(n) or []
+        rows.append([_e(n), _e(PARAMETER_UNITS.get(n.split("[")[0], "")), _num(v, ".6g"),
+                     _num(est["std"].get(n), ".3g"), f"[{_num(lo, '.6g')}, {_num(hi, '.6g')}]",
+                     _num((est.get("prior_std") or {}).get(n), ".3g"),
+                     _num((est.get("data_share") or {}).get(n), ".2f"),
+                     f'<span class="flag">{_e(", ".join(flags))}</span>' if flags else ""])
+    return rows
+
+
+def _header(snap: Snapshot) -> list[str]:
+    window = (f"; estimates from {utc(snap.since)} UTC" if snap.since else "") + \
+        (f" until {utc(snap.until)} UTC" if snap.until else "")
+    out = [f"<h1>hysid report: {_e(snap.structure)}</h1>",
+           f'<p class="meta">generated {utc(snap.generated)} UTC from the service at {_e(snap.endpoint)} (instance '
+           f"{_e(snap.status.get('service', '?'))}); records: {_counts(snap.status.get('records') or {})}{window}</p>"]
+    alerts = snap.alerts
+    if alerts:
+        out.append(f'<p class="alert" id="alert-state"><b>{len(alerts)} change alert{"s" * (len(alerts) > 1)}</b>; '
+                   f"the latest: {alert_text(alerts[-1])}, estimate {_e(alerts[-1].get('estimate_id'))}</p>")
+    else:
+        out.append('<p class="ok" id="alert-state">No change alert.</p>')
+    if snap.status.get("last_error"):
+        out.append(f'<p class="alert">last error: {_e(snap.status["last_error"])}</p>')
+    return out
+
+
+def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
+    if not snap.estimates:
+        return ["<p>No estimate yet" + (" in this window" if snap.since or snap.until else "") + ".</p>"]
+    est = snap.estimates[-1]
+    test = est.get("fit_test") or {}
+    fit_test = (f"; fit test: {_e(test.get('test', ''))} {_num(test.get('statistic'), '.3g')} against "
+                f"{_num(test.get('threshold'), '.3g')}, {'passed' if test.get('passed') else 'failed'}; the fit "
+                f"explains {_num(test.get('explained'), '.3f')} of the signal" if test else "")
+    converged = "converged" if est.get("converged") else "<b>not converged</b>"
+    return ["<h2>Latest estimate</h2>",
+            f'<p id="latest-meta">estimate {_e(est["id"])}, {utc(est["created"])} UTC, after record '
+            f'{_e(est["record_ids"][-1])} (records fitted together: {_e(", ".join(est["record_ids"]))}; '
+            f'{_e(est.get("records_folded", ""))} records folded in); {converged} ({_e(est.get("reason", ""))})'
+            f"{fit_test}</p>",
+            _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share", "flags"],
+                   latest_rows(est), {2, 3, 4, 5, 6}),
+            "<p>data share: the share of a parameter's prior variance that the records removed (1: the data "
+            "alone; near 0: the value is the prior's); prior-dominated: below the threshold.</p>",
+            f"<h2>Parameters {'over time' if by == 'time' else 'record by record'}</h2>",
+            f"<p>{len(snap.estimates)} estimates"
+            + (" (the latest the service lists: truncated)" if snap.estimates_truncated else "") + ".</p>",
+            _img("sequence", paths["sequence"], "each parameter's estimate with +-2 std")]
+
+
+def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
+    out = ["<h2>Change test and alerts</h2>"]
+    if "cusum" in paths:
+        out.append(_img("cusum", paths["cusum"], "CUSUM statistic of each story stiffness and its threshold"))
+    if not snap.alerts:
+        return out + ["<p>No alert.</p>"]
+    created = {e["id"]: e["created"] for e in snap.estimates}
+    rows = [[_e(a.get("estimate_id")), utc(created.get(a.get("estimate_id"))), _e(a.get("parameter")),
+             _interval(a.get("before"), a.get("before_interval")), _interval(a.get("after"), a.get("after_interval")),
+             _percent(a.get("change")), _num(a.get("statistic"), ".3g"), _num(a.get("threshold"), ".3g"),
+             _e(", ".join(a.get("records") or []))] for a in reversed(snap.alerts)]
+    out.append(_table("alerts", ["estimate", "time (UTC)", "parameter", "before [95 %]", "after [95 %]", "change %",
+                                 "statistic", "threshold", "records"], rows, {5, 6, 7}))
+    last = snap.alerts[-1]
+    if last.get("test"):
+        out.append(f"<p>test: {_e(last['test'])}; false alarms {_e(last.get('false_alarm_rate'))} per record.</p>")
+    return out
+
+
+def _record(snap: Snapshot, paths: dict[str, Path], fit: RecordFit | None) -> list[str]:
+    if fit is None:
+        return ["<p>The latest estimate's record is not available from the service.</p>"] if snap.estimates else []
+    out = [f"<h2>Latest record: {_e(fit.record_id)}</h2>",
+           _img("fit", paths["fit"], "measured and fitted accelerations of the latest record"),
+           _table("fit", ["channel", "RMS measured", "RMS residual", "noise std (the service's estimate)"],
+                  [[_e(c), _num(fit.rms_measured[c], ".4g"), _num(fit.rms_residual[c], ".4g"),
+                    _num(fit.noise.get(c), ".4g")] for c in fit.channels], {1, 2, 3})]
+    if "hysteresis" in paths:
+        out.append(_img("hysteresis", paths["hysteresis"], "hysteresis loops of the latest and the first estimate"))
+    return out
+
+
+def _records(snap: Snapshot) -> list[str]:
+    rows = [[_e(r["record_id"]), utc(r.get("received")), f'<span class="{_e(r["status"])}">{_e(r["status"])}</span>',
+             _e(r.get("error") or "")] for r in snap.records]
+    told = f"the latest {len(snap.records)} (truncated)" if snap.records_truncated else str(len(snap.records))
+    return ["<h2>Records</h2>", f"<p>{told}, oldest first.</p>",
+            _table("records", ["record", "received (UTC)", "status", "error"], rows)]
+
+
+def render(snap: Snapshot, paths: dict[str, Path], fit: RecordFit | None, by: str = "time") -> str:
+    """A structure's page: alert state, the latest estimate's table, the parameters over time, the change
+    test and its alerts, the latest record's fit and hysteresis, the records with their status."""
+    parts = _header(snap) + _latest(snap, paths, by) + _alerts(snap, paths) + _record(snap, paths, fit) + \
+        _records(snap)
+    return page(f"hysid report: {snap.structure}", "\n".join(parts))
+
+
+def render_index(rows: list[Row], endpoint: str, truncated: bool, generated: float) -> str:
+    """The index of many structures, one row each, in the order given (worst first)."""
+    cells = []
+    for r in rows:
+        changes = ", ".join(f'<span class="worse">{_e(n)} {c * 100:+.2f} %</span>' if apart else
+                            f"{_e(n)} {c * 100:+.2f} %" for n, (c, apart) in r.changes.items())
+        if r.error:
+            state = f'<span class="failed">no report: {_e(r.error)}</span>'
+        elif r.alerts:
+            state = f'<span class="worse">{len(r.alerts)} alert{"s" * (len(r.alerts) > 1)}</span>; latest: ' \
+                    f"{alert_text(r.alerts[-1])}"
+        else:
+            state = "none"
+        latest = f"{_e(r.latest['id'])}, {utc(r.latest['created'])}" if r.latest else "none"
+        cells.append([f'<a href="{_e(r.structure)}/index.html">{_e(r.structure)}</a>', latest, _counts(r.counts),
+                      changes, state])
+    body = (f"<h1>hysid report: {len(rows)} structures</h1>"
+            f'<p class="meta">generated {utc(generated)} UTC from the service at {_e(endpoint)}'
+            + ("; the service's listing was truncated" if truncated else "")
+            + ". Worst first: structures with alerts, then those without a report, then by the largest loss of a "
+            "story stiffness since the first estimate. Bold: the first and the latest 95 % intervals do not "
+            "overlap.</p>"
+            + _table("structures", ["structure", "latest estimate (UTC)", "records",
+                                    "stiffness change since the first estimate", "alerts"], cells))
+    return page(f"hysid report: {len(rows)} structures", body)
+
+
+def page(title: str, body: str) -> str:
+    """A whole HTML document."""
+    return (f'<!doctype html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>'
+            f"<style>{CSS}</style></head>\n<body>\n{body}\n</body></html>\n")
