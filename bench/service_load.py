@@ -280,7 +280,7 @@ def real_time(endpoint: str, payloads: list[dict], structures: int, rounds: int 
         def on(kind, p, s):
             if kind == "estimate":
                 with lock:
-                    lags.append(time.perf_counter() - sent[(s, p["record_ids"][0])])
+                    lags.append(time.perf_counter() - sent[(s, p["record_ids"][-1])])
 
         subs = [sub for s in names for sub in c.watch(s, lambda k, p, s=s: on(k, p, s))]
         t0 = time.perf_counter()

@@ -150,7 +150,14 @@ def cmd_fmu_build(args: argparse.Namespace) -> int:
     building = _building(args.building, args.levels)
     out = args.out or f"IsolatedShearBuilding_N{building.levels}_fmi{args.fmi}.fmu"
     path = build_fmu(building, args.fmi, out, binary=not args.source_only)
-    kind = "source FMU" if args.source_only else "FMU (sources and Linux binary)"
+    if args.source_only:
+        kind = "source FMU"
+    else:
+        import zipfile
+        with zipfile.ZipFile(path) as z:
+            platforms = sorted({n.split("/")[1] for n in z.namelist()
+                                if n.startswith("binaries/") and n.count("/") > 1})
+        kind = f"FMU (sources and binaries for {', '.join(platforms)})"
     print(f"wrote {path}: {kind}, FMI {args.fmi}.0, {building.levels} levels")
     return 0
 
@@ -232,7 +239,8 @@ def parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fmu", help="the FMU")
     fsub = f.add_subparsers(dest="fmu_command", required=True)
-    fb = fsub.add_parser("build", help="write the FMU (C sources inside, Linux binary)")
+    fb = fsub.add_parser("build", help="write the FMU (C sources inside, the Linux binary, and win64 where mingw-w64 "
+                                       "is installed)")
     fb.add_argument("--levels", type=int, help="number of levels N (default 5, or the building's)")
     fb.add_argument("--fmi", type=int, choices=[2, 3], default=2, help="FMI version (default 2)")
     fb.add_argument("--building", help="building TOML file whose values become the start values")
