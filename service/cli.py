@@ -129,9 +129,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
+    from hysid_service.schema import PREFIX, STRUCTURES
     payload = None
     if args.payload:
         payload = Path(args.payload[1:]).read_bytes() if args.payload.startswith("@") else args.payload.encode()
+    if not args.key.startswith(PREFIX + "/"):  # refused here: a service would just not answer for 10 s
+        print(f"hysid: error: key {args.key!r} is not under {PREFIX}/: the service answers keys such as "
+              f"{PREFIX}/<structure>/status, {PREFIX}/<structure>/estimate and {STRUCTURES}", file=sys.stderr)
+        return 2
     with _client(args) as client:
         replies = client.get(args.key, payload)
     if not replies:

@@ -491,6 +491,14 @@ def test_client_commands_without_a_service_exit_2_with_one_line_naming_the_endpo
     assert len(lines) == 1 and lines[0].startswith("hysid: error: cannot reach the service at " + endpoint), lines
 
 
+def test_a_query_outside_the_key_space_is_refused_at_once_naming_the_key_space():
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", "query", "b1", "--connect",
+                          f"tcp/127.0.0.1:{free_port()}", "--timeout", "30"],
+                         capture_output=True, text=True, timeout=20)  # under the 30 s a reply would be awaited
+    assert out.returncode == 2, out
+    assert "key 'b1' is not under hysid/" in out.stderr and "hysid/<structure>/status" in out.stderr, out.stderr
+
+
 def test_a_data_box_loads_no_identification_code():
     """The client depends on the wire protocol only: no fmpy, no hysid library, no jobs."""
     code = ("import sys, hysid_service.client\n"
