@@ -232,7 +232,8 @@ def add_commands(sub) -> None:
     cf = sub.add_parser("configure", help="register or update a structure with the service")
     cf.add_argument("structure")
     cf.add_argument("--building", help="building TOML (initial guesses; default the paper's)")
-    cf.add_argument("--identify", help="parameters by FMU name (default: every k, c and Bouc-Wen parameter)")
+    cf.add_argument("--identify", help="parameters by FMU name (default: every k and c, and the Bouc-Wen "
+                                       "parameters of the nonlinear stories)")
     cf.add_argument("--measured", help="measured channels (default a[1..N])")
     cf.add_argument("--bounds")
     cf.add_argument("--noise")

@@ -91,6 +91,8 @@ def test_complete_stream_not_admitted_is_retried_until_its_deadline_then_refused
     assert receipt["status"] == "refused" and receipt["code"] == "storage" and "locked" in receipt["error"]
     assert st._open == {} and store.open_streams() == []
     assert store.records("b1")[0]["status"] == "gap"
+    events = [p for k, p in sent if k == "hysid/b1/status/events"]  # the README's status/events payloads
+    assert events == [{"record_id": "r2", "gap": events[0]["gap"]}] and "locked" in events[0]["gap"]
 
 
 def test_stream_limits_name_themselves(streams):
@@ -102,6 +104,8 @@ def test_stream_limits_name_themselves(streams):
     assert len(refused) == 1 and refused[0]["code"] == "limit" and "max_streams = 2" in refused[0]["error"]
     st.on_chunk("hysid/b1/stream/box1", _chunks("x1")[1])  # 4 samples in x1 now
     assert "max_samples = 3" in sent[-1][1]["error"]
+    events = [p for k, p in sent if k == "hysid/b1/status/events"]  # each refused chunk, with its code
+    assert [e["code"] for e in events] == ["limit", "limit"] and "max_streams = 2" in events[0]["error"]
 
 
 def test_committed_estimate_is_never_marked_failed(tmp_path, monkeypatch):

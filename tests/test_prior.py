@@ -283,3 +283,35 @@ def test_a_block_of_records_is_fitted_stacked(record):
                 assert np.allclose(up.result.std, stacked.std, rtol=0.02)
     assert monitor.posterior.block == ["r2"] and monitor.posterior.records == ["r0", "r1", "r2"]
     assert np.array_equal(monitor.posterior.base_mean, up.prior.mean)
+
+
+def test_the_paper_isolators_bouc_wen_parameters_are_not_in_the_data_and_the_prior_says_so():
+    """The README's account of the default prior: without it the paper's beta and gamma are undetermined
+    (relative std far above 10 %); with it the fit converges and they are prior-dominated, data share < 0.05."""
+    from hysid import el_centro
+    from hysid.problem import DEFAULT_PRIOR, add_noise
+
+    rng = np.random.default_rng(1)
+    truth, record = Building.paper(), el_centro(4.0)
+    with Simulator(5, outputs=CHANNELS) as sim:
+        clean = sim.run(truth, record)
+    guess = initial_guess(truth, rng)
+    data = add_noise({c: clean[c] for c in CHANNELS}, 0.05, rng)
+    bouc_wen = ["beta[1]", "gamma[1]"]
+    fits = {}
+    with ResponseModel(Problem.create(guess, record, data, PAPER_PARAMETERS), workers=2) as model:
+        for prior in (None, DEFAULT_PRIOR):
+            problem = Problem.create(guess, record, data, PAPER_PARAMETERS, prior=prior)
+            fits[prior] = (problem, identify(problem, Options(max_iterations=20, restarts=0), model))
+    problem, ml = fits[None]
+    with np.errstate(divide="ignore"):  # alpha[1] ends on its bound 0
+        relative = dict(zip(ml.names, ml.std / np.abs(ml.values)))
+    assert all(relative[n] > 0.1 for n in bouc_wen) and set(bouc_wen) <= set(ml.undetermined), relative
+    beta = ml.parameters["beta[1]"]
+    assert not ml.converged and beta > 100 * truth.beta[0], beta  # drifting: about 700 after 20 iterations
+    assert all(relative[f"k[{i}]"] < 0.01 for i in range(1, 6)), relative  # the stiffnesses are in the data
+    problem, map_ = fits[DEFAULT_PRIOR]
+    share = dict(zip(map_.names, map_.data_share))
+    assert map_.converged, map_.reason
+    assert all(share[n] < 0.05 for n in bouc_wen) and set(bouc_wen) <= set(map_.prior_dominated), share
+    assert all(share[f"k[{i}]"] > 0.99 for i in range(1, 6)), share
