@@ -199,32 +199,10 @@ def add_commands(sub) -> None:
     sv.add_argument("--workers", type=int, default=1, help="identification worker processes (default 1)")
     sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
     sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
-    d = Limits()
-    sv.add_argument("--max-payload", type=int, default=d.max_payload, help="largest payload in bytes (default 8 MiB)")
-    sv.add_argument("--max-samples", type=int, default=d.max_samples,
-                    help=f"most samples per channel of a record (default {d.max_samples})")
-    sv.add_argument("--max-channels", type=int, default=d.max_channels,
-                    help=f"most channels of a record (default {d.max_channels})")
-    sv.add_argument("--max-structures", type=int, default=d.max_structures,
-                    help=f"most structures served (default {d.max_structures})")
-    sv.add_argument("--max-levels", type=int, default=d.max_levels,
-                    help=f"most levels of a structure's building (default {d.max_levels})")
-    sv.add_argument("--max-duration", type=float, default=d.max_duration,
-                    help=f"longest record in seconds (default {d.max_duration:g})")
-    sv.add_argument("--max-steps", type=int, default=d.max_steps,
-                    help=f"most RK4 steps of one simulation of a record, samples x substeps of hmax "
-                         f"(default {d.max_steps})")
-    sv.add_argument("--max-chunks", type=int, default=d.max_chunks,
-                    help=f"most chunks of a streamed record (default {d.max_chunks})")
-    sv.add_argument("--max-streams", type=int, default=d.max_streams,
-                    help=f"most streamed records of one structure incomplete at a time (default {d.max_streams})")
-    sv.add_argument("--max-listing", type=int, default=d.max_listing,
-                    help=f"most entries of a records, estimates or alerts reply, the latest (default {d.max_listing})")
-    sv.add_argument("--rate-limit", type=float, default=d.rate_limit,
-                    help="records per second per structure, bursts of twice that (default 0: no limit)")
-    sv.add_argument("--job-timeout", type=float, default=d.job_timeout,
-                    help=f"wall-clock seconds one identification may take before it is cancelled "
-                         f"(default {d.job_timeout:g})")
+    for f in fields(Limits):
+        shown = f"{f.default:g}" if isinstance(f.default, float) else str(f.default)
+        sv.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
+                        help=f"{f.metadata['help']} (default {shown})")
     sv.add_argument("--gap-timeout", type=float, default=10.0,
                     help="seconds after its last chunk that an incomplete streamed record is reported as a gap")
     sv.set_defaults(func=cmd_serve)

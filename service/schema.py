@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import fastjsonschema
 import numpy as np
@@ -167,18 +167,26 @@ def limit_error(message: str, name: str, value: float) -> SchemaError:
 class Limits:
     """What the service accepts (`hysid serve` options); each refusal names the limit and its value."""
 
-    max_payload: int = 8 * 1024 * 1024  # bytes
-    max_samples: int = 200_000  # per channel of a record
-    max_channels: int = 64
-    max_structures: int = 1000
-    max_levels: int = 50  # of a config's building: every new number of levels compiles an FMU
-    max_duration: float = 1000.0  # seconds of record
-    max_steps: int = 4_000_000  # RK4 steps of one simulation of a record: samples x substeps of hmax
-    max_chunks: int = 10_000  # per streamed record
-    max_streams: int = 16  # streamed records of one structure incomplete at a time
-    rate_limit: float = 0.0  # records per second per client (0: no limit); burst of twice that
-    job_timeout: float = 600.0  # wall-clock seconds one identification may take
-    max_listing: int = 1000  # entries of a records, estimates or alerts reply (the latest ones)
+    # each limit's help is its `hysid serve` option's (--max-payload, ...): one source for both
+    max_payload: int = field(default=8 * 1024 * 1024, metadata={"help": "largest payload in bytes"})
+    max_samples: int = field(default=200_000, metadata={"help": "most samples per channel of a record"})
+    max_channels: int = field(default=64, metadata={"help": "most channels of a record"})
+    max_structures: int = field(default=1000, metadata={"help": "most structures served"})
+    max_levels: int = field(default=50, metadata={  # every new number of levels compiles an FMU
+        "help": "most levels of a structure's building"})
+    max_duration: float = field(default=1000.0, metadata={"help": "longest record in seconds"})
+    max_steps: int = field(default=4_000_000, metadata={
+        "help": "most RK4 steps of one simulation of a record, samples x substeps of hmax"})
+    max_chunks: int = field(default=10_000, metadata={"help": "most chunks of a streamed record"})
+    max_streams: int = field(default=16, metadata={
+        "help": "most streamed records of one structure incomplete at a time"})
+    rate_limit: float = field(default=0.0, metadata={
+        "help": "records per second per structure, bursts of twice that; 0: no limit"})
+    job_timeout: float = field(default=600.0, metadata={
+        "help": "wall-clock seconds one identification may take before it is cancelled"})
+    max_listing: int = field(default=1000, metadata={
+        "help": "most entries of a records or estimates reply, of the alerts in a status reply and of "
+                "hysid/_structures, the latest"})
 
     def to_json(self) -> dict:
         return asdict(self)
