@@ -89,11 +89,6 @@ class WorkerProcess:
         os.close(job_r)
         os.close(res_w)
         self.jobs, self.results = Connection(job_w, readable=False), Connection(res_r, writable=False)
-        self.ready = False
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
 
     def run(self, job: tuple, budget: float, stop: threading.Event) -> dict | None:
         """Send a job and wait for its estimate: JobFailed with the reason when the job fails, the worker
@@ -101,8 +96,7 @@ class WorkerProcess:
         try:
             self.jobs.send(job)
         except OSError:
-            code = self.proc.wait()
-            raise JobFailed(f"the identification worker crashed (exit status {code}); it was replaced") from None
+            raise self._crashed() from None
         end = time.monotonic() + budget
         while True:
             if stop.is_set():
@@ -117,14 +111,16 @@ class WorkerProcess:
                     continue
                 kind, value = self.results.recv()
             except (EOFError, OSError):
-                code = self.proc.wait()
-                raise JobFailed(f"the identification worker crashed (exit status {code}); it was replaced") from None
-            if kind == "ready":
-                self.ready = True
+                raise self._crashed() from None
+            if kind == "ready":  # the worker's imports are done; its job follows
                 continue
             if kind == "ok":
                 return value
             raise JobFailed(value)
+
+    def _crashed(self) -> JobFailed:
+        """The failure of a job whose worker died: its exit status, once it is reaped."""
+        return JobFailed(f"the identification worker crashed (exit status {self.proc.wait()}); it was replaced")
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -158,7 +154,6 @@ class Dispatcher:
         self.workers: list[WorkerProcess | None] = [None] * max(1, workers)
         self._threads = [threading.Thread(target=self._loop, args=(i,), name=f"hysid-dispatch-{i}", daemon=True)
                          for i in range(len(self.workers))]
-        self.replaced = 0
 
     def start(self) -> None:
         for t in self._threads:
@@ -169,7 +164,6 @@ class Dispatcher:
         if w is None or not w.alive():
             if w is not None:
                 w.kill()
-                self.replaced += 1
             w = self.workers[i] = WorkerProcess()
         return w
 
@@ -216,6 +210,3 @@ class Dispatcher:
         for w in self.workers:
             if w is not None:
                 w.kill()
-
-    def pids(self) -> list[int]:
-        return [w.pid for w in self.workers if w is not None and w.alive()]

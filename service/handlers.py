@@ -18,8 +18,6 @@ if TYPE_CHECKING:
 log = logging.getLogger("hysid.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 DEFERRED = object()  # a handler's answer when another thread replies and releases the query
-SUFFIXES = ("config", "ingest", "estimate", "estimates", "records", "record", "posterior", "status", "export/fmu",
-            "export/modelica")
 
 
 class Handlers:
@@ -34,7 +32,7 @@ class Handlers:
              "records": self.records, "record": self.record, "posterior": self.posterior, "status": self.status,
              "export/fmu": self.export,
              "export/modelica": self.export}
-        return {suffix: self.guard(h[suffix]) for suffix in SUFFIXES}
+        return {suffix: self.guard(fn) for suffix, fn in h.items()}
 
     def guard(self, handler):
         """A callback that replies with the handler's answer, or an error reply {"error", "code"}."""

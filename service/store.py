@@ -228,15 +228,6 @@ class Store:
                           (structure,))
         return dict(json.loads(rows[0][2]), id=rows[0][0], created=rows[0][1]) if rows else None
 
-    def first_estimate(self, structure: str) -> dict | None:
-        rows = self._read("SELECT id, created, data FROM estimates WHERE structure = ? ORDER BY id LIMIT 1",
-                          (structure,))
-        return dict(json.loads(rows[0][2]), id=rows[0][0], created=rows[0][1]) if rows else None
-
-    def add_alert(self, structure: str, data: dict) -> None:
-        self._write("INSERT INTO alerts (structure, created, data) VALUES (?, ?, ?)",
-                    (structure, time.time(), json.dumps(data)))
-
     def alerts(self, structure: str, limit: int = -1) -> list[dict]:
         """The latest `limit` alerts (all when negative), oldest first."""
         return [json.loads(r[0]) for r in self._read(
