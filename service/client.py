@@ -68,14 +68,17 @@ class Client:
                 out.append((False, r.err.payload.to_bytes()))
         return out
 
-    def request(self, key_expr: str, payload: dict | bytes | None = None, timeout: float | None = None) -> dict:
-        """One JSON answer; ServiceError with the service's reason and code on an error reply or no reply."""
-        body = dumps(payload) if isinstance(payload, dict) else payload
-        replies = self.get(key_expr, body, timeout)
+    def replies(self, key_expr: str, payload: bytes | None = None, timeout: float | None = None) -> list:
+        """All replies to a query, as `get`; ServiceError (code no_reply) when there is none."""
+        replies = self.get(key_expr, payload, timeout)
         if not replies:
             raise ServiceError(f"no reply on {key_expr} from {self.endpoint} within {timeout or self.timeout:g} s",
                                "no_reply")
-        ok, data = replies[0]
+        return replies
+
+    @staticmethod
+    def answer(key_expr: str, ok: bool, data: bytes) -> dict:
+        """One reply's JSON answer; ServiceError with the service's reason and code when it is an error reply."""
         try:
             answer = json.loads(data)
         except ValueError:
@@ -83,6 +86,11 @@ class Client:
         if not ok:
             raise ServiceError(answer.get("error", str(answer)), answer.get("code"))
         return answer
+
+    def request(self, key_expr: str, payload: dict | bytes | None = None, timeout: float | None = None) -> dict:
+        """One JSON answer; ServiceError with the service's reason and code on an error reply or no reply."""
+        body = dumps(payload) if isinstance(payload, dict) else payload
+        return self.answer(key_expr, *self.replies(key_expr, body, timeout)[0])
 
     def configure(self, structure: str, config: dict) -> dict:
         """Register or update a structure."""

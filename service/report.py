@@ -5,7 +5,6 @@ hysteresis loops of the latest record are simulated here, with the FMU, from the
 from __future__ import annotations
 
 import datetime as dt
-import json
 import re
 import time
 from dataclasses import dataclass, field
@@ -98,14 +97,9 @@ def gather(client: Client, structure: str, since: float | None = None, until: fl
 def structures(client: Client) -> tuple[list[str], bool]:
     """The structures every reachable service instance serves (hysid/_structures, all replies merged), and
     whether any instance's listing was truncated; ServiceError when none answers."""
-    replies = client.get(STRUCTURES)
-    if not replies:
-        raise ServiceError(f"no reply on {STRUCTURES} from {client.endpoint} within {client.timeout:g} s", "no_reply")
     names, truncated = set(), False
-    for ok, data in replies:
-        answer = json.loads(data)
-        if not ok:
-            raise ServiceError(answer.get("error", str(answer)), answer.get("code"))
+    for ok, data in client.replies(STRUCTURES):
+        answer = client.answer(STRUCTURES, ok, data)
         names.update(answer["structures"])
         truncated = truncated or bool(answer.get("truncated"))
     return sorted(names), truncated

@@ -24,7 +24,8 @@ class OpenStream:
     count: int
     box: str
     last: float
-    samples: dict[int, int] = field(default_factory=dict)  # chunk index -> samples in it
+    chunks: set[int] = field(default_factory=set)  # the indices received
+    samples: int = 0  # in those chunks, counted against max_samples
     deferred: str | None = None  # why a complete record could not be admitted yet
     complete_since: float | None = None
 
@@ -41,7 +42,8 @@ class Streams:
         for s, rid, count, last, box in store.open_streams():
             st = self._open[(s, rid)] = OpenStream(count, box or "box", last)
             for c in store.chunks(s, rid):
-                st.samples[c["index"]] = len(c["ag"])
+                st.chunks.add(c["index"])
+                st.samples += len(c["ag"])
 
     def _receipt(self, s: str, box: str, rid: str, status: str, exc: Exception | None = None) -> None:
         body = {"record_id": rid, "status": status}
@@ -73,16 +75,17 @@ class Streams:
                     st = OpenStream(count, box, time.time())
                 if st.count != count:
                     raise SchemaError(f"chunk of record {rid}: count {count}, earlier chunks said {st.count}")
-                if index in st.samples:
+                if index in st.chunks:
                     return  # a chunk recovered twice
-                total = sum(st.samples.values()) + len(data["ag"])
+                total = st.samples + len(data["ag"])
                 if total > self.limits.max_samples:
                     raise limit_error(f"record {rid}: {total} samples streamed", "max_samples",
                                       self.limits.max_samples)
                 self.store.add_chunk(s, rid, index, count, dict(data, box=box))
                 self._open[(s, rid)] = st
-                st.samples[index], st.last = len(data["ag"]), time.time()
-                if len(st.samples) == count:
+                st.chunks.add(index)
+                st.samples, st.last = total, time.time()
+                if len(st.chunks) == count:
                     self._assemble(s, rid, st)
         except (SchemaError, StoreError) as exc:
             log.warning("chunk on %s refused: %s", key_expr, exc)
@@ -140,10 +143,10 @@ class Streams:
         now = time.time()
         with self._lock:
             for (s, rid), st in list(self._open.items()):
-                if len(st.samples) == st.count:
+                if len(st.chunks) == st.count:
                     self._assemble(s, rid, st)
                 elif now - st.last > self.gap_timeout:
-                    reason = f"stream incomplete: {len(st.samples)} of {st.count} chunks after {self.gap_timeout:g} s"
+                    reason = f"stream incomplete: {len(st.chunks)} of {st.count} chunks after {self.gap_timeout:g} s"
                     self._give_up(s, rid, st, reason, SchemaError(reason))
 
     def janitor(self, stop: threading.Event) -> None:
