@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from hysid.building import Building, BuildingError
-from hysid.fmubuild import FMUBuildError, build_fmu
+from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
 from hysid.measurements import read_measurements, write_response_csv
-from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters
+from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
 from hysid.records import RecordError, load_record
 from hysid.simulator import SimulationError, Simulator
 
@@ -47,21 +47,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pairs(text: str | None, what: str) -> dict[str, str]:
-    """Parse "name=value,name=value" (names may hold brackets)."""
-    out: dict[str, str] = {}
-    for item in filter(None, (t.strip() for t in (text or "").split(","))):
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip() or not value.strip():
-            raise ProblemError(f"{what}: expected name=value, got {item!r}")
-        out[name.strip()] = value.strip()
-    return out
-
-
 def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
     """--bounds "alpha[1]=0:1,k[1]=1e3:" into {name: (lower, upper)}; an empty side is unbounded."""
     bounds = {}
-    for name, value in _pairs(text, "--bounds").items():
+    for name, value in name_values(text, "--bounds").items():
         lo, sep, hi = value.partition(":")
         try:
             bounds[name] = (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
@@ -75,7 +64,7 @@ def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
 def parse_noise(text: str | None) -> dict[str, float]:
     """--noise "a[1]=0.05,a[2]=0.04": noise standard deviation of each channel in its units."""
     try:
-        return {n: float(v) for n, v in _pairs(text, "--noise").items()}
+        return {n: float(v) for n, v in name_values(text, "--noise").items()}
     except ValueError as exc:
         raise ProblemError(f"--noise: {exc}") from None
 
@@ -153,11 +142,7 @@ def cmd_fmu_build(args: argparse.Namespace) -> int:
     if args.source_only:
         kind = "source FMU"
     else:
-        import zipfile
-        with zipfile.ZipFile(path) as z:
-            platforms = sorted({n.split("/")[1] for n in z.namelist()
-                                if n.startswith("binaries/") and n.count("/") > 1})
-        kind = f"FMU (sources and binaries for {', '.join(platforms)})"
+        kind = f"FMU (sources and binaries for {', '.join(fmu_platforms(path))})"
     print(f"wrote {path}: {kind}, FMI {args.fmi}.0, {building.levels} levels")
     return 0
 

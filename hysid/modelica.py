@@ -46,7 +46,7 @@ def _array(values) -> str:
 def _excitation(record: GroundMotion, input: str) -> list[str]:
     """Model Excitation: the record's ag between samples as the runner gives it to the FMU."""
     d = input_derivatives(record, input)
-    rows = ",\n      ".join("{" + ", ".join(repr(float(v)) for v in (a, *dk)) + "}" for a, dk in zip(record.ag, d))
+    rows = ",\n      ".join(_array((a, *dk)) for a, dk in zip(record.ag, d))
     return [f'  model Excitation "{record.name or "record"}: ag between samples as hysid reconstructs it ({input})"',
             f'    parameter Real t0(unit="s") = {float(record.t0)!r} "time of the first sample";',
             f'    parameter Real dt(unit="s") = {float(record.dt)!r} "sample interval";',

@@ -122,6 +122,17 @@ class Prior:
                 "correlation": corr.tolist()}
 
 
+def name_values(text: str | None, what: str, form: str = "name=value") -> dict[str, str]:
+    """Parse "name=value,name=value" (names may hold brackets); ProblemError naming `what` otherwise."""
+    out: dict[str, str] = {}
+    for item in filter(None, (t.strip() for t in (text or "").split(","))):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise ProblemError(f"{what}: expected {form}, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
 def _prior_std(text: str | float, name: str, value: float) -> float:
     """One prior std: a number (or "30%") is relative to the value, "+-X" is absolute."""
     if isinstance(text, bool):
@@ -173,12 +184,7 @@ def parse_prior(spec, names: list[str], values: np.ndarray) -> Prior | None:
     elif isinstance(spec, (int, float)) and not isinstance(spec, bool):
         per = {n: spec for n in names}
     elif isinstance(spec, str):
-        per = {}
-        for item in filter(None, (t.strip() for t in spec.split(","))):
-            name, sep, value = item.partition("=")
-            if not sep or not name.strip() or not value.strip():
-                raise ProblemError(f"prior: expected name=std, got {item!r}")
-            per[name.strip()] = value.strip()
+        per = name_values(spec, "prior", "name=std")
     elif isinstance(spec, Mapping):
         per = dict(spec)
     else:
@@ -259,7 +265,7 @@ class Problem:
                 parse_name(name, levels, PARAMETER_ARRAYS)
             except BuildingError as exc:
                 raise ProblemError(f"parameter to identify: {exc}") from None
-        all_bounds = {}
+        all_bounds, initial = {}, building.parameters()
         for name in names:
             lo, hi = DEFAULT_BOUNDS[name.split("[")[0]]
             if bounds and name in bounds:
@@ -270,14 +276,14 @@ class Problem:
                                        f"{bounds[name]!r}") from None
             if not lo < hi or math.isnan(lo) or math.isnan(hi):
                 raise ProblemError(f"bounds of {name}: need lower < upper, got [{lo}, {hi}]")
-            value = building.parameters()[name]
+            value = initial[name]
             if not lo <= value <= hi:
                 raise ProblemError(f"initial value {name} = {value} lies outside its bounds [{lo}, {hi}]")
             all_bounds[name] = (lo, hi)
         for name in (bounds or {}):
             if name not in names:
                 raise ProblemError(f"bounds given for {name!r}, which is not identified")
-        values = np.array([building.parameters()[n] for n in names])
+        values = np.array([initial[n] for n in names])
         return cls(building, experiments, names, all_bounds, parse_prior(prior, names, values))
 
     # ---- one record (the common case) ----
@@ -331,10 +337,6 @@ class Problem:
             rec = GroundMotion(e.record.ag[:n], e.record.dt, e.record.name, e.record.t0)
             experiments.append(Experiment(rec, {c: v[:n] for c, v in e.measured.items()}, dict(e.noise)))
         return Problem(self.building, experiments, self.identify, self.bounds, self.prior)
-
-    def with_start(self, values: np.ndarray) -> Problem:
-        """The same problem (same prior) with the building's identified values, the start, set to `values`."""
-        return Problem(self.building_with(values), self.experiments, self.identify, self.bounds, self.prior)
 
 
 def _experiment(record: GroundMotion, measured: Mapping[str, np.ndarray], noise: Mapping[str, float] | None,
