@@ -23,17 +23,17 @@ def config_h() -> Path:
     return c_sources() / "config.h"
 
 
-def value_references(path: Path | None = None) -> dict[str, int]:
+def value_references() -> dict[str, int]:
     """The VR_* defines of config.h: the one place value references are fixed."""
-    found = re.findall(r"^#define\s+VR_(\w+)\s+(\d+)\s*$", (path or config_h()).read_text(), flags=re.M)
+    found = re.findall(r"^#define\s+VR_(\w+)\s+(\d+)\s*$", config_h().read_text(), flags=re.M)
     return {name: int(value) for name, value in found}
 
 
-def config_number(name: str, path: Path | None = None) -> float:
+def config_number(name: str) -> float:
     """The number #defined as `name` in config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
-    match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", (path or config_h()).read_text(), flags=re.M)
+    match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", config_h().read_text(), flags=re.M)
     if not match:
-        raise RuntimeError(f"{path or config_h()}: {name} not found")
+        raise RuntimeError(f"{config_h()}: {name} not found")
     return float(match.group(1))
 
 
@@ -78,11 +78,6 @@ class Domain:
     rule: str
     bound_lower: float
     bound_lower_open: bool
-
-    def accepts(self, value: float) -> bool:
-        """Whether the FMU takes `value` (finite and inside the domain)."""
-        above = value > self.lower if self.lower_open else value >= self.lower
-        return math.isfinite(value) and above and value <= self.upper
 
 
 _DOMAIN_ROW = re.compile(r'X\(\s*(\w+)\s*,\s*"([^"]*)"\s*,\s*([^,]+),\s*(\d)\s*,\s*([^,]+),\s*"([^"]*)"\s*,'

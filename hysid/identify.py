@@ -239,14 +239,12 @@ class _Objective:
     marginalized) plus the prior's quadratic form, in scaled parameters."""
 
     def __init__(self, problem: Problem, opts: Options) -> None:
-        self.problem = problem
         self.data = stack([e.data() for e in problem.experiments])
-        groups, rows, given, floor = [], [], [], []
+        rows, given, floor = [], [], []
         offset = 0
         for e in problem.experiments:
             n, nc = e.samples, len(e.channels)
             for c, name in enumerate(e.channels):
-                groups.append(np.full(n, len(rows)))
                 rows.append(offset + c + nc * np.arange(n))
                 s = e.noise[name]
                 given.append(np.nan if s is None else s)
@@ -453,8 +451,8 @@ def _continued(problem: Problem, objective: _Objective, opts: Options, model: Re
                     chi2_tol=max(opts.chi2_tol, WARMUP_CHI2))
     for duration in _windows(problem, opts):
         sub = problem.window(duration)
-        warm = _solve(sub, _Objective(sub, opts), loose, model.view(sub), theta, warmup=True)
-        theta = np.clip(warm.values / problem.scale, lo, hi)
+        warm = _iterate(sub, _Objective(sub, opts), loose, model.view(sub), theta, warmup=True)[0]
+        theta = np.clip(warm.point.theta * sub.scale / problem.scale, lo, hi)  # via the values: sub's scale
     return _solve(problem, objective, opts, model, theta)
 
 
@@ -479,8 +477,19 @@ def _draw_start(problem: Problem, objective: _Objective, opts: Options, rng: np.
 
 
 def _solve(problem: Problem, objective: _Objective, opts: Options, model: ResponseModel,
-           theta: np.ndarray, warmup: bool = False) -> IdentificationResult:
-    """One run of the loop from scaled parameters `theta` (a `warmup` also stops at an exact fit)."""
+           theta: np.ndarray) -> IdentificationResult:
+    """One run of the loop from scaled parameters `theta`, and its result."""
+    state, converged, reason, iteration, history = _iterate(problem, objective, opts, model, theta)
+    # the covariance needs the sensitivities at the estimate: those of the last iteration when current
+    lo, hi = problem.scaled_bounds()
+    _ensure_sensitivities(state, objective, model, problem.scale, lo, hi, opts)
+    return _result(problem, objective, state, opts, converged, reason, iteration, history)
+
+
+def _iterate(problem: Problem, objective: _Objective, opts: Options, model: ResponseModel, theta: np.ndarray,
+             warmup: bool = False) -> tuple[_State, bool, str, int, list[Iteration]]:
+    """The loop from scaled parameters `theta` (a `warmup` also stops at an exact fit): the last state,
+    converged, the reason, iterations, history."""
     scale = problem.scale
     lo, hi = problem.scaled_bounds()
     names = problem.identify
@@ -536,25 +545,7 @@ def _solve(problem: Problem, objective: _Objective, opts: Options, model: Respon
             break
     if bar is not None:
         bar.close()
-    if warmup:
-        return _warm_result(problem, state, converged, reason, iteration, history)
-    # the covariance needs the sensitivities at the estimate: those of the last iteration when current
-    _ensure_sensitivities(state, objective, model, scale, lo, hi, opts)
-    return _result(problem, objective, state, opts, converged, reason, iteration, history)
-
-
-def _warm_result(problem: Problem, state: _State, converged: bool, reason: str, iteration: int,
-                 history: list[Iteration]) -> IdentificationResult:
-    """A warm-up fit's outcome: its values (no covariance is needed of it)."""
-    p = len(problem.identify)
-    nan = np.full(p, np.nan)
-    values = state.point.theta * problem.scale
-    return IdentificationResult(
-        names=list(problem.identify), values=values, initial=values, std=nan, correlation=np.full((p, p), np.nan),
-        covariance=np.full((p, p), np.nan), prior_std=nan, data_share=nan, singular_values=nan, undetermined=[],
-        prior_dominated=[], converged=converged, reason=reason, iterations=iteration, simulations=0, wall_time=0.0,
-        cost=state.point.objective, chi2=state.point.chi2, channels=[], noise_estimate=[], fit_test={}, restarts=0,
-        fitted=state.point.y, history=history)
+    return state, converged, reason, iteration, history
 
 
 def _ensure_sensitivities(state: _State, objective: _Objective, model: ResponseModel, scale: np.ndarray,
@@ -591,7 +582,7 @@ def _stationary(state: _State, objective: _Objective, opts: Options, lo: np.ndar
     or stuck."""
     J, r, theta = state.J, state.point.r, state.point.theta
     g = J.T @ r  # the descent direction: a bound that it points out of holds its parameter (KKT)
-    g = np.where(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)), 0.0, g)
+    g = np.where(_outward(theta, lo, hi, g), 0.0, g)
     norms = np.linalg.norm(J, axis=0) * max(float(np.linalg.norm(r)), 1e-300)
     grad = float(np.max(np.abs(g) / np.maximum(norms, 1e-300)))
     relative = objective.relative_residual(state.point)
@@ -618,7 +609,7 @@ def _damped_step(state: _State, objective: _Objective, opts: Options, model: Res
         lam = min(lam_rule, state.lam_memory) if opts.adapt_lambda else lam_rule
         d = np.zeros(p)
         d[free] = svd.step(lam)
-        out = free & (((theta <= lo) & (d < 0)) | ((theta >= hi) & (d > 0)))
+        out = free & _outward(theta, lo, hi, d)
         if not out.any():
             break
         free &= ~out
@@ -652,10 +643,15 @@ def _damped_step(state: _State, objective: _Objective, opts: Options, model: Res
     return Step(d, lam_rule, lam, curve, opts.max_retries, None, 0.0)
 
 
+def _outward(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Which parameters sit on a bound that the direction `v` points out of (they are held there)."""
+    return ((theta <= lo) & (v < 0)) | ((theta >= hi) & (v > 0))
+
+
 def _gauss_newton_decrease(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """Decrease the undamped linear model promises: the part of r in the range of the free columns."""
     g = J.T @ r
-    free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
+    free = ~_outward(theta, lo, hi, g)
     if not free.any():
         return 0.0
     U, s, _ = np.linalg.svd(J[:, free], full_matrices=False)
@@ -686,14 +682,18 @@ def _geodesic(d, svd, free, state: _State, objective: _Objective, lam, opts, mod
 
 
 # ---------------------------------------------------------------------------------------------- result
-def _posterior(objective: _Objective, S: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Posterior covariance of the scaled parameters (J^T J + R^T R)^-1 and the data's singular values."""
-    Jw = S / sigma[objective.group][:, None]
-    A = np.vstack([Jw, objective.R])
+def _posterior(objective: _Objective, S: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Posterior covariance of the scaled parameters (J^T J + R^T R)^-1."""
+    A = np.vstack([S / sigma[objective.group][:, None], objective.R])
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     floor = s[0] * 1e-14 if s.size and s[0] > 0 else 1.0
     cov = (Vt.T / np.maximum(s, floor) ** 2) @ Vt
-    return (cov + cov.T) / 2, np.linalg.svd(Jw, compute_uv=False)
+    return (cov + cov.T) / 2
+
+
+def _data_share(objective: _Objective, cov: np.ndarray) -> np.ndarray:
+    """1 - posterior variance / prior variance per parameter (1 where the prior is flat)."""
+    return np.where(np.isfinite(objective.prior_var), 1 - np.diag(cov) / objective.prior_var, 1.0)
 
 
 def _fit_test(objective: _Objective, pt: _Point, p_eff: float, opts: Options) -> dict:
@@ -741,16 +741,18 @@ def _result(problem: Problem, objective: _Objective, state: _State, opts: Option
     scale = problem.scale
     names = problem.identify
     lo, hi = problem.scaled_bounds()
-    ssr = np.bincount(objective.group, pt.resid ** 2, minlength=objective.n.size)
-    # the estimated noise variances with the degrees of freedom the fit used (the data's share of the
-    # parameters, spread over the channels by their samples)
-    cov, sv = _posterior(objective, state.S, objective.sigma(ssr))
-    share = np.where(np.isfinite(objective.prior_var), 1 - np.diag(cov) / objective.prior_var, 1.0)
-    p_eff = float(np.clip(share, 0, 1).sum())
-    dof = np.maximum(objective.n - p_eff * objective.n / objective.data.size, 1.0)
-    sigma = objective.sigma(ssr, dof)
-    cov, sv = _posterior(objective, state.S, sigma)
-    share = np.where(np.isfinite(objective.prior_var), 1 - np.diag(cov) / objective.prior_var, 1.0)
+    cov = _posterior(objective, state.S, pt.sigma)
+    p_eff = float(np.clip(_data_share(objective, cov), 0, 1).sum())
+    sigma = pt.sigma
+    if not objective.known.all():  # given noise levels stand; estimated ones are
+        # re-estimated with the degrees of freedom the fit used (the data's share of the parameters,
+        # spread over the channels by their samples)
+        ssr = np.bincount(objective.group, pt.resid ** 2, minlength=objective.n.size)
+        dof = np.maximum(objective.n - p_eff * objective.n / objective.data.size, 1.0)
+        sigma = objective.sigma(ssr, dof)
+        cov = _posterior(objective, state.S, sigma)
+    share = _data_share(objective, cov)
+    sv = np.linalg.svd(state.S / sigma[objective.group][:, None], compute_uv=False)  # the data's alone
     cov_nat = cov * np.outer(scale, scale)
     std = np.sqrt(np.diag(cov_nat))
     with np.errstate(invalid="ignore", divide="ignore"):
