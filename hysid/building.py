@@ -86,8 +86,8 @@ class Building:
         if self.levels < 1:
             raise BuildingError("a building needs at least one level")
         lower, lower_open, upper = _domain_vectors(self.levels)
-        x = np.concatenate([getattr(self, name) for name in PARAMETER_ARRAYS])
-        # one vectorized test (a building is validated at every run of an identification)
+        x = self.vector()
+        # one vectorized test for every value
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(x) & np.where(lower_open, x > lower, x >= lower) & (x <= upper)
         if not ok.all():
@@ -149,6 +149,10 @@ class Building:
         for name in PARAMETER_ARRAYS:
             lines.append(f"{name} = [{', '.join(repr(float(v)) for v in getattr(self, name))}]")
         return "\n".join(lines) + "\n"
+
+    def vector(self) -> np.ndarray:
+        """The parameters as the FMU's arrays m, k, ..., A end to end (the order of its value references)."""
+        return np.concatenate([getattr(self, name) for name in PARAMETER_ARRAYS])
 
     def parameters(self) -> dict[str, float]:
         """Every parameter by FMU name ("k[1]", ...)."""

@@ -113,11 +113,7 @@ def compile_binary(root: Path, fmi: int) -> Path:
         raise FMUBuildError(f"building the binary is supported on Linux only, not {sys.platform}; "
                             "compile the source FMU with fmpy.build.build_platform_binary")
     out = root / "binaries" / binary_dir(fmi) / f"{MODEL_IDENTIFIER}.so"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sources = [str(root / "sources" / f) for f in SOURCE_FILES[fmi]]
-    _compile([compiler(), *CFLAGS, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out), "-lm"],
-             "the FMU")
-    return out
+    return _compile_fmu(root, fmi, [compiler(), *CFLAGS], out, ["-lm"], "the FMU")
 
 
 def compile_windows_binary(root: Path, fmi: int) -> Path:
@@ -127,10 +123,14 @@ def compile_windows_binary(root: Path, fmi: int) -> Path:
         raise FMUBuildError(f"no mingw-w64 cross compiler found: install {WINDOWS_CC} (Debian package "
                             "gcc-mingw-w64-x86-64) or set CC_WIN64 to build the win64 binary")
     out = root / "binaries" / WINDOWS_PLATFORM[fmi] / f"{MODEL_IDENTIFIER}.dll"
+    return _compile_fmu(root, fmi, [cc, *WINDOWS_CFLAGS], out, [], "the FMU's win64 binary")
+
+
+def _compile_fmu(root: Path, fmi: int, cc: list[str], out: Path, libs: list[str], what: str) -> Path:
+    """Compile the FMU's sources in `root` with the compiler command `cc` into the shared library `out`."""
     out.parent.mkdir(parents=True, exist_ok=True)
     sources = [str(root / "sources" / f) for f in SOURCE_FILES[fmi]]
-    _compile([cc, *WINDOWS_CFLAGS, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out)],
-             "the FMU's win64 binary")
+    _compile([*cc, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out), *libs], what)
     return out
 
 

@@ -69,7 +69,7 @@ class ResponseModel:
         self.outputs = list(dict.fromkeys(c for e in self.experiments for c in e.channels))
         self._cols = [[self.outputs.index(c) for c in e.channels] for e in self.experiments]
         levels = self.building.levels
-        self._base = np.concatenate([getattr(self.building, a) for a in PARAMETER_ARRAYS])
+        self._base = self.building.vector()
         self._where = np.array([PARAMETER_ARRAYS.index(a) * levels + i
                                 for a, i in (parse_name(n, levels, PARAMETER_ARRAYS) for n in self.names)], int)
 

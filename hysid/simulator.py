@@ -255,7 +255,7 @@ class Simulator:
         """The building's parameters as `run_parameters` takes them: the FMU's arrays m, k, ..., A end to end."""
         if building.levels != self.levels:
             raise BuildingError(f"the simulator's FMU has {self.levels} levels, the building {building.levels}")
-        return np.concatenate([getattr(building, a) for a in PARAMETER_ARRAYS])
+        return building.vector()
 
     def run(self, building: Building, record: GroundMotion, hmax: float | None = None, input: str | None = None,
             interpolation: str | None = None) -> Response:
