@@ -326,7 +326,12 @@ Status model_do_step(ModelInstance *comp, double currentTime, double h) {
     st->ag[0] = input_at(a, h);
     st->ag[1] += h * (st->ag[2] + 0.5 * h * st->ag[3]);
     st->ag[2] += h * st->ag[3];
-    comp->cacheValid = 0;
+    /* the step's last right-hand side was at this state and input (tau = h, input_at(a, h) = ag[0]):
+     * it is what model_update would compute again for the outputs read next */
+    memcpy(comp->der, k, sizeof(comp->der));
+    memcpy(comp->f, w.f, sizeof(comp->f));
+    memcpy(comp->fs, w.fs, sizeof(comp->fs));
+    comp->cacheValid = 1;
     return StatusOK;
 }
 
