@@ -4,6 +4,7 @@
  * doStep, get the requested outputs into the caller's array.  No globals: one call per instance
  * may run in each thread.  It also reconstructs ag between samples (the derivatives it gives). */
 #include <stddef.h>
+#include <string.h>
 
 #include "fmi2FunctionTypes.h"
 #include "fmi3FunctionTypes.h"
@@ -126,17 +127,6 @@ LOOP_EXPORT int hysid_input_derivatives(int kind, const double *ag, size_t n, do
     return 0;
 }
 
-static void derivatives_at(int kind, const double *ag, const double *d, size_t k, double dt, double out[3]) {
-    if (kind == INPUT_LINEAR) {
-        out[0] = (ag[k + 1] - ag[k]) / dt;
-        out[1] = out[2] = 0.0;
-    } else {
-        out[0] = d[3 * k];
-        out[1] = d[3 * k + 1];
-        out[2] = d[3 * k + 2];
-    }
-}
-
 /* One record through an FMI 2 co-simulation instance that is initialized (in step mode).
  * ag: n samples every dt from t0; kind: an INPUT_*; work: 5n doubles; out: n rows of nOut values
  * (row 0 before the first step).  Returns the worst status up to the first error (which stops the
@@ -149,7 +139,7 @@ LOOP_EXPORT int hysid_run_fmi2(fmi2Component c, fmi2SetRealTYPE *setReal,
     const int order = hysid_input_order(kind);
     const fmi2ValueReference vr[3] = {agVr, agVr, agVr};
     const fmi2Integer orders[3] = {1, 2, 3};
-    double *d = work + 2 * n, derivatives[3];
+    double *d = work + 2 * n;
     int worst = fmi2OK, status;
     size_t k;
     *failedStep = -1;
@@ -167,8 +157,7 @@ LOOP_EXPORT int hysid_run_fmi2(fmi2Component c, fmi2SetRealTYPE *setReal,
         if (status <= fmi2Warning && order > 0) {
             worst = status > worst ? status : worst;
             call = CALL_SET_DERIVATIVES;
-            derivatives_at(kind, ag, d, k, dt, derivatives);
-            status = setRealInputDerivatives(c, vr, (size_t)order, orders, derivatives);
+            status = setRealInputDerivatives(c, vr, (size_t)order, orders, d + 3 * k);
         }
         if (status <= fmi2Warning) {
             worst = status > worst ? status : worst;
@@ -215,7 +204,7 @@ LOOP_EXPORT int hysid_run_fmi3(fmi3Instance c, fmi3SetFloat64TYPE *setFloat64, f
     for (k = 0; k + 1 < n; k++) {
         int call = CALL_SET;
         values[0] = ag[k];
-        if (order > 0) derivatives_at(kind, ag, d, k, dt, values + 1);
+        if (order > 0) memcpy(values + 1, d + 3 * k, 3 * sizeof(double));
         status = setFloat64(c, inputVr, (size_t)(1 + order), values, (size_t)(1 + order));
         if (status <= fmi3Warning) {
             worst = status > worst ? status : worst;
