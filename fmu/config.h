@@ -41,9 +41,6 @@
 #endif
 
 #define MODEL_IDENTIFIER IsolatedShearBuilding
-#define HYSID_STRING_(x) #x
-#define HYSID_STRING(x) HYSID_STRING_(x)
-#define MODEL_NAME HYSID_STRING(MODEL_IDENTIFIER)
 
 /* log categories: X(index constant, name in the modelDescription) */
 #define LOG_CATEGORIES(X)                   \

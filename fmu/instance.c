@@ -145,13 +145,16 @@ Status instance_unsupported(ModelInstance *comp, const char *function) {
 
 /* ---- FMU state ---- */
 
+/* *state, allocated when the importer passes NULL (FMI: the FMU then owns it); 0 when out of memory */
+static int state_storage(ModelInstance *comp, void **state, const char *function) {
+    if (!*state) *state = comp->allocate(comp, sizeof(ModelState));
+    if (!*state) model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: out of memory", function);
+    return *state != NULL;
+}
+
 Status instance_get_fmu_state(ModelInstance *comp, void **state, const char *function) {
     if (model_null_pointer(comp, function, "FMUstate", state)) return StatusError;
-    if (!*state) *state = comp->allocate(comp, sizeof(ModelState));
-    if (!*state) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: out of memory", function);
-        return StatusError;
-    }
+    if (!state_storage(comp, state, function)) return StatusError;
     memcpy(*state, &comp->st, sizeof(ModelState));
     return StatusOK;
 }
@@ -212,11 +215,7 @@ Status instance_deserialize(ModelInstance *comp, const unsigned char *buffer, si
                   NLEVELS);
         return StatusError;
     }
-    if (!*state) *state = comp->allocate(comp, sizeof(ModelState));
-    if (!*state) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: out of memory", function);
-        return StatusError;
-    }
+    if (!state_storage(comp, state, function)) return StatusError;
     memcpy(*state, &s.st, sizeof(ModelState));
     return StatusOK;
 }
