@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 import baseline  # noqa: E402
+from forward_run import yielding_n1  # noqa: E402
 from reference import reference_response, relative_rms  # noqa: E402
 
 from hysid import Building, Simulator, el_centro  # noqa: E402
@@ -45,12 +46,10 @@ for name, b in PAYLOAD["cases"].items():
 def cases() -> dict[str, Building]:
     paper_n1 = Building.paper()
     paper_n1.n[0] = 1.0
-    yielding_n1 = Building.yielding()
-    yielding_n1.n[0], yielding_n1.beta[0], yielding_n1.gamma[0] = 1.0, 50.0, 50.0
     eight = Building.yielding(8)
     eight.alpha[1], eight.beta[1], eight.gamma[1] = 0.5, 3000.0, 1000.0  # a second Bouc-Wen story
     return {"paper (n=2)": Building.paper(), "paper, n=1": paper_n1, "yielding (n=2, 1 cm)": Building.yielding(),
-            "yielding, n=1 (1 cm)": yielding_n1, "N=8, two Bouc-Wen stories": eight}
+            "yielding, n=1 (1 cm)": yielding_n1(), "N=8, two Bouc-Wen stories": eight}
 
 
 def error(values: np.ndarray, ref: dict) -> float:

@@ -32,13 +32,15 @@ from hysid.identify import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, add_noise
 from hysid.sequential import Monitor, cusum_threshold
 from hysid.synthetic import kanai_tajimi
+from hysid_service.payloads import ALERT_RATE, FORGETTING
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from monte_carlo import draw_start  # noqa: E402
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
 NAMES = PAPER_PARAMETERS
-FORGETTING, ALERT_RATE = 0.001, 0.001  # the service's defaults (hysid_service.schema)
+#: the CUSUM's threshold for the stiffnesses at the service's alert rate
+THRESHOLD = cusum_threshold(ALERT_RATE, sum(n.startswith("k[") for n in NAMES))
 
 
 def records(truth: Building, count: int, rng: np.random.Generator, sim: Simulator, loss: tuple | None = None):
@@ -146,7 +148,7 @@ def part_b(runs: int, opts: Options) -> bool:
         return True
     truth = Building.paper()
     rng = np.random.default_rng(12)
-    threshold = cusum_threshold(ALERT_RATE, 5)
+    threshold = THRESHOLD
     found, false = [], 0
     t0 = time.perf_counter()
     with Simulator(5, outputs=CHANNELS) as sim:
@@ -170,7 +172,7 @@ def part_c(count: int, opts: Options) -> bool:
         return True
     truth = Building.paper()
     rng = np.random.default_rng(13)
-    threshold = cusum_threshold(ALERT_RATE, 5)
+    threshold = THRESHOLD
     alarms, done = 0, 0
     t0 = time.perf_counter()
     with Simulator(5, outputs=CHANNELS) as sim:
