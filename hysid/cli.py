@@ -12,9 +12,9 @@ import numpy as np
 
 from hysid.building import Building, BuildingError
 from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
-from hysid.measurements import read_measurements, write_response_csv
+from hysid.measurements import load_measured, read_measurements, write_response_csv
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
-from hysid.records import RecordError, load_record
+from hysid.records import GroundMotion, RecordError, load_record
 from hysid.simulator import SimulationError, Simulator
 
 __all__ = ["main", "parser", "parse_bounds", "parse_noise", "read_measurements", "write_response_csv"]
@@ -29,9 +29,23 @@ def _building(path: str | None, levels: int | None = None) -> Building:
     return Building.paper(levels or 5)
 
 
+def print_note(text: str) -> None:
+    """Tell the user what was done to the input data, on standard error (standard output is the command's)."""
+    print(f"hysid: note: {text}", file=sys.stderr)
+
+
+def measured_inputs(specs: list[str], station: str | None) -> list[tuple[GroundMotion, dict[str, np.ndarray]]]:
+    """identify's --measured inputs: CSV files, and event folders of V2 files read through the --station file."""
+    folders = {s for s in specs if Path(s).is_dir()}
+    if station is not None and not folders:
+        raise RecordError(f"--station {station} names the channels of an event folder of V2 files, and no --measured "
+                          "is a folder")
+    return [load_measured(s, station if s in folders else None, print_note) for s in specs]
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     building = _building(args.building)
-    record = load_record(args.record, args.units)
+    record = load_record(args.record, args.units, args.station, print_note)
     if args.duration:
         record = record.truncated(args.duration)
     with Simulator(building.levels, args.fmi, input=args.input) as sim:
@@ -75,7 +89,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.sensitivity import default_workers
 
     building = _building(args.building)
-    pairs = [read_measurements(path) for path in args.measured]
+    pairs = measured_inputs(args.measured, args.station)
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
         default_parameters(building)
@@ -176,7 +190,9 @@ def parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="simulate a building under a ground-acceleration record")
     s.add_argument("--building", help="building TOML file (default: the paper's building)")
-    s.add_argument("--record", default="elcentro", help="'elcentro' (default), a PEER .AT2 file or a CSV file")
+    s.add_argument("--record", default="elcentro", help="'elcentro' (default), a PEER .AT2 file, a CSV file, a V2 "
+                                                        "file, or an event folder of V2 files (with --station)")
+    s.add_argument("--station", help="station file (TOML) that names the ground channel of an event folder")
     s.add_argument("--units", choices=["g", "m/s2"], help="units of a CSV record (default m/s2)")
     s.add_argument("--duration", type=float, default=4.0, help="seconds of the record to use (default 4)")
     s.add_argument("--out", default="response.csv", help="CSV file t,ag,<outputs> (default response.csv)")
@@ -190,8 +206,10 @@ def parser() -> argparse.ArgumentParser:
     i = sub.add_parser("identify", help="identify parameters from measured responses")
     i.add_argument("--building", help="building TOML file: the initial guesses (default: the paper's)")
     i.add_argument("--measured", required=True, action="append",
-                   help="CSV with header t,ag,<measured outputs> (ag in m/s2); repeat it for several records of the "
-                        "same structure (one parameter set)")
+                   help="CSV with header t,ag,<measured outputs> (ag in m/s2), or an event folder of V2 files (with "
+                        "--station); repeat it for several records of the same structure (one parameter set)")
+    i.add_argument("--station", help="station file (TOML) that maps the channels of the event folders to ag and "
+                                     "a[i]")
     i.add_argument("--identify", help='parameters by FMU name, e.g. "k[1],c[1],alpha[1]" (default: every k and '
                                       "c, and the Bouc-Wen parameters of each nonlinear story)")
     i.add_argument("--out", default="result.json", help="result JSON (default result.json)")

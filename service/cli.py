@@ -68,11 +68,14 @@ def cmd_configure(args: argparse.Namespace) -> int:
 def cmd_send(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from hysid.cli import _building
-    from hysid.measurements import read_measurements
+    from hysid.cli import _building, print_note
+    from hysid.measurements import load_measured
+    from hysid.records import RecordError
     from hysid_service.client import record_from_arrays
-    if args.record:
-        record, channels = read_measurements(args.record)
+    if args.record:  # a CSV, or an event folder of V2 files read through the station file
+        record, channels = load_measured(args.record, args.station, print_note)
+    elif args.station:
+        raise RecordError(f"--station {args.station} names the channels of an event folder: give it with --record")
     else:  # a simulated record of the building with noise, as a data box would send
         from hysid.problem import add_noise
         from hysid.records import el_centro
@@ -226,7 +229,9 @@ def add_commands(sub) -> None:
 
     se = sub.add_parser("send", help="send a record (acknowledged, retried) or stream it in chunks")
     se.add_argument("structure")
-    se.add_argument("--record", help="CSV t,ag,<channels> (default: simulate one)")
+    se.add_argument("--record", help="CSV t,ag,<channels>, or an event folder of V2 files with --station (default: "
+                                     "simulate one)")
+    se.add_argument("--station", help="station file (TOML) that maps the event folder's channels to ag and a[i]")
     se.add_argument("--record-id", help="id of the record (default: structure and time)")
     se.add_argument("--building", help="building to simulate (default the paper's)")
     se.add_argument("--duration", type=float, default=4.0)

@@ -1,0 +1,204 @@
+"""The station file: which strong-motion channel is the model's ground input `ag` and which are its
+outputs `a[i]`, and an event folder of V2 files read through it into a record and measured channels.
+
+A station file is TOML:
+
+    name = "Painter Street Overpass, transverse"   # optional
+    station = "89324"                               # optional: every file used must be of this station
+
+    [channels]                                      # model name = station channel number, or a table
+    ag = 3                                          # the ground input: base of the centre bent
+    "a[1]" = { channel = 7, sign = 1, scale = 1.0 } # level 1: the girder at the centre bent
+
+`sign` (+1 or -1: a sensor mounted the other way round) and `scale` (a positive factor) are optional;
+they multiply the channel after its conversion to m/s2. Channel numbers are the station's (line 8's
+`(Sta Chn: n)`, else its `Chan n`), which is also the number in CESMD's file names.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hysid.records import GroundMotion
+from hysid.strongmotion import StrongMotionError, V2Channel, read_event
+
+GROUND = "ag"
+_OUTPUT = re.compile(r"^a\[([1-9]\d*)\]$")
+_TOP_KEYS = {"name", "station", "channels"}
+_CHANNEL_KEYS = {"channel", "sign", "scale"}
+
+
+@dataclass(frozen=True)
+class ChannelUse:
+    """One station channel as the model uses it: its number and the factor on its values (sign * scale)."""
+
+    channel: int
+    sign: float = 1.0
+    scale: float = 1.0
+
+    @property
+    def factor(self) -> float:
+        """What the channel's values in m/s2 are multiplied by."""
+        return self.sign * self.scale
+
+
+def _channel_use(name: str, value, where: str) -> ChannelUse:
+    table = value if isinstance(value, dict) else {"channel": value}
+    if unknown := set(table) - _CHANNEL_KEYS:
+        raise StrongMotionError(f"{where}: channels.{name}: unknown keys {sorted(unknown)} "
+                                "(known: channel, sign, scale)")
+    number = table.get("channel")
+    if isinstance(number, bool) or not isinstance(number, int) or number < 1:
+        raise StrongMotionError(f"{where}: channels.{name}: the channel must be a station channel number (1, 2, ...), "
+                                f"not {number!r}")
+    sign, scale = table.get("sign", 1), table.get("scale", 1.0)
+    if sign not in (1, -1) or isinstance(sign, bool):
+        raise StrongMotionError(f"{where}: channels.{name}: sign must be 1 or -1, not {sign!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+        raise StrongMotionError(f"{where}: channels.{name}: scale must be a positive number, not {scale!r}")
+    return ChannelUse(number, float(sign), float(scale))
+
+
+@dataclass(frozen=True)
+class Station:
+    """A station file: the channel of the ground input and those of the FMU outputs `a[i]`."""
+
+    ground: ChannelUse
+    outputs: dict[str, ChannelUse] = field(default_factory=dict)
+    station: str | None = None
+    name: str = ""
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "station file") -> Station:
+        """A station from parsed TOML; refuses unknown keys, outputs other than a[i] and a channel used twice."""
+        if unknown := set(data) - _TOP_KEYS:
+            raise StrongMotionError(f"{where}: unknown keys {sorted(unknown)} (known: {', '.join(sorted(_TOP_KEYS))})")
+        channels = data.get("channels")
+        if not isinstance(channels, dict) or GROUND not in channels:
+            raise StrongMotionError(f"{where}: needs a [channels] table with the ground input, e.g. ag = 3")
+        uses = {n: _channel_use(n, v, where) for n, v in channels.items()}
+        for n in uses:
+            if n != GROUND and not _OUTPUT.match(n):
+                raise StrongMotionError(f"{where}: channels.{n}: a V2 file's acceleration is the ground input ag or a "
+                                        "level's absolute acceleration a[i] (i = 1, 2, ...)")
+        seen: dict[int, str] = {}
+        for n, use in uses.items():
+            if use.channel in seen:
+                raise StrongMotionError(f"{where}: channel {use.channel} is mapped to both {seen[use.channel]} and {n}")
+            seen[use.channel] = n
+        station = data.get("station")
+        if station is not None and not (isinstance(station, (str, int)) and not isinstance(station, bool)):
+            raise StrongMotionError(f"{where}: station must be the station number, e.g. \"89324\", not {station!r}")
+        name = data.get("name", "")
+        if not isinstance(name, str):
+            raise StrongMotionError(f"{where}: name must be text, not {name!r}")
+        outputs = {n: u for n, u in uses.items() if n != GROUND}
+        return cls(uses[GROUND], dict(sorted(outputs.items(), key=lambda kv: _level(kv[0]))),
+                   None if station is None else str(station), name)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Station:
+        """Read a station file."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, UnicodeDecodeError) as exc:
+            raise StrongMotionError(f"cannot read the station file {path}: {exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise StrongMotionError(f"{path}: not valid TOML: {exc}") from None
+        return cls.from_dict(data, str(path))
+
+    def uses(self) -> dict[str, ChannelUse]:
+        """Every model name with its channel: ag first, then a[1], a[2], ..."""
+        return {GROUND: self.ground, **self.outputs}
+
+
+def _level(name: str) -> int:
+    return int(_OUTPUT.match(name).group(1))
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    """An event read through a station file: the ground record and measured outputs (m/s2, common length)."""
+
+    record: GroundMotion
+    measured: dict[str, np.ndarray]
+    channels: dict[str, V2Channel]   # model name -> the V2 channel it came from
+    notes: tuple[str, ...] = ()      # what was done to the data that a user should know (cut lengths)
+
+
+def _select(folder: Path, station: Station, names: list[str]) -> dict[str, V2Channel]:
+    event = read_event(folder)
+    uses = station.uses()
+    missing = [f"{uses[n].channel} ({n})" for n in names if uses[n].channel not in event]
+    if missing:
+        raise StrongMotionError(f"{folder}: no V2 file of station channel {', '.join(missing)}; the folder holds "
+                                f"channels {', '.join(map(str, event))}")
+    chosen = {n: event[uses[n].channel] for n in names}
+    stations = {c.station for c in chosen.values()}
+    if station.station is not None and stations != {station.station}:
+        wrong = next(c for c in chosen.values() if c.station != station.station)
+        raise StrongMotionError(f"{wrong.path}: station {wrong.station}, the station file is for {station.station}")
+    if len(stations) > 1:
+        a, b = (next(c for c in chosen.values() if c.station == s) for s in sorted(stations)[:2])
+        raise StrongMotionError(f"{folder}: {a.path.name} is of station {a.station}, {b.path.name} of {b.station}")
+    return chosen
+
+
+def _common(folder: Path, chosen: dict[str, V2Channel]) -> tuple[int, tuple[str, ...]]:
+    """The interval all channels share (else an error naming two that differ) and a note where lengths differ."""
+    first = next(iter(chosen.values()))
+    for c in chosen.values():
+        if not math.isclose(c.dt, first.dt, rel_tol=1e-9):
+            raise StrongMotionError(f"{folder}: channel {first.channel} ({first.path.name}) is sampled every "
+                                    f"{first.dt:g} s, channel {c.channel} ({c.path.name}) every {c.dt:g} s")
+    sizes = {c.channel: c.accel.size for c in chosen.values()}
+    n = min(sizes.values())
+    if len(set(sizes.values())) == 1:
+        return n, ()
+    listed = ", ".join(f"{ch}: {k}" for ch, k in sizes.items())
+    return n, (f"{folder}: the channels differ in length ({listed} points); all are cut to the {n} they share "
+               f"({(n - 1) * first.dt:g} s), their first samples taken as simultaneous",)
+
+
+def read_event_record(folder: str | Path, station: Station | str | Path, outputs: bool = True) -> EventRecord:
+    """An event folder of V2 files read through a station file into the ground record `ag` and the measured
+    outputs (m/s2, sign and scale applied), cut to their common length (with a note). With `outputs`
+    False only the ground channel is taken (what a simulation needs); every V2 file of the folder is read.
+
+    Raises StrongMotionError for a missing channel, a station that differs, or channels of different dt."""
+    folder = Path(folder)
+    station = station if isinstance(station, Station) else Station.from_toml(station)
+    uses = station.uses()
+    chosen = _select(folder, station, list(uses) if outputs else [GROUND])
+    n, notes = _common(folder, chosen)
+    data = {name: c.accel_si[:n] * uses[name].factor for name, c in chosen.items()}
+    ground = chosen[GROUND]
+    record = GroundMotion(data.pop(GROUND), ground.dt, f"{folder.name} channel {ground.channel}")
+    return EventRecord(record, data, chosen, notes)
+
+
+
+def read_event_input(folder: str | Path, station: Station | str | Path | None, outputs: bool,
+                     note: Callable[[str], None] | None = None) -> EventRecord:
+    """An event folder with its station file as a command's input: refuses a station file given for something
+    that is not a folder and a folder without one; each note goes to `note`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise StrongMotionError(f"{folder}: a station file names the channels of an event folder of V2 files, and "
+                                "this is not a folder")
+    if station is None:
+        raise StrongMotionError(f"{folder} is a folder: an event of V2 files needs a station file that names its "
+                                "channels (--station)")
+    event = read_event_record(folder, station, outputs)
+    if outputs and not event.measured:
+        raise StrongMotionError(f"{folder}: the station file maps no output a[i], so nothing of the event is measured")
+    for text in event.notes if note else ():
+        note(text)
+    return event
