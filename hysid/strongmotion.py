@@ -41,6 +41,8 @@ from hysid.records import G, GroundMotion, RecordError
 MAX_BYTES = 64 * 2**20
 #: lines of the text header, where its labelled lines are looked for
 TEXT_HEADER_LINES = 25
+#: columns of a header line that are read (80 in the format, 81 seen): bounds the work of its patterns
+HEADER_COLUMNS = 160
 #: the acceleration block opens within these lines (numbered from 1; line 46 in every file seen)
 BLOCK_SEARCH = (26, 60)
 #: the layout of the data when the block's first line states no format (1979-1992 files): 8F10.3
@@ -120,10 +122,11 @@ class _Text:
     def find(self, pattern: re.Pattern, label: str, lines: range) -> tuple[int, re.Match]:
         """The first line in `lines` that holds `label` (case-insensitive), matched against `pattern`."""
         for i in lines:
-            if i < len(self.lines) and label in self.lines[i].lower():
-                match = pattern.search(self.lines[i])
+            line = self.lines[i][:HEADER_COLUMNS] if i < len(self.lines) else ""
+            if label in line.lower():
+                match = pattern.search(line)
                 if match is None:
-                    raise self.error(i, f"cannot read the {label!r} line: {self.lines[i].strip()!r}")
+                    raise self.error(i, f"cannot read the {label!r} line: {line.strip()[:100]!r}")
                 return i, match
         raise self.error(None, f"no {label!r} line in lines {lines.start + 1}-{lines.stop}")
 
@@ -134,7 +137,7 @@ class _Text:
         except ValueError:
             value = math.nan
         if text.translate(_NOT_NUMERIC) or not math.isfinite(value):
-            raise self.error(index, f"{what} {text.strip()!r} is not a number")
+            raise self.error(index, f"{what} {text.strip()[:40]!r} is not a number")
         return value
 
 
@@ -154,16 +157,17 @@ def _lines(path: Path) -> list[str]:
 
 _FIRST_LINE = re.compile(r"^\s*corrected\s+accelerogram\s*(\S*)", re.I)
 _STATION = re.compile(r"station\s+no\.?\s*(\d+)(?:\s+(\d+\.?\d*)\s*([NS])\s*,\s*(\d+\.?\d*)\s*([EW]))?", re.I)
-_CHANNEL = re.compile(r"^\s*chan\s*(\d+)\s*:\s*(.*?)\s*(?:\(\s*sta\s*chn\s*:\s*(\d+)\s*\))?\s*location\s*:\s*(.*?)\s*$",
-                      re.I)
-_POINTS = re.compile(r"^\s*(\d+)\s+points\s+of\s+instrument", re.I)
+# integers that are converted have at most 9 digits (int() refuses strings of more than 4300)
+_CHANNEL = re.compile(r"^\s*chan\s*(\d{1,9})\s*:\s*(.*?)\s*(?:\(\s*sta\s*chn\s*:\s*(\d{1,9})\s*\))?"
+                      r"\s*location\s*:\s*(.*?)\s*$", re.I)
+_POINTS = re.compile(r"^\s*(\d{1,9})\s+points\s+of\s+instrument", re.I)
 _INTERVAL = re.compile(r"intervals\s+of\s+(\S+?)\s*sec", re.I)
 _PEAK = re.compile(r"peak\s+acceleration\s*=\s*(\S+)\s+(\S+)\s+at\s+(\S+?)\s*sec", re.I)
 _RAMPS = re.compile(r"ramps\s+at\s*(\S+?)\s*-\s*(\S+)\s+and\s+(\S+?)\s*-\s*(\S+?)\s*cyc", re.I)
 _POINTS_3DB = re.compile(r"3\s*db\s+pts\s+at\s*(\S+)\s+and\s+(\S+?)\s*cyc", re.I)
-_BLOCK = re.compile(r"^\s*(\d+)\s+points\s+of\s+accel\s+data\s+equally\s+spaced\s+at\s+(\S+?)\s*sec", re.I)
+_BLOCK = re.compile(r"^\s*(\d{1,9})\s+points\s+of\s+accel\s+data\s+equally\s+spaced\s+at\s+(\S+?)\s*sec", re.I)
 _ANY_BLOCK = re.compile(r"^\s*\d+\s+points\s+of\s+(accel|veloc|displ)", re.I)
-_BLOCK_FORMAT = re.compile(r"\(\s*(\d+)\s*[fegd]\s*(\d+)\s*\.\s*\d+\s*\)", re.I)
+_BLOCK_FORMAT = re.compile(r"\(\s*(\d{1,9})\s*[fegd]\s*(\d{1,9})\s*\.\s*\d+\s*\)", re.I)
 _BLOCK_UNITS = re.compile(r"(?:units\s*:|,\s*in)\s*([a-z][a-z/0-9*^]*?)\.?(?=[\s)]|$)", re.I)
 
 
@@ -176,8 +180,8 @@ def _units(text: _Text, index: int, units: str) -> float:
 
 def _band(text: _Text, header: range) -> Band | None:
     for i in header:
-        if i < len(text.lines) and "filtered" in text.lines[i].lower():
-            line = text.lines[i]
+        line = text.lines[i][:HEADER_COLUMNS] if i < len(text.lines) else ""
+        if "filtered" in line.lower():
             if m := _RAMPS.search(line):
                 f = [text.number(i, v, "the filter frequency") for v in m.groups()]
                 return Band((f[0], f[1]), (f[2], f[3]), line.strip())
@@ -195,7 +199,7 @@ def _channel_line(text: _Text, header: range) -> tuple[int, int, str, str]:
 
 def _block_layout(text: _Text, index: int) -> tuple[int, int]:
     """Values per line and field width of the block opened on line `index`."""
-    m = _BLOCK_FORMAT.search(text.lines[index])
+    m = _BLOCK_FORMAT.search(text.lines[index][:HEADER_COLUMNS])
     if m is None:
         return DEFAULT_FORMAT
     per_line, width = int(m.group(1)), int(m.group(2))
@@ -231,7 +235,7 @@ def _values(text: _Text, start: int, n: int, layout: tuple[int, int]) -> tuple[n
         values.extend(parsed)
         if line[count * width:].strip():
             raise text.error(index, f"text after the {count} values of {width} columns each: "
-                                    f"{line[count * width:].strip()!r}")
+                                    f"{line[count * width:].strip()[:60]!r}")
         index += 1
     out = np.array(values)
     if (bad := np.flatnonzero(~np.isfinite(out))).size:  # 1e999 is a float, and not a number of a record
@@ -284,7 +288,7 @@ def read_v2(path: str | Path) -> V2Channel:
     if dt <= 0:
         raise text.error(i_dt, f"the interval {dt:g} s must be positive")
 
-    i_block, m_block = text.find(_BLOCK, "points of accel data", range(*[b - 1 for b in BLOCK_SEARCH]))
+    i_block, m_block = text.find(_BLOCK, "points of accel data", range(BLOCK_SEARCH[0] - 1, BLOCK_SEARCH[1]))
     n = int(m_block.group(1))
     if n != int(m.group(1)):
         raise text.error(i_block, f"the block states {n} points, line {i_points + 1} states {m.group(1)}")
@@ -293,7 +297,8 @@ def read_v2(path: str | Path) -> V2Channel:
     block_dt = text.number(i_block, m_block.group(2), "the interval")
     if not math.isclose(block_dt, dt, rel_tol=1e-6):
         raise text.error(i_block, f"the block's interval {block_dt:g} s differs from line {i_dt + 1}'s {dt:g} s")
-    if (mu := _BLOCK_UNITS.search(text.lines[i_block])) and _units(text, i_block, mu.group(1)) != to_si:
+    mu = _BLOCK_UNITS.search(text.lines[i_block][:HEADER_COLUMNS])
+    if mu and _units(text, i_block, mu.group(1)) != to_si:
         raise text.error(i_block, f"the block is in {mu.group(1)}, line {i_peak + 1} states {units}")
     layout = _block_layout(text, i_block)
     accel, after = _values(text, i_block + 1, n, layout)
