@@ -13,6 +13,7 @@ import numpy as np
 from hysid.building import Building, BuildingError
 from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
 from hysid.measurements import read_measurements, write_response_csv
+from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
 from hysid.records import RecordError, load_record
 from hysid.simulator import SimulationError, Simulator
@@ -89,7 +90,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
     opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
                    max_iterations=args.max_iterations, workers=args.workers or default_workers(),
-                   progress=not args.no_progress, restarts=args.restarts, input=args.input)
+                   progress=not args.no_progress, restarts=args.restarts, input=args.input,
+                   noise_model=args.noise_model)
     if args.starts > 1:
         result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
         agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
@@ -103,9 +105,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out["building"] = problem.building_with(result.values).to_dict()
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     status = "converged" if result.converged else "NOT converged"
-    print(f"{status} ({result.reason}) after {result.iterations} iterations, {result.simulations} simulations, "
-          f"{result.wall_time:.2f} s; {len(records)} record(s), prior: "
-          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}")
+    print(f"{status}, status {result.status.name.lower()} ({result.reason}) after {result.iterations} iterations, "
+          f"{result.simulations} simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: "
+          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}, noise model: {args.noise_model}")
+    if not result.model_error.describes_data:
+        print(f"  {result.model_error.summary()}")
     flags = result.flags
     for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
         share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
@@ -117,8 +121,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
         d.mkdir(parents=True, exist_ok=True)
         for k, (e, y) in enumerate(zip(problem.experiments, result.fitted)):
             name = "fit.png" if k == 0 else f"fit_{k + 1}.png"
+            noise = {c: (result.noise_estimate[k][c], np.array(result.noise_model[k][c]["phi"])) for c in e.channels}
             plot_fit(e.record.t, e.measured, dict(zip(e.channels, y.T)), d / name,
-                     f"measured and identified response ({args.measured[k]})")
+                     f"measured and identified response, residual and spectrum ({args.measured[k]})", noise)
         plot_lcurve(result.history, d / "lcurve.png")
         record = records[0]
         with Simulator(building.levels, input=args.input) as sim:
@@ -203,8 +208,12 @@ def parser() -> argparse.ArgumentParser:
                    help=f"Gaussian prior centred on the building file's values: a relative std for every parameter "
                         f"(default {DEFAULT_PRIOR}), per parameter e.g. \"k[1]=0.5,alpha[1]=+-0.05\" (+-: absolute, "
                         "in the parameter's units; parameters not named get none), or none (maximum likelihood)")
-    i.add_argument("--restarts", type=int, default=3, help="restarts from prior draws of a fit whose residual the "
-                                                           "noise does not explain (default 3)")
+    i.add_argument("--restarts", type=int, default=3, help="at most this many restarts from prior draws of a fit "
+                                                           "whose residual is more than white noise, until two "
+                                                           "starts agree (default 3)")
+    i.add_argument("--noise-model", choices=list(NOISE_MODELS), default=DEFAULT_NOISE_MODEL,
+                   help=f"noise of a channel whose level is not given: white, or ar (an AR(p) model per channel by "
+                        f"BIC where the best fit's residual is not white; default {DEFAULT_NOISE_MODEL})")
     i.add_argument("--lambda", dest="lambda_rule", default="lcurve", help="lcurve (default), gcv, or a number")
     i.add_argument("--differences", choices=["auto", "forward", "central"], default="auto")
     i.add_argument("--max-iterations", type=int, default=50)

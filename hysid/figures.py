@@ -74,10 +74,43 @@ def plot_hysteresis(responses: Response | dict[str, Response], building: Buildin
     return _save(fig, path)
 
 
-def plot_fit(t, measured: dict, fitted: dict, path: str | Path, title: str = "") -> Path:
-    """Measured against fitted response for each channel."""
-    return plot_channels(t, {"measured": measured, "identified model": fitted}, path,
-                         title or "measured and fitted response")
+def plot_fit(t, measured: dict, fitted: dict, path: str | Path, title: str = "",
+             noise: dict[str, tuple[float, np.ndarray]] | None = None) -> Path:
+    """Measured against fitted response for each channel; with `noise` (per channel the noise model's
+    innovation std and AR coefficients, empty for white) also the residual and its spectrum beside the
+    noise model's: a residual whose spectrum stands above the noise's is a misfit, not noise."""
+    if noise is None:
+        return plot_channels(t, {"measured": measured, "identified model": fitted}, path,
+                             title or "measured and fitted response")
+    from scipy.signal import welch
+
+    from hysid.noise import ar_spectrum
+    names = list(measured)
+    t = np.asarray(t)
+    dt = float(t[1] - t[0])
+    fig, axes = plt.subplots(len(names), 3, figsize=(13, 1.7 * len(names) + 1), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 3, 2]})
+    for row, name in zip(axes, names):
+        resid = np.asarray(measured[name]) - np.asarray(fitted[name])
+        row[0].plot(t, measured[name], lw=0.6, color="0.5", label="measured")
+        row[0].plot(t, fitted[name], lw=0.9, color="C3", label="identified model")
+        row[0].set_ylabel(name)
+        row[1].plot(t, resid, lw=0.6, color="C0")
+        row[1].set_ylabel(f"residual {name}")
+        f, pxx = welch(resid, fs=1.0 / dt, nperseg=min(256, resid.size))
+        sigma, phi = noise[name]
+        row[2].semilogy(f[1:], pxx[1:], lw=0.9, color="C0", label="residual")
+        row[2].semilogy(f[1:], ar_spectrum(np.asarray(phi, float), sigma, f[1:], dt), lw=0.9, color="k", ls="--",
+                        label="noise model")
+        for ax in row:
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[0, 2].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    axes[-1, 2].set_xlabel("f [Hz]  (PSD, Welch)")
+    fig.suptitle(title or "measured and fitted response, residual and its spectrum")
+    return _save(fig, path)
 
 
 def plot_lcurve(history: list, path: str | Path, title: str = "") -> Path:

@@ -20,7 +20,12 @@ from dataclasses import replace
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from hysid.laplace import Laplace, laplace
+from hysid.loop import Fit
+from hysid.objective import Objective
+from hysid.options import Options
 from hysid.problem import Prior, Problem
+from hysid.sensitivity import ResponseModel
 
 #: a profile rise within this factor of the Gaussian's t^2/2 at t = +-2 std keeps the Laplace answer
 GAUSSIAN_RISE = (0.75, 1.35)
@@ -46,10 +51,11 @@ def conditional_prior(prior: Prior | None, j: int, value: float) -> tuple[Prior 
     return Prior(names, mean, (cov + cov.T) / 2), 0.5 * (value - prior.mean[j]) ** 2 / var_j
 
 
-def profile(problem: Problem, result, j: int, opts, model) -> dict | None:
+def profile(problem: Problem, result: Laplace, j: int, opts: Options, model: ResponseModel,
+            orders: list[int] | None = None) -> dict | None:
     """The marginal posterior of parameter j by profiling, or None when the Gaussian one holds (its
-    profile at +-2 std rises as t^2/2 does, within GAUSSIAN_RISE). `opts` and `model` are the fit's."""
-    from hysid.identify import identify
+    profile at +-2 std rises as t^2/2 does, within GAUSSIAN_RISE). `opts`, `model` and the noise model's
+    `orders` are the fit's."""
     name = problem.identify[j]
     mu, sd = float(result.values[j]), float(result.std[j])
     lo, hi = problem.bounds[name]
@@ -64,7 +70,8 @@ def profile(problem: Problem, result, j: int, opts, model) -> dict | None:
         building = problem.building.with_values(dict(base_values, **{name: v}))
         sub_prior, own = conditional_prior(problem.prior, j, v)
         sub = Problem(building, problem.experiments, others, {n: problem.bounds[n] for n in others}, sub_prior)
-        fit = identify(sub, sub_opts, model.view(sub), start=start)
+        fitter = Fit(sub, Objective(sub, sub_opts, orders), sub_opts, model.view(sub))
+        fit = laplace(sub, fitter.solve(np.clip(start / sub.scale, fitter.lo, fitter.hi)))
         sign, logdet = np.linalg.slogdet(fit.covariance)  # in the parameters' own units, as at the estimate
         fits[v] = (fit.cost + own, 0.5 * logdet if sign > 0 else -np.inf, fit.values)
         return fits[v]
@@ -109,7 +116,7 @@ def profile(problem: Problem, result, j: int, opts, model) -> dict | None:
             "rise_at_2std": rises}
 
 
-def _own_logdet(problem: Problem, result, j: int) -> float:
+def _own_logdet(problem: Problem, result: Laplace, j: int) -> float:
     """Half the log-determinant of the others' conditional covariance at the estimate (the Laplace term)."""
     keep = [i for i in range(result.values.size) if i != j]
     C = result.covariance

@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from hysid.building import PARAMETER_ARRAYS, Building, parse_name
+from hysid.building import PARAMETER_ARRAYS, parse_name
 from hysid.problem import Experiment, Problem
 from hysid.simulator import SimulationError, Simulator
 
@@ -22,107 +22,109 @@ FD_STEPS = {"forward": 1e-6, "central": 1e-4}
 Responses = list[np.ndarray]
 
 
-class ResponseModel:
-    """The measured channels of a problem's records as a function of the identified parameters' values.
+class FMUPool:
+    """FMU instances, one per thread, and the threads: the simulator's record loop is one foreign call, during
+    which ctypes releases the GIL, so the threads run in parallel with nothing to spawn, pickle or copy.
+    `runs` counts every FMU run (one per record) made on the pool."""
 
-    Built from the Problem it serves (records, channels, identified names and the building's other
-    values), so that the two cannot disagree; `check(problem)` tells whether it serves another one.
-    Runs go to `workers` FMU instances, one per thread: the simulator's record loop is one foreign
-    call, during which ctypes releases the GIL, so the threads run in parallel with nothing to
-    spawn, pickle or copy. `simulations` counts every FMU run (one per record). Outputs are collected
-    for the union of the records' channels; the other outputs are not read.
-    """
-
-    def __init__(self, problem: Problem, workers: int = 1, fmi: int = 2, hmax: float | None = None,
-                 simulator: Simulator | None = None, input: str | None = None) -> None:
-        self._setup(problem, hmax, input)
-        self.workers = max(1, int(workers))
+    def __init__(self, levels: int, outputs: list[str], workers: int = 1, fmi: int = 2,
+                 simulator: Simulator | None = None) -> None:
+        self.levels, self.outputs, self.workers = levels, list(outputs), max(1, int(workers))
+        self.runs = 0
         self._own: list[Simulator] = []
-        self._parent: ResponseModel | None = None
-        self._count = 0
         sims = []
         if simulator is not None:
-            if simulator.levels != self.building.levels or not set(self.outputs) <= set(simulator.outputs):
+            if simulator.levels != levels or not set(self.outputs) <= set(simulator.outputs):
                 raise ValueError(f"the simulator handed in collects {simulator.outputs} of {simulator.levels} "
-                                 f"levels; this problem needs {self.outputs} of {self.building.levels}")
+                                 f"levels; this problem needs {self.outputs} of {levels}")
             sims.append(simulator)  # reused and left open
         try:
             while len(sims) < self.workers:
-                sim = Simulator(self.building.levels, fmi, outputs=self.outputs)
+                sim = Simulator(levels, fmi, outputs=self.outputs)
                 self._own.append(sim)
                 sims.append(sim)
         except Exception:
             self.close()
             raise
-        self._sims = sims
         self._free: queue.SimpleQueue[Simulator] = queue.SimpleQueue()
         for sim in sims:
             self._free.put(sim)
-        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="hysid-fmu") if self.workers > 1 else None
+        self.executor = ThreadPoolExecutor(self.workers, thread_name_prefix="hysid-fmu") if self.workers > 1 else None
 
-    def _setup(self, problem: Problem, hmax: float | None, input: str | None) -> None:
-        self.building: Building = problem.building
-        self.experiments: list[Experiment] = list(problem.experiments)
-        self.names = list(problem.identify)
-        self.hmax = hmax
-        self._run_kw = {} if input is None else {"input": input}
-        self.outputs = list(dict.fromkeys(c for e in self.experiments for c in e.channels))
-        self._cols = [[self.outputs.index(c) for c in e.channels] for e in self.experiments]
-        levels = self.building.levels
-        self._base = self.building.vector()
+    def acquire(self) -> Simulator:
+        """A free FMU instance (wait for one); give it back with release()."""
+        return self._free.get()
+
+    def release(self, sim: Simulator) -> None:
+        self._free.put(sim)
+
+    def close(self) -> None:
+        """Stop the threads and free the FMU instances this pool made."""
+        if getattr(self, "executor", None) is not None:
+            self.executor.shutdown(cancel_futures=True)
+            self.executor = None
+        for sim in self._own:
+            sim.close()
+        self._own = []
+
+
+class ResponseModel:
+    """The measured channels of a problem's records as a function of the identified parameters' values.
+
+    It holds the Problem it serves (records, channels, identified names and the building's other values)
+    and computes them on an FMUPool; `view(problem)` serves another problem (a window of the records, a
+    subset of the parameters) on the same pool. `simulations` counts every FMU run of the pool. Outputs
+    are collected for the union of the records' channels; the other outputs are not read.
+    """
+
+    def __init__(self, problem: Problem, workers: int = 1, fmi: int = 2, hmax: float | None = None,
+                 simulator: Simulator | None = None, input: str | None = None, pool: FMUPool | None = None) -> None:
+        self.problem = problem
+        self.hmax, self.input = hmax, input
+        outputs = channels_of(problem)
+        self._owns_pool = pool is None
+        self.pool = pool if pool is not None else FMUPool(problem.building.levels, outputs, workers, fmi, simulator)
+        if problem.building.levels != self.pool.levels or not set(outputs) <= set(self.pool.outputs):
+            raise ValueError(f"a model on FMUs of {self.pool.levels} levels computing {self.pool.outputs} cannot "
+                             f"serve a problem of {problem.building.levels} levels measuring {outputs}")
+        self._cols = [[self.pool.outputs.index(c) for c in e.channels] for e in problem.experiments]
+        levels = problem.building.levels
+        self._base = problem.building.vector()
         self._where = np.array([PARAMETER_ARRAYS.index(a) * levels + i
-                                for a, i in (parse_name(n, levels, PARAMETER_ARRAYS) for n in self.names)], int)
+                                for a, i in (parse_name(n, levels, PARAMETER_ARRAYS) for n in problem.identify)], int)
+        self._run_kw = {} if input is None else {"input": input}
+
+    @property
+    def names(self) -> list[str]:
+        """The identified parameters, in order."""
+        return self.problem.identify
+
+    @property
+    def experiments(self) -> list[Experiment]:
+        return self.problem.experiments
+
+    @property
+    def workers(self) -> int:
+        return self.pool.workers
 
     def view(self, problem: Problem) -> ResponseModel:
         """A model of another problem on the same FMU instances and threads (e.g. the first seconds of the
         records), counting its runs here; it must measure a subset of this model's outputs."""
-        root = self._parent or self
-        other = object.__new__(ResponseModel)
-        other._setup(problem, self.hmax, self._run_kw.get("input"))
-        if not set(other.outputs) <= set(root.outputs):
-            raise ValueError(f"a view can compute {root.outputs}, not {other.outputs}")
-        other._cols = [[root.outputs.index(c) for c in e.channels] for e in other.experiments]
-        other.workers, other._own, other._parent, other._count = root.workers, [], root, 0
-        other._sims, other._free, other._pool = root._sims, root._free, root._pool
-        return other
+        return ResponseModel(problem, hmax=self.hmax, input=self.input, pool=self.pool)
 
     @property
     def simulations(self) -> int:
-        """FMU runs so far (one per record), those of its views included."""
-        return (self._parent or self)._count
-
-    def _add_runs(self, n: int) -> None:
-        (self._parent or self)._count += n
-
-    def check(self, problem: Problem) -> None:
-        """Raise ValueError unless this model computes `problem`'s responses (records, channels, names, and
-        the values of the parameters it does not identify)."""
-        if list(problem.identify) != self.names:
-            raise ValueError(f"the response model identifies {self.names}, the problem {problem.identify}")
-        if len(problem.experiments) != len(self.experiments):
-            raise ValueError(f"the response model has {len(self.experiments)} records, the problem "
-                             f"{len(problem.experiments)}")
-        for i, (a, b) in enumerate(zip(self.experiments, problem.experiments)):
-            if a.channels != b.channels:
-                raise ValueError(f"record {i + 1}: the response model computes {a.channels}, the problem "
-                                 f"measures {b.channels}")
-            if a.record is not b.record and not (a.record.dt == b.record.dt and a.record.t0 == b.record.t0 and
-                                                 np.array_equal(a.record.ag, b.record.ag)):
-                raise ValueError(f"record {i + 1}: the response model was built for another ground motion")
-        mine, theirs = self.building.parameters(), problem.building.parameters()
-        fixed = [n for n in mine if n not in self.names and mine[n] != theirs[n]]
-        if fixed:
-            raise ValueError(f"the response model was built for other values of {', '.join(fixed[:4])} "
-                             "(parameters that are not identified)")
+        """FMU runs so far (one per record) on this model's pool, its views' included."""
+        return self.pool.runs
 
     # ---- runs ----
     def _run(self, parameters: np.ndarray, e: int) -> np.ndarray:
-        sim = self._free.get()
+        sim = self.pool.acquire()
         try:
             return sim.run_parameters(parameters, self.experiments[e].record, self.hmax,
                                       **self._run_kw).values[:, self._cols[e]]
         finally:
-            self._free.put(sim)
+            self.pool.release(sim)
 
     def _parameters(self, values: np.ndarray) -> np.ndarray:
         # the building's parameter vector with the identified ones replaced; the FMU checks their domains
@@ -142,7 +144,7 @@ class ResponseModel:
         """Channels of every record for several parameter vectors, all runs spread over the threads; an
         error message in place of a point the FMU refused."""
         n_exp = len(self.experiments)
-        self._add_runs(len(points) * n_exp)
+        self.pool.runs += len(points) * n_exp
 
         def task(j: int, e: int) -> np.ndarray | str:
             try:
@@ -151,10 +153,11 @@ class ResponseModel:
                 return str(exc)
 
         jobs = [(j, e) for j in range(len(points)) for e in range(n_exp)]
-        if self._pool is None or len(jobs) < 2:
+        executor = self.pool.executor
+        if executor is None or len(jobs) < 2:
             flat = [task(j, e) for j, e in jobs]
         else:
-            flat = list(self._pool.map(lambda je: task(*je), jobs))
+            flat = list(executor.map(lambda je: task(*je), jobs))
         out: list[Responses | str] = []
         for j in range(len(points)):
             runs = flat[j * n_exp:(j + 1) * n_exp]
@@ -205,21 +208,20 @@ class ResponseModel:
         return np.column_stack(columns)
 
     def close(self) -> None:
-        """Stop the threads and free the FMU instances this model made (a view leaves them to its model)."""
-        if getattr(self, "_parent", None) is not None:
-            return
-        if getattr(self, "_pool", None) is not None:
-            self._pool.shutdown(cancel_futures=True)
-            self._pool = None
-        for sim in self._own:
-            sim.close()
-        self._own = []
+        """Stop the threads and free the FMU instances of the pool this model made (a view leaves them)."""
+        if self._owns_pool:
+            self.pool.close()
 
     def __enter__(self) -> ResponseModel:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def channels_of(problem: Problem) -> list[str]:
+    """The union of the records' measured channels, in order of first appearance."""
+    return list(dict.fromkeys(c for e in problem.experiments for c in e.channels))
 
 
 def stack(responses: Responses) -> np.ndarray:

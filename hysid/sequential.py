@@ -275,7 +275,7 @@ def update(building: Building, names: list[str], initial_prior: Prior | None, po
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
         result = identify(problem, opts, model)
         fitted = pending + [record_id]
-        if earlier and not result.fit_test["passed"]:
+        if earlier and not result.fit_test.passed:
             # the new record and the block's do not share one parameter set (a change, or a record the model
             # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
             # that its innovation shows what it says (stacked, its misfit would be taken for noise)
@@ -285,17 +285,17 @@ def update(building: Building, names: list[str], initial_prior: Prior | None, po
             result = identify(alone, opts, model.view(alone))
             fitted = [record_id]
         conflict = False
-        if posterior is not None and not result.fit_test["passed"]:
+        if posterior is not None and not result.fit_test.passed:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
             afresh = Problem.create(start, [record], [measured], names, bounds, noise, prior=initial_prior)
             fresh = identify(afresh, opts, model.view(afresh))
-            if fresh.fit_test["passed"]:
+            if fresh.fit_test.passed:
                 result, prior, conflict, fitted = fresh, initial_prior, True, [record_id]
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
-    if not result.fit_test["passed"]:
+    if not result.fit_test.passed:
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
                       folded=False)

@@ -7,7 +7,7 @@ import pytest
 
 from hysid import Building, GroundMotion, Simulator
 from hysid.demo import initial_guess
-from hysid.identify import Options, identify
+from hysid.identify import Options, Status, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, ProblemError, parse_prior
 from hysid.sensitivity import ResponseModel, stack
 from hysid.sequential import CUSUM_KAPPA, Posterior, cusum_threshold, fold, innovations, siegmund_arl
@@ -23,8 +23,8 @@ class LinearModel:
     def __init__(self, H: list[np.ndarray], channels: list[int]):
         self.H, self.nc, self.simulations = H, channels, 0
 
-    def check(self, problem):
-        pass
+    def view(self, problem):
+        return self
 
     def simulate(self, values):
         self.simulations += len(self.H)
@@ -176,16 +176,20 @@ def test_noise_free_two_records_give_back_all_14(record):
     assert res.fitted[1].shape == (second.ag.size, 3)
 
 
-def test_response_model_refuses_another_problem(record):
+def test_a_response_model_serves_another_problem_with_its_own_values(record):
+    """A model lends its FMU instances: identify runs a view for the problem it is given, so that a problem
+    with other values of the parameters it does not identify is computed with those values (the model holds
+    its Problem; nothing can disagree), and one that measures channels the FMUs do not collect is refused."""
     truth = Building.paper()
-    measured = {"a[1]": np.ones(record.ag.size)}
+    with Simulator(5, outputs=["a[1]", "a[2]"]) as sim:
+        r = sim.run(truth.with_values({"c[3]": 120.0}), record)
+    measured = {"a[1]": r["a[1]"]}
     model_problem = Problem.create(truth, record, measured, ["k[1]"])
-    other = Problem.create(truth.with_values({"c[3]": 120.0}), record, measured, ["k[1]"])
+    other = Problem.create(truth.with_values({"c[3]": 120.0, "k[1]": 2.1e5}), record, measured, ["k[1]"])
     with ResponseModel(model_problem) as model:
-        with pytest.raises(ValueError, match="other values of c\\[3\\]"):
-            identify(other, model=model)
-        with pytest.raises(ValueError, match="identifies"):
-            identify(Problem.create(truth, record, measured, ["k[2]"]), model=model)
+        assert identify(other, model=model).parameters["k[1]"] == pytest.approx(200e3, rel=1e-6)
+        with pytest.raises(ValueError, match="cannot serve"):
+            identify(Problem.create(truth, record, {"a[2]": r["a[2]"]}, ["k[2]"]), model=model)
 
 
 def test_every_parameter_held_at_a_bound_ends_cleanly(record):
@@ -198,7 +202,8 @@ def test_every_parameter_held_at_a_bound_ends_cleanly(record):
     problem = Problem.create(guess, record, {c: r[c] for c in CHANNELS}, ["alpha[1]"], bounds={"alpha[1]": (0, 0.1)})
     res = identify(problem, Options(continuation=0.0, restarts=1))
     assert res.parameters["alpha[1]"] == 0.1 and res.flags["alpha[1]"] == ["at-bound"]
-    assert not res.converged and "residual is not what the noise explains" in res.reason
+    # a second start ends at the same bound: the best fit this bounded model gives, and it says it falls short
+    assert res.status == Status.BEST_FIT and res.converged and not res.model_error.describes_data
     assert res.restarts == 1 and np.isfinite(res.std[0])
 
 

@@ -1,0 +1,152 @@
+"""Noise models of a channel's residual and what a residual says about the fit.
+
+A residual that is correlated in time holds fewer independent samples than it has: treated as white
+it makes the posterior too narrow. The AR(p) model here is the prediction-error whitening of Ljung
+(System Identification, 2nd ed., ch. 7): the innovations w_t = e_t - sum_k phi_k e_(t-k) of the
+residual e are white with variance s^2, so that the likelihood (conditional on the first p samples),
+the Fisher information and the posterior covariance are those of the whitened problem (Simoen,
+Papadimitriou & Lombaert 2013, J. Sound Vib. 332, on prediction-error correlation in Bayesian model
+updating). phi is estimated with the parameters: at any parameter value the least-squares phi minimizes
+the objective, so the loop works on the profile over phi. The order p of each channel is chosen by BIC
+on the residual of the best white-noise fit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import welch
+from scipy.stats import chi2 as chi2_dist
+
+NOISE_MODELS = ("white", "ar")
+#: the noise model of the CLI, the demo and the service (chosen by measurement: docs/performance.md)
+DEFAULT_NOISE_MODEL = "ar"
+#: the highest AR order tried by the order selection
+MAX_ORDER = 12
+
+
+def lag_matrix(e: np.ndarray, p: int) -> np.ndarray:
+    """Columns e_(t-1) .. e_(t-p) for t = p .. n-1."""
+    n = e.size
+    return np.column_stack([e[p - k:n - k] for k in range(1, p + 1)]) if p else np.zeros((n, 0))
+
+
+def ar_fit(e: np.ndarray, p: int) -> np.ndarray:
+    """Least-squares AR(p) coefficients of a residual (conditional on its first p samples)."""
+    if p == 0:
+        return np.zeros(0)
+    phi, *_ = np.linalg.lstsq(lag_matrix(e, p), e[p:], rcond=None)
+    return phi
+
+
+def whiten(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The prediction-error filter 1 - sum_k phi_k q^-k applied along axis 0 (samples), from sample p on."""
+    p = phi.size
+    if p == 0:
+        return x
+    n = x.shape[0]
+    out = x[p:].copy()
+    for k in range(1, p + 1):
+        out -= phi[k - 1] * x[p - k:n - k]
+    return out
+
+
+def select_order(e: np.ndarray, max_order: int = MAX_ORDER) -> int:
+    """The AR order of a residual by BIC, every order compared on the same samples (t >= max_order)."""
+    n = e.size
+    top = int(min(max_order, max(0, n // 10)))
+    target = e[top:]
+    m = target.size
+    if m < 8:
+        return 0
+    lags = lag_matrix(e, top)
+    best, best_p = math.inf, 0
+    for p in range(top + 1):
+        if p:
+            coef, *_ = np.linalg.lstsq(lags[:, :p], target, rcond=None)
+            w = target - lags[:, :p] @ coef
+        else:
+            w = target
+        ssr = float(w @ w)
+        if ssr <= 0:
+            return p
+        bic = m * math.log(ssr / m) + p * math.log(m)
+        if bic < best - 1e-9:
+            best, best_p = bic, p
+    return best_p
+
+
+def ar_spectrum(phi: np.ndarray, sigma: float, f: np.ndarray, dt: float) -> np.ndarray:
+    """One-sided power spectral density of AR noise (innovation std sigma) at frequencies f [Hz]."""
+    z = np.exp(-2j * np.pi * np.outer(f, np.arange(1, phi.size + 1)) * dt)
+    h = 1.0 - z @ phi if phi.size else np.ones(f.size)
+    return 2.0 * sigma ** 2 * dt / np.abs(h) ** 2
+
+
+def autocorrelation(e: np.ndarray, lags: int) -> np.ndarray:
+    """Sample autocorrelation of e at lags 0..lags (biased estimator, as in the Ljung-Box test)."""
+    e = e - e.mean()
+    n = e.size
+    acov = np.fft.irfft(np.abs(np.fft.rfft(e, 2 * n)) ** 2, 2 * n)[:lags + 1]
+    if not acov[0] > 0:
+        return np.concatenate([[1.0], np.zeros(lags)])
+    return acov / acov[0]
+
+
+def ljung_box(e: np.ndarray, lags: int) -> float:
+    """The Ljung-Box statistic n (n + 2) sum_k rho_k^2 / (n - k) over lags 1..lags."""
+    n = e.size
+    rho = autocorrelation(e, lags)[1:]
+    return float(n * (n + 2) * np.sum(rho ** 2 / (n - np.arange(1, lags + 1))))
+
+
+def correlation_time(e: np.ndarray, dt: float) -> float:
+    """The residual's integral time scale [s]: dt times the sum of its autocorrelation up to the first
+    lag where it crosses zero (dt/2 for white noise, longer for a smooth misfit)."""
+    n = e.size
+    rho = autocorrelation(e, min(n - 1, 2000))
+    below = np.flatnonzero(rho <= 0)
+    end = int(below[0]) if below.size else rho.size
+    return float(dt * (rho[:end].sum() - 0.5))
+
+
+def dominant_frequency(e: np.ndarray, dt: float) -> float:
+    """The frequency [Hz] where the residual's power spectral density (Welch) peaks."""
+    f, pxx = welch(e, fs=1.0 / dt, nperseg=min(256, e.size))
+    return float(f[int(np.argmax(pxx[1:])) + 1]) if f.size > 1 else 0.0
+
+
+@dataclass
+class ChannelResidual:
+    """What the residual of one channel of one record says: the share of the signal the fit explains,
+    the residual's correlation time and dominant frequency, the AR order BIC gives it, its lag-1
+    autocorrelation, and the noise model used."""
+
+    record: int
+    channel: str
+    explained: float
+    correlation_time: float
+    dominant_frequency: float
+    ar_order: int
+    rho1: float
+    noise_order: int  # the AR order of the noise model the fit used (0: white)
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return dict(self.__dict__)
+
+
+def describe(e: np.ndarray, data: np.ndarray, dt: float, record: int, channel: str,
+             noise_order: int) -> ChannelResidual:
+    """The residual summary of one channel (e: measured - fitted, data: measured)."""
+    ss = float(data @ data)
+    rho = autocorrelation(e, 1)[1] if e.size > 1 else 0.0
+    return ChannelResidual(record, channel, 1.0 - float(e @ e) / ss if ss > 0 else 0.0, correlation_time(e, dt),
+                           dominant_frequency(e, dt), select_order(e), float(rho), noise_order)
+
+
+def whiteness_threshold(alpha: float, dof: int) -> float:
+    """The (1 - alpha) quantile of chi-square(dof): a white residual's statistic exceeds it with probability alpha."""
+    return float(chi2_dist.ppf(1 - alpha, max(dof, 1)))

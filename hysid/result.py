@@ -1,0 +1,254 @@
+"""The result of an identification: values, posterior uncertainty, a status with its message, the
+residual test and what the residual says about the model.
+
+As in SciPy's least_squares (`status` and its message table), the outcome is a code: `Status` says what
+the fit is worth to an engineer, `Stop` why the optimizer stopped; the messages are tables, so that
+code and tests read the code, never a sentence.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from enum import Enum, IntEnum
+
+import numpy as np
+from scipy.stats import truncnorm
+
+from hysid.noise import ChannelResidual
+
+
+class Status(IntEnum):
+    """What the fit is worth: converged (CONVERGED, BEST_FIT) or not (the others)."""
+
+    STUCK = -1
+    ITERATION_LIMIT = 0
+    CONVERGED = 1
+    BEST_FIT = 2
+    LOCAL_MINIMUM = 3
+
+
+STATUS_MESSAGES = {
+    Status.STUCK: "no step lowers the objective, away from a stationary point",
+    Status.ITERATION_LIMIT: "the iteration limit was reached",
+    Status.CONVERGED: "converged; the residual is what the noise explains",
+    Status.BEST_FIT: "converged to the best fit the model can give: the starts agree, but the residual is more "
+                     "than white noise (coloured noise, or a model that does not describe the data fully)",
+    Status.LOCAL_MINIMUM: "the residual is more than white noise and the starts disagree on the best fit: a local "
+                          "minimum is suspected",
+}
+CONVERGED_STATUSES = (Status.CONVERGED, Status.BEST_FIT)
+
+
+class Stop(Enum):
+    """Why the optimizer stopped (its message takes the numbers of `Termination.detail`)."""
+
+    ITERATION_LIMIT = "iteration limit ({max_iterations}) reached"
+    PREDICTED = "predicted chi-square decrease below chi2_tol ({chi2_tol:g})"
+    XTOL = "step below xtol ({xtol:g})"
+    STALL = "chi-square fell by {fallen:.2g} over the last {window} steps: no further progress"
+    FTOL = "chi-square decrease below ftol ({ftol:g})"
+    STATIONARY = "no step lowers the objective at a stationary point (gradient measure {grad:.1e})"
+    ROUND_OFF = "no step lowers the objective: residual at round-off ({relative:.1e} of the data)"
+    STUCK = ("no step lowers the objective (lambda raised {retries} times), gradient measure {grad:.1e} above "
+             "gtol")
+    WARMUP_EXACT = "warm-up fit exact"
+    AGREES = "reached the best fit of an earlier start (objective within {delta:.2g})"
+
+
+@dataclass(frozen=True)
+class Termination:
+    """The optimizer's stop and the numbers its message names."""
+
+    stop: Stop
+    detail: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        """Whether the stop is a convergence (not the iteration limit, not stuck)."""
+        return self.stop not in (Stop.ITERATION_LIMIT, Stop.STUCK)
+
+    @property
+    def message(self) -> str:
+        return self.stop.value.format(**self.detail)
+
+
+@dataclass(frozen=True)
+class FitTest:
+    """Is the residual what the noise explains? The test, its statistic against the threshold, and the share
+    of the data the fit explains; the chi-square of the channels with a given noise level when there are any."""
+
+    test: str
+    statistic: float
+    threshold: float
+    passed: bool
+    explained: float
+    dof: int | None = None
+    chi2: float | None = None
+    chi2_dof: float | None = None
+    chi2_threshold: float | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-ready (fields that do not apply are left out)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """What the residual says about the model: per channel the share of the signal explained, the residual's
+    correlation time and dominant frequency, its AR order; `describes_data` when the residual is white."""
+
+    describes_data: bool
+    channels: list[ChannelResidual]
+
+    def summary(self) -> str:
+        """One line for a user: how far the model falls short, in the figures that show it."""
+        if self.describes_data:
+            return "the residual is white: the model describes the data to the noise"
+        worst = min(self.channels, key=lambda c: c.explained)
+        span = [c.explained for c in self.channels]
+        return (f"the model does not describe the data fully: it explains {100 * min(span):.4g}-"
+                f"{100 * max(span):.4g} % of the signal per channel; the residual is correlated over "
+                f"{max(c.correlation_time for c in self.channels):.3g} s (white: half a sample) and peaks at "
+                f"{worst.dominant_frequency:.3g} Hz in {worst.channel} (coloured noise or model error: a single "
+                "record cannot tell them apart; the std holds for the model as given)")
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"describes_data": self.describes_data, "summary": self.summary(),
+                "channels": [c.to_dict() for c in self.channels]}
+
+
+@dataclass
+class Iteration:
+    """One iteration: objective before and after, lambda of the rule and lambda used, largest scaled step, retries."""
+
+    iteration: int
+    cost: float
+    new_cost: float
+    lam_rule: float
+    lam: float
+    step: float
+    retries: int
+    active_bounds: list[str]
+    predicted_chi2: float  # chi-square decrease the undamped linear model promises at this iteration
+    lcurve: dict = field(repr=False)
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """Identified values (the MAP, or the maximum-likelihood fit without a prior) with their posterior
+    standard deviations and the diagnostics needed to trust them."""
+
+    names: list[str]
+    values: np.ndarray
+    initial: np.ndarray
+    std: np.ndarray
+    correlation: np.ndarray
+    covariance: np.ndarray  # posterior covariance in the parameters' units
+    prior_std: np.ndarray  # inf where there is no prior information
+    data_share: np.ndarray  # 1 - posterior variance / prior variance (1 without a prior)
+    singular_values: np.ndarray
+    undetermined: list[str]
+    prior_dominated: list[str]
+    status: Status
+    termination: Termination
+    iterations: int
+    simulations: int
+    wall_time: float
+    cost: float  # the objective: negative log posterior up to a constant
+    chi2: float  # the weighted data residual's squared norm
+    channels: list[list[str]]
+    noise_estimate: list[dict[str, float]]
+    fit_test: FitTest
+    model_error: ModelError
+    restarts: int
+    fitted: list[np.ndarray] = field(repr=False)
+    history: list[Iteration] = field(repr=False)
+    at_bounds: list[str] = field(default_factory=list)
+    bounds: list[tuple[float, float]] = field(default_factory=list)  # of each parameter, for the intervals
+    profiles: dict[str, dict] = field(default_factory=dict)  # marginals profiled where the Gaussian fails
+    noise_model: list[dict[str, dict]] = field(default_factory=list)  # per record and channel: AR order and phi
+
+    @property
+    def converged(self) -> bool:
+        """Whether the status is a converged one (CONVERGED or BEST_FIT)."""
+        return self.status in CONVERGED_STATUSES
+
+    @property
+    def reason(self) -> str:
+        """The status's message and the optimizer's stop, from the tables."""
+        if self.status == Status.CONVERGED:
+            return self.termination.message
+        if self.status in (Status.ITERATION_LIMIT, Status.STUCK):
+            return self.termination.message
+        t = self.fit_test
+        return (f"{STATUS_MESSAGES[self.status]} ({t.test}: {t.statistic:.3g} > {t.threshold:.3g}, "
+                f"{self.restarts} restarts); the optimizer's stop: {self.termination.message}")
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        """Identified values by FMU name."""
+        return dict(zip(self.names, map(float, self.values)))
+
+    @property
+    def flags(self) -> dict[str, list[str]]:
+        """Per parameter: "prior-dominated" (data share below the threshold), "undetermined" (no prior and a
+        relative std above the threshold), "at-bound"."""
+        out: dict[str, list[str]] = {}
+        for n in self.names:
+            out[n] = [label for label, group in (("prior-dominated", self.prior_dominated),
+                                                 ("undetermined", self.undetermined), ("at-bound", self.at_bounds))
+                      if n in group]
+        return out
+
+    def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
+        """Central credible interval of a parameter (95 % by default): the Gaussian posterior restricted to
+        the parameter's bounds (a truncated normal), so that an estimate near a bound such as n >= 1 gets
+        the skewed interval it has, not a symmetric one reaching past the bound."""
+        j = self.names.index(name)
+        if name in self.profiles and level == 0.95:
+            return tuple(self.profiles[name]["interval"])
+        mu, sd = float(self.values[j]), float(self.std[j])
+        lo, hi = self.bounds[j] if self.bounds else (-math.inf, math.inf)
+        if not (math.isfinite(sd) and sd > 0):
+            return (mu, mu) if sd == 0 else (lo, hi)
+        q = (1 - level) / 2
+        a, b = (lo - mu) / sd, (hi - mu) / sd
+        low, high = truncnorm.ppf([q, 1 - q], a, b, loc=mu, scale=sd)
+        return float(low), float(high)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: parameters, std, data share, flags, status, and the diagnostics."""
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+        return {
+            "parameters": {n: float(v) for n, v in zip(self.names, self.values)},
+            "std": {n: num(s) for n, s in zip(self.names, self.std)},
+            "interval": {n: [num(v) for v in self.interval(n)] for n in self.names},
+            "prior_std": {n: num(s) for n, s in zip(self.names, self.prior_std)},
+            "data_share": {n: float(s) for n, s in zip(self.names, self.data_share)},
+            "flags": self.flags,
+            "initial": {n: float(v) for n, v in zip(self.names, self.initial)},
+            "converged": self.converged,
+            "status": int(self.status),
+            "status_name": self.status.name.lower(),
+            "reason": self.reason,
+            "iterations": self.iterations,
+            "simulations": self.simulations,
+            "wall_time": self.wall_time,
+            "cost": self.cost,
+            "chi2": self.chi2,
+            "undetermined": self.undetermined,
+            "prior_dominated": self.prior_dominated,
+            "singular_values": [float(s) for s in self.singular_values],
+            "correlation": [[num(c) for c in row] for row in self.correlation],
+            "covariance": [[num(c) for c in row] for row in self.covariance],
+            "noise_estimate": self.noise_estimate,
+            "noise_model": self.noise_model,
+            "fit_test": self.fit_test.to_dict(),
+            "model_error": self.model_error.to_dict(),
+            "restarts": self.restarts,
+            "profiles": self.profiles,
+            "history": [{k: v for k, v in asdict(h).items() if k != "lcurve"} for h in self.history],
+        }
