@@ -191,3 +191,14 @@ def parse_name(name: str, levels: int, arrays: tuple[str, ...]) -> tuple[str, in
     if not 1 <= index <= levels:
         raise BuildingError(f"{name!r}: index out of range, the building has {levels} levels")
     return head, index - 1
+
+
+def load_building(path: str | None, levels: int | None = None) -> Building:
+    """The building of a TOML file, or the paper's (of `levels` levels, default 5) without one; BuildingError
+    when the file describes another number of levels than `levels`."""
+    if path:
+        b = Building.from_toml(path)
+        if levels and b.levels != levels:
+            raise BuildingError(f"{path} describes {b.levels} levels, --levels says {levels}")
+        return b
+    return Building.paper(levels or 5)

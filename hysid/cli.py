@@ -10,28 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
-from hysid.building import Building, BuildingError
+from hysid.building import BuildingError, load_building
 from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
 from hysid.measurements import read_measurements, write_response_csv
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
-from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
+from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import RecordError, load_record
 from hysid.simulator import SimulationError, Simulator
 
-__all__ = ["main", "parser", "parse_bounds", "parse_noise", "read_measurements", "write_response_csv"]
-
-
-def _building(path: str | None, levels: int | None = None) -> Building:
-    if path:
-        b = Building.from_toml(path)
-        if levels and b.levels != levels:
-            raise BuildingError(f"{path} describes {b.levels} levels, --levels says {levels}")
-        return b
-    return Building.paper(levels or 5)
+__all__ = ["main", "parser"]
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    building = _building(args.building)
+    building = load_building(args.building)
     record = load_record(args.record, args.units)
     if args.duration:
         record = record.truncated(args.duration)
@@ -48,34 +39,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
-    """--bounds "alpha[1]=0:1,k[1]=1e3:" into {name: (lower, upper)}; an empty side is unbounded."""
-    bounds = {}
-    for name, value in name_values(text, "--bounds").items():
-        lo, sep, hi = value.partition(":")
-        try:
-            bounds[name] = (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
-        except ValueError:
-            raise ProblemError(f"--bounds {name}: expected lower:upper numbers, got {value!r}") from None
-        if not sep:
-            raise ProblemError(f"--bounds {name}: expected lower:upper, got {value!r}")
-    return bounds
-
-
-def parse_noise(text: str | None) -> dict[str, float]:
-    """--noise "a[1]=0.05,a[2]=0.04": noise standard deviation of each channel in its units."""
-    try:
-        return {n: float(v) for n, v in name_values(text, "--noise").items()}
-    except ValueError as exc:
-        raise ProblemError(f"--noise: {exc}") from None
-
-
 def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.identify import Options, identify, multistart
     from hysid.problem import Problem
     from hysid.sensitivity import default_workers
 
-    building = _building(args.building)
+    building = load_building(args.building)
     pairs = [read_measurements(path) for path in args.measured]
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
@@ -129,7 +98,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         with Simulator(building.levels, input=args.input) as sim:
             loops = {"initial": sim.run(building, record), "identified": sim.run(problem.building_with(result.values),
                                                                                record)}
-            truth = _building(args.truth) if args.truth else None
+            truth = load_building(args.truth) if args.truth else None
             if truth is not None:
                 loops["true"] = sim.run(truth, record)
         plot_hysteresis(loops, building, d / "hysteresis.png", "identified and initial hysteresis")
@@ -141,7 +110,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_fmu_build(args: argparse.Namespace) -> int:
-    building = _building(args.building, args.levels)
+    building = load_building(args.building, args.levels)
     out = args.out or f"IsolatedShearBuilding_N{building.levels}_fmi{args.fmi}.fmu"
     path = build_fmu(building, args.fmi, out, binary=not args.source_only)
     if args.source_only:
@@ -154,7 +123,7 @@ def cmd_fmu_build(args: argparse.Namespace) -> int:
 
 def cmd_export_modelica(args: argparse.Namespace) -> int:
     from hysid.modelica import modelica_source
-    building = _building(args.building)
+    building = load_building(args.building)
     text = modelica_source(building)
     if args.out:
         Path(args.out).write_text(text)

@@ -389,3 +389,25 @@ def default_parameters(building: Building) -> list[str]:
     for i in building.nonlinear_stories():
         names += [f"{a}[{i + 1}]" for a in ("alpha", "beta", "gamma", "n")]
     return names
+
+
+def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
+    """--bounds "alpha[1]=0:1,k[1]=1e3:" into {name: (lower, upper)}; an empty side is unbounded."""
+    bounds = {}
+    for name, value in name_values(text, "--bounds").items():
+        lo, sep, hi = value.partition(":")
+        try:
+            bounds[name] = (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
+        except ValueError:
+            raise ProblemError(f"--bounds {name}: expected lower:upper numbers, got {value!r}") from None
+        if not sep:
+            raise ProblemError(f"--bounds {name}: expected lower:upper, got {value!r}")
+    return bounds
+
+
+def parse_noise(text: str | None) -> dict[str, float]:
+    """--noise "a[1]=0.05,a[2]=0.04": noise standard deviation of each channel in its units."""
+    try:
+        return {n: float(v) for n, v in name_values(text, "--noise").items()}
+    except ValueError as exc:
+        raise ProblemError(f"--noise: {exc}") from None

@@ -44,9 +44,9 @@ def _client_command(command):
 
 
 def cmd_configure(args: argparse.Namespace) -> int:
-    from hysid.cli import _building, parse_bounds, parse_noise
-    from hysid.problem import default_parameters
-    building = _building(args.building)
+    from hysid.building import load_building
+    from hysid.problem import default_parameters, parse_bounds, parse_noise
+    building = load_building(args.building)
     measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
         [f"a[{i + 1}]" for i in range(building.levels)]
     identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
@@ -68,7 +68,7 @@ def cmd_configure(args: argparse.Namespace) -> int:
 def cmd_send(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from hysid.cli import _building
+    from hysid.building import load_building
     from hysid.measurements import read_measurements
     from hysid_service.client import record_from_arrays
     if args.record:
@@ -77,7 +77,7 @@ def cmd_send(args: argparse.Namespace) -> int:
         from hysid.problem import add_noise
         from hysid.records import el_centro
         from hysid.simulator import Simulator
-        building = _building(args.building)
+        building = load_building(args.building)
         record = el_centro(args.duration)
         with Simulator(building.levels, outputs=[f"a[{i + 1}]" for i in range(building.levels)]) as sim:
             r = sim.run(building, record)

@@ -3,22 +3,22 @@
 from __future__ import annotations
 
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SHARED
 
 from hysid import Building, BuildingError, GroundMotion, RecordError, el_centro, load_record, read_at2, read_csv
 from hysid.records import G
+
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def test_el_centro_is_the_shared_record():
     rec = el_centro()
     assert rec.dt == 0.02 and rec.t[0] == 0.0
     assert np.isclose(np.abs(rec.ag).max() / G, 0.3188, atol=5e-5)  # PGA 0.3188 g
-    path = SHARED / "data" / "elcentro_ns.txt"  # the project's copy beside the checkout (CI has it)
-    assert path.is_file(), f"{path} is missing: the record cannot be checked against the project's copy"
-    shared = np.loadtxt(path)  # sample k at t = k*0.02 s
+    shared = np.loadtxt(DATA / "elcentro_ns.txt")  # the project's copy (tests/data/README.md); k at t = k*0.02 s
     n = min(shared.size, rec.ag.size)
     assert n >= 1559 and np.allclose(rec.ag[:n] / G, shared[:n], rtol=0, atol=1e-12)
 
