@@ -30,7 +30,7 @@ import numpy as np
 from hysid import Building, Simulator
 from hysid.identify import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, add_noise
-from hysid.sequential import Monitor, cusum_threshold
+from hysid.sequential import Monitor, MonitorSettings, cusum_threshold
 from hysid.synthetic import kanai_tajimi
 from hysid_service.payloads import ALERT_RATE, FORGETTING
 
@@ -66,8 +66,9 @@ def start_and_prior(truth: Building, rng: np.random.Generator) -> tuple[Building
     return truth.with_values(dict(zip(NAMES, start))), Prior.independent(NAMES, start, 0.3 * np.abs(true))
 
 
-def fold_all(design, prior0, recs, forgetting, threshold, opts, sim):
-    monitor = Monitor(design, NAMES, prior0, forgetting, threshold, options=opts, simulator=sim)
+def fold_all(design, prior0, recs, forgetting, alert_rate, opts, sim):
+    settings = MonitorSettings(prior=prior0, forgetting=forgetting, alert_rate=alert_rate, options=opts)
+    monitor = Monitor(design, NAMES, settings, simulator=sim)
     return [monitor.add(f"r{j}", rec, meas) for j, (rec, meas) in enumerate(recs, 1)]
 
 
@@ -81,7 +82,7 @@ def part_a(sequences: int, count: int, opts: Options) -> bool:
         for _ in range(sequences):
             design, prior0 = start_and_prior(truth, rng)
             recs = records(truth, count, rng, sim)
-            ups = fold_all(design, prior0, recs, 0.0, 1e9, opts, sim)
+            ups = fold_all(design, prior0, recs, 0.0, 1e-12, opts, sim)  # no alarm
             std = np.array([u.result.std for u in ups])
             single = []
             for rec, meas in recs:
@@ -154,7 +155,7 @@ def part_b(runs: int, opts: Options) -> bool:
     with Simulator(5, outputs=CHANNELS) as sim:
         for _ in range(runs):
             design, prior0 = start_and_prior(truth, rng)
-            ups = fold_all(design, prior0, records(truth, 16, rng, sim, loss=(2, 0.01, 11)), FORGETTING, threshold,
+            ups = fold_all(design, prior0, records(truth, 16, rng, sim, loss=(2, 0.01, 11)), FORGETTING, ALERT_RATE,
                            opts, sim)
             at = [j for j, u in enumerate(ups, 1) for a in u.alarms if a.parameter == "k[2]" and j >= 11]
             false += sum(1 for j, u in enumerate(ups, 1) for a in u.alarms if a.parameter != "k[2]" or j < 11)
@@ -172,14 +173,13 @@ def part_c(count: int, opts: Options) -> bool:
         return True
     truth = Building.paper()
     rng = np.random.default_rng(13)
-    threshold = THRESHOLD
     alarms, done = 0, 0
     t0 = time.perf_counter()
     with Simulator(5, outputs=CHANNELS) as sim:
         while done < count:
             n = min(50, count - done)
             design, prior0 = start_and_prior(truth, rng)
-            ups = fold_all(design, prior0, records(truth, n, rng, sim), FORGETTING, threshold, opts, sim)
+            ups = fold_all(design, prior0, records(truth, n, rng, sim), FORGETTING, ALERT_RATE, opts, sim)
             alarms += sum(len(u.alarms) for u in ups)
             done += n
     print(f"\nC. {count} records of unchanged buildings ({time.perf_counter() - t0:.0f} s): {alarms} false alarms "

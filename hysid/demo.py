@@ -13,7 +13,7 @@ from hysid.identify import IdentificationResult, Options, identify
 from hysid.problem import DEFAULT_PRIOR, PAPER_PARAMETERS, Problem, add_noise, parse_prior
 from hysid.records import el_centro
 from hysid.sensitivity import ResponseModel, default_workers
-from hysid.sequential import BLOCK, CUSUM_KAPPA, Monitor, cusum_threshold
+from hysid.sequential import BLOCK, CUSUM_KAPPA, Monitor, MonitorSettings, cusum_threshold
 from hysid.simulator import Simulator
 from hysid.synthetic import kanai_tajimi
 
@@ -96,7 +96,8 @@ def _sequence(out: Path, rng: np.random.Generator, opts: Options) -> None:
     estimates, alerts = [], []
     key = f"k[{LOSS_STORY}]"
     with Simulator(5, outputs=CHANNELS) as sim:
-        monitor = Monitor(design, names, prior0, FORGETTING, threshold, options=opts, simulator=sim)
+        settings = MonitorSettings(prior=prior0, forgetting=FORGETTING, alert_rate=ALERT_RATE, options=opts)
+        monitor = Monitor(design, names, settings, simulator=sim)
         for j in range(1, RECORDS + 1):
             building = truth.with_values({key: truth.parameters()[key] * (1 - LOSS)}) if j >= LOSS_FROM else truth
             record = kanai_tajimi(4.0, 0.02, rng)

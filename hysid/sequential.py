@@ -7,19 +7,32 @@ Kalman filter's identity K S K^T = P - P'); u_j = delta_j / sqrt((P_before - P_a
 standard normal innovation per parameter. A persistent loss of stiffness makes u negative, record
 after record; Page's (1954) CUSUM S = max(0, S - u - kappa) raises an alarm when S exceeds h, with h
 set from the false-alarm rate asked for (Siegmund's approximation of the in-control run length).
+
+Model error. Where the model does not describe the data exactly, the parameters that fit a record best
+depend on its excitation: record j's parameters are theta_j = mu + eta_j, eta_j ~ N(0, T) (hierarchical
+model updating: Behmanesh, Moaveni, Lombaert & Papadimitriou 2015, Mech. Syst. Signal Process. 64-65).
+The posterior kept is that of mu. Each record's own estimate of each parameter (its likelihood: the
+fit's marginal posterior divided by the prior it was fitted with) is kept as evidence, and T is the
+DerSimonian-Laird random-effects estimate over it; a fit's information about mu is the fit's, deflated
+by T (its observation of mu has covariance C + T/records). With T = 0 (every record's residual white:
+data the model describes) the posterior is the fits', as without the hierarchy.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from hysid.building import Building
-from hysid.identify import IdentificationResult, Options, identify
-from hysid.problem import Prior, Problem
+from hysid.identify import identify
+from hysid.noise import DEFAULT_NOISE_MODEL
+from hysid.options import Options
+from hysid.problem import DEFAULT_PRIOR, Prior, Problem, parse_prior
 from hysid.records import GroundMotion
+from hysid.result import IdentificationResult, Status
 from hysid.sensitivity import ResponseModel
 from hysid.simulator import Simulator
 
@@ -27,6 +40,20 @@ from hysid.simulator import Simulator
 CUSUM_KAPPA = 1.25
 #: a record must carry at least this share of a parameter's prior variance for its innovation to be tested
 MIN_GAIN = 1e-3
+#: records fitted together before their information is summarized as a Gaussian: one record's posterior
+#: of a weakly determined Bouc-Wen parameter can be far from Gaussian (a narrow peak and a long tail),
+#: that of a few stacked records much less so (docs/performance.md, the sequential study)
+BLOCK = 4
+#: the record-to-record variability is estimated from the evidence of the latest this many records
+EVIDENCE = 30
+#: where the model does not describe the data, a parameter's change test waits for this many records of
+#: evidence, from which its record-to-record variability is learnt
+LEARN = 4
+#: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
+#: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
+CONSISTENT_Z = 4.0
+#: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
+SPD_FLOOR = 1e-10
 
 
 def siegmund_arl(kappa: float, h: float, shift: float = 0.0) -> float:
@@ -50,11 +77,133 @@ def cusum_threshold(rate: float, monitored: int, kappa: float = CUSUM_KAPPA) -> 
     return hi
 
 
+@dataclass(frozen=True)
+class MonitorSettings:
+    """How a structure is followed record by record: one object for `update`, `Monitor` and the service's
+    structure config.
+
+    `prior`: the structure's initial prior, anything hysid.problem.parse_prior takes (centred on the
+    building's values); `forgetting`: relative std of a random walk per record of every parameter;
+    `alert_rate`: false alarms per record of the change test, over the monitored parameters; `block`:
+    records fitted together; `noise_model` and `input` as in Options; `bounds` and `noise` (given noise
+    levels) as in Problem.create; `monitor`: the parameter kinds whose losses are watched; `variability`:
+    estimate the record-to-record variability where the model does not describe the data; `options`: the
+    rest of the identification's options (its noise_model and input are these settings').
+    """
+
+    prior: object = DEFAULT_PRIOR
+    forgetting: float = 0.001
+    alert_rate: float = 0.001
+    block: int = BLOCK
+    noise_model: str = DEFAULT_NOISE_MODEL
+    input: str | None = "cubic"
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    noise: Mapping[str, float] = field(default_factory=dict)
+    monitor: tuple[str, ...] = ("k",)
+    variability: bool = True
+    options: Options = field(default_factory=Options)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.forgetting) and self.forgetting >= 0):
+            raise ValueError(f"forgetting must be a number >= 0, got {self.forgetting}")
+        if not 0 < self.alert_rate < 1:
+            raise ValueError(f"alert_rate must lie in (0, 1), got {self.alert_rate}")
+        if not (isinstance(self.block, int) and self.block >= 1):
+            raise ValueError(f"block must be an integer >= 1, got {self.block!r}")
+        self.fit_options()  # checks noise_model and input
+
+    def fit_options(self) -> Options:
+        """The identification's options: `options` with these settings' noise model and input."""
+        return replace(self.options, noise_model=self.noise_model, input=self.input)
+
+    def initial_prior(self, building: Building, names: list[str]) -> Prior | None:
+        """The structure's prior before any record: centred on the building's values."""
+        return parse_prior(self.prior, names, np.array([building.parameters()[n] for n in names]))
+
+    def threshold(self, names: list[str]) -> float:
+        """The CUSUM's alarm threshold for the monitored parameters among `names`."""
+        return cusum_threshold(self.alert_rate, sum(n.split("[")[0] in self.monitor for n in names))
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One record of a structure: its id, the ground motion and the measured channels at its samples."""
+
+    record_id: str
+    record: GroundMotion
+    measured: Mapping[str, np.ndarray]
+
+
+# ---------------------------------------------------------------------------------------------- Gaussians
+def spd(cov: np.ndarray) -> np.ndarray:
+    """The covariance made symmetric positive definite: its correlation matrix's eigenvalues raised to at least
+    SPD_FLOOR (a Laplace covariance of nearly undetermined directions can lose definiteness to round-off)."""
+    cov = (cov + cov.T) / 2
+    d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    corr = cov / np.outer(d, d)
+    w, V = np.linalg.eigh(corr)
+    if w.min() >= SPD_FLOOR:
+        return cov
+    corr = (V * np.maximum(w, SPD_FLOOR)) @ V.T
+    return ((corr + corr.T) / 2) * np.outer(d, d)
+
+
+def _precision(cov: np.ndarray) -> np.ndarray:
+    """Inverse of a covariance whose infinite variances mean no information (zero rows)."""
+    finite = np.isfinite(np.diag(cov))
+    out = np.zeros_like(cov)
+    if finite.any():
+        block = cov[np.ix_(finite, finite)]
+        d = np.sqrt(np.diag(block))
+        out[np.ix_(finite, finite)] = np.linalg.inv(block / np.outer(d, d)) / np.outer(d, d)
+    return (out + out.T) / 2
+
+
+def divide(mean: np.ndarray, cov: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The information a fit added to its prior, (Lambda, eta) with Lambda = P^-1 - P0^-1 made positive
+    semi-definite and eta = P^-1 m - P0^-1 m0: the likelihood of the data, in information form."""
+    post, pre = _precision(cov), _precision(prior_cov)
+    lam = post - pre
+    w, V = np.linalg.eigh((lam + lam.T) / 2)
+    lam = (V * np.maximum(w, 0.0)) @ V.T
+    flat = ~np.isfinite(prior_mean)
+    m0 = np.where(flat, 0.0, prior_mean)
+    return lam, post @ mean - pre @ m0
+
+
+def deflate(lam: np.ndarray, eta: np.ndarray, variability: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Information about mu of an observation theta = mu + eta_T (eta_T ~ N(0, D), D diagonal) of information
+    (lam, eta): (Lambda^-1 + D)^-1 by Woodbury in square-root form, valid for a singular Lambda."""
+    root = np.sqrt(np.maximum(variability, 0.0))
+    if not root.any():
+        return lam, eta
+    inner = np.eye(lam.shape[0]) + root[:, None] * lam * root[None, :]
+    G = lam * root[None, :]  # Lambda D^(1/2)
+    solve = np.linalg.solve(inner, G.T)
+    lam_eff = lam - G @ solve
+    return (lam_eff + lam_eff.T) / 2, eta - G @ np.linalg.solve(inner, root * eta)
+
+
+def combine(prior_mean: np.ndarray, prior_cov: np.ndarray, lam: np.ndarray, eta: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """A prior times a likelihood in information form: the posterior's mean and covariance (positive definite)."""
+    pre = _precision(prior_cov)
+    m0 = np.where(np.isfinite(prior_mean), prior_mean, 0.0)
+    A = pre + lam
+    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
+    cov = np.linalg.inv(A / np.outer(d, d)) / np.outer(d, d)
+    cov = spd(cov)
+    return cov @ (pre @ m0 + eta), cov
+
+
+# ---------------------------------------------------------------------------------------------- posterior
 @dataclass
 class Posterior:
-    """A structure's state of knowledge: mean and covariance of the identified parameters after every
-    record so far, the records folded in, the base (the posterior before the current block of records,
-    which are fitted again, stacked, with each new one) and the change statistics."""
+    """A structure's state of knowledge: mean and covariance of the identified parameters (of mu, their value
+    across records) after every record so far, the records folded in, the base (the posterior before the
+    current block of records, which are fitted again, stacked, with each new one), the block's latest fit,
+    the change statistics, and the evidence of the record-to-record variability."""
 
     names: list[str]
     mean: np.ndarray
@@ -65,34 +214,46 @@ class Posterior:
     base_mean: np.ndarray | None = None  # None: the structure's initial prior
     base_cov: np.ndarray | None = None
     block: list[str] = field(default_factory=list)  # records since the base, fitted with the next one
+    fit_mean: np.ndarray | None = None  # the block's latest stacked fit (None: the same as mean, cov)
+    fit_cov: np.ndarray | None = None
+    evidence: dict[str, list[list]] = field(default_factory=dict)  # name -> [[record, value, variance, white]]
+    variability: dict[str, float] = field(default_factory=dict)  # name -> T, the record-to-record variance
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
         self.cov = np.asarray(self.cov, float)
-        if self.base_mean is not None:
-            self.base_mean = np.asarray(self.base_mean, float)
-            self.base_cov = np.asarray(self.base_cov, float)
+        for name in ("base_mean", "base_cov", "fit_mean", "fit_cov"):
+            if getattr(self, name) is not None:
+                setattr(self, name, np.asarray(getattr(self, name), float))
 
     @property
     def std(self) -> np.ndarray:
         """Posterior standard deviations."""
         return np.sqrt(np.diag(self.cov))
 
+    def variability_vector(self) -> np.ndarray:
+        """T of every parameter, in the order of names (0 where none is estimated)."""
+        return np.array([self.variability.get(n, 0.0) for n in self.names])
+
     def to_dict(self) -> dict:
         """JSON-ready (for the service's database)."""
+        def arr(a):
+            return None if a is None else a.tolist()
         return {"names": self.names, "mean": self.mean.tolist(), "cov": self.cov.tolist(), "records": self.records,
-                "cusum": self.cusum, "reopen": self.reopen, "block": self.block,
-                "base_mean": None if self.base_mean is None else self.base_mean.tolist(),
-                "base_cov": None if self.base_cov is None else self.base_cov.tolist()}
+                "cusum": self.cusum, "reopen": self.reopen, "block": self.block, "base_mean": arr(self.base_mean),
+                "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean), "fit_cov": arr(self.fit_cov),
+                "evidence": self.evidence, "variability": self.variability}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
-        """Back from to_dict."""
-        base = data.get("base_mean")
+        """Back from to_dict (posteriors stored before the variability fields load with none)."""
+        def arr(key):
+            return None if data.get(key) is None else np.array(data[key], float)
         return cls(list(data["names"]), np.array(data["mean"], float), np.array(data["cov"], float),
                    list(data.get("records", [])), dict(data.get("cusum", {})), list(data.get("reopen", [])),
-                   None if base is None else np.array(base, float),
-                   None if base is None else np.array(data["base_cov"], float), list(data.get("block", [])))
+                   arr("base_mean"), arr("base_cov"), list(data.get("block", [])), arr("fit_mean"), arr("fit_cov"),
+                   {k: [list(e) for e in v] for k, v in data.get("evidence", {}).items()},
+                   dict(data.get("variability", {})))
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -108,6 +269,16 @@ class Posterior:
         if self.base_mean is None:
             return cap
         return _inflated(self.names, self.base_mean, self.base_cov, forgetting, records, cap, self.reopen)
+
+    def predictive_std(self) -> dict[str, float]:
+        """The std of the next record's own estimate of each parameter about the posterior mean: the posterior's,
+        the record-to-record variability and a record's own (the evidence's median), combined."""
+        out = {}
+        for j, n in enumerate(self.names):
+            own = [e[2] for e in self.evidence.get(n, [])]
+            out[n] = float(math.sqrt(self.cov[j, j] + self.variability.get(n, 0.0) + (float(np.median(own)) if own
+                                                                                       else 0.0)))
+        return out
 
 
 def _inflated(names: list[str], mean: np.ndarray, cov: np.ndarray, forgetting: float, records: int,
@@ -126,10 +297,54 @@ def _inflated(names: list[str], mean: np.ndarray, cov: np.ndarray, forgetting: f
         var = np.diag(cov)
         shrink = np.sqrt(np.where(var > limit, limit / var, 1.0))
         cov = cov * np.outer(shrink, shrink)
+    finite = np.isfinite(np.diag(cov))
+    if finite.all():
+        cov = spd(cov)
     return Prior(list(names), mean.copy(), (cov + cov.T) / 2)
 
 
-def innovations(prior: Prior | None, result: IdentificationResult) -> dict[str, float]:
+# ---------------------------------------------------------------------------------------------- evidence
+def record_evidence(before_mean: np.ndarray, before_cov: np.ndarray, after_mean: np.ndarray,
+                    after_cov: np.ndarray) -> dict[int, tuple[float, float]]:
+    """Each parameter's estimate from one record alone and its variance: the marginal of the fit after the
+    record divided by the one before (scalar Gaussian division), for the parameters the record informs."""
+    out = {}
+    for j in range(before_mean.size):
+        vb, va = float(before_cov[j, j]), float(after_cov[j, j])
+        if not (math.isfinite(vb) and va < vb * (1 - MIN_GAIN) and va > 0):
+            continue
+        gain = (vb - va) / vb
+        out[j] = (float(before_mean[j] + (after_mean[j] - before_mean[j]) / gain), vb * va / (vb - va))
+    return out
+
+
+def dersimonian_laird(values: np.ndarray, variances: np.ndarray) -> float:
+    """The random-effects variance between estimates of one quantity with known variances (DerSimonian & Laird
+    1986): max(0, (Q - (n - 1)) / (sum w - sum w^2 / sum w)), w = 1 / variance."""
+    if values.size < 2:
+        return 0.0
+    w = 1.0 / variances
+    mean = float(np.sum(w * values) / np.sum(w))
+    q = float(np.sum(w * (values - mean) ** 2))
+    denom = float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
+    return max(0.0, (q - (values.size - 1)) / denom) if denom > 0 else 0.0
+
+
+def estimate_variability(evidence: dict[str, list[list]]) -> dict[str, float]:
+    """T of each parameter from its evidence: zero where every record's residual was white (the model describes
+    the data), else the DerSimonian-Laird estimate."""
+    out = {}
+    for name, rows in evidence.items():
+        if all(r[3] for r in rows):
+            continue
+        t = dersimonian_laird(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
+        if t > 0:
+            out[name] = t
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- change test
+def innovations(prior: Prior | None, mean: np.ndarray, cov: np.ndarray, names: list[str]) -> dict[str, float]:
     """Standardized shift of each parameter's estimate that a record caused: N(0, 1) under no change.
 
     Parameters the record barely informs (posterior variance within MIN_GAIN of the prior's) are left out,
@@ -139,20 +354,21 @@ def innovations(prior: Prior | None, result: IdentificationResult) -> dict[str, 
     if prior is None:
         return out
     var_before = np.diag(prior.cov)
-    var_after = np.diag(result.covariance)
-    for j, name in enumerate(result.names):
+    var_after = np.diag(cov)
+    for j, name in enumerate(names):
         gain = var_before[j] - var_after[j]
         if math.isfinite(var_before[j]) and gain > MIN_GAIN * var_before[j]:
-            out[name] = float((result.values[j] - prior.mean[j]) / math.sqrt(gain))
+            out[name] = float((mean[j] - prior.mean[j]) / math.sqrt(gain))
     return out
 
 
-def differences(before: Prior, result: IdentificationResult) -> dict[str, float]:
-    """(after - before) / sqrt(var_before + var_after) of each parameter: N(0, 1) under no change for two
-    estimates from separate information."""
-    var = np.diag(before.cov) + np.diag(result.covariance)
-    return {n: float((result.values[j] - before.mean[j]) / math.sqrt(var[j]))
-            for j, n in enumerate(result.names) if math.isfinite(var[j]) and var[j] > 0}
+def differences(before: Prior, mean: np.ndarray, cov: np.ndarray, names: list[str],
+                variability: np.ndarray | None = None) -> dict[str, float]:
+    """(after - before) / sqrt(var_before + var_after + T) of each parameter: N(0, 1) under no change for two
+    estimates from separate information (T: the record-to-record variability)."""
+    var = np.diag(before.cov) + np.diag(cov) + (0.0 if variability is None else variability)
+    return {n: float((mean[j] - before.mean[j]) / math.sqrt(var[j]))
+            for j, n in enumerate(names) if math.isfinite(var[j]) and var[j] > 0}
 
 
 @dataclass
@@ -180,24 +396,32 @@ class ChangeAlarm:
 
 
 def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
-         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1,
-         conflict: bool = False) -> tuple[Posterior, list[ChangeAlarm]]:
+         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1, conflict: bool = False,
+         mean: np.ndarray | None = None, cov: np.ndarray | None = None,
+         learning: Sequence[str] = ()) -> tuple[Posterior, list[ChangeAlarm]]:
     """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
     (the previous posterior, inflated) raise.
 
-    `monitor` names the parameter kinds whose losses are watched (story stiffness by default). Each
-    watched parameter keeps its CUSUM S, the record its current run began with and its value and std
-    then; an alarm reports that value as "before" and this record's estimate as "after". Records are
-    fitted in blocks of `block`: when the block is full, or an alarm is raised, the fit becomes the base.
-    A `conflict` fit (a record that `prior` could not explain, fitted afresh) is tested by the difference
-    of the two estimates in units of their combined std, and becomes the base.
+    `mean`, `cov` are the posterior of mu after the record (by default the fit's: no record-to-record
+    variability); the fit itself is kept while its block is open, for the next record's evidence.
+    `monitor` names the parameter kinds whose losses are watched (story stiffness by default); parameters
+    in `learning` are not tested yet. Each watched parameter keeps its CUSUM S, the record its current run
+    began with and its value and std then; an alarm reports that value as "before" and this record's
+    estimate as "after". Records are fitted in blocks of `block`: when the block is full, or an alarm is
+    raised, the posterior becomes the base. A `conflict` fit (a record that `prior`
+    could not explain, fitted afresh) is tested by the difference of the two estimates in units of their
+    combined std, and becomes the base.
     """
+    mean = result.values if mean is None else mean
+    cov = result.covariance if cov is None else cov
     cusum = {k: dict(v) for k, v in (posterior.cusum if posterior else {}).items()}
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
-    shifts = differences(prior, result) if conflict else innovations(prior, result)
+    variability = posterior.variability_vector() if posterior else None
+    shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
+        innovations(prior, mean, cov, result.names)
     for name, u in shifts.items():
-        if name.split("[")[0] not in monitor:
+        if name.split("[")[0] not in monitor or name in learning:
             continue
         j, jp = result.names.index(name), prior.names.index(name)
         state = cusum.get(name) or {"S": 0.0}
@@ -205,8 +429,8 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
             state.update(since=record_id, before=float(prior.mean[jp]), before_std=float(math.sqrt(prior.cov[jp, jp])))
         state["S"] = max(0.0, state["S"] - u - CUSUM_KAPPA)
         if state["S"] > threshold:
-            alarms.append(ChangeAlarm(name, state["before"], state["before_std"], float(result.values[j]),
-                                      float(result.std[j]), state["S"], threshold,
+            alarms.append(ChangeAlarm(name, state["before"], state["before_std"], float(mean[j]),
+                                      float(math.sqrt(cov[j, j])), state["S"], threshold,
                                       records[records.index(state["since"]):]))
             state = {"S": 0.0}  # the posterior follows the new value: watch afresh from here
         cusum[name] = state
@@ -214,17 +438,16 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     base_mean = posterior.base_mean if posterior else None
     base_cov = posterior.base_cov if posterior else None
     reopen = list(posterior.reopen) if posterior else []
+    fit_mean, fit_cov = result.values.copy(), result.covariance.copy()
     if len(pending) >= block or alarms or conflict:
-        base_mean, base_cov, pending, reopen = result.values.copy(), result.covariance.copy(), [], []
+        base_mean, base_cov, pending, reopen = mean.copy(), cov.copy(), [], []
+        fit_mean = fit_cov = None
     reopen += [a.parameter for a in alarms if a.parameter not in reopen]
-    return Posterior(list(result.names), result.values.copy(), result.covariance.copy(), records, cusum, reopen,
-                     base_mean, base_cov, pending), alarms
-
-
-#: records fitted together before their information is summarized as a Gaussian: one record's posterior
-#: of a weakly determined Bouc-Wen parameter can be far from Gaussian (a narrow peak and a long tail),
-#: that of a few stacked records much less so (docs/performance.md, the sequential study)
-BLOCK = 4
+    evidence = {k: [list(e) for e in v] for k, v in (posterior.evidence if posterior else {}).items()}
+    for a in alarms:  # the structure changed: what its records said before no longer describes it
+        evidence.pop(a.parameter, None)
+    return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
+                     pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}), alarms
 
 
 @dataclass
@@ -232,97 +455,176 @@ class Update:
     """What one record did: the fit, the prior it was fitted with, the new posterior, the alarms, and each
     parameter's share of information from all the data so far against the structure's initial prior."""
 
-    result: IdentificationResult
+    result: IdentificationResult | None
     prior: Prior | None
     posterior: Posterior | None
     alarms: list[ChangeAlarm]
     data_share: dict[str, float]
     prior_dominated: list[str]
     fitted: list[str] = field(default_factory=list)  # the records the fit used (the block's and this one)
-    folded: bool = True  # False: no parameter set explained the record; the posterior is unchanged
+    folded: bool = True  # False: no parameter set explained the record, or it failed; the posterior is unchanged
     conflict: bool = False  # the record disagreed with the posterior and was fitted afresh (a large change)
+    variability: dict[str, float] = field(default_factory=dict)  # record-to-record std of each parameter
+    predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
+    learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
+    error: str | None = None  # why the record was not folded, where it failed
 
 
-def update(building: Building, names: list[str], initial_prior: Prior | None, posterior: Posterior | None,
-           record: GroundMotion, measured: dict[str, np.ndarray], record_id: str, forgetting: float,
-           threshold: float, bounds: dict | None = None, noise: dict | None = None, options: Options | None = None,
-           simulator: Simulator | None = None, earlier: list[tuple[GroundMotion, dict]] = (),
-           block: int = BLOCK) -> Update:
+def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
+                            result: IdentificationResult) -> dict[str, tuple[float, float]]:
+    """The record's own estimate and variance of each parameter it informs (see record_evidence), by name."""
+    own = record_evidence(before[0], before[1], result.values, result.covariance)
+    return {names[j]: v for j, v in own.items()}
+
+
+def _add_evidence(posterior: Posterior, own: dict[str, tuple[float, float]], record_id: str, white: bool) -> None:
+    """Append a record's own estimates to the evidence (the latest EVIDENCE records of each parameter)."""
+    for name, (value, var) in own.items():
+        rows = posterior.evidence.setdefault(name, [])
+        rows.append([record_id, value, var, white])
+        del rows[:-EVIDENCE]
+
+
+def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None, variability: np.ndarray) -> bool:
+    """Whether the record's own estimates lie within CONSISTENT_Z predictive std of the posterior's mean."""
+    if posterior is None:
+        return True
+    for name, (value, var) in own.items():
+        j = posterior.names.index(name)
+        if abs(value - posterior.mean[j]) > CONSISTENT_Z * math.sqrt(posterior.cov[j, j] + variability[j] + var):
+            return False
+    return True
+
+
+def _white_regime(posterior: Posterior | None) -> bool:
+    """Whether every record so far was described to its noise (white residuals): a record that is not then
+    suspects a change (the model described the structure until now); else model error is the rule."""
+    rows = [r for v in (posterior.evidence.values() if posterior else []) for r in v]
+    return bool(rows) and all(r[3] for r in rows)
+
+
+def update(building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
+           observation: Observation, earlier: Sequence[Observation] = (), simulator: Simulator | None = None
+           ) -> Update:
     """Fold one record into a structure's posterior and test for change.
 
-    The record is fitted stacked with the records of the current block (`earlier`, the data of
-    posterior.block, in order), with the base posterior inflated by `forgetting` as the prior (the
-    initial prior for the first block), starting at the latest estimate. When the stacked fit fails the
-    residual test, the block ends at the latest estimate and the record is fitted alone against it; when
-    that fails too, it is fitted afresh from the initial prior, and if it then fits it is a change (a
-    conflict: its estimate is tested against the posterior's and becomes the base); a record that no
-    fit explains is not folded in (Update.folded is False).
-    `building` holds the values of the parameters that are not identified; `threshold` is the CUSUM's
-    (see cusum_threshold). Without an initial prior (maximum likelihood) the first fit has none, and the
-    posteriors that follow are the fits'.
+    The record is fitted stacked with the records of the current block (`earlier`, the observations of
+    posterior.block, in order), with the base posterior inflated by the forgetting as the prior (the initial
+    prior for the first block), starting at the latest estimate. Its own estimate of each parameter (the
+    fit divided by the one before it) is evidence of the record-to-record variability T; the posterior of
+    mu is the base times the block's information deflated by T.
+
+    A record that does not fit with its block (while the structure's records were white: its residual is
+    not; under model error: the fit does not converge, or its own estimate lies more than CONSISTENT_Z
+    predictive std from the posterior's mean) ends the block at the latest estimate and is fitted alone
+    against it; when that fails too, it is fitted afresh from the initial prior, and if that fits it is a
+    change (a conflict: tested by difference against the posterior, it becomes the base). A record that no
+    fit explains is not folded in (Update.folded is False). `building` holds the values of the parameters
+    that are not identified.
     """
     pending = list(posterior.block) if posterior else []
     if len(earlier) != len(pending):
         raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
-    prior = initial_prior if posterior is None else posterior.base_prior(forgetting, initial_prior, len(pending) + 1)
-    against = initial_prior if posterior is None else posterior.prior(forgetting, initial_prior)
+    initial_prior = settings.initial_prior(building, names)
+    prior = initial_prior if posterior is None else posterior.base_prior(settings.forgetting, initial_prior,
+                                                                         len(pending) + 1)
+    against = initial_prior if posterior is None else posterior.prior(settings.forgetting, initial_prior)
     start = building if against is None else building.with_values(dict(zip(names, map(float, against.mean))))
-    recs = [r for r, _ in earlier] + [record]
-    meas = [m for _, m in earlier] + [measured]
-    problem = Problem.create(start, recs, meas, names, bounds, noise, prior=prior)
-    opts = options or Options()
+    obs = list(earlier) + [observation]
+    problem = Problem.create(start, [o.record for o in obs], [o.measured for o in obs], names, settings.bounds,
+                             settings.noise or None, prior=prior)
+    opts = settings.fit_options()
+    work = Posterior.from_dict(posterior.to_dict()) if posterior is not None else None  # never alter the caller's
+    white = _white_regime(work)
+    variability = work.variability_vector() if work is not None else np.zeros(len(names))
+
+    def accepted(res: IdentificationResult) -> bool:
+        return res.fit_test.passed if white else res.converged
+
+    def alone(prior_of: Prior | None) -> Problem:
+        return Problem.create(start, [observation.record], [observation.measured], names, settings.bounds,
+                              settings.noise or None, prior=prior_of)
+
+    conflict, fitted = False, pending + [observation.record_id]
+    before = None if prior is None else (work.fit_mean, work.fit_cov) if pending and work.fit_mean is not None \
+        else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
         result = identify(problem, opts, model)
-        fitted = pending + [record_id]
-        if earlier and not result.fit_test.passed:
+        own = {} if before is None or not result.converged else record_evidence_by_name(names, before, result)
+        suspect = work is not None and (not result.fit_test.passed if white else
+                                        not result.converged or not _consistent(own, work, variability))
+        if suspect and earlier:
             # the new record and the block's do not share one parameter set (a change, or a record the model
             # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
             # that its innovation shows what it says (stacked, its misfit would be taken for noise)
-            posterior = replace(posterior, base_mean=posterior.mean, base_cov=posterior.cov, block=[], reopen=[])
-            prior = against
-            alone = Problem.create(start, [record], [measured], names, bounds, noise, prior=prior)
-            result = identify(alone, opts, model.view(alone))
-            fitted = [record_id]
-        conflict = False
-        if posterior is not None and not result.fit_test.passed:
+            work.base_mean, work.base_cov, work.block, work.reopen = work.mean, work.cov, [], []
+            work.fit_mean = work.fit_cov = None
+            prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
+            result = identify(alone(prior), opts, model)
+            own = record_evidence_by_name(names, before, result) if result.converged else {}
+            suspect = not accepted(result) or (not white and not _consistent(own, work, variability))
+        if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
-            afresh = Problem.create(start, [record], [measured], names, bounds, noise, prior=initial_prior)
-            fresh = identify(afresh, opts, model.view(afresh))
-            if fresh.fit_test.passed:
-                result, prior, conflict, fitted = fresh, initial_prior, True, [record_id]
+            fresh = identify(alone(initial_prior), opts, model)
+            if accepted(fresh):
+                result, prior, conflict, fitted = fresh, initial_prior, True, [observation.record_id]
+                own = {} if initial_prior is None else \
+                    record_evidence_by_name(names, (initial_prior.mean, initial_prior.cov), fresh)
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
-    if not result.fit_test.passed:
+    if not (accepted(result) if work is not None else result.converged):
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
-                      folded=False)
-    new, alarms = fold(posterior, against, result, record_id, threshold, block=block, conflict=conflict)
+                      folded=False, error=f"not folded: {result.reason}")
+    mean, cov, learning = result.values, spd(result.covariance), []
+    if work is not None:
+        _add_evidence(work, own, observation.record_id, result.status == Status.CONVERGED)
+        if settings.variability:
+            work.variability = estimate_variability(work.evidence)
+            T = work.variability_vector()
+            if T.any() and prior is not None:
+                # the fit's information about mu: deflated by T over the records it stacks
+                lam, eta = divide(result.values, result.covariance, prior.mean, prior.cov)
+                mean, cov = combine(prior.mean, prior.cov, *deflate(lam, eta, T / len(fitted)))
+            if result.status != Status.CONVERGED:
+                learning = [n for n in names if n.split("[")[0] in settings.monitor and
+                            len(work.evidence.get(n, [])) < LEARN]
+    new, alarms = fold(work, against, result, observation.record_id, settings.threshold(names), settings.monitor,
+                       settings.block, conflict, mean, cov, learning)
+    if work is None:  # the first record's own estimates: its fit divided by the initial prior
+        _add_evidence(new, own, observation.record_id, result.status == Status.CONVERGED)
+    share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
+    dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
     return Update(result, prior, new, alarms, dict(zip(names, map(float, share))), dominated, fitted,
-                  conflict=conflict)
+                  conflict=conflict, variability={n: math.sqrt(t) for n, t in new.variability.items()},
+                  predictive_std=new.predictive_std(), learning=learning)
 
 
 class Monitor:
     """A structure watched record by record in memory (the service keeps the same state in its database)."""
 
-    def __init__(self, building: Building, names: list[str], initial_prior: Prior, forgetting: float,
-                 threshold: float, bounds: dict | None = None, noise: dict | None = None,
-                 options: Options | None = None, simulator: Simulator | None = None, block: int = BLOCK) -> None:
-        self.building, self.names, self.initial_prior = building, names, initial_prior
-        self.forgetting, self.threshold, self.block = forgetting, threshold, block
-        self.bounds, self.noise, self.options, self.simulator = bounds, noise, options, simulator
+    def __init__(self, building: Building, names: list[str], settings: MonitorSettings | None = None,
+                 simulator: Simulator | None = None) -> None:
+        self.building, self.names, self.simulator = building, names, simulator
+        self.settings = settings or MonitorSettings()
         self.posterior: Posterior | None = None
-        self._data: dict[str, tuple[GroundMotion, dict]] = {}
+        self._data: dict[str, Observation] = {}
 
-    def add(self, record_id: str, record: GroundMotion, measured: dict[str, np.ndarray]) -> Update:
-        """Fold one record in."""
+    def add(self, record_id: str, record: GroundMotion, measured: Mapping[str, np.ndarray]) -> Update:
+        """Fold one record in; a record whose fit or fold fails is reported (Update.error) and not folded, and
+        the posterior goes on as it was."""
+        observation = Observation(record_id, record, measured)
         earlier = [self._data[r] for r in (self.posterior.block if self.posterior else [])]
-        up = update(self.building, self.names, self.initial_prior, self.posterior, record, measured, record_id,
-                    self.forgetting, self.threshold, self.bounds, self.noise, self.options, self.simulator,
-                    earlier, self.block)
-        self.posterior = up.posterior
-        if up.posterior is not None:
-            self._data = {r: ((record, measured) if r == record_id else self._data[r]) for r in up.posterior.block}
+        try:
+            up = update(self.building, self.names, self.settings, self.posterior, observation, earlier,
+                        self.simulator)
+        except Exception as exc:  # a record that breaks its fit must not break the structure's history
+            return Update(None, None, self.posterior, [], {}, [], [record_id], folded=False,
+                          error=f"{type(exc).__name__}: {exc}")
+        if up.folded:
+            self.posterior = up.posterior
+            self._data = {r: (observation if r == record_id else self._data[r]) for r in up.posterior.block}
         return up

@@ -52,7 +52,7 @@ def cmd_configure(args: argparse.Namespace) -> int:
     identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
     config = {"building": building.to_dict(), "identify": identify, "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
-    for name in ("prior", "forgetting", "alert_rate", "block", "input"):
+    for name in ("prior", "forgetting", "alert_rate", "block", "input", "noise_model"):
         if getattr(args, name) is not None:
             config[name] = getattr(args, name)
     if isinstance(config.get("prior"), str):
@@ -221,6 +221,8 @@ def add_commands(sub) -> None:
                     help="false alarms per record of the stiffness-loss test (default 0.001)")
     cf.add_argument("--block", type=int, help="records fitted together before they are summarized (default 4)")
     cf.add_argument("--input", choices=["cubic", "linear"], help="ag between samples (default cubic)")
+    cf.add_argument("--noise-model", dest="noise_model", choices=["white", "ar"],
+                    help="noise of channels whose level is not given (default ar)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))
 

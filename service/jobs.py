@@ -5,8 +5,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 
-from hysid.identify import Options
-from hysid.sequential import Posterior, cusum_threshold, update
+from hysid.sequential import Observation, Posterior, update
 from hysid.simulator import Simulator
 from hysid_service.payloads import Config, Record
 
@@ -42,14 +41,15 @@ def run_identification(config: Config, record: Record, state: dict | None) -> di
     posterior = Posterior.from_dict(state["posterior"]) if state.get("posterior") else None
     if posterior is not None and posterior.names != config.identify:
         posterior = None  # a posterior of other parameters (an older config): start afresh
-    earlier = [(r.ground_motion(), r.channels) for r in state.get("earlier", [])] if posterior else []
-    prior0 = config.initial_prior()
-    monitored = sum(n.startswith("k[") for n in config.identify)
-    threshold = cusum_threshold(config.alert_rate, monitored)
+    earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in state.get("earlier", [])] \
+        if posterior else []
+    settings = config.settings
+    threshold = settings.threshold(config.identify)
     sim = simulator(config.building.levels, config.measured)
-    up = update(config.building, config.identify, prior0, posterior, record.ground_motion(), record.channels,
-                record.record_id, config.forgetting, threshold, config.bounds, config.noise or None,
-                Options(lambda_rule=config.lambda_rule, input=config.input), sim, earlier, config.block)
+    observation = Observation(record.record_id, record.ground_motion(), record.channels)
+    up = update(config.building, config.identify, settings, posterior, observation, earlier, sim)
+    if up.result is None:
+        raise RuntimeError(up.error)
     result = up.result
     out = result.to_dict()
     for bulky in ("history", "covariance"):
@@ -69,6 +69,9 @@ def run_identification(config: Config, record: Record, state: dict | None) -> di
     out["cusum"] = {n: st["S"] for n, st in post.cusum.items()} if post else {}
     out["alert_threshold"] = threshold
     out["alert_rate"] = config.alert_rate
+    out["variability"] = up.variability
+    out["predictive_std"] = up.predictive_std
+    out["learning"] = up.learning
     out["posterior"] = post.to_dict() if post and up.folded else None
     out["previous_estimate"] = state.get("estimate")
     out["timing"] = {"identify_s": result.wall_time, "job_s": time.perf_counter() - t0}

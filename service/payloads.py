@@ -11,9 +11,11 @@ from functools import cache
 import numpy as np
 
 from hysid.building import OUTPUT_ARRAYS, Building, BuildingError, parse_name
+from hysid.noise import DEFAULT_NOISE_MODEL
+from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, ProblemError, parse_prior
 from hysid.records import GroundMotion, RecordError
-from hysid.sequential import BLOCK
+from hysid.sequential import BLOCK, MonitorSettings
 from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, limit_error, validate
 
 #: the service's defaults for following a structure record by record (README, "The zenoh service"): a
@@ -44,6 +46,14 @@ class Config:
     alert_rate: float = ALERT_RATE
     block: int = BLOCK
     input: str = "cubic"
+    noise_model: str = DEFAULT_NOISE_MODEL
+
+    @property
+    def settings(self) -> MonitorSettings:
+        """How the structure is followed record by record (hysid.sequential.MonitorSettings)."""
+        return MonitorSettings(prior=self.prior, forgetting=self.forgetting, alert_rate=self.alert_rate,
+                               block=self.block, noise_model=self.noise_model, input=self.input, bounds=self.bounds,
+                               noise=self.noise, options=Options(lambda_rule=self.lambda_rule))
 
     def to_json(self) -> dict:
         """The config as stored and served (an infinite bound is null)."""
@@ -51,7 +61,8 @@ class Config:
                 "measured": self.measured,
                 "bounds": {k: [v if math.isfinite(v) else None for v in b] for k, b in self.bounds.items()},
                 "noise": self.noise, "lambda": self.lambda_rule, "prior": self.prior, "forgetting": self.forgetting,
-                "alert_rate": self.alert_rate, "block": self.block, "input": self.input}
+                "alert_rate": self.alert_rate, "block": self.block, "input": self.input,
+                "noise_model": self.noise_model}
 
     def initial_prior(self) -> Prior | None:
         """The structure's prior before any record: centred on the building's values."""
@@ -60,7 +71,7 @@ class Config:
 
     def model_key(self) -> str:
         """What a posterior depends on (building, names, bounds, prior): a config that changes it starts
-        the structure's history afresh; forgetting, alert rate, block and input do not."""
+        the structure's history afresh; forgetting, alert rate, block, input and noise model do not."""
         j = self.to_json()
         return json.dumps({k: j[k] for k in ("building", "identify", "measured", "bounds", "noise", "prior")},
                           sort_keys=True)
@@ -87,7 +98,8 @@ def parse_config(data, limits: Limits) -> Config:
     cfg = Config(building, list(data["identify"]), list(data["measured"]), bounds, noise,
                  data.get("lambda", "lcurve"), data.get("prior", DEFAULT_PRIOR),
                  float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
-                 int(data.get("block", BLOCK)), data.get("input", "cubic"))
+                 int(data.get("block", BLOCK)), data.get("input", "cubic"),
+                 data.get("noise_model", DEFAULT_NOISE_MODEL))
     dummy = GroundMotion(np.zeros(3), 0.01)
     try:
         for name in cfg.measured:

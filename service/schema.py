@@ -85,6 +85,10 @@ JSON_SCHEMA = {
                                          "a Gaussian posterior (default 4)"},
                 "input": {"enum": ["cubic", "linear"],
                           "description": "ground acceleration between samples (default cubic)"},
+                "noise_model": {"enum": ["white", "ar"],
+                                "description": "noise of the channels whose level is not given: white, or ar "
+                                               "(an AR(p) model per channel where a fit's residual is not white; "
+                                               "default ar)"},
                 "alert_drop": {"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1,
                                "description": "no longer used (alerts come from the CUSUM test, see alert_rate); "
                                               "accepted so that configs of earlier versions still load"},

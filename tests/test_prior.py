@@ -111,7 +111,7 @@ def test_innovations_are_standard_normal_on_a_linear_model():
                              {"a[1]": y[0::2], "a[2]": y[1::2]}, NAMES, noise={"a[1]": sigma, "a[2]": sigma},
                              prior=prior)
         res = identify(rec, LINEAR, LinearModel([Hk], [2]))
-        us.append([innovations(prior, res)[n] for n in NAMES])
+        us.append([innovations(prior, res.values, res.covariance, res.names)[n] for n in NAMES])
         post, _ = fold(post, prior, res, f"r{j}", threshold=1e9)
         prior = post.prior(forgetting=0.0)
     u = np.array(us)
@@ -265,7 +265,7 @@ def test_a_block_of_records_is_fitted_stacked(record):
     """Within a block the monitor's estimate after each record is the stacked fit of all records so far
     with the initial prior (same data, same prior: equal within the stopping tolerance, 0.1 std); the
     block then becomes the base and the next record is fitted against it."""
-    from hysid.sequential import Monitor
+    from hysid.sequential import Monitor, MonitorSettings
     truth = Building.paper()
     rng = np.random.default_rng(10)
     names = ["k[1]", "k[2]", "c[1]", "c[2]"]
@@ -278,7 +278,8 @@ def test_a_block_of_records_is_fitted_stacked(record):
             records.append(rec)
             measured.append({c: r[c] + 0.05 * np.sqrt(np.mean(r[c] ** 2)) * rng.standard_normal(r[c].size)
                              for c in CHANNELS})
-        monitor = Monitor(truth, names, prior0, forgetting=0.0, threshold=1e9, simulator=sim, block=2)
+        monitor = Monitor(truth, names, MonitorSettings(prior=prior0, forgetting=0.0, alert_rate=1e-12, block=2),
+                          simulator=sim)
         for j in range(3):
             up = monitor.add(f"r{j}", records[j], measured[j])
             assert len(up.result.channels) == (j % 2) + 1  # records 1-2 a block, record 3 on the new base
