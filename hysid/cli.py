@@ -10,28 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from hysid.building import Building, BuildingError
+from hysid.building import BuildingError, load_building
 from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
-from hysid.measurements import load_measured, read_measurements, write_response_csv
-from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
+from hysid.measurements import load_measured, write_response_csv
+from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
+from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
 from hysid.simulator import SimulationError, Simulator
+from hysid.station import print_note
 
-__all__ = ["main", "parser", "parse_bounds", "parse_noise", "read_measurements", "write_response_csv"]
-
-
-def _building(path: str | None, levels: int | None = None) -> Building:
-    if path:
-        b = Building.from_toml(path)
-        if levels and b.levels != levels:
-            raise BuildingError(f"{path} describes {b.levels} levels, --levels says {levels}")
-        return b
-    return Building.paper(levels or 5)
-
-
-def print_note(text: str) -> None:
-    """Tell the user what was done to the input data, on standard error (standard output is the command's)."""
-    print(f"hysid: note: {text}", file=sys.stderr)
+__all__ = ["main", "parser"]
 
 
 def measured_inputs(specs: list[str], station: str | None) -> list[tuple[GroundMotion, dict[str, np.ndarray]]]:
@@ -44,7 +32,7 @@ def measured_inputs(specs: list[str], station: str | None) -> list[tuple[GroundM
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    building = _building(args.building)
+    building = load_building(args.building)
     record = load_record(args.record, args.units, args.station, print_note)
     if args.duration:
         record = record.truncated(args.duration)
@@ -61,34 +49,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
-    """--bounds "alpha[1]=0:1,k[1]=1e3:" into {name: (lower, upper)}; an empty side is unbounded."""
-    bounds = {}
-    for name, value in name_values(text, "--bounds").items():
-        lo, sep, hi = value.partition(":")
-        try:
-            bounds[name] = (float(lo) if lo else -np.inf, float(hi) if hi else np.inf)
-        except ValueError:
-            raise ProblemError(f"--bounds {name}: expected lower:upper numbers, got {value!r}") from None
-        if not sep:
-            raise ProblemError(f"--bounds {name}: expected lower:upper, got {value!r}")
-    return bounds
-
-
-def parse_noise(text: str | None) -> dict[str, float]:
-    """--noise "a[1]=0.05,a[2]=0.04": noise standard deviation of each channel in its units."""
-    try:
-        return {n: float(v) for n, v in name_values(text, "--noise").items()}
-    except ValueError as exc:
-        raise ProblemError(f"--noise: {exc}") from None
-
-
 def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.identify import Options, identify, multistart
     from hysid.problem import Problem
     from hysid.sensitivity import default_workers
 
-    building = _building(args.building)
+    building = load_building(args.building)
     pairs = measured_inputs(args.measured, args.station)
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
@@ -103,7 +69,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
     opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
                    max_iterations=args.max_iterations, workers=args.workers or default_workers(),
-                   progress=not args.no_progress, restarts=args.restarts, input=args.input)
+                   progress=not args.no_progress, restarts=args.restarts, input=args.input,
+                   noise_model=args.noise_model)
     if args.starts > 1:
         result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
         agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
@@ -117,9 +84,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out["building"] = problem.building_with(result.values).to_dict()
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     status = "converged" if result.converged else "NOT converged"
-    print(f"{status} ({result.reason}) after {result.iterations} iterations, {result.simulations} simulations, "
-          f"{result.wall_time:.2f} s; {len(records)} record(s), prior: "
-          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}")
+    print(f"{status}, status {result.status.name.lower()} ({result.reason}) after {result.iterations} iterations, "
+          f"{result.simulations} simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: "
+          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}, noise model: {args.noise_model}")
+    if not result.model_error.describes_data:
+        print(f"  {result.model_error.summary()}")
     flags = result.flags
     for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
         share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
@@ -131,14 +100,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
         d.mkdir(parents=True, exist_ok=True)
         for k, (e, y) in enumerate(zip(problem.experiments, result.fitted)):
             name = "fit.png" if k == 0 else f"fit_{k + 1}.png"
+            noise = {c: (result.noise_estimate[k][c], np.array(result.noise_model[k][c]["phi"])) for c in e.channels}
             plot_fit(e.record.t, e.measured, dict(zip(e.channels, y.T)), d / name,
-                     f"measured and identified response ({args.measured[k]})")
+                     f"measured and identified response, residual and spectrum ({args.measured[k]})", noise)
         plot_lcurve(result.history, d / "lcurve.png")
         record = records[0]
         with Simulator(building.levels, input=args.input) as sim:
             loops = {"initial": sim.run(building, record), "identified": sim.run(problem.building_with(result.values),
                                                                                record)}
-            truth = _building(args.truth) if args.truth else None
+            truth = load_building(args.truth) if args.truth else None
             if truth is not None:
                 loops["true"] = sim.run(truth, record)
         plot_hysteresis(loops, building, d / "hysteresis.png", "identified and initial hysteresis")
@@ -150,7 +120,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_fmu_build(args: argparse.Namespace) -> int:
-    building = _building(args.building, args.levels)
+    building = load_building(args.building, args.levels)
     out = args.out or f"IsolatedShearBuilding_N{building.levels}_fmi{args.fmi}.fmu"
     path = build_fmu(building, args.fmi, out, binary=not args.source_only)
     if args.source_only:
@@ -163,7 +133,7 @@ def cmd_fmu_build(args: argparse.Namespace) -> int:
 
 def cmd_export_modelica(args: argparse.Namespace) -> int:
     from hysid.modelica import modelica_source
-    building = _building(args.building)
+    building = load_building(args.building)
     text = modelica_source(building)
     if args.out:
         Path(args.out).write_text(text)
@@ -221,8 +191,12 @@ def parser() -> argparse.ArgumentParser:
                    help=f"Gaussian prior centred on the building file's values: a relative std for every parameter "
                         f"(default {DEFAULT_PRIOR}), per parameter e.g. \"k[1]=0.5,alpha[1]=+-0.05\" (+-: absolute, "
                         "in the parameter's units; parameters not named get none), or none (maximum likelihood)")
-    i.add_argument("--restarts", type=int, default=3, help="restarts from prior draws of a fit whose residual the "
-                                                           "noise does not explain (default 3)")
+    i.add_argument("--restarts", type=int, default=3, help="at most this many restarts from prior draws of a fit "
+                                                           "whose residual is more than white noise, until two "
+                                                           "starts agree (default 3)")
+    i.add_argument("--noise-model", choices=list(NOISE_MODELS), default=DEFAULT_NOISE_MODEL,
+                   help=f"noise of a channel whose level is not given: white, or ar (an AR(p) model per channel by "
+                        f"BIC where the best fit's residual is not white; default {DEFAULT_NOISE_MODEL})")
     i.add_argument("--lambda", dest="lambda_rule", default="lcurve", help="lcurve (default), gcv, or a number")
     i.add_argument("--differences", choices=["auto", "forward", "central"], default="auto")
     i.add_argument("--max-iterations", type=int, default=50)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -183,6 +184,11 @@ def read_event_record(folder: str | Path, station: Station | str | Path, outputs
     record = GroundMotion(data.pop(GROUND), ground.dt, f"{folder.name} channel {ground.channel}")
     return EventRecord(record, data, chosen, notes)
 
+
+
+def print_note(text: str) -> None:
+    """A `note` for a command line: it tells the user on standard error (standard output is the command's)."""
+    print(f"hysid: note: {text}", file=sys.stderr)
 
 
 def read_event_input(folder: str | Path, station: Station | str | Path | None, outputs: bool,

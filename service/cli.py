@@ -44,15 +44,15 @@ def _client_command(command):
 
 
 def cmd_configure(args: argparse.Namespace) -> int:
-    from hysid.cli import _building, parse_bounds, parse_noise
-    from hysid.problem import default_parameters
-    building = _building(args.building)
+    from hysid.building import load_building
+    from hysid.problem import default_parameters, parse_bounds, parse_noise
+    building = load_building(args.building)
     measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
         [f"a[{i + 1}]" for i in range(building.levels)]
     identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
     config = {"building": building.to_dict(), "identify": identify, "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
-    for name in ("prior", "forgetting", "alert_rate", "block", "input"):
+    for name in ("prior", "forgetting", "alert_rate", "block", "input", "noise_model"):
         if getattr(args, name) is not None:
             config[name] = getattr(args, name)
     if isinstance(config.get("prior"), str):
@@ -68,9 +68,10 @@ def cmd_configure(args: argparse.Namespace) -> int:
 def cmd_send(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from hysid.cli import _building, print_note
+    from hysid.building import load_building
     from hysid.measurements import load_measured
     from hysid.records import RecordError
+    from hysid.station import print_note
     from hysid_service.client import record_from_arrays
     if args.record:  # a CSV, or an event folder of V2 files read through the station file
         record, channels = load_measured(args.record, args.station, print_note)
@@ -80,7 +81,7 @@ def cmd_send(args: argparse.Namespace) -> int:
         from hysid.problem import add_noise
         from hysid.records import el_centro
         from hysid.simulator import Simulator
-        building = _building(args.building)
+        building = load_building(args.building)
         record = el_centro(args.duration)
         with Simulator(building.levels, outputs=[f"a[{i + 1}]" for i in range(building.levels)]) as sim:
             r = sim.run(building, record)
@@ -224,6 +225,8 @@ def add_commands(sub) -> None:
                     help="false alarms per record of the stiffness-loss test (default 0.001)")
     cf.add_argument("--block", type=int, help="records fitted together before they are summarized (default 4)")
     cf.add_argument("--input", choices=["cubic", "linear"], help="ag between samples (default cubic)")
+    cf.add_argument("--noise-model", dest="noise_model", choices=["white", "ar"],
+                    help="noise of channels whose level is not given (default ar)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))
 

@@ -7,7 +7,7 @@ import pytest
 
 from hysid import Building, GroundMotion, Simulator
 from hysid.demo import initial_guess
-from hysid.identify import Options, identify
+from hysid.identify import Options, Status, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, ProblemError, parse_prior
 from hysid.sensitivity import ResponseModel, stack
 from hysid.sequential import CUSUM_KAPPA, Posterior, cusum_threshold, fold, innovations, siegmund_arl
@@ -23,8 +23,8 @@ class LinearModel:
     def __init__(self, H: list[np.ndarray], channels: list[int]):
         self.H, self.nc, self.simulations = H, channels, 0
 
-    def check(self, problem):
-        pass
+    def view(self, problem):
+        return self
 
     def simulate(self, values):
         self.simulations += len(self.H)
@@ -111,7 +111,7 @@ def test_innovations_are_standard_normal_on_a_linear_model():
                              {"a[1]": y[0::2], "a[2]": y[1::2]}, NAMES, noise={"a[1]": sigma, "a[2]": sigma},
                              prior=prior)
         res = identify(rec, LINEAR, LinearModel([Hk], [2]))
-        us.append([innovations(prior, res)[n] for n in NAMES])
+        us.append([innovations(prior, res.values, res.covariance, res.names)[n] for n in NAMES])
         post, _ = fold(post, prior, res, f"r{j}", threshold=1e9)
         prior = post.prior(forgetting=0.0)
     u = np.array(us)
@@ -176,16 +176,20 @@ def test_noise_free_two_records_give_back_all_14(record):
     assert res.fitted[1].shape == (second.ag.size, 3)
 
 
-def test_response_model_refuses_another_problem(record):
+def test_a_response_model_serves_another_problem_with_its_own_values(record):
+    """A model lends its FMU instances: identify runs a view for the problem it is given, so that a problem
+    with other values of the parameters it does not identify is computed with those values (the model holds
+    its Problem; nothing can disagree), and one that measures channels the FMUs do not collect is refused."""
     truth = Building.paper()
-    measured = {"a[1]": np.ones(record.ag.size)}
+    with Simulator(5, outputs=["a[1]", "a[2]"]) as sim:
+        r = sim.run(truth.with_values({"c[3]": 120.0}), record)
+    measured = {"a[1]": r["a[1]"]}
     model_problem = Problem.create(truth, record, measured, ["k[1]"])
-    other = Problem.create(truth.with_values({"c[3]": 120.0}), record, measured, ["k[1]"])
+    other = Problem.create(truth.with_values({"c[3]": 120.0, "k[1]": 2.1e5}), record, measured, ["k[1]"])
     with ResponseModel(model_problem) as model:
-        with pytest.raises(ValueError, match="other values of c\\[3\\]"):
-            identify(other, model=model)
-        with pytest.raises(ValueError, match="identifies"):
-            identify(Problem.create(truth, record, measured, ["k[2]"]), model=model)
+        assert identify(other, model=model).parameters["k[1]"] == pytest.approx(200e3, rel=1e-6)
+        with pytest.raises(ValueError, match="cannot serve"):
+            identify(Problem.create(truth, record, {"a[2]": r["a[2]"]}, ["k[2]"]), model=model)
 
 
 def test_every_parameter_held_at_a_bound_ends_cleanly(record):
@@ -198,7 +202,8 @@ def test_every_parameter_held_at_a_bound_ends_cleanly(record):
     problem = Problem.create(guess, record, {c: r[c] for c in CHANNELS}, ["alpha[1]"], bounds={"alpha[1]": (0, 0.1)})
     res = identify(problem, Options(continuation=0.0, restarts=1))
     assert res.parameters["alpha[1]"] == 0.1 and res.flags["alpha[1]"] == ["at-bound"]
-    assert not res.converged and "residual is not what the noise explains" in res.reason
+    # a second start ends at the same bound: the best fit this bounded model gives, and it says it falls short
+    assert res.status == Status.BEST_FIT and res.converged and not res.model_error.describes_data
     assert res.restarts == 1 and np.isfinite(res.std[0])
 
 
@@ -260,7 +265,7 @@ def test_a_block_of_records_is_fitted_stacked(record):
     """Within a block the monitor's estimate after each record is the stacked fit of all records so far
     with the initial prior (same data, same prior: equal within the stopping tolerance, 0.1 std); the
     block then becomes the base and the next record is fitted against it."""
-    from hysid.sequential import Monitor
+    from hysid.sequential import Monitor, MonitorSettings
     truth = Building.paper()
     rng = np.random.default_rng(10)
     names = ["k[1]", "k[2]", "c[1]", "c[2]"]
@@ -273,7 +278,8 @@ def test_a_block_of_records_is_fitted_stacked(record):
             records.append(rec)
             measured.append({c: r[c] + 0.05 * np.sqrt(np.mean(r[c] ** 2)) * rng.standard_normal(r[c].size)
                              for c in CHANNELS})
-        monitor = Monitor(truth, names, prior0, forgetting=0.0, threshold=1e9, simulator=sim, block=2)
+        monitor = Monitor(truth, names, MonitorSettings(prior=prior0, forgetting=0.0, alert_rate=1e-12, block=2),
+                          simulator=sim)
         for j in range(3):
             up = monitor.add(f"r{j}", records[j], measured[j])
             assert len(up.result.channels) == (j % 2) + 1  # records 1-2 a block, record 3 on the new base
