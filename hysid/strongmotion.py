@@ -265,56 +265,81 @@ def _check_peak(text: _Text, accel: np.ndarray, peak: float, peak_index: int, dt
                                      f"{data_start + k // per_line + 1}): the data do not match their header")
 
 
+def _identity(text: _Text) -> dict:
+    """Record id, station and channel, as lines 1, 6-8 state them."""
+    first = _FIRST_LINE.match(text.lines[0]) if text.lines else None
+    if first is None:
+        found = text.lines[0].strip()[:60] if text.lines else "an empty file"
+        raise text.error(0 if text.lines else None, f"not a V2 corrected accelerogram: line 1 should begin "
+                                                    f"'CORRECTED ACCELEROGRAM', found {found!r}")
+    header = range(TEXT_HEADER_LINES)
+    i_station, st = text.find(_STATION, "station no", header)
+    recorder, channel, direction, location = _channel_line(text, header)
+    name = text.lines[i_station + 1][:40].strip() if i_station + 1 < len(text.lines) else ""  # after the number
+    lat = float(st.group(2)) * (1 if st.group(3).upper() == "N" else -1) if st.group(2) else None
+    lon = float(st.group(4)) * (1 if st.group(5).upper() == "E" else -1) if st.group(4) else None
+    return dict(record_id=first.group(1), station=st.group(1), station_name=name, latitude=lat, longitude=lon,
+                channel=channel, recorder_channel=recorder, direction=direction, location=location,
+                band=_band(text, header), header=tuple(text.lines[:TEXT_HEADER_LINES]))
+
+
+@dataclass(frozen=True)
+class _Stated:
+    """What the text header says of the acceleration, and on which lines (indexes from 0)."""
+
+    n: int
+    dt: float
+    peak: float
+    peak_time: float
+    units: str
+    to_si: float
+    lines: dict[str, int]
+
+
+def _stated(text: _Text) -> _Stated:
+    header = range(TEXT_HEADER_LINES)
+    i_points, m = text.find(_POINTS, "points of instrument", header)
+    i_dt, m_dt = text.find(_INTERVAL, "intervals of", header)
+    i_peak, m_peak = text.find(_PEAK, "peak acceleration", header)
+    dt = text.number(i_dt, m_dt.group(1), "the interval")
+    if dt <= 0:
+        raise text.error(i_dt, f"the interval {dt:g} s must be positive")
+    return _Stated(int(m.group(1)), dt, text.number(i_peak, m_peak.group(1), "the peak"),
+                   text.number(i_peak, m_peak.group(3), "the time of the peak"), m_peak.group(2),
+                   _units(text, i_peak, m_peak.group(2)), {"points": i_points, "dt": i_dt, "peak": i_peak})
+
+
+def _acceleration(text: _Text, stated: _Stated) -> np.ndarray:
+    """The acceleration block, checked against the text header: points, interval, units, its end, the peak."""
+    i, m = text.find(_BLOCK, "points of accel data", range(BLOCK_SEARCH[0] - 1, BLOCK_SEARCH[1]))
+    n, dt = int(m.group(1)), text.number(i, m.group(2), "the interval")
+    if n != stated.n:
+        raise text.error(i, f"the block states {n} points, line {stated.lines['points'] + 1} states {stated.n}")
+    if n < 2:
+        raise text.error(i, f"{n} points: a record needs at least two")
+    if not math.isclose(dt, stated.dt, rel_tol=1e-6):
+        raise text.error(i, f"the block's interval {dt:g} s differs from line {stated.lines['dt'] + 1}'s "
+                            f"{stated.dt:g} s")
+    units = _BLOCK_UNITS.search(text.lines[i][:HEADER_COLUMNS])
+    if units and _units(text, i, units.group(1)) != stated.to_si:
+        raise text.error(i, f"the block is in {units.group(1)}, line {stated.lines['peak'] + 1} states {stated.units}")
+    layout = _block_layout(text, i)
+    accel, after = _values(text, i + 1, n, layout)
+    _check_block_end(text, after, n)
+    _check_peak(text, accel, stated.peak, stated.lines["peak"], dt, i + 1, layout[0])
+    return accel
+
+
 def read_v2(path: str | Path) -> V2Channel:
     """Read one CSMIP / COSMOS V2 corrected accelerogram (its acceleration block and header).
 
     Raises StrongMotionError naming the file, the line and the problem."""
     path = Path(path)
     text = _Text(path, _lines(path))
-    header = range(TEXT_HEADER_LINES)
-    first = _FIRST_LINE.match(text.lines[0]) if text.lines else None
-    if first is None:
-        found = text.lines[0].strip()[:60] if text.lines else "an empty file"
-        raise text.error(0 if text.lines else None, f"not a V2 corrected accelerogram: line 1 should begin "
-                                                    f"'CORRECTED ACCELEROGRAM', found {found!r}")
-    i_station, st = text.find(_STATION, "station no", header)
-    recorder, channel, direction, location = _channel_line(text, header)
-    i_points, m = text.find(_POINTS, "points of instrument", header)
-    i_dt, m_dt = text.find(_INTERVAL, "intervals of", header)
-    i_peak, m_peak = text.find(_PEAK, "peak acceleration", header)
-    peak, units = text.number(i_peak, m_peak.group(1), "the peak"), m_peak.group(2)
-    to_si = _units(text, i_peak, units)
-    dt = text.number(i_dt, m_dt.group(1), "the interval")
-    if dt <= 0:
-        raise text.error(i_dt, f"the interval {dt:g} s must be positive")
-
-    i_block, m_block = text.find(_BLOCK, "points of accel data", range(BLOCK_SEARCH[0] - 1, BLOCK_SEARCH[1]))
-    n = int(m_block.group(1))
-    if n != int(m.group(1)):
-        raise text.error(i_block, f"the block states {n} points, line {i_points + 1} states {m.group(1)}")
-    if n < 2:
-        raise text.error(i_block, f"{n} points: a record needs at least two")
-    block_dt = text.number(i_block, m_block.group(2), "the interval")
-    if not math.isclose(block_dt, dt, rel_tol=1e-6):
-        raise text.error(i_block, f"the block's interval {block_dt:g} s differs from line {i_dt + 1}'s {dt:g} s")
-    mu = _BLOCK_UNITS.search(text.lines[i_block][:HEADER_COLUMNS])
-    if mu and _units(text, i_block, mu.group(1)) != to_si:
-        raise text.error(i_block, f"the block is in {mu.group(1)}, line {i_peak + 1} states {units}")
-    layout = _block_layout(text, i_block)
-    accel, after = _values(text, i_block + 1, n, layout)
-    _check_block_end(text, after, n)
-    _check_peak(text, accel, peak, i_peak, dt, i_block + 1, layout[0])
-
-    lat = float(st.group(2)) * (1 if st.group(3).upper() == "N" else -1) if st.group(2) else None
-    lon = float(st.group(4)) * (1 if st.group(5).upper() == "E" else -1) if st.group(4) else None
-    i_name = i_station + 1  # the station's name follows its number
-    return V2Channel(
-        path=path, record_id=first.group(1), station=st.group(1),
-        station_name=text.lines[i_name][:40].strip() if i_name < len(text.lines) else "",
-        latitude=lat, longitude=lon, channel=channel, recorder_channel=recorder, direction=direction,
-        location=location, dt=dt, accel=accel, units=units, to_si=to_si, peak=peak,
-        peak_time=text.number(i_peak, m_peak.group(3), "the time of the peak"), band=_band(text, header),
-        header=tuple(text.lines[:TEXT_HEADER_LINES]))
+    identity = _identity(text)
+    stated = _stated(text)
+    return V2Channel(path=path, dt=stated.dt, accel=_acceleration(text, stated), units=stated.units,
+                     to_si=stated.to_si, peak=stated.peak, peak_time=stated.peak_time, **identity)
 
 
 #: most V2 files read from one event folder
