@@ -9,7 +9,9 @@ and 81-column lines, a wrapped header line, text such as `(0 accel fixup)` in th
 numbers that touch (`-6.206131-10.413650`) or lack a leading zero (`-.943`): the acceleration is
 read by column, in the format the block's first line states (`(8f10.5)`), else 8F10.3. Only the
 acceleration block is read; the line after it must open the velocity block or end the data, which
-checks the point count, and the largest value read must be the peak the header states.
+checks the point count, and the largest value read must be the peak the header states. The COSMOS
+Strong-Motion Data Format (line 1 `Corrected acceleration (Format v01.20 ...)`), another layout of
+the same data, is refused with a message that says so.
 
 Why a reader of our own: the registry's readers were tried on every file of the Painter Street
 Overpass records (CESMD 89324, tests/data/cesmd/CE89324/, 39 files of both layouts).
@@ -270,8 +272,11 @@ def _identity(text: _Text) -> dict:
     first = _FIRST_LINE.match(text.lines[0]) if text.lines else None
     if first is None:
         found = text.lines[0].strip()[:60] if text.lines else "an empty file"
+        # the COSMOS Strong-Motion Data Format names its version on line 1: another layout, not read here
+        other = " (the COSMOS Strong-Motion Data Format, a layout hysid does not read)" if re.search(
+            r"\(format\s+v\d", found, re.I) else ""
         raise text.error(0 if text.lines else None, f"not a V2 corrected accelerogram: line 1 should begin "
-                                                    f"'CORRECTED ACCELEROGRAM', found {found!r}")
+                                                    f"'CORRECTED ACCELEROGRAM', found {found!r}{other}")
     header = range(TEXT_HEADER_LINES)
     i_station, st = text.find(_STATION, "station no", header)
     recorder, channel, direction, location = _channel_line(text, header)

@@ -138,6 +138,7 @@ ROW7 = "  -0.00020   0.00079  -0.00020   0.00077  -0.00022   0.00076  -0.00022" 
 
 @pytest.mark.parametrize("line, text, message", [
     (1, "UNCORRECTED ACCELEROGRAM DATA", "line 1: not a V2 corrected accelerogram"),
+    (1, "Corrected acceleration    (Format v01.20 with 13 text lines) Src: 89324", "COSMOS Strong-Motion Data Format"),
     (18, "Peak acceleration = junk", "line 18: cannot read the 'peak acceleration' line"),
     (18, "Peak acceleration =   492.240    furlongs   at   36.710   sec.", "line 18: units 'furlongs'"),
     (17, "At equally-spaced intervals of   0.0x0  sec.", "line 17: the interval '0.0x0' is not a number"),
