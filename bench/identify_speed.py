@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from hysid import Building, GroundMotion, Simulator, el_centro, read_at2
 from hysid.demo import initial_guess
-from hysid.identify import Options, identify
+from hysid.identification import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Problem
 from hysid.sensitivity import ResponseModel
 

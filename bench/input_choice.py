@@ -23,7 +23,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from hysid import Building, GroundMotion, Simulator, el_centro
 from hysid.demo import initial_guess
-from hysid.identify import Options, identify
+from hysid.identification import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Problem, add_noise
 from hysid.records import G
 

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from hysid import Building, Simulator, el_centro
-from hysid.identify import Options, identify
+from hysid.identification import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, add_noise
 from hysid.sensitivity import ResponseModel, default_workers, stack
 from hysid.synthetic import kanai_tajimi

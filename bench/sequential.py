@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from hysid import Building, Simulator
-from hysid.identify import Options, identify
+from hysid.identification import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, add_noise
 from hysid.sequential import Monitor, MonitorSettings, cusum_threshold
 from hysid.synthetic import kanai_tajimi

@@ -3,7 +3,7 @@
 __version__ = "0.1.0"
 
 from hysid.building import Building, BuildingError, load_building  # noqa: E402
-from hysid.identify import identify, multistart  # noqa: E402
+from hysid.identification import identify, multistart  # noqa: E402
 from hysid.options import Options  # noqa: E402
 from hysid.problem import Prior, Problem, ProblemError, parse_prior  # noqa: E402
 from hysid.records import GroundMotion, RecordError, el_centro, load_record, read_at2, read_csv  # noqa: E402

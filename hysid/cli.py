@@ -40,7 +40,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from hysid.identify import Options, identify, multistart
+    from hysid.identification import Options, identify, multistart
     from hysid.problem import Problem
     from hysid.sensitivity import default_workers
 

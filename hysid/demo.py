@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hysid.building import Building
-from hysid.identify import IdentificationResult, Options, identify
+from hysid.identification import IdentificationResult, Options, identify
 from hysid.problem import DEFAULT_PRIOR, PAPER_PARAMETERS, Problem, add_noise, parse_prior
 from hysid.records import el_centro
 from hysid.sensitivity import ResponseModel, default_workers

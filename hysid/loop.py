@@ -297,15 +297,18 @@ class Fit:
 
 def stopped(history: list[Iteration], moved: float, retries: int, opts: Options) -> Termination | None:
     """Whether an accepted step ends the iteration (its Termination), or None to go on."""
+    window = history[-opts.stall_window:]
+    if len(window) == opts.stall_window and all(h.step > 0 for h in window):
+        fallen = 2 * (window[0].cost - window[-1].new_cost)
+        # steps that needed a raised lambda count only when every one of them did: a crawl along a kink of
+        # the objective (n at its bound 1, where |z|^(n-1) is not differentiable) promises a decrease that
+        # no step delivers; undamped steps that no longer lower it have converged
+        if fallen < opts.stall_chi2 and (all(h.retries == 0 for h in window) or all(h.retries for h in window)):
+            return Termination(Stop.STALL, {"fallen": fallen, "window": opts.stall_window})
     if retries:
         return None  # a step shortened by raising lambda says nothing about convergence
     if moved <= opts.xtol:
         return Termination(Stop.XTOL, {"xtol": opts.xtol})
-    window = history[-opts.stall_window:]
-    if len(window) == opts.stall_window and all(h.step > 0 and h.retries == 0 for h in window):
-        fallen = 2 * (window[0].cost - window[-1].new_cost)
-        if fallen < opts.stall_chi2:
-            return Termination(Stop.STALL, {"fallen": fallen, "window": opts.stall_window})
     h = history[-1]
     if 2 * (h.cost - h.new_cost) <= opts.ftol:
         return Termination(Stop.FTOL, {"ftol": opts.ftol})

@@ -60,6 +60,7 @@ class Objective:
         self.orders = [0 if k else int(p) for p, k in zip(orders or [0] * len(rows), self.known)]
         self.m = self.n - np.array(self.orders, float)  # innovations per group
         self.white = not any(self.orders)
+        self.phi: list[np.ndarray] | None = None  # AR coefficients held fixed (None: estimated at every point)
         scale = problem.scale
         p = scale.size
         if problem.prior is None:
@@ -75,12 +76,14 @@ class Objective:
             self.theta0 = problem.prior.mean / scale
             self.prior_var = np.diag(problem.prior.cov) / scale ** 2
 
-    def with_orders(self, orders: list[int]) -> Objective:
-        """The same objective with AR noise models of these orders (per group; 0: white)."""
+    def with_orders(self, orders: list[int], phi: list[np.ndarray] | None = None) -> Objective:
+        """The same objective with AR noise models of these orders (per group; 0: white), their coefficients
+        estimated at every point (the profile over them) or held at `phi`."""
         other = copy.copy(self)  # the arrays are shared, never written
         other.orders = [0 if k else int(p) for p, k in zip(orders, self.known)]
         other.m = other.n - np.array(other.orders, float)
         other.white = not any(other.orders)
+        other.phi = None if phi is None else [np.asarray(c, float) for c in phi]
         return other
 
     def sigma(self, ssr: np.ndarray, dof: np.ndarray | None = None) -> np.ndarray:
@@ -93,7 +96,7 @@ class Objective:
         phi, ssr = [], np.empty(len(self.rows))
         for g, idx in enumerate(self.rows):
             e = resid[idx]
-            coef = ar_fit(e, self.orders[g])
+            coef = ar_fit(e, self.orders[g]) if self.phi is None else self.phi[g]
             w = whiten(e, coef)
             phi.append(coef)
             ssr[g] = float(w @ w)

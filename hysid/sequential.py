@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hysid.building import Building
-from hysid.identify import identify
+from hysid.identification import identify
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, parse_prior
@@ -51,7 +51,7 @@ EVIDENCE = 30
 LEARN = 4
 #: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
 #: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
-CONSISTENT_Z = 4.0
+CONSISTENT_Z = 8.0
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
 
@@ -148,53 +148,30 @@ def spd(cov: np.ndarray) -> np.ndarray:
     return ((corr + corr.T) / 2) * np.outer(d, d)
 
 
-def _precision(cov: np.ndarray) -> np.ndarray:
-    """Inverse of a covariance whose infinite variances mean no information (zero rows)."""
-    finite = np.isfinite(np.diag(cov))
-    out = np.zeros_like(cov)
-    if finite.any():
-        block = cov[np.ix_(finite, finite)]
-        d = np.sqrt(np.diag(block))
-        out[np.ix_(finite, finite)] = np.linalg.inv(block / np.outer(d, d)) / np.outer(d, d)
-    return (out + out.T) / 2
+def deflated(result_mean: np.ndarray, result_cov: np.ndarray, prior: Prior, variability: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior of mu from a fit (result_mean, result_cov with `prior`) whose observation of each parameter
+    carries the record-to-record variance `variability` on top of its own.
 
-
-def divide(mean: np.ndarray, cov: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """The information a fit added to its prior, (Lambda, eta) with Lambda = P^-1 - P0^-1 made positive
-    semi-definite and eta = P^-1 m - P0^-1 m0: the likelihood of the data, in information form."""
-    post, pre = _precision(cov), _precision(prior_cov)
-    lam = post - pre
-    w, V = np.linalg.eigh((lam + lam.T) / 2)
-    lam = (V * np.maximum(w, 0.0)) @ V.T
-    flat = ~np.isfinite(prior_mean)
-    m0 = np.where(flat, 0.0, prior_mean)
-    return lam, post @ mean - pre @ m0
-
-
-def deflate(lam: np.ndarray, eta: np.ndarray, variability: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Information about mu of an observation theta = mu + eta_T (eta_T ~ N(0, D), D diagonal) of information
-    (lam, eta): (Lambda^-1 + D)^-1 by Woodbury in square-root form, valid for a singular Lambda."""
-    root = np.sqrt(np.maximum(variability, 0.0))
-    if not root.any():
-        return lam, eta
-    inner = np.eye(lam.shape[0]) + root[:, None] * lam * root[None, :]
-    G = lam * root[None, :]  # Lambda D^(1/2)
-    solve = np.linalg.solve(inner, G.T)
-    lam_eff = lam - G @ solve
-    return (lam_eff + lam_eff.T) / 2, eta - G @ np.linalg.solve(inner, root * eta)
-
-
-def combine(prior_mean: np.ndarray, prior_cov: np.ndarray, lam: np.ndarray, eta: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """A prior times a likelihood in information form: the posterior's mean and covariance (positive definite)."""
-    pre = _precision(prior_cov)
-    m0 = np.where(np.isfinite(prior_mean), prior_mean, 0.0)
-    A = pre + lam
-    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
-    cov = np.linalg.inv(A / np.outer(d, d)) / np.outer(d, d)
-    cov = spd(cov)
-    return cov @ (pre @ m0 + eta), cov
+    Parameter by parameter, the fit is the Kalman update of the prior N(m0, P0) by an observation of variance
+    C: m1 = m0 + g (y - m0), P1 = P0 - G with G = g P0. With C + D in place of C the shift and the gain
+    shrink by f = 1 / (1 + D G / P0^2): m' = m0 + f (m1 - m0), P' = P0 - f G; the correlations stay the
+    fit's (the record-to-record variability is estimated per parameter, not as a covariance; added to the
+    whole covariance as a diagonal it would let a shear building's tightly coupled stiffness and isolator
+    parameters re-balance against the prior, moving the stiffnesses away from every record's estimate).
+    D = 0 gives the fit back.
+    """
+    mean, std = result_mean.copy(), np.sqrt(np.diag(result_cov))
+    var0 = np.diag(prior.cov)
+    for j, d in enumerate(variability):
+        gain = var0[j] - std[j] ** 2
+        if d > 0 and math.isfinite(var0[j]) and gain > 0:
+            f = 1.0 / (1.0 + d * gain / var0[j] ** 2)
+            mean[j] = prior.mean[j] + f * (result_mean[j] - prior.mean[j])
+            std[j] = math.sqrt(var0[j] - f * gain)
+    d0 = np.sqrt(np.diag(result_cov))
+    corr = result_cov / np.outer(d0, d0)
+    return mean, spd(corr * np.outer(std, std))
 
 
 # ---------------------------------------------------------------------------------------------- posterior
@@ -330,12 +307,18 @@ def dersimonian_laird(values: np.ndarray, variances: np.ndarray) -> float:
     return max(0.0, (q - (values.size - 1)) / denom) if denom > 0 else 0.0
 
 
-def estimate_variability(evidence: dict[str, list[list]]) -> dict[str, float]:
+def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None
+                         ) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
-    the data), else the DerSimonian-Laird estimate."""
+    the data), else the DerSimonian-Laird estimate over the records the change test holds in control: the
+    records of a CUSUM run under way (S > 0, since the record it began with) are left out, so that a change of
+    the structure is not taken for variability, which would hide it."""
     out = {}
     for name, rows in evidence.items():
-        if all(r[3] for r in rows):
+        run = (cusum or {}).get(name) or {}
+        if run.get("S", 0.0) > 0 and run.get("since") in [r[0] for r in rows]:
+            rows = rows[:[r[0] for r in rows].index(run["since"])]
+        if not rows or all(r[3] for r in rows):
             continue
         t = dersimonian_laird(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
         if t > 0:
@@ -583,12 +566,11 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     if work is not None:
         _add_evidence(work, own, observation.record_id, result.status == Status.CONVERGED)
         if settings.variability:
-            work.variability = estimate_variability(work.evidence)
+            work.variability = estimate_variability(work.evidence, work.cusum)
             T = work.variability_vector()
             if T.any() and prior is not None:
                 # the fit's information about mu: deflated by T over the records it stacks
-                lam, eta = divide(result.values, result.covariance, prior.mean, prior.cov)
-                mean, cov = combine(prior.mean, prior.cov, *deflate(lam, eta, T / len(fitted)))
+                mean, cov = deflated(result.values, result.covariance, prior, T / len(fitted))
             if result.status != Status.CONVERGED:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]

@@ -12,7 +12,7 @@ from reference import reference_response
 from hysid import Building, GroundMotion, Simulator
 from hysid.cli import main, write_response_csv
 from hysid.demo import initial_guess
-from hysid.identify import Options, identify, multistart
+from hysid.identification import Options, identify, multistart
 from hysid.problem import PAPER_PARAMETERS, Problem, ProblemError, add_noise
 from hysid.records import RecordError
 from hysid.sensitivity import ResponseModel

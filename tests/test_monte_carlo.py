@@ -23,6 +23,6 @@ def test_monte_carlo_honesty():
 def test_sequential_study():
     from sequential import part_a, part_b, part_c
 
-    from hysid.identify import Options
+    from hysid.identification import Options
     opts = Options(workers=2)
     assert part_a(10, 20, opts) and part_b(5, opts) and part_c(200, opts)

@@ -7,7 +7,7 @@ import pytest
 
 from hysid import Building, GroundMotion, Simulator
 from hysid.demo import initial_guess
-from hysid.identify import Options, Status, identify
+from hysid.identification import Options, Status, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, ProblemError, parse_prior
 from hysid.sensitivity import ResponseModel, stack
 from hysid.sequential import CUSUM_KAPPA, Posterior, cusum_threshold, fold, innovations, siegmund_arl

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hysid import Building, Simulator, el_centro
-from hysid.identify import Options, identify
+from hysid.identification import Options, identify
 from hysid.problem import Problem, add_noise
 
 zenoh = pytest.importorskip("zenoh")
