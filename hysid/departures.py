@@ -186,7 +186,11 @@ def unit_noise(kind: str, n: int, dt: float, rng: np.random.Generator, phi: floa
     if sos is None:
         return rng.standard_normal(n)
     poles = np.concatenate([np.roots(section[3:]) for section in sos])
-    memory = math.ceil(math.log(_MEMORY) / math.log(float(np.max(np.abs(poles)))))
+    radius = max(float(np.max(np.abs(poles))), _MEMORY)
+    memory = max(1, math.ceil(math.log(_MEMORY) / math.log(radius)))
+    if n + memory > MAX_NOISE_SAMPLES:
+        raise DepartureError(f"{n} samples and a filter memory of {memory} exceed the {MAX_NOISE_SAMPLES} samples "
+                             "one call may draw (a band edge too close to 0 Hz?)")
     impulse = signal.sosfilt(sos, np.eye(1, 2 * memory).ravel())
     return signal.sosfilt(sos, rng.standard_normal(n + memory))[memory:] / math.sqrt(float(np.sum(impulse ** 2)))
 
@@ -224,21 +228,29 @@ def anti_alias_filter(order: int, corner: float, rate: float) -> np.ndarray:
     return signal.butter(order, corner, fs=rate, output="sos")
 
 
-def digitize(fine: np.ndarray, dt: float, oversample: int, order: int = 4, corner: float | None = None,
-             zero_phase: bool = False) -> np.ndarray:
-    """What a recorder makes of signals sampled `oversample` times per record step `dt` (samples by row,
-    from rest at t = 0): low-passed by a Butterworth of `order` (0: no filter) with its corner at
-    `corner` Hz (default 0.8 times the record's Nyquist frequency), then every `oversample`-th sample.
-    The filter is causal, as a recorder's analog filter is (at the default corner its phase lag is a
-    delay of about a sample); `zero_phase` runs it forwards and backwards instead (gain |H|^2, no lag),
-    as offline decimation does (scipy.signal.decimate, MATLAB's decimate)."""
+def recorder_filter(dt: float, oversample: int, order: int = 4, corner: float | None = None) -> np.ndarray | None:
+    """The anti-alias filter of a recorder that samples `oversample` times per record step `dt`: a
+    Butterworth low-pass of `order` (0: none, None returned) with its corner at `corner` Hz (default 0.8
+    times the record's Nyquist frequency); refuses settings it cannot make."""
     if not (isinstance(oversample, int) and 1 <= oversample <= 1000):
         raise DepartureError(f"oversample must be a whole number from 1 to 1000, not {oversample!r}")
     if isinstance(order, bool) or not (isinstance(order, (int, float, np.number)) and float(order).is_integer()
                                        and order >= 0):
         raise DepartureError(f"the filter order must be a whole number >= 0, not {order!r}")
-    if order > 0:
-        sos = anti_alias_filter(int(order), 0.4 / dt if corner is None else float(corner), oversample / dt)
+    if order == 0:
+        return None
+    return anti_alias_filter(int(order), 0.4 / dt if corner is None else float(corner), oversample / dt)
+
+
+def digitize(fine: np.ndarray, dt: float, oversample: int, order: int = 4, corner: float | None = None,
+             zero_phase: bool = False) -> np.ndarray:
+    """What a recorder makes of signals sampled `oversample` times per record step `dt` (samples by row,
+    from rest at t = 0): filtered by recorder_filter, then every `oversample`-th sample. The filter is
+    causal, as a recorder's analog filter is (at the default corner its phase lag is a delay of about a
+    sample); `zero_phase` runs it forwards and backwards instead (gain |H|^2, no lag), as offline
+    decimation does (scipy.signal.decimate, MATLAB's decimate)."""
+    sos = recorder_filter(dt, oversample, order, corner)
+    if sos is not None:
         # causally from rest: the accelerations are 0 up to t = 0
         fine = signal.sosfiltfilt(sos, fine, axis=0) if zero_phase else signal.sosfilt(sos, fine, axis=0)
     return fine[::oversample]
@@ -249,16 +261,9 @@ def digitized(building: Building, record: GroundMotion, order: int = 4, corner: 
               atol: float = ATOL) -> dict[str, np.ndarray]:
     """The accelerations as a recorder digitizes them (see digitize): computed by DOP853 `oversample` times
     finer than the record's step, anti-alias filtered and decimated to the record's samples."""
-    digitize(np.zeros((1, 1)), record.dt, oversample, order, corner)  # refuse bad settings before integrating
+    recorder_filter(record.dt, oversample, order, corner)  # bad settings refused before the integration
     fine = _independent(building, record, oversample=oversample, rtol=rtol, atol=atol)
     return _by_channel(digitize(fine, record.dt, oversample, order, corner, zero_phase))
-
-
-def finite_element(building: Building, record: GroundMotion, step: float = 1e-3,
-                   input: str = "cubic") -> dict[str, np.ndarray]:
-    """The building as OpenSees simulates it (hysid.opensees.opensees_response: Newmark average
-    acceleration at a step of at most `step` s)."""
-    return opensees_response(building, record, step, input)
 
 
 @dataclass(frozen=True)
@@ -266,9 +271,9 @@ class Departure:
     """One kind of data beside the model: its generator and the argument that sets its size."""
 
     name: str
-    size_name: str  # the generator's argument that the size sets (None: the departure has no size)
+    size_name: str | None  # the generator's argument that the size sets (None: the departure has no size)
     default_size: float | None
-    unit: str
+    unit: str  # what the size is, read after its value ("0.02 of critical in mode 1")
     description: str
     generator: Callable[..., dict[str, np.ndarray]]
     random: bool = False  # takes a seed
@@ -285,11 +290,15 @@ DEPARTURES: dict[str, Departure] = {d.name: d for d in (
               partial(sensor_noise, kind="ar1"), random=True),
     Departure("band-noise", "share", 0.05, "of each channel's RMS", "sensor noise band-limited to 1-10 Hz",
               partial(sensor_noise, kind="band"), random=True),
-    Departure("digitizer", "order", 4, "(Butterworth order, corner 0.8 x Nyquist)",
-              "computed 10x finer, anti-alias filtered causally and decimated", digitized),
-    Departure("opensees", "step", None, "",
+    Departure("digitizer", "order", 4, "= the Butterworth's order, corner 0.8 x Nyquist",
+              "computed 10x finer, anti-alias filtered causally (a recorder's analog filter) and decimated",
+              digitized),
+    Departure("zero-phase-digitizer", "order", 4, "= the Butterworth's order, corner 0.8 x Nyquist",
+              "computed 10x finer, filtered forwards and backwards (offline decimation) and decimated",
+              partial(digitized, zero_phase=True)),
+    Departure("opensees", None, None, "",
               "simulated by OpenSees (zeroLength stick, BoucWen, Newmark average acceleration at 1e-3 s)",
-              finite_element),
+              opensees_response),
 )}
 
 
@@ -303,7 +312,7 @@ def measured(kind: str, building: Building, record: GroundMotion, size: float | 
     except KeyError:
         raise DepartureError(f"unknown departure {kind!r}; the kinds are {list(DEPARTURES)}") from None
     if size is not None:
-        if departure.default_size is None:
+        if departure.size_name is None:
             raise DepartureError(f"the departure {kind!r} has no size")
         options[departure.size_name] = size
     rng = np.random.default_rng(seed)

@@ -126,9 +126,9 @@ def test_unmodelled_damping_adds_its_share_to_the_first_mode():
     # the decay the damped eigenproblem predicts with the added a0*M, and the model's own damping ratio
     lam = complex_modes(b, damping=dp.mass_proportional_damping(b, share).damping)[0]
     lam0 = complex_modes(b)[0]
-    assert measured == pytest.approx(-lam.real, rel=0.01)
+    assert measured == pytest.approx(-lam.real, rel=3e-3)  # measured: 2.4e-4
     zeta_added = measured / abs(lam) - (-lam0.real / abs(lam0))
-    assert zeta_added == pytest.approx(share, rel=0.02)
+    assert zeta_added == pytest.approx(share, rel=5e-3)
     # without it the first mode decays twenty times slower: the data do not come from the model
     assert -lam0.real < 0.06 * measured
 
@@ -145,7 +145,7 @@ def test_coupling_spring_shifts_a_frequency_as_the_eigenproblem_says():
     f = crossing_frequency(rec.t[free], q)
     coupled, alone = complex_modes(b, stiffness=Kc)[1].imag / (2 * np.pi), complex_modes(b)[1].imag / (2 * np.pi)
     assert coupled / alone - 1 > 0.02
-    assert f == pytest.approx(coupled, rel=1e-3)
+    assert f == pytest.approx(coupled, rel=1e-4)  # measured: 8e-6, against a shift of 2.2 %
 
 
 def test_coupling_to_the_ground_and_bad_spans():
