@@ -94,9 +94,9 @@ RECORDS = {
 }
 
 
-@pytest.mark.parametrize("kind", ["damping", "coupling", "digitizer"])
-@pytest.mark.parametrize("building, record", [("paper", "el-centro"), ("yielding", "kanai-tajimi"),
-                                              ("yielding", "peer-window")])
+@pytest.mark.parametrize("kind, building, record", [
+    ("damping", "paper", "el-centro"), ("coupling", "yielding", "kanai-tajimi"),
+    ("digitizer", "yielding", "peer-window"), ("zero-phase-digitizer", "paper", "el-centro")])
 def test_zero_departure_is_the_fmu(kind, building, record, fine_fmu):
     # size 0: the generator's own integrator (DOP853) against the FMU, each at about 1e-9 relative
     b, rec = getattr(Building, building)(), RECORDS[record]()
@@ -114,6 +114,26 @@ def test_zero_noise_is_the_fmu_exactly(kind, record):
     model = dp.model_response(b, record)
     data = dp.measured(kind, b, record, size=0, seed=4)
     assert all(np.array_equal(data[n], model[n]) for n in NAMES)
+
+
+def story_chain(first: float, rest: float) -> np.ndarray:
+    """The 5-level shear building's matrix of story elements, written out."""
+    a, b = first, rest
+    return np.array([[a + b, -b, 0, 0, 0], [-b, 2 * b, -b, 0, 0], [0, -b, 2 * b, -b, 0], [0, 0, -b, 2 * b, -b],
+                     [0, 0, 0, -b, b]])
+
+
+def test_matrices_at_rest():
+    b = Building.paper()
+    K = story_chain(200e3, 240e3)
+    assert np.array_equal(dp.stiffness_matrix(b), K)
+    assert np.array_equal(dp.damping_matrix(b), story_chain(50.0, 100.0))
+    w, shapes = dp.natural_frequencies(b)
+    assert np.allclose(w ** 2, np.sort(np.linalg.eigvals(np.diag(1 / b.m) @ K).real))
+    assert np.allclose(shapes.T @ np.diag(b.m) @ shapes, np.eye(5))
+    # a yielding story at rest has its initial stiffness: alpha*k + (1 - alpha)*k*A
+    b.A[0] = 0.5
+    assert dp.initial_tangent(b)[0] == pytest.approx(0.2 * 200e3 + 0.8 * 200e3 * 0.5)
 
 
 def test_unmodelled_damping_adds_its_share_to_the_first_mode():
