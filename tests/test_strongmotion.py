@@ -411,14 +411,12 @@ def test_cli_bad_event_input_gets_a_clear_error(args, message, capsys, tmp_path,
 def test_cli_identify_fits_the_event_the_station_file_names(tmp_path, capsys):
     """hysid identify --measured DIR --station FILE fits what the V2 files hold: the same estimate as a
     Problem built from the two channels read directly; the cut of the aftershock's channels is noted."""
-    from hysid.building import Building
-    from hysid.identify import Options, identify
-    from hysid.problem import Problem
+    from hysid import Building, Options, Problem, identify
     building = _one_level(tmp_path)
-    args = ["identify", "--building", building, "--measured", str(AFTERSHOCK2), "--station",
-            _station(tmp_path).replace("painter", "east"), "--identify", "k[1]", "--prior", "none", "--restarts", "0",
-            "--max-iterations", "6", "--no-progress", "--workers", "1", "--out", str(tmp_path / "r.json")]
     (tmp_path / "east.toml").write_text(STATION.replace('"a[1]" = 7', '"a[1]" = 9'))  # the deck's east end
+    args = ["identify", "--building", building, "--measured", str(AFTERSHOCK2), "--station",
+            str(tmp_path / "east.toml"), "--identify", "k[1]", "--prior", "none", "--restarts", "0",
+            "--max-iterations", "6", "--no-progress", "--workers", "1", "--out", str(tmp_path / "r.json")]
     assert main(args) in (0, 1)  # converged or not (the lead's concern): a fit, not an input error
     assert "hysid: note: " in capsys.readouterr().err  # the two recorders' different lengths, on stderr
     args[4], args[6] = str(MAIN_SHOCK), _station(tmp_path)
