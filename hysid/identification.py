@@ -123,7 +123,9 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
     elif test.passed:
         status = Status.CONVERGED
     else:
-        status = Status.BEST_FIT if confirmed else Status.LOCAL_MINIMUM
+        # one start cannot disagree with itself: without restarts (opts.restarts = 0, where the start is what
+        # earlier records established) a converged fit is the best fit, unconfirmed (restarts 0)
+        status = Status.BEST_FIT if confirmed or opts.restarts == 0 else Status.LOCAL_MINIMUM
     return _Found(best, gauss, test, status, restarts)
 
 

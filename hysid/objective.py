@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hysid.noise import ar_fit, whiten
+from hysid.noise import ar_fit, lag_matrix, whiten
 from hysid.options import Options
 from hysid.problem import Problem
 from hysid.sensitivity import Responses, stack
@@ -120,18 +120,35 @@ class Objective:
         return Point(theta, y, sigma, resid, np.concatenate([r_data, r_prior]), objective, float(r_data @ r_data),
                      phi, ssr)
 
-    def _weigh(self, x: np.ndarray, phi: list[np.ndarray], sigma: np.ndarray) -> np.ndarray:
-        """Rows (or row-stacked columns) of the data, whitened per group and divided by its innovation std."""
-        return np.concatenate([whiten(x[idx], phi[g]) / sigma[g] for g, idx in enumerate(self.rows)])
+    def _weigh(self, x: np.ndarray, phi: list[np.ndarray], sigma: np.ndarray,
+               resid: np.ndarray | None = None) -> np.ndarray:
+        """Rows (or row-stacked columns) of the data, whitened per group and divided by its innovation std.
+
+        With the residual `resid` given (sensitivities of the objective profiled over phi), each group's columns
+        are projected off its lagged residuals, the derivatives of the innovations in phi: the Gauss-Newton
+        Hessian of the profile (variable projection, Kaufman 1975; Golub & Pereyra 2003). Without it the
+        coupling of phi and the parameters is ignored and the loop converges only linearly; with it the
+        covariance is the parameters' with phi estimated too.
+        """
+        parts = []
+        for g, idx in enumerate(self.rows):
+            part = whiten(x[idx], phi[g]) / sigma[g]
+            p = phi[g].size
+            if resid is not None and p and self.phi is None:
+                lags = lag_matrix(resid[idx], p)
+                q, _ = np.linalg.qr(lags)
+                part = part - q @ (q.T @ part)
+            parts.append(part)
+        return np.concatenate(parts)
 
     def weigh(self, x: np.ndarray, pt: Point, sigma: np.ndarray | None = None) -> np.ndarray:
-        """The weighted data rows of a vector or matrix of raw rows (a response difference, sensitivities)."""
+        """The weighted data rows of a vector (a response difference) or a matrix (sensitivities) of raw rows."""
         s = pt.sigma if sigma is None else sigma
         if self.white:
             # a vector by the reciprocal, a matrix by division: the arithmetic the loop has always used, so
             # that white-noise fits stay bit-identical
             return x / s[self.group][:, None] if x.ndim == 2 else x * (1.0 / s[self.group])
-        return self._weigh(x, pt.phi, s)
+        return self._weigh(x, pt.phi, s, pt.resid if x.ndim == 2 else None)
 
     def jacobian(self, S: np.ndarray, pt: Point, sigma: np.ndarray | None = None) -> np.ndarray:
         """The weighted data sensitivities of a point, with the prior's rows below."""

@@ -32,8 +32,9 @@ STATUS_MESSAGES = {
     Status.STUCK: "no step lowers the objective, away from a stationary point",
     Status.ITERATION_LIMIT: "the iteration limit was reached",
     Status.CONVERGED: "converged; the residual is what the noise explains",
-    Status.BEST_FIT: "converged to the best fit the model can give: the starts agree, but the residual is more "
-                     "than white noise (coloured noise, or a model that does not describe the data fully)",
+    Status.BEST_FIT: "converged to the best fit the model can give: the starts agree (or none was asked for), but "
+                     "the residual is more than white noise (coloured noise, or a model that does not describe the "
+                     "data fully)",
     Status.LOCAL_MINIMUM: "the residual is more than white noise and the starts disagree on the best fit: a local "
                           "minimum is suspected",
 }

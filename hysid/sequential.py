@@ -533,7 +533,10 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
-        result = identify(problem, opts, model)
+        # with a posterior the fit starts where the earlier records put the structure, and a local minimum would
+        # show as a record far from the prediction (the consistency test): no restarts; afresh fits have them
+        local = opts if work is None else replace(opts, restarts=0)
+        result = identify(problem, local, model)
         own = {} if before is None or not result.converged else record_evidence_by_name(names, before, result)
         suspect = work is not None and (not result.fit_test.passed if white else
                                         not result.converged or not _consistent(own, work, variability))
@@ -544,7 +547,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             work.base_mean, work.base_cov, work.block, work.reopen = work.mean, work.cov, [], []
             work.fit_mean = work.fit_cov = None
             prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
-            result = identify(alone(prior), opts, model)
+            result = identify(alone(prior), local, model)
             own = record_evidence_by_name(names, before, result) if result.converged else {}
             suspect = not accepted(result) or (not white and not _consistent(own, work, variability))
         if suspect:
