@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 from threadpoolctl import threadpool_limits
 
-from hysid.laplace import Laplace, laplace
+from hysid.laplace import Laplace, laplace, sandwich
 from hysid.loop import Fit, Solution, Target
-from hysid.noise import describe, select_order
+from hysid.noise import describe, fit_noise_model
 from hysid.objective import Objective, Point
 from hysid.options import Options
 from hysid.problem import Problem
@@ -78,7 +78,12 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             gaussian = found.gaussian
             profiles: dict[str, dict] = {}
             if opts.profile and found.status in (Status.CONVERGED, Status.BEST_FIT):
-                gaussian, profiles = _profiled(problem, gaussian, opts, model, found.solution.objective.orders)
+                # a profile of the white-noise objective is as narrow as its curvature: where the noise model
+                # widened a parameter's variance, the profile's rise is scaled down by the same factor
+                # (the magnitude adjustment of Chandler & Bate 2007)
+                temper = np.ones(len(problem.identify)) if found.white is None else \
+                    np.diag(found.white.covariance) / np.diag(gaussian.covariance)
+                gaussian, profiles = _profiled(problem, gaussian, opts, model, temper)
             return _result(problem, found, gaussian, profiles, x0, opts, model.simulations - sims_before,
                            time.perf_counter() - t_start)
     finally:
@@ -86,15 +91,18 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             model.close()
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Found:
-    """The search's outcome: the best solution, its Gaussian posterior and residual test, the status."""
+    """The search's outcome: the best solution, its Gaussian posterior and residual test, the status, and the
+    AR coefficients of each group's noise model (None: every channel white)."""
 
     solution: Solution
     gaussian: Laplace
     test: FitTest
     status: Status
     restarts: int
+    phi: list[np.ndarray] | None = None
+    white: Laplace | None = None  # the white-noise posterior where the noise model's sandwich replaced it
 
 
 def _search(fit: Fit, theta: np.ndarray) -> _Found:
@@ -130,28 +138,30 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
 
 
 def _with_noise_model(fit: Fit, found: _Found) -> _Found:
-    """The best fit again with an AR(p) noise model on each channel whose residual BIC finds coloured."""
+    """The best fit's posterior with an AR(p) noise model on each channel whose residual BIC finds coloured
+    (hysid.noise: the estimate stays, its covariance is the sandwich of correlated errors)."""
     objective = fit.objective
     resid = found.solution.point.resid
-    orders = [select_order(resid[idx], fit.opts.ar_max_order) for idx in objective.rows]
-    ar = objective.with_orders(orders)
-    if ar.white:
+    phi = [np.zeros(0) if known else fit_noise_model(resid[idx], fit.opts.ar_max_order)
+           for idx, known in zip(objective.rows, objective.known)]
+    if not any(c.size for c in phi):
         return found
-    solution = Fit(fit.problem, ar, fit.opts, fit.model).refit(found.solution)
-    return _Found(solution, laplace(fit.problem, solution), found.test, found.status, found.restarts)
+    return replace(found, gaussian=sandwich(fit.problem, found.solution, found.gaussian, phi), phi=phi,
+                   white=found.gaussian)
 
 
 def _profiled(problem: Problem, gaussian: Laplace, opts: Options, model: ResponseModel,
-              orders: list[int]) -> tuple[Laplace, dict[str, dict]]:
+              temper: np.ndarray) -> tuple[Laplace, dict[str, dict]]:
     """The posterior with the std and interval of the parameters of the kinds in opts.profile replaced by their
-    profiled marginal's, where the profile shows the Gaussian one fails (hysid.profile)."""
+    profiled marginal's, where the profile shows the Gaussian one fails (hysid.profile); `temper` scales each
+    parameter's profile (1: the objective's own)."""
     lo, hi = opts.profile_share
     cov, std, share = gaussian.covariance.copy(), gaussian.std.copy(), gaussian.data_share.copy()
     profiles = {}
     for j, name in enumerate(problem.identify):
         if name.split("[")[0] not in opts.profile or not lo < gaussian.data_share[j] < hi:
             continue
-        found = profile(problem, gaussian, j, opts, model, orders)
+        found = profile(problem, gaussian, j, opts, model, float(temper[j]))
         if found is None:
             continue
         ratio = found["std"] / std[j]
@@ -203,14 +213,16 @@ def fit_test(objective: Objective, pt: Point, p_eff: float, opts: Options) -> Fi
     return test
 
 
-def model_error(problem: Problem, objective: Objective, pt: Point, test: FitTest) -> ModelError:
+def model_error(problem: Problem, objective: Objective, pt: Point, test: FitTest,
+                phi: list[np.ndarray] | None = None) -> ModelError:
     """What the residual of each channel says (hysid.noise.describe): explained share, correlation time,
     dominant frequency, AR order."""
     channels, g = [], 0
     for k, e in enumerate(problem.experiments):
         for c in e.channels:
             idx = objective.rows[g]
-            channels.append(describe(pt.resid[idx], objective.data[idx], e.record.dt, k, c, objective.orders[g]))
+            channels.append(describe(pt.resid[idx], objective.data[idx], e.record.dt, k, c,
+                                     0 if phi is None else int(phi[g].size)))
             g += 1
     return ModelError(test.passed, channels)
 
@@ -234,7 +246,8 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
     g = 0
     for e in problem.experiments:
         noise.append({c: float(gauss.sigma[g + j]) for j, c in enumerate(e.channels)})
-        noise_model.append({c: {"order": int(objective.orders[g + j]), "phi": [float(v) for v in pt.phi[g + j]]}
+        noise_model.append({c: {"order": 0 if found.phi is None else int(found.phi[g + j].size),
+                                "phi": [] if found.phi is None else [float(v) for v in found.phi[g + j]]}
                             for j, c in enumerate(e.channels)})
         g += len(e.channels)
     prior_std = np.sqrt(objective.prior_var) * problem.scale
@@ -244,8 +257,9 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
         undetermined=undetermined, prior_dominated=prior_dominated, status=found.status,
         termination=solution.termination, iterations=solution.iterations, simulations=simulations,
         wall_time=wall_time, cost=pt.objective, chi2=pt.chi2, channels=[e.channels for e in problem.experiments],
-        noise_estimate=noise, fit_test=found.test, model_error=model_error(problem, objective, pt, found.test),
-        restarts=found.restarts, fitted=pt.y, history=solution.history, at_bounds=at_bounds,
+        noise_estimate=noise, fit_test=found.test,
+        model_error=model_error(problem, objective, pt, found.test, found.phi), restarts=found.restarts,
+        fitted=pt.y, history=solution.history, at_bounds=at_bounds,
         bounds=[problem.bounds[n] for n in names], profiles=profiles, noise_model=noise_model)
 
 

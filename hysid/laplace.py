@@ -1,6 +1,6 @@
 """The Laplace (Gaussian) posterior at the end of a fit: covariance (S^T Sigma^-1 S + P0^-1)^-1 with the
 noise of each channel as given or re-estimated with the degrees of freedom the fit used, data shares,
-singular values."""
+singular values; and its sandwich where the residual of a channel is correlated (hysid.noise)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hysid.loop import Solution
+from hysid.noise import colour, whiten_ar
 from hysid.objective import Objective
 from hysid.problem import Problem
 
@@ -52,10 +53,35 @@ def laplace(problem: Problem, solution: Solution) -> Laplace:
     if not objective.known.all():  # given noise levels stand; estimated ones are
         # re-estimated with the degrees of freedom the fit used (the data's share of the parameters,
         # spread over the channels by their samples)
-        dof = np.maximum(objective.m - p_eff * objective.m / objective.m.sum(), 1.0)
+        dof = np.maximum(objective.n - p_eff * objective.n / objective.data.size, 1.0)
         sigma = objective.sigma(pt.ssr, dof)
         cov = posterior_cov(objective, objective.jacobian(state.S, pt, sigma))
     sv = np.linalg.svd(objective.weigh(state.S, pt, sigma), compute_uv=False)  # the data's alone
     cov_nat = cov * np.outer(scale, scale)
     return Laplace(pt.theta * scale, cov_nat, np.sqrt(np.diag(cov_nat)), data_share(objective, cov), sigma, sv,
                    pt.objective, p_eff)
+
+
+def sandwich(problem: Problem, solution: Solution, gaussian: Laplace, phi: list[np.ndarray]) -> Laplace:
+    """The posterior of a fit whose residual in group g is AR noise with coefficients phi[g]: covariance
+    A^-1 (B + P0^-1) A^-1 in scaled parameters, A the fit's Hessian (J^T J + P0^-1, the Laplace covariance's
+    inverse) and B = sum_g J_g^T Sigma_g J_g / sigma_g^2 the weighted data's score covariance under that noise
+    (J_g^T J_g for a white channel: the Laplace covariance again)."""
+    objective, state = solution.objective, solution.state
+    pt = state.point
+    scale = problem.scale
+    J = objective.weigh(state.S, pt, gaussian.sigma)
+    cov_a = gaussian.covariance / np.outer(scale, scale)  # A^-1
+    B = objective.R.T @ objective.R
+    for g, idx in enumerate(objective.rows):
+        Jg = J[idx]
+        if phi[g].size == 0:
+            B += Jg.T @ Jg
+            continue
+        w = whiten_ar(pt.resid[idx], phi[g])
+        U = colour(Jg, phi[g])
+        B += float(w @ w) / w.size / gaussian.sigma[g] ** 2 * (U.T @ U)
+    cov = cov_a @ B @ cov_a
+    cov = (cov + cov.T) / 2 * np.outer(scale, scale)
+    return Laplace(gaussian.values, cov, np.sqrt(np.diag(cov)), data_share(objective, cov / np.outer(scale, scale)),
+                   gaussian.sigma, gaussian.singular_values, gaussian.cost, gaussian.p_eff)

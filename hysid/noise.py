@@ -1,14 +1,15 @@
 """Noise models of a channel's residual and what a residual says about the fit.
 
-A residual that is correlated in time holds fewer independent samples than it has: treated as white
-it makes the posterior too narrow. The AR(p) model here is the prediction-error whitening of Ljung
-(System Identification, 2nd ed., ch. 7): the innovations w_t = e_t - sum_k phi_k e_(t-k) of the
-residual e are white with variance s^2, so that the likelihood (conditional on the first p samples),
-the Fisher information and the posterior covariance are those of the whitened problem (Simoen,
-Papadimitriou & Lombaert 2013, J. Sound Vib. 332, on prediction-error correlation in Bayesian model
-updating). phi is estimated with the parameters: at any parameter value the least-squares phi minimizes
-the objective, so the loop works on the profile over phi. The order p of each channel is chosen by BIC
-on the residual of the best white-noise fit.
+A residual that is correlated in time holds fewer independent samples than it has: treated as white it
+makes the posterior too narrow. Here the correlation is modelled per channel as AR(p) noise (order by
+BIC, coefficients by least squares: Ljung, System Identification, 2nd ed., ch. 7), e = Phi^-1 w with w
+white and Phi the prediction-error filter 1 - sum_k phi_k q^-k. The estimate stays the best fit of the
+model (the white-noise fit: under model error its limit is the parameter set closest to the data, and
+re-weighting by the AR model would down-weight exactly the band where a structure's response and its
+misfit live). Its covariance is the sandwich of a fit whose errors are correlated,
+A^-1 (J^T Sigma_w J + P0^-1) A^-1 with A the fit's Hessian and Sigma_w the AR covariance in the fit's
+weights (White 1982 on misspecified models; Simoen, Papadimitriou & Lombaert 2013, J. Sound Vib. 332,
+on prediction-error correlation in Bayesian model updating); a white residual gives the Laplace one.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import welch
+from scipy.signal import lfilter, welch
 from scipy.stats import chi2 as chi2_dist
 
 NOISE_MODELS = ("white", "ar")
@@ -41,16 +42,34 @@ def ar_fit(e: np.ndarray, p: int) -> np.ndarray:
     return phi
 
 
-def whiten(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """The prediction-error filter 1 - sum_k phi_k q^-k applied along axis 0 (samples), from sample p on."""
+def whiten_ar(e: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The innovations e_t - sum_k phi_k e_(t-k) of a residual, from sample p on."""
     p = phi.size
-    if p == 0:
+    return e[p:] - lag_matrix(e, p) @ phi if p else e
+
+
+def stable(phi: np.ndarray) -> bool:
+    """Whether the AR polynomial 1 - sum_k phi_k z^-k has every root inside the unit circle."""
+    return phi.size == 0 or bool(np.all(np.abs(np.roots(np.concatenate([[1.0], -phi]))) < 1.0))
+
+
+def fit_noise_model(e: np.ndarray, max_order: int = MAX_ORDER) -> np.ndarray:
+    """The AR coefficients of a residual: the order by BIC, lowered until the model is stationary."""
+    p = select_order(e, max_order)
+    phi = ar_fit(e, p)
+    while not stable(phi):
+        p -= 1
+        phi = ar_fit(e, p)
+    return phi
+
+
+def colour(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Phi^-T x along axis 0: the backward pass of the AR synthesis filter, so that x^T Sigma x = s^2 |colour(x)|^2
+    for AR noise of innovation variance s^2 (Sigma = s^2 Phi^-1 Phi^-T, from rest)."""
+    if phi.size == 0:
         return x
-    n = x.shape[0]
-    out = x[p:].copy()
-    for k in range(1, p + 1):
-        out -= phi[k - 1] * x[p - k:n - k]
-    return out
+    a = np.concatenate([[1.0], -phi])
+    return lfilter([1.0], a, x[::-1], axis=0)[::-1]
 
 
 def select_order(e: np.ndarray, max_order: int = MAX_ORDER) -> int:

@@ -1,14 +1,12 @@
-"""The negative log posterior of a problem in scaled parameters: each channel's weighted (and, with an AR
-noise model, whitened) misfit, its noise known or marginalized, plus the prior's quadratic form."""
+"""The negative log posterior of a problem in scaled parameters: each channel's weighted misfit, its noise
+known or marginalized, plus the prior's quadratic form."""
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
 
-from hysid.noise import ar_fit, lag_matrix, whiten
 from hysid.options import Options
 from hysid.problem import Problem
 from hysid.sensitivity import Responses, stack
@@ -20,23 +18,21 @@ class Point:
 
     theta: np.ndarray  # scaled parameters
     y: Responses
-    sigma: np.ndarray  # noise (innovation) std of each (record, channel) group at this point
+    sigma: np.ndarray  # noise std of each (record, channel) group at this point
     resid: np.ndarray  # measured - computed, stacked rows (unweighted)
-    r: np.ndarray  # weighted (whitened) data rows, then prior rows
+    r: np.ndarray  # weighted data rows, then prior rows
     objective: float
     chi2: float
-    phi: list[np.ndarray]  # AR coefficients of each group's noise model at this point (empty: white)
-    ssr: np.ndarray  # each group's sum of squared innovations (the residual's, for white noise)
+    ssr: np.ndarray  # each group's residual sum of squares
 
 
 class Objective:
     """The negative log posterior of a problem: weighted data misfit (each channel's noise known or
-    marginalized under a Jeffreys prior, white or AR(p) with its coefficients profiled out) plus the
-    prior's quadratic form, in scaled parameters."""
+    marginalized under a Jeffreys prior) plus the prior's quadratic form, in scaled parameters."""
 
-    def __init__(self, problem: Problem, opts: Options, orders: list[int] | None = None) -> None:
+    def __init__(self, problem: Problem, opts: Options) -> None:
         self.data = stack([e.data() for e in problem.experiments])
-        rows, given, floor, dts = [], [], [], []
+        rows, given, floor = [], [], []
         offset = 0
         for e in problem.experiments:
             n, nc = e.samples, len(e.channels)
@@ -45,22 +41,15 @@ class Objective:
                 s = e.noise[name]
                 given.append(np.nan if s is None else s)
                 floor.append(opts.noise_floor * float(np.sqrt(np.mean(e.measured[name] ** 2))))
-                dts.append(e.record.dt)
             offset += n * nc
         self.group = np.empty(offset, int)
         for g, idx in enumerate(rows):
             self.group[idx] = g
         self.rows = rows  # row indices of each group, in sample order
-        self.dt = np.array(dts)
         self.n = np.array([idx.size for idx in rows], float)
         self.given = np.array(given)
         self.known = np.isfinite(self.given)
         self.floor2 = np.array(floor) ** 2
-        # AR orders: channels with a given noise level are white by what the user said
-        self.orders = [0 if k else int(p) for p, k in zip(orders or [0] * len(rows), self.known)]
-        self.m = self.n - np.array(self.orders, float)  # innovations per group
-        self.white = not any(self.orders)
-        self.phi: list[np.ndarray] | None = None  # AR coefficients held fixed (None: estimated at every point)
         scale = problem.scale
         p = scale.size
         if problem.prior is None:
@@ -76,79 +65,29 @@ class Objective:
             self.theta0 = problem.prior.mean / scale
             self.prior_var = np.diag(problem.prior.cov) / scale ** 2
 
-    def with_orders(self, orders: list[int], phi: list[np.ndarray] | None = None) -> Objective:
-        """The same objective with AR noise models of these orders (per group; 0: white), their coefficients
-        estimated at every point (the profile over them) or held at `phi`."""
-        other = copy.copy(self)  # the arrays are shared, never written
-        other.orders = [0 if k else int(p) for p, k in zip(orders, self.known)]
-        other.m = other.n - np.array(other.orders, float)
-        other.white = not any(other.orders)
-        other.phi = None if phi is None else [np.asarray(c, float) for c in phi]
-        return other
-
     def sigma(self, ssr: np.ndarray, dof: np.ndarray | None = None) -> np.ndarray:
-        """Noise std per group: the given one, else the marginal posterior's (ssr + m floor^2) / dof."""
-        d = self.m if dof is None else dof
-        return np.where(self.known, self.given, np.sqrt((ssr + self.m * self.floor2) / d))
-
-    def _innovations(self, resid: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Each group's AR coefficients (least squares at this residual) and innovations' sum of squares."""
-        phi, ssr = [], np.empty(len(self.rows))
-        for g, idx in enumerate(self.rows):
-            e = resid[idx]
-            coef = ar_fit(e, self.orders[g]) if self.phi is None else self.phi[g]
-            w = whiten(e, coef)
-            phi.append(coef)
-            ssr[g] = float(w @ w)
-        return phi, ssr
+        """Noise std per group: the given one, else the marginal posterior's (ssr + n floor^2) / dof."""
+        d = self.n if dof is None else dof
+        return np.where(self.known, self.given, np.sqrt((ssr + self.n * self.floor2) / d))
 
     def point(self, theta: np.ndarray, y: Responses) -> Point:
         """The objective and its residual rows at scaled parameters theta with responses y."""
         resid = self.data - stack(y)
-        if self.white:
-            ssr = np.bincount(self.group, resid ** 2, minlength=self.n.size)
-            phi = [np.zeros(0)] * len(self.rows)
-        else:
-            phi, ssr = self._innovations(resid)
+        ssr = np.bincount(self.group, resid ** 2, minlength=self.n.size)
         sigma = self.sigma(ssr)
-        r_data = resid / sigma[self.group] if self.white else self._weigh(resid, phi, sigma)
+        r_data = resid / sigma[self.group]
         r_prior = self.R @ (self.theta0 - theta)
-        # known noise: chi-square / 2; unknown: its variance marginalized (Jeffreys) gives m/2 log(ssr)
+        # known noise: chi-square / 2; unknown: its variance marginalized (Jeffreys) gives n/2 log(ssr)
         data_term = np.where(self.known, ssr / (2 * np.where(self.known, self.given, 1.0) ** 2),
-                             self.m / 2 * np.log(ssr + self.m * self.floor2))
+                             self.n / 2 * np.log(ssr + self.n * self.floor2))
         objective = float(data_term.sum() + 0.5 * r_prior @ r_prior)
-        return Point(theta, y, sigma, resid, np.concatenate([r_data, r_prior]), objective, float(r_data @ r_data),
-                     phi, ssr)
-
-    def _weigh(self, x: np.ndarray, phi: list[np.ndarray], sigma: np.ndarray,
-               resid: np.ndarray | None = None) -> np.ndarray:
-        """Rows (or row-stacked columns) of the data, whitened per group and divided by its innovation std.
-
-        With the residual `resid` given (sensitivities of the objective profiled over phi), each group's columns
-        are projected off its lagged residuals, the derivatives of the innovations in phi: the Gauss-Newton
-        Hessian of the profile (variable projection, Kaufman 1975; Golub & Pereyra 2003). Without it the
-        coupling of phi and the parameters is ignored and the loop converges only linearly; with it the
-        covariance is the parameters' with phi estimated too.
-        """
-        parts = []
-        for g, idx in enumerate(self.rows):
-            part = whiten(x[idx], phi[g]) / sigma[g]
-            p = phi[g].size
-            if resid is not None and p and self.phi is None:
-                lags = lag_matrix(resid[idx], p)
-                q, _ = np.linalg.qr(lags)
-                part = part - q @ (q.T @ part)
-            parts.append(part)
-        return np.concatenate(parts)
+        return Point(theta, y, sigma, resid, np.concatenate([r_data, r_prior]), objective, float(r_data @ r_data), ssr)
 
     def weigh(self, x: np.ndarray, pt: Point, sigma: np.ndarray | None = None) -> np.ndarray:
         """The weighted data rows of a vector (a response difference) or a matrix (sensitivities) of raw rows."""
         s = pt.sigma if sigma is None else sigma
-        if self.white:
-            # a vector by the reciprocal, a matrix by division: the arithmetic the loop has always used, so
-            # that white-noise fits stay bit-identical
-            return x / s[self.group][:, None] if x.ndim == 2 else x * (1.0 / s[self.group])
-        return self._weigh(x, pt.phi, s, pt.resid if x.ndim == 2 else None)
+        # a vector by the reciprocal, a matrix by division: the arithmetic the loop has always used
+        return x / s[self.group][:, None] if x.ndim == 2 else x * (1.0 / s[self.group])
 
     def jacobian(self, S: np.ndarray, pt: Point, sigma: np.ndarray | None = None) -> np.ndarray:
         """The weighted data sensitivities of a point, with the prior's rows below."""
@@ -162,4 +101,3 @@ class Objective:
         """The share of each group's sum of squares that the fit explains."""
         return [1 - float(pt.resid[idx] @ pt.resid[idx]) / max(float(self.data[idx] @ self.data[idx]), 1e-300)
                 for idx in self.rows]
-

@@ -52,10 +52,11 @@ def conditional_prior(prior: Prior | None, j: int, value: float) -> tuple[Prior 
 
 
 def profile(problem: Problem, result: Laplace, j: int, opts: Options, model: ResponseModel,
-            orders: list[int] | None = None) -> dict | None:
+            temper: float = 1.0) -> dict | None:
     """The marginal posterior of parameter j by profiling, or None when the Gaussian one holds (its
-    profile at +-2 std rises as t^2/2 does, within GAUSSIAN_RISE). `opts`, `model` and the noise model's
-    `orders` are the fit's."""
+    profile at +-2 std rises as t^2/2 does, within GAUSSIAN_RISE). `opts` and `model` are the fit's;
+    `temper` scales the profile's rise (the objective of correlated errors is sharper than their
+    likelihood: the noise model's variance ratio)."""
     name = problem.identify[j]
     mu, sd = float(result.values[j]), float(result.std[j])
     lo, hi = problem.bounds[name]
@@ -70,10 +71,11 @@ def profile(problem: Problem, result: Laplace, j: int, opts: Options, model: Res
         building = problem.building.with_values(dict(base_values, **{name: v}))
         sub_prior, own = conditional_prior(problem.prior, j, v)
         sub = Problem(building, problem.experiments, others, {n: problem.bounds[n] for n in others}, sub_prior)
-        fitter = Fit(sub, Objective(sub, sub_opts, orders), sub_opts, model.view(sub))
+        fitter = Fit(sub, Objective(sub, sub_opts), sub_opts, model.view(sub))
         fit = laplace(sub, fitter.solve(np.clip(start / sub.scale, fitter.lo, fitter.hi)))
         sign, logdet = np.linalg.slogdet(fit.covariance)  # in the parameters' own units, as at the estimate
-        fits[v] = (fit.cost + own, 0.5 * logdet if sign > 0 else -np.inf, fit.values)
+        cost = fit.cost + own if temper == 1.0 else f0 + temper * (fit.cost + own - f0)
+        fits[v] = (cost, 0.5 * logdet if sign > 0 else -np.inf, fit.values)
         return fits[v]
 
     start0 = np.array([base_values[n] for n in others])

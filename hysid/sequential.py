@@ -11,11 +11,13 @@ set from the false-alarm rate asked for (Siegmund's approximation of the in-cont
 Model error. Where the model does not describe the data exactly, the parameters that fit a record best
 depend on its excitation: record j's parameters are theta_j = mu + eta_j, eta_j ~ N(0, T) (hierarchical
 model updating: Behmanesh, Moaveni, Lombaert & Papadimitriou 2015, Mech. Syst. Signal Process. 64-65).
-The posterior kept is that of mu. Each record's own estimate of each parameter (its likelihood: the
-fit's marginal posterior divided by the prior it was fitted with) is kept as evidence, and T is the
-DerSimonian-Laird random-effects estimate over it; a fit's information about mu is the fit's, deflated
-by T (its observation of mu has covariance C + T/records). With T = 0 (every record's residual white:
-data the model describes) the posterior is the fits', as without the hierarchy.
+The posterior kept is that of mu. Each such record is also fitted alone against the structure's initial
+prior (a few iterations from the block's estimate): its own estimate and variance of each parameter it
+determines are the evidence of T, T_j = tau^2 c_j with tau^2 one DerSimonian-Laird moment estimate per
+parameter kind; a fit's information about mu is the fit's deflated by T (its observation of mu has
+variance C + T/records), and a record's innovation is its own estimate's distance from the posterior's
+prediction, in units of the predictive std. With T = 0 (every record's residual white: data the model
+describes) the posterior and the test are the fits', as without the hierarchy.
 """
 
 from __future__ import annotations
@@ -46,9 +48,12 @@ MIN_GAIN = 1e-3
 BLOCK = 4
 #: the record-to-record variability is estimated from the evidence of the latest this many records
 EVIDENCE = 30
+#: the record-to-record variability is learnt from the evidence of all but the latest this many records (the
+#: record being tested among them): a change must show in the change test before it can pass for variability
+LAG = 4
 #: where the model does not describe the data, a parameter's change test waits for this many records of
-#: evidence, from which its record-to-record variability is learnt
-LEARN = 4
+#: evidence, so that its variability is learnt from at least three records
+LEARN = LAG + 3
 #: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
 #: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
 CONSISTENT_Z = 8.0
@@ -295,34 +300,43 @@ def record_evidence(before_mean: np.ndarray, before_cov: np.ndarray, after_mean:
     return out
 
 
-def dersimonian_laird(values: np.ndarray, variances: np.ndarray) -> float:
-    """The random-effects variance between estimates of one quantity with known variances (DerSimonian & Laird
-    1986): max(0, (Q - (n - 1)) / (sum w - sum w^2 / sum w)), w = 1 / variance."""
-    if values.size < 2:
-        return 0.0
+def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, float]:
+    """Cochran's Q of estimates with known variances about their weighted mean, minus its expectation n - 1
+    under no variability, and the factor of a variance T in E Q: sum w - sum w^2 / sum w (DerSimonian &
+    Laird 1986), w = 1 / variance."""
     w = 1.0 / variances
     mean = float(np.sum(w * values) / np.sum(w))
-    q = float(np.sum(w * (values - mean) ** 2))
-    denom = float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
-    return max(0.0, (q - (values.size - 1)) / denom) if denom > 0 else 0.0
+    return float(np.sum(w * (values - mean) ** 2)) - (values.size - 1), float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
 
 
-def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None
-                         ) -> dict[str, float]:
+def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None,
+                         lag: int = LAG) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
-    the data), else the DerSimonian-Laird estimate over the records the change test holds in control: the
-    records of a CUSUM run under way (S > 0, since the record it began with) are left out, so that a change of
-    the structure is not taken for variability, which would hide it."""
-    out = {}
+    the data), else T_j = tau^2 c_j, c_j the parameter's median single-record variance and tau^2 one
+    DerSimonian-Laird moment estimate per parameter kind, pooled over its parameters (the five stiffnesses of a
+    shear building share one; a variance from the few records of one parameter would be too rough to test
+    against). The latest `lag` records and those of a CUSUM run under way (S > 0, since the record it began
+    with) are left out, so that a change of the structure is not taken for variability, which would hide it."""
+    used: dict[str, list[list]] = {}
     for name, rows in evidence.items():
+        rows = rows[:-lag] if lag else rows
         run = (cusum or {}).get(name) or {}
         if run.get("S", 0.0) > 0 and run.get("since") in [r[0] for r in rows]:
             rows = rows[:[r[0] for r in rows].index(run["since"])]
-        if not rows or all(r[3] for r in rows):
-            continue
-        t = dersimonian_laird(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
-        if t > 0:
-            out[name] = t
+        if len(rows) >= 2 and not all(r[3] for r in rows):
+            used[name] = rows
+    out = {}
+    for kind in sorted({n.split("[")[0] for n in used}):
+        names = [n for n in used if n.split("[")[0] == kind]
+        excess, factor, typical = 0.0, 0.0, {}
+        for n in names:
+            values, variances = np.array([r[1] for r in used[n]]), np.array([r[2] for r in used[n]])
+            q, f = _heterogeneity(values, variances)
+            typical[n] = float(np.median(variances))
+            excess += q
+            factor += f * typical[n]
+        tau2 = max(0.0, excess / factor) if factor > 0 else 0.0
+        out.update({n: tau2 * typical[n] for n in names if tau2 > 0})
     return out
 
 
@@ -380,15 +394,16 @@ class ChangeAlarm:
 
 def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
          threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1, conflict: bool = False,
-         mean: np.ndarray | None = None, cov: np.ndarray | None = None,
-         learning: Sequence[str] = ()) -> tuple[Posterior, list[ChangeAlarm]]:
+         mean: np.ndarray | None = None, cov: np.ndarray | None = None, learning: Sequence[str] = (),
+         shifts: Mapping[str, float] | None = None) -> tuple[Posterior, list[ChangeAlarm]]:
     """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
     (the previous posterior, inflated) raise.
 
     `mean`, `cov` are the posterior of mu after the record (by default the fit's: no record-to-record
     variability); the fit itself is kept while its block is open, for the next record's evidence.
     `monitor` names the parameter kinds whose losses are watched (story stiffness by default); parameters
-    in `learning` are not tested yet. Each watched parameter keeps its CUSUM S, the record its current run
+    in `learning` are not tested yet; `shifts` replaces the standardized innovations (a record's own estimates
+    against the prediction, under model error). Each watched parameter keeps its CUSUM S, the record its current run
     began with and its value and std then; an alarm reports that value as "before" and this record's
     estimate as "after". Records are fitted in blocks of `block`: when the block is full, or an alarm is
     raised, the posterior becomes the base. A `conflict` fit (a record that `prior`
@@ -401,8 +416,9 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
     variability = posterior.variability_vector() if posterior else None
-    shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
-        innovations(prior, mean, cov, result.names)
+    if shifts is None:
+        shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
+            innovations(prior, mean, cov, result.names)
     for name, u in shifts.items():
         if name.split("[")[0] not in monitor or name in learning:
             continue
@@ -533,13 +549,30 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
+
+        def own_estimates(res: IdentificationResult, alone_fit: IdentificationResult | None = None
+                          ) -> dict[str, tuple[float, float]]:
+            """The record's own estimate and variance of each parameter: the fit divided by the one before it
+            where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`,
+            or one started at the block's estimate: a few iterations), of the parameters it determines."""
+            if not res.converged:
+                return {}
+            if res.status == Status.CONVERGED or initial_prior is None:
+                return {} if before is None else record_evidence_by_name(names, before, res)
+            if alone_fit is None:
+                quick = replace(opts, continuation=0.0, restarts=0, profile=())
+                alone_fit = identify(alone(initial_prior), quick, model, start=res.values)
+            return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
+                    zip(names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
+
         # with a posterior the fit starts where the earlier records put the structure, and a local minimum would
         # show as a record far from the prediction (the consistency test): no restarts; afresh fits have them
         local = opts if work is None else replace(opts, restarts=0)
         result = identify(problem, local, model)
-        own = {} if before is None or not result.converged else record_evidence_by_name(names, before, result)
+        own = own_estimates(result, result if work is None else None)
+        learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
         suspect = work is not None and (not result.fit_test.passed if white else
-                                        not result.converged or not _consistent(own, work, variability))
+                                        not result.converged or (learnt and not _consistent(own, work, variability)))
         if suspect and earlier:
             # the new record and the block's do not share one parameter set (a change, or a record the model
             # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
@@ -548,16 +581,16 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             work.fit_mean = work.fit_cov = None
             prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
             result = identify(alone(prior), local, model)
-            own = record_evidence_by_name(names, before, result) if result.converged else {}
-            suspect = not accepted(result) or (not white and not _consistent(own, work, variability))
+            own = own_estimates(result)
+            suspect = not accepted(result) or (not white and learnt and not _consistent(own, work, variability))
         if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
             fresh = identify(alone(initial_prior), opts, model)
             if accepted(fresh):
                 result, prior, conflict, fitted = fresh, initial_prior, True, [observation.record_id]
-                own = {} if initial_prior is None else \
-                    record_evidence_by_name(names, (initial_prior.mean, initial_prior.cov), fresh)
+                before = None if initial_prior is None else (initial_prior.mean, initial_prior.cov)
+                own = own_estimates(fresh, fresh)
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
@@ -565,8 +598,14 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
                       folded=False, error=f"not folded: {result.reason}")
-    mean, cov, learning = result.values, spd(result.covariance), []
+    mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
     if work is not None:
+        if result.status != Status.CONVERGED:
+            # the record's own estimates against the prediction: mu's posterior before, the record-to-record
+            # variability learnt from the records before, and the record's own variance
+            shifts = {n: (v - against.mean[names.index(n)]) /
+                      math.sqrt(against.cov[names.index(n), names.index(n)] + work.variability.get(n, 0.0) + var)
+                      for n, (v, var) in own.items() if math.isfinite(against.cov[names.index(n), names.index(n)])}
         _add_evidence(work, own, observation.record_id, result.status == Status.CONVERGED)
         if settings.variability:
             work.variability = estimate_variability(work.evidence, work.cusum)
@@ -578,8 +617,8 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
     new, alarms = fold(work, against, result, observation.record_id, settings.threshold(names), settings.monitor,
-                       settings.block, conflict, mean, cov, learning)
-    if work is None:  # the first record's own estimates: its fit divided by the initial prior
+                       settings.block, conflict, mean, cov, learning, shifts)
+    if work is None:  # the first record's own estimates
         _add_evidence(new, own, observation.record_id, result.status == Status.CONVERGED)
     share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
