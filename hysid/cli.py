@@ -31,6 +31,24 @@ def measured_inputs(specs: list[str], station: str | None) -> list[tuple[GroundM
     return [load_measured(s, station if s in folders else None, print_note) for s in specs]
 
 
+def windowed(record: GroundMotion, measured: dict[str, np.ndarray], window: str | None
+             ) -> tuple[GroundMotion, dict[str, np.ndarray]]:
+    """identify's --window START:END (seconds from each record's first sample; END may be left out) applied to a
+    record and its measured channels."""
+    if not window:
+        return record, measured
+    start, sep, end = window.partition(":")
+    try:
+        t0, t1 = float(start or 0.0), float(end) if end else None
+    except ValueError:
+        raise RecordError(f"--window: expected START:END seconds, got {window!r}") from None
+    if not sep:
+        raise RecordError(f"--window: expected START:END seconds, got {window!r}")
+    cut = record.window(t0, t1)
+    return (GroundMotion(record.ag[cut].copy(), record.dt, record.name, record.t0 + cut.start * record.dt),
+            {c: v[cut].copy() for c, v in measured.items()})
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     building = load_building(args.building)
     record = load_record(args.record, args.units, args.station, print_note)
@@ -55,7 +73,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.sensitivity import default_workers
 
     building = load_building(args.building)
-    pairs = measured_inputs(args.measured, args.station)
+    pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
         default_parameters(building)
@@ -191,6 +209,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"Gaussian prior centred on the building file's values: a relative std for every parameter "
                         f"(default {DEFAULT_PRIOR}), per parameter e.g. \"k[1]=0.5,alpha[1]=+-0.05\" (+-: absolute, "
                         "in the parameter's units; parameters not named get none), or none (maximum likelihood)")
+    i.add_argument("--window", help="START:END seconds of every record to fit (e.g. 0:20; default the whole "
+                                    "records)")
     i.add_argument("--restarts", type=int, default=3, help="at most this many restarts from prior draws of a fit "
                                                            "whose residual is more than white noise, until two "
                                                            "starts agree (default 3)")

@@ -63,16 +63,18 @@ def laplace(problem: Problem, solution: Solution) -> Laplace:
 
 
 def sandwich(problem: Problem, solution: Solution, gaussian: Laplace, phi: list[np.ndarray]) -> Laplace:
-    """The posterior of a fit whose residual in group g is AR noise with coefficients phi[g]: covariance
-    A^-1 (B + P0^-1) A^-1 in scaled parameters, A the fit's Hessian (J^T J + P0^-1, the Laplace covariance's
-    inverse) and B = sum_g J_g^T Sigma_g J_g / sigma_g^2 the weighted data's score covariance under that noise
-    (J_g^T J_g for a white channel: the Laplace covariance again)."""
+    """The posterior of a fit whose residual in group g is AR noise with coefficients phi[g]: the data's
+    information H = A B^-1 A, A = J^T J the weighted data's Hessian and B = sum_g J_g^T Sigma_g J_g / sigma_g^2
+    the covariance of its score under that noise (A again for a white channel), combined with the prior's,
+    (H + P0^-1)^-1 in scaled parameters. Without a prior it is the sandwich A^-1 B A^-1 of a fit with correlated
+    errors (White 1982); with one it stays a posterior, never wider than the prior (the curvature-adjusted
+    likelihood of Chandler & Bate 2007)."""
     objective, state = solution.objective, solution.state
     pt = state.point
     scale = problem.scale
     J = objective.weigh(state.S, pt, gaussian.sigma)
-    cov_a = gaussian.covariance / np.outer(scale, scale)  # A^-1
-    B = objective.R.T @ objective.R
+    A = J.T @ J
+    B = np.zeros_like(A)
     for g, idx in enumerate(objective.rows):
         Jg = J[idx]
         if phi[g].size == 0:
@@ -81,7 +83,14 @@ def sandwich(problem: Problem, solution: Solution, gaussian: Laplace, phi: list[
         w = whiten_ar(pt.resid[idx], phi[g])
         U = colour(Jg, phi[g])
         B += float(w @ w) / w.size / gaussian.sigma[g] ** 2 * (U.T @ U)
-    cov = cov_a @ B @ cov_a
-    cov = (cov + cov.T) / 2 * np.outer(scale, scale)
-    return Laplace(gaussian.values, cov, np.sqrt(np.diag(cov)), data_share(objective, cov / np.outer(scale, scale)),
-                   gaussian.sigma, gaussian.singular_values, gaussian.cost, gaussian.p_eff)
+    w, V = np.linalg.eigh((B + B.T) / 2)
+    keep = w > 1e-14 * max(float(w.max()), 1e-300)
+    H = A @ ((V[:, keep] / w[keep]) @ V[:, keep].T) @ A
+    H = (H + H.T) / 2 + objective.R.T @ objective.R
+    w, V = np.linalg.eigh(H)
+    floor = max(float(w.max()), 1e-300) * 1e-14
+    cov = (V / np.maximum(w, floor)) @ V.T
+    cov = (cov + cov.T) / 2
+    cov_nat = cov * np.outer(scale, scale)
+    return Laplace(gaussian.values, cov_nat, np.sqrt(np.diag(cov_nat)), data_share(objective, cov), gaussian.sigma,
+                   gaussian.singular_values, gaussian.cost, gaussian.p_eff)

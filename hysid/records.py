@@ -56,6 +56,20 @@ class GroundMotion:
             raise RecordError(f"the record {self.name!r} lasts {self.duration:g} s, {duration:g} s asked")
         return GroundMotion(self.ag[:n].copy(), self.dt, self.name, self.t0)
 
+    def window(self, start: float, end: float | None = None) -> slice:
+        """The samples from `start` to `end` seconds after the record's first sample (to its end without one), as
+        a slice; RecordError naming the record's span where the window does not lie inside it."""
+        end = self.duration if end is None else end
+        if not (math.isfinite(start) and math.isfinite(end) and 0 <= start < end):
+            raise RecordError(f"a window needs 0 <= start < end seconds, not {start:g}:{end:g}")
+        if end > self.duration + 1e-9 * max(1.0, self.duration):
+            raise RecordError(f"the record {self.name!r} lasts {self.duration:g} s; the window {start:g}:{end:g} s "
+                              "reaches past it")
+        i0, i1 = int(round(start / self.dt)), int(round(end / self.dt)) + 1
+        if i1 - i0 < 2:
+            raise RecordError(f"the window {start:g}:{end:g} s holds fewer than 2 samples of {self.dt:g} s")
+        return slice(i0, i1)
+
     def scaled(self, factor: float) -> GroundMotion:
         """The record times `factor`."""
         return GroundMotion(self.ag * factor, self.dt, self.name, self.t0)
