@@ -87,8 +87,14 @@ class Prior:
             block = self.cov[np.ix_(finite, finite)]
             if not np.allclose(block, block.T, rtol=1e-10, atol=0):
                 raise ProblemError("prior: the covariance must be symmetric")
-            if np.linalg.eigvalsh((block + block.T) / 2).min() <= 0:
-                raise ProblemError("prior: the covariance must be positive definite")
+            # definiteness is a property of the correlation matrix: in the parameters' units the eigenvalues
+            # span the squares of their scales (N/m and a dimensionless alpha), and round-off of the largest
+            # swamps the smallest
+            d = np.sqrt(np.diag(block))
+            try:
+                np.linalg.cholesky((block + block.T) / 2 / np.outer(d, d))
+            except np.linalg.LinAlgError:
+                raise ProblemError("prior: the covariance must be positive definite") from None
 
     @classmethod
     def independent(cls, names: list[str], mean: np.ndarray, std: np.ndarray) -> Prior:

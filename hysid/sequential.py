@@ -51,6 +51,8 @@ EVIDENCE = 30
 #: the record-to-record variability is learnt from the evidence of all but the latest this many records (the
 #: record being tested among them): a change must show in the change test before it can pass for variability
 LAG = 4
+#: a parameter's own estimate of its variability counts as its records against this many of its kind's pooled one
+SHRINK = 8
 #: where the model does not describe the data, a parameter's change test waits for this many records of
 #: evidence, so that its variability is learnt from at least three records
 LEARN = LAG + 3
@@ -312,10 +314,11 @@ def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, fl
 def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None,
                          lag: int = LAG) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
-    the data), else T_j = tau^2 c_j, c_j the parameter's median single-record variance and tau^2 one
-    DerSimonian-Laird moment estimate per parameter kind, pooled over its parameters (the five stiffnesses of a
-    shear building share one; a variance from the few records of one parameter would be too rough to test
-    against). The latest `lag` records and those of a CUSUM run under way (S > 0, since the record it began
+    the data), else the parameter's own DerSimonian-Laird estimate (DerSimonian & Laird 1986) from its k
+    records shrunk toward its kind's, (k T_own + SHRINK tau^2 c_j) / (k + SHRINK): tau^2 one moment estimate
+    pooled over the parameters of the kind (the five stiffnesses of a shear building), c_j the parameter's
+    median single-record variance (a variance from the few records of one parameter alone would be too rough
+    to test against). The latest `lag` records and those of a CUSUM run under way (S > 0, since the record it began
     with) are left out, so that a change of the structure is not taken for variability, which would hide it."""
     used: dict[str, list[list]] = {}
     for name, rows in evidence.items():
@@ -336,7 +339,14 @@ def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, di
             excess += q
             factor += f * typical[n]
         tau2 = max(0.0, excess / factor) if factor > 0 else 0.0
-        out.update({n: tau2 * typical[n] for n in names if tau2 > 0})
+        for n in names:
+            # each parameter's own estimate, shrunk toward the kind's by the records it rests on: the model
+            # error of one story need not be another's, but a few records cannot tell them apart
+            q, f = _heterogeneity(np.array([r[1] for r in used[n]]), np.array([r[2] for r in used[n]]))
+            own, k = max(0.0, q / f) if f > 0 else 0.0, len(used[n])
+            t = (k * own + SHRINK * tau2 * typical[n]) / (k + SHRINK)
+            if t > 0:
+                out[n] = t
     return out
 
 

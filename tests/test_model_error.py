@@ -1,0 +1,197 @@
+"""Data the model cannot reproduce (hysid.departures): the best fit with its status and honest uncertainty,
+and a monitor that neither breaks nor raises false alarms when the model is not exact. The full study (12
+records per departure, 20 monitored, a 3 % loss) is bench/model_error.py, recorded in docs/performance.md."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import signal
+from test_prior import LinearModel
+
+from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, identify
+from hysid.departures import measured
+from hysid.problem import PAPER_PARAMETERS, Prior
+from hysid.sequential import (
+    LAG,
+    Monitor,
+    MonitorSettings,
+    Posterior,
+    deflated,
+    estimate_variability,
+    spd,
+)
+from hysid.synthetic import kanai_tajimi
+
+CHANNELS = [f"a[{i}]" for i in range(1, 6)]
+
+
+@pytest.fixture(scope="module")
+def coupled():
+    """A 4 s Kanai-Tajimi record of the paper's building with a spring between levels 2 and 4 (5 % of a story's
+    stiffness) and 5 % white noise: a departure no parameter set of the model reproduces."""
+    record = kanai_tajimi(4.0, 0.02, np.random.default_rng(31))
+    return record, measured("coupling", Building.paper(), record, seed=3, noise=0.05)
+
+
+def test_a_misfit_every_start_agrees_on_is_the_best_fit_and_says_how_good_it_is(coupled):
+    record, data = coupled
+    problem = Problem.create(Building.paper(), record, data, PAPER_PARAMETERS, prior=0.3)
+    ar = identify(problem, Options(workers=2, noise_model="ar"))
+    white = identify(problem, Options(workers=2, noise_model="white"))
+    assert ar.status == Status.BEST_FIT and ar.converged and ar.restarts == 1  # a second start agreed
+    assert not ar.model_error.describes_data and "does not describe the data fully" in ar.model_error.summary()
+    channels = ar.model_error.channels
+    # white noise: rho1 about 0 and a correlation time of half a sample; the spring shows in most channels
+    assert all(0.5 < ch.explained < 1.0 for ch in channels)
+    assert sum(ch.rho1 > 0.3 and ch.correlation_time > 0.75 * record.dt and ch.ar_order > 0 for ch in channels) >= 3
+    # one estimate, two uncertainties: the correlated residual's is wider
+    assert np.array_equal(ar.values, white.values)
+    ks = [ar.names.index(f"k[{i}]") for i in range(1, 6)]
+    assert np.all(ar.std[ks] > 1.2 * white.std[ks]), ar.std[ks] / white.std[ks]
+    assert [ar.noise_model[0][c]["order"] for c in CHANNELS] == [ch.ar_order for ch in channels]
+
+
+def test_white_data_give_what_the_white_noise_model_gives():
+    """The noise model only enters where the residual is not white: data of the model itself are untouched."""
+    truth, record = Building.paper(), kanai_tajimi(4.0, 0.02, np.random.default_rng(32))
+    data = measured("white-noise", truth, record, seed=4)
+    problem = Problem.create(truth, record, data, PAPER_PARAMETERS, prior=0.3)
+    a = identify(problem, Options(workers=2, noise_model="ar")).to_dict()
+    b = identify(problem, Options(workers=2, noise_model="white")).to_dict()
+    assert a["status_name"] == "converged"
+    for key in ("parameters", "std", "covariance", "interval", "cost", "iterations", "simulations"):
+        assert a[key] == b[key], key
+
+
+def test_the_std_of_a_fit_with_correlated_errors_matches_its_scatter():
+    """A model linear in its parameters, AR(1) errors (phi 0.8) and no prior: over 200 noise draws the estimates
+    scatter as the noise model's std says, to within the project's calibration band 0.8-1.25 (seen: 1.00-1.16;
+    the AR coefficient estimated from a fit's residual is a little low), where the white-noise std is 2-3 times
+    too small."""
+    rng = np.random.default_rng(33)
+    n, names = 400, ["k[1]", "k[2]", "c[1]"]
+    truth = np.array([2.0e5, 2.4e5, 50.0])
+    t = np.arange(n) * 0.02
+    H = np.column_stack([np.sin(2 * np.pi * 0.7 * t), np.cos(2 * np.pi * 1.1 * t), t / t[-1]]) / [1e4, 1e4, 10.0]
+    record = GroundMotion(np.ones(n), 0.02)
+    estimates, stds = [], {"ar": [], "white": []}
+    for _ in range(200):
+        e = signal.lfilter([1.0], [1.0, -0.8], rng.standard_normal(n + 300))[300:]
+        y = H @ truth + 0.5 * e
+        problem = Problem.create(Building.paper().with_values(dict(zip(names, truth))), record, {"a[1]": y}, names)
+        for model in ("ar", "white"):
+            res = identify(problem, Options(continuation=0.0, geodesic=False, noise_model=model, profile=()),
+                           LinearModel([H], [1]))
+            stds[model].append(res.std)
+        estimates.append(res.values)
+    scatter = np.sqrt(np.mean((np.array(estimates) - truth) ** 2, axis=0))
+    ratio = scatter / np.mean(stds["ar"], axis=0)
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+    assert np.all(scatter / np.mean(stds["white"], axis=0) > 2.0)
+
+
+def test_identify_exits_zero_for_a_best_fit_and_says_the_model_falls_short(coupled, tmp_path):
+    record, data = coupled
+    path = tmp_path / "m.csv"
+    np.savetxt(path, np.column_stack([record.t, record.ag, *[data[c] for c in CHANNELS]]), delimiter=",",
+               header="t,ag," + ",".join(CHANNELS), comments="")
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", "identify", "--measured", str(path), "--no-progress",
+                          "--workers", "2", "--out", str(tmp_path / "r.json")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "status best_fit" in out.stdout and "the model does not describe the data fully" in out.stdout
+
+
+# ---------------------------------------------------------------------------------------------- monitoring
+def test_spd_repairs_a_covariance_that_lost_definiteness_and_leaves_a_sound_one():
+    rng = np.random.default_rng(34)
+    A = rng.standard_normal((6, 6))
+    sound = A @ A.T + np.eye(6)
+    assert np.array_equal(spd(sound), (sound + sound.T) / 2)
+    v = rng.standard_normal(6)
+    broken = np.outer(v, v) * 1e4 - 1e-3 * np.eye(6)  # rank one, less a little: five eigenvalues < 0
+    fixed = spd(broken)
+    assert np.linalg.eigvalsh(fixed).min() > 0 and np.allclose(np.diag(fixed), np.diag(broken), rtol=1e-5)
+    Prior(list("abcdef"), np.zeros(6), fixed)  # accepted as a prior
+
+
+def test_deflation_is_the_kalman_update_with_the_variability_added():
+    """One parameter: a fit of prior N(m0, P0) by an observation of variance C, deflated by D, equals the update by
+    an observation of variance C + D."""
+    m0, P0, y, C, D = 10.0, 4.0, 13.0, 1.0, 0.5
+    def kalman(c):
+        gain = P0 / (P0 + c)
+        return m0 + gain * (y - m0), (1 - gain) * P0
+    m1, P1 = kalman(C)
+    mean, cov = deflated(np.array([m1]), np.array([[P1]]), Prior(["k[1]"], [m0], [[P0]]), np.array([D]))
+    assert mean[0] == pytest.approx(kalman(C + D)[0], rel=1e-12) and cov[0, 0] == pytest.approx(kalman(C + D)[1])
+    same = deflated(np.array([m1]), np.array([[P1]]), Prior(["k[1]"], [m0], [[P0]]), np.array([0.0]))
+    assert same[0][0] == m1 and same[1][0, 0] == pytest.approx(P1, rel=1e-15)
+
+
+def test_variability_is_learnt_from_the_records_in_control_only():
+    """The pooled estimate recovers a known tau^2 (T_j = tau^2 c_j) from synthetic evidence; it is zero where every
+    record was white; a step in the latest LAG records (a change) does not enter it."""
+    rng = np.random.default_rng(35)
+    tau2, c = 3.0, np.array([1.0, 2.0, 0.5, 1.5, 1.0])
+    evidence = {}
+    for j in range(5):
+        values = rng.normal(100.0, np.sqrt(c[j] * (1 + tau2)), 40)
+        evidence[f"k[{j + 1}]"] = [[f"r{i}", float(v), float(c[j]), False] for i, v in enumerate(values)]
+    T = estimate_variability(evidence, lag=0)
+    est = np.array([T[f"k[{j + 1}]"] / c[j] for j in range(5)])
+    # each the parameter's own estimate (40 records) shrunk toward the pooled one: within the sampling error of a
+    # variance from 40 records of each
+    assert np.all(np.abs(est - tau2) < 3 * tau2 * np.sqrt(2 / 39)), est
+    white = {n: [r[:3] + [True] for r in rows] for n, rows in evidence.items()}
+    assert estimate_variability(white) == {}
+    stepped = {n: [r if i < 40 - LAG else [r[0], r[1] - 50.0, r[2], r[3]] for i, r in enumerate(rows)]
+               for n, rows in evidence.items()}
+    assert estimate_variability(stepped) == estimate_variability(evidence)
+
+
+def test_a_record_whose_fit_fails_is_reported_and_the_monitor_goes_on(monkeypatch):
+    """A fault injected into the fit of record 2: it is reported with its reason and not folded; the posterior is
+    the one record 1 left, and records 3 and 4 fold as usual."""
+    import hysid.sequential as sequential
+    truth, rng = Building.paper(), np.random.default_rng(36)
+    names = ["k[1]", "k[2]", "c[1]"]
+    real = sequential.identify
+    with Simulator(5, outputs=CHANNELS) as sim:
+        monitor = Monitor(truth, names, MonitorSettings(options=Options(workers=1)), simulator=sim)
+        for j in range(1, 5):
+            record = kanai_tajimi(2.0, 0.02, rng)
+            data = measured("white-noise", truth, record, seed=j)
+            if j == 2:
+                monkeypatch.setattr(sequential, "identify", lambda *a, **k: (_ for _ in ()).throw(
+                    FloatingPointError("injected fault")))
+            before = monitor.posterior
+            up = monitor.add(f"r{j}", record, data)
+            monkeypatch.setattr(sequential, "identify", real)
+            if j == 2:
+                assert not up.folded and "injected fault" in up.error and monitor.posterior is before
+            else:
+                assert up.folded and up.error is None
+    assert monitor.posterior.records == ["r1", "r3", "r4"]
+    assert np.linalg.eigvalsh(monitor.posterior.cov).min() > 0
+
+
+def test_a_monitor_under_model_error_folds_every_record_learns_the_variability_and_stays_quiet(coupled):
+    """Eight 2 s records of the coupled building: every one folded (none refused, as before this change), no alarm,
+    the change test waiting while the variability is learnt, and the variability found, and reported, once
+    enough records are in."""
+    truth, rng = Building.paper(), np.random.default_rng(37)
+    monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings(options=Options(workers=2)))
+    ups = []
+    for j in range(1, 9):
+        record = kanai_tajimi(2.0, 0.02, rng)
+        ups.append(monitor.add(f"r{j}", record, measured("coupling", truth, record, seed=40 + j, noise=0.05)))
+    assert all(u.folded and u.error is None and not u.alarms for u in ups), [(u.folded, u.error, u.alarms) for u in ups]
+    assert sum(u.result.status == Status.BEST_FIT for u in ups) >= 6, [u.result.status for u in ups]
+    assert ups[1].learning and not ups[-1].learning  # tested from record LEARN on
+    assert any(ups[-1].variability.get(f"k[{i}]", 0) > 0 for i in range(1, 6)), ups[-1].variability
+    post = Posterior.from_dict(monitor.posterior.to_dict())
+    assert post.variability == monitor.posterior.variability and post.evidence == monitor.posterior.evidence
