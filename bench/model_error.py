@@ -36,7 +36,7 @@ from hysid.sequential import Monitor, MonitorSettings  # noqa: E402
 from hysid.synthetic import kanai_tajimi  # noqa: E402
 
 KS = [f"k[{i}]" for i in range(1, 6)]
-CASES = ["exact", "ar1-noise", "damping", "coupling", "zero-phase-digitizer", "opensees"]
+CASES = ["exact", "ar1-noise", "damping", "coupling", "digitizer", "zero-phase-digitizer", "opensees"]
 
 
 def data(case: str, building: Building, record, seed: int) -> dict[str, np.ndarray]:

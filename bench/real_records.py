@@ -1,0 +1,175 @@
+"""Real earthquake records of an instrumented structure: the Painter Street Overpass (CESMD 89324, Rio Dell),
+transverse, six events 1992-2022 (tests/data/cesmd/CE89324/, original CSMIP V2 files).
+
+The deck on its centre bent responds in the transverse direction roughly as one story over the base of the
+bent: ground = channel 3 (base of the centre bent), response = channel 7 (girder / top of column at the centre
+bent). Accelerations alone fix k/m and c/m, not the mass: the structure is identified per unit mass (m = 1 kg,
+k in N/m per kg = omega^2). Each event is fitted on 20 s around its peak (5 s before, 15 after), from the
+frequency where the girder-to-ground transfer function (Welch, H1) peaks between 1.5 and 8 Hz, with:
+
+- "linear": k and c alone (alpha = 1);
+- "bouc-wen": k, c, alpha, beta, gamma, n (one Bouc-Wen story), started from the linear fit;
+- "bouc-wen, mean ground": the same with the ground input the mean of the centre bent's base and the two
+  abutments' ground channels (17, 20): the deck is driven at three supports, not one.
+
+Then the events (with the mean ground input) are folded in time order through hysid.sequential.Monitor with
+the service's defaults, from the first event's start: for each event the monitor's 95 % predictive interval
+of k (its posterior before the event, the record-to-record variability learnt from the events before, the
+event's own variance) against the event's own fit.
+
+usage: python bench/real_records.py [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hysid import Building, GroundMotion, Options, Problem, identify  # noqa: E402
+from hysid.records import G  # noqa: E402
+from hysid.sequential import Monitor, MonitorSettings  # noqa: E402
+from hysid.strongmotion import read_event  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "cesmd" / "CE89324"
+GROUND, GIRDER, ABUTMENT_GROUNDS = 3, 7, (17, 20)
+#: the initial guesses per unit mass: 3 Hz, 5 % damping, a Bouc-Wen story yielding at a few centimetres
+START = Building(m=[1.0], k=[(2 * math.pi * 3.0) ** 2], c=[2 * 0.05 * 2 * math.pi * 3.0], alpha=[0.5],
+                 beta=[50.0], gamma=[50.0], n=[1.5], A=[1.0])
+BOUC_WEN = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]"]
+LINEAR = ["k[1]", "c[1]"]
+PRIOR = 0.5
+
+
+def event(folder: Path, mean_ground: bool = False) -> tuple[GroundMotion, dict[str, np.ndarray], dict]:
+    """The event's 20 s around the girder's peak: ground and girder accelerations [m/s2], and what it was."""
+    chans = read_event(folder)
+    n = min(c.accel.size for c in chans.values())
+    dt = chans[GROUND].dt
+    ground = chans[GROUND].accel_si[:n]
+    if mean_ground:
+        ground = np.mean([chans[c].accel_si[:n] for c in (GROUND, *ABUTMENT_GROUNDS)], axis=0)
+    girder = chans[GIRDER].accel_si[:n]
+    t_peak = chans[GIRDER].peak_time
+    i0 = max(0, int(round((t_peak - 5.0) / dt)))
+    i1 = min(n, i0 + int(round(20.0 / dt)) + 1)
+    info = {"event": folder.name, "dt": dt, "window": [i0 * dt, (i1 - 1) * dt],
+            "pga_g": float(np.max(np.abs(chans[GROUND].accel_si[i0:i1])) / G),
+            "peak_girder_g": float(np.max(np.abs(girder[i0:i1])) / G)}
+    return GroundMotion(ground[i0:i1], dt, folder.name), {"a[1]": girder[i0:i1]}, info
+
+
+def transfer_peak(record: GroundMotion, data: dict) -> float:
+    """The frequency [Hz] between 1.5 and 8 Hz where the girder-to-ground transfer function H1 = Pxy / Pxx peaks."""
+    fs = 1.0 / record.dt
+    f, pxy = signal.csd(record.ag, data["a[1]"], fs=fs, nperseg=min(512, record.ag.size))
+    _, pxx = signal.welch(record.ag, fs=fs, nperseg=min(512, record.ag.size))
+    band = (f >= 1.5) & (f <= 8.0)
+    return float(f[band][np.argmax(np.abs(pxy[band]) / pxx[band])])
+
+
+def start_for(names: list[str], record: GroundMotion, data: dict) -> Building:
+    """The initial guesses: the transfer function's peak frequency, 5 % damping, a story yielding at centimetres."""
+    w = 2 * math.pi * transfer_peak(record, data)
+    b = START.with_values({"k[1]": w * w, "c[1]": 2 * 0.05 * w})
+    return b if "alpha[1]" in names else b.with_values({"alpha[1]": 1.0})
+
+
+def fit(record: GroundMotion, data: dict, names: list[str]) -> dict:
+    """One event's fit; the Bouc-Wen story starts from the linear fit's stiffness and damping (the linear
+    model's basin is wide, the hysteretic one's narrow)."""
+    start = start_for(LINEAR, record, data)
+    linear = identify(Problem.create(start, record, data, LINEAR, prior=PRIOR), Options(workers=2))
+    if names == LINEAR:
+        res = linear
+    else:
+        start = START.with_values(linear.parameters)
+        res = identify(Problem.create(start, record, data, names, prior=PRIOR), Options(workers=2))
+    p = res.parameters
+    out = {"status": res.status.name.lower(), "explained": res.model_error.channels[0].explained,
+           "runs": res.simulations, "f0_hz": math.sqrt(p["k[1]"]) / (2 * math.pi),
+           "k": p["k[1]"], "k_std": float(res.std[0]), "summary": res.model_error.summary()}
+    if "alpha[1]" in p:
+        out.update(alpha=p["alpha[1]"], f_yielded_hz=math.sqrt(p["alpha[1]"] * p["k[1]"]) / (2 * math.pi),
+                   yield_mm=1e3 * (1.0 / max(p["beta[1]"] + p["gamma[1]"], 1e-12)) ** (1 / p["n[1]"]),
+                   n=p["n[1]"])
+    return out
+
+
+def monitored(events: list[tuple], own_k: list[float]) -> list[dict]:
+    """The events in time order through the monitor: each event's own fit (`own_k`, alone, with the mean ground
+    input) against the monitor's predictive interval before it."""
+    first = identify(Problem.create(start_for(LINEAR, *events[0][:2]), *events[0][:2], LINEAR, prior=PRIOR),
+                     Options(workers=2))
+    monitor = Monitor(START.with_values(first.parameters), BOUC_WEN,
+                      MonitorSettings(prior=PRIOR, options=Options(workers=2)))
+    rows = []
+    for (record, data, info), k_own in zip(events, own_k):
+        post = monitor.posterior
+        pred = post.predictive_std() if post is not None else None
+        up = monitor.add(info["event"], record, data)
+        row = {"event": info["event"], "pga_g": info["pga_g"], "folded": up.folded,
+               "status": up.result.status.name.lower() if up.result else None,
+               "alarms": [a.parameter for a in up.alarms], "error": up.error}
+        if pred is not None:
+            j = BOUC_WEN.index("k[1]")
+            half = 1.959964 * pred["k[1]"]
+            row.update(k_fit=k_own, k_predicted=float(post.mean[j]), k_half_width=half,
+                       inside=bool(abs(k_own - post.mean[j]) <= half), learning=up.learning,
+                       variability=up.variability.get("k[1]", 0.0))
+        rows.append(row)
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    print(f"# real records bench, {platform.node()} ({platform.machine()}), python {platform.python_version()}; "
+          f"CESMD 89324 transverse, ground ch {GROUND}, girder ch {GIRDER}, per unit mass, prior {PRIOR:g}")
+    folders = sorted(p for p in DATA.iterdir() if p.is_dir())
+    events = [event(f) for f in folders]
+    out = {"fits": [], "monitor": None}
+    for (record, data, info), folder in zip(events, folders):
+        t0 = time.perf_counter()
+        row = dict(info, linear=fit(record, data, LINEAR), bouc_wen=fit(record, data, BOUC_WEN))
+        r2, d2, _ = event(folder, mean_ground=True)
+        row["bouc_wen_mean_ground"] = fit(r2, d2, BOUC_WEN)
+        out["fits"].append(row)
+        lin, bw, mg = row["linear"], row["bouc_wen"], row["bouc_wen_mean_ground"]
+        print(f"\n{info['event']}: PGA {info['pga_g']:.3f} g, girder peak {info['peak_girder_g']:.3f} g, window "
+              f"{info['window'][0]:.1f}-{info['window'][1]:.1f} s ({time.perf_counter() - t0:.0f} s)")
+        print(f"  linear     : {lin['status']:9s} explains {100 * lin['explained']:5.1f} %, f {lin['f0_hz']:.2f} Hz")
+        for label, r in (("bouc-wen   ", bw), ("mean ground", mg)):
+            print(f"  {label}: {r['status']:9s} explains {100 * r['explained']:5.1f} %, f0 {r['f0_hz']:.2f} Hz "
+                  f"(+- {100 * r['k_std'] / r['k'] / 2:.1f} %), yielded {r['f_yielded_hz']:.2f} Hz, alpha "
+                  f"{r['alpha']:.2f}, yield {r['yield_mm']:.3g} mm, n {r['n']:.2f}; {r['runs']} runs")
+    out["monitor"] = monitored([event(f, mean_ground=True) for f in folders],
+                               [r["bouc_wen_mean_ground"]["k"] for r in out["fits"]])
+    print("\nfolded in time order (monitor, service defaults, mean ground input): predictive 95 % interval of k[1] "
+          "against each event's own fit")
+    for row in out["monitor"]:
+        pred = (f"k fit {row['k_fit']:.4g}, predicted {row['k_predicted']:.4g} +- {row['k_half_width']:.3g}: "
+                f"{'inside' if row['inside'] else 'OUTSIDE'}") if "inside" in row else "first event: no prediction"
+        print(f"  {row['event']:34s} {row['status'] or '-':9s} folded {row['folded']}, alarms {row['alarms'] or '-'}; "
+              f"{pred}")
+    for label, test in (("strong (PGA >= 0.1 g)", lambda g: g >= 0.1), ("weak (PGA < 0.1 g)", lambda g: g < 0.1)):
+        rows = [r for r in out["monitor"] if "inside" in r and test(r["pga_g"])]
+        if rows:
+            print(f"  {label}: {sum(r['inside'] for r in rows)} of {len(rows)} events inside the predictive interval")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
