@@ -575,9 +575,11 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
                     zip(names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
 
-        # with a posterior the fit starts where the earlier records put the structure, and a local minimum would
-        # show as a record far from the prediction (the consistency test): no restarts; afresh fits have them
-        local = opts if work is None else replace(opts, restarts=0)
+        # with a posterior the fit starts where the earlier records put the structure: in the basin of the right
+        # answer, which the warm-up fits on the first seconds are there to find (a quarter of a record's runs),
+        # and a local minimum would show as a record far from the prediction (the consistency test): neither
+        # continuation nor restarts; afresh fits have both
+        local = opts if work is None else replace(opts, restarts=0, continuation=0.0)
         result = identify(problem, local, model)
         own = own_estimates(result, result if work is None else None)
         learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
