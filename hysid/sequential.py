@@ -594,7 +594,9 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
             result = identify(alone(prior), local, model)
             own = own_estimates(result)
-            suspect = not accepted(result) or (not white and learnt and not _consistent(own, work, variability))
+            # alone against a narrow posterior, a large change is taken part way and the other parameters bend to
+            # fit the rest: its own estimates far from the prediction send it to the afresh fit, which attributes
+            suspect = not accepted(result) or ((white or learnt) and not _consistent(own, work, variability))
         if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
