@@ -108,8 +108,8 @@ class ModelError:
             return "the residual is white: the model describes the data to the noise"
         worst = min(self.channels, key=lambda c: c.explained)
         span = [c.explained for c in self.channels]
-        return (f"the model does not describe the data fully: it explains {100 * min(span):.4g}-"
-                f"{100 * max(span):.4g} % of the signal per channel; the residual is correlated over "
+        return (f"the model does not describe the data fully: it explains {percent(min(span))}-"
+                f"{percent(max(span))} % of the signal per channel; the residual is correlated over "
                 f"{max(c.correlation_time for c in self.channels):.3g} s (white: half a sample) and peaks at "
                 f"{worst.dominant_frequency:.3g} Hz in {worst.channel} (coloured noise or model error: a single "
                 "record cannot tell them apart; the std holds for the model as given)")
@@ -118,6 +118,14 @@ class ModelError:
         """JSON-ready."""
         return {"describes_data": self.describes_data, "summary": self.summary(),
                 "channels": [c.to_dict() for c in self.channels]}
+
+
+def percent(share: float) -> str:
+    """A share in per cent with the digits that tell it from 100 (0.9999999 -> "99.99999")."""
+    if not share < 1:
+        return "100"
+    digits = max(1, math.ceil(-math.log10(1 - share)) - 1)
+    return f"{100 * share:.{digits}f}"
 
 
 @dataclass

@@ -105,6 +105,31 @@ def test_identify_exits_zero_for_a_best_fit_and_says_the_model_falls_short(coupl
     assert "status best_fit" in out.stdout and "the model does not describe the data fully" in out.stdout
 
 
+def test_the_bouc_wen_benchmark_regenerated_converges():
+    """Noel & Schoukens' (2016) Bouc-Wen benchmark in this project's form (m 2 kg, c 10 N.s/m, k_L 5e4 N/m, the
+    hysteretic force with alpha_NS 5e4 N/m, beta_NS 1e3, gamma_NS 0.8, delta_NS -1.1, nu 1: k = 1e5, alpha = 0.5,
+    beta = 800, gamma = -1100), a random-phase multisine force of 50 N RMS to 150 Hz at 750 Hz, regenerated
+    noise-free by a second integrator (DOP853, 10 times finer) and an offline decimation filter: the model cannot
+    make the fit exact, and its best fit is found (was: refused as not converged)."""
+    from hysid.departures import digitized
+    m, k_l, a_ns, b_ns, g_ns, d_ns = 2.0, 5e4, 5e4, 1e3, 0.8, -1.1
+    k = k_l + a_ns
+    truth = Building(m=[m], k=[k], c=[10.0], alpha=[k_l / k], beta=[b_ns * g_ns], gamma=[b_ns * d_ns], n=[1.0],
+                     A=[a_ns / (k - k_l)])
+    fs, rng = 750.0, np.random.default_rng(1)
+    t = np.arange(int(1.2 * fs) + 1) / fs
+    force = sum(np.cos(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi)) for f in range(1, 151))
+    record = GroundMotion(-50.0 / m * force / np.sqrt(np.mean(force ** 2)), 1 / fs, "multisine")  # ag = -f / m
+    data = digitized(truth, record, zero_phase=True)
+    names = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]"]
+    guess = truth.with_values({"k[1]": 0.8 * k, "c[1]": 12.0, "alpha[1]": 0.4, "beta[1]": 600.0, "gamma[1]": -900.0})
+    res = identify(Problem.create(guess, record, data, names, prior=None), Options(workers=2))
+    assert res.converged, res.reason
+    error = (res.values - [k, 10.0, 0.5, 800.0, -1100.0]) / np.abs([k, 10.0, 0.5, 800.0, -1100.0])
+    assert abs(error[0]) < 2e-4 and abs(error[1]) < 0.03 and np.all(np.abs(error[2:]) < 0.01), error
+    assert res.model_error.channels[0].explained > 0.99999
+
+
 # ---------------------------------------------------------------------------------------------- monitoring
 def test_spd_repairs_a_covariance_that_lost_definiteness_and_leaves_a_sound_one():
     rng = np.random.default_rng(34)
