@@ -4,7 +4,7 @@ For each departure of hysid.departures (and the exact model as the baseline), on
 (14 parameters, the default prior, 5 % white noise on top of every structural departure), Kanai-Tajimi
 records of 4 s:
 
-A. `--records` independent single-record fits (hysid identify's defaults, noise model as --noise-model):
+A. The first `--records` records of B, each fitted alone (hysid identify's defaults, noise model as --noise-model):
    their statuses, the FMU runs, the model-error summary, and per stiffness the scatter of the estimates
    across records against the mean std the fits report.
 B. `--monitor` records of the unchanged structure folded with the service's defaults
@@ -55,8 +55,8 @@ def records(n: int, seed: int) -> list:
 def single_fits(case: str, n: int, noise_model: str) -> dict:
     truth = Building.paper()
     ks, stds, runs, statuses, summaries = [], [], [], [], []
-    for j, rec in enumerate(records(n, 100)):
-        problem = Problem.create(truth, rec, data(case, truth, rec, 1000 + j), PAPER_PARAMETERS, prior=0.3)
+    for j, rec in enumerate(records(n, 200), 1):  # the monitored structure's first records (B), fitted alone
+        problem = Problem.create(truth, rec, data(case, truth, rec, 2000 + j), PAPER_PARAMETERS, prior=0.3)
         res = identify(problem, Options(workers=2, noise_model=noise_model))
         ks.append(res.values[:5])
         stds.append(res.std[:5])

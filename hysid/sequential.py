@@ -52,7 +52,7 @@ EVIDENCE = 30
 #: record being tested among them): a change must show in the change test before it can pass for variability
 LAG = 4
 #: a parameter's own estimate of its variability counts as its records against this many of its kind's pooled one
-SHRINK = 8
+SHRINK = 4
 #: where the model does not describe the data, a parameter's change test waits for this many records of
 #: evidence, so that its variability is learnt from at least three records
 LEARN = LAG + 3
