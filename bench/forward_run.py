@@ -66,7 +66,8 @@ def native_library(folder: Path) -> ctypes.CDLL:
     # model.c first, as in the FMU's build: the same machine code at the same place in the library (the
     # placement of the stepping loop alone moves its speed by ~10 % on this machine)
     subprocess.run([compiler(), *CFLAGS, "-shared", "-DNATIVE_LOOP_LIBRARY", "-I", str(src), "-I", str(fmi_headers()),
-                    str(src / "model.c"), str(ROOT / "bench" / "native_loop.c"), str(src / "record_loop.c"),
+                    str(src / "model.c"), str(src / "integrator.c"), str(ROOT / "bench" / "native_loop.c"),
+                    str(src / "record_loop.c"),
                     "-o", str(lib), "-lm"], check=True)
     native = ctypes.CDLL(str(lib))
     native.native_loop.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_double,

@@ -11,7 +11,7 @@
 #include <stdlib.h>
 #include <time.h>
 
-#include "model.h"
+#include "integrator.h"
 
 #define MAX_SAMPLES 100000
 #define N_OUTPUTS (5 * NLEVELS)
@@ -48,7 +48,7 @@ NATIVE_EXPORT double native_loop(const double *agIn, int n, double dt, int repea
         for (k = 0; k + 1 < n; k++) {
             comp.st.ag[0] = agIn[k];
             for (j = 0; j < 3; j++) comp.st.ag[j + 1] = kind == 0 ? 0.0 : d[3 * k + j];
-            if (model_do_step(&comp, k * dt, dt) != StatusOK) return -1.0;
+            if (integrator_do_step(&comp, k * dt, dt) != StatusOK) return -1.0;
             for (j = 0; j < N_OUTPUTS; j++) model_get_float64(&comp, bases[j / NLEVELS] + j % NLEVELS, &out[j]);
             *checksum += out[0];
         }

@@ -43,8 +43,8 @@
 #define MODEL_IDENTIFIER IsolatedShearBuilding
 
 /* log categories: X(index constant, name in the modelDescription) */
-#define LOG_CATEGORIES(X)                   \
-    X(LOG_EVENTS, "logEvents")               \
+#define LOG_CATEGORIES(X)                     \
+    X(LOG_EVENTS, "logEvents")                \
     X(LOG_STATUS_WARNING, "logStatusWarning") \
     X(LOG_STATUS_ERROR, "logStatusError")
 
@@ -62,14 +62,7 @@
 #define VR_HMAX 3
 #define VR_D2AG 4
 #define VR_D3AG 5
-#define VR_M 1000
-#define VR_K 2000
-#define VR_C 3000
-#define VR_ALPHA 4000
-#define VR_BETA 5000
-#define VR_GAMMA 6000
-#define VR_N 7000
-#define VR_A 8000
+/* the parameter arrays' bases: PARAMETER_ARRAYS below (VR_M = 1000 .. VR_A = 8000) */
 #define VR_ACC 11000
 #define VR_X 12000
 #define VR_V 13000
@@ -79,21 +72,26 @@
 #define VR_DER_V 17000
 #define VR_DER_Z 18000
 
-/* Domains of the parameter arrays, one row per array:
- *   X(array, quantity, lower, lowerOpen, upper, rule, boundLower, boundLowerOpen)
- * The model refuses a value below `lower` (or equal to it when lowerOpen) or above `upper`, and
- * says "<quantity> <rule>".  boundLower/boundLowerOpen are identification's default lower bound
- * where it is tighter than the model's domain (beta >= 0; c > 0, since a scaled damping of zero
- * cannot be told from a vanishing one); the upper default bound is `upper`. */
-#define PARAMETER_DOMAINS(X)                                                                 \
-    X(m, "mass", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                                     \
-    X(k, "stiffness", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                                \
-    X(c, "damping", 0.0, 0, INFINITY, "must be >= 0", 0.0, 1)                                 \
-    X(alpha, "alpha", 0.0, 0, 1.0, "must lie in [0, 1]", 0.0, 0)                              \
-    X(beta, "beta", -INFINITY, 0, INFINITY, "must be finite", 0.0, 0)                         \
-    X(gamma, "gamma", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0)                 \
-    X(n, "exponent", 1.0, 0, INFINITY, "must be >= 1", 1.0, 0)                                \
-    X(A, "A", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0)
+/* The parameter arrays, one row each, in value-reference order: the one list of them that the
+ * parameter struct, its start values, the value references and the checks are made from.
+ *   X(array, ARRAY, vr, quantity, lower, lowerOpen, upper, rule, boundLower, boundLowerOpen)
+ * Element i of `array` has value reference vr + i - 1 (the constant VR_<ARRAY>), its start values
+ * are START_<ARRAY>.  The model refuses a value below `lower` (or equal to it when lowerOpen) or
+ * above `upper`, and says "<quantity> <rule>".  boundLower/boundLowerOpen are identification's
+ * default lower bound where it is tighter than the model's domain (beta >= 0; c > 0, since a scaled
+ * damping of zero cannot be told from a vanishing one); the upper default bound is `upper`. */
+#define PARAMETER_ARRAYS(X)                                                                \
+    X(m, M, 1000, "mass", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                         \
+    X(k, K, 2000, "stiffness", 0.0, 1, INFINITY, "must be > 0", 0.0, 1)                    \
+    X(c, C, 3000, "damping", 0.0, 0, INFINITY, "must be >= 0", 0.0, 1)                     \
+    X(alpha, ALPHA, 4000, "alpha", 0.0, 0, 1.0, "must lie in [0, 1]", 0.0, 0)              \
+    X(beta, BETA, 5000, "beta", -INFINITY, 0, INFINITY, "must be finite", 0.0, 0)          \
+    X(gamma, GAMMA, 6000, "gamma", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0) \
+    X(n, N, 7000, "exponent", 1.0, 0, INFINITY, "must be >= 1", 1.0, 0)                    \
+    X(A, A, 8000, "A", -INFINITY, 0, INFINITY, "must be finite", -INFINITY, 0)
+
+#define HYSID_PARAMETER_VR(array, ARRAY, vr, ...) VR_##ARRAY = vr,
+enum { PARAMETER_ARRAYS(HYSID_PARAMETER_VR) };
 
 /* default internal Runge-Kutta step of co-simulation [s]: with the steps split at the kinks RK4
  * keeps its fourth order, and every case of bench/rk4_accuracy.py stays within 1e-6 relative RMS

@@ -4,6 +4,7 @@
 
 #include "fmi2Functions.h"
 #include "instance.h"
+#include "integrator.h"
 
 typedef struct {
     ModelInstance comp; /* first member: an fmi2Component is a ModelInstance* */
@@ -33,19 +34,20 @@ static void *allocate(ModelInstance *comp, size_t size) {
 
 static void release(ModelInstance *comp, void *p) { ((Instance2 *)comp)->callbacks.freeMemory(p); }
 
-/* every entry point: the shared guard first, the shared error state on the way out */
-#define BEGIN(function, mask)                                                \
-    ModelInstance *comp = (ModelInstance *)c;                                \
-    if (instance_refuse(comp, function, mask)) return fmi2Error;
+/* Every entry point opens with BEGIN(mask): the shared guard, naming the function by C99's __func__
+ * (its name is written once, in its signature); and returns through END, the shared error state. */
+#define BEGIN(mask)                           \
+    ModelInstance *comp = (ModelInstance *)c; \
+    if (instance_refuse(comp, __func__, mask)) return fmi2Error;
 #define END(status) return (fmi2Status)instance_done(comp, (status))
 
 /* a get or set of a type the model has no variables of */
-#define NO_VARIABLES(function, mask, ctype, constness)                                                   \
+#define NO_VARIABLES(function, mask, ctype, constness)                                                         \
     fmi2Status function(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, constness ctype value[]) { \
-        BEGIN(#function, mask)                                                                           \
-        (void)vr;                                                                                        \
-        (void)value;                                                                                     \
-        END(instance_no_variables(comp, nvr, #function));                                                \
+        BEGIN(mask)                                                                                            \
+        (void)vr;                                                                                              \
+        (void)value;                                                                                           \
+        END(instance_no_variables(comp, nvr, __func__));                                                       \
     }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -53,8 +55,8 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
-    BEGIN("fmi2SetDebugLogging", MASK_ANY)
-    END(instance_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi2SetDebugLogging"));
+    BEGIN(MASK_ANY)
+    END(instance_set_debug_logging(comp, loggingOn, nCategories, categories, __func__));
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -67,7 +69,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!instanceName || !fmuGUID || strcmp(fmuGUID, INSTANTIATION_TOKEN) != 0) {
         if (functions->logger)
             functions->logger(functions->componentEnvironment, instanceName ? instanceName : "?", fmi2Error,
-                              "logStatusError", "fmi2Instantiate: GUID \"%s\" does not match \"%s\"",
+                              "logStatusError", "%s: GUID \"%s\" does not match \"%s\"", __func__,
                               fmuGUID ? fmuGUID : "(null)", INSTANTIATION_TOKEN);
         return NULL;
     }
@@ -91,44 +93,44 @@ void fmi2FreeInstance(fmi2Component c) {
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    BEGIN("fmi2SetupExperiment", MASK_SETUP)
+    BEGIN(MASK_SETUP)
     (void)toleranceDefined;
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    END(instance_set_time(comp, startTime, "fmi2SetupExperiment"));
+    END(instance_set_time(comp, startTime, __func__));
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    BEGIN("fmi2EnterInitializationMode", MASK_ENTER_INITIALIZATION)
+    BEGIN(MASK_ENTER_INITIALIZATION)
     comp->st.mode = InitializationMode;
     END(StatusOK);
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    BEGIN("fmi2ExitInitializationMode", MASK_EXIT_INITIALIZATION)
+    BEGIN(MASK_EXIT_INITIALIZATION)
     END(instance_exit_initialization(comp));
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    BEGIN("fmi2Terminate", MASK_TERMINATE)
+    BEGIN(MASK_TERMINATE)
     comp->st.mode = Terminated;
     END(StatusOK);
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
-    BEGIN("fmi2Reset", MASK_ANY)
+    BEGIN(MASK_ANY)
     END(instance_reset(comp));
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    BEGIN("fmi2GetReal", MASK_GET)
-    END(instance_get_float64(comp, vr, nvr, value, nvr, "fmi2GetReal"));
+    BEGIN(MASK_GET)
+    END(instance_get_float64(comp, vr, nvr, value, nvr, __func__));
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    BEGIN("fmi2SetReal", MASK_SET)
-    END(instance_set_float64(comp, vr, nvr, value, nvr, "fmi2SetReal"));
+    BEGIN(MASK_SET)
+    END(instance_set_float64(comp, vr, nvr, value, nvr, __func__));
 }
 
 NO_VARIABLES(fmi2GetInteger, MASK_GET, fmi2Integer, )
@@ -141,62 +143,62 @@ NO_VARIABLES(fmi2SetString, MASK_SET, fmi2String, const)
 /* ---- FMU state ---- */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    BEGIN("fmi2GetFMUstate", MASK_FMU_STATE)
-    END(instance_get_fmu_state(comp, FMUstate, "fmi2GetFMUstate"));
+    BEGIN(MASK_FMU_STATE)
+    END(instance_get_fmu_state(comp, FMUstate, __func__));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    BEGIN("fmi2SetFMUstate", MASK_FMU_STATE)
-    END(instance_set_fmu_state(comp, FMUstate, "fmi2SetFMUstate"));
+    BEGIN(MASK_FMU_STATE)
+    END(instance_set_fmu_state(comp, FMUstate, __func__));
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    BEGIN("fmi2FreeFMUstate", MASK_ANY)
-    END(instance_free_fmu_state(comp, FMUstate, "fmi2FreeFMUstate"));
+    BEGIN(MASK_ANY)
+    END(instance_free_fmu_state(comp, FMUstate, __func__));
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    BEGIN("fmi2SerializedFMUstateSize", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)FMUstate;
-    END(instance_serialized_size(comp, size, "fmi2SerializedFMUstateSize"));
+    END(instance_serialized_size(comp, size, __func__));
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
-    BEGIN("fmi2SerializeFMUstate", MASK_ANY)
-    END(instance_serialize(comp, FMUstate, (unsigned char *)serializedState, size, "fmi2SerializeFMUstate"));
+    BEGIN(MASK_ANY)
+    END(instance_serialize(comp, FMUstate, (unsigned char *)serializedState, size, __func__));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
-    BEGIN("fmi2DeSerializeFMUstate", MASK_ANY)
+    BEGIN(MASK_ANY)
     END(instance_deserialize(comp, (const unsigned char *)serializedState, size, FMUstate,
-                             "fmi2DeSerializeFMUstate"));
+                             __func__));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    BEGIN("fmi2GetDirectionalDerivative", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)vUnknown_ref;
     (void)nUnknown;
     (void)vKnown_ref;
     (void)nKnown;
     (void)dvKnown;
     (void)dvUnknown;
-    END(instance_unsupported(comp, "fmi2GetDirectionalDerivative"));
+    END(instance_unsupported(comp, __func__));
 }
 
 /* ---- Model Exchange ---- */
 
 fmi2Status fmi2EnterEventMode(fmi2Component c) {
-    BEGIN("fmi2EnterEventMode", MASK_ENTER_EVENT_MODE)
+    BEGIN(MASK_ENTER_EVENT_MODE)
     comp->st.mode = EventMode;
     END(StatusOK);
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
-    BEGIN("fmi2NewDiscreteStates", MASK_EVENT_MODE)
-    if (model_null_pointer(comp, "fmi2NewDiscreteStates", "eventInfo", eventInfo)) END(StatusError);
+    BEGIN(MASK_EVENT_MODE)
+    if (model_null_pointer(comp, __func__, "eventInfo", eventInfo)) END(StatusError);
     /* no discrete states and no time events: the model is smooth apart from the Bouc-Wen kinks */
     eventInfo->newDiscreteStatesNeeded = fmi2False;
     eventInfo->terminateSimulation = fmi2False;
@@ -208,17 +210,17 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
-    BEGIN("fmi2EnterContinuousTimeMode", MASK_EVENT_MODE)
+    BEGIN(MASK_EVENT_MODE)
     comp->st.mode = ContinuousTimeMode;
     END(StatusOK);
 }
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
-    BEGIN("fmi2CompletedIntegratorStep", MASK_CONTINUOUS_TIME_MODE)
+    BEGIN(MASK_CONTINUOUS_TIME_MODE)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (model_null_pointer(comp, "fmi2CompletedIntegratorStep", "enterEventMode", enterEventMode) ||
-        model_null_pointer(comp, "fmi2CompletedIntegratorStep", "terminateSimulation", terminateSimulation))
+    if (model_null_pointer(comp, __func__, "enterEventMode", enterEventMode) ||
+        model_null_pointer(comp, __func__, "terminateSimulation", terminateSimulation))
         END(StatusError);
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
@@ -226,98 +228,98 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStat
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
-    BEGIN("fmi2SetTime", MASK_SET_TIME)
-    END(instance_set_time(comp, time, "fmi2SetTime"));
+    BEGIN(MASK_SET_TIME)
+    END(instance_set_time(comp, time, __func__));
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    BEGIN("fmi2SetContinuousStates", MASK_CONTINUOUS_TIME_MODE)
-    END(instance_set_states(comp, x, nx, "fmi2SetContinuousStates"));
+    BEGIN(MASK_CONTINUOUS_TIME_MODE)
+    END(instance_set_states(comp, x, nx, __func__));
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
-    BEGIN("fmi2GetDerivatives", MASK_GET)
-    END(instance_get_derivatives(comp, derivatives, nx, "fmi2GetDerivatives"));
+    BEGIN(MASK_GET)
+    END(instance_get_derivatives(comp, derivatives, nx, __func__));
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
-    BEGIN("fmi2GetEventIndicators", MASK_GET)
+    BEGIN(MASK_GET)
     (void)eventIndicators;
-    END(instance_get_event_indicators(comp, ni, "fmi2GetEventIndicators"));
+    END(instance_get_event_indicators(comp, ni, __func__));
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    BEGIN("fmi2GetContinuousStates", MASK_GET)
-    END(instance_get_states(comp, x, nx, "fmi2GetContinuousStates"));
+    BEGIN(MASK_GET)
+    END(instance_get_states(comp, x, nx, __func__));
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    BEGIN("fmi2GetNominalsOfContinuousStates", MASK_GET)
-    END(instance_get_nominals(comp, x_nominal, nx, "fmi2GetNominalsOfContinuousStates"));
+    BEGIN(MASK_GET)
+    END(instance_get_nominals(comp, x_nominal, nx, __func__));
 }
 
 /* ---- Co-Simulation ---- */
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
-    BEGIN("fmi2SetRealInputDerivatives", MASK_SET_INPUT_DERIVATIVES)
-    END(instance_set_input_derivatives(comp, vr, nvr, order, value, "fmi2SetRealInputDerivatives"));
+    BEGIN(MASK_SET_INPUT_DERIVATIVES)
+    END(instance_set_input_derivatives(comp, vr, nvr, order, value, __func__));
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
-    BEGIN("fmi2GetRealOutputDerivatives", MASK_GET)
+    BEGIN(MASK_GET)
     (void)vr;
     (void)order;
     (void)value;
-    END(nvr == 0 ? StatusOK : instance_unsupported(comp, "fmi2GetRealOutputDerivatives"));
+    END(nvr == 0 ? StatusOK : instance_unsupported(comp, __func__));
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    BEGIN("fmi2DoStep", MASK_DO_STEP)
+    BEGIN(MASK_DO_STEP)
     (void)noSetFMUStatePriorToCurrentPoint;
-    END(model_do_step(comp, currentCommunicationPoint, communicationStepSize));
+    END(integrator_do_step(comp, currentCommunicationPoint, communicationStepSize));
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
-    BEGIN("fmi2CancelStep", MASK_ANY)
-    END(instance_unsupported(comp, "fmi2CancelStep (doStep never runs asynchronously here)"));
+    BEGIN(MASK_ANY)
+    END(instance_unsupported(comp, __func__)); /* doStep never runs asynchronously here */
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    BEGIN("fmi2GetStatus", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)s;
-    if (model_null_pointer(comp, "fmi2GetStatus", "value", value)) END(StatusError);
+    if (model_null_pointer(comp, __func__, "value", value)) END(StatusError);
     *value = comp->st.mode == Failed ? fmi2Error : fmi2OK;
     END(StatusOK);
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    BEGIN("fmi2GetRealStatus", MASK_ANY)
-    if (model_null_pointer(comp, "fmi2GetRealStatus", "value", value)) END(StatusError);
+    BEGIN(MASK_ANY)
+    if (model_null_pointer(comp, __func__, "value", value)) END(StatusError);
     if (s != fmi2LastSuccessfulTime) END(StatusDiscard);
     *value = comp->st.time;
     END(StatusOK);
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    BEGIN("fmi2GetIntegerStatus", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)s;
     (void)value;
     END(StatusDiscard);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    BEGIN("fmi2GetBooleanStatus", MASK_ANY)
-    if (model_null_pointer(comp, "fmi2GetBooleanStatus", "value", value)) END(StatusError);
+    BEGIN(MASK_ANY)
+    if (model_null_pointer(comp, __func__, "value", value)) END(StatusError);
     if (s != fmi2Terminated) END(StatusDiscard);
     *value = fmi2False;
     END(StatusOK);
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    BEGIN("fmi2GetStringStatus", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)s;
     (void)value;
     END(StatusDiscard);

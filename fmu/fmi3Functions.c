@@ -1,9 +1,11 @@
 /* FMI 3.0 entry points (Model Exchange and Co-Simulation): FMI 3 types in, instance.c's bodies called. */
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
 #include "instance.h"
+#include "integrator.h"
 
 typedef struct {
     ModelInstance comp; /* first member: an fmi3Instance is a ModelInstance* */
@@ -26,45 +28,56 @@ static void release(ModelInstance *comp, void *p) {
     free(p);
 }
 
-/* every entry point: the shared guard first, the shared error state on the way out */
-#define BEGIN(function, mask)                                                \
-    ModelInstance *comp = (ModelInstance *)instance;                         \
-    if (instance_refuse(comp, function, mask)) return fmi3Error;
+/* Every entry point opens with BEGIN(mask): the shared guard, naming the function by C99's __func__
+ * (its name is written once, in its signature); and returns through END, the shared error state. */
+#define BEGIN(mask)                                  \
+    ModelInstance *comp = (ModelInstance *)instance; \
+    if (instance_refuse(comp, __func__, mask)) return fmi3Error;
 #define END(status) return (fmi3Status)instance_done(comp, (status))
 
 /* an entry point this FMU does not support: refused with a reason, through the same guard */
-#define UNSUPPORTED(function, signature)                                     \
-    fmi3Status function signature {                                          \
-        BEGIN(#function, MASK_ANY)                                           \
-        END(instance_unsupported(comp, #function));                          \
+#define UNSUPPORTED(function, signature)           \
+    fmi3Status function signature {                \
+        BEGIN(MASK_ANY)                            \
+        END(instance_unsupported(comp, __func__)); \
     }
 
 /* a get/set of a type the model has no variables of: fine for zero references, else an error */
-#define NO_VARIABLES(function, mask, ctype, constness)                                                            \
+#define NO_VARIABLES(function, mask, ctype, constness)                                                              \
     fmi3Status function(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, constness ctype values[], \
-                        size_t nValues) {                                                                         \
-        BEGIN(#function, mask)                                                                                    \
-        (void)vr;                                                                                                 \
-        (void)values;                                                                                             \
-        (void)nValues;                                                                                            \
-        END(instance_no_variables(comp, nvr, #function));                                                         \
+                        size_t nValues) {                                                                           \
+        BEGIN(mask)                                                                                                 \
+        (void)vr;                                                                                                   \
+        (void)values;                                                                                               \
+        (void)nValues;                                                                                              \
+        END(instance_no_variables(comp, nvr, __func__));                                                            \
     }
 
 const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    BEGIN("fmi3SetDebugLogging", MASK_ANY)
-    END(instance_set_debug_logging(comp, loggingOn, nCategories, categories, "fmi3SetDebugLogging"));
+    BEGIN(MASK_ANY)
+    END(instance_set_debug_logging(comp, loggingOn, nCategories, categories, __func__));
+}
+
+/* no instance: the reason goes to the importer's logger, prefixed with the function's name */
+static fmi3Instance refuse_instantiation(fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage,
+                                         const char *function, const char *reason) {
+    char message[256];
+    if (logMessage) {
+        snprintf(message, sizeof(message), "%s: %s", function, reason);
+        logMessage(env, fmi3Error, "logStatusError", message);
+    }
+    return NULL;
 }
 
 static fmi3Instance instantiate(InterfaceType type, fmi3String instanceName, fmi3String instantiationToken,
-                                fmi3Boolean loggingOn, fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage) {
+                                fmi3Boolean loggingOn, fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage,
+                                const char *function) {
     Instance3 *inst;
-    if (!instanceName || !instantiationToken || strcmp(instantiationToken, INSTANTIATION_TOKEN) != 0) {
-        if (logMessage) logMessage(env, fmi3Error, "logStatusError", "instantiate: instantiation token does not match");
-        return NULL;
-    }
+    if (!instanceName || !instantiationToken || strcmp(instantiationToken, INSTANTIATION_TOKEN) != 0)
+        return refuse_instantiation(env, logMessage, function, "instantiation token does not match");
     inst = (Instance3 *)calloc(1, sizeof(Instance3));
     if (!inst) return NULL;
     inst->logMessage = logMessage;
@@ -83,7 +96,8 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3LogMessageCallback logMessage) {
     (void)resourcePath;
     (void)visible;
-    return instantiate(ModelExchange, instanceName, instantiationToken, loggingOn, instanceEnvironment, logMessage);
+    return instantiate(ModelExchange, instanceName, instantiationToken, loggingOn, instanceEnvironment, logMessage,
+                       __func__);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -100,13 +114,11 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     (void)nRequiredIntermediateVariables;
     (void)intermediateUpdate;
     (void)earlyReturnAllowed;
-    if (eventModeUsed) {
-        if (logMessage)
-            logMessage(instanceEnvironment, fmi3Error, "logStatusError",
-                       "fmi3InstantiateCoSimulation: the FMU has no event mode (hasEventMode=false)");
-        return NULL;
-    }
-    return instantiate(CoSimulation, instanceName, instantiationToken, loggingOn, instanceEnvironment, logMessage);
+    if (eventModeUsed)
+        return refuse_instantiation(instanceEnvironment, logMessage, __func__,
+                                    "the FMU has no event mode (hasEventMode=false)");
+    return instantiate(CoSimulation, instanceName, instantiationToken, loggingOn, instanceEnvironment, logMessage,
+                       __func__);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
@@ -123,9 +135,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     (void)clockUpdate;
     (void)lockPreemption;
     (void)unlockPreemption;
-    if (logMessage)
-        logMessage(instanceEnvironment, fmi3Error, "logStatusError", "Scheduled Execution is not supported");
-    return NULL;
+    return refuse_instantiation(instanceEnvironment, logMessage, __func__, "Scheduled Execution is not supported");
 }
 
 void fmi3FreeInstance(fmi3Instance instance) { free(instance); }
@@ -133,48 +143,48 @@ void fmi3FreeInstance(fmi3Instance instance) { free(instance); }
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     Status status;
-    BEGIN("fmi3EnterInitializationMode", MASK_ENTER_INITIALIZATION)
+    BEGIN(MASK_ENTER_INITIALIZATION)
     (void)toleranceDefined;
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    status = instance_set_time(comp, startTime, "fmi3EnterInitializationMode");
+    status = instance_set_time(comp, startTime, __func__);
     if (status == StatusOK) comp->st.mode = InitializationMode;
     END(status);
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
-    BEGIN("fmi3ExitInitializationMode", MASK_EXIT_INITIALIZATION)
+    BEGIN(MASK_EXIT_INITIALIZATION)
     END(instance_exit_initialization(comp));
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterEventMode", MASK_ENTER_EVENT_MODE)
+    BEGIN(MASK_ENTER_EVENT_MODE)
     comp->st.mode = EventMode;
     END(StatusOK);
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
-    BEGIN("fmi3Terminate", MASK_TERMINATE)
+    BEGIN(MASK_TERMINATE)
     comp->st.mode = Terminated;
     END(StatusOK);
 }
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
-    BEGIN("fmi3Reset", MASK_ANY)
+    BEGIN(MASK_ANY)
     END(instance_reset(comp));
 }
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
                           size_t nValues) {
-    BEGIN("fmi3GetFloat64", MASK_GET)
-    END(instance_get_float64(comp, vr, nvr, values, nValues, "fmi3GetFloat64"));
+    BEGIN(MASK_GET)
+    END(instance_get_float64(comp, vr, nvr, values, nValues, __func__));
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                           const fmi3Float64 values[], size_t nValues) {
-    BEGIN("fmi3SetFloat64", MASK_SET)
-    END(instance_set_float64(comp, vr, nvr, values, nValues, "fmi3SetFloat64"));
+    BEGIN(MASK_SET)
+    END(instance_set_float64(comp, vr, nvr, values, nValues, __func__));
 }
 
 NO_VARIABLES(fmi3GetFloat32, MASK_GET, fmi3Float32, )
@@ -256,36 +266,36 @@ UNSUPPORTED(fmi3ActivateModelPartition,
 /* ---- FMU state ---- */
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    BEGIN("fmi3GetFMUState", MASK_FMU_STATE)
-    END(instance_get_fmu_state(comp, FMUState, "fmi3GetFMUState"));
+    BEGIN(MASK_FMU_STATE)
+    END(instance_get_fmu_state(comp, FMUState, __func__));
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
-    BEGIN("fmi3SetFMUState", MASK_FMU_STATE)
-    END(instance_set_fmu_state(comp, FMUState, "fmi3SetFMUState"));
+    BEGIN(MASK_FMU_STATE)
+    END(instance_set_fmu_state(comp, FMUState, __func__));
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    BEGIN("fmi3FreeFMUState", MASK_ANY)
-    END(instance_free_fmu_state(comp, FMUState, "fmi3FreeFMUState"));
+    BEGIN(MASK_ANY)
+    END(instance_free_fmu_state(comp, FMUState, __func__));
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
-    BEGIN("fmi3SerializedFMUStateSize", MASK_ANY)
+    BEGIN(MASK_ANY)
     (void)FMUState;
-    END(instance_serialized_size(comp, size, "fmi3SerializedFMUStateSize"));
+    END(instance_serialized_size(comp, size, __func__));
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size) {
-    BEGIN("fmi3SerializeFMUState", MASK_ANY)
-    END(instance_serialize(comp, FMUState, serializedState, size, "fmi3SerializeFMUState"));
+    BEGIN(MASK_ANY)
+    END(instance_serialize(comp, FMUState, serializedState, size, __func__));
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
-    BEGIN("fmi3DeserializeFMUState", MASK_ANY)
-    END(instance_deserialize(comp, serializedState, size, FMUState, "fmi3DeserializeFMUState"));
+    BEGIN(MASK_ANY)
+    END(instance_deserialize(comp, serializedState, size, FMUState, __func__));
 }
 
 /* ---- Model Exchange ---- */
@@ -294,7 +304,7 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
                                     fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime) {
-    BEGIN("fmi3UpdateDiscreteStates", MASK_EVENT_MODE)
+    BEGIN(MASK_EVENT_MODE)
     /* no discrete states and no time events; NULL outputs are allowed by the standard */
     if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
@@ -306,17 +316,17 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 }
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterContinuousTimeMode", MASK_EVENT_MODE)
+    BEGIN(MASK_EVENT_MODE)
     comp->st.mode = ContinuousTimeMode;
     END(StatusOK);
 }
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
-    BEGIN("fmi3CompletedIntegratorStep", MASK_CONTINUOUS_TIME_MODE)
+    BEGIN(MASK_CONTINUOUS_TIME_MODE)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (model_null_pointer(comp, "fmi3CompletedIntegratorStep", "enterEventMode", enterEventMode) ||
-        model_null_pointer(comp, "fmi3CompletedIntegratorStep", "terminateSimulation", terminateSimulation))
+    if (model_null_pointer(comp, __func__, "enterEventMode", enterEventMode) ||
+        model_null_pointer(comp, __func__, "terminateSimulation", terminateSimulation))
         END(StatusError);
     *enterEventMode = fmi3False;
     *terminateSimulation = fmi3False;
@@ -324,47 +334,47 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetF
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    BEGIN("fmi3SetTime", MASK_SET_TIME)
-    END(instance_set_time(comp, time, "fmi3SetTime"));
+    BEGIN(MASK_SET_TIME)
+    END(instance_set_time(comp, time, __func__));
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 x[], size_t nx) {
-    BEGIN("fmi3SetContinuousStates", MASK_CONTINUOUS_TIME_MODE)
-    END(instance_set_states(comp, x, nx, "fmi3SetContinuousStates"));
+    BEGIN(MASK_CONTINUOUS_TIME_MODE)
+    END(instance_set_states(comp, x, nx, __func__));
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nx) {
-    BEGIN("fmi3GetContinuousStateDerivatives", MASK_GET)
-    END(instance_get_derivatives(comp, derivatives, nx, "fmi3GetContinuousStateDerivatives"));
+    BEGIN(MASK_GET)
+    END(instance_get_derivatives(comp, derivatives, nx, __func__));
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t ni) {
-    BEGIN("fmi3GetEventIndicators", MASK_GET)
+    BEGIN(MASK_GET)
     (void)eventIndicators;
-    END(instance_get_event_indicators(comp, ni, "fmi3GetEventIndicators"));
+    END(instance_get_event_indicators(comp, ni, __func__));
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) {
-    BEGIN("fmi3GetContinuousStates", MASK_GET)
-    END(instance_get_states(comp, x, nx, "fmi3GetContinuousStates"));
+    BEGIN(MASK_GET)
+    END(instance_get_states(comp, x, nx, __func__));
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nx) {
-    BEGIN("fmi3GetNominalsOfContinuousStates", MASK_GET)
-    END(instance_get_nominals(comp, nominals, nx, "fmi3GetNominalsOfContinuousStates"));
+    BEGIN(MASK_GET)
+    END(instance_get_nominals(comp, nominals, nx, __func__));
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    BEGIN("fmi3GetNumberOfEventIndicators", MASK_ANY)
-    if (model_null_pointer(comp, "fmi3GetNumberOfEventIndicators", "nEventIndicators", nEventIndicators))
+    BEGIN(MASK_ANY)
+    if (model_null_pointer(comp, __func__, "nEventIndicators", nEventIndicators))
         END(StatusError);
     *nEventIndicators = 0;
     END(StatusOK);
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    BEGIN("fmi3GetNumberOfContinuousStates", MASK_ANY)
-    if (model_null_pointer(comp, "fmi3GetNumberOfContinuousStates", "nContinuousStates", nContinuousStates))
+    BEGIN(MASK_ANY)
+    if (model_null_pointer(comp, __func__, "nContinuousStates", nContinuousStates))
         END(StatusError);
     *nContinuousStates = NX;
     END(StatusOK);
@@ -373,7 +383,7 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nConti
 /* ---- Co-Simulation ---- */
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterStepMode", MASK_DO_STEP)
+    BEGIN(MASK_DO_STEP)
     END(StatusOK);
 }
 
@@ -381,14 +391,14 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                       fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean *eventHandlingNeeded,
                       fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime) {
     Status status;
-    BEGIN("fmi3DoStep", MASK_DO_STEP)
+    BEGIN(MASK_DO_STEP)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (model_null_pointer(comp, "fmi3DoStep", "eventHandlingNeeded", eventHandlingNeeded) ||
-        model_null_pointer(comp, "fmi3DoStep", "terminateSimulation", terminateSimulation) ||
-        model_null_pointer(comp, "fmi3DoStep", "earlyReturn", earlyReturn) ||
-        model_null_pointer(comp, "fmi3DoStep", "lastSuccessfulTime", lastSuccessfulTime))
+    if (model_null_pointer(comp, __func__, "eventHandlingNeeded", eventHandlingNeeded) ||
+        model_null_pointer(comp, __func__, "terminateSimulation", terminateSimulation) ||
+        model_null_pointer(comp, __func__, "earlyReturn", earlyReturn) ||
+        model_null_pointer(comp, __func__, "lastSuccessfulTime", lastSuccessfulTime))
         END(StatusError);
-    status = model_do_step(comp, currentCommunicationPoint, communicationStepSize);
+    status = integrator_do_step(comp, currentCommunicationPoint, communicationStepSize);
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;

@@ -7,7 +7,7 @@
 
 #include "model.h"
 
-#define ALL_MODES                                                                                             \
+#define ALL_MODES                                                                                               \
     (StartAndEnd | Instantiated | InitializationMode | EventMode | ContinuousTimeMode | StepMode | Terminated | \
      Failed)
 #define CONFIGURING (Instantiated | InitializationMode)

@@ -23,9 +23,9 @@ typedef enum {
 
 typedef enum { ModelExchange, CoSimulation } InterfaceType;
 
+#define HYSID_PARAMETER_FIELD(array, ...) double array[NLEVELS];
 typedef struct {
-    double m[NLEVELS], k[NLEVELS], c[NLEVELS], alpha[NLEVELS];
-    double beta[NLEVELS], gamma[NLEVELS], n[NLEVELS], A[NLEVELS];
+    PARAMETER_ARRAYS(HYSID_PARAMETER_FIELD) /* m[NLEVELS], k[NLEVELS], ... A[NLEVELS] */
     double hmax;
 } Parameters;
 
@@ -92,9 +92,6 @@ typedef struct {
 void model_derive(const Parameters *p, Derived *d);
 /* right-hand side of the equations of motion for state s and ground acceleration ag */
 void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs);
-/* Advance the state by one communication step [t, t+h]: RK4 in equal substeps no larger than hmax,
- * each split where a drift rate or a z of a hysteretic story changes sign. */
-Status model_do_step(ModelInstance *comp, double currentTime, double h);
 /* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
 double model_nominal(int j);
 /* make f, fs and der current */

@@ -3,32 +3,10 @@
  * up, and runs a whole record through them in one call: per sample, set ag and its derivatives,
  * doStep, get the requested outputs into the caller's array.  No globals: one call per instance
  * may run in each thread.  It also reconstructs ag between samples (the derivatives it gives). */
-#include <stddef.h>
+#include "record_loop.h"
+
 #include <string.h>
 
-#include "fmi2FunctionTypes.h"
-#include "fmi3FunctionTypes.h"
-
-#if defined(_WIN32)
-#define LOOP_EXPORT __declspec(dllexport)
-#else
-#define LOOP_EXPORT __attribute__((visibility("default")))
-#endif
-
-/* how ag is reconstructed between samples */
-enum {
-    INPUT_HOLD = 0,        /* constant over each interval (what an importer without derivatives does) */
-    INPUT_LINEAR = 1,      /* straight lines between samples */
-    INPUT_NOT_A_KNOT = 2,  /* cubic spline, not-a-knot ends */
-    INPUT_NATURAL = 3,     /* cubic spline, zero curvature at the ends */
-    INPUT_CATMULL_ROM = 4, /* local cubic Hermite with central-difference slopes */
-    N_INPUT_KINDS = 5
-};
-
-/* which call failed, for the caller's message */
-enum { CALL_NONE = -1, CALL_GET_INITIAL = 0, CALL_SET = 1, CALL_SET_DERIVATIVES = 2, CALL_DO_STEP = 3, CALL_GET = 4 };
-
-/* the number of derivatives of ag that an input kind gives to the FMU */
 LOOP_EXPORT int hysid_input_order(int kind) {
     return kind == INPUT_HOLD ? 0 : kind == INPUT_LINEAR ? 1 : kind > INPUT_LINEAR && kind < N_INPUT_KINDS ? 3 : -1;
 }
@@ -84,9 +62,6 @@ static void spline_curvatures(int kind, const double *y, size_t n, double h, dou
     }
 }
 
-/* Derivatives of orders 1..3 of the reconstruction of ag at the start of every interval:
- * d[3k + j - 1] is the j-th derivative at sample k (k < n - 1).  work holds 2n doubles.
- * Returns 0, or -1 for an unknown kind or fewer than 2 samples. */
 LOOP_EXPORT int hysid_input_derivatives(int kind, const double *ag, size_t n, double dt, double *work, double *d) {
     size_t k;
     double *M = work, *c = work + n;
@@ -127,51 +102,39 @@ LOOP_EXPORT int hysid_input_derivatives(int kind, const double *ag, size_t n, do
     return 0;
 }
 
-/* One record through an FMI 2 co-simulation instance that is initialized (in step mode).
- * ag: n samples every dt from t0; kind: an INPUT_*; work: 5n doubles; out: n rows of nOut values
- * (row 0 before the first step).  Returns the worst status up to the first error (which stops the
- * loop), with the failing step and call in *failedStep and *failedCall (-1 when none). */
-LOOP_EXPORT int hysid_run_fmi2(fmi2Component c, fmi2SetRealTYPE *setReal,
-                               fmi2SetRealInputDerivativesTYPE *setRealInputDerivatives, fmi2DoStepTYPE *doStep,
-                               fmi2GetRealTYPE *getReal, fmi2ValueReference agVr, const double *ag, size_t n,
-                               double t0, double dt, int kind, double *work, const fmi2ValueReference *outVr,
-                               size_t nOut, double *out, long *failedStep, int *failedCall) {
-    const int order = hysid_input_order(kind);
-    const fmi2ValueReference vr[3] = {agVr, agVr, agVr};
+/* the record through an FMI 2 instance (see hysid_run_record) */
+static int run_fmi2(RecordRun *r, int order, const double *d) {
+    const fmi2ValueReference vr[3] = {r->inputVr[0], r->inputVr[0], r->inputVr[0]};
     const fmi2Integer orders[3] = {1, 2, 3};
-    double *d = work + 2 * n;
-    int worst = fmi2OK, status;
+    int worst, status;
     size_t k;
-    *failedStep = -1;
-    *failedCall = CALL_NONE;
-    if (order < 0 || hysid_input_derivatives(kind, ag, n, dt, work, d) != 0) return fmi2Error;
-    status = getReal(c, outVr, nOut, out);
+    status = r->fmi2GetReal(r->instance, r->outputVr, r->nOutputs, r->out);
     if (status > fmi2Warning) {
-        *failedCall = CALL_GET_INITIAL;
+        r->failedCall = CALL_GET_INITIAL;
         return status;
     }
     worst = status;
-    for (k = 0; k + 1 < n; k++) {
+    for (k = 0; k + 1 < r->n; k++) {
         int call = CALL_SET;
-        status = setReal(c, &agVr, 1, &ag[k]);
+        status = r->fmi2SetReal(r->instance, r->inputVr, 1, &r->ag[k]);
         if (status <= fmi2Warning && order > 0) {
             worst = status > worst ? status : worst;
             call = CALL_SET_DERIVATIVES;
-            status = setRealInputDerivatives(c, vr, (size_t)order, orders, d + 3 * k);
+            status = r->fmi2SetRealInputDerivatives(r->instance, vr, (size_t)order, orders, d + 3 * k);
         }
         if (status <= fmi2Warning) {
             worst = status > worst ? status : worst;
             call = CALL_DO_STEP;
-            status = doStep(c, t0 + (double)k * dt, dt, fmi2True);
+            status = r->fmi2DoStep(r->instance, r->t0 + (double)k * r->dt, r->dt, fmi2True);
         }
         if (status <= fmi2Warning) {
             worst = status > worst ? status : worst;
             call = CALL_GET;
-            status = getReal(c, outVr, nOut, out + (k + 1) * nOut);
+            status = r->fmi2GetReal(r->instance, r->outputVr, r->nOutputs, r->out + (k + 1) * r->nOutputs);
         }
         if (status > fmi2Warning) {
-            *failedStep = (long)k;
-            *failedCall = call;
+            r->failedStep = (long)k;
+            r->failedCall = call;
             return status;
         }
         worst = status > worst ? status : worst;
@@ -179,50 +142,70 @@ LOOP_EXPORT int hysid_run_fmi2(fmi2Component c, fmi2SetRealTYPE *setReal,
     return worst;
 }
 
-/* The same through an FMI 3 co-simulation instance: inputVr holds the value references of ag, dag,
- * d2ag, d3ag, set in one call (ag first, since setting ag resets the others). */
-LOOP_EXPORT int hysid_run_fmi3(fmi3Instance c, fmi3SetFloat64TYPE *setFloat64, fmi3DoStepTYPE *doStep,
-                               fmi3GetFloat64TYPE *getFloat64, const fmi3ValueReference *inputVr,
-                               const double *ag, size_t n, double t0, double dt, int kind, double *work,
-                               const fmi3ValueReference *outVr, size_t nOut, double *out, long *failedStep,
-                               int *failedCall) {
-    const int order = hysid_input_order(kind);
-    double *d = work + 2 * n, values[4];
+/* the same through an FMI 3 instance: ag, dag, d2ag, d3ag set in one call (ag first, since setting
+ * ag resets the others) */
+static int run_fmi3(RecordRun *r, int order, const double *d) {
+    double values[4];
     fmi3Boolean eventHandlingNeeded, terminateSimulation, earlyReturn;
     fmi3Float64 lastSuccessfulTime;
     int worst, status;
     size_t k;
-    *failedStep = -1;
-    *failedCall = CALL_NONE;
-    if (order < 0 || hysid_input_derivatives(kind, ag, n, dt, work, d) != 0) return fmi3Error;
-    status = getFloat64(c, outVr, nOut, out, nOut);
+    status = r->fmi3GetFloat64(r->instance, r->outputVr, r->nOutputs, r->out, r->nOutputs);
     if (status > fmi3Warning) {
-        *failedCall = CALL_GET_INITIAL;
+        r->failedCall = CALL_GET_INITIAL;
         return status;
     }
     worst = status;
-    for (k = 0; k + 1 < n; k++) {
+    for (k = 0; k + 1 < r->n; k++) {
         int call = CALL_SET;
-        values[0] = ag[k];
+        values[0] = r->ag[k];
         if (order > 0) memcpy(values + 1, d + 3 * k, 3 * sizeof(double));
-        status = setFloat64(c, inputVr, (size_t)(1 + order), values, (size_t)(1 + order));
+        status = r->fmi3SetFloat64(r->instance, r->inputVr, (size_t)(1 + order), values, (size_t)(1 + order));
         if (status <= fmi3Warning) {
             worst = status > worst ? status : worst;
             call = CALL_DO_STEP;
-            status = doStep(c, t0 + (double)k * dt, dt, fmi3True, &eventHandlingNeeded, &terminateSimulation,
-                            &earlyReturn, &lastSuccessfulTime);
+            status = r->fmi3DoStep(r->instance, r->t0 + (double)k * r->dt, r->dt, fmi3True, &eventHandlingNeeded,
+                                   &terminateSimulation, &earlyReturn, &lastSuccessfulTime);
         }
         if (status <= fmi3Warning) {
             worst = status > worst ? status : worst;
             call = CALL_GET;
-            status = getFloat64(c, outVr, nOut, out + (k + 1) * nOut, nOut);
+            status = r->fmi3GetFloat64(r->instance, r->outputVr, r->nOutputs, r->out + (k + 1) * r->nOutputs,
+                                       r->nOutputs);
         }
         if (status > fmi3Warning) {
-            *failedStep = (long)k;
-            *failedCall = call;
+            r->failedStep = (long)k;
+            r->failedCall = call;
             return status;
         }
         worst = status > worst ? status : worst;
     }
     return worst;
 }
+
+LOOP_EXPORT int hysid_run_record(RecordRun *run) {
+    const int order = hysid_input_order(run->kind);
+    double *d = run->work + 2 * run->n;
+    run->failedStep = -1;
+    run->failedCall = CALL_NONE;
+    if ((run->fmiVersion != 2 && run->fmiVersion != 3) || order < 0 ||
+        hysid_input_derivatives(run->kind, run->ag, run->n, run->dt, run->work, d) != 0)
+        return fmi2Error;
+    return run->fmiVersion == 2 ? run_fmi2(run, order, d) : run_fmi3(run, order, d);
+}
+
+#define RECORD_RUN_LAYOUT(type, name, dimension) {#name, offsetof(RecordRun, name), sizeof(((RecordRun *)0)->name)},
+static const struct {
+    const char *name;
+    size_t offset, size;
+} layout[] = {RECORD_RUN_FIELDS(RECORD_RUN_LAYOUT)};
+
+LOOP_EXPORT int hysid_record_run_field(int index, const char **name, size_t *offset, size_t *size) {
+    if (index < 0 || (size_t)index >= sizeof(layout) / sizeof(layout[0])) return -1;
+    *name = layout[index].name;
+    *offset = layout[index].offset;
+    *size = layout[index].size;
+    return 0;
+}
+
+LOOP_EXPORT size_t hysid_record_run_size(void) { return sizeof(RecordRun); }

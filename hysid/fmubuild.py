@@ -38,6 +38,7 @@ HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
 WINDOWS_PLATFORM = {2: "win64", 3: "x86_64-windows"}
 #: the importer-side loop (fmu/record_loop.c), its library's file name
 RECORD_LOOP_SOURCE = "record_loop.c"
+RECORD_LOOP_HEADER = "record_loop.h"
 RECORD_LOOP_LIBRARY = "libhysid_record_loop.so"
 
 
@@ -207,7 +208,7 @@ def cached_fmu(levels: int = 5, fmi: int = 2) -> Path:
 
 def record_loop_library() -> Path:
     """The record-loop library (fmu/record_loop.c) from the cache, compiled on first use."""
-    path = cache_dir() / _digest(RECORD_LOOP_SOURCE, extra="loop") / RECORD_LOOP_LIBRARY
+    path = cache_dir() / _digest(RECORD_LOOP_SOURCE, RECORD_LOOP_HEADER, extra="loop") / RECORD_LOOP_LIBRARY
     if path.is_file():
         return path
     if sys.platform != "linux":

@@ -1,5 +1,5 @@
 """The FMU's fmu/config.h read from Python: its one source of identity, log categories, value
-references, parameter domains and default numbers."""
+references, parameter arrays and their domains, and default numbers."""
 
 from __future__ import annotations
 
@@ -24,9 +24,10 @@ def config_h() -> Path:
 
 
 def value_references() -> dict[str, int]:
-    """The VR_* defines of config.h: the one place value references are fixed."""
+    """The value references of config.h by the name after VR_ (TIME, AG, ..., M, K, ...): its VR_*
+    defines and the bases of the PARAMETER_ARRAYS rows, the one place value references are fixed."""
     found = re.findall(r"^#define\s+VR_(\w+)\s+(\d+)\s*$", config_h().read_text(), flags=re.M)
-    return {name: int(value) for name, value in found}
+    return {name: int(value) for name, value in found} | {r.constant: r.vr for r in _parameter_rows()}
 
 
 def config_number(name: str) -> float:
@@ -80,16 +81,39 @@ class Domain:
     bound_lower_open: bool
 
 
-_DOMAIN_ROW = re.compile(r'X\(\s*(\w+)\s*,\s*"([^"]*)"\s*,\s*([^,]+),\s*(\d)\s*,\s*([^,]+),\s*"([^"]*)"\s*,'
-                         r"\s*([^,]+),\s*(\d)\s*\)")
+@dataclass(frozen=True)
+class _Row:
+    """One row of config.h's PARAMETER_ARRAYS."""
+
+    name: str
+    constant: str
+    vr: int
+    domain: Domain
+
+
+_PARAMETER_ROW = re.compile(r'X\(\s*(\w+)\s*,\s*(\w+)\s*,\s*(\d+)\s*,\s*"([^"]*)"\s*,\s*([^,]+),\s*(\d)\s*,\s*([^,]+),'
+                            r'\s*"([^"]*)"\s*,\s*([^,]+),\s*(\d)\s*\)')
+
+
+@cache
+def _parameter_rows() -> tuple[_Row, ...]:
+    rows = _PARAMETER_ROW.findall(_macro("PARAMETER_ARRAYS", config_h().read_text()))
+    if not rows:
+        raise RuntimeError("config.h: no rows in PARAMETER_ARRAYS")
+    return tuple(_Row(name, constant, int(vr), Domain(quantity, _number(lo), lo_open == "1", _number(hi), rule,
+                                                     _number(blo), blo_open == "1"))
+                 for name, constant, vr, quantity, lo, lo_open, hi, rule, blo, blo_open in rows)
+
+
+def parameter_arrays() -> tuple[str, ...]:
+    """The parameter arrays of config.h's PARAMETER_ARRAYS, in value-reference order."""
+    return tuple(r.name for r in _parameter_rows())
 
 
 @cache
 def parameter_domains() -> dict[str, Domain]:
-    """The PARAMETER_DOMAINS table of config.h by parameter array: what model.c checks."""
-    rows = _DOMAIN_ROW.findall(_macro("PARAMETER_DOMAINS", config_h().read_text()))
-    return {name: Domain(quantity, _number(lo), lo_open == "1", _number(hi), rule, _number(blo), blo_open == "1")
-            for name, quantity, lo, lo_open, hi, rule, blo, blo_open in rows}
+    """The domains of config.h's PARAMETER_ARRAYS by parameter array: what model.c checks."""
+    return {r.name: r.domain for r in _parameter_rows()}
 
 
 def default_bounds() -> dict[str, tuple[float, float]]:

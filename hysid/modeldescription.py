@@ -19,9 +19,9 @@ from hysid.fmuconfig import config_number, log_categories, model_identifier, val
 MODEL_IDENTIFIER = model_identifier()
 LOG_CATEGORIES = log_categories()
 #: the C files compiled into the FMU's binary for each FMI version
-SOURCE_FILES = {2: ("model.c", "instance.c", "fmi2Functions.c"), 3: ("model.c", "instance.c", "fmi3Functions.c")}
+SOURCE_FILES = {v: ("model.c", "integrator.c", "instance.c", f"fmi{v}Functions.c") for v in (2, 3)}
 #: the headers of fmu/ that the sources include
-HEADER_FILES = ("config.h", "model.h", "instance.h")
+HEADER_FILES = ("config.h", "model.h", "integrator.h", "instance.h")
 
 # SI base-unit exponents of the units the model uses
 UNITS = {

@@ -6,7 +6,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 from collections.abc import Sequence
-from ctypes import CFUNCTYPE, POINTER, c_bool, c_double, c_int, c_long, c_size_t, c_uint, c_void_p
+from ctypes import CFUNCTYPE, POINTER, c_bool, c_double, c_int, c_long, c_size_t, c_uint32, c_void_p
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -88,17 +88,50 @@ def _raw(address: int, *argtypes):
     return CFUNCTYPE(c_int, *argtypes)(address)
 
 
+class RecordRun(ctypes.Structure):
+    """fmu/record_loop.h's RecordRun, field by field (`record_run_mismatches` checks it against the C)."""
+
+    _fields_ = [("fmiVersion", c_int), ("instance", c_void_p),
+                ("fmi2SetReal", c_void_p), ("fmi2SetRealInputDerivatives", c_void_p), ("fmi2DoStep", c_void_p),
+                ("fmi2GetReal", c_void_p),
+                ("fmi3SetFloat64", c_void_p), ("fmi3DoStep", c_void_p), ("fmi3GetFloat64", c_void_p),
+                ("inputVr", c_uint32 * 4), ("outputVr", c_void_p), ("nOutputs", c_size_t),
+                ("ag", c_void_p), ("n", c_size_t), ("t0", c_double), ("dt", c_double), ("kind", c_int),
+                ("work", c_void_p), ("out", c_void_p), ("failedStep", c_long), ("failedCall", c_int)]
+
+
+def record_run_mismatches(lib: ctypes.CDLL, mirror: type[ctypes.Structure] = RecordRun) -> list[str]:
+    """Where the ctypes `mirror` and the library's RecordRun disagree (name, order, offset, size): none, or
+    each difference in words."""
+    c_fields = []
+    name, offset, size = ctypes.c_char_p(), c_size_t(), c_size_t()
+    while lib.hysid_record_run_field(len(c_fields), ctypes.byref(name), ctypes.byref(offset),
+                                     ctypes.byref(size)) == 0:
+        c_fields.append((name.value.decode(), offset.value, size.value))
+    py_fields = [(f, getattr(mirror, f).offset, getattr(mirror, f).size) for f, _ in mirror._fields_]
+    problems = [f"field {j}: C has {c}, ctypes {p}" for j, (c, p) in enumerate(zip(c_fields, py_fields)) if c != p]
+    if len(c_fields) != len(py_fields):
+        problems.append(f"C has {len(c_fields)} fields, ctypes {len(py_fields)}")
+    if lib.hysid_record_run_size() != ctypes.sizeof(mirror):
+        problems.append(f"sizeof: C {lib.hysid_record_run_size()}, ctypes {ctypes.sizeof(mirror)}")
+    return problems
+
+
 @cache
 def _record_loop() -> ctypes.CDLL:
     # a CDLL (not a PyDLL): each call releases the GIL for the whole record
     lib = ctypes.CDLL(str(record_loop_library()))
     P, S, D = c_void_p, c_size_t, c_double
-    lib.hysid_run_fmi2.argtypes = [P, P, P, P, P, c_uint, P, S, D, D, c_int, P, P, S, P, POINTER(c_long),
-                                   POINTER(c_int)]
-    lib.hysid_run_fmi3.argtypes = [P, P, P, P, P, P, S, D, D, c_int, P, P, S, P, POINTER(c_long), POINTER(c_int)]
+    lib.hysid_run_record.argtypes = [POINTER(RecordRun)]
+    lib.hysid_record_run_field.argtypes = [c_int, POINTER(ctypes.c_char_p), POINTER(c_size_t), POINTER(c_size_t)]
+    lib.hysid_record_run_size.restype = c_size_t
     lib.hysid_input_derivatives.argtypes = [c_int, P, S, D, P, P]
-    for f in (lib.hysid_run_fmi2, lib.hysid_run_fmi3, lib.hysid_input_derivatives):
+    for f in (lib.hysid_run_record, lib.hysid_record_run_field, lib.hysid_input_derivatives):
         f.restype = c_int
+    problems = record_run_mismatches(lib)
+    if problems:
+        raise SimulationError(f"{record_loop_library()} does not match hysid.simulator.RecordRun: "
+                              + "; ".join(problems))
     return lib
 
 
@@ -159,7 +192,6 @@ class Simulator:
         self._work_ptr = self._work.ctypes.data
         self._t_key, self._t = None, np.empty(0)
         self._ag, self._ag_ptr = None, 0
-        self._failed_step, self._failed_call = c_long(), c_int()
         self._loop = _record_loop()
         self._instantiate(md)
 
@@ -200,17 +232,19 @@ class Simulator:
             self._set3 = _raw(f["fmi3SetFloat64"], P, P, S, P, S)
             self._exit = _raw(f["fmi3ExitInitializationMode"], P)
         self._c = self.fmu.component
-        # the record loop's leading arguments, fixed for this instance
+        # the record loop's description of this instance; the record's fields are set by each run
+        run = self._run = RecordRun(fmiVersion=self.fmi, instance=self._c, outputVr=self._out_vr_ptr,
+                                    nOutputs=self._nout)
+        run.inputVr[:] = [int(v) for v in self._input_vr]
+        self._run_ref = ctypes.byref(run)
         if self.fmi == 2:
-            self._run_record = self._loop.hysid_run_fmi2
-            self._loop_head = (self._c, f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"], f["fmi2DoStep"],
-                               f["fmi2GetReal"], int(self._input_vr[0]))
+            run.fmi2SetReal, run.fmi2SetRealInputDerivatives = f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"]
+            run.fmi2DoStep, run.fmi2GetReal = f["fmi2DoStep"], f["fmi2GetReal"]
             self._init_names = ("fmi2Reset", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
                                 "fmi2SetReal(parameters)", "fmi2ExitInitializationMode")
         else:
-            self._run_record = self._loop.hysid_run_fmi3
-            self._loop_head = (self._c, f["fmi3SetFloat64"], f["fmi3DoStep"], f["fmi3GetFloat64"],
-                               self._input_vr.ctypes.data)
+            run.fmi3SetFloat64, run.fmi3DoStep = f["fmi3SetFloat64"], f["fmi3DoStep"]
+            run.fmi3GetFloat64 = f["fmi3GetFloat64"]
             self._init_names = ("fmi3Reset", "fmi3EnterInitializationMode", "fmi3SetFloat64(parameters)",
                                 "fmi3ExitInitializationMode")
 
@@ -280,19 +314,20 @@ class Simulator:
                                   f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
         self._initialize(parameters, record.t0, hmax)
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
-        n, nout = ag.size, self._nout
-        out = np.empty((n, nout))
+        n = ag.size
+        out = np.empty((n, self._nout))
         if self._work.size < 5 * n:
             self._work = np.empty(5 * n)
             self._work_ptr = self._work.ctypes.data
         if ag is not self._ag:  # the same record run again (identification): its address is known
             self._ag, self._ag_ptr = ag, ag.ctypes.data
+        run = self._run
+        run.ag, run.n, run.t0, run.dt, run.kind = self._ag_ptr, n, t0, dt, kind
+        run.work, run.out = self._work_ptr, ctypes.addressof(ctypes.c_char.from_buffer(out))
         # one call for the whole record: the GIL is released until it returns
-        status = self._run_record(*self._loop_head, self._ag_ptr, n, t0, dt, kind, self._work_ptr, self._out_vr_ptr,
-                                  nout, ctypes.addressof(ctypes.c_char.from_buffer(out)), self._failed_step,
-                                  self._failed_call)
+        status = self._loop.hysid_run_record(self._run_ref)
         if status > 1:
-            k, call = max(self._failed_step.value, 0), self._failed_call.value
+            k, call = max(run.failedStep, 0), run.failedCall
             where = f" ({_CALLS[call]} at sample {k}, t = {t0 + k * dt:g} s)" if 0 <= call < len(_CALLS) else ""
             raise self._fail(f"simulating {record.name or 'the record'}{where}", status)
         return Response(self._times(record), ag, list(self.outputs), out)

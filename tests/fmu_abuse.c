@@ -11,9 +11,11 @@
 #include "fmi3Functions.h"
 #include "model.h"
 
-/* the FMI 2 and FMI 3 entry points share fmu/instance.c; tests/test_hardening.py's build line names
- * model.c and the two wrappers, so the shared part is compiled into this translation unit */
+/* the FMI 2 and FMI 3 entry points share fmu/instance.c and fmu/integrator.c; tests/test_hardening.py's
+ * build line names model.c and the two wrappers, so the shared parts are compiled into this
+ * translation unit */
 #include "instance.c"
+#include "integrator.c"
 
 static int checks = 0, failures = 0;
 

@@ -63,6 +63,15 @@ def test_model_description_lists_the_interface(fmus, fmi):
     assert md.coSimulation is not None and md.modelExchange is not None
 
 
+def test_config_h_lists_the_librarys_parameter_arrays():
+    """fmu/config.h's PARAMETER_ARRAYS (the struct, start values, value references and checks of C) holds
+    the library's parameter arrays in its order, at the value references the modelDescription gives them."""
+    from hysid.building import PARAMETER_ARRAYS
+    from hysid.fmuconfig import parameter_arrays, value_references
+    assert parameter_arrays() == PARAMETER_ARRAYS
+    assert [value_references()[name.upper()] for name in PARAMETER_ARRAYS] == [1000 * (j + 1) for j in range(8)]
+
+
 @pytest.mark.parametrize("levels", [1, 2, 12])
 def test_generated_for_other_sizes(tmp_path, levels):
     path = build_fmu(Building.yielding(levels), 2, tmp_path / "b.fmu")

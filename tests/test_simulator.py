@@ -3,6 +3,7 @@ that gives only the value or only the first derivative of ag gets."""
 
 from __future__ import annotations
 
+import ctypes
 import threading
 
 import fmpy
@@ -15,7 +16,7 @@ from reference import reference_response, relative_rms
 from scipy.interpolate import CubicSpline
 
 from hysid import Building, GroundMotion, SimulationError, Simulator
-from hysid.simulator import input_derivatives
+from hysid.simulator import RecordRun, _record_loop, input_derivatives, record_run_mismatches
 
 ACC = [f"a[{i + 1}]" for i in range(5)]
 
@@ -216,3 +217,24 @@ def test_cli_simulate_input(tmp_path, record):
         for form, values in written.items():
             assert np.array_equal(values, s.run(Building.paper(), record, input=form).values)
     assert not np.allclose(written["cubic"], written["linear"], rtol=1e-3)
+
+
+def test_record_run_mirror_is_the_c_struct():
+    """hysid.simulator.RecordRun lays out every field where fmu/record_loop.h's RecordRun has it (the
+    library reports offsetof and sizeof of each); a mirror that disagrees is caught."""
+    lib = _record_loop()
+    assert record_run_mismatches(lib) == []
+    fields = RecordRun._fields_
+
+    class Swapped(ctypes.Structure):
+        _fields_ = [fields[0], fields[2], fields[1], *fields[3:]]
+
+    class Narrow(ctypes.Structure):  # failedStep as an int, not a long
+        _fields_ = [*fields[:-2], ("failedStep", ctypes.c_int), fields[-1]]
+
+    class Short(ctypes.Structure):
+        _fields_ = fields[:-1]
+
+    assert any("field 1" in p for p in record_run_mismatches(lib, Swapped))
+    assert record_run_mismatches(lib, Narrow)
+    assert any("fields" in p for p in record_run_mismatches(lib, Short))

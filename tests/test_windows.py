@@ -37,8 +37,8 @@ def master(tmp_path_factory) -> Path:
     _tools()
     exe = tmp_path_factory.mktemp("win") / "win_master.exe"
     command = [windows_compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-static-libgcc",
-               "-I", str(fmi_headers()), str(REPO / "tests" / "win_master.c"), str(REPO / "fmu" / "record_loop.c"),
-               "-o", str(exe)]
+               "-I", str(fmi_headers()), "-I", str(REPO / "fmu"), str(REPO / "tests" / "win_master.c"),
+               str(REPO / "fmu" / "record_loop.c"), "-o", str(exe)]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return exe

@@ -16,15 +16,7 @@
 
 #include "fmi2Functions.h"
 #include "fmi3Functions.h"
-
-int hysid_run_fmi2(fmi2Component c, fmi2SetRealTYPE *setReal, fmi2SetRealInputDerivativesTYPE *setDerivatives,
-                   fmi2DoStepTYPE *doStep, fmi2GetRealTYPE *getReal, fmi2ValueReference agVr, const double *ag,
-                   size_t n, double t0, double dt, int kind, double *work, const fmi2ValueReference *outVr,
-                   size_t nOut, double *out, long *failedStep, int *failedCall);
-int hysid_run_fmi3(fmi3Instance c, fmi3SetFloat64TYPE *setFloat64, fmi3DoStepTYPE *doStep,
-                   fmi3GetFloat64TYPE *getFloat64, const fmi3ValueReference *inputVr, const double *ag, size_t n,
-                   double t0, double dt, int kind, double *work, const fmi3ValueReference *outVr, size_t nOut,
-                   double *out, long *failedStep, int *failedCall);
+#include "record_loop.h"
 
 static HMODULE dll;
 
@@ -69,11 +61,11 @@ static int check(int status, const char *what) {
 
 int main(int argc, char **argv) {
     FILE *in, *out;
-    int fmi, kind, i, nParameters, nOutputs, failedCall, status;
-    long failedStep;
+    int fmi, kind, i, nParameters, nOutputs, status;
     size_t n, k;
     double dt, *ag, *values, *work, *results;
-    unsigned *parameterVr, *outputVr, inputVr[4];
+    unsigned *parameterVr, *outputVr;
+    RecordRun run;
     if (argc != 6) {
         fprintf(stderr, "usage: %s FMI DLL TOKEN INPUT OUTPUT\n", argv[0]);
         return 2;
@@ -84,6 +76,7 @@ int main(int argc, char **argv) {
         fprintf(stderr, "cannot read %s\n", argv[4]);
         return 2;
     }
+    memset(&run, 0, sizeof(run));
     parameterVr = malloc(nParameters * sizeof(unsigned));
     values = malloc(nParameters * sizeof(double));
     outputVr = malloc(nOutputs * sizeof(unsigned));
@@ -95,10 +88,20 @@ int main(int argc, char **argv) {
     for (i = 0; i < nOutputs; i++)
         if (fscanf(in, "%u", &outputVr[i]) != 1) return 2;
     for (i = 0; i < 4; i++) /* ag, then FMI 3's dag, d2ag, d3ag (0 for FMI 2) */
-        if (fscanf(in, "%u", &inputVr[i]) != 1) return 2;
+        if (fscanf(in, "%u", &run.inputVr[i]) != 1) return 2;
     for (k = 0; k < n; k++)
         if (fscanf(in, "%lf", &ag[k]) != 1) return 2;
     fclose(in);
+    run.fmiVersion = fmi;
+    run.outputVr = outputVr;
+    run.nOutputs = (size_t)nOutputs;
+    run.ag = ag;
+    run.n = n;
+    run.t0 = 0.0;
+    run.dt = dt;
+    run.kind = kind;
+    run.work = work;
+    run.out = results;
 
     dll = LoadLibraryA(argv[2]);
     if (!dll) {
@@ -119,11 +122,12 @@ int main(int argc, char **argv) {
               "fmi2EnterInitializationMode");
         check(FUNCTION(fmi2SetRealTYPE, "fmi2SetReal")(c, parameterVr, nParameters, values), "fmi2SetReal");
         check(FUNCTION(fmi2ExitInitializationModeTYPE, "fmi2ExitInitializationMode")(c), "fmi2ExitInitializationMode");
-        status = hysid_run_fmi2(c, FUNCTION(fmi2SetRealTYPE, "fmi2SetReal"),
-                                FUNCTION(fmi2SetRealInputDerivativesTYPE, "fmi2SetRealInputDerivatives"),
-                                FUNCTION(fmi2DoStepTYPE, "fmi2DoStep"), FUNCTION(fmi2GetRealTYPE, "fmi2GetReal"),
-                                inputVr[0], ag, n, 0.0, dt, kind, work, outputVr, nOutputs, results, &failedStep,
-                                &failedCall);
+        run.instance = c;
+        run.fmi2SetReal = FUNCTION(fmi2SetRealTYPE, "fmi2SetReal");
+        run.fmi2SetRealInputDerivatives = FUNCTION(fmi2SetRealInputDerivativesTYPE, "fmi2SetRealInputDerivatives");
+        run.fmi2DoStep = FUNCTION(fmi2DoStepTYPE, "fmi2DoStep");
+        run.fmi2GetReal = FUNCTION(fmi2GetRealTYPE, "fmi2GetReal");
+        status = hysid_run_record(&run);
         FUNCTION(fmi2FreeInstanceTYPE, "fmi2FreeInstance")(c);
     } else {
         fmi3Instance c = FUNCTION(fmi3InstantiateCoSimulationTYPE, "fmi3InstantiateCoSimulation")(
@@ -138,13 +142,16 @@ int main(int argc, char **argv) {
         check(FUNCTION(fmi3SetFloat64TYPE, "fmi3SetFloat64")(c, parameterVr, nParameters, values, nParameters),
               "fmi3SetFloat64");
         check(FUNCTION(fmi3ExitInitializationModeTYPE, "fmi3ExitInitializationMode")(c), "fmi3ExitInitializationMode");
-        status = hysid_run_fmi3(c, FUNCTION(fmi3SetFloat64TYPE, "fmi3SetFloat64"), FUNCTION(fmi3DoStepTYPE, "fmi3DoStep"),
-                                FUNCTION(fmi3GetFloat64TYPE, "fmi3GetFloat64"), inputVr, ag, n, 0.0, dt, kind, work,
-                                outputVr, nOutputs, results, &failedStep, &failedCall);
+        run.instance = c;
+        run.fmi3SetFloat64 = FUNCTION(fmi3SetFloat64TYPE, "fmi3SetFloat64");
+        run.fmi3DoStep = FUNCTION(fmi3DoStepTYPE, "fmi3DoStep");
+        run.fmi3GetFloat64 = FUNCTION(fmi3GetFloat64TYPE, "fmi3GetFloat64");
+        status = hysid_run_record(&run);
         FUNCTION(fmi3FreeInstanceTYPE, "fmi3FreeInstance")(c);
     }
     if (status > 1) {
-        fprintf(stderr, "the record failed at step %ld (call %d) with status %d\n", failedStep, failedCall, status);
+        fprintf(stderr, "the record failed at step %ld (call %d) with status %d\n", run.failedStep, run.failedCall,
+                status);
         return 1;
     }
     out = fopen(argv[5], "w");
