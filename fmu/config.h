@@ -62,6 +62,9 @@
 #define VR_HMAX 3
 #define VR_D2AG 4
 #define VR_D3AG 5
+#define VR_TOLERANCE 6
+#define VR_MAX_STEPS 7
+#define VR_STEPS 8
 /* the parameter arrays' bases: PARAMETER_ARRAYS below (VR_M = 1000 .. VR_A = 8000) */
 #define VR_ACC 11000
 #define VR_X 12000
@@ -93,12 +96,12 @@
 #define HYSID_PARAMETER_VR(array, ARRAY, vr, ...) VR_##ARRAY = vr,
 enum { PARAMETER_ARRAYS(HYSID_PARAMETER_VR) };
 
-/* default internal Runge-Kutta step of co-simulation [s]: with the steps split at the kinks RK4
- * keeps its fourth order, and every case of bench/rk4_accuracy.py stays within 1e-6 relative RMS
- * of the DOP853 reference up to about 1.5e-3 s; 1e-3 s keeps them within 2e-7 (a factor 5 of
- * margin, for stiffer buildings and for fits that need the response to 1e-8) and divides 0.02,
- * 0.01 and 0.005 s samples evenly (docs/performance.md has the measurement) */
-#define DEFAULT_HMAX 1e-3
+/* co-simulation's step control (integrator.c): defaults of the parameters tolerance (the relative
+ * error the step control aims at per internal step), hmax (the largest internal step [s]) and
+ * maxSteps (the most internal steps from initialization on; a simulation that needs more is refused) */
+#define DEFAULT_TOLERANCE 5e-8
+#define DEFAULT_HMAX 0.02
+#define DEFAULT_MAX_STEPS 1e7
 
 /* nominal values of the states, also written into the modelDescription */
 #define NOMINAL_X 1e-2 /* x and z [m] */

@@ -94,11 +94,9 @@ void fmi2FreeInstance(fmi2Component c) {
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     BEGIN(MASK_SETUP)
-    (void)toleranceDefined;
-    (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    END(instance_set_time(comp, startTime, __func__));
+    END(instance_setup_experiment(comp, toleranceDefined, tolerance, startTime, __func__));
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {

@@ -144,11 +144,9 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     Status status;
     BEGIN(MASK_ENTER_INITIALIZATION)
-    (void)toleranceDefined;
-    (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    status = instance_set_time(comp, startTime, __func__);
+    status = instance_setup_experiment(comp, toleranceDefined, tolerance, startTime, __func__);
     if (status == StatusOK) comp->st.mode = InitializationMode;
     END(status);
 }

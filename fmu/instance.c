@@ -2,6 +2,8 @@
  * the guard, the error state, and every call body that does not depend on the version's types. */
 #include "instance.h"
 
+#include "integrator.h"
+
 #include <math.h>
 #include <string.h>
 
@@ -54,6 +56,19 @@ Status instance_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCa
     return StatusOK;
 }
 
+Status instance_setup_experiment(ModelInstance *comp, int toleranceDefined, double tolerance, double startTime,
+                                 const char *function) {
+    /* the importer's tolerance is co-simulation's (parameter tolerance; checked with the parameters) */
+    if (toleranceDefined) {
+        if (!isfinite(tolerance)) {
+            model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: tolerance must be finite", function);
+            return StatusError;
+        }
+        comp->st.p.tolerance = tolerance;
+    }
+    return instance_set_time(comp, startTime, function);
+}
+
 Status instance_set_time(ModelInstance *comp, double time, const char *function) {
     if (!isfinite(time)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "%s: time must be finite", function);
@@ -65,6 +80,7 @@ Status instance_set_time(ModelInstance *comp, double time, const char *function)
 
 Status instance_exit_initialization(ModelInstance *comp) {
     if (model_check_parameters(comp) != StatusOK) return StatusError;
+    integrator_start(comp);
     comp->cacheValid = 0;
     comp->st.mode = comp->type == CoSimulation ? StepMode : EventMode;
     return StatusOK;

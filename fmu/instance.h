@@ -42,6 +42,10 @@ Status instance_done(ModelInstance *comp, Status status);
 
 Status instance_set_debug_logging(ModelInstance *comp, int loggingOn, size_t nCategories,
                                   const char *const categories[], const char *function);
+/* fmi2SetupExperiment's and fmi3EnterInitializationMode's settings: the start time and, when the importer
+ * defines one, the tolerance of co-simulation's step control (a parameter set later overrides it) */
+Status instance_setup_experiment(ModelInstance *comp, int toleranceDefined, double tolerance, double startTime,
+                                 const char *function);
 /* the simulation time (the start time at setup), refused unless finite */
 Status instance_set_time(ModelInstance *comp, double time, const char *function);
 Status instance_exit_initialization(ModelInstance *comp);
@@ -75,7 +79,7 @@ Status instance_get_nominals(ModelInstance *comp, double *nominals, size_t nx, c
 Status instance_get_event_indicators(ModelInstance *comp, size_t ni, const char *function);
 
 /* plain-data FMU state: what (de)serialize copies */
-#define SERIALIZED_MAGIC 0x48595333u /* "HYS3": the state with ag's derivatives up to order 3 */
+#define SERIALIZED_MAGIC 0x48595334u /* "HYS4": the state with ag's derivatives up to order 3 and the step control */
 typedef struct {
     unsigned magic;
     unsigned nlevels;

@@ -1,53 +1,179 @@
-/* Co-simulation's integrator: classical RK4 in equal substeps no larger than hmax, each split where a
- * kink indicator of the Bouc-Wen law changes sign, with ag the Taylor polynomial of the derivatives
- * the importer gave. */
+/* Co-simulation's integrator: the 8th-order Runge-Kutta pair DOP853 with error control, each step cut
+ * where a kink indicator of the Bouc-Wen law changes sign, ag the Taylor polynomial of the
+ * derivatives the importer gave.
+ *
+ * The step length is a continuous function of the state, so that the computed response is
+ * continuous in the parameters (finite-difference sensitivities turn every jump into noise): a
+ * step's error sets the next proposal; a step cut short (at the end of the communication step or
+ * at a kink) moves the proposal only in proportion to the share of it taken, so that a step that
+ * shrinks to nothing changes nothing; a step whose error passes the tolerance is taken again
+ * shorter by a factor that is exactly 1 at the tolerance (no accept/reject jump); and no step is
+ * longer than explicit stepping keeps stable under the stiffness of the hysteretic law. Where
+ * n = 1, the stiffest case, the law is linear in z between kinks and z follows the drift in
+ * closed form, so its stiffness costs nothing. */
 #include "integrator.h"
 
 #include <math.h>
 #include <string.h>
+
+/* ---- the Runge-Kutta pair ---- */
+
+/* DOP853: Prince & Dormand's 8th-order pair as Hairer gives it (E. Hairer, S. P. Norsett, G. Wanner,
+ * Solving Ordinary Differential Equations I, 2nd ed., Springer 1993, section II.10, and their code
+ * DOP853). 12 stages, the rate at the new state being the next step's first; the 8th-order
+ * solution advances, its error is estimated from the 5th- and 3rd-order ones (E, E3: differences
+ * of weights, the last of the rate at the new state). Why this pair: steps are at most a
+ * communication step long and the right-hand side of a few stories is cheap, so per unit of
+ * accuracy the 8th order wins (measured in docs/performance.md against Dormand & Prince 5(4)). */
+enum { STAGES = 12, ESTIMATE_ORDER = 7, ESTIMATES = 2 };
+static const double C[STAGES] = {
+    0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726, 0.3333333333333333,
+    0.25, 0.3076923076923077, 0.6512820512820513, 0.6, 0.8571428571428571, 1.0};
+static const double A[STAGES][STAGES] = {
+    {0.0},
+    {0.05260015195876773},
+    {0.0197250569845379, 0.0591751709536137},
+    {0.02958758547680685, 0.0, 0.08876275643042054},
+    {0.2413651341592667, 0.0, -0.8845494793282861, 0.924834003261792},
+    {0.037037037037037035, 0.0, 0.0, 0.17082860872947386, 0.12546768756682242},
+    {0.037109375, 0.0, 0.0, 0.17025221101954405, 0.06021653898045596, -0.017578125},
+    {0.03709200011850479, 0.0, 0.0, 0.17038392571223998, 0.10726203044637328, -0.015319437748624402,
+     0.008273789163814023},
+    {0.6241109587160757, 0.0, 0.0, -3.3608926294469414, -0.868219346841726, 27.59209969944671,
+     20.154067550477894, -43.48988418106996},
+    {0.47766253643826434, 0.0, 0.0, -2.4881146199716677, -0.590290826836843, 21.230051448181193,
+     15.279233632882423, -33.28821096898486, -0.020331201708508627},
+    {-0.9371424300859873, 0.0, 0.0, 5.186372428844064, 1.0914373489967295, -8.149787010746927,
+     -18.52006565999696, 22.739487099350505, 2.4936055526796523, -3.0467644718982196},
+    {2.273310147516538, 0.0, 0.0, -10.53449546673725, -2.0008720582248625, -17.9589318631188, 27.94888452941996,
+     -2.8589982771350235, -8.87285693353063, 12.360567175794303, 0.6433927460157636},
+};
+static const double B[STAGES] = {
+    0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585,
+    0.3111643669578199, -0.1521609496625161, 0.20136540080403034, 0.04471061572777259};
+static const double E[STAGES + 1] = {
+    0.01312004499419488, 0.0, 0.0, 0.0, 0.0, -1.2251564463762044, -0.4957589496572502, 1.6643771824549864,
+    -0.35032884874997366, 0.3341791187130175, 0.08192320648511571, -0.022355307863886294, 0.0};
+static const double E3[STAGES + 1] = {
+    -0.18980075407240762, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585,
+    -0.4226823213237919, -0.1521609496625161, 0.20136540080403034, 0.02265179219836082, 0.0};
+/* the interval of absolute stability on the negative real axis is [-6.39, 0]; at |h lambda| = 5 the
+ * stiff mode is damped by |R| = 0.06 */
+#define STABLE_H_LAMBDA 5.0
+
+/* the error control: the next step is this many times the last, clamped */
+#define SAFETY 0.9
+#define GROWTH_MAX 4.0
+#define GROWTH_MIN 0.25
+/* a step whose error passes the tolerance is taken again, error^-REDO_EXPONENT times as long (at least
+ * REDO_FACTOR_MIN times), up to MAX_REDOS times */
+#define REDO_EXPONENT 0.25
+#define REDO_FACTOR_MIN 0.05
+#define MAX_REDOS 10
+/* the least scale of a state's error, relative to the largest of its kind (error_norm) */
+#define FLOOR 1e-2
+/* the first step's proposal [s], before any error is known */
+#define FIRST_STEP 1e-4
+
+/* min and max inline (the libm calls cost more than the comparisons here) */
+static double smaller(double a, double b) { return a < b ? a : b; }
+static double larger(double a, double b) { return a > b ? a : b; }
 
 /* ag at tau after the start of the communication step: the Taylor polynomial of its derivatives */
 static double input_at(const double *a, double tau) {
     return a[0] + tau * (a[1] + tau * (0.5 * a[2] + tau * (a[3] / 6.0)));
 }
 
-/* What one integration of a communication step works with. */
+/* What the integration of a communication step works with. */
 typedef struct {
     const Parameters *p;
     Derived d;
-    const double *a; /* ag and its derivatives at the start of the communication step */
+    const double *a;                /* ag and its derivatives at the start of the communication step */
     double f[NLEVELS], fs[NLEVELS]; /* scratch of the right-hand side */
+    double damping;                 /* a bound on the rate of the viscous modes [1/s] */
+    /* set at the start of each step (step_start): */
+    double controlled[NX]; /* 1 for the states the error control watches, else 0 */
+    int nControlled;
+    /* the stories whose z follows the drift in closed form over the step (n = 1: see step_start), with
+     * the drift and z at the start and the branch's c of z' = d' (A - c z) */
+    int nExact, exact[NLEVELS];
+    double dStart[NLEVELS], zStart[NLEVELS], branch[NLEVELS];
+    int rough; /* whether the step starts where z of a story with n not an integer has just crossed 0 */
 } Stepper;
+
+/* the drift of story i in state s */
+static double drift(const double *s, int i) { return s[i] - (i > 0 ? s[i - 1] : 0.0); }
+
+/* Where n = 1 the law is linear in z between kinks: z' = d' (A - c z), c = beta sign(d') + gamma sign(z),
+ * so z is a function of the drift, z = z0 - (A - c z0) expm1(-c (d - d0)) / c (z0 + A (d - d0) at c = 0):
+ * set z of those stories in state s from its drift. */
+static void exact_z(const Stepper *w, double *s) {
+    int m;
+    for (m = 0; m < w->nExact; m++) {
+        const int i = w->exact[m];
+        const double c = w->branch[i], z0 = w->zStart[i], dd = drift(s, i) - w->dStart[i];
+        /* a growing branch (gamma > beta, unloading) is cut where z crosses zero long before the
+         * exponent gets large; the bound only keeps a far too long trial step finite */
+        const double x = -c * dd < 700.0 ? -c * dd : 700.0;
+        s[2 * NLEVELS + i] = c == 0.0 ? z0 + w->p->A[i] * dd : z0 - (w->p->A[i] - c * z0) * expm1(x) / c;
+    }
+}
 
 static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
     model_rhs(w->p, &w->d, s, input_at(w->a, tau), ds, w->f, w->fs);
 }
 
-/* one classical RK4 step from s at tau0 to tau1 (k1: the rates at the start); the state at tau1 to out */
-static void rk4(Stepper *w, const double *s, const double *k1, double tau0, double tau1, double *out) {
-    double k2[NX], k3[NX], k4[NX], tmp[NX];
-    const double h = tau1 - tau0, tauMid = tau0 + 0.5 * h;
-    int j;
-    for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k1[j];
-    rhs_at(w, tmp, tauMid, k2);
-    for (j = 0; j < NX; j++) tmp[j] = s[j] + 0.5 * h * k2[j];
-    rhs_at(w, tmp, tauMid, k3);
-    for (j = 0; j < NX; j++) tmp[j] = s[j] + h * k3[j];
-    rhs_at(w, tmp, tau1, k4);
-    for (j = 0; j < NX; j++) out[j] = s[j] + h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+/* One step of the pair from s at tau to tauEnd (k: the rates at the start): the new state to out, the
+ * rates there to kOut, the estimate of its error to err. */
+static void rk_step(Stepper *w, const double *s, const double *k, double tau, double tauEnd, double *out,
+                    double *kOut, double *err) {
+    double stage[STAGES][NX], sum[NX];
+    const double h = tauEnd - tau;
+    int i, j, m, e;
+    memcpy(stage[0], k, sizeof(stage[0]));
+    for (i = 1; i <= STAGES; i++) {
+        const double *a = i < STAGES ? A[i] : B; /* the last combination is the new state */
+        for (j = 0; j < NX; j++) sum[j] = a[0] * stage[0][j];
+        for (m = 1; m < i; m++)
+            if (a[m] != 0.0) /* DOP853's are often zero */
+                for (j = 0; j < NX; j++) sum[j] += a[m] * stage[m][j];
+        for (j = 0; j < NX; j++) out[j] = s[j] + h * sum[j];
+        exact_z(w, out);
+        /* the stages at the end are at tauEnd itself: the input there is the one the next step starts with */
+        if (i < STAGES)
+            rhs_at(w, out, C[i] == 1.0 ? tauEnd : tau + C[i] * h, stage[i]);
+        else
+            rhs_at(w, out, tauEnd, kOut);
+    }
+    for (e = 0; e < ESTIMATES; e++) {
+        const double *E_ = e == 0 ? E : E3;
+        for (j = 0; j < NX; j++) sum[j] = E_[0] * stage[0][j];
+        for (m = 1; m < STAGES; m++)
+            if (E_[m] != 0.0)
+                for (j = 0; j < NX; j++) sum[j] += E_[m] * stage[m][j];
+        for (j = 0; j < NX; j++) err[e * NX + j] = h * (sum[j] + E_[STAGES] * kOut[j]);
+    }
 }
 
+/* ---- the kinks of the Bouc-Wen law ---- */
+
 /* Kink indicator j (two per hysteretic story: its drift rate, then its z) and its time derivative,
- * for state s with rates k. The right-hand side is smooth where no indicator changes sign. */
-static void indicator(const Derived *d, const double *s, const double *k, int j, double *g, double *dg) {
-    const int i = d->kinked[j / 2];
+ * for state s with rates k. The right-hand side is smooth where no indicator changes sign. The rate
+ * of a z that follows the drift in closed form is that of its branch (exact_z), also past the
+ * kink: the curve the step follows, whose zero the step is cut at. */
+static void indicator(const Stepper *w, const double *s, const double *k, int j, double *g, double *dg) {
+    const int i = w->d.kinked[j / 2];
+    const double dd = drift(s + NLEVELS, i);
+    int m;
     if (j % 2 == 0) {
-        *g = s[NLEVELS + i] - (i > 0 ? s[NLEVELS + i - 1] : 0.0);
-        *dg = k[NLEVELS + i] - (i > 0 ? k[NLEVELS + i - 1] : 0.0);
-    } else {
-        *g = s[2 * NLEVELS + i];
-        *dg = k[2 * NLEVELS + i];
+        *g = dd;
+        *dg = drift(k + NLEVELS, i);
+        return;
     }
+    *g = s[2 * NLEVELS + i];
+    *dg = k[2 * NLEVELS + i];
+    for (m = 0; m < w->nExact; m++)
+        if (w->exact[m] == i) *dg = dd * (w->p->A[i] - w->branch[i] * *g);
 }
 
 /* the cubic Hermite interpolant of g over a piece of length h, at theta in [0, 1] */
@@ -97,7 +223,7 @@ static int near_zero(double g0, double dg0, double g1, double dg1, double h, int
     const double chord = g1 - g0;
     const double bulge = 0.25 * (fabs(h * dg0 - chord) > fabs(h * dg1 - chord) ? fabs(h * dg0 - chord)
                                                                                 : fabs(h * dg1 - chord));
-    return justCrossed || fmin(fabs(g0), fabs(g1)) <= bulge;
+    return justCrossed || smaller(fabs(g0), fabs(g1)) <= bulge;
 }
 
 /* which side of its kink indicator j is on at the start of a piece: the sign of g, or of its rate
@@ -107,71 +233,243 @@ static double side_of(double g, double dg, int justCrossed) {
     return dg > 0.0 ? 1.0 : dg < 0.0 ? -1.0 : 0.0;
 }
 
-enum { MAX_PIECES = 16, NEWTON_ITERATIONS = 4 };
+/* The first kink indicator that changes sign over the step from (s, k) to (s1, k1) of length h, where
+ * (theta in (0, 1)) and the side it leaves; -1 when none does inside. */
+static int first_kink(const Stepper *w, const double *s, const double *k, const double *s1, const double *k1,
+                      double h, int justCrossed, double *theta, double *leaves) {
+    int j, first = -1;
+    *theta = 2.0;
+    for (j = 0; j < 2 * w->d.nKinked; j++) {
+        double g0, dg0, g1, dg1, side, t;
+        indicator(w, s, k, j, &g0, &dg0);
+        indicator(w, s1, k1, j, &g1, &dg1);
+        side = side_of(g0, dg0, j == justCrossed);
+        /* a crossing: the end is on the other side, or the indicator comes near enough zero that the
+         * interpolant may dip across and back (two crossings inside one piece: the response would
+         * jump where the dip starts to cross as parameters change) */
+        if (!(side * g1 < 0.0) && !(side != 0.0 && near_zero(g0, dg0, g1, dg1, h, j == justCrossed))) continue;
+        t = first_crossing(j == justCrossed ? 0.0 : g0, dg0, g1, dg1, h, side);
+        if (t < *theta) {
+            *theta = t;
+            *leaves = side;
+            first = j;
+        }
+    }
+    return first >= 0 && *theta > 0.0 && *theta < 1.0 ? first : -1;
+}
 
-/* Integrate s from tau0 to tau1 (k: the rates at tau0, updated to those at tau1). Where a kink
- * indicator changes sign inside, the interval is cut at the crossing, located on the dense output
- * and then by Newton iterations on the RK4 step to it, so that each piece is smooth. */
-static void advance(Stepper *w, double *s, double *k, double tau0, double tau1) {
-    double trial[NX], kTrial[NX], piece[NX], kPiece[NX];
-    double tau = tau0;
-    int pieces, j, justCrossed = -1;
-    const int nInd = 2 * w->d.nKinked;
-    for (pieces = 0;; pieces++) {
-        double theta = 2.0, h = tau1 - tau;
-        int first = -1;
-        rk4(w, s, k, tau, tau1, trial);
-        rhs_at(w, trial, tau1, kTrial);
-        if (pieces < MAX_PIECES) {
-            for (j = 0; j < nInd; j++) {
-                double g0, dg0, g1, dg1, side, t;
-                indicator(&w->d, s, k, j, &g0, &dg0);
-                indicator(&w->d, trial, kTrial, j, &g1, &dg1);
-                side = side_of(g0, dg0, j == justCrossed);
-                /* a crossing: the end is on the other side, or the indicator comes near enough zero
-                 * that the interpolant may dip across and back (two crossings inside one piece: the
-                 * response would jump where the dip starts to cross as parameters change) */
-                if (!(side * g1 < 0.0) && !(side != 0.0 && near_zero(g0, dg0, g1, dg1, h, j == justCrossed)))
-                    continue;
-                t = first_crossing(j == justCrossed ? 0.0 : g0, dg0, g1, dg1, h, side);
-                if (t < theta) {
-                    theta = t;
-                    first = j;
-                }
+enum { ROOT_ITERATIONS = 30, MAX_CUTS = 16 };
+
+/* The step from (s, k) at tau to the zero of kink indicator `kink`, which leaves side `side` by the
+ * trial of length h, first guessed at theta h: the root of the indicator at the end of the step,
+ * by Newton kept inside the bracket once one is known (regula falsi where Newton leaves it), to
+ * round-off in the indicator or in theta. The state there to out (rates kOut, error err); returns its
+ * length, or 0 when no step of length within h ends past the zero (the trial's crossing was its
+ * interpolant's alone): then out is unspecified. */
+static double step_to_kink(Stepper *w, const double *s, const double *k, double tau, double h, int kink,
+                           double side, double theta, double *out, double *kOut, double *err) {
+    double lo = 0.0, hi = 1.0, gLo, gHi = 0.0, g, dg;
+    int j, bracketed = 0;
+    indicator(w, s, k, kink, &g, &dg);
+    gLo = side * g;
+    for (j = 0; j < ROOT_ITERATIONS; j++) {
+        double next;
+        rk_step(w, s, k, tau, tau + theta * h, out, kOut, err);
+        indicator(w, out, kOut, kink, &g, &dg);
+        if (side * g > 0.0) {
+            lo = theta;
+            gLo = side * g;
+        } else {
+            hi = theta;
+            gHi = side * g;
+            bracketed = 1;
+        }
+        /* at the zero to round-off: the indicator is no larger than its change over 1e-13 of the step */
+        if (fabs(g) <= 1e-13 * fabs(dg * h) || (bracketed && hi - lo <= 1e-13)) return theta * h;
+        next = theta - g / (dg * h);
+        if (!(next > lo && next < hi)) {
+            if (!bracketed) return 0.0; /* the indicator turns away before zero: no crossing */
+            next = (lo * gHi - hi * gLo) / (gHi - gLo);
+            if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
+        }
+        theta = next;
+    }
+    /* not converged within the iterations (a zero it only grazes): the step to the bracket's far end */
+    if (bracketed && theta != hi) {
+        theta = hi;
+        rk_step(w, s, k, tau, tau + theta * h, out, kOut, err);
+    }
+    return theta * h;
+}
+
+/* ---- the step control ---- */
+
+/* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1): which
+ * stories' z follow the drift in closed form, which states the error control watches. Returns the
+ * longest step that explicit stepping keeps stable: STABLE_H_LAMBDA over the stiffness of the
+ * hysteretic law, |d z_i' / d z_i| = n |beta s sigma + gamma| |z|^(n-1) |d'| (s, sigma: the sides of the
+ * drift rate and of z), over the stories whose z the pair integrates, or over the viscous modes' rate. */
+static double step_start(Stepper *w, const double *s, const double *k, int justCrossed) {
+    const Parameters *p = w->p;
+    double lambda = w->damping;
+    int i, j, m = 0;
+    w->nExact = 0;
+    w->rough = justCrossed >= 0 && justCrossed % 2 == 1 &&
+               p->n[w->d.kinked[justCrossed / 2]] != floor(p->n[w->d.kinked[justCrossed / 2]]);
+    for (j = 0; j < 2 * NLEVELS; j++) w->controlled[j] = 1.0;
+    w->nControlled = 2 * NLEVELS;
+    for (i = 0; i < NLEVELS; i++) {
+        const int kinked = m < w->d.nKinked && w->d.kinked[m] == i;
+        const double dd = drift(s + NLEVELS, i), z = s[2 * NLEVELS + i];
+        const double sd = side_of(dd, drift(k + NLEVELS, i), kinked && justCrossed == 2 * m);
+        const double sz = side_of(z, k[2 * NLEVELS + i], kinked && justCrossed == 2 * m + 1);
+        w->controlled[2 * NLEVELS + i] = 0.0;
+        if (kinked) m++;
+        if (kinked && w->d.exponent[i] == 1 && sd != 0.0 && sz != 0.0) {
+            /* both sides known: the branch holds over the step, which ends at the first kink */
+            w->exact[w->nExact++] = i;
+            w->branch[i] = p->beta[i] * sd + p->gamma[i] * sz;
+            w->dStart[i] = drift(s, i);
+            w->zStart[i] = z;
+        } else {
+            const double az = fabs(z);
+            const double pz = w->d.exponent[i] == 2 ? az : w->d.exponent[i] == 1 ? 1.0 : pow(az, p->n[i] - 1.0);
+            const double rate = p->n[i] * fabs(p->beta[i] * sd * sz + p->gamma[i]) * pz * fabs(dd);
+            if (rate > lambda) lambda = rate;
+            if (kinked) { /* a z whose hysteresis acts: watched */
+                w->controlled[2 * NLEVELS + i] = 1.0;
+                w->nControlled++;
             }
         }
-        if (first < 0 || !(theta > 0.0 && theta < 1.0)) {
-            memcpy(s, trial, sizeof(trial));
-            memcpy(k, kTrial, sizeof(kTrial));
-            return;
-        }
-        /* Newton on the indicator at the end of the RK4 step to the crossing */
-        for (j = 0;; j++) {
-            double g, dg, delta, next;
-            rk4(w, s, k, tau, tau + theta * h, piece);
-            rhs_at(w, piece, tau + theta * h, kPiece);
-            if (j == NEWTON_ITERATIONS) break;
-            indicator(&w->d, piece, kPiece, first, &g, &dg);
-            delta = -g / (dg * h);
-            if (!(fabs(delta) > 1e-12)) break;
-            next = theta + delta;
-            if (!(next > 0.0 && next < 1.0)) break;
-            theta = next;
-        }
-        memcpy(s, piece, sizeof(piece));
-        memcpy(k, kPiece, sizeof(kPiece));
-        tau += theta * h;
-        justCrossed = first;
     }
+    return lambda > 0.0 ? STABLE_H_LAMBDA / lambda : HUGE_VAL;
+}
+
+/* The state in the coordinates of the stories: drift, drift rate and z of each (what moves the story
+ * forces, so the accelerations; x itself is mostly the isolator's motion, which every level shares). */
+static void story_coordinates(const double *s, double *q) {
+    int i;
+    for (i = 0; i < NLEVELS; i++) {
+        q[i] = drift(s, i);
+        q[NLEVELS + i] = drift(s + NLEVELS, i);
+        q[2 * NLEVELS + i] = s[2 * NLEVELS + i];
+    }
+}
+
+/* RMS over the watched components of the error in story coordinates relative to tolerance times
+ * each component's scale: the largest magnitude it has had (the step's end included), or FLOOR
+ * times the largest of its kind (displacements: drifts and z; rates: drift rates), so that a story
+ * that barely moves yet (the upper ones, as the motion starts) is not held to relative accuracy of
+ * numbers at round-off. */
+static double error_norm(const Stepper *w, const double *err, const double *s1, const double *scale) {
+    double q[NX], sc[NX], largest[2] = {0.0, 0.0}, norm[2] = {0.0, 0.0};
+    int j, e;
+    story_coordinates(s1, q);
+    for (j = 0; j < NX; j++) {
+        const int rate = j >= NLEVELS && j < 2 * NLEVELS;
+        sc[j] = larger(scale[j], fabs(q[j]));
+        largest[rate] = larger(largest[rate], sc[j]);
+    }
+    for (j = 0; j < NX; j++) sc[j] = larger(sc[j], FLOOR * largest[j >= NLEVELS && j < 2 * NLEVELS]);
+    for (e = 0; e < ESTIMATES; e++) {
+        double d[NX], sum = 0.0;
+        story_coordinates(err + e * NX, d);
+        for (j = 0; j < NX; j++) {
+            const double r = sc[j] > 0.0 ? d[j] / sc[j] : 0.0;
+            sum += w->controlled[j] * r * r;
+        }
+        norm[e] = sum / w->nControlled;
+    }
+    /* DOP853 (Hairer, Norsett & Wanner): the 5th-order estimate, corrected by the 3rd-order one to
+     * behave as the 8th-order solution's error; where the solution is not smooth enough for that (a
+     * step from z = 0 of a story with n not an integer: |z|^n is not analytic there), the
+     * 5th-order estimate itself */
+    if (w->rough) return sqrt(norm[0]) / w->p->tolerance;
+    return norm[0] > 0.0 ? norm[0] / sqrt(norm[0] + 0.01 * norm[1]) / w->p->tolerance : 0.0;
+}
+
+/* The next proposal after a step of length `taken` out of the `nominal` the control chose (less when
+ * cut at the end of the communication step or at a kink), whose error was `error`: the error
+ * extrapolated to the whole nominal step sets the factor, applied in proportion to the share taken
+ * (`anchor`: the proposal had the step not been taken at all). */
+static double next_proposal(double anchor, double nominal, double taken, double error) {
+    /* error ~ h^q, q = ESTIMATE_ORDER + 1: the factor for the nominal step is SAFETY (error (nominal/taken)^q)^-1/q */
+    double factor = error > 0.0 ? SAFETY * (taken / nominal) * pow(error, -1.0 / (ESTIMATE_ORDER + 1)) : GROWTH_MAX;
+    factor = factor > GROWTH_MAX ? GROWTH_MAX : factor >= GROWTH_MIN ? factor : GROWTH_MIN; /* NaN: the least */
+    return anchor + taken / nominal * (nominal * factor - anchor);
+}
+
+/* What one internal step did. */
+typedef struct {
+    double nominal; /* the length the control chose, after any redo */
+    double taken;   /* the length taken: less where cut at the end of the communication step or at a kink */
+    double error;   /* its error relative to the tolerance */
+    int kink;       /* the kink indicator it was cut at, or -1 */
+    int reachedEnd; /* whether it ended the communication step */
+} Step;
+
+/* One internal step from (s, k) at tau of at most `nominal`, ending no later than tEnd and cut at the first
+ * kink: the state to out, its rates to kOut. A step whose error passes the tolerance is taken again,
+ * shorter by a factor that is 1 at an error of 1 and falls continuously with it: the step taken is a
+ * continuous function of the state, never an accept/reject jump. */
+static Step take_step(Stepper *w, const double *s, const double *k, double tau, double tEnd, double nominal,
+                      int justCrossed, int findKinks, const double *scale, double *out, double *kOut) {
+    double err[ESTIMATES * NX], theta, side = 0.0;
+    Step step;
+    int redo;
+    for (redo = 0;; redo++) {
+        const int last = nominal >= tEnd - tau;
+        const double hTry = last ? tEnd - tau : nominal;
+        double shorter;
+        rk_step(w, s, k, tau, last ? tEnd : tau + hTry, out, kOut, err);
+        step.kink = findKinks ? first_kink(w, s, k, out, kOut, hTry, justCrossed, &theta, &side) : -1;
+        if (step.kink >= 0) {
+            step.taken = step_to_kink(w, s, k, tau, hTry, step.kink, side, theta, out, kOut, err);
+            if (step.taken == 0.0) { /* no crossing after all: the trial again */
+                step.kink = -1;
+                rk_step(w, s, k, tau, last ? tEnd : tau + hTry, out, kOut, err);
+            }
+        }
+        if (step.kink < 0) step.taken = hTry;
+        step.reachedEnd = last && step.kink < 0;
+        step.nominal = nominal;
+        step.error = error_norm(w, err, out, scale);
+        /* a non-finite error (a trial step that ran away) counts as too large */
+        shorter = step.error <= 1.0 ? 1.0
+                  : larger(REDO_FACTOR_MIN, step.error < HUGE_VAL ? pow(step.error, -REDO_EXPONENT) : 0.0);
+        if (shorter == 1.0 || redo == MAX_REDOS) return step;
+        nominal = step.taken * shorter;
+    }
+}
+
+void integrator_start(ModelInstance *comp) {
+    int j;
+    comp->st.stepProposal = smaller(FIRST_STEP, comp->st.p.hmax);
+    story_coordinates(comp->st.s, comp->st.scale);
+    for (j = 0; j < NX; j++) comp->st.scale[j] = fabs(comp->st.scale[j]);
+    comp->st.steps = 0.0;
+}
+
+/* the refusal of a simulation that reached maxSteps: where, and what held the step down */
+static Status out_of_steps(ModelInstance *comp, double t, double h, double stable, double proposal) {
+    const Parameters *p = &comp->st.p;
+    model_log(comp, StatusError, LOG_STATUS_ERROR,
+              "doStep: reaching tolerance %g takes more internal steps than maxSteps = %.0f (at t = %.9g s the step "
+              "is %g s, held there by %s)",
+              p->tolerance, p->maxSteps, t, h,
+              stable <= smaller(proposal, p->hmax) ? "the stiffness of the Bouc-Wen law, n |beta +- gamma| |z|^(n-1) "
+                                                     "|d'|, or of the damping"
+                                                   : "the error control");
+    return StatusError;
 }
 
 Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     ModelState *st = &comp->st;
+    const Parameters *p = &st->p;
     Stepper w;
-    double s[NX], k[NX];
-    const double *a = st->ag;
-    long nSub, j;
-    double hSub;
+    double s[NX], k[NX], trial[NX], kTrial[NX], scale[NX], q[NX];
+    double tau = 0.0, proposal = st->stepProposal, steps = st->steps;
+    int j, justCrossed = -1, cuts = 0;
     if (!(isfinite(h) && h > 0)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "doStep: communication step size %g must be > 0", h);
         return StatusError;
@@ -181,21 +479,42 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
                   "doStep: currentCommunicationPoint %.17g differs from the FMU's time %.17g", currentTime, st->time);
         return StatusError;
     }
-    if (h / st->p.hmax > 1e9) {
-        model_log(comp, StatusError, LOG_STATUS_ERROR, "doStep: step %g needs more than 1e9 internal steps of hmax %g",
-                  h, st->p.hmax);
+    if (h / p->hmax > p->maxSteps - steps) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR,
+                  "doStep: step %g s needs at least %.3g internal steps of at most hmax = %g s, more than the %.0f "
+                  "left of maxSteps = %.0f", h, ceil(h / p->hmax), p->hmax, p->maxSteps - steps, p->maxSteps);
         return StatusError;
     }
-    /* equal substeps no larger than hmax; times are j*hSub from the communication point, never accumulated */
-    nSub = (long)ceil(h / st->p.hmax * (1.0 - 1e-12));
-    if (nSub < 1) nSub = 1;
-    hSub = h / (double)nSub;
-    w.p = &st->p;
-    w.a = a;
-    model_derive(&st->p, &w.d);
+    w.p = p;
+    w.a = st->ag;
+    model_derive(p, &w.d);
+    w.damping = 0.0;
+    for (j = 0; j < NLEVELS; j++) {
+        /* Gershgorin on M^-1 C: row j holds 2 (c_j + c_j+1) / m_j */
+        const double rate = 2.0 * (p->c[j] + (j + 1 < NLEVELS ? p->c[j + 1] : 0.0)) * w.d.inverseM[j];
+        if (rate > w.damping) w.damping = rate;
+    }
     memcpy(s, st->s, sizeof(s));
+    memcpy(scale, st->scale, sizeof(scale));
     rhs_at(&w, s, 0.0, k);
-    for (j = 0; j < nSub; j++) advance(&w, s, k, (double)j * hSub, j + 1 == nSub ? h : (double)(j + 1) * hSub);
+    for (;;) {
+        const double stable = step_start(&w, s, k, justCrossed);
+        const double nominal = smaller(smaller(proposal, p->hmax), stable);
+        Step step;
+        if (steps >= p->maxSteps) return out_of_steps(comp, currentTime + tau, nominal, stable, proposal);
+        /* past MAX_CUTS cuts in a row (indicators that touch zero together) the step goes on as smooth */
+        step = take_step(&w, s, k, tau, h, nominal, justCrossed, cuts < MAX_CUTS, scale, trial, kTrial);
+        proposal = next_proposal(proposal * step.nominal / nominal, step.nominal, step.taken, step.error);
+        memcpy(s, trial, sizeof(s));
+        memcpy(k, kTrial, sizeof(k));
+        story_coordinates(s, q);
+        for (j = 0; j < NX; j++) scale[j] = larger(scale[j], fabs(q[j]));
+        steps += 1.0;
+        justCrossed = step.kink;
+        cuts = step.kink >= 0 ? cuts + 1 : 0;
+        tau = step.reachedEnd ? h : tau + step.taken;
+        if (!(tau < h)) break;
+    }
     for (j = 0; j < NX; j++) {
         if (!isfinite(s[j])) {
             model_log(comp, StatusError, LOG_STATUS_ERROR,
@@ -205,9 +524,12 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
         }
     }
     memcpy(st->s, s, sizeof(s));
+    memcpy(st->scale, scale, sizeof(scale));
+    st->stepProposal = proposal;
+    st->steps = steps;
     st->time = currentTime + h;
     /* the input at the new time, by the same polynomial, until the importer sets another */
-    st->ag[0] = input_at(a, h);
+    st->ag[0] = input_at(w.a, h);
     st->ag[1] += h * (st->ag[2] + 0.5 * h * st->ag[3]);
     st->ag[2] += h * st->ag[3];
     /* the step's last right-hand side was at this state and input (tau = h, input_at(a, h) = ag[0]):

@@ -12,13 +12,16 @@ const char *const logCategoryNames[N_LOG_CATEGORIES] = {LOG_CATEGORIES(HYSID_LOG
 
 /* the start values of the modelDescription (levels.h's START_*), the default step */
 #define HYSID_START(array, ARRAY, ...) START_##ARRAY,
-static const Parameters defaults = {PARAMETER_ARRAYS(HYSID_START) DEFAULT_HMAX};
+static const Parameters defaults = {PARAMETER_ARRAYS(HYSID_START) DEFAULT_TOLERANCE, DEFAULT_HMAX,
+                                     DEFAULT_MAX_STEPS};
 
 void model_set_defaults(ModelInstance *comp) {
     comp->st.p = defaults;
     comp->st.time = 0.0;
     memset(comp->st.ag, 0, sizeof(comp->st.ag));
     memset(comp->st.s, 0, sizeof(comp->st.s));
+    comp->st.stepProposal = comp->st.steps = 0.0; /* the step control starts at initialization */
+    memset(comp->st.scale, 0, sizeof(comp->st.scale));
     comp->cacheValid = 0;
 }
 
@@ -56,8 +59,16 @@ Status model_check_parameters(ModelInstance *comp) {
     const Parameters *p = &comp->st.p;
     int i;
     PARAMETER_ARRAYS(HYSID_CHECK_DOMAIN)
+    if (!(isfinite(p->tolerance) && p->tolerance > 0 && p->tolerance < 1)) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR, "parameter tolerance = %g: must lie in (0, 1)", p->tolerance);
+        return StatusError;
+    }
     if (!(isfinite(p->hmax) && p->hmax > 0)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "parameter hmax = %g: internal step must be > 0", p->hmax);
+        return StatusError;
+    }
+    if (!(isfinite(p->maxSteps) && p->maxSteps >= 1)) {
+        model_log(comp, StatusError, LOG_STATUS_ERROR, "parameter maxSteps = %g: must be >= 1", p->maxSteps);
         return StatusError;
     }
     return StatusOK;
@@ -113,10 +124,18 @@ void model_update(ModelInstance *comp) {
 
 /* ---- variables ---- */
 
-/* the parameter array behind an array value reference, or NULL */
+/* the parameter behind a value reference (an element of an array, or a scalar of the step control), or NULL */
 #define HYSID_ARRAY_CASE(array, ARRAY, ...) \
-    case VR_##ARRAY: return p->array;
-static double *parameter_array(Parameters *p, unsigned base) {
+    case VR_##ARRAY: return p->array + i;
+static double *parameter(Parameters *p, unsigned vr) {
+    const unsigned base = vr / 1000 * 1000, i = vr % 1000;
+    switch (vr) {
+        case VR_TOLERANCE: return &p->tolerance;
+        case VR_HMAX: return &p->hmax;
+        case VR_MAX_STEPS: return &p->maxSteps;
+        default: break;
+    }
+    if (vr < 1000 || i >= NLEVELS) return NULL;
     switch (base) {
         PARAMETER_ARRAYS(HYSID_ARRAY_CASE)
         default: return NULL;
@@ -136,27 +155,21 @@ static Status unknown_vr(ModelInstance *comp, const char *what, unsigned vr) {
 
 Status model_get_float64(ModelInstance *comp, unsigned vr, double *value) {
     const unsigned base = vr / 1000 * 1000, i = vr % 1000;
-    const double *arr;
-    int order;
-    if (vr < 1000) {
-        order = input_derivative(comp, vr);
-        if (order) {
-            *value = comp->st.ag[order];
-            return StatusOK;
-        }
-        switch (vr) {
-            case VR_TIME: *value = comp->st.time; return StatusOK;
-            case VR_AG: *value = comp->st.ag[0]; return StatusOK;
-            case VR_HMAX: *value = comp->st.p.hmax; return StatusOK;
-            default: return unknown_vr(comp, "get", vr);
-        }
-    }
-    if (i >= NLEVELS) return unknown_vr(comp, "get", vr);
-    arr = parameter_array(&comp->st.p, base);
-    if (arr) {
-        *value = arr[i];
+    const double *p = parameter(&comp->st.p, vr);
+    const int order = input_derivative(comp, vr);
+    if (p) {
+        *value = *p;
         return StatusOK;
     }
+    if (order) {
+        *value = comp->st.ag[order];
+        return StatusOK;
+    }
+    if (vr == VR_TIME || vr == VR_AG || vr == VR_STEPS) {
+        *value = vr == VR_TIME ? comp->st.time : vr == VR_AG ? comp->st.ag[0] : comp->st.steps;
+        return StatusOK;
+    }
+    if (vr < 1000 || i >= NLEVELS) return unknown_vr(comp, "get", vr);
     model_update(comp);
     switch (base) {
         case VR_ACC: *value = ((i + 1 < NLEVELS ? comp->f[i + 1] : 0.0) - comp->f[i]) / comp->st.p.m[i]; break;
@@ -176,6 +189,7 @@ Status model_set_float64(ModelInstance *comp, unsigned vr, double value) {
     const unsigned base = vr / 1000 * 1000, i = vr % 1000;
     const int configuring = comp->st.mode & (Instantiated | InitializationMode);
     const int order = input_derivative(comp, vr);
+    double *p = parameter(&comp->st.p, vr);
     if (!isfinite(value)) {
         model_log(comp, StatusError, LOG_STATUS_ERROR, "set: value reference %u given a non-finite value", vr);
         return StatusError;
@@ -191,16 +205,13 @@ Status model_set_float64(ModelInstance *comp, unsigned vr, double value) {
         comp->st.ag[order] = value;
         return StatusOK;
     }
-    if (vr == VR_HMAX || (vr >= 1000 && i < NLEVELS && parameter_array(&comp->st.p, base))) {
+    if (p) {
         if (!configuring) {
             model_log(comp, StatusError, LOG_STATUS_ERROR,
                       "set: value reference %u is a fixed parameter, settable only before initialization ends", vr);
             return StatusError;
         }
-        if (vr == VR_HMAX)
-            comp->st.p.hmax = value;
-        else
-            parameter_array(&comp->st.p, base)[i] = value;
+        *p = value;
         return StatusOK;
     }
     if ((base == VR_X || base == VR_V || base == VR_Z) && i < NLEVELS) {

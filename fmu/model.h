@@ -26,7 +26,10 @@ typedef enum { ModelExchange, CoSimulation } InterfaceType;
 #define HYSID_PARAMETER_FIELD(array, ...) double array[NLEVELS];
 typedef struct {
     PARAMETER_ARRAYS(HYSID_PARAMETER_FIELD) /* m[NLEVELS], k[NLEVELS], ... A[NLEVELS] */
-    double hmax;
+    /* co-simulation's step control (integrator.c) */
+    double tolerance; /* relative error aimed at per internal step */
+    double hmax;      /* largest internal step [s] */
+    double maxSteps;  /* most internal steps from initialization on */
 } Parameters;
 
 /* number of derivatives of ag an importer may give (FMI 2 input derivatives of orders 1..3, the
@@ -42,6 +45,10 @@ typedef struct {
     double ag[INPUT_ORDER + 1];
     double s[NX]; /* x[0..N-1], v[0..N-1], z[0..N-1] */
     Parameters p;
+    /* where co-simulation's step control stands (integrator.c) */
+    double stepProposal; /* the step the error control proposes next [s] */
+    double scale[NX];    /* the largest |s[j]| so far: what relative errors are measured against */
+    double steps;        /* internal steps taken since initialization */
     int mode;
 } ModelState;
 

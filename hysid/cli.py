@@ -15,7 +15,7 @@ from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
 from hysid.measurements import read_measurements, write_response_csv
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, name_values
 from hysid.records import RecordError, load_record
-from hysid.simulator import SimulationError, Simulator
+from hysid.simulator import SimulationError, Simulator, StepLimitError
 
 __all__ = ["main", "parser", "parse_bounds", "parse_noise", "read_measurements", "write_response_csv"]
 
@@ -34,8 +34,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     record = load_record(args.record, args.units)
     if args.duration:
         record = record.truncated(args.duration)
+    # --tolerance and --max-steps where the parser offers them; else the FMU's defaults
+    tolerance, max_steps = getattr(args, "tolerance", None), getattr(args, "max_steps", None)
     with Simulator(building.levels, args.fmi, input=args.input) as sim:
-        response = sim.run(building, record, hmax=args.hmax)
+        try:
+            response = sim.run(building, record, hmax=args.hmax, tolerance=tolerance, max_steps=max_steps)
+        except StepLimitError as exc:
+            control = sim.step_control
+            raise StepLimitError(
+                f"the simulation cannot reach the tolerance {tolerance or control['tolerance']:g} within the FMU's "
+                f"work limit of {max_steps or control['maxSteps']:.0f} internal steps (parameter maxSteps): a "
+                f"larger tolerance or a larger maxSteps (Simulator.run(tolerance=..., max_steps=...)) lets it "
+                f"finish.\n{exc}") from None
     out = write_response_csv(response, args.out)
     print(f"wrote {out} ({record.ag.size} samples, {len(response.names)} outputs)")
     if args.figures:

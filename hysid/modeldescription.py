@@ -57,7 +57,7 @@ class Variable:
 def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, float], fmi: int) -> list[Variable]:
     """All variables in modelDescription order, with the dependencies of outputs and derivatives.
 
-    `numbers` holds DEFAULT_HMAX, NOMINAL_X and NOMINAL_V of fmu/config.h.
+    `numbers` holds DEFAULT_TOLERANCE, DEFAULT_HMAX, DEFAULT_MAX_STEPS, NOMINAL_X and NOMINAL_V of fmu/config.h.
     """
     N = building.levels
     hmax = numbers["DEFAULT_HMAX"]
@@ -72,8 +72,16 @@ def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, f
                                 f"{order} derivative of ag at the communication point: over the next step ag is"
                                 " the Taylor polynomial of ag, dag, d2ag, d3ag (co-simulation); set after ag,"
                                 " which resets them to 0", unit, 0.0))
-    out.append(Variable("hmax", vr["HMAX"], "parameter", "fixed",
-                        "largest internal Runge-Kutta 4 step of co-simulation", "s", hmax, "exact"))
+    out += [Variable("tolerance", vr["TOLERANCE"], "parameter", "fixed",
+                     "co-simulation's step control: the relative error aimed at per internal step (each state"
+                     " against the largest magnitude it has reached)", None, numbers["DEFAULT_TOLERANCE"], "exact"),
+            Variable("hmax", vr["HMAX"], "parameter", "fixed", "largest internal step of co-simulation", "s", hmax,
+                     "exact"),
+            Variable("maxSteps", vr["MAX_STEPS"], "parameter", "fixed",
+                     "most internal steps of co-simulation from initialization on: a simulation that needs more is"
+                     " refused", None, numbers["DEFAULT_MAX_STEPS"], "exact"),
+            Variable("steps", vr["STEPS"], "local", "discrete",
+                     "internal steps co-simulation has taken since initialization", None, 0.0, "exact")]
     for name in PARAMETER_ARRAYS:
         unit = PARAMETER_UNITS[name]
         for i, value in enumerate(getattr(building, name)):
@@ -154,7 +162,8 @@ def model_description(building: Building, fmi: int, stop_time: float = 4.0, step
     """The modelDescription.xml text for FMI `fmi` (2 or 3) with the building's values as start values."""
     if fmi not in (2, 3):
         raise ValueError(f"FMI version must be 2 or 3, not {fmi}")
-    numbers = {name: config_number(name) for name in ("DEFAULT_HMAX", "NOMINAL_X", "NOMINAL_V")}
+    numbers = {name: config_number(name) for name in ("DEFAULT_TOLERANCE", "DEFAULT_HMAX", "DEFAULT_MAX_STEPS",
+                                                      "NOMINAL_X", "NOMINAL_V")}
     variables = model_variables(building, value_references(), numbers, fmi)
     index = {v.vr: i + 1 for i, v in enumerate(variables)}  # FMI 2 refers to variables by 1-based index
     lines = _header(fmi, building)

@@ -34,10 +34,16 @@ STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 INPUTS = {"hold": 0, "linear": 1, "cubic": 2, "not-a-knot": 2, "natural": 3, "catmull-rom": 4}
 #: the record loop's names of the call that failed
 _CALLS = ("getting the initial outputs", "setting ag", "setting the derivatives of ag", "doStep", "getting outputs")
+#: the FMU's parameters of co-simulation's step control, in the order the simulator sets them
+STEP_CONTROL = ("tolerance", "hmax", "maxSteps")
 
 
 class SimulationError(RuntimeError):
     """The FMU refused a call; the message carries its log."""
+
+
+class StepLimitError(SimulationError):
+    """The FMU's step control could not reach its tolerance within maxSteps internal steps."""
 
 
 @dataclass
@@ -178,8 +184,9 @@ class Simulator:
             raise
         self.model_description = md
         self.messages: list[str] = []
-        self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + ["hmax"]
-        self._default_hmax = float(next(v for v in md.modelVariables if v.name == "hmax").start)
+        self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + list(STEP_CONTROL)
+        #: the FMU's defaults of the step control (start values of tolerance, hmax, maxSteps)
+        self.step_control = {v.name: float(v.start) for v in md.modelVariables if v.name in STEP_CONTROL}
         self._param_vr = np.array([self.vr[n] for n in self.parameter_names], dtype=np.uint32)
         self._param_val = np.zeros(len(self.parameter_names))
         self._out_vr = np.array([self.vr[n] for n in self.outputs], dtype=np.uint32)
@@ -252,13 +259,14 @@ class Simulator:
         log = "\n".join(self.messages[-10:]) or "(the FMU logged nothing)"
         return SimulationError(f"{what} returned {STATUS[status] if 0 <= status < 6 else status}:\n{log}")
 
-    def _initialize(self, parameters: np.ndarray, t0: float, hmax: float | None) -> None:
+    def _initialize(self, parameters: np.ndarray, t0: float, control: tuple[float | None, ...]) -> None:
         if self.fmu is None:
             raise SimulationError("the simulator is closed")
         self.messages.clear()
         c, val = self._c, self._param_val
-        val[:-1] = parameters
-        val[-1] = hmax if hmax is not None else self._default_hmax
+        n = len(STEP_CONTROL)
+        val[:-n] = parameters
+        val[-n:] = [self.step_control[name] if value is None else value for name, value in zip(STEP_CONTROL, control)]
         # every call made, then checked once (a refused call leaves the FMU failed, so the later ones
         # are refused too): the first failure is the one reported
         vr, nval, pval = self._param_vr_ptr, val.size, self._param_val_ptr
@@ -282,8 +290,19 @@ class Simulator:
 
     @property
     def default_hmax(self) -> float:
-        """The FMU's default internal step [s] (start value of `hmax`)."""
-        return self._default_hmax
+        """The FMU's largest internal step by default [s] (start value of `hmax`)."""
+        return self.step_control["hmax"]
+
+    @property
+    def default_tolerance(self) -> float:
+        """The FMU's tolerance of co-simulation's step control by default (start value of `tolerance`)."""
+        return self.step_control["tolerance"]
+
+    @property
+    def internal_steps(self) -> int:
+        """The internal steps co-simulation took in the last run (the FMU's variable `steps`)."""
+        get = self.fmu.getReal if self.fmi == 2 else self.fmu.getFloat64
+        return int(get([self.vr["steps"]])[0])
 
     def parameter_vector(self, building: Building) -> np.ndarray:
         """The building's parameters as `run_parameters` takes them: the FMU's arrays m, k, ..., A end to end."""
@@ -292,18 +311,24 @@ class Simulator:
         return building.vector()
 
     def run(self, building: Building, record: GroundMotion, hmax: float | None = None, input: str | None = None,
-            interpolation: str | None = None) -> Response:
+            interpolation: str | None = None, tolerance: float | None = None,
+            max_steps: float | None = None) -> Response:
         """Simulate `building` under `record`; outputs at every sample of the record.
 
         `input` reconstructs ag between samples (default: the simulator's, "cubic"): "cubic" (the
         not-a-knot spline through the samples), "linear", or "hold" (constant over each interval,
         as an importer without input derivatives does); see INPUTS. `interpolation` is its older name.
-        Raises SimulationError with the FMU's log when the FMU refuses a call.
+        `tolerance`, `hmax` and `max_steps` set the FMU's step control (parameters tolerance, hmax,
+        maxSteps; None: the FMU's defaults).
+        Raises SimulationError with the FMU's log when the FMU refuses a call, among them a record
+        that needs more than maxSteps internal steps to reach the tolerance.
         """
-        return self.run_parameters(self.parameter_vector(building), record, hmax, input, interpolation)
+        return self.run_parameters(self.parameter_vector(building), record, hmax, input, interpolation, tolerance,
+                                   max_steps)
 
     def run_parameters(self, parameters: np.ndarray, record: GroundMotion, hmax: float | None = None,
-                       input: str | None = None, interpolation: str | None = None) -> Response:
+                       input: str | None = None, interpolation: str | None = None, tolerance: float | None = None,
+                       max_steps: float | None = None) -> Response:
         """`run` for a parameter vector (see parameter_vector) that the FMU itself checks: what a loop that
         changes a few parameters of one building calls, without a Building per run."""
         if interpolation is not None and input is not None and interpolation != input:
@@ -312,7 +337,7 @@ class Simulator:
         if self.fmi == 3 and kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:min(kind, 3)]):
             raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
                                   f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
-        self._initialize(parameters, record.t0, hmax)
+        self._initialize(parameters, record.t0, (tolerance, hmax, max_steps))
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
         n = ag.size
         out = np.empty((n, self._nout))
@@ -329,7 +354,11 @@ class Simulator:
         if status > 1:
             k, call = max(run.failedStep, 0), run.failedCall
             where = f" ({_CALLS[call]} at sample {k}, t = {t0 + k * dt:g} s)" if 0 <= call < len(_CALLS) else ""
-            raise self._fail(f"simulating {record.name or 'the record'}{where}", status)
+            error = self._fail(f"simulating {record.name or 'the record'}{where}", status)
+            # the FMU's refusal at its work limit (fmu/integrator.c) names maxSteps
+            if call == _CALLS.index("doStep") and "maxSteps" in str(error):
+                raise StepLimitError(str(error))
+            raise error
         return Response(self._times(record), ag, list(self.outputs), out)
 
     def close(self) -> None:
@@ -355,7 +384,7 @@ class Simulator:
 
 
 def simulate(building: Building, record: GroundMotion, outputs: Sequence[str] | None = None,
-             fmi: int = 2, hmax: float | None = None, input: str = "cubic") -> Response:
+             fmi: int = 2, hmax: float | None = None, input: str = "cubic", tolerance: float | None = None) -> Response:
     """One simulation (loads the FMU for this call; use Simulator for many)."""
     with Simulator(building.levels, fmi, outputs=outputs, input=input) as sim:
-        return sim.run(building, record, hmax)
+        return sim.run(building, record, hmax, tolerance=tolerance)

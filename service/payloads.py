@@ -24,7 +24,7 @@ ALERT_RATE = 0.001
 
 @cache
 def default_hmax() -> float:
-    """The FMU's largest internal RK4 step [s] (DEFAULT_HMAX of fmu/config.h): sets a record's steps."""
+    """The FMU's largest internal step [s] (DEFAULT_HMAX of fmu/config.h): sets a record's least steps."""
     from hysid.fmuconfig import config_number
     return config_number("DEFAULT_HMAX")
 
@@ -118,7 +118,9 @@ class Record:
 
 
 def simulation_steps(samples: int, dt: float, hmax: float | None = None) -> int:
-    """RK4 steps of one simulation of a record: each sample interval in equal substeps of at most hmax."""
+    """The least internal steps of one simulation of a record: the FMU's step control takes at least
+    ceil(dt / hmax) in each sample interval (more where the tolerance or a stiff story asks, up to the
+    FMU's own maxSteps, which refuses the simulation beyond)."""
     return (samples - 1) * math.ceil(dt / (hmax or default_hmax()) - 1e-9)
 
 
@@ -147,8 +149,9 @@ def parse_record(data, config: Config, limits: Limits, validated: bool = False) 
                           "max_duration", limits.max_duration)
     steps = simulation_steps(ag.size, dt)
     if steps > limits.max_steps:
-        raise limit_error(f"record {rid}: {steps} RK4 steps per simulation ({ag.size - 1} intervals of {dt:g} s "
-                          f"in substeps of at most hmax = {default_hmax():g} s)", "max_steps", limits.max_steps)
+        raise limit_error(f"record {rid}: at least {steps} internal steps per simulation ({ag.size - 1} "
+                          f"intervals of {dt:g} s in steps of at most hmax = {default_hmax():g} s)", "max_steps",
+                          limits.max_steps)
     channels = {}
     for name, values in data["channels"].items():
         if name not in config.measured:

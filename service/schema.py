@@ -176,7 +176,8 @@ class Limits:
         "help": "most levels of a structure's building"})
     max_duration: float = field(default=1000.0, metadata={"help": "longest record in seconds"})
     max_steps: int = field(default=4_000_000, metadata={
-        "help": "most RK4 steps of one simulation of a record, samples x substeps of hmax"})
+        "help": "most internal steps of one simulation of a record: refused at ingest when its samples x "
+                "steps of at most hmax pass it"})
     max_chunks: int = field(default=10_000, metadata={"help": "most chunks of a streamed record"})
     max_streams: int = field(default=16, metadata={
         "help": "most streamed records of one structure incomplete at a time"})

@@ -137,6 +137,38 @@ static void fmi2_abuse(void) {
     EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
     EXPECT(fmi2DoStep(c, 0.0, 1.0, 1) == fmi2Error); /* 1e300 internal steps refused */
 
+    /* the step control's parameters: out of their domains, refused where initialization ends */
+    {
+        const fmi2ValueReference tolerance = VR_TOLERANCE, maxSteps = VR_MAX_STEPS;
+        const double badTolerances[] = {0.0, -1e-6, 1.0, 1e300}, badMaxSteps[] = {0.0, 0.5, -3.0};
+        size_t j;
+        for (j = 0; j < sizeof(badTolerances) / sizeof(badTolerances[0]); j++) {
+            EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
+            EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
+            EXPECT(fmi2SetReal(c, &tolerance, 1, &badTolerances[j]) == fmi2OK);
+            EXPECT(fmi2ExitInitializationMode(c) == fmi2Error);
+        }
+        for (j = 0; j < sizeof(badMaxSteps) / sizeof(badMaxSteps[0]); j++) {
+            EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
+            EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
+            EXPECT(fmi2SetReal(c, &maxSteps, 1, &badMaxSteps[j]) == fmi2OK);
+            EXPECT(fmi2ExitInitializationMode(c) == fmi2Error);
+        }
+        /* the importer's tolerance: not finite refused, out of range refused where initialization ends */
+        EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 1, NAN, 0.0, 0, 0.0) == fmi2Error);
+        EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 1, 2.0, 0.0, 0, 0.0) == fmi2OK);
+        EXPECT(fmi2EnterInitializationMode(c) == fmi2OK && fmi2ExitInitializationMode(c) == fmi2Error);
+        /* a work limit reached mid-simulation: refused, and the instance failed */
+        EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK);
+        EXPECT(fmi2EnterInitializationMode(c) == fmi2OK);
+        v = 3.0;
+        EXPECT(fmi2SetReal(c, &maxSteps, 1, &v) == fmi2OK);
+        EXPECT(fmi2ExitInitializationMode(c) == fmi2OK);
+        v = 5.0;
+        EXPECT(fmi2SetReal(c, &ag, 1, &v) == fmi2OK);
+        EXPECT(fmi2DoStep(c, 0.0, 0.02, 1) == fmi2Error && failed2(c)); /* from rest: more than 3 steps */
+    }
+
     EXPECT(ready2(c));
     vr = VR_K;
     v = 1.0;

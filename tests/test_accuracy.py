@@ -1,9 +1,12 @@
-"""The FMU against an independent DOP853 integration of the same equations (rtol 1e-10)."""
+"""The FMU against an independent DOP853 integration of the same equations: the buildings tuned before,
+the accuracy grid of co-simulation's step control (tests/accuracy_grid.py: its share QUICK here, the
+whole grid as a slow test), and how the error follows the tolerance."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from accuracy_grid import CASES, QUICK, error, reference
 from conftest import as_params
 from reference import reference_response, relative_rms
 
@@ -24,7 +27,7 @@ def _three_levels_two_nonlinear() -> Building:
     return b
 
 
-CASES = {
+BUILDINGS = {
     "paper": Building.paper,
     "yielding": Building.yielding,
     "yielding, n = 1": _n1_yielding,
@@ -33,10 +36,10 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("case", BUILDINGS)
 @pytest.mark.parametrize("fmi", [2, 3])
 def test_cosimulation_matches_reference(case, fmi, record):
-    building = CASES[case]()
+    building = BUILDINGS[case]()
     ref = reference_response(as_params(building), record.ag, record.dt)
     with Simulator(building.levels, fmi) as sim:
         r = sim.run(building, record)
@@ -49,6 +52,28 @@ def test_cosimulation_matches_reference(case, fmi, record):
     assert relative_rms(r[f"x[{building.levels}]"], ref["x"][:, -1]) <= 1e-6
 
 
+def _grid_case(case) -> None:
+    acc = [f"a[{i + 1}]" for i in range(case.levels)]
+    with Simulator(case.levels, outputs=acc) as sim:
+        values = sim.run(case.building(), case.ground_motion()).values
+    err = error(values, reference(case))
+    assert err <= 1e-6, f"{case.name}: relative RMS error {err:.2e} at the default settings"
+
+
+@pytest.mark.parametrize("case", QUICK, ids=lambda c: c.name)
+def test_accuracy_grid_share(case):
+    """The default settings hold 1e-6 on the grid's share for the default suite: a yielding n = 1
+    isolator, beta + gamma = 1e5 with gamma < 0 at 1.5 g, n = 1.5 under a multisine, 8 levels."""
+    _grid_case(case)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_accuracy_grid(case):
+    """Every case of the grid (tests/accuracy_grid.py) within 1e-6 at the default settings."""
+    _grid_case(case)
+
+
 def test_hold_input_is_not_the_model(sim, record):
     """Holding ag over each step is a different (wrong) input: the error it makes is large."""
     b = Building.paper()
@@ -58,16 +83,40 @@ def test_hold_input_is_not_the_model(sim, record):
     assert err > 0.05
 
 
-def test_fourth_order_at_the_kinks(sim, record):
-    """With the steps split where a drift rate or z changes sign, RK4 keeps its fourth order on the
-    n = 1 isolator, whose law kinks at every velocity reversal (about 16x per halving of hmax); the
-    reference restarts at the same kinks, so that its own error (~1e-11) is far below."""
-    b = _n1_yielding()
-    ref = reference_response(as_params(b), record.ag, record.dt, rtol=1e-12, atol=1e-15, kinks=True)
-    errs = [relative_rms(sim.run(b, record, hmax=h)["a[1]"], ref["a"][:, 0]) for h in (5e-3, 2.5e-3, 1.25e-3)]
-    for coarse, fine in zip(errs, errs[1:]):
-        assert 13 < coarse / fine < 19, f"errors {errs}: not fourth order"
-    assert errs[-1] < 1e-6
+def _hard_yielding(record):
+    """A hard-yielding n = 1.5 isolator (alpha 0.02, beta = gamma = 5000 m^-1.5) under El Centro at 1.5 g:
+    the stiffness of its law, 1.5 (beta + gamma) |z|^0.5 |d'|, holds the explicit step."""
+    b = Building.paper()
+    b.alpha[0], b.beta[0], b.gamma[0], b.n[0] = 0.02, 5000.0, 5000.0, 1.5
+    return b, record.scaled(1.5 * 9.80665 / np.abs(record.ag).max())
+
+
+def test_error_follows_the_tolerance(sim, record):
+    """The error falls with the tolerance (by more than 10x per factor 100), to below 1e-9 at 1e-10,
+    with more internal steps; the reference restarts at the kinks, so that its own error (~1e-11) is
+    far below."""
+    b, strong = _hard_yielding(record)
+    ref = reference_response(as_params(b), strong.ag, strong.dt, rtol=1e-12, atol=1e-15, kinks=True)
+    errors, steps = [], []
+    for tolerance in (1e-4, 1e-6, 1e-8, 1e-10):
+        r = sim.run(b, strong, tolerance=tolerance)
+        errors.append(max(relative_rms(r[f"a[{i + 1}]"], ref["a"][:, i]) for i in range(5)))
+        steps.append(sim.internal_steps)
+    assert all(coarse > 10 * fine for coarse, fine in zip(errors, errors[1:])), errors
+    assert errors[-1] < 1e-9, errors
+    assert steps == sorted(steps) and steps[0] < steps[-1], steps
+
+
+def test_steps_follow_the_response(sim, record):
+    """Larger steps where the response is smooth: the paper's nearly linear building takes about one
+    internal step per 0.02 s sample; the hard-yielding n = 1.5 isolator, whose law's stiffness holds
+    the step, more than twice as many."""
+    sim.run(Building.paper(), record)
+    smooth = sim.internal_steps
+    sim.run(*_hard_yielding(record))
+    yielding = sim.internal_steps
+    assert record.ag.size - 1 <= smooth < 1.5 * (record.ag.size - 1), smooth
+    assert yielding > 2 * smooth, (smooth, yielding)
 
 
 def test_outputs_at_samples_only_depend_on_state(sim, record):

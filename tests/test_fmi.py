@@ -21,7 +21,7 @@ from reference import reference_response, relative_rms
 
 from hysid import Building, GroundMotion, SimulationError, Simulator
 from hysid.fmubuild import build_fmu
-from hysid.simulator import fmi_function
+from hysid.simulator import StepLimitError, fmi_function
 
 FMUTOOL = Path(sys.executable).with_name("fmutool")
 FMUCONTAINER = Path(sys.executable).with_name("fmucontainer")
@@ -208,7 +208,8 @@ def test_fmu_state_round_trip_is_bit_exact(fmus, record):
 @pytest.mark.parametrize("name, value, reason", [
     ("m[1]", 0.0, "mass must be > 0"), ("m[3]", -500.0, "mass must be > 0"), ("n[1]", 0.5, "must be >= 1"),
     ("k[2]", 0.0, "stiffness must be > 0"), ("alpha[1]", 1.5, "[0, 1]"), ("c[1]", -1.0, "damping"),
-    ("hmax", 0.0, "internal step must be > 0"),
+    ("hmax", 0.0, "internal step must be > 0"), ("tolerance", 0.0, "must lie in (0, 1)"),
+    ("tolerance", 1.0, "must lie in (0, 1)"), ("maxSteps", 0.5, "must be >= 1"),
 ])
 def test_bad_parameter_is_refused_with_reason(fmus, name, value, reason):
     fmu, vr, messages = _slave(fmus[2])
@@ -219,6 +220,28 @@ def test_bad_parameter_is_refused_with_reason(fmus, name, value, reason):
         fmu.exitInitializationMode()
     assert err.value.status == 3
     assert any(name.split("[")[0] in m and reason in m for m in messages), messages
+    fmu.freeInstance()
+
+
+def test_importer_tolerance_is_the_step_controls(fmus, record):
+    """fmi2SetupExperiment's tolerance, when the importer defines it, is co-simulation's: the same response
+    as the parameter `tolerance` set to it, another than at the default; a parameter set later wins."""
+    fmu, vr, _ = _slave(fmus[2])
+
+    def run(tolerance_defined: float | None, parameter: float | None) -> np.ndarray:
+        fmu.reset()
+        fmu.setupExperiment(tolerance=tolerance_defined, startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal([vr["beta[1]"], vr["gamma[1]"]], [5000.0, 5000.0])
+        if parameter is not None:
+            fmu.setReal([vr["tolerance"]], [parameter])
+        fmu.exitInitializationMode()
+        return _steps(fmu, vr, record.ag, 0.0, record.dt, 0, 150)
+
+    default, loose = run(None, None), run(1e-3, None)
+    assert np.array_equal(loose, run(None, 1e-3))
+    assert not np.array_equal(loose, default)
+    assert np.array_equal(run(1e-3, 5e-8), default)
     fmu.freeInstance()
 
 
@@ -313,6 +336,13 @@ def test_fmi_function_is_the_loaded_binary(fmus):
 def test_simulator_reports_the_fmu_reason(sim, record):
     with pytest.raises(SimulationError, match="hmax"):
         sim.run(Building.paper(), record, hmax=-1.0)
+    # the work limit: a simulation that needs more internal steps than maxSteps is refused, naming it
+    with pytest.raises(StepLimitError, match=r"reaching tolerance 5e-08 takes more internal steps than "
+                                             r"maxSteps = 50 \(at t = 0\.\d+ s"):
+        sim.run(Building.paper(), record, max_steps=50)
+    with pytest.raises(SimulationError, match="needs at least 2 internal steps of at most hmax = 0.01 s, more than "
+                                              "the 1 left of maxSteps = 1"):
+        sim.run(Building.paper(), record, hmax=0.01, max_steps=1)
     # a Bouc-Wen law that runs away (beta + gamma < 0) makes the response non-finite: refused, not NaN
     runaway = Building.paper()
     runaway.beta[0] = runaway.gamma[0] = -1e9

@@ -16,7 +16,13 @@ from reference import reference_response, relative_rms
 from scipy.interpolate import CubicSpline
 
 from hysid import Building, GroundMotion, SimulationError, Simulator
-from hysid.simulator import RecordRun, _record_loop, input_derivatives, record_run_mismatches
+from hysid.simulator import (
+    RecordRun,
+    StepLimitError,
+    _record_loop,
+    input_derivatives,
+    record_run_mismatches,
+)
 
 ACC = [f"a[{i + 1}]" for i in range(5)]
 
@@ -198,11 +204,25 @@ def test_continuous_multisine_at_750_hz():
     record = GroundMotion(np.array([agfun(t) for t in dt * np.arange(451)]), dt)
     ref = reference_response(as_params(b), record.ag, dt, rtol=1e-12, atol=1e-15, agfun=agfun, kinks=True)
     with Simulator(1) as s:
-        # a fine internal step, so that what is measured is the input's reconstruction, not RK4's
+        # short internal steps, so that what is measured is the input's reconstruction, not the integrator
         errors = {form: relative_rms(s.run(b, record, input=form, hmax=dt / 4)["a[1]"], ref["a"][:, 0])
                   for form in ("cubic", "linear")}
     assert errors["cubic"] <= 1e-5, errors
     assert 1e-3 <= errors["linear"] <= 5e-3, errors
+
+
+def test_cli_simulate_names_the_work_limit(tmp_path, capsys):
+    """`hysid simulate` that cannot reach the tolerance within the FMU's work limit says so, naming the
+    tolerance and the limit, and writes nothing."""
+    import argparse
+
+    from hysid.cli import cmd_simulate
+    args = argparse.Namespace(building=None, record="elcentro", units=None, duration=4.0, input="cubic", fmi=2,
+                              hmax=None, out=str(tmp_path / "r.csv"), figures=None, tolerance=1e-9, max_steps=100)
+    with pytest.raises(StepLimitError, match=r"cannot reach the tolerance 1e-09 within the FMU's work limit of 100 "
+                                             r"internal steps \(parameter maxSteps\)"):
+        cmd_simulate(args)
+    assert not (tmp_path / "r.csv").exists()
 
 
 def test_cli_simulate_input(tmp_path, record):

@@ -77,8 +77,8 @@ def test_windows_binary_under_wine_matches_linux(tmp_path, master, wine_env, rec
     vr = {v.name: v.valueReference for v in md.modelVariables}
     with Simulator(5, fmi, fmu=path, outputs=OUTPUTS) as sim:
         linux = sim.run(building, record, input=input).values
-        hmax = sim.default_hmax
-    parameters = {**building.parameters(), "hmax": hmax}
+        control = sim.step_control
+    parameters = {**building.parameters(), **control}
     lines = [f"{INPUTS[input]} {record.dt!r} {record.ag.size} {len(parameters)} {len(OUTPUTS)}"]
     lines += [f"{vr[name]} {value!r}" for name, value in parameters.items()]
     lines.append(" ".join(str(vr[name]) for name in OUTPUTS))
