@@ -8,9 +8,9 @@
  * at a kink) moves the proposal only in proportion to the share of it taken, so that a step that
  * shrinks to nothing changes nothing; a step whose error passes the tolerance is taken again
  * shorter by a factor that is exactly 1 at the tolerance (no accept/reject jump); and no step is
- * longer than explicit stepping keeps stable under the stiffness of the hysteretic law. Where
- * n = 1, the stiffest case, the law is linear in z between kinks and z follows the drift in
- * closed form, so its stiffness costs nothing. */
+ * longer than explicit stepping keeps stable under the stiffness of the hysteretic law. Every
+ * choice is the same for every parameter set (no method for n = 1 alone, say), so that the step
+ * sequence, too, moves continuously with the parameters. */
 #include "integrator.h"
 
 #include <math.h>
@@ -57,9 +57,9 @@ static const double E[STAGES + 1] = {
 static const double E3[STAGES + 1] = {
     -0.18980075407240762, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585,
     -0.4226823213237919, -0.1521609496625161, 0.20136540080403034, 0.02265179219836082, 0.0};
-/* the interval of absolute stability on the negative real axis is [-6.39, 0]; at |h lambda| = 5 the
- * stiff mode is damped by |R| = 0.06 */
-#define STABLE_H_LAMBDA 5.0
+/* the interval of absolute stability on the negative real axis is [-6.39, 0]; at |h lambda| = 5.5 the
+ * stiff mode is damped by |R| = 0.18 */
+#define STABLE_H_LAMBDA 5.5
 
 /* the error control: the next step is this many times the last, clamped */
 #define SAFETY 0.9
@@ -94,30 +94,11 @@ typedef struct {
     /* set at the start of each step (step_start): */
     double controlled[NX]; /* 1 for the states the error control watches, else 0 */
     int nControlled;
-    /* the stories whose z follows the drift in closed form over the step (n = 1: see step_start), with
-     * the drift and z at the start and the branch's c of z' = d' (A - c z) */
-    int nExact, exact[NLEVELS];
-    double dStart[NLEVELS], zStart[NLEVELS], branch[NLEVELS];
-    int rough; /* whether the step starts where z of a story with n not an integer has just crossed 0 */
+    double rough; /* how far from smooth the step's start is: z of a story with n not an integer at 0 */
 } Stepper;
 
 /* the drift of story i in state s */
 static double drift(const double *s, int i) { return s[i] - (i > 0 ? s[i - 1] : 0.0); }
-
-/* Where n = 1 the law is linear in z between kinks: z' = d' (A - c z), c = beta sign(d') + gamma sign(z),
- * so z is a function of the drift, z = z0 - (A - c z0) expm1(-c (d - d0)) / c (z0 + A (d - d0) at c = 0):
- * set z of those stories in state s from its drift. */
-static void exact_z(const Stepper *w, double *s) {
-    int m;
-    for (m = 0; m < w->nExact; m++) {
-        const int i = w->exact[m];
-        const double c = w->branch[i], z0 = w->zStart[i], dd = drift(s, i) - w->dStart[i];
-        /* a growing branch (gamma > beta, unloading) is cut where z crosses zero long before the
-         * exponent gets large; the bound only keeps a far too long trial step finite */
-        const double x = -c * dd < 700.0 ? -c * dd : 700.0;
-        s[2 * NLEVELS + i] = c == 0.0 ? z0 + w->p->A[i] * dd : z0 - (w->p->A[i] - c * z0) * expm1(x) / c;
-    }
-}
 
 static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
     model_rhs(w->p, &w->d, s, input_at(w->a, tau), ds, w->f, w->fs);
@@ -138,7 +119,6 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
             if (a[m] != 0.0) /* DOP853's are often zero */
                 for (j = 0; j < NX; j++) sum[j] += a[m] * stage[m][j];
         for (j = 0; j < NX; j++) out[j] = s[j] + h * sum[j];
-        exact_z(w, out);
         /* the stages at the end are at tauEnd itself: the input there is the one the next step starts with */
         if (i < STAGES)
             rhs_at(w, out, C[i] == 1.0 ? tauEnd : tau + C[i] * h, stage[i]);
@@ -158,22 +138,16 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
 /* ---- the kinks of the Bouc-Wen law ---- */
 
 /* Kink indicator j (two per hysteretic story: its drift rate, then its z) and its time derivative,
- * for state s with rates k. The right-hand side is smooth where no indicator changes sign. The rate
- * of a z that follows the drift in closed form is that of its branch (exact_z), also past the
- * kink: the curve the step follows, whose zero the step is cut at. */
+ * for state s with rates k. The right-hand side is smooth where no indicator changes sign. */
 static void indicator(const Stepper *w, const double *s, const double *k, int j, double *g, double *dg) {
     const int i = w->d.kinked[j / 2];
-    const double dd = drift(s + NLEVELS, i);
-    int m;
     if (j % 2 == 0) {
-        *g = dd;
+        *g = drift(s + NLEVELS, i);
         *dg = drift(k + NLEVELS, i);
         return;
     }
     *g = s[2 * NLEVELS + i];
     *dg = k[2 * NLEVELS + i];
-    for (m = 0; m < w->nExact; m++)
-        if (w->exact[m] == i) *dg = dd * (w->p->A[i] - w->branch[i] * *g);
 }
 
 /* the cubic Hermite interpolant of g over a piece of length h, at theta in [0, 1] */
@@ -304,43 +278,39 @@ static double step_to_kink(Stepper *w, const double *s, const double *k, double 
 
 /* ---- the step control ---- */
 
-/* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1): which
- * stories' z follow the drift in closed form, which states the error control watches. Returns the
- * longest step that explicit stepping keeps stable: STABLE_H_LAMBDA over the stiffness of the
- * hysteretic law, |d z_i' / d z_i| = n |beta s sigma + gamma| |z|^(n-1) |d'| (s, sigma: the sides of the
- * drift rate and of z), over the stories whose z the pair integrates, or over the viscous modes' rate. */
-static double step_start(Stepper *w, const double *s, const double *k, int justCrossed) {
+/* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1; longest: the
+ * step the control would take) and returns the longest step that explicit stepping keeps stable:
+ * STABLE_H_LAMBDA over the stiffness of the hysteretic law, |d z_i' / d z_i| = n |beta s sigma + gamma|
+ * |z|^(n-1) |d'| (s, sigma: the sides of the drift rate and of z), or over the viscous modes' rate. */
+static double step_start(Stepper *w, const double *s, const double *k, int justCrossed, double longest) {
     const Parameters *p = w->p;
     double lambda = w->damping;
     int i, j, m = 0;
-    w->nExact = 0;
-    w->rough = justCrossed >= 0 && justCrossed % 2 == 1 &&
-               p->n[w->d.kinked[justCrossed / 2]] != floor(p->n[w->d.kinked[justCrossed / 2]]);
     for (j = 0; j < 2 * NLEVELS; j++) w->controlled[j] = 1.0;
     w->nControlled = 2 * NLEVELS;
+    w->rough = 0.0;
+    if (justCrossed >= 0 && justCrossed % 2 == 1) {
+        /* |z|^n is not analytic at z = 0 unless n is an integer: the further n is from one, the more
+         * the step from z = 0 is held to the 5th-order estimate (error_norm); 0 at integers, smoothly */
+        const double n = p->n[w->d.kinked[justCrossed / 2]], part = n - floor(n), bump = 4.0 * part * (1.0 - part);
+        w->rough = bump * bump;
+    }
     for (i = 0; i < NLEVELS; i++) {
         const int kinked = m < w->d.nKinked && w->d.kinked[m] == i;
-        const double dd = drift(s + NLEVELS, i), z = s[2 * NLEVELS + i];
+        const double dd = drift(s + NLEVELS, i), z = s[2 * NLEVELS + i], az = fabs(z);
         const double sd = side_of(dd, drift(k + NLEVELS, i), kinked && justCrossed == 2 * m);
         const double sz = side_of(z, k[2 * NLEVELS + i], kinked && justCrossed == 2 * m + 1);
-        w->controlled[2 * NLEVELS + i] = 0.0;
+        const double c = p->beta[i] * sd * sz + p->gamma[i];
+        const double pz = w->d.exponent[i] == 2 ? az : w->d.exponent[i] == 1 ? 1.0 : pow(az, p->n[i] - 1.0);
+        /* |z|^(n-1) taken where z gets to over the step: at z = 0 it is 0 for any n > 1 but 1 at n = 1,
+         * and the step (so the response) is to stay continuous in n */
+        const double reach = az + fabs(dd * (p->A[i] - c * pz * az)) * longest;
+        const double rate = p->n[i] * fabs(c * dd) *
+                            (w->d.exponent[i] == 2 ? reach : w->d.exponent[i] == 1 ? 1.0 : pow(reach, p->n[i] - 1.0));
+        if (rate > lambda) lambda = rate;
+        w->controlled[2 * NLEVELS + i] = kinked; /* a z whose hysteresis acts: watched */
+        w->nControlled += kinked;
         if (kinked) m++;
-        if (kinked && w->d.exponent[i] == 1 && sd != 0.0 && sz != 0.0) {
-            /* both sides known: the branch holds over the step, which ends at the first kink */
-            w->exact[w->nExact++] = i;
-            w->branch[i] = p->beta[i] * sd + p->gamma[i] * sz;
-            w->dStart[i] = drift(s, i);
-            w->zStart[i] = z;
-        } else {
-            const double az = fabs(z);
-            const double pz = w->d.exponent[i] == 2 ? az : w->d.exponent[i] == 1 ? 1.0 : pow(az, p->n[i] - 1.0);
-            const double rate = p->n[i] * fabs(p->beta[i] * sd * sz + p->gamma[i]) * pz * fabs(dd);
-            if (rate > lambda) lambda = rate;
-            if (kinked) { /* a z whose hysteresis acts: watched */
-                w->controlled[2 * NLEVELS + i] = 1.0;
-                w->nControlled++;
-            }
-        }
     }
     return lambda > 0.0 ? STABLE_H_LAMBDA / lambda : HUGE_VAL;
 }
@@ -362,7 +332,7 @@ static void story_coordinates(const double *s, double *q) {
  * that barely moves yet (the upper ones, as the motion starts) is not held to relative accuracy of
  * numbers at round-off. */
 static double error_norm(const Stepper *w, const double *err, const double *s1, const double *scale) {
-    double q[NX], sc[NX], largest[2] = {0.0, 0.0}, norm[2] = {0.0, 0.0};
+    double q[NX], sc[NX], largest[2] = {0.0, 0.0}, norm[2] = {0.0, 0.0}, smooth;
     int j, e;
     story_coordinates(s1, q);
     for (j = 0; j < NX; j++) {
@@ -381,11 +351,10 @@ static double error_norm(const Stepper *w, const double *err, const double *s1, 
         norm[e] = sum / w->nControlled;
     }
     /* DOP853 (Hairer, Norsett & Wanner): the 5th-order estimate, corrected by the 3rd-order one to
-     * behave as the 8th-order solution's error; where the solution is not smooth enough for that (a
-     * step from z = 0 of a story with n not an integer: |z|^n is not analytic there), the
+     * behave as the 8th-order solution's error; where the solution is not that smooth (rough), the
      * 5th-order estimate itself */
-    if (w->rough) return sqrt(norm[0]) / w->p->tolerance;
-    return norm[0] > 0.0 ? norm[0] / sqrt(norm[0] + 0.01 * norm[1]) / w->p->tolerance : 0.0;
+    smooth = norm[0] > 0.0 ? norm[0] / sqrt(norm[0] + 0.01 * norm[1]) : 0.0;
+    return ((1.0 - w->rough) * smooth + w->rough * sqrt(norm[0])) / w->p->tolerance;
 }
 
 /* The next proposal after a step of length `taken` out of the `nominal` the control chose (less when
@@ -498,7 +467,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     memcpy(scale, st->scale, sizeof(scale));
     rhs_at(&w, s, 0.0, k);
     for (;;) {
-        const double stable = step_start(&w, s, k, justCrossed);
+        const double stable = step_start(&w, s, k, justCrossed, smaller(proposal, p->hmax));
         const double nominal = smaller(smaller(proposal, p->hmax), stable);
         Step step;
         if (steps >= p->maxSteps) return out_of_steps(comp, currentTime + tau, nominal, stable, proposal);

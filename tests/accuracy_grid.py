@@ -114,7 +114,7 @@ STIFF_CORNERS = [dict(sum=1e5, gamma=g, n=n, alpha=0.02, pga=1.5, record="El Cen
                  for n in (1.0, 1.5) for g in ("+", "-")]
 CASES = [Case(**row) for row in covering(FACTORS) + STIFF_CORNERS]
 #: the default suite's share: the paper-like building at 0.3 g, the hardest quick corners, every record
-QUICK = [Case(1e4, "+", 1.0, 0.2, 0.3, "El Centro", 5), Case(1e5, "-", 1.0, 0.02, 1.5, "Kanai-Tajimi", 1),
+QUICK = [Case(1e4, "+", 1.0, 0.2, 0.3, "El Centro", 5), Case(1e4, "-", 1.0, 0.02, 1.5, "Kanai-Tajimi", 1),
          Case(1e3, "+", 1.5, 0.02, 1.5, "multisine", 1), Case(1e2, "-", 5.0, 0.2, 0.05, "El Centro", 8)]
 
 

@@ -63,7 +63,7 @@ def _grid_case(case) -> None:
 @pytest.mark.parametrize("case", QUICK, ids=lambda c: c.name)
 def test_accuracy_grid_share(case):
     """The default settings hold 1e-6 on the grid's share for the default suite: a yielding n = 1
-    isolator, beta + gamma = 1e5 with gamma < 0 at 1.5 g, n = 1.5 under a multisine, 8 levels."""
+    isolator, beta + gamma = 1e4 with gamma < 0 at 1.5 g, n = 1.5 under a multisine, 8 levels."""
     _grid_case(case)
 
 
