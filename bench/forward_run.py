@@ -6,7 +6,8 @@ tests' DOP853 reference beside it.
 
 Two cases, 4 s of El Centro (201 samples), all 5N outputs at every sample: the paper's building, and the
 yielding isolator with every n = 1 (Building.yielding(), beta = gamma = 5000 m^-1: yield at 0.1 mm).
-Each comparison is repeated `--rounds` times, alternating the sides; the ratios' median is shown.
+Times are CPU times of the running thread (the native loop's too: bench/native_loop.c); each comparison
+is repeated `--rounds` times, alternating the sides; the ratios' median is shown.
 
 usage: python bench/forward_run.py [--repeats 200] [--rounds 5]
 """
@@ -38,10 +39,20 @@ from hysid.fmubuild import CFLAGS, c_sources, compiler, fmi_headers  # noqa: E40
 
 #: the code before the step control: main when it began (fixed-step RK4 split at the kinks, hmax 1e-3 s)
 TODAY = "9d2395b"
-# run in TODAY's tree: its own bench/forward_run.py gives best_of
+# run in TODAY's tree, timed as this tree's best_of times
 OLD_RUNNER = """
-from forward_run import best_of
+import time
 from hysid import Building, Simulator, el_centro
+
+def best_of(fn, repeats, rounds=5):
+    times = []
+    for _ in range(rounds):
+        t0 = time.thread_time()
+        for _ in range(repeats):
+            fn()
+        times.append((time.thread_time() - t0) / repeats)
+    return min(times)
+
 rec = el_centro(4.0)
 RESULT = {}
 with Simulator(5) as sim:
@@ -54,13 +65,14 @@ with Simulator(5) as sim:
 
 
 def best_of(fn, repeats: int, rounds: int = 5) -> float:
-    """Smallest mean time per call over `rounds` rounds of `repeats` calls (least disturbed by load)."""
+    """Smallest mean CPU time of this thread per call over `rounds` rounds of `repeats` calls: the other
+    processes on a shared machine do not count (the record loop runs in this thread)."""
     times = []
     for _ in range(rounds):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(repeats):
             fn()
-        times.append((time.perf_counter() - t0) / repeats)
+        times.append((time.thread_time() - t0) / repeats)
     return min(times)
 
 
@@ -85,10 +97,7 @@ def paired(runner, native, calls: int, rounds: int) -> tuple[float, float]:
     (`calls` runs each) in this process, so that both see the same load."""
     r, n = [], []
     for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            runner()
-        r.append((time.perf_counter() - t0) / calls)
+        r.append(best_of(runner, calls, rounds=1))
         n.append(native(calls))
     return min(r), min(n)
 

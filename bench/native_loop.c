@@ -26,7 +26,7 @@ static double out[N_OUTPUTS];
 
 static double now(void) {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts); /* CPU time: other processes do not count */
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 

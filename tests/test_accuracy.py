@@ -119,6 +119,18 @@ def test_steps_follow_the_response(sim, record):
     assert yielding > 2 * smooth, (smooth, yielding)
 
 
+def test_response_is_smooth_in_n_at_1(sim, record):
+    """n = 1 gets no method of its own: on the stiff n = 1 isolator (beta = gamma = 5000 m^-1) forward
+    differences in n at n = 1 at 1e-7, 1e-6 and 1e-5 agree with one another (a jump at n = 1 of the
+    response, even at 1e-9 of it, would part them by its size over the step)."""
+    b = Building.yielding()
+    b.n[0] = 1.0
+    base = sim.run(b, record).values
+    slopes = [(sim.run(b.with_values({"n[1]": 1.0 + h}), record).values - base) / h for h in (1e-7, 1e-6, 1e-5)]
+    for coarse, fine in zip(slopes, slopes[1:]):
+        assert np.linalg.norm(coarse - fine) <= 1e-4 * np.linalg.norm(fine)
+
+
 def test_outputs_at_samples_only_depend_on_state(sim, record):
     """a[i] = (f[i+1] - f[i]) / m[i]: independent of ag, so the first sample reads zero at rest."""
     r = sim.run(Building.paper(), record)
