@@ -47,7 +47,7 @@ typedef struct {
     Parameters p;
     /* where co-simulation's step control stands (integrator.c) */
     double stepProposal; /* the step the error control proposes next [s] */
-    double scale[NX];    /* the largest |s[j]| so far: what relative errors are measured against */
+    double scale[NX];    /* the largest magnitude so far of each drift, drift rate and z: errors are relative to it */
     double steps;        /* internal steps taken since initialization */
     int mode;
 } ModelState;
