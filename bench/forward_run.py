@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import inspect
 import platform
 import statistics
 import subprocess
@@ -39,29 +40,6 @@ from hysid.fmubuild import CFLAGS, c_sources, compiler, fmi_headers  # noqa: E40
 
 #: the code before the step control: main when it began (fixed-step RK4 split at the kinks, hmax 1e-3 s)
 TODAY = "9d2395b"
-# run in TODAY's tree, timed as this tree's best_of times
-OLD_RUNNER = """
-import time
-from hysid import Building, Simulator, el_centro
-
-def best_of(fn, repeats, rounds=5):
-    times = []
-    for _ in range(rounds):
-        t0 = time.thread_time()
-        for _ in range(repeats):
-            fn()
-        times.append((time.thread_time() - t0) / repeats)
-    return min(times)
-
-rec = el_centro(4.0)
-RESULT = {}
-with Simulator(5) as sim:
-    for name, b in PAYLOAD["cases"].items():
-        b = Building.from_dict(b)
-        hmax = PAYLOAD["hmax"] or sim.default_hmax
-        RESULT[name] = {"runner": best_of(lambda: sim.run(b, rec, hmax=hmax), PAYLOAD["repeats"]),
-                        "values": sim.run(b, rec, hmax=hmax).values.tolist(), "hmax": hmax}
-"""
 
 
 def best_of(fn, repeats: int, rounds: int = 5) -> float:
@@ -74,6 +52,20 @@ def best_of(fn, repeats: int, rounds: int = 5) -> float:
             fn()
         times.append((time.thread_time() - t0) / repeats)
     return min(times)
+
+
+# run in TODAY's tree, timed by best_of above (its source sent along)
+OLD_RUNNER = "import time\n" + inspect.getsource(best_of) + """
+from hysid import Building, Simulator, el_centro
+rec = el_centro(4.0)
+RESULT = {}
+with Simulator(5) as sim:
+    for name, b in PAYLOAD["cases"].items():
+        b = Building.from_dict(b)
+        hmax = PAYLOAD["hmax"] or sim.default_hmax
+        RESULT[name] = {"runner": best_of(lambda: sim.run(b, rec, hmax=hmax), PAYLOAD["repeats"]),
+                        "values": sim.run(b, rec, hmax=hmax).values.tolist(), "hmax": hmax}
+"""
 
 
 def native_library(folder: Path) -> ctypes.CDLL:
