@@ -23,10 +23,13 @@ typedef enum {
 
 typedef enum { ModelExchange, CoSimulation } InterfaceType;
 
+#define HYSID_PARAMETER_FIELD(array, ...) double array[NLEVELS];
 typedef struct {
-    double m[NLEVELS], k[NLEVELS], c[NLEVELS], alpha[NLEVELS];
-    double beta[NLEVELS], gamma[NLEVELS], n[NLEVELS], A[NLEVELS];
-    double hmax;
+    PARAMETER_ARRAYS(HYSID_PARAMETER_FIELD) /* m[NLEVELS], k[NLEVELS], ... A[NLEVELS] */
+    /* co-simulation's step control (integrator.c) */
+    double tolerance; /* relative error aimed at per internal step */
+    double hmax;      /* largest internal step [s] */
+    double maxSteps;  /* most internal steps from initialization on */
 } Parameters;
 
 /* number of derivatives of ag an importer may give (FMI 2 input derivatives of orders 1..3, the
@@ -42,6 +45,10 @@ typedef struct {
     double ag[INPUT_ORDER + 1];
     double s[NX]; /* x[0..N-1], v[0..N-1], z[0..N-1] */
     Parameters p;
+    /* where co-simulation's step control stands (integrator.c) */
+    double stepProposal; /* the step the error control proposes next [s] */
+    double scale[NX];    /* the largest magnitude so far of each drift, drift rate and z: errors are relative to it */
+    double steps;        /* internal steps taken since initialization */
     int mode;
 } ModelState;
 
@@ -92,9 +99,6 @@ typedef struct {
 void model_derive(const Parameters *p, Derived *d);
 /* right-hand side of the equations of motion for state s and ground acceleration ag */
 void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs);
-/* Advance the state by one communication step [t, t+h]: RK4 in equal substeps no larger than hmax,
- * each split where a drift rate or a z of a hysteretic story changes sign. */
-Status model_do_step(ModelInstance *comp, double currentTime, double h);
 /* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
 double model_nominal(int j);
 /* make f, fs and der current */

@@ -16,7 +16,7 @@ from hysid.measurements import load_measured, write_response_csv
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
-from hysid.simulator import SimulationError, Simulator
+from hysid.simulator import SimulationError, Simulator, StepLimitError
 from hysid.station import print_note
 
 __all__ = ["main", "parser"]
@@ -54,8 +54,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     record = load_record(args.record, args.units, args.station, print_note)
     if args.duration:
         record = record.truncated(args.duration)
+    # --tolerance and --max-steps where the parser offers them; else the FMU's defaults
+    tolerance, max_steps = getattr(args, "tolerance", None), getattr(args, "max_steps", None)
     with Simulator(building.levels, args.fmi, input=args.input) as sim:
-        response = sim.run(building, record, hmax=args.hmax)
+        try:
+            response = sim.run(building, record, hmax=args.hmax, tolerance=tolerance, max_steps=max_steps)
+        except StepLimitError as exc:
+            control = sim.step_control
+            raise StepLimitError(
+                f"the simulation cannot reach the tolerance {tolerance or control['tolerance']:g} within the FMU's "
+                f"work limit of {max_steps or control['maxSteps']:.0f} internal steps (parameter maxSteps): a "
+                f"larger tolerance or a larger maxSteps (Simulator.run(tolerance=..., max_steps=...)) lets it "
+                f"finish.\n{exc}") from None
     out = write_response_csv(response, args.out)
     print(f"wrote {out} ({record.ag.size} samples, {len(response.names)} outputs)")
     if args.figures:
@@ -186,7 +196,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="response.csv", help="CSV file t,ag,<outputs> (default response.csv)")
     s.add_argument("--figures", help="folder for accelerations.png and hysteresis.png")
     s.add_argument("--fmi", type=int, choices=[2, 3], default=2, help="FMI version of the FMU to run")
-    s.add_argument("--hmax", type=float, help="internal RK4 step [s] (default: the FMU's)")
+    s.add_argument("--hmax", type=float, help="largest internal step [s] (default: the FMU's, 0.02)")
+    s.add_argument("--tolerance", type=float, help="the step control's relative tolerance (default: the FMU's, 5e-8)")
+    s.add_argument("--max-steps", dest="max_steps", type=int,
+                   help="work limit: internal steps per simulation (default: the FMU's maxSteps, 1e7)")
     s.add_argument("--input", choices=["cubic", "linear"], default="cubic",
                    help="ag between samples: cubic (not-a-knot spline, default) or linear")
     s.set_defaults(func=cmd_simulate)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 from collections.abc import Sequence
-from ctypes import CFUNCTYPE, POINTER, c_bool, c_double, c_int, c_long, c_size_t, c_uint, c_void_p
+from ctypes import CFUNCTYPE, POINTER, c_bool, c_double, c_int, c_long, c_size_t, c_uint32, c_void_p
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -34,10 +34,16 @@ STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 INPUTS = {"hold": 0, "linear": 1, "cubic": 2, "not-a-knot": 2, "natural": 3, "catmull-rom": 4}
 #: the record loop's names of the call that failed
 _CALLS = ("getting the initial outputs", "setting ag", "setting the derivatives of ag", "doStep", "getting outputs")
+#: the FMU's parameters of co-simulation's step control, in the order the simulator sets them
+STEP_CONTROL = ("tolerance", "hmax", "maxSteps")
 
 
 class SimulationError(RuntimeError):
     """The FMU refused a call; the message carries its log."""
+
+
+class StepLimitError(SimulationError):
+    """The FMU's step control could not reach its tolerance within maxSteps internal steps."""
 
 
 @dataclass
@@ -88,17 +94,50 @@ def _raw(address: int, *argtypes):
     return CFUNCTYPE(c_int, *argtypes)(address)
 
 
+class RecordRun(ctypes.Structure):
+    """fmu/record_loop.h's RecordRun, field by field (`record_run_mismatches` checks it against the C)."""
+
+    _fields_ = [("fmiVersion", c_int), ("instance", c_void_p),
+                ("fmi2SetReal", c_void_p), ("fmi2SetRealInputDerivatives", c_void_p), ("fmi2DoStep", c_void_p),
+                ("fmi2GetReal", c_void_p),
+                ("fmi3SetFloat64", c_void_p), ("fmi3DoStep", c_void_p), ("fmi3GetFloat64", c_void_p),
+                ("inputVr", c_uint32 * 4), ("outputVr", c_void_p), ("nOutputs", c_size_t),
+                ("ag", c_void_p), ("n", c_size_t), ("t0", c_double), ("dt", c_double), ("kind", c_int),
+                ("work", c_void_p), ("out", c_void_p), ("failedStep", c_long), ("failedCall", c_int)]
+
+
+def record_run_mismatches(lib: ctypes.CDLL, mirror: type[ctypes.Structure] = RecordRun) -> list[str]:
+    """Where the ctypes `mirror` and the library's RecordRun disagree (name, order, offset, size): none, or
+    each difference in words."""
+    c_fields = []
+    name, offset, size = ctypes.c_char_p(), c_size_t(), c_size_t()
+    while lib.hysid_record_run_field(len(c_fields), ctypes.byref(name), ctypes.byref(offset),
+                                     ctypes.byref(size)) == 0:
+        c_fields.append((name.value.decode(), offset.value, size.value))
+    py_fields = [(f, getattr(mirror, f).offset, getattr(mirror, f).size) for f, _ in mirror._fields_]
+    problems = [f"field {j}: C has {c}, ctypes {p}" for j, (c, p) in enumerate(zip(c_fields, py_fields)) if c != p]
+    if len(c_fields) != len(py_fields):
+        problems.append(f"C has {len(c_fields)} fields, ctypes {len(py_fields)}")
+    if lib.hysid_record_run_size() != ctypes.sizeof(mirror):
+        problems.append(f"sizeof: C {lib.hysid_record_run_size()}, ctypes {ctypes.sizeof(mirror)}")
+    return problems
+
+
 @cache
 def _record_loop() -> ctypes.CDLL:
     # a CDLL (not a PyDLL): each call releases the GIL for the whole record
     lib = ctypes.CDLL(str(record_loop_library()))
     P, S, D = c_void_p, c_size_t, c_double
-    lib.hysid_run_fmi2.argtypes = [P, P, P, P, P, c_uint, P, S, D, D, c_int, P, P, S, P, POINTER(c_long),
-                                   POINTER(c_int)]
-    lib.hysid_run_fmi3.argtypes = [P, P, P, P, P, P, S, D, D, c_int, P, P, S, P, POINTER(c_long), POINTER(c_int)]
+    lib.hysid_run_record.argtypes = [POINTER(RecordRun)]
+    lib.hysid_record_run_field.argtypes = [c_int, POINTER(ctypes.c_char_p), POINTER(c_size_t), POINTER(c_size_t)]
+    lib.hysid_record_run_size.restype = c_size_t
     lib.hysid_input_derivatives.argtypes = [c_int, P, S, D, P, P]
-    for f in (lib.hysid_run_fmi2, lib.hysid_run_fmi3, lib.hysid_input_derivatives):
+    for f in (lib.hysid_run_record, lib.hysid_record_run_field, lib.hysid_input_derivatives):
         f.restype = c_int
+    problems = record_run_mismatches(lib)
+    if problems:
+        raise SimulationError(f"{record_loop_library()} does not match hysid.simulator.RecordRun: "
+                              + "; ".join(problems))
     return lib
 
 
@@ -145,8 +184,9 @@ class Simulator:
             raise
         self.model_description = md
         self.messages: list[str] = []
-        self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + ["hmax"]
-        self._default_hmax = float(next(v for v in md.modelVariables if v.name == "hmax").start)
+        self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + list(STEP_CONTROL)
+        #: the FMU's defaults of the step control (start values of tolerance, hmax, maxSteps)
+        self.step_control = {v.name: float(v.start) for v in md.modelVariables if v.name in STEP_CONTROL}
         self._param_vr = np.array([self.vr[n] for n in self.parameter_names], dtype=np.uint32)
         self._param_val = np.zeros(len(self.parameter_names))
         self._out_vr = np.array([self.vr[n] for n in self.outputs], dtype=np.uint32)
@@ -159,7 +199,6 @@ class Simulator:
         self._work_ptr = self._work.ctypes.data
         self._t_key, self._t = None, np.empty(0)
         self._ag, self._ag_ptr = None, 0
-        self._failed_step, self._failed_call = c_long(), c_int()
         self._loop = _record_loop()
         self._instantiate(md)
 
@@ -200,17 +239,19 @@ class Simulator:
             self._set3 = _raw(f["fmi3SetFloat64"], P, P, S, P, S)
             self._exit = _raw(f["fmi3ExitInitializationMode"], P)
         self._c = self.fmu.component
-        # the record loop's leading arguments, fixed for this instance
+        # the record loop's description of this instance; the record's fields are set by each run
+        run = self._run = RecordRun(fmiVersion=self.fmi, instance=self._c, outputVr=self._out_vr_ptr,
+                                    nOutputs=self._nout)
+        run.inputVr[:] = [int(v) for v in self._input_vr]
+        self._run_ref = ctypes.byref(run)
         if self.fmi == 2:
-            self._run_record = self._loop.hysid_run_fmi2
-            self._loop_head = (self._c, f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"], f["fmi2DoStep"],
-                               f["fmi2GetReal"], int(self._input_vr[0]))
+            run.fmi2SetReal, run.fmi2SetRealInputDerivatives = f["fmi2SetReal"], f["fmi2SetRealInputDerivatives"]
+            run.fmi2DoStep, run.fmi2GetReal = f["fmi2DoStep"], f["fmi2GetReal"]
             self._init_names = ("fmi2Reset", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
                                 "fmi2SetReal(parameters)", "fmi2ExitInitializationMode")
         else:
-            self._run_record = self._loop.hysid_run_fmi3
-            self._loop_head = (self._c, f["fmi3SetFloat64"], f["fmi3DoStep"], f["fmi3GetFloat64"],
-                               self._input_vr.ctypes.data)
+            run.fmi3SetFloat64, run.fmi3DoStep = f["fmi3SetFloat64"], f["fmi3DoStep"]
+            run.fmi3GetFloat64 = f["fmi3GetFloat64"]
             self._init_names = ("fmi3Reset", "fmi3EnterInitializationMode", "fmi3SetFloat64(parameters)",
                                 "fmi3ExitInitializationMode")
 
@@ -218,13 +259,14 @@ class Simulator:
         log = "\n".join(self.messages[-10:]) or "(the FMU logged nothing)"
         return SimulationError(f"{what} returned {STATUS[status] if 0 <= status < 6 else status}:\n{log}")
 
-    def _initialize(self, parameters: np.ndarray, t0: float, hmax: float | None) -> None:
+    def _initialize(self, parameters: np.ndarray, t0: float, control: tuple[float | None, ...]) -> None:
         if self.fmu is None:
             raise SimulationError("the simulator is closed")
         self.messages.clear()
         c, val = self._c, self._param_val
-        val[:-1] = parameters
-        val[-1] = hmax if hmax is not None else self._default_hmax
+        n = len(STEP_CONTROL)
+        val[:-n] = parameters
+        val[-n:] = [self.step_control[name] if value is None else value for name, value in zip(STEP_CONTROL, control)]
         # every call made, then checked once (a refused call leaves the FMU failed, so the later ones
         # are refused too): the first failure is the one reported
         vr, nval, pval = self._param_vr_ptr, val.size, self._param_val_ptr
@@ -248,8 +290,19 @@ class Simulator:
 
     @property
     def default_hmax(self) -> float:
-        """The FMU's default internal step [s] (start value of `hmax`)."""
-        return self._default_hmax
+        """The FMU's largest internal step by default [s] (start value of `hmax`)."""
+        return self.step_control["hmax"]
+
+    @property
+    def default_tolerance(self) -> float:
+        """The FMU's tolerance of co-simulation's step control by default (start value of `tolerance`)."""
+        return self.step_control["tolerance"]
+
+    @property
+    def internal_steps(self) -> int:
+        """The internal steps co-simulation took in the last run (the FMU's variable `steps`)."""
+        get = self.fmu.getReal if self.fmi == 2 else self.fmu.getFloat64
+        return int(get([self.vr["steps"]])[0])
 
     def parameter_vector(self, building: Building) -> np.ndarray:
         """The building's parameters as `run_parameters` takes them: the FMU's arrays m, k, ..., A end to end."""
@@ -258,18 +311,24 @@ class Simulator:
         return building.vector()
 
     def run(self, building: Building, record: GroundMotion, hmax: float | None = None, input: str | None = None,
-            interpolation: str | None = None) -> Response:
+            interpolation: str | None = None, tolerance: float | None = None,
+            max_steps: float | None = None) -> Response:
         """Simulate `building` under `record`; outputs at every sample of the record.
 
         `input` reconstructs ag between samples (default: the simulator's, "cubic"): "cubic" (the
         not-a-knot spline through the samples), "linear", or "hold" (constant over each interval,
         as an importer without input derivatives does); see INPUTS. `interpolation` is its older name.
-        Raises SimulationError with the FMU's log when the FMU refuses a call.
+        `tolerance`, `hmax` and `max_steps` set the FMU's step control (parameters tolerance, hmax,
+        maxSteps; None: the FMU's defaults).
+        Raises SimulationError with the FMU's log when the FMU refuses a call, among them a record
+        that needs more than maxSteps internal steps to reach the tolerance.
         """
-        return self.run_parameters(self.parameter_vector(building), record, hmax, input, interpolation)
+        return self.run_parameters(self.parameter_vector(building), record, hmax, input, interpolation, tolerance,
+                                   max_steps)
 
     def run_parameters(self, parameters: np.ndarray, record: GroundMotion, hmax: float | None = None,
-                       input: str | None = None, interpolation: str | None = None) -> Response:
+                       input: str | None = None, interpolation: str | None = None, tolerance: float | None = None,
+                       max_steps: float | None = None) -> Response:
         """`run` for a parameter vector (see parameter_vector) that the FMU itself checks: what a loop that
         changes a few parameters of one building calls, without a Building per run."""
         if interpolation is not None and input is not None and interpolation != input:
@@ -278,23 +337,28 @@ class Simulator:
         if self.fmi == 3 and kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:min(kind, 3)]):
             raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
                                   f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
-        self._initialize(parameters, record.t0, hmax)
+        self._initialize(parameters, record.t0, (tolerance, hmax, max_steps))
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
-        n, nout = ag.size, self._nout
-        out = np.empty((n, nout))
+        n = ag.size
+        out = np.empty((n, self._nout))
         if self._work.size < 5 * n:
             self._work = np.empty(5 * n)
             self._work_ptr = self._work.ctypes.data
         if ag is not self._ag:  # the same record run again (identification): its address is known
             self._ag, self._ag_ptr = ag, ag.ctypes.data
+        run = self._run
+        run.ag, run.n, run.t0, run.dt, run.kind = self._ag_ptr, n, t0, dt, kind
+        run.work, run.out = self._work_ptr, ctypes.addressof(ctypes.c_char.from_buffer(out))
         # one call for the whole record: the GIL is released until it returns
-        status = self._run_record(*self._loop_head, self._ag_ptr, n, t0, dt, kind, self._work_ptr, self._out_vr_ptr,
-                                  nout, ctypes.addressof(ctypes.c_char.from_buffer(out)), self._failed_step,
-                                  self._failed_call)
+        status = self._loop.hysid_run_record(self._run_ref)
         if status > 1:
-            k, call = max(self._failed_step.value, 0), self._failed_call.value
+            k, call = max(run.failedStep, 0), run.failedCall
             where = f" ({_CALLS[call]} at sample {k}, t = {t0 + k * dt:g} s)" if 0 <= call < len(_CALLS) else ""
-            raise self._fail(f"simulating {record.name or 'the record'}{where}", status)
+            error = self._fail(f"simulating {record.name or 'the record'}{where}", status)
+            # the FMU's refusal at its work limit (fmu/integrator.c) names maxSteps
+            if call == _CALLS.index("doStep") and "maxSteps" in str(error):
+                raise StepLimitError(str(error))
+            raise error
         return Response(self._times(record), ag, list(self.outputs), out)
 
     def close(self) -> None:
@@ -320,7 +384,7 @@ class Simulator:
 
 
 def simulate(building: Building, record: GroundMotion, outputs: Sequence[str] | None = None,
-             fmi: int = 2, hmax: float | None = None, input: str = "cubic") -> Response:
+             fmi: int = 2, hmax: float | None = None, input: str = "cubic", tolerance: float | None = None) -> Response:
     """One simulation (loads the FMU for this call; use Simulator for many)."""
     with Simulator(building.levels, fmi, outputs=outputs, input=input) as sim:
-        return sim.run(building, record, hmax)
+        return sim.run(building, record, hmax, tolerance=tolerance)

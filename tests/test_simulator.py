@@ -3,6 +3,7 @@ that gives only the value or only the first derivative of ag gets."""
 
 from __future__ import annotations
 
+import ctypes
 import threading
 
 import fmpy
@@ -15,7 +16,13 @@ from reference import reference_response, relative_rms
 from scipy.interpolate import CubicSpline
 
 from hysid import Building, GroundMotion, SimulationError, Simulator
-from hysid.simulator import input_derivatives
+from hysid.simulator import (
+    RecordRun,
+    StepLimitError,
+    _record_loop,
+    input_derivatives,
+    record_run_mismatches,
+)
 
 ACC = [f"a[{i + 1}]" for i in range(5)]
 
@@ -197,11 +204,25 @@ def test_continuous_multisine_at_750_hz():
     record = GroundMotion(np.array([agfun(t) for t in dt * np.arange(451)]), dt)
     ref = reference_response(as_params(b), record.ag, dt, rtol=1e-12, atol=1e-15, agfun=agfun, kinks=True)
     with Simulator(1) as s:
-        # a fine internal step, so that what is measured is the input's reconstruction, not RK4's
+        # short internal steps, so that what is measured is the input's reconstruction, not the integrator
         errors = {form: relative_rms(s.run(b, record, input=form, hmax=dt / 4)["a[1]"], ref["a"][:, 0])
                   for form in ("cubic", "linear")}
     assert errors["cubic"] <= 1e-5, errors
     assert 1e-3 <= errors["linear"] <= 5e-3, errors
+
+
+def test_cli_simulate_names_the_work_limit(tmp_path, capsys):
+    """`hysid simulate` that cannot reach the tolerance within the FMU's work limit says so, naming the
+    tolerance and the limit, and writes nothing."""
+    import argparse
+
+    from hysid.cli import cmd_simulate
+    args = argparse.Namespace(building=None, record="elcentro", units=None, duration=4.0, input="cubic", fmi=2,
+                              hmax=None, out=str(tmp_path / "r.csv"), figures=None, tolerance=1e-9, max_steps=100)
+    with pytest.raises(StepLimitError, match=r"cannot reach the tolerance 1e-09 within the FMU's work limit of 100 "
+                                             r"internal steps \(parameter maxSteps\)"):
+        cmd_simulate(args)
+    assert not (tmp_path / "r.csv").exists()
 
 
 def test_cli_simulate_input(tmp_path, record):
@@ -216,3 +237,24 @@ def test_cli_simulate_input(tmp_path, record):
         for form, values in written.items():
             assert np.array_equal(values, s.run(Building.paper(), record, input=form).values)
     assert not np.allclose(written["cubic"], written["linear"], rtol=1e-3)
+
+
+def test_record_run_mirror_is_the_c_struct():
+    """hysid.simulator.RecordRun lays out every field where fmu/record_loop.h's RecordRun has it (the
+    library reports offsetof and sizeof of each); a mirror that disagrees is caught."""
+    lib = _record_loop()
+    assert record_run_mismatches(lib) == []
+    fields = RecordRun._fields_
+
+    class Swapped(ctypes.Structure):
+        _fields_ = [fields[0], fields[2], fields[1], *fields[3:]]
+
+    class Narrow(ctypes.Structure):  # failedStep as an int, not a long
+        _fields_ = [*fields[:-2], ("failedStep", ctypes.c_int), fields[-1]]
+
+    class Short(ctypes.Structure):
+        _fields_ = fields[:-1]
+
+    assert any("field 1" in p for p in record_run_mismatches(lib, Swapped))
+    assert record_run_mismatches(lib, Narrow)
+    assert any("fields" in p for p in record_run_mismatches(lib, Short))

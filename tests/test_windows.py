@@ -37,8 +37,8 @@ def master(tmp_path_factory) -> Path:
     _tools()
     exe = tmp_path_factory.mktemp("win") / "win_master.exe"
     command = [windows_compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-static-libgcc",
-               "-I", str(fmi_headers()), str(REPO / "tests" / "win_master.c"), str(REPO / "fmu" / "record_loop.c"),
-               "-o", str(exe)]
+               "-I", str(fmi_headers()), "-I", str(REPO / "fmu"), str(REPO / "tests" / "win_master.c"),
+               str(REPO / "fmu" / "record_loop.c"), "-o", str(exe)]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return exe
@@ -77,8 +77,8 @@ def test_windows_binary_under_wine_matches_linux(tmp_path, master, wine_env, rec
     vr = {v.name: v.valueReference for v in md.modelVariables}
     with Simulator(5, fmi, fmu=path, outputs=OUTPUTS) as sim:
         linux = sim.run(building, record, input=input).values
-        hmax = sim.default_hmax
-    parameters = {**building.parameters(), "hmax": hmax}
+        control = sim.step_control
+    parameters = {**building.parameters(), **control}
     lines = [f"{INPUTS[input]} {record.dt!r} {record.ag.size} {len(parameters)} {len(OUTPUTS)}"]
     lines += [f"{vr[name]} {value!r}" for name, value in parameters.items()]
     lines.append(" ".join(str(vr[name]) for name in OUTPUTS))
