@@ -293,7 +293,7 @@ def test_a_block_of_records_is_fitted_stacked(record):
 
 def test_the_paper_isolators_bouc_wen_parameters_are_not_in_the_data_and_the_prior_says_so():
     """The README's account of the default prior: without it the paper's beta and gamma are undetermined
-    (relative std far above 10 %, wherever the crawl along their flat valley stops); with it the fit converges
+    (relative std far above 10 %, wherever the loop stops along their flat valley); with it the fit converges
     and they are prior-dominated, data share < 0.05."""
     from hysid import el_centro
     from hysid.problem import DEFAULT_PRIOR, add_noise
@@ -314,9 +314,9 @@ def test_the_paper_isolators_bouc_wen_parameters_are_not_in_the_data_and_the_pri
     with np.errstate(divide="ignore"):  # alpha[1] ends on its bound 0
         relative = dict(zip(ml.names, ml.std / np.abs(ml.values)))
     assert all(relative[n] > 0.1 for n in bouc_wen) and set(bouc_wen) <= set(ml.undetermined), relative
-    # the objective is flat along beta and gamma: the loop crawls until five damped steps together lower it by
-    # less than stall_chi2 and stops there, wherever that is; the std says the data do not place them
-    assert ml.termination.stop.name in ("STALL", "ITERATION_LIMIT")
+    # the objective is nearly flat along beta and gamma: wherever the loop stops on it (the step control's
+    # smoother response lets it converge near the truth, RK4's crawled to beta ~ 700), the std says the data
+    # do not place them
     assert all(relative[f"k[{i}]"] < 0.01 for i in range(1, 6)), relative  # the stiffnesses are in the data
     problem, map_ = fits[DEFAULT_PRIOR]
     share = dict(zip(map_.names, map_.data_share))

@@ -18,7 +18,6 @@ from scipy.interpolate import CubicSpline
 from hysid import Building, GroundMotion, SimulationError, Simulator
 from hysid.simulator import (
     RecordRun,
-    StepLimitError,
     _record_loop,
     input_derivatives,
     record_run_mismatches,
@@ -214,15 +213,13 @@ def test_continuous_multisine_at_750_hz():
 def test_cli_simulate_names_the_work_limit(tmp_path, capsys):
     """`hysid simulate` that cannot reach the tolerance within the FMU's work limit says so, naming the
     tolerance and the limit, and writes nothing."""
-    import argparse
-
-    from hysid.cli import cmd_simulate
-    args = argparse.Namespace(building=None, record="elcentro", units=None, duration=4.0, input="cubic", fmi=2,
-                              hmax=None, out=str(tmp_path / "r.csv"), figures=None, tolerance=1e-9, max_steps=100)
-    with pytest.raises(StepLimitError, match=r"cannot reach the tolerance 1e-09 within the FMU's work limit of 100 "
-                                             r"internal steps \(parameter maxSteps\)"):
-        cmd_simulate(args)
-    assert not (tmp_path / "r.csv").exists()
+    from hysid.cli import main
+    out = tmp_path / "r.csv"
+    assert main(["simulate", "--tolerance", "1e-9", "--max-steps", "100", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the tolerance 1e-09 within the FMU's work limit of 100 internal steps (parameter maxSteps)" \
+        in err, err
+    assert not out.exists()
 
 
 def test_cli_simulate_input(tmp_path, record):
