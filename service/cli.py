@@ -1,4 +1,5 @@
-"""The service's commands of `hysid`: serve, configure, send, watch, query, report (`hysid.cli` dispatches here)."""
+"""The service's commands of `hysid`: serve, db migrate, configure, send, watch, query, report (`hysid.cli`
+dispatches here)."""
 
 from __future__ import annotations
 
@@ -14,14 +15,31 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from hysid_service.ownership import OwnershipError
     from hysid_service.schema import Limits
     from hysid_service.server import serve
-    structures = [x.strip() for x in args.structures.split(",")] if args.structures else None
+    from hysid_service.store import StoreError
+    if args.structures is not None:
+        print("hysid: error: --structures is gone: every instance serves every structure of its store; run any "
+              "number of instances on one PostgreSQL database (--db postgresql://...) to share the work (README, "
+              "Deployment)", file=sys.stderr)
+        return 2
     limits = Limits(**{f.name: getattr(args, f.name) for f in fields(Limits)})
     try:
-        return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, structures, limits,
-                     args.gap_timeout)
-    except OwnershipError as exc:
+        return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, limits, args.gap_timeout,
+                     args.lease)
+    except (OwnershipError, StoreError) as exc:
         print(f"hysid: error: {exc}", file=sys.stderr)
         return 2
+
+
+def cmd_db_migrate(args: argparse.Namespace) -> int:
+    from hysid_service.migrate import copy_store
+    from hysid_service.store import StoreError
+    try:
+        counts = copy_store(args.source, args.target)
+    except (StoreError, ValueError) as exc:
+        print(f"hysid: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(counts))
+    return 0
 
 
 def _client(args: argparse.Namespace):
@@ -185,8 +203,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub) -> None:
-    """Add serve, configure, send, watch, query and report to the `hysid` subparsers `sub`."""
+    """Add serve, db, configure, send, watch, query and report to the `hysid` subparsers `sub`."""
     from hysid_service.schema import DEFAULT_LISTEN, Limits
+    from hysid_service.store import LEASE
     def zenoh_args(q: argparse.ArgumentParser) -> None:
         q.add_argument("--connect", default=DEFAULT_LISTEN, help=f"the service's endpoint (default {DEFAULT_LISTEN})")
         q.add_argument("--zenoh-config", help="a zenoh JSON5 config file (mode, endpoints, TLS, auth)")
@@ -194,11 +213,16 @@ def add_commands(sub) -> None:
 
     sv = sub.add_parser("serve", help="run the zenoh identification service")
     sv.add_argument("--listen", help="endpoint to listen on (default tcp/127.0.0.1:7447 without --zenoh-config)")
-    sv.add_argument("--db", default="hysid-service.db", help="SQLite database (default hysid-service.db)")
+    sv.add_argument("--db", default="hysid-service.db",
+                    help="the store: a SQLite file (default hysid-service.db), or postgresql://USER@HOST/DB shared by "
+                         "any number of instances")
     sv.add_argument("--zenoh-config", help="a zenoh JSON5 config file (peer/client/router, endpoints, TLS, ACL)")
     sv.add_argument("--workers", type=int, default=1, help="identification worker processes (default 1)")
     sv.add_argument("--queue", type=int, default=64, help="most identification jobs waiting (default 64)")
-    sv.add_argument("--structures", help="serve only these structures (comma-separated; default all)")
+    sv.add_argument("--structures", help=argparse.SUPPRESS)  # gone: refused with the reason
+    sv.add_argument("--lease", type=float, default=LEASE,
+                    help=f"seconds a worker's claim on a structure lasts unless renewed; a dead instance's buildings "
+                         f"are taken over after it (default {LEASE:g})")
     for f in fields(Limits):
         shown = f"{f.default:g}" if isinstance(f.default, float) else str(f.default)
         sv.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
@@ -206,6 +230,13 @@ def add_commands(sub) -> None:
     sv.add_argument("--gap-timeout", type=float, default=10.0,
                     help="seconds after its last chunk that an incomplete streamed record is reported as a gap")
     sv.set_defaults(func=cmd_serve)
+
+    db = sub.add_parser("db", help="the service's store").add_subparsers(dest="db_command", required=True)
+    mg = db.add_parser("migrate", help="copy a store into another (SQLite <-> PostgreSQL), the target's schema "
+                                       "made or brought up to date first; the target must hold no structure yet")
+    mg.add_argument("source", help="the store to copy: a SQLite file or postgresql://...")
+    mg.add_argument("target", help="the store to fill: a SQLite file or postgresql://...")
+    mg.set_defaults(func=cmd_db_migrate)
 
     cf = sub.add_parser("configure", help="register or update a structure with the service")
     cf.add_argument("structure")

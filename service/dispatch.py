@@ -1,9 +1,8 @@
-"""Dispatch: one queue per structure applied strictly in arrival order, worker processes with a
-wall-clock budget per job, a worker ended and replaced when it overruns or dies."""
+"""Worker processes with a wall-clock budget per job (ended and replaced when they overrun or die), and
+the heartbeat that keeps the leases of the structures an instance is folding."""
 
 from __future__ import annotations
 
-import collections
 import logging
 import os
 import signal
@@ -11,66 +10,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from multiprocessing.connection import Connection
 
+from hysid_service.jobs import Job, JobResult
+from hysid_service.store import Claim, Store, StoreError
+from hysid_service.worker import READY
+
 log = logging.getLogger("hysid.service")
-
-
-class Scheduler:
-    """Records waiting per structure, in arrival order, and the structures ready to run.
-
-    A structure is ready when it has a waiting record and none running: at most one record of a
-    structure is in flight, so each is identified with what the previous one left, and a worker
-    never waits behind another structure's record while any other structure has work.
-    """
-
-    def __init__(self) -> None:
-        self._waiting: dict[str, collections.deque[str]] = {}
-        self._ready: collections.deque[str] = collections.deque()
-        self._running: dict[str, str] = {}
-        self._cond = threading.Condition()
-        self._size = 0
-
-    def put(self, structure: str, record_id: str) -> None:
-        """Queue a record behind the structure's earlier ones."""
-        with self._cond:
-            q = self._waiting.setdefault(structure, collections.deque())
-            q.append(record_id)
-            self._size += 1
-            if structure not in self._running and len(q) == 1:
-                self._ready.append(structure)
-                self._cond.notify()
-
-    def take(self, timeout: float) -> tuple[str, str] | None:
-        """The next (structure, record_id) to run, or None after `timeout` s with nothing ready."""
-        with self._cond:
-            if not self._ready and not self._cond.wait_for(lambda: self._ready, timeout):
-                return None
-            s = self._ready.popleft()
-            rid = self._waiting[s].popleft()
-            if not self._waiting[s]:
-                del self._waiting[s]
-            self._size -= 1
-            self._running[s] = rid
-            return s, rid
-
-    def done(self, structure: str) -> None:
-        """The structure's running record is finished (identified, failed or abandoned)."""
-        with self._cond:
-            self._running.pop(structure, None)
-            if structure in self._waiting:
-                self._ready.append(structure)
-                self._cond.notify()
-
-    def size(self) -> int:
-        """Records waiting (not running)."""
-        with self._cond:
-            return self._size
-
-    def running(self, structure: str) -> str | None:
-        with self._cond:
-            return self._running.get(structure)
 
 
 class JobFailed(RuntimeError):
@@ -90,16 +36,18 @@ class WorkerProcess:
         os.close(res_w)
         self.jobs, self.results = Connection(job_w, readable=False), Connection(res_r, writable=False)
 
-    def run(self, job: tuple, budget: float, stop: threading.Event) -> dict | None:
-        """Send a job and wait for its estimate: JobFailed with the reason when the job fails, the worker
-        dies, or the budget runs out (the worker is then ended); None when `stop` is set first."""
+    def run(self, job: Job, budget: float, cancel: threading.Event) -> JobResult | None:
+        """Send a job and wait for its result: JobFailed with the reason when the worker dies or the budget
+        runs out (the worker is then ended); None when `cancel` is set first (the worker is ended too: its
+        job is no longer this instance's)."""
         try:
             self.jobs.send(job)
         except OSError:
             raise self._crashed() from None
         end = time.monotonic() + budget
         while True:
-            if stop.is_set():
+            if cancel.is_set():
+                self.kill()
                 return None
             left = end - time.monotonic()
             if left <= 0:
@@ -109,14 +57,11 @@ class WorkerProcess:
             try:
                 if not self.results.poll(min(left, 0.2)):
                     continue
-                kind, value = self.results.recv()
+                result = self.results.recv()
             except (EOFError, OSError):
                 raise self._crashed() from None
-            if kind == "ready":  # the worker's imports are done; its job follows
-                continue
-            if kind == "ok":
-                return value
-            raise JobFailed(value)
+            if result != READY:
+                return result
 
     def _crashed(self) -> JobFailed:
         """The failure of a job whose worker died: its exit status, once it is reaped."""
@@ -137,76 +82,55 @@ class WorkerProcess:
                 pass
 
 
-class Dispatcher:
-    """`workers` threads, each with its worker process, taking records from the scheduler.
+class Heartbeat:
+    """Renews the leases of the claims this instance holds every lease/3 s; a claim whose renewal fails
+    (taken by another instance after this one was paused, or its config changed) has its `lost` event set."""
 
-    `load(structure, record_id)` returns the job (config, record, state) or None to skip it;
-    `finished(structure, record_id, estimate, error)` is called with the estimate or the reason.
-    A job abandoned by close() reports nothing: its record stays pending for the next start.
-    """
-
-    def __init__(self, scheduler: Scheduler, workers: int, budget: float,
-                 load: Callable[[str, str], tuple | None],
-                 finished: Callable[[str, str, dict | None, str | None], None]) -> None:
-        self.scheduler, self.budget = scheduler, budget
-        self.load, self.finished = load, finished
-        self.stop = threading.Event()
-        self.workers: list[WorkerProcess | None] = [None] * max(1, workers)
-        self._threads = [threading.Thread(target=self._loop, args=(i,), name=f"hysid-dispatch-{i}", daemon=True)
-                         for i in range(len(self.workers))]
+    def __init__(self, store: Store, lease: float) -> None:
+        self.store, self.lease = store, lease
+        self._held: dict[int, tuple[Claim, threading.Event]] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="hysid-heartbeat", daemon=True)
 
     def start(self) -> None:
-        for t in self._threads:
-            t.start()
+        self._thread.start()
 
-    def _worker(self, i: int) -> WorkerProcess:
-        w = self.workers[i]
-        if w is None or not w.alive():
-            if w is not None:
-                w.kill()
-            w = self.workers[i] = WorkerProcess()
-        return w
+    def hold(self, claim: Claim) -> threading.Event:
+        """Keep renewing this claim's lease until release(); the event is set if it is lost."""
+        lost = threading.Event()
+        with self._lock:
+            self._held[id(claim)] = (claim, lost)
+        return lost
 
-    def _loop(self, i: int) -> None:
-        try:
-            self._worker(i)  # started ahead of the first job: its imports take a second
-            while not self.stop.is_set():
-                item = self.scheduler.take(timeout=0.2)
-                if item is None:
-                    continue
-                s, rid = item
-                try:
-                    self._run(i, s, rid)
-                finally:
-                    self.scheduler.done(s)
-                if not self.stop.is_set():
-                    self._worker(i)  # a worker ended or crashed is replaced now, ready for the next job
-        finally:
-            w = self.workers[i]
-            if w is not None:
-                w.kill()
+    def release(self, claim: Claim) -> None:
+        with self._lock:
+            self._held.pop(id(claim), None)
 
-    def _run(self, i: int, s: str, rid: str) -> None:
-        try:
-            job = self.load(s, rid)
-        except Exception as exc:  # the record cannot be made a job (e.g. refused by today's limits)
-            self.finished(s, rid, None, str(exc))
-            return
-        if job is None:
-            return
-        try:
-            est = self._worker(i).run(job, self.budget, self.stop)
-        except JobFailed as exc:
-            self.finished(s, rid, None, str(exc))
-            return
-        if est is not None:  # None: abandoned at shutdown, the record stays pending
-            self.finished(s, rid, est, None)
+    def cancel_all(self) -> None:
+        """Set every held claim's event: the service is stopping, its jobs are abandoned."""
+        with self._lock:
+            for _, event in self._held.values():
+                event.set()
 
-    def close(self, timeout: float = 3.0) -> None:
-        """Abandon running jobs and end every worker."""
-        self.stop.set()
-        for t in self._threads:
-            t.join(timeout)
-        for w in self.workers:
-            if w is not None:
-                w.kill()
+    def _loop(self) -> None:
+        while not self._stop.wait(self.lease / 3):
+            with self._lock:
+                held = list(self._held.values())
+            if not held:
+                continue
+            try:
+                lost = {id(c) for c in self.store.heartbeat([c for c, _ in held], self.lease)}
+            except StoreError as exc:  # the database is away: the leases run on; a successor may take them
+                log.warning("heartbeat: %s", exc)
+                continue
+            for claim, event in held:
+                if id(claim) in lost:
+                    log.warning("lease of %s (epoch %d) lost: its record is no longer this instance's",
+                                claim.structure, claim.epoch)
+                    event.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from hysid_service.exports import KINDS
-from hysid_service.payloads import Config, parse_config, parse_record
-from hysid_service.schema import SchemaError, dumps, key, limit_error, parse_json, structure_of
+from hysid_service.payloads import Config, parse_config
+from hysid_service.schema import SchemaError, dumps, parse_json, structure_of
 from hysid_service.store import StoreError
 
 if TYPE_CHECKING:
@@ -59,44 +59,30 @@ class Handlers:
 
     def _known(self, query) -> tuple[str, Config]:
         s = structure_of(query.key_expr)
-        cfg = self.svc.configs.get(s)
-        if cfg is None:
-            raise SchemaError(f"unknown structure {s!r}: register it first with a query on {key(s, 'config')}",
-                              "not_found")
-        return s, cfg
+        return s, self.svc.configs.known(s)
 
     def structures(self, query):
-        """The structures this instance serves (registered), sorted, the first --max-listing of them."""
+        """The structures of the store (registered on any instance), sorted, the first --max-listing of them."""
         n = self.svc.limits.max_listing
-        names = sorted(self.svc.configs)
+        names = self.svc.store.structures()
         return {"service": self.svc.instance, "structures": names[:n], "truncated": len(names) > n}
 
     def config(self, query):
         s = structure_of(query.key_expr)
         svc = self.svc
         if query.payload is None:
-            if s not in svc.configs:
+            cfg = svc.configs.get(s)
+            if cfg is None:
                 raise SchemaError(f"unknown structure {s!r}", "not_found")
-            return svc.configs[s].to_json()
-        cfg = parse_config(parse_json(query.payload.to_bytes(), svc.limits, "config"), svc.limits)
-        with svc.config_lock:
-            if s not in svc.configs and len(svc.configs) >= svc.limits.max_structures:
-                raise limit_error(f"{len(svc.configs)} structures registered; {s!r} not registered",
-                                  "max_structures", svc.limits.max_structures)
-            old = svc.configs.get(s)
-            # a config that changes the model (building, names, bounds, noise, prior) starts afresh
-            svc.store.put_config(s, cfg.to_json(), reset_posterior=old is not None and
-                                 old.model_key() != cfg.model_key())
-            svc.configs[s] = cfg
+            return cfg.to_json()
+        svc.configs.put(s, parse_config(parse_json(query.payload.to_bytes(), svc.limits, "config"), svc.limits))
         svc.subscribe_stream(s)
         return {"ok": True, "structure": s}
 
     def ingest(self, query):
-        s, cfg = self._known(query)
-        svc = self.svc
-        svc.admission.rate_limited(s)
-        data = parse_json(query.payload.to_bytes() if query.payload else None, svc.limits, "record")
-        return svc.admission.accept(s, parse_record(data, cfg, svc.limits, validated=True))
+        """A record in: hysid_service.pipeline, step 1."""
+        return self.svc.pipeline.ingest(structure_of(query.key_expr), query.payload.to_bytes() if query.payload
+                                        else None)
 
     def estimate(self, query):
         s, _ = self._known(query)
@@ -150,11 +136,11 @@ class Handlers:
         svc = self.svc
         n = svc.limits.max_listing
         latest = svc.store.latest_estimate(s)
-        return {"structure": s, "service": svc.instance, "records": svc.store.counts(s), "queue": svc.scheduler.size(),
-                "running": svc.scheduler.running(s), "latest_estimate": latest["id"] if latest else None,
+        return {"structure": s, "service": svc.instance, "records": svc.store.counts(s), "queue": svc.store.backlog(),
+                "running": svc.store.running(s), "latest_estimate": latest["id"] if latest else None,
                 "latest_converged": latest["converged"] if latest else None,
                 "latest_reason": latest["reason"] if latest else None,
-                "last_error": svc.last_error.get(s), "limits": svc.limits.to_json(),
+                "last_error": svc.store.last_error(s), "limits": svc.limits.to_json(),
                 "gaps": [{"record_id": r["record_id"], "error": r["error"]}
                          for r in svc.store.records(s, n, status="gap")],
                 "alerts": svc.store.alerts(s, n), "posterior": self._posterior_summary(s)}

@@ -1,10 +1,14 @@
-"""Identification jobs: a function of (config, record, state) -> estimate, run in the worker processes."""
+"""Identification jobs: a Job (a structure's config, its next record, what its earlier records left) in,
+a JobResult (the estimate and the new posterior, or the reason there is none) out; run in the worker
+processes, so both cross the process boundary (pickled)."""
 
 from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from dataclasses import dataclass
 
+from hysid.estimate import Estimate
 from hysid.identify import Options
 from hysid.sequential import Posterior, cusum_threshold, update
 from hysid.simulator import Simulator
@@ -13,6 +17,30 @@ from hysid_service.payloads import Config, Record
 #: FMUs kept loaded per (levels, channels); the least recently used beyond this many is closed
 SIMULATORS_KEPT = 4
 _simulators: OrderedDict[tuple[int, tuple[str, ...]], Simulator] = OrderedDict()
+
+
+@dataclass
+class Job:
+    """One record of a structure to fold: the config, the record, the structure's posterior
+    (Posterior.to_dict, None before its first record), the records of the posterior's block (fitted
+    again with this one), and the id of the structure's latest estimate."""
+
+    structure: str
+    config: Config
+    record: Record
+    posterior: dict | None
+    earlier: list[Record]
+    previous_estimate: int | None
+
+
+@dataclass
+class JobResult:
+    """A job's outcome: the estimate and the posterior to store (None when the record was not folded in),
+    or the reason the job failed."""
+
+    estimate: Estimate | None = None
+    posterior: dict | None = None
+    error: str | None = None
 
 
 def simulator(levels: int, channels: list[str]) -> Simulator:
@@ -28,48 +56,22 @@ def simulator(levels: int, channels: list[str]) -> Simulator:
     return sim
 
 
-def run_identification(config: Config, record: Record, state: dict | None) -> dict:
-    """Fold one record of a structure into its posterior; the estimate as the JSON-ready dict the service
-    publishes, with the new posterior (`posterior`, stored by the service, not published) and the alarms.
-
-    `state` is what the structure's earlier records left: `{"posterior": Posterior.to_dict() or None,
-    "earlier": [Record of the posterior's block], "estimate": id of the latest estimate or None}`.
-    The record is fitted with the current posterior (inflated by the config's forgetting) as its prior,
-    stacked with the records of the current block (hysid.sequential.update).
-    """
+def run_identification(job: Job) -> JobResult:
+    """Fold one record of a structure into its posterior (hysid.sequential.update): the record is fitted
+    with the current posterior (inflated by the config's forgetting) as its prior, stacked with the
+    records of the current block."""
     t0 = time.perf_counter()
-    state = state or {}
-    posterior = Posterior.from_dict(state["posterior"]) if state.get("posterior") else None
+    config, record = job.config, job.record
+    posterior = Posterior.from_dict(job.posterior) if job.posterior else None
     if posterior is not None and posterior.names != config.identify:
         posterior = None  # a posterior of other parameters (an older config): start afresh
-    earlier = [(r.ground_motion(), r.channels) for r in state.get("earlier", [])] if posterior else []
-    prior0 = config.initial_prior()
+    earlier = [(r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
     monitored = sum(n.startswith("k[") for n in config.identify)
     threshold = cusum_threshold(config.alert_rate, monitored)
     sim = simulator(config.building.levels, config.measured)
-    up = update(config.building, config.identify, prior0, posterior, record.ground_motion(), record.channels,
-                record.record_id, config.forgetting, threshold, config.bounds, config.noise or None,
+    up = update(config.building, config.identify, config.initial_prior(), posterior, record.ground_motion(),
+                record.channels, record.record_id, config.forgetting, threshold, config.bounds, config.noise or None,
                 Options(lambda_rule=config.lambda_rule, input=config.input), sim, earlier, config.block)
-    result = up.result
-    out = result.to_dict()
-    for bulky in ("history", "covariance"):
-        out.pop(bulky)
-    # the data share and the flags against the structure's initial prior: what all its records told
-    out["data_share"] = up.data_share
-    out["prior_dominated"] = up.prior_dominated
-    out["flags"] = {n: [f for f in flags if f != "prior-dominated"] + (["prior-dominated"] if n in up.prior_dominated
-                                                                       else [])
-                    for n, flags in out["flags"].items()}
-    out["record_ids"] = up.fitted
-    out["folded"], out["conflict"] = up.folded, up.conflict
-    post = up.posterior
-    out["records_folded"] = len(post.records) if post else 0
-    out["first_record"] = post.records[0] if post else None
-    out["alerts"] = [a.to_dict() for a in up.alarms]
-    out["cusum"] = {n: st["S"] for n, st in post.cusum.items()} if post else {}
-    out["alert_threshold"] = threshold
-    out["alert_rate"] = config.alert_rate
-    out["posterior"] = post.to_dict() if post and up.folded else None
-    out["previous_estimate"] = state.get("estimate")
-    out["timing"] = {"identify_s": result.wall_time, "job_s": time.perf_counter() - t0}
-    return out
+    timing = {"identify_s": up.result.wall_time, "job_s": time.perf_counter() - t0}
+    estimate = Estimate.from_update(up, threshold, config.alert_rate, job.previous_estimate, timing)
+    return JobResult(estimate, up.posterior.to_dict() if up.posterior and up.folded else None)

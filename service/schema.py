@@ -18,9 +18,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 #: a structure name is one key chunk: no '/', '*', '$', '?', '#', and not starting with '_' or '@'
 STRUCTURE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 ALIVE = f"{PREFIX}/_alive"  # liveliness tokens of running services: hysid/_alive/<instance>
-OWNER = f"{PREFIX}/_owner"  # liveliness tokens of owned structures: hysid/_owner/<structure>/<claim>
-STRUCTURES = f"{PREFIX}/_structures"  # query: the structures an instance serves (each instance answers)
-ALL = "_all"  # the structure chunk of an instance that serves every structure
+STORES = f"{PREFIX}/_store"  # liveliness tokens of the instances' store: hysid/_store/<store id>/<instance>
+STRUCTURES = f"{PREFIX}/_structures"  # query: the structures the store holds (one instance answers)
 
 #: error codes of error replies; True where a client should retry later (the record was not stored)
 CODES = {
@@ -184,6 +183,9 @@ class Limits:
         "help": "records per second per structure, bursts of twice that; 0: no limit"})
     job_timeout: float = field(default=600.0, metadata={
         "help": "wall-clock seconds one identification may take before it is cancelled"})
+    max_attempts: int = field(default=3, metadata={
+        "help": "most claims of one record: a record whose instances or workers all died or lost their lease "
+                "while folding it is failed after this many"})
     max_listing: int = field(default=1000, metadata={
         "help": "most entries of a records or estimates reply, of the alerts in a status reply and of "
                 "hysid/_structures, the latest"})

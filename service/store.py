@@ -1,42 +1,36 @@
-"""Durable state in SQLite: configs, records, chunks of streamed records, estimates, alerts.
+"""The service's one store: configs, records in arrival order, chunks of streamed records, estimates,
+alerts and posteriors, and the work queue with its leases; the same SQL on SQLite (embedded) and on
+PostgreSQL (shared by any number of instances), through a backend (db_sqlite, db_postgres).
 
-Every write commits before it returns (WAL journal, synchronous=FULL): what the service
-acknowledged survives a crash of the process or of the machine.
+Every write commits before it returns: what the service acknowledged survives a crash of the process,
+of the machine, or (PostgreSQL) of the database server. Times are the database's clock.
+
+The work queue: ingest gives each record its structure's next sequence number in the transaction that
+stores it; a worker claims the structure whose next unfolded record is the oldest and whose lease is
+free, bumping the structure's epoch; its commit succeeds only while the epoch and the folded sequence are
+what it claimed (fencing: a worker paused past its lease, or one whose structure's config changed,
+cannot commit); the estimate is published after the commit and then marked published, and the next
+claim of the structure publishes what a dead instance left.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import sqlite3
 import threading
-import time
-from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS structures (name TEXT PRIMARY KEY, config TEXT NOT NULL, updated REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS records (
-    structure TEXT NOT NULL, record_id TEXT NOT NULL, received REAL NOT NULL, digest TEXT NOT NULL,
-    data TEXT NOT NULL, status TEXT NOT NULL, error TEXT, PRIMARY KEY (structure, record_id));
-CREATE TABLE IF NOT EXISTS chunks (
-    structure TEXT NOT NULL, record_id TEXT NOT NULL, idx INTEGER NOT NULL, count INTEGER NOT NULL,
-    data TEXT NOT NULL, received REAL NOT NULL, PRIMARY KEY (structure, record_id, idx));
-CREATE TABLE IF NOT EXISTS estimates (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, structure TEXT NOT NULL, created REAL NOT NULL,
-    record_ids TEXT NOT NULL, data TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS alerts (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, structure TEXT NOT NULL, created REAL NOT NULL, data TEXT NOT NULL);
-CREATE INDEX IF NOT EXISTS estimates_by_structure ON estimates (structure, created);
-CREATE TABLE IF NOT EXISTS posteriors (structure TEXT PRIMARY KEY, data TEXT NOT NULL, updated REAL NOT NULL);
-"""
+from hysid_service.db import Backend, StoreError, Tx
 
+__all__ = ["LEASE", "Claim", "ConflictError", "Fenced", "Store", "StoreError", "digest", "open_store"]
 
-class StoreError(RuntimeError):
-    """The database refused a write (locked, full, read-only...); nothing of that write was kept.
-    `code` is the error code of the reply (see hysid_service.schema.CODES)."""
-
-    code = "storage"
+MIGRATIONS = Path(__file__).parent / "migrations"
+#: seconds a claim leases its structure unless renewed (every third of it): a dead instance's structures are
+#: folded again within it; chosen by measurement (bench/store_failover.py, docs/performance.md)
+LEASE = 5.0
+#: SQL of a structure whose lease is free (never taken, released, or expired on the database's clock)
+FREE = "(s.lease_expires IS NULL OR s.lease_expires < {now})"
 
 
 class ConflictError(StoreError):
@@ -45,195 +39,397 @@ class ConflictError(StoreError):
     code = "conflict"
 
 
+class Fenced(RuntimeError):
+    """A commit refused because the claim is no longer the structure's (its lease was taken by another
+    worker, or a config change bumped the epoch): nothing of it was kept."""
+
+
 def digest(data: dict) -> str:
     """Content hash of a record, to tell a re-send from a different record under the same id."""
     body = {k: v for k, v in data.items() if k != "schema"}
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
+@dataclass
+class Claim:
+    """A structure claimed by a worker: its epoch, the record to fold next (None when there is only
+    publication to do), the config it is folded with, and the estimates a dead instance left unpublished."""
+
+    structure: str
+    epoch: int
+    owner: str
+    seq: int | None = None
+    record_id: str | None = None
+    config: dict | None = None
+    config_version: int = 0
+    unpublished: list[dict] = field(default_factory=list)
+    gave_up: str | None = None  # a record failed in this claim after too many attempts: the reason
+
+
+@dataclass
+class StreamState:
+    """What the store holds of one streamed record's chunks."""
+
+    structure: str
+    record_id: str
+    count: int  # the chunks the record has
+    stored: int  # the chunks stored
+    samples: int
+    last: float  # the latest chunk's arrival
+    box: str
+
+    @property
+    def complete(self) -> bool:
+        return self.stored >= self.count
+
+
 class Store:
-    """One SQLite database shared by the service's threads (a lock serializes access)."""
+    """The service's durable state over one backend (SQLite file or PostgreSQL database)."""
 
-    def __init__(self, path: str | Path, timeout: float = 5.0) -> None:
-        self.path = str(path)
-        if self.path != ":memory:":
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, timeout=timeout, check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.executescript(SCHEMA)
+    def __init__(self, backend: Backend) -> None:
+        self.db = backend
+        self.url = backend.url
+        self._work = threading.Event()
+        backend.on_notify = self._work.set  # LISTEN/NOTIFY (PostgreSQL): work ingested on another instance
+        self.id = self.migrate()
 
-    def _write(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
-        return self._transaction([(sql, args)])[0]
+    # ---------------------------------------------------------------- schema
+    def migrate(self) -> str:
+        """Apply the migrations this database lacks (service/migrations/NNNN_*.sql, in order, each in one
+        transaction); returns the store's identity (made once, kept in table meta)."""
+        with self.db.transaction(exclusive=True) as tx:
+            tx.execute("CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY KEY, name TEXT NOT NULL, "
+                       f"applied {self.db.tokens['float']} NOT NULL)")
+        for path in sorted(MIGRATIONS.glob("*.sql")):
+            version = int(path.name.split("_", 1)[0])
+            with self.db.transaction(exclusive=True) as tx:
+                if tx.one("SELECT 1 FROM schema_migrations WHERE version = ?", (version,)):
+                    continue
+                for statement in statements(path.read_text().format(**self.db.tokens)):
+                    tx.execute(statement)
+                tx.execute(f"INSERT INTO schema_migrations (version, name, applied) VALUES (?, ?, {self.db.now})",
+                           (version, path.stem))
+        with self.db.transaction(exclusive=True) as tx:
+            tx.execute("INSERT INTO meta (key, value) VALUES ('store_id', ?) ON CONFLICT (key) DO NOTHING",
+                       (hashlib.sha256(f"{self.url}{threading.get_ident()}{id(self)}".encode()).hexdigest()[:16],))
+            return tx.one("SELECT value FROM meta WHERE key = 'store_id'")[0]
 
-    def _transaction(self, statements: list[tuple[str, tuple]]) -> list[sqlite3.Cursor]:
-        """Run the statements in one transaction: all committed, or none (StoreError)."""
-        with self._atomic() as db:
-            return [db.execute(sql, args) for sql, args in statements]
+    def version(self) -> int:
+        """The latest migration applied."""
+        return self.db.read("SELECT MAX(version) FROM schema_migrations")[0][0]
 
-    @contextmanager
-    def _atomic(self):
-        """A transaction on the database: committed when the block ends, rolled back (StoreError) if a
-        statement fails."""
-        with self._lock:
-            try:
-                self._db.execute("BEGIN IMMEDIATE")
-                yield self._db
-                self._db.execute("COMMIT")
-            except sqlite3.Error as exc:
-                try:
-                    self._db.execute("ROLLBACK")
-                except sqlite3.Error:
-                    pass
-                raise StoreError(f"storage refused the write ({exc}); nothing was stored") from None
+    def now(self) -> float:
+        """The database's clock, seconds since the epoch."""
+        return float(self.db.read(f"SELECT {self.db.now}")[0][0])
 
-    def _read(self, sql: str, args: tuple = ()) -> list[tuple]:
-        with self._lock:
-            try:
-                return self._db.execute(sql, args).fetchall()
-            except sqlite3.Error as exc:
-                raise StoreError(f"storage could not be read ({exc})") from None
-
-    # ---- structures ----
+    # ---------------------------------------------------------------- structures
     def put_config(self, name: str, config: dict, reset_posterior: bool = False) -> None:
-        """Store a structure's config; with `reset_posterior` its posterior goes in the same transaction (a
-        config that changes the model starts the structure's history afresh)."""
-        statements = [("INSERT INTO structures (name, config, updated) VALUES (?, ?, ?) ON CONFLICT(name) DO UPDATE "
-                       "SET config = excluded.config, updated = excluded.updated",
-                       (name, json.dumps(config), time.time()))]
-        if reset_posterior:
-            statements.append(("DELETE FROM posteriors WHERE structure = ?", (name,)))
-        self._transaction(statements)
+        """Store a structure's config; its epoch is bumped and its lease released, so a record being folded
+        with the old config cannot commit. With `reset_posterior` the posterior goes in the same transaction
+        (a config that changes the model starts the structure's history afresh)."""
+        now = self.db.now
+        with self.db.transaction() as tx:
+            tx.execute(f"INSERT INTO structures (name, config, updated) VALUES (?, ?, {now}) ON CONFLICT (name) DO "
+                       "UPDATE SET config = excluded.config, updated = excluded.updated, config_version = "
+                       "structures.config_version + 1, epoch = structures.epoch + 1, lease_owner = NULL, "
+                       "lease_expires = NULL", (name, json.dumps(config)))
+            if reset_posterior:
+                tx.execute("DELETE FROM posteriors WHERE structure = ?", (name,))
 
-    def config(self, name: str) -> dict | None:
-        rows = self._read("SELECT config FROM structures WHERE name = ?", (name,))
-        return json.loads(rows[0][0]) if rows else None
+    def config(self, name: str) -> tuple[dict, int] | None:
+        """The structure's config and its version (bumped by every change), None for an unknown structure."""
+        rows = self.db.read("SELECT config, config_version FROM structures WHERE name = ?", (name,))
+        return (json.loads(rows[0][0]), int(rows[0][1])) if rows else None
 
     def structures(self) -> list[str]:
-        return [r[0] for r in self._read("SELECT name FROM structures ORDER BY name")]
+        return [r[0] for r in self.db.read("SELECT name FROM structures ORDER BY name")]
 
-    # ---- records ----
-    def add_record(self, structure: str, data: dict) -> str:
-        """Store a record; returns "stored", or "duplicate" for a re-send of the same content.
+    def last_error(self, name: str) -> str | None:
+        """The latest failure of the structure's records or alerts, cleared by its next estimate."""
+        rows = self.db.read("SELECT last_error FROM structures WHERE name = ?", (name,))
+        return rows[0][0] if rows else None
+
+    # ---------------------------------------------------------------- records in
+    def ingest(self, structure: str, data: dict, max_backlog: int | None = None,
+               chunks: int | None = None) -> tuple[str, int]:
+        """Store a record with the structure's next sequence number, in one transaction that locks the
+        structure's row: ("stored", backlog), ("duplicate", backlog) for a re-send of the same content, or
+        ("full", backlog) when `max_backlog` records are waiting (nothing stored). With `chunks`, the
+        record's streamed chunks (that many) are taken in the same transaction: ("taken", 0) when another
+        instance took them first.
 
         Raises ConflictError for an id already used by different data. A record that was a gap (a
         stream never completed) may be sent again under its id.
         """
         rid, h = data["record_id"], digest(data)
-        with self._lock:
-            rows = self._read("SELECT digest, status FROM records WHERE structure = ? AND record_id = ?",
-                              (structure, rid))
-            if rows and rows[0][1] == "gap":
-                self._write("UPDATE records SET received = ?, digest = ?, data = ?, status = 'pending', error = NULL "
-                            "WHERE structure = ? AND record_id = ?", (time.time(), h, json.dumps(data), structure, rid))
-                return "stored"
-            if rows:
-                if rows[0][0] == h:
-                    return "duplicate"
+        with self.db.transaction() as tx:
+            if tx.one(f"SELECT next_seq FROM structures WHERE name = ?{self.db.for_update}", (structure,)) is None:
+                raise StoreError(f"unknown structure {structure!r}")
+            if chunks is not None and tx.execute("DELETE FROM chunks WHERE structure = ? AND record_id = ?",
+                                                 (structure, rid)).rowcount != chunks:
+                tx.rollback()
+                return "taken", 0
+            row = tx.one("SELECT digest, status FROM records WHERE structure = ? AND record_id = ?", (structure, rid))
+            backlog = self._backlog(tx)
+            if row and row[1] != "gap":
+                if row[0] == h:
+                    return "duplicate", backlog
                 raise ConflictError(f"record_id {rid!r} is already stored with different data; use a new id")
-            self._write("INSERT INTO records (structure, record_id, received, digest, data, status) "
-                        "VALUES (?, ?, ?, ?, ?, 'pending')", (structure, rid, time.time(), h, json.dumps(data)))
-        return "stored"
+            if max_backlog is not None and backlog >= max_backlog:
+                tx.rollback()
+                return "full", backlog
+            seq = tx.one("UPDATE structures SET next_seq = next_seq + 1 WHERE name = ? RETURNING next_seq",
+                         (structure,))[0]
+            if row:  # a gap sent again
+                tx.execute(f"UPDATE records SET received = {self.db.now}, digest = ?, data = ?, status = 'pending', "
+                           "error = NULL, seq = ?, attempts = 0 WHERE structure = ? AND record_id = ?",
+                           (h, json.dumps(data), seq, structure, rid))
+            else:
+                tx.execute(f"INSERT INTO records (structure, record_id, received, digest, data, status, seq) "
+                           f"VALUES (?, ?, {self.db.now}, ?, ?, 'pending', ?)", (structure, rid, h, json.dumps(data),
+                                                                                 seq))
+            tx.execute(self.db.notify)
+        self._work.set()
+        return "stored", backlog + 1
+
+    @staticmethod
+    def _backlog(tx: Tx) -> int:
+        return int(tx.one("SELECT COALESCE(SUM(next_seq - folded_seq), 0) FROM structures")[0])
+
+    def backlog(self) -> int:
+        """Records stored and not yet folded, over every structure: the work queue's length."""
+        with self.db.transaction() as tx:
+            return self._backlog(tx)
 
     def record(self, structure: str, record_id: str) -> dict | None:
-        rows = self._read("SELECT data FROM records WHERE structure = ? AND record_id = ?", (structure, record_id))
+        rows = self.db.read("SELECT data FROM records WHERE structure = ? AND record_id = ?", (structure, record_id))
         return json.loads(rows[0][0]) if rows else None
 
     def records(self, structure: str, limit: int = -1, status: str | None = None) -> list[dict]:
         """The structure's records in arrival order: the latest `limit` (all when negative), of one status
         when given."""
-        rows = self._read("SELECT * FROM (SELECT record_id, received, status, error, rowid FROM records WHERE "
-                          "structure = ? AND (? IS NULL OR status = ?) ORDER BY received DESC, rowid DESC LIMIT ?) "
-                          "ORDER BY received, rowid", (structure, status, status, limit))
+        rows = self.db.read("SELECT * FROM (SELECT record_id, received, status, error, seq FROM records WHERE "
+                            "structure = ? AND (CAST(? AS TEXT) IS NULL OR status = ?) ORDER BY received DESC, "
+                            "seq DESC LIMIT ?) t ORDER BY received, seq",
+                            (structure, status, status, limit if limit >= 0 else 1 << 62))
         return [{"record_id": r[0], "received": r[1], "status": r[2], "error": r[3]} for r in rows]
 
     def counts(self, structure: str) -> dict[str, int]:
         """Records of the structure by status."""
-        return dict(self._read("SELECT status, COUNT(*) FROM records WHERE structure = ? GROUP BY status",
-                               (structure,)))
+        return {s: int(n) for s, n in self.db.read(
+            "SELECT status, COUNT(*) FROM records WHERE structure = ? GROUP BY status", (structure,))}
 
-    def pending(self, structures: list[str] | None = None) -> list[tuple[str, str]]:
-        """(structure, record_id) of every record stored but not yet identified, in arrival order
-        (of `structures` only, when given)."""
-        rows = self._read("SELECT structure, record_id FROM records WHERE status = 'pending' "
-                          "ORDER BY received, rowid")
-        return [(r[0], r[1]) for r in rows if structures is None or r[0] in structures]
+    def folded(self, structure: str) -> list[str]:
+        """The structure's records up to its folded sequence (identified or failed), in arrival order."""
+        return [r[0] for r in self.db.read(
+            "SELECT r.record_id FROM records r JOIN structures s ON s.name = r.structure WHERE r.structure = ? AND "
+            "r.seq <= s.folded_seq ORDER BY r.seq", (structure,))]
 
-    def fail(self, structure: str, record_id: str, error: str) -> None:
-        """Mark a pending record failed with the reason (an identified record stays identified)."""
-        self._write("UPDATE records SET status = 'failed', error = ? WHERE structure = ? AND record_id = ? "
-                    "AND status = 'pending'", (error, structure, record_id))
+    # ---------------------------------------------------------------- the work queue
+    def claim(self, owner: str, lease: float, max_attempts: int) -> Claim | None:
+        """Claim the structure with estimates a dead instance left unpublished, else the one whose next
+        unfolded record is the oldest (across every structure), among those whose lease is free; None
+        when there is none. The claim bumps the epoch and leases the structure for `lease` s. Its record's
+        attempts are counted: past `max_attempts` (the instances or workers that took it all died, or lost
+        their lease) the record is failed here with that reason, and the claim has no record."""
+        now, skip = self.db.now, self.db.skip_locked
+        free = FREE.format(now=now)
+        with self.db.transaction() as tx:
+            row = tx.one(f"SELECT s.name FROM structures s WHERE {free} AND EXISTS (SELECT 1 FROM estimates e WHERE "
+                         f"e.structure = s.name AND e.published = 0) ORDER BY s.name LIMIT 1{skip}")
+            row = row or tx.one(f"SELECT s.name FROM structures s JOIN records r ON r.structure = s.name AND "
+                                f"r.seq = s.folded_seq + 1 WHERE {free} ORDER BY r.received, s.name LIMIT 1{skip}")
+            if row is None:
+                return None
+            epoch, folded, config, version = tx.one(
+                f"UPDATE structures SET epoch = epoch + 1, lease_owner = ?, lease_expires = {now} + ? WHERE name = ? "
+                "RETURNING epoch, folded_seq, config, config_version", (owner, lease, row[0]))
+            c = Claim(row[0], int(epoch), owner, config=json.loads(config), config_version=int(version))
+            c.unpublished = [dict(json.loads(d), id=int(i), created=t) for i, t, d in tx.execute(
+                "SELECT id, created, data FROM estimates WHERE structure = ? AND published = 0 ORDER BY id",
+                (c.structure,)).rows]
+            head = tx.one("SELECT record_id, attempts FROM records WHERE structure = ? AND seq = ?",
+                          (c.structure, folded + 1))
+            if head is None:
+                return c
+            if head[1] >= max_attempts:
+                c.gave_up = (f"identification abandoned {head[1]} times: the instances or workers that took the "
+                             f"record died or lost their lease while folding it (limit max_attempts = "
+                             f"{max_attempts}); the record is failed")
+                self._fold(tx, c, folded + 1, head[0], "failed", c.gave_up)
+                return c
+            tx.execute("UPDATE records SET attempts = attempts + 1 WHERE structure = ? AND seq = ?",
+                       (c.structure, folded + 1))
+            c.seq, c.record_id = folded + 1, head[0]
+            return c
+
+    def wait_for_work(self, timeout: float) -> None:
+        """Until a record is ingested (here, or on another instance: NOTIFY) or `timeout` s pass."""
+        if self._work.wait(timeout):
+            self._work.clear()
+
+    def heartbeat(self, claims: list[Claim], lease: float) -> list[Claim]:
+        """Extend the leases of these claims by `lease` s from now; returns the claims that are lost."""
+        lost = []
+        with self.db.transaction() as tx:
+            for c in claims:
+                if tx.execute(f"UPDATE structures SET lease_expires = {self.db.now} + ? WHERE name = ? AND epoch = ? "
+                              "AND lease_owner = ?", (lease, c.structure, c.epoch, c.owner)).rowcount != 1:
+                    lost.append(c)
+        return lost
+
+    def _fold(self, tx: Tx, c: Claim, seq: int, record_id: str, status: str, error: str | None) -> None:
+        """Advance the structure past record `seq` (fenced by the claim's epoch), with the record's status."""
+        last_error = None if error is None else f"record {record_id}: {error}"
+        if tx.execute("UPDATE structures SET folded_seq = ?, last_error = ? WHERE name = ? AND epoch = ? AND "
+                      "folded_seq = ?", (seq, last_error, c.structure, c.epoch, seq - 1)).rowcount != 1:
+            raise Fenced(f"structure {c.structure!r}: the claim of epoch {c.epoch} on record {record_id} is no longer "
+                         "the structure's (its lease was taken, or its config changed); nothing was committed")
+        tx.execute("UPDATE records SET status = ?, error = ? WHERE structure = ? AND seq = ?",
+                   (status, error, c.structure, seq))
+
+    def commit(self, c: Claim, estimate: dict, posterior: dict | None = None, alerts: list[dict] = (),
+               problem: str | None = None) -> tuple[int, float]:
+        """Commit the claim's record folded: its estimate (unpublished), its status identified, the
+        structure's posterior and its alerts, in one transaction; only while the claim holds (else Fenced).
+        `problem` (e.g. an alert check that failed) is kept as the structure's last error. Returns the
+        estimate's id and creation time."""
+        with self.db.transaction() as tx:
+            self._fold(tx, c, c.seq, c.record_id, "identified", None)
+            if problem:
+                tx.execute("UPDATE structures SET last_error = ? WHERE name = ?", (problem, c.structure))
+            eid, created = tx.one(f"INSERT INTO estimates (structure, created, record_ids, data, published) VALUES "
+                                  f"(?, {self.db.now}, ?, ?, 0) RETURNING id, created",
+                                  (c.structure, json.dumps(estimate.get("record_ids", [c.record_id])),
+                                   json.dumps(estimate)))
+            if posterior is not None:
+                tx.execute("INSERT INTO posteriors (structure, data, updated) VALUES (?, ?, ?) ON CONFLICT (structure) "
+                           "DO UPDATE SET data = excluded.data, updated = excluded.updated",
+                           (c.structure, json.dumps(posterior), created))
+            for alert in alerts:
+                tx.execute("INSERT INTO alerts (structure, created, data) VALUES (?, ?, ?)",
+                           (c.structure, created, json.dumps(dict(alert, estimate_id=int(eid)))))
+        return int(eid), float(created)
+
+    def fail(self, c: Claim, error: str) -> None:
+        """Fail the claim's record with the reason (fenced as commit) and move the structure past it."""
+        with self.db.transaction() as tx:
+            self._fold(tx, c, c.seq, c.record_id, "failed", error)
+
+    def published(self, c: Claim, estimate_ids: list[int]) -> None:
+        """Mark estimates published and release the claim's lease (if it is still the claim's)."""
+        with self.db.transaction(durable=False) as tx:
+            for eid in estimate_ids:
+                tx.execute("UPDATE estimates SET published = 1 WHERE id = ?", (eid,))
+            tx.execute("UPDATE structures SET lease_owner = NULL, lease_expires = NULL WHERE name = ? AND epoch = ?",
+                       (c.structure, c.epoch))
+
+    def release(self, c: Claim) -> None:
+        """Give a claim up unfolded (the service is shutting down): its attempt is not counted."""
+        with self.db.transaction() as tx:
+            if tx.execute("UPDATE structures SET lease_owner = NULL, lease_expires = NULL WHERE name = ? AND "
+                          "epoch = ?", (c.structure, c.epoch)).rowcount == 1 and c.seq is not None:
+                tx.execute("UPDATE records SET attempts = attempts - 1 WHERE structure = ? AND seq = ? AND "
+                           "attempts > 0", (c.structure, c.seq))
+
+    def running(self, structure: str) -> str | None:
+        """The record a worker is folding now (its structure's lease held), None when none is."""
+        rows = self.db.read(f"SELECT r.record_id FROM structures s JOIN records r ON r.structure = s.name AND "
+                            f"r.seq = s.folded_seq + 1 WHERE s.name = ? AND r.attempts > 0 AND s.lease_expires >= "
+                            f"{self.db.now}", (structure,))
+        return rows[0][0] if rows else None
+
+    # ---------------------------------------------------------------- chunks of streamed records
+    def add_chunk(self, structure: str, record_id: str, index: int, count: int, data: dict, samples: int,
+                  box: str) -> bool:
+        """Store a chunk under its idempotent key (structure, record, index); False when it was stored already
+        (recovered twice, or received by another instance too)."""
+        with self.db.transaction() as tx:
+            return tx.execute(f"INSERT INTO chunks (structure, record_id, idx, count, data, received, box, samples) "
+                              f"VALUES (?, ?, ?, ?, ?, {self.db.now}, ?, ?) ON CONFLICT (structure, record_id, idx) "
+                              "DO NOTHING", (structure, record_id, index, count, json.dumps(data), box,
+                                             samples)).rowcount == 1
+
+    def chunks(self, structure: str, record_id: str) -> list[dict]:
+        return [json.loads(r[0]) for r in self.db.read(
+            "SELECT data FROM chunks WHERE structure = ? AND record_id = ? ORDER BY idx", (structure, record_id))]
+
+    def chunk_indices(self, structure: str, record_id: str) -> set[int]:
+        return {int(r[0]) for r in self.db.read("SELECT idx FROM chunks WHERE structure = ? AND record_id = ?",
+                                                (structure, record_id))}
+
+    def streams(self, structure: str | None = None, record_id: str | None = None) -> list[StreamState]:
+        """The streamed records whose chunks are stored (of one structure, or one record, when given)."""
+        rows = self.db.read("SELECT structure, record_id, MAX(count), COUNT(*), SUM(samples), MAX(received), MAX(box) "
+                            "FROM chunks WHERE (CAST(? AS TEXT) IS NULL OR structure = ?) AND "
+                            "(CAST(? AS TEXT) IS NULL OR record_id = ?) GROUP BY structure, record_id "
+                            "ORDER BY MAX(received)",
+                            (structure, structure, record_id, record_id))
+        return [StreamState(r[0], r[1], int(r[2]), int(r[3]), int(r[4]), float(r[5]), r[6]) for r in rows]
+
+    def end_stream(self, structure: str, record_id: str, reason: str) -> bool:
+        """Drop a stream's chunks and remember the record as a gap (never identified, unless sent again);
+        False when another instance ended or completed it first."""
+        with self.db.transaction() as tx:
+            if tx.execute("DELETE FROM chunks WHERE structure = ? AND record_id = ?", (structure, record_id)
+                          ).rowcount == 0:
+                return False
+            self._gap(tx, structure, record_id, reason)
+            return True
 
     def add_gap(self, structure: str, record_id: str, error: str) -> None:
         """Remember a streamed record that cannot be completed (never identified)."""
-        self._write("INSERT OR IGNORE INTO records (structure, record_id, received, digest, data, status, error) "
-                    "VALUES (?, ?, ?, '', '{}', 'gap', ?)", (structure, record_id, time.time(), error))
+        with self.db.transaction() as tx:
+            self._gap(tx, structure, record_id, error)
 
-    # ---- chunks of streamed records ----
-    def add_chunk(self, structure: str, record_id: str, index: int, count: int, data: dict) -> None:
-        self._write("INSERT OR IGNORE INTO chunks (structure, record_id, idx, count, data, received) "
-                    "VALUES (?, ?, ?, ?, ?, ?)", (structure, record_id, index, count, json.dumps(data), time.time()))
+    def _gap(self, tx: Tx, structure: str, record_id: str, error: str) -> None:
+        tx.execute(f"INSERT INTO records (structure, record_id, received, digest, data, status, error) VALUES "
+                   f"(?, ?, {self.db.now}, '', '{{}}', 'gap', ?) ON CONFLICT (structure, record_id) DO NOTHING",
+                   (structure, record_id, error))
 
-    def chunks(self, structure: str, record_id: str) -> list[dict]:
-        return [json.loads(r[0]) for r in self._read(
-            "SELECT data FROM chunks WHERE structure = ? AND record_id = ? ORDER BY idx", (structure, record_id))]
-
-    def open_streams(self) -> list[tuple[str, str, int, float, str]]:
-        """(structure, record_id, chunks expected, last arrival, box) of the streams whose chunks are stored."""
-        return [tuple(r) for r in self._read(
-            "SELECT structure, record_id, MAX(count), MAX(received), MAX(json_extract(data, '$.box')) FROM chunks "
-            "GROUP BY structure, record_id")]
-
-    def drop_chunks(self, structure: str, record_id: str) -> None:
-        self._write("DELETE FROM chunks WHERE structure = ? AND record_id = ?", (structure, record_id))
-
-    # ---- estimates and alerts ----
-    def add_estimate(self, structure: str, record_ids: list[str], data: dict, posterior: dict | None = None,
-                     alerts: list[dict] = ()) -> tuple[int, float]:
-        """Store an estimate, mark its records identified, and replace the structure's posterior and add its
-        alerts, all in one transaction; returns the estimate's id and creation time."""
-        created = time.time()
-        with self._atomic() as db:
-            eid = int(db.execute("INSERT INTO estimates (structure, created, record_ids, data) VALUES (?, ?, ?, ?)",
-                                 (structure, created, json.dumps(record_ids), json.dumps(data))).lastrowid)
-            for rid in record_ids:
-                db.execute("UPDATE records SET status = 'identified', error = NULL WHERE structure = ? AND "
-                           "record_id = ?", (structure, rid))
-            if posterior is not None:
-                db.execute("INSERT INTO posteriors (structure, data, updated) VALUES (?, ?, ?) ON CONFLICT(structure) "
-                           "DO UPDATE SET data = excluded.data, updated = excluded.updated",
-                           (structure, json.dumps(posterior), created))
-            for alert in alerts:
-                db.execute("INSERT INTO alerts (structure, created, data) VALUES (?, ?, ?)",
-                           (structure, created, json.dumps(dict(alert, estimate_id=eid))))
-        return eid, created
-
+    # ---------------------------------------------------------------- estimates, alerts, posteriors
     def posterior(self, structure: str) -> dict | None:
         """The structure's posterior (hysid.sequential.Posterior.to_dict), None before its first estimate."""
-        rows = self._read("SELECT data FROM posteriors WHERE structure = ?", (structure,))
+        rows = self.db.read("SELECT data FROM posteriors WHERE structure = ?", (structure,))
         return json.loads(rows[0][0]) if rows else None
 
     def estimates(self, structure: str, since: float | None = None, until: float | None = None,
                   limit: int = -1) -> list[dict]:
         """Estimates created between since and until, oldest first: the latest `limit` of them (all when
         negative)."""
-        rows = self._read("SELECT * FROM (SELECT id, created, data FROM estimates WHERE structure = ? AND created >= ? "
-                          "AND created <= ? ORDER BY id DESC LIMIT ?) ORDER BY id",
-                          (structure, since or 0.0, until or 1e300, limit))
-        return [dict(json.loads(r[2]), id=r[0], created=r[1]) for r in rows]
+        rows = self.db.read("SELECT * FROM (SELECT id, created, data FROM estimates WHERE structure = ? AND "
+                            "created >= ? AND created <= ? ORDER BY id DESC LIMIT ?) t ORDER BY id",
+                            (structure, since or 0.0, until or 1e300, limit if limit >= 0 else 1 << 62))
+        return [dict(json.loads(r[2]), id=int(r[0]), created=float(r[1])) for r in rows]
 
     def latest_estimate(self, structure: str) -> dict | None:
-        rows = self._read("SELECT id, created, data FROM estimates WHERE structure = ? ORDER BY id DESC LIMIT 1",
-                          (structure,))
-        return dict(json.loads(rows[0][2]), id=rows[0][0], created=rows[0][1]) if rows else None
+        rows = self.db.read("SELECT id, created, data FROM estimates WHERE structure = ? ORDER BY id DESC LIMIT 1",
+                            (structure,))
+        return dict(json.loads(rows[0][2]), id=int(rows[0][0]), created=float(rows[0][1])) if rows else None
 
     def alerts(self, structure: str, limit: int = -1) -> list[dict]:
         """The latest `limit` alerts (all when negative), oldest first."""
-        return [json.loads(r[0]) for r in self._read(
-            "SELECT data FROM (SELECT id, data FROM alerts WHERE structure = ? ORDER BY id DESC LIMIT ?) ORDER BY id",
-            (structure, limit))]
+        return [json.loads(r[0]) for r in self.db.read(
+            "SELECT data FROM (SELECT id, data FROM alerts WHERE structure = ? ORDER BY id DESC LIMIT ?) t ORDER BY id",
+            (structure, limit if limit >= 0 else 1 << 62))]
 
     def close(self) -> None:
-        with self._lock:
-            self._db.close()
+        self.db.close()
+
+
+def statements(sql: str) -> list[str]:
+    """The statements of a migration file: separated by ';' at a line's end, comments dropped."""
+    lines = [line for line in sql.splitlines() if not line.lstrip().startswith("--")]
+    parts = (s.strip().rstrip(";").strip() for s in "\n".join(lines).split(";\n"))
+    return [s for s in parts if s]
+
+
+def open_store(url: str | Path) -> Store:
+    """The store at `url`: postgresql://... (or postgres://...) for a shared PostgreSQL database, else a
+    SQLite file (created with its folder), or ":memory:"."""
+    text = str(url)
+    if text.startswith(("postgresql://", "postgres://")):
+        from hysid_service.db_postgres import PostgresBackend
+        return Store(PostgresBackend(text))
+    from hysid_service.db_sqlite import SqliteBackend
+    return Store(SqliteBackend(text))

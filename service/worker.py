@@ -1,9 +1,8 @@
 """An identification worker process: `python -m hysid_service.worker PARENT_PID JOB_FD RESULT_FD`.
 
-It reads (config, record, state) jobs from one pipe and writes ("ok", estimate) or ("error", reason)
-to the other. It ends with its service however the service ends: the kernel sends it SIGKILL when
-the service's thread that started it exits (PR_SET_PDEATHSIG), and it exits when its parent changes
-or its job pipe closes.
+It reads Jobs from one pipe and writes JobResults to the other (hysid_service.jobs). It ends with its
+service however the service ends: the kernel sends it SIGKILL when the service's thread that started it
+exits (PR_SET_PDEATHSIG), and it exits when its parent changes or its job pipe closes.
 """
 
 from __future__ import annotations
@@ -16,6 +15,7 @@ import threading
 from multiprocessing.connection import Connection
 
 PR_SET_PDEATHSIG = 1
+READY = "ready"  # the worker's first message: its imports are done
 
 
 def die_with_parent(parent: int) -> None:
@@ -40,18 +40,18 @@ def main(argv: list[str]) -> int:
     parent, job_fd, result_fd = (int(a) for a in argv[:3])
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the service, which ends its workers
-    from hysid_service.jobs import run_identification  # after the watch: imports take a second
+    from hysid_service.jobs import JobResult, run_identification  # after the watch: imports take a second
     jobs, results = Connection(job_fd, writable=False), Connection(result_fd, readable=False)
-    results.send(("ready", os.getpid()))
+    results.send(READY)
     while True:
         try:
-            config, record, state = jobs.recv()
+            job = jobs.recv()
         except (EOFError, OSError):
             return 0
         try:
-            results.send(("ok", run_identification(config, record, state)))
+            results.send(run_identification(job))
         except Exception as exc:  # the job's failure is its record's, reported; the worker goes on
-            results.send(("error", f"{type(exc).__name__}: {exc}"))
+            results.send(JobResult(error=f"{type(exc).__name__}: {exc}"))
 
 
 if __name__ == "__main__":

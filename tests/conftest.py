@@ -67,6 +67,42 @@ def pytest_sessionfinish(session, exitstatus):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
+#: the markers of tests that need infrastructure .ci/run installs: in CI such a test may not skip
+INFRASTRUCTURE = ("service", "postgres", "wine", "browser")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under CI a test of some infrastructure that skips fails instead, with the skip's reason: CI installs
+    all of it (.ci/run), so a skip there would hide a missing install step."""
+    outcome = yield
+    report = outcome.get_result()
+    marks = [m for m in INFRASTRUCTURE if item.get_closest_marker(m)]
+    if os.environ.get("CI") and report.skipped and marks and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"CI installs the infrastructure of {', '.join(marks)}, yet the test skipped: {reason}"
+
+
+@pytest.fixture(scope="session")
+def postgres_server():
+    """A PostgreSQL server for the session (tests/pg_server.py); skips naming what is missing."""
+    from pg_server import MISSING, PostgresServer, binaries
+    if binaries() is None:
+        pytest.skip(MISSING)
+    server = PostgresServer().start()
+    yield server
+    server.close()
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def store_url(request, tmp_path) -> str:
+    """A fresh store of each backend: a SQLite file, or a new database on the session's PostgreSQL server."""
+    if request.param == "sqlite":
+        return str(tmp_path / "db.sqlite")
+    return request.getfixturevalue("postgres_server").database()
+
+
 @pytest.fixture(scope="session")
 def record():
     from hysid import el_centro

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_service import CHANNELS, ServiceProcess, config, estimates, make_record, wait_for
+from service_helpers import CHANNELS, ServiceProcess, config, estimates, make_record, wait_for
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import fmpy
 import pytest
-from test_service import config, estimates, free_port, make_record, wait_for
+from service_helpers import config, estimates, free_port, make_record, wait_for
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError, Stream

@@ -24,7 +24,7 @@ from hysid.problem import Problem, add_noise
 zenoh = pytest.importorskip("zenoh")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import browser  # noqa: E402
-from test_service import ServiceProcess, wait_for  # noqa: E402
+from service_helpers import ServiceProcess, wait_for  # noqa: E402
 
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
 from hysid_service.report import parse_when  # noqa: E402

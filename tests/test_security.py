@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from conftest import REPO
-from test_service import config, free_port, make_record
+from service_helpers import config, free_port, make_record
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError, Stream

@@ -20,53 +20,20 @@ from hysid.identify import Options, identify
 from hysid.problem import DEFAULT_PRIOR, Problem, add_noise
 
 zenoh = pytest.importorskip("zenoh")
+from service_helpers import (  # noqa: E402
+    CHANNELS,
+    IDENTIFY,
+    ServiceProcess,
+    config,
+    estimates,
+    free_port,
+    make_record,
+    wait_for,
+)
+
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
 
-IDENTIFY = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "n[1]"]
-CHANNELS = [f"a[{i}]" for i in range(1, 6)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class ServiceProcess:
-    """`hysid serve` in a subprocess on a free loopback port."""
-
-    def __init__(self, db, *extra: str) -> None:
-        self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.db, self.extra = str(db), extra
-        self.proc = None
-
-    def start(self) -> ServiceProcess:
-        self.proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--listen", self.endpoint,
-                                      "--db", self.db, *self.extra], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
-        end = time.monotonic() + 90
-        while time.monotonic() < end:  # up once its liveliness token is there (declared last)
-            if self.proc.poll() is not None:
-                break
-            try:
-                with Client(self.endpoint, timeout=2.0) as c:
-                    if list(c.session.liveliness().get("hysid/_alive/**", timeout=1.0)):
-                        return self
-            except ServiceError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError("service did not come up: " + self.stop())
-
-    def stop(self, sig=signal.SIGTERM) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            out, _ = self.proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _ = self.proc.communicate()
-        return out or ""
+pytestmark = pytest.mark.service
 
 
 @pytest.fixture
@@ -77,37 +44,19 @@ def service(tmp_path):
     assert svc.proc.returncode == 0, log  # SIGTERM closes every declaration and the session
 
 
-def config(building: Building) -> dict:
-    return {"building": building.to_dict(), "identify": IDENTIFY, "measured": CHANNELS}
+@pytest.fixture
+def service_on(store_url):
+    """The service on each backend (SQLite, PostgreSQL): for the tests that prove the store's behaviour."""
+    svc = ServiceProcess(store_url, "--gap-timeout", "2").start()
+    yield svc
+    log = svc.stop()
+    assert svc.proc.returncode == 0, log
 
-
-def make_record(rid: str, building: Building, seed: int, duration: float = 4.0) -> dict:
-    rec = el_centro(duration)
-    with Simulator(5, outputs=CHANNELS) as sim:
-        r = sim.run(building, rec)
-    noisy = add_noise({c: r[c] for c in CHANNELS}, 0.05, np.random.default_rng(seed))
-    return record_from_arrays(rid, rec.dt, rec.ag, noisy)
-
-
-def wait_for(fn, timeout: float = 90.0, every: float = 0.3):
-    end = time.time() + timeout
-    while time.time() < end:
-        value = fn()
-        if value:
-            return value
-        time.sleep(every)
-    raise AssertionError("condition not met in time")
-
-
-def estimates(client: Client, structure: str) -> list[dict]:
-    return client.request(f"hysid/{structure}/estimates")["estimates"]
-
-
-def test_record_in_estimate_out_equal_to_the_library(service):
+def test_record_in_estimate_out_equal_to_the_library(service_on):
     truth = Building.yielding()
     record = make_record("r1", truth, seed=1)
     got = []
-    with Client(service.endpoint) as c:
+    with Client(service_on.endpoint) as c:
         c.watch("b1", lambda kind, p: got.append((kind, p)))
         assert c.configure("b1", config(truth))["ok"]
         ack = c.send("b1", record)
@@ -188,8 +137,8 @@ def test_every_bad_input_gets_an_error_reply_with_a_code_and_the_service_goes_on
     assert "Traceback" not in out and "internal error" not in out, out
 
 
-def test_kill_9_and_restart_loses_no_acknowledged_record(tmp_path):
-    svc = ServiceProcess(tmp_path / "db.sqlite").start()
+def test_kill_9_and_restart_loses_no_acknowledged_record(store_url):
+    svc = ServiceProcess(store_url).start()
     acked = []
     with Client(svc.endpoint) as c:
         c.configure("b4", config(Building.paper()))
@@ -197,7 +146,7 @@ def test_kill_9_and_restart_loses_no_acknowledged_record(tmp_path):
             acked.append(c.send("b4", make_record(f"r{i}", Building.paper(), seed=i))["record_id"])
     os.kill(svc.proc.pid, signal.SIGKILL)
     svc.proc.wait()
-    svc2 = ServiceProcess(tmp_path / "db.sqlite").start()
+    svc2 = ServiceProcess(store_url).start()
     try:
         with Client(svc2.endpoint) as c:
             stored = [r["record_id"] for r in c.request("hysid/b4/records")["records"]]
@@ -432,10 +381,10 @@ def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_p
         svc.stop()
 
 
-def test_records_of_a_structure_are_applied_in_arrival_order_under_two_workers(tmp_path):
+def test_records_of_a_structure_are_applied_in_arrival_order_under_two_workers(store_url):
     """Two structures, five records each sent in a burst, two workers: each structure's estimates follow
     its records' arrival order, each started from the estimate before it."""
-    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2").start()
+    svc = ServiceProcess(store_url, "--workers", "2").start()
     try:
         with Client(svc.endpoint) as c:
             for s in ("o1", "o2"):

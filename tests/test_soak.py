@@ -8,7 +8,7 @@ import time
 from contextlib import closing
 
 import numpy as np
-from test_service import ServiceProcess, config, make_record, wait_for
+from service_helpers import ServiceProcess, config, make_record, wait_for
 
 from hysid import Building
 from hysid_service.client import Client

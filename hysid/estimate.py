@@ -1,0 +1,103 @@
+"""One estimate of a structure's parameters, as it is published and stored: the fit of a record folded
+into the structure's posterior (hysid.sequential.Update) with what the monitoring adds (the records
+folded, the change test, the service's ids). One shape for the service, its report and the CLI."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hysid.sequential import Update
+
+#: the fit's summary (IdentificationResult.to_dict) that an estimate carries; the rest (the iteration
+#: history, the covariance: the posterior holds it) stays out of the published payload
+FIT_FIELDS = ("parameters", "std", "interval", "prior_std", "data_share", "flags", "initial", "converged", "reason",
+              "iterations", "simulations", "wall_time", "cost", "chi2", "undetermined", "prior_dominated",
+              "singular_values", "correlation", "noise_estimate", "fit_test", "restarts", "profiles")
+
+
+@dataclass
+class Estimate:
+    """What one record told about a structure: the parameters by FMU name with their posterior std, 95 %
+    interval, prior std and data share (against the structure's initial prior), the fit's diagnostics,
+    the records it used and the change test's state. JSON field names are the documented interface
+    (README, key space; docs/schema.json)."""
+
+    parameters: dict[str, float]
+    std: dict[str, float | None]
+    interval: dict[str, list[float | None]]
+    prior_std: dict[str, float | None]
+    data_share: dict[str, float]
+    flags: dict[str, list[str]]
+    initial: dict[str, float]
+    converged: bool
+    reason: str
+    iterations: int
+    simulations: int
+    wall_time: float
+    cost: float
+    chi2: float | None
+    undetermined: list[str]
+    prior_dominated: list[str]
+    singular_values: list[float]
+    correlation: list[list[float | None]]
+    noise_estimate: list[dict[str, float]] | dict | None
+    fit_test: dict[str, Any] | None
+    restarts: Any
+    profiles: dict[str, Any] | None
+    record_ids: list[str] = field(default_factory=list)  # the records the fit used: the block's, the new one last
+    folded: bool = True  # False: no parameter set explained the record; the posterior was left as it was
+    conflict: bool = False  # the record disagreed with the posterior and was fitted afresh
+    records_folded: int = 0
+    first_record: str | None = None
+    alerts: list[dict] = field(default_factory=list)
+    cusum: dict[str, float] = field(default_factory=dict)  # each stiffness's CUSUM statistic
+    alert_threshold: float | None = None
+    alert_rate: float | None = None
+    previous_estimate: int | None = None  # the id of the structure's estimate before this one
+    timing: dict[str, float] = field(default_factory=dict)
+    structure: str | None = None  # set by the service: the structure, the estimate's id, its commit time
+    id: int | None = None
+    created: float | None = None
+
+    @classmethod
+    def from_update(cls, up: Update, threshold: float | None = None, alert_rate: float | None = None,
+                    previous_estimate: int | None = None, timing: dict[str, float] | None = None) -> Estimate:
+        """The estimate of one record folded in: the fit's summary, its data share and flags against the
+        structure's initial prior (what all its records told), the posterior's records and CUSUMs."""
+        fit = up.result.to_dict()
+        summary = {k: fit[k] for k in FIT_FIELDS}
+        summary["data_share"], summary["prior_dominated"] = up.data_share, up.prior_dominated
+        summary["flags"] = {n: [f for f in flags if f != "prior-dominated"] +
+                            (["prior-dominated"] if n in up.prior_dominated else [])
+                            for n, flags in fit["flags"].items()}
+        post = up.posterior
+        return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
+                   records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
+                   alerts=[a.to_dict() for a in up.alarms],
+                   cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
+                   alert_rate=alert_rate, previous_estimate=previous_estimate, timing=dict(timing or {}))
+
+    def committed(self, structure: str, estimate_id: int, created: float) -> Estimate:
+        """The same estimate as stored: with its structure, id and commit time."""
+        return replace(self, structure=structure, id=estimate_id, created=created)
+
+    def to_json(self) -> dict:
+        """The published payload (a JSON object; the service's ids are left out until they are set)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in ("structure", "id", "created"):
+            if out[name] is None:
+                del out[name]
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict) -> Estimate:
+        """An estimate from its payload; fields unknown here (a newer service's) are left out. ValueError
+        naming the fields that are missing."""
+        known = {f.name for f in fields(cls)}
+        required = [f.name for f in fields(cls) if f.name in FIT_FIELDS]
+        missing = [n for n in required if n not in data]
+        if missing:
+            raise ValueError(f"an estimate needs the fields {missing}")
+        return cls(**{k: v for k, v in data.items() if k in known})
