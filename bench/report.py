@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from test_service import ServiceProcess, wait_for  # noqa: E402  the tests' service in its own process
+from service_helpers import ServiceProcess, wait_for  # noqa: E402  the tests' service in its own process
 
 from hysid import Building, Simulator, el_centro  # noqa: E402
 from hysid.problem import add_noise  # noqa: E402

@@ -79,7 +79,7 @@ class Estimate:
                    cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, previous_estimate=previous_estimate, timing=dict(timing or {}))
 
-    def committed(self, structure: str, estimate_id: int, created: float) -> Estimate:
+    def committed(self, structure: str, estimate_id: int | None, created: float | None) -> Estimate:
         """The same estimate as stored: with its structure, id and commit time."""
         return replace(self, structure=structure, id=estimate_id, created=created)
 

@@ -192,6 +192,7 @@ class Pipeline:
         except Exception as exc:  # the estimate is still committed: an alert that fails is reported
             alerts, problem = [], f"record {rid}: alert check failed: {exc}"
             log.warning("alert check of %s/%s failed: %s", s, rid, exc)
+        est = est.committed(s, None, None)  # stored with its structure, as published
         eid, created = self._commit(claim, est, result.posterior, alerts, problem)
         return [self.publish(est.committed(s, eid, created), alerts)]
 

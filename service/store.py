@@ -245,7 +245,7 @@ class Store:
                 f"UPDATE structures SET epoch = epoch + 1, lease_owner = ?, lease_expires = {now} + ? WHERE name = ? "
                 "RETURNING epoch, folded_seq, config, config_version", (owner, lease, row[0]))
             c = Claim(row[0], int(epoch), owner, config=json.loads(config), config_version=int(version))
-            c.unpublished = [dict(json.loads(d), id=int(i), created=t) for i, t, d in tx.execute(
+            c.unpublished = [dict(json.loads(d), structure=c.structure, id=int(i), created=t) for i, t, d in tx.execute(
                 "SELECT id, created, data FROM estimates WHERE structure = ? AND published = 0 ORDER BY id",
                 (c.structure,)).rows]
             head = tx.one("SELECT record_id, attempts FROM records WHERE structure = ? AND seq = ?",
@@ -367,15 +367,19 @@ class Store:
                             (structure, structure, record_id, record_id))
         return [StreamState(r[0], r[1], int(r[2]), int(r[3]), int(r[4]), float(r[5]), r[6]) for r in rows]
 
-    def end_stream(self, structure: str, record_id: str, reason: str) -> bool:
-        """Drop a stream's chunks and remember the record as a gap (never identified, unless sent again);
-        False when another instance ended or completed it first."""
+    def end_stream(self, structure: str, record_id: str, reason: str) -> str | None:
+        """Drop a stream's chunks and remember the record as a gap (never identified, unless sent again):
+        "gap"; "stored" when the record is stored already (the chunks were late copies of a completed
+        stream: no gap); None when another instance ended or completed it first."""
         with self.db.transaction() as tx:
             if tx.execute("DELETE FROM chunks WHERE structure = ? AND record_id = ?", (structure, record_id)
                           ).rowcount == 0:
-                return False
+                return None
+            row = tx.one("SELECT status FROM records WHERE structure = ? AND record_id = ?", (structure, record_id))
+            if row and row[0] != "gap":
+                return "stored"
             self._gap(tx, structure, record_id, reason)
-            return True
+            return "gap"
 
     def add_gap(self, structure: str, record_id: str, error: str) -> None:
         """Remember a streamed record that cannot be completed (never identified)."""

@@ -105,12 +105,15 @@ class Streams:
         if ack["status"] != "taken":
             self._receipt(s, st.box, rid, ack["status"])
 
-    def _give_up(self, st: StreamState, reason: str, exc: Exception) -> None:
-        """End the stream as a gap (if no other instance ended or completed it first) and say so."""
+    def _give_up(self, st: StreamState, reason: str, exc: Exception, refused: bool = True) -> None:
+        """End the stream as a gap (if no other instance ended or completed it first) and say so. An
+        incomplete stream (`refused` False) of a record already stored ends quietly: its chunks were late
+        copies (recovered, or received by another instance) of a stream that completed."""
         s, rid = st.structure, st.record_id
         with self._lock:
             self._deferred.discard((s, rid))
-        if not self.store.end_stream(s, rid, reason):
+        ended = self.store.end_stream(s, rid, reason)
+        if ended is None or (ended == "stored" and not refused):
             return
         log.warning("streamed record %s/%s: %s", s, rid, reason)
         self.publisher.put(key(s, "status", "events"), {"record_id": rid, "gap": reason})
@@ -124,7 +127,7 @@ class Streams:
                 self._assemble(st, now)
             elif now - st.last > self.gap_timeout:
                 reason = f"stream incomplete: {st.stored} of {st.count} chunks after {self.gap_timeout:g} s"
-                self._give_up(st, reason, SchemaError(reason))
+                self._give_up(st, reason, SchemaError(reason), refused=False)
 
     def janitor(self, stop: threading.Event, every: float = 1.0) -> None:
         """Sweep every `every` s until `stop`."""

@@ -7,7 +7,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ import pytest
 
 from hysid import Building, Simulator, el_centro
 from hysid.identify import Options, identify
-from hysid.problem import DEFAULT_PRIOR, Problem, add_noise
+from hysid.problem import DEFAULT_PRIOR, Problem
 
 zenoh = pytest.importorskip("zenoh")
 from service_helpers import (  # noqa: E402
