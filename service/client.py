@@ -82,6 +82,9 @@ class Client:
         try:
             answer = json.loads(data)
         except ValueError:
+            if not ok:  # zenoh's own error (e.g. the answering instance went away mid-query): ask again
+                raise ServiceError(f"no answer on {key_expr}: the network replied "
+                                   f"{data[:200].decode(errors='replace')!r}", "no_reply") from None
             raise ServiceError(f"reply on {key_expr} is not JSON", "internal") from None
         if not ok:
             raise ServiceError(answer.get("error", str(answer)), answer.get("code"))

@@ -136,8 +136,9 @@ class Handlers:
         svc = self.svc
         n = svc.limits.max_listing
         latest = svc.store.latest_estimate(s)
+        running = svc.store.running(s) or (None, None)
         return {"structure": s, "service": svc.instance, "records": svc.store.counts(s), "queue": svc.store.backlog(),
-                "running": svc.store.running(s), "latest_estimate": latest["id"] if latest else None,
+                "running": running[0], "running_on": running[1], "latest_estimate": latest["id"] if latest else None,
                 "latest_converged": latest["converged"] if latest else None,
                 "latest_reason": latest["reason"] if latest else None,
                 "last_error": svc.store.last_error(s), "limits": svc.limits.to_json(),

@@ -332,12 +332,13 @@ class Store:
                 tx.execute("UPDATE records SET attempts = attempts - 1 WHERE structure = ? AND seq = ? AND "
                            "attempts > 0", (c.structure, c.seq))
 
-    def running(self, structure: str) -> str | None:
-        """The record a worker is folding now (its structure's lease held), None when none is."""
-        rows = self.db.read(f"SELECT r.record_id FROM structures s JOIN records r ON r.structure = s.name AND "
-                            f"r.seq = s.folded_seq + 1 WHERE s.name = ? AND r.attempts > 0 AND s.lease_expires >= "
-                            f"{self.db.now}", (structure,))
-        return rows[0][0] if rows else None
+    def running(self, structure: str) -> tuple[str, str] | None:
+        """The record a worker is folding now (its structure's lease held) and the instance that holds the
+        lease, None when none is."""
+        rows = self.db.read(f"SELECT r.record_id, s.lease_owner FROM structures s JOIN records r ON r.structure = "
+                            f"s.name AND r.seq = s.folded_seq + 1 WHERE s.name = ? AND r.attempts > 0 AND "
+                            f"s.lease_expires >= {self.db.now}", (structure,))
+        return (rows[0][0], rows[0][1]) if rows else None
 
     # ---------------------------------------------------------------- chunks of streamed records
     def add_chunk(self, structure: str, record_id: str, index: int, count: int, data: dict, samples: int,

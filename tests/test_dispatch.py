@@ -55,7 +55,7 @@ def test_claims_follow_arrival_order_oldest_first_one_claim_per_structure(store)
     second = store.claim("w2", 30, 3)
     assert (second.structure, second.record_id) == ("b", "b1")  # a's next waits for a1: b's oldest is next
     assert store.claim("w3", 30, 3) is None  # both structures are claimed: nothing may start
-    assert store.running("a") == "a1" and store.running("b") == "b1"
+    assert store.running("a") == ("a1", "w1") and store.running("b") == ("b1", "w2")
     store.commit(second, _estimate("b1"))
     store.published(second, [])
     assert store.claim("w2", 30, 3).record_id == "b2"
@@ -345,7 +345,7 @@ def test_listings_are_bounded_to_the_latest(tmp_path):
         Query.key_expr = "hysid/b1/status"
         status = svc.handlers.status(Query())
         assert status["records"] == {"pending": 5, "gap": 1} and [g["record_id"] for g in status["gaps"]] == ["g"]
-        assert status["queue"] == 5 and status["running"] is None
+        assert status["queue"] == 5 and status["running"] is None and status["running_on"] is None
     finally:
         svc.store.close()
         svc.exports.close()
