@@ -6,10 +6,12 @@ from __future__ import annotations
 import json
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -113,6 +115,11 @@ class Instance:
                 self._drain.start()  # keep the pipe drained, the log kept for stop()
                 return self
         raise RuntimeError("service did not come up: " + seen + self.stop())
+
+    def records(self) -> list[str]:
+        """structure/record of every record in its SQLite store, sorted."""
+        with closing(sqlite3.connect(self.db)) as con:
+            return sorted(f"{r[0]}/{r[1]}" for r in con.execute("SELECT structure, record_id FROM records"))
 
     def stop(self, sig=signal.SIGTERM) -> str:
         if self.proc.poll() is None:

@@ -31,7 +31,7 @@ def _senders(endpoint: str, structure: str, n_clients: int, per_client: int, pay
             for i in range(per_client):
                 rid = f"c{k}-{i}"
                 try:
-                    ack = c.send(structure, dict(payload, record_id=rid), retries=12, backoff=0.25)
+                    ack = c.send(structure, dict(payload, record_id=rid), retries=16, backoff=0.1)
                     with lock:
                         acked.append((rid, ack["status"]))
                 except ServiceError as exc:
@@ -52,14 +52,24 @@ def _stored(db) -> list[str]:
 @pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
 def test_service_lost_during_ingest_loses_and_duplicates_nothing(tmp_path, how):
     """SIGKILL (a crash) or SIGTERM (the hub link dropped) while 3 clients send; the service comes back
-    on the same endpoint, the clients retry: every record acknowledged, each stored exactly once."""
+    on the same endpoint, the clients retry: every record acknowledged, each stored exactly once.
+    (bench/service_faults.py runs the same faults with 3 x 80 records.)"""
+    lost_during_ingest(tmp_path, how, per_client=24, lose_after=12)
+
+
+def lost_during_ingest(tmp_path: Path, how: int, per_client: int, lose_after: int) -> dict[str, float]:
+    """The fault of the test above: 3 clients send `per_client` records each, the service is lost after
+    `lose_after` acknowledgements and comes back; the phases' seconds."""
     db = tmp_path / "db.sqlite"
+    t0 = time.monotonic()
     svc = ServiceProcess(db).start()
     with Client(svc.endpoint) as c:
         c.configure("f", config(Building.paper()))
     payload = make_record("x", Building.paper(), seed=1)
-    threads, acked, errors = _senders(svc.endpoint, "f", 3, 80, payload)
-    wait_for(lambda: len(acked) >= 30, every=0.005)
+    phases = {"start": time.monotonic() - t0}
+    threads, acked, errors = _senders(svc.endpoint, "f", 3, per_client, payload)
+    wait_for(lambda: len(acked) >= lose_after, every=0.005)
+    phases["before loss"] = time.monotonic() - t0
     svc.proc.send_signal(how)
     at_loss = len(acked)
     svc.proc.wait(timeout=60)
@@ -67,18 +77,23 @@ def test_service_lost_during_ingest_loses_and_duplicates_nothing(tmp_path, how):
     again = ServiceProcess(db)
     again.port, again.endpoint = svc.port, svc.endpoint  # the same endpoint the clients know
     again.start()
+    phases["back"] = time.monotonic() - t0
     try:
         for t in threads:
             t.join(timeout=240)
+        phases["all acknowledged"] = time.monotonic() - t0
         assert not errors, errors[:3]
         ids = [rid for rid, _ in acked]
-        assert at_loss < 3 * 80  # the service went away in the middle of the sending
-        assert sorted(ids) == sorted(f"c{k}-{i}" for k in range(3) for i in range(80))
+        assert at_loss < 3 * per_client  # the service went away in the middle of the sending
+        assert sorted(ids) == sorted(f"c{k}-{i}" for k in range(3) for i in range(per_client))
         stored = _stored(db)
         assert sorted(stored) == sorted(ids)  # every acknowledged record, once
         assert any(status == "stored" for _, status in acked)
     finally:
         again.stop()
+    print(f"\nservice lost during ingest ({signal.Signals(how).name}): " +
+          ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()))
+    return phases
 
 
 def test_locked_database_refuses_ingest_clearly_and_keeps_earlier_data(tmp_path):

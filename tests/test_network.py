@@ -1,14 +1,14 @@
 """The service on a real router network: two zenoh routers linked on loopback, the service a client
 of one, data boxes clients of the other; a router restart while boxes send; two service instances,
-each owning its structures."""
+one store."""
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sqlite3
 import subprocess
-import sys
 import threading
 import time
 from contextlib import closing
@@ -16,69 +16,12 @@ from pathlib import Path
 
 import fmpy
 import pytest
-from service_helpers import config, estimates, free_port, make_record, wait_for
+from service_helpers import Instance, Router, config, estimates, make_record, wait_for
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError, Stream
 
 HERE = Path(__file__).parent
-
-
-class Router:
-    """A zenoh router in its own process, restartable on the same endpoint."""
-
-    def __init__(self, connect: list[str] | None = None) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.connect = connect or []
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> Router:
-        self.proc = subprocess.Popen([sys.executable, str(HERE / "zenoh_router.py"), self.endpoint, *self.connect],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        assert self.proc.stdout.readline().strip() == "router up"
-        return self
-
-    def stop(self, sig=signal.SIGTERM) -> None:
-        if self.proc and self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            self.proc.communicate(timeout=30)
-
-
-class Instance:
-    """`hysid serve` as a zenoh client of `router`."""
-
-    def __init__(self, tmp: Path, name: str, router: Router, *extra: str) -> None:
-        self.db = tmp / f"{name}.sqlite"
-        self.conf = tmp / f"{name}.json5"
-        self.conf.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [router.endpoint]},
-                                         "scouting": {"multicast": {"enabled": False}}}))
-        self.extra, self.proc, self.instance = extra, None, None
-
-    def start(self, wait_with: Client | None = None) -> Instance:
-        self.proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--db", str(self.db),
-                                      "--zenoh-config", str(self.conf), *self.extra],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        seen = ""
-        while line := self.proc.stdout.readline():  # "hysid service <id> serving ...", printed once it is up
-            seen += line
-            if line.startswith("hysid service") and "serving" in line:
-                self.instance = line.split()[2]
-                self._log = [seen]
-                self._drain = threading.Thread(target=lambda: self._log.append(self.proc.stdout.read()), daemon=True)
-                self._drain.start()  # keep the pipe drained, the log kept for stop()
-                return self
-        raise RuntimeError("service did not come up: " + seen + self.stop())
-
-    def stop(self, sig=signal.SIGTERM) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        self.proc.wait(timeout=30)
-        self._drain.join(timeout=10)
-        return "".join(self._log)
-
-    def records(self) -> list[str]:
-        with closing(sqlite3.connect(self.db)) as con:
-            return sorted(f"{r[0]}/{r[1]}" for r in con.execute("SELECT structure, record_id FROM records"))
 
 
 @pytest.fixture
@@ -192,33 +135,47 @@ def test_router_restart_while_boxes_send_loses_nothing_acknowledged(network, tmp
         svc.stop()
 
 
-def test_two_instances_own_their_structures(network, tmp_path):
-    """Two instances on one network, each owning its structures, one box talking to both; a third
-    claiming an owned structure refuses to start and names the owner; ending one leaves the other's
-    structures served."""
+@pytest.mark.postgres
+def test_instances_of_one_store_answer_each_query_once_and_another_store_may_not_join(network, tmp_path,
+                                                                                       postgres_server):
+    """Two instances of one PostgreSQL store behind router A, a box on router B: each query gets exactly one
+    reply (queryables declared complete), each record is stored once whichever instance takes it; an instance
+    of another store refuses to start naming it; the answering instance killed, the other answers at once
+    and folds what comes."""
     a, b = network
-    one = Instance(tmp_path, "one", a, "--structures", "s1").start()
-    two = Instance(tmp_path, "two", a, "--structures", "s2,s3").start()
+    url = postgres_server.database()
+    one = Instance(tmp_path, "one", a, db=url).start()
+    two = Instance(tmp_path, "two", a, db=url).start()
     try:
         with _box(b) as box:
-            for s in ("s1", "s2"):
-                wait_for(lambda s=s: box.configure(s, config(Building.paper())), timeout=30)
-                assert box.send(s, make_record("r", Building.paper(), seed=4))["status"] == "stored"
-            assert one.records() == ["s1/r"] and two.records() == ["s2/r"]
-            assert box.request("hysid/s1/status")["service"] == one.instance
-            assert box.request("hysid/s2/status")["service"] == two.instance
-            third = Instance(tmp_path, "three", b, "--structures", "s3,s4")
-            third.proc = subprocess.Popen([sys.executable, "-m", "hysid.cli", "serve", "--db", str(third.db),
-                                           "--zenoh-config", str(third.conf), *third.extra],
-                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            out, err = third.proc.communicate(timeout=60)
-            assert third.proc.returncode == 2, (out, err)
-            assert f"structure 's3' is already served by instance {two.instance}" in err, err
-            one.stop()
-            with pytest.raises(ServiceError, match="no reply"):
-                box.request("hysid/s1/status", timeout=2.0)
-            assert box.send("s2", make_record("after", Building.paper(), seed=5))["status"] == "stored"
-            wait_for(lambda: len(estimates(box, "s2")) == 2, timeout=120)
+            wait_for(lambda: box.configure("s1", config(Building.paper())), timeout=30)
+            for _ in range(10):
+                replies = box.get("hysid/s1/status")
+                assert len(replies) == 1 and replies[0][0], replies
+            listing = box.get("hysid/_structures")
+            assert len(listing) == 1 and json.loads(listing[0][1])["structures"] == ["s1"]
+            answering = box.request("hysid/s1/status")["service"]
+            assert answering in (one.instance, two.instance)
+            assert box.send("s1", make_record("r1", Building.paper(), seed=4))["status"] == "stored"
+            wait_for(lambda: len(estimates(box, "s1")) == 1, timeout=120)
+            other = Instance(tmp_path, "other", b)  # its own SQLite file: another store
+            out = subprocess.run(other.command(), capture_output=True, text=True, timeout=60)
+            assert out.returncode == 2 and "serves another store" in out.stderr, (out.stdout, out.stderr)
+            victim, survivor = (one, two) if one.instance == answering else (two, one)
+            os.kill(victim.proc.pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            status = wait_for(lambda: _answer(box, "hysid/s1/status"), timeout=15, every=0.05)
+            print(f"\nthe killed instance's queryables left the routing after {time.monotonic() - t0:.2f} s")
+            assert status["service"] == survivor.instance
+            assert box.send("s1", make_record("r2", Building.paper(), seed=5))["status"] == "stored"
+            wait_for(lambda: len(estimates(box, "s1")) == 2, timeout=120)
     finally:
         for inst in (one, two):
             inst.stop()
+
+
+def _answer(box: Client, key: str) -> dict | None:
+    try:
+        return box.request(key, timeout=1.0)
+    except ServiceError:
+        return None

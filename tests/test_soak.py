@@ -1,4 +1,5 @@
-"""Load and soak: 10 concurrent clients x 100 records on loopback, bounded in count and time."""
+"""Load and soak: concurrent clients sending records on loopback, bounded in count and time: 10 clients
+x 10 records in the default suite, 10 x 100 as a benchmark (`pytest -m slow tests/test_soak.py -s`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import time
 from contextlib import closing
 
 import numpy as np
+import pytest
 from service_helpers import ServiceProcess, config, make_record, wait_for
 
 from hysid import Building
@@ -21,10 +23,24 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+pytestmark = [pytest.mark.service, pytest.mark.soak]
+
+
+def test_ten_clients_ten_records_each(tmp_path):
+    soak(tmp_path, clients=10, per_client=10)
+
+
+@pytest.mark.slow
 def test_ten_clients_hundred_records_each(tmp_path):
+    soak(tmp_path, clients=10, per_client=100)
+
+
+def soak(tmp_path, clients: int, per_client: int) -> None:
+    """`clients` clients send `per_client` records each at once: every one acknowledged once, stored, and
+    identified; the service's memory flat once every client sent a fifth of its records."""
     db = tmp_path / "db.sqlite"
     svc = ServiceProcess(db, "--workers", "2", "--queue", "2000").start()
-    clients, per_client = 10, 100
+    total = clients * per_client
     payload = make_record("x", Building.yielding(), seed=1)
     latencies, acked, failures, lock = [], [], [], threading.Lock()
     try:
@@ -45,7 +61,7 @@ def test_ten_clients_hundred_records_each(tmp_path):
                     with lock:
                         latencies.append(time.perf_counter() - t)
                         acked.append((ack["record_id"], ack["status"]))
-                    if k == 0 and i % 20 == 0:
+                    if k == 0 and i % max(1, per_client // 5) == 0:
                         rss.append(_rss_mb(svc.proc.pid))
 
         t0 = time.perf_counter()
@@ -59,9 +75,9 @@ def test_ten_clients_hundred_records_each(tmp_path):
         assert sorted(r for r, _ in acked) == sorted(f"{k}-{i}" for k in range(clients) for i in range(per_client))
         assert all(status == "stored" for _, status in acked)  # each acknowledged once, none a duplicate
         with closing(sqlite3.connect(db)) as con:
-            assert con.execute("SELECT COUNT(*), COUNT(DISTINCT record_id) FROM records").fetchone() == (1000, 1000)
+            assert con.execute("SELECT COUNT(*), COUNT(DISTINCT record_id) FROM records").fetchone() == (total, total)
         with Client(svc.endpoint, timeout=30) as c:
-            wait_for(lambda: c.request("hysid/soak/status")["records"].get("identified", 0) == 1000, timeout=600,
+            wait_for(lambda: c.request("hysid/soak/status")["records"].get("identified", 0) == total, timeout=600,
                      every=1.0)
             n_est = len(c.request("hysid/soak/estimates")["estimates"])
         rss.append(_rss_mb(svc.proc.pid))
@@ -69,10 +85,10 @@ def test_ten_clients_hundred_records_each(tmp_path):
         print(f"\nsoak: {len(acked)} records from {clients} clients in {elapsed:.1f} s "
               f"({len(acked) / elapsed:.0f} records/s), ack latency p50 {np.percentile(lat, 50):.1f} ms "
               f"p99 {np.percentile(lat, 99):.1f} ms, {n_est} estimates, service RSS {rss[0]:.0f} -> "
-              f"{rss[1]:.0f} (after 20 records) -> {max(rss):.0f} MB")
-        assert n_est == 1000
-        # memory flat over the run: after the first 20 records (sessions, buffers, caches in place) the
-        # service's resident memory grows by less than 40 MB through the remaining 980 and their estimates
+              f"{rss[1]:.0f} (after a fifth of the records) -> {max(rss):.0f} MB")
+        assert n_est == total
+        # memory flat over the run: after a fifth of the records (sessions, buffers, caches in place) the
+        # service's resident memory grows by less than 40 MB through the remaining ones and their estimates
         assert max(rss[1:]) - rss[1] < 40, rss
     finally:
         svc.stop()
