@@ -127,10 +127,11 @@ def ingest_components(payload: dict, d: Path, n: int = 200) -> None:
     checks, and the durable commit (SQLite WAL, synchronous=FULL)."""
     from hysid_service.payloads import parse_config, parse_record
     from hysid_service.schema import Limits, validate
-    from hysid_service.store import Store
+    from hysid_service.store import open_store
     body, limits = json.dumps(payload).encode(), Limits()
     cfg, data = parse_config(config(), limits), json.loads(body)
-    store = Store(d / "components.sqlite")
+    store = open_store(d / "components.sqlite")
+    store.put_config("c", config())
 
     def ms(f) -> float:
         t = time.perf_counter()
@@ -140,7 +141,7 @@ def ingest_components(payload: dict, d: Path, n: int = 200) -> None:
     parts = {"JSON decode": ms(lambda i: json.loads(body)), "schema (fastjsonschema)": ms(lambda i: validate(data,
                                                                                                            "record")),
              "meaning checks": ms(lambda i: parse_record(data, cfg, limits, validated=True)),
-             "commit": ms(lambda i: store.add_record("c", dict(data, record_id=f"c{i}")))}
+             "commit": ms(lambda i: store.ingest("c", dict(data, record_id=f"c{i}")))}
     store.close()
     print("ingest components, ms per record: " + ", ".join(f"{k} {v:.2f}" for k, v in parts.items()))
 

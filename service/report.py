@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hysid.estimate import Estimate
 from hysid_service.client import Client, ServiceError
 from hysid_service.report_html import render, render_index, utc
 from hysid_service.schema import STRUCTURE, STRUCTURES, key
@@ -52,7 +53,7 @@ class Snapshot:
 
     structure: str
     config: dict
-    estimates: list[dict]
+    estimates: list[Estimate]
     estimates_truncated: bool
     records: list[dict]
     records_truncated: bool
@@ -76,10 +77,10 @@ def gather(client: Client, structure: str, since: float | None = None, until: fl
     listing = client.request(key(structure, "estimates") + (f"?{window}" if window else ""))
     records = client.request(key(structure, "records"))
     status = client.request(key(structure, "status"))
-    estimates = listing["estimates"]
+    estimates = [Estimate.from_json(e) for e in listing["estimates"]]
     record = None
     if estimates:
-        rid = estimates[-1]["record_ids"][-1]
+        rid = estimates[-1].record_ids[-1]
         # ';' separates selector parameters: such an id cannot be asked for by name (the latest identified
         # record is asked for instead, and kept only if it is the one)
         selector = key(structure, "record") + ("" if ";" in rid else f"?id={rid}")
@@ -146,16 +147,16 @@ def x_values(snap: Snapshot, by: str) -> tuple[np.ndarray, str]:
     """Each estimate's place on the x axis: its time (epoch s), or the number of its new record in the
     structure's arrival order (1 = the first record stored)."""
     if by == "time":
-        return np.array([e["created"] for e in snap.estimates], float), "time (UTC)"
+        return np.array([e.created for e in snap.estimates], float), "time (UTC)"
     total = sum((snap.status.get("records") or {}).values())
     offset = total - len(snap.records)  # records older than the listing
     number = {r["record_id"]: offset + i + 1 for i, r in enumerate(snap.records)}
-    return np.array([number.get(e["record_ids"][-1], np.nan) for e in snap.estimates], float), \
+    return np.array([number.get(e.record_ids[-1], np.nan) for e in snap.estimates], float), \
         "record (arrival order)"
 
 
 def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
-    where = {e["id"]: xi for e, xi in zip(snap.estimates, x)}
+    where = {e.id: xi for e, xi in zip(snap.estimates, x)}
     return [dict(a, x=where[a["estimate_id"]]) for a in snap.alerts if a.get("estimate_id") in where]
 
 
@@ -170,11 +171,12 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
     x, xlabel = x_values(snap, by)
     alerts = _alerts_on_axis(snap, x)
     dates = by == "time"
-    paths["sequence"] = plot_sequence(x, snap.estimates, out / "sequence.png", alerts=alerts, xlabel=xlabel,
+    payloads = [e.to_json() for e in snap.estimates]  # the figures read estimates as result dicts
+    paths["sequence"] = plot_sequence(x, payloads, out / "sequence.png", alerts=alerts, xlabel=xlabel,
                                       dates=dates, title=f"{snap.structure}: estimates +- 2 std (hollow: "
                                                          "prior-dominated; red: alert)")
-    if any(e.get("cusum") for e in snap.estimates):
-        paths["cusum"] = plot_cusum(x, snap.estimates, out / "cusum.png", alerts=alerts, xlabel=xlabel, dates=dates,
+    if any(e.cusum for e in snap.estimates):
+        paths["cusum"] = plot_cusum(x, payloads, out / "cusum.png", alerts=alerts, xlabel=xlabel, dates=dates,
                                     title=f"{snap.structure}: stiffness-loss test, CUSUM S of the standardized "
                                           "innovations and its alarm threshold h")
     if snap.record is None:
@@ -184,12 +186,12 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
     building = Building.from_dict(snap.config["building"])
     motion = GroundMotion(np.asarray(rec["ag"], float), float(rec["dt"]), rec["record_id"], float(rec.get("t0", 0.0)))
     sim = sims.get(building.levels, snap.config.get("input", "cubic"))
-    fitted = sim.run(building.with_values(latest["parameters"]), motion)
+    fitted = sim.run(building.with_values(latest.parameters), motion)
     channels = [c for c in snap.config["measured"] if c in rec["channels"]]
     measured = {c: np.asarray(rec["channels"][c], float) for c in channels}
     paths["fit"] = plot_fit(fitted.t, measured, {c: fitted[c] for c in channels}, out / "fit.png",
-                            f"record {rec['record_id']}: measured and fitted (estimate {latest['id']})")
-    noise = (latest.get("noise_estimate") or [{}])[-1]  # the record's own: the last of the records fitted
+                            f"record {rec['record_id']}: measured and fitted (estimate {latest.id})")
+    noise = (latest.noise_estimate or [{}])[-1]  # the record's own: the last of the records fitted
     fit = RecordFit(rec["record_id"], channels,
                     {c: float(np.sqrt(np.mean(measured[c] ** 2))) for c in channels},
                     {c: float(np.sqrt(np.mean((measured[c] - fitted[c]) ** 2))) for c in channels},
@@ -197,11 +199,11 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
     if building.nonlinear_stories():
         loops = {}
         try:
-            loops[f"first estimate ({first['id']}, {utc(first['created'])})"] = \
-                sim.run(building.with_values(first["parameters"]), motion)
+            loops[f"first estimate ({first.id}, {utc(first.created)})"] = \
+                sim.run(building.with_values(first.parameters), motion)
         except BuildingError:  # a first estimate of an earlier config (other names or levels): the latest alone
             pass
-        loops[f"latest estimate ({latest['id']}, {utc(latest['created'])})"] = fitted
+        loops[f"latest estimate ({latest.id}, {utc(latest.created)})"] = fitted
         paths["hysteresis"] = plot_hysteresis(loops, building, out / "hysteresis.png",
                                               f"record {rec['record_id']}: hysteresis")
     return paths, fit
@@ -231,7 +233,7 @@ class Row:
     """One structure on the index page."""
 
     structure: str
-    latest: dict | None = None
+    latest: Estimate | None = None
     changes: dict[str, tuple[float, bool]] = field(default_factory=dict)  # k[i] -> (relative change, significant)
     alerts: list[dict] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
@@ -255,11 +257,11 @@ def summarize(snap: Snapshot) -> Row:
               counts=snap.status.get("records") or {})
     if snap.estimates:
         first, last = snap.estimates[0], snap.estimates[-1]
-        for n, v in last["parameters"].items():
-            if n.startswith("k[") and first["parameters"].get(n):
-                a, b = (first.get("interval") or {}).get(n), (last.get("interval") or {}).get(n)
+        for n, v in last.parameters.items():
+            if n.startswith("k[") and first.parameters.get(n):
+                a, b = (first.interval or {}).get(n), (last.interval or {}).get(n)
                 apart = bool(a and b and None not in a + b and (b[1] < a[0] or b[0] > a[1]))
-                row.changes[n] = ((v - first["parameters"][n]) / first["parameters"][n], apart)
+                row.changes[n] = ((v - first.parameters[n]) / first.parameters[n], apart)
     return row
 
 

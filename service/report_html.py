@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from hysid.building import PARAMETER_UNITS
 
 if TYPE_CHECKING:
+    from hysid.estimate import Estimate
     from hysid_service.report import RecordFit, Row, Snapshot
 
 STATUSES = ("identified", "failed", "gap", "pending")
@@ -77,16 +78,16 @@ def _counts(counts: dict) -> str:
     return ", ".join(f"{counts.get(k, 0)} {k}" for k in STATUSES)
 
 
-def latest_rows(est: dict) -> list[list[str]]:
+def latest_rows(est: Estimate) -> list[list[str]]:
     """The latest estimate's table: parameter, unit, value, std, 95 % interval, prior std, data share, flags."""
     rows = []
-    for n, v in est["parameters"].items():
-        lo, hi = (est.get("interval") or {}).get(n) or (None, None)
-        flags = (est.get("flags") or {}).get(n) or []
+    for n, v in est.parameters.items():
+        lo, hi = (est.interval or {}).get(n) or (None, None)
+        flags = (est.flags or {}).get(n) or []
         rows.append([_e(n), _e(PARAMETER_UNITS.get(n.split("[")[0], "")), _num(v, ".6g"),
-                     _num(est["std"].get(n), ".3g"), f"[{_num(lo, '.6g')}, {_num(hi, '.6g')}]",
-                     _num((est.get("prior_std") or {}).get(n), ".3g"),
-                     _num((est.get("data_share") or {}).get(n), ".2f"),
+                     _num(est.std.get(n), ".3g"), f"[{_num(lo, '.6g')}, {_num(hi, '.6g')}]",
+                     _num((est.prior_std or {}).get(n), ".3g"),
+                     _num((est.data_share or {}).get(n), ".2f"),
                      f'<span class="flag">{_e(", ".join(flags))}</span>' if flags else ""])
     return rows
 
@@ -112,15 +113,15 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
     if not snap.estimates:
         return ["<p>No estimate yet" + (" in this window" if snap.since or snap.until else "") + ".</p>"]
     est = snap.estimates[-1]
-    test = est.get("fit_test") or {}
+    test = est.fit_test or {}
     fit_test = (f"; fit test: {_e(test.get('test', ''))} {_num(test.get('statistic'), '.3g')} against "
                 f"{_num(test.get('threshold'), '.3g')}, {'passed' if test.get('passed') else 'failed'}; the fit "
                 f"explains {_num(test.get('explained'), '.3f')} of the signal" if test else "")
-    converged = "converged" if est.get("converged") else "<b>not converged</b>"
+    converged = "converged" if est.converged else "<b>not converged</b>"
     return ["<h2>Latest estimate</h2>",
-            f'<p id="latest-meta">estimate {_e(est["id"])}, {utc(est["created"])} UTC, after record '
-            f'{_e(est["record_ids"][-1])} (records fitted together: {_e(", ".join(est["record_ids"]))}; '
-            f'{_e(est.get("records_folded", ""))} records folded in); {converged} ({_e(est.get("reason", ""))})'
+            f'<p id="latest-meta">estimate {_e(est.id)}, {utc(est.created)} UTC, after record '
+            f'{_e(est.record_ids[-1])} (records fitted together: {_e(", ".join(est.record_ids))}; '
+            f'{_e(est.records_folded)} records folded in); {converged} ({_e(est.reason or "")})'
             f"{fit_test}</p>",
             _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share", "flags"],
                    latest_rows(est), {2, 3, 4, 5, 6}),
@@ -138,7 +139,7 @@ def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
         out.append(_img("cusum", paths["cusum"], "CUSUM statistic of each story stiffness and its threshold"))
     if not snap.alerts:
         return out + ["<p>No alert.</p>"]
-    created = {e["id"]: e["created"] for e in snap.estimates}
+    created = {e.id: e.created for e in snap.estimates}
     rows = [[_e(a.get("estimate_id")), utc(created.get(a.get("estimate_id"))), _e(a.get("parameter")),
              _interval(a.get("before"), a.get("before_interval")), _interval(a.get("after"), a.get("after_interval")),
              _percent(a.get("change")), _num(a.get("statistic"), ".3g"), _num(a.get("threshold"), ".3g"),
@@ -193,7 +194,7 @@ def render_index(rows: list[Row], endpoint: str, truncated: bool, generated: flo
                     f"{alert_text(r.alerts[-1])}"
         else:
             state = "none"
-        latest = f"{_e(r.latest['id'])}, {utc(r.latest['created'])}" if r.latest else "none"
+        latest = f"{_e(r.latest.id)}, {utc(r.latest.created)}" if r.latest else "none"
         cells.append([f'<a href="{_e(r.structure)}/index.html">{_e(r.structure)}</a>', latest, _counts(r.counts),
                       changes, state])
     body = (f"<h1>hysid report: {len(rows)} structures</h1>"

@@ -21,6 +21,8 @@ from service_helpers import CHANNELS, ServiceProcess, config, estimates, make_re
 from hysid import Building
 from hysid_service.client import Client, ServiceError
 
+pytestmark = pytest.mark.service
+
 
 def _senders(endpoint: str, structure: str, n_clients: int, per_client: int, payload: dict) -> tuple:
     """Clients sending records concurrently with retries; returns (threads, acked ids, errors)."""

@@ -21,6 +21,8 @@ from service_helpers import Instance, Router, config, estimates, make_record, wa
 from hysid import Building
 from hysid_service.client import Client, ServiceError, Stream
 
+pytestmark = pytest.mark.service
+
 HERE = Path(__file__).parent
 
 

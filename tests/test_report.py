@@ -29,6 +29,8 @@ from service_helpers import ServiceProcess, wait_for  # noqa: E402
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
 from hysid_service.report import parse_when  # noqa: E402
 
+pytestmark = pytest.mark.service
+
 LEVELS = 3
 CHANNELS = [f"a[{i}]" for i in range(1, LEVELS + 1)]
 IDENTIFY = ["k[1]", "k[2]", "k[3]", "c[1]", "alpha[1]"]
@@ -220,6 +222,7 @@ def test_the_figures_are_embedded_written_and_not_blank(report):
         assert pixels.std() > 15 and (pixels < 200).mean() > 0.01, eid  # drawn on, not a blank canvas
 
 
+@pytest.mark.browser
 def test_chromium_shows_the_figures_and_the_tables(report, tmp_path):
     """Rendered by a real browser: each image decoded at its own size, and every figure and table region
     of the screenshot has ink on it."""

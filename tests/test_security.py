@@ -22,7 +22,8 @@ from hysid_service.client import Client, ServiceError, Stream
 
 zenoh = pytest.importorskip("zenoh")
 EXAMPLES = REPO / "docs" / "security"
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
+pytestmark = [pytest.mark.service,
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")]
 
 
 def _example(name: str, tmp: Path, port: int, out: str | None = None, **replace: str) -> Path:

@@ -20,6 +20,7 @@ from hysid.simulator import INPUTS
 REPO = Path(__file__).resolve().parents[1]
 WINE = shutil.which("wine64") or shutil.which("wine")
 OUTPUTS = [f"{a}[{i}]" for a in ("a", "z", "fs") for i in (1, 5)]
+pytestmark = pytest.mark.wine
 
 
 def _tools():
