@@ -15,6 +15,8 @@ if TYPE_CHECKING:
 FIT_FIELDS = ("parameters", "std", "interval", "prior_std", "data_share", "flags", "initial", "converged", "reason",
               "iterations", "simulations", "wall_time", "cost", "chi2", "undetermined", "prior_dominated",
               "singular_values", "correlation", "noise_estimate", "fit_test", "restarts", "profiles")
+#: fields of the fit's summary that estimates stored by earlier versions lack
+FIT_LATER = ("status", "status_name", "noise_model", "model_error")
 
 
 @dataclass
@@ -46,6 +48,10 @@ class Estimate:
     fit_test: dict[str, Any] | None
     restarts: Any
     profiles: dict[str, Any] | None
+    status: int | None = None  # the fit's hysid.result.Status code, and its name
+    status_name: str | None = None
+    noise_model: Any = None
+    model_error: dict[str, Any] | None = None  # what the residual says about the model (hysid.result.ModelError)
     record_ids: list[str] = field(default_factory=list)  # the records the fit used: the block's, the new one last
     folded: bool = True  # False: no parameter set explained the record; the posterior was left as it was
     conflict: bool = False  # the record disagreed with the posterior and was fitted afresh
@@ -55,6 +61,9 @@ class Estimate:
     cusum: dict[str, float] = field(default_factory=dict)  # each stiffness's CUSUM statistic
     alert_threshold: float | None = None
     alert_rate: float | None = None
+    variability: dict[str, float] = field(default_factory=dict)  # record-to-record std of each parameter
+    predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
+    learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
     previous_estimate: int | None = None  # the id of the structure's estimate before this one
     timing: dict[str, float] = field(default_factory=dict)
     structure: str | None = None  # set by the service: the structure, the estimate's id, its commit time
@@ -67,7 +76,7 @@ class Estimate:
         """The estimate of one record folded in: the fit's summary, its data share and flags against the
         structure's initial prior (what all its records told), the posterior's records and CUSUMs."""
         fit = up.result.to_dict()
-        summary = {k: fit[k] for k in FIT_FIELDS}
+        summary = {k: fit[k] for k in FIT_FIELDS + FIT_LATER if k in fit}
         summary["data_share"], summary["prior_dominated"] = up.data_share, up.prior_dominated
         summary["flags"] = {n: [f for f in flags if f != "prior-dominated"] +
                             (["prior-dominated"] if n in up.prior_dominated else [])
@@ -77,7 +86,8 @@ class Estimate:
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
                    alerts=[a.to_dict() for a in up.alarms],
                    cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
-                   alert_rate=alert_rate, previous_estimate=previous_estimate, timing=dict(timing or {}))
+                   alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
+                   learning=up.learning, previous_estimate=previous_estimate, timing=dict(timing or {}))
 
     def committed(self, structure: str, estimate_id: int | None, created: float | None) -> Estimate:
         """The same estimate as stored: with its structure, id and commit time."""

@@ -9,8 +9,7 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 from hysid.estimate import Estimate
-from hysid.identify import Options
-from hysid.sequential import Posterior, cusum_threshold, update
+from hysid.sequential import Observation, Posterior, update
 from hysid.simulator import Simulator
 from hysid_service.payloads import Config, Record
 
@@ -65,13 +64,14 @@ def run_identification(job: Job) -> JobResult:
     posterior = Posterior.from_dict(job.posterior) if job.posterior else None
     if posterior is not None and posterior.names != config.identify:
         posterior = None  # a posterior of other parameters (an older config): start afresh
-    earlier = [(r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
-    monitored = sum(n.startswith("k[") for n in config.identify)
-    threshold = cusum_threshold(config.alert_rate, monitored)
+    earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
+    settings = config.settings
+    threshold = settings.threshold(config.identify)
     sim = simulator(config.building.levels, config.measured)
-    up = update(config.building, config.identify, config.initial_prior(), posterior, record.ground_motion(),
-                record.channels, record.record_id, config.forgetting, threshold, config.bounds, config.noise or None,
-                Options(lambda_rule=config.lambda_rule, input=config.input), sim, earlier, config.block)
+    observation = Observation(record.record_id, record.ground_motion(), record.channels)
+    up = update(config.building, config.identify, settings, posterior, observation, earlier, sim)
+    if up.result is None:
+        return JobResult(error=up.error)
     timing = {"identify_s": up.result.wall_time, "job_s": time.perf_counter() - t0}
     estimate = Estimate.from_update(up, threshold, config.alert_rate, job.previous_estimate, timing)
     return JobResult(estimate, up.posterior.to_dict() if up.posterior and up.folded else None)
