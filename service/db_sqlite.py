@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -15,7 +16,9 @@ from hysid_service.db import Backend, StoreError, Tx
 class SqliteBackend(Backend):
     """A SQLite database file (or ":memory:")."""
 
-    now = "((julianday('now') - 2440587.5) * 86400.0)"
+    # the host's clock in microseconds (julianday('now') has milliseconds: records that arrive within one
+    # would tie in arrival order); on one host every process of a SQLite store reads the same clock
+    now = "hysid_now()"
     tokens = {"float": "REAL", "serial": "INTEGER PRIMARY KEY AUTOINCREMENT"}
 
     def __init__(self, path: str, timeout: float = 5.0) -> None:
@@ -25,6 +28,7 @@ class SqliteBackend(Backend):
         self._lock = threading.RLock()
         try:
             self._db = sqlite3.connect(path, timeout=timeout, check_same_thread=False, isolation_level=None)
+            self._db.create_function("hysid_now", 0, time.time)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
         except sqlite3.Error as exc:

@@ -234,9 +234,11 @@ class Store:
         their lease) the record is failed here with that reason, and the claim has no record."""
         now, skip = self.db.now, self.db.skip_locked
         free = FREE.format(now=now)
-        with self.db.transaction() as tx:
-            row = tx.one(f"SELECT s.name FROM structures s WHERE {free} AND EXISTS (SELECT 1 FROM estimates e WHERE "
-                         f"e.structure = s.name AND e.published = 0) ORDER BY s.name LIMIT 1{skip}")
+        # not durable: a claim lost in a crash of the database server may see its epoch issued again, and
+        # the folded sequence still fences the second of two commits; a commit flushes the claim before it
+        with self.db.transaction(durable=False) as tx:
+            row = tx.one(f"SELECT s.name FROM estimates e JOIN structures s ON s.name = e.structure WHERE "
+                         f"e.published = 0 AND {free} ORDER BY e.id LIMIT 1{skip}")
             row = row or tx.one(f"SELECT s.name FROM structures s JOIN records r ON r.structure = s.name AND "
                                 f"r.seq = s.folded_seq + 1 WHERE {free} ORDER BY r.received, s.name LIMIT 1{skip}")
             if row is None:
@@ -248,18 +250,16 @@ class Store:
             c.unpublished = [dict(json.loads(d), structure=c.structure, id=int(i), created=t) for i, t, d in tx.execute(
                 "SELECT id, created, data FROM estimates WHERE structure = ? AND published = 0 ORDER BY id",
                 (c.structure,)).rows]
-            head = tx.one("SELECT record_id, attempts FROM records WHERE structure = ? AND seq = ?",
-                          (c.structure, folded + 1))
+            head = tx.one("UPDATE records SET attempts = attempts + 1 WHERE structure = ? AND seq = ? "
+                          "RETURNING record_id, attempts", (c.structure, folded + 1))
             if head is None:
                 return c
-            if head[1] >= max_attempts:
-                c.gave_up = (f"identification abandoned {head[1]} times: the instances or workers that took the "
+            if head[1] > max_attempts:
+                c.gave_up = (f"identification abandoned {head[1] - 1} times: the instances or workers that took the "
                              f"record died or lost their lease while folding it (limit max_attempts = "
                              f"{max_attempts}); the record is failed")
                 self._fold(tx, c, folded + 1, head[0], "failed", c.gave_up)
                 return c
-            tx.execute("UPDATE records SET attempts = attempts + 1 WHERE structure = ? AND seq = ?",
-                       (c.structure, folded + 1))
             c.seq, c.record_id = folded + 1, head[0]
             return c
 
@@ -271,7 +271,7 @@ class Store:
     def heartbeat(self, claims: list[Claim], lease: float) -> list[Claim]:
         """Extend the leases of these claims by `lease` s from now; returns the claims that are lost."""
         lost = []
-        with self.db.transaction() as tx:
+        with self.db.transaction(durable=False) as tx:  # a renewal lost in a crash only shortens the lease
             for c in claims:
                 if tx.execute(f"UPDATE structures SET lease_expires = {self.db.now} + ? WHERE name = ? AND epoch = ? "
                               "AND lease_owner = ?", (lease, c.structure, c.epoch, c.owner)).rowcount != 1:
