@@ -82,22 +82,31 @@ def folds(pg: PostgresServer, d: Path, structures: int = 200, per: int = 10, wor
         for j in range(per):
             for i in range(structures):
                 s0.ingest(f"s{i}", dict(rec, record_id=f"r{j}"))
+        # PostgreSQL: `workers` processes, as instances are; SQLite: threads of one process, as it is deployed
+        procs, per_proc = (workers, threads) if kind == "postgres" else (1, workers * threads)
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            t0 = time.perf_counter()
-            count = sum(pool.starmap(fold_all, [(url, f"p{k}", threads) for k in range(workers)]))
-            took = time.perf_counter() - t0
+        start, results = ctx.Barrier(procs), ctx.Queue()
+        ps = [ctx.Process(target=fold_all, args=(url, f"p{k}", per_proc, kind == "sqlite", start, results))
+              for k in range(procs)]
+        for p in ps:
+            p.start()
+        runs = [results.get(timeout=600) for _ in ps]
+        for p in ps:
+            p.join()
+        count = sum(n for n, _, _ in runs)
+        took = max(b for _, _, b in runs) - min(a for _, a, _ in runs)  # from the first claim to the last commit
         assert count == structures * per and s0.backlog() == 0, (count, s0.backlog())
         s0.close()
-        print(f"empty folds on {kind}, {workers} processes x {threads} threads: {count} in {took:.2f} s = "
+        print(f"empty folds on {kind}, {procs} processes x {per_proc} threads: {count} in {took:.2f} s = "
               f"{count / took:.0f} per second")
 
 
-def fold_all(url: str, name: str, threads: int) -> int:
-    """Fold every record (claim, commit, publication mark) with `threads` threads, each its own store; the
-    folds done. Ends when no record was free 20 times in a row (the others hold the last ones, or all is
-    folded)."""
-    count, lock = [0], threading.Lock()
+def fold_all(url: str, name: str, threads: int, shared: bool, start, results) -> None:
+    """Fold every record (claim, commit, publication mark) with `threads` threads, each its own store (one
+    store for all with `shared`, as an embedded instance has), once every process is ready (`start`): puts
+    the folds done and the first and the last commit's time on `results`. Ends when no record was free 20
+    times in a row (the others hold the last ones, or all is folded)."""
+    count, lock, times = [0], threading.Lock(), []
     est = {"record_ids": [], "parameters": {"k[1]": 1.0}}
 
     def work(store, me):
@@ -115,15 +124,17 @@ def fold_all(url: str, name: str, threads: int) -> int:
             store.published(c, [eid])
             with lock:
                 count[0] += 1
-    stores = [open_store(url) for _ in range(threads)]
+                times.append(time.time())
+    stores = [open_store(url)] * threads if shared else [open_store(url) for _ in range(threads)]
     ts = [threading.Thread(target=work, args=(st, f"{name}-{k}")) for k, st in enumerate(stores)]
+    start.wait()
     for t in ts:
         t.start()
     for t in ts:
         t.join()
-    for st in stores:
+    for st in set(stores):
         st.close()
-    return count[0]
+    results.put((count[0], (min(times) if times else time.time()), (max(times) if times else time.time())))
 
 
 def scale(pg: PostgresServer, d: Path, payloads: list[dict], sizes=(8, 16, 24, 32)) -> None:

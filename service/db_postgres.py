@@ -41,9 +41,10 @@ class PostgresBackend(Backend):
             psycopg.connect(url, connect_timeout=int(timeout)).close()  # a clear error now, not in the pool's log
         except psycopg.Error as exc:
             raise StoreError(f"cannot connect to the PostgreSQL database {redacted(url)} ({first_line(exc)})") from None
-        # check: a connection broken by a server restart is replaced when it is taken, not handed out
-        self._pool = ConnectionPool(url, min_size=2, max_size=pool_size, timeout=timeout, open=True,
-                                    check=ConnectionPool.check_connection, name="hysid")
+        # a connection a server restart broke fails its next transaction (StoreError: storage, which clients
+        # and the workers retry); the pool then drops the others that broke with it (_lost). Checking each
+        # connection as it is taken would cost a round trip per transaction: half the folds per second
+        self._pool = ConnectionPool(url, min_size=2, max_size=pool_size, timeout=timeout, open=True, name="hysid")
         self._stop = threading.Event()
         self._listener = threading.Thread(target=self._listen, name="hysid-listen", daemon=True)
         self._listener.start()
@@ -64,7 +65,16 @@ class PostgresBackend(Backend):
                     conn.rollback()
                     raise
         except (psycopg.Error, PoolTimeout) as exc:
+            self._lost(exc)
             raise StoreError(f"storage refused the write ({first_line(exc)}); nothing was stored") from None
+
+    def _lost(self, exc: Exception) -> None:
+        """After a failure of the connection (not of a statement), drop every idle connection that broke."""
+        if isinstance(exc, psycopg.OperationalError):
+            try:
+                self._pool.check()
+            except Exception:  # the server is still away: the pool reconnects in its own time
+                pass
 
     def read(self, sql: str, args: tuple = ()) -> list[tuple]:
         try:
@@ -73,6 +83,7 @@ class PostgresBackend(Backend):
                 conn.rollback()
                 return rows
         except (psycopg.Error, PoolTimeout) as exc:
+            self._lost(exc)
             raise StoreError(f"storage could not be read ({first_line(exc)})") from None
 
     def next_id_sql(self, table: str) -> str:
