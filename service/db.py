@@ -49,8 +49,6 @@ class Backend:
     url: str
     #: the database's clock in seconds since the epoch, as an SQL expression
     now: str
-    #: appended to a SELECT of one structure's row to lock it until the transaction ends
-    for_update: str = ""
     #: appended to the claim's SELECT (table alias s): lock the row, skipping rows other workers hold
     skip_locked: str = ""
     #: executed in the ingest transaction: wakes the workers of other instances when it commits

@@ -163,31 +163,36 @@ class Store:
         """
         rid, h = data["record_id"], digest(data)
         with self.db.transaction() as tx:
-            if tx.one(f"SELECT next_seq FROM structures WHERE name = ?{self.db.for_update}", (structure,)) is None:
+            # the structure's row locked and its next number taken at once (rolled back unless the record is stored)
+            seq = tx.one("UPDATE structures SET next_seq = next_seq + 1 WHERE name = ? RETURNING next_seq",
+                         (structure,))
+            if seq is None:
                 raise StoreError(f"unknown structure {structure!r}")
             if chunks is not None and tx.execute("DELETE FROM chunks WHERE structure = ? AND record_id = ?",
                                                  (structure, rid)).rowcount != chunks:
                 tx.rollback()
                 return "taken", 0
-            row = tx.one("SELECT digest, status FROM records WHERE structure = ? AND record_id = ?", (structure, rid))
-            backlog = self._backlog(tx)
-            if row and row[1] != "gap":
-                if row[0] == h:
+            old, status, backlog = tx.one(
+                "SELECT (SELECT digest FROM records WHERE structure = ? AND record_id = ?), (SELECT status FROM "
+                "records WHERE structure = ? AND record_id = ?), (SELECT COALESCE(SUM(next_seq - folded_seq), 0) "
+                "FROM structures)", (structure, rid, structure, rid))
+            backlog = int(backlog) - 1  # without this record's number
+            if status is not None and status != "gap":
+                tx.rollback()
+                if old == h:
                     return "duplicate", backlog
                 raise ConflictError(f"record_id {rid!r} is already stored with different data; use a new id")
             if max_backlog is not None and backlog >= max_backlog:
                 tx.rollback()
                 return "full", backlog
-            seq = tx.one("UPDATE structures SET next_seq = next_seq + 1 WHERE name = ? RETURNING next_seq",
-                         (structure,))[0]
-            if row:  # a gap sent again
+            if status == "gap":  # a gap sent again
                 tx.execute(f"UPDATE records SET received = {self.db.now}, digest = ?, data = ?, status = 'pending', "
                            "error = NULL, seq = ?, attempts = 0 WHERE structure = ? AND record_id = ?",
-                           (h, json.dumps(data), seq, structure, rid))
+                           (h, json.dumps(data), seq[0], structure, rid))
             else:
                 tx.execute(f"INSERT INTO records (structure, record_id, received, digest, data, status, seq) "
                            f"VALUES (?, ?, {self.db.now}, ?, ?, 'pending', ?)", (structure, rid, h, json.dumps(data),
-                                                                                 seq))
+                                                                                 seq[0]))
             tx.execute(self.db.notify)
         self._work.set()
         return "stored", backlog + 1

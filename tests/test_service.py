@@ -439,6 +439,14 @@ def test_client_commands_without_a_service_exit_2_with_one_line_naming_the_endpo
     assert len(lines) == 1 and lines[0].startswith("hysid: error: cannot reach the service at " + endpoint), lines
 
 
+def test_structures_option_is_gone_and_says_why(tmp_path):
+    """--structures (the ownership of issue 9's instances) is refused with the shared store's way instead."""
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", "serve", "--db", str(tmp_path / "x.db"), "--structures",
+                          "a"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--structures is gone: every instance serves every structure" in out.stderr
+    assert not (tmp_path / "x.db").exists()
+
+
 def test_a_query_outside_the_key_space_is_refused_at_once_naming_the_key_space():
     out = subprocess.run([sys.executable, "-m", "hysid.cli", "query", "b1", "--connect",
                           f"tcp/127.0.0.1:{free_port()}", "--timeout", "30"],
