@@ -293,9 +293,11 @@ def burst(pg: PostgresServer, d: Path, payloads: list[dict], structures: int = 1
         job_s = [json.loads(r[0])["timing"]["job_s"] for r in job]
         store.close()
     finally:
-        for inst in insts:
-            inst.stop()
+        logs = [inst.stop() for inst in insts]
         router.stop()
+    gaps = [line.split("hysid.service INFO heartbeat: ")[1] for log in logs for line in log.splitlines()
+            if "longest time between two lease renewals" in line]
+    print(f"burst: heartbeats of the two instances: {gaps}")
     rate = (backlog[0][1] - backlog[-1][1]) / (backlog[-1][0] - backlog[0][0]) if len(backlog) > 1 else float("nan")
     print(f"burst: {structures} structures, one record each within {window:g} s ({senders} senders): "
           f"{len(acked)} acknowledged in {sent_in:.1f} s, ack {ms(lat)}, max {max(lat) * 1e3:.0f} ms, errors "

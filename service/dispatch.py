@@ -92,6 +92,7 @@ class Heartbeat:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="hysid-heartbeat", daemon=True)
+        self.longest_gap = 0.0  # the longest time between two renewals while claims were held: what a lease must cover
 
     def start(self) -> None:
         self._thread.start()
@@ -114,16 +115,22 @@ class Heartbeat:
                 event.set()
 
     def _loop(self) -> None:
+        last = None
         while not self._stop.wait(self.lease / 3):
             with self._lock:
                 held = list(self._held.values())
             if not held:
+                last = None
                 continue
             try:
                 lost = {id(c) for c in self.store.heartbeat([c for c, _ in held], self.lease)}
             except StoreError as exc:  # the database is away: the leases run on; a successor may take them
                 log.warning("heartbeat: %s", exc)
                 continue
+            now = time.monotonic()
+            if last is not None:
+                self.longest_gap = max(self.longest_gap, now - last)
+            last = now
             for claim, event in held:
                 if id(claim) in lost:
                     log.warning("lease of %s (epoch %d) lost: its record is no longer this instance's",
@@ -134,3 +141,5 @@ class Heartbeat:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5)
+        log.info("heartbeat: the longest time between two lease renewals was %.2f s (lease %g s)", self.longest_gap,
+                 self.lease)

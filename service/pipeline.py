@@ -109,7 +109,10 @@ class Pipeline:
                 if claim is None:
                     self.store.wait_for_work(self.poll)
                     continue
-                self.serve(i, claim)
+                try:
+                    self.serve(i, claim)
+                except Exception:  # a bug must not end the slot: the lease runs out, the record is claimed again
+                    log.exception("folding %s/%s", claim.structure, claim.record_id)
                 if not self.stop.is_set():
                     self._worker(i)  # a worker ended or crashed is replaced now, ready for the next job
         finally:

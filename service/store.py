@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,7 +112,7 @@ class Store:
                            (version, path.stem))
         with self.db.transaction(exclusive=True) as tx:
             tx.execute("INSERT INTO meta (key, value) VALUES ('store_id', ?) ON CONFLICT (key) DO NOTHING",
-                       (hashlib.sha256(f"{self.url}{threading.get_ident()}{id(self)}".encode()).hexdigest()[:16],))
+                       (uuid.uuid4().hex[:16],))
             return tx.one("SELECT value FROM meta WHERE key = 'store_id'")[0]
 
     def version(self) -> int:
