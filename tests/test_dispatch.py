@@ -349,3 +349,15 @@ def test_listings_are_bounded_to_the_latest(tmp_path):
     finally:
         svc.store.close()
         svc.exports.close()
+
+
+def test_an_estimate_s_payload_round_trips_and_a_short_one_is_refused_naming_what_is_missing():
+    payload = dict(_estimate("r1"), structure="b1", id=7, created=1.5, cusum={"k[1]": 0.25}, future_field=1)
+    est = Estimate.from_json(payload)
+    assert est.id == 7 and est.cusum == {"k[1]": 0.25} and est.record_ids == ["r1"]
+    again = est.to_json()
+    assert "future_field" not in again and Estimate.from_json(again) == est
+    assert {k: v for k, v in payload.items() if k != "future_field"}.items() <= again.items()
+    assert "structure" not in Estimate.from_json(_estimate("r2")).to_json()  # set only once committed
+    with pytest.raises(ValueError, match=r"needs the fields \['parameters'"):
+        Estimate.from_json({"std": {}})
