@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import zenoh
@@ -18,6 +20,11 @@ if TYPE_CHECKING:
 log = logging.getLogger("hysid.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 DEFERRED = object()  # a handler's answer when another thread replies and releases the query
+#: ingest queries handled at once: zenoh runs one queryable's callbacks one after another, and an ingest
+#: waits for its commit (a disk flush) most of its time; concurrent commits share flushes (PostgreSQL)
+INGEST_THREADS = 8
+#: ingest queries waiting for those threads; past it an ingest is refused as busy (retried by clients)
+INGEST_PENDING = 256
 
 
 class Handlers:
@@ -25,14 +32,49 @@ class Handlers:
 
     def __init__(self, service: Service) -> None:
         self.svc = service
+        self._ingest = ThreadPoolExecutor(INGEST_THREADS, thread_name_prefix="hysid-ingest")
+        self._pending = threading.BoundedSemaphore(INGEST_PENDING)
 
     def table(self) -> dict:
         """key suffix -> zenoh callback."""
-        h = {"config": self.config, "ingest": self.ingest, "estimate": self.estimate, "estimates": self.estimates,
+        h = {"config": self.config, "estimate": self.estimate, "estimates": self.estimates,
              "records": self.records, "record": self.record, "posterior": self.posterior, "status": self.status,
              "export/fmu": self.export,
              "export/modelica": self.export}
-        return {suffix: self.guard(fn) for suffix, fn in h.items()}
+        table = {suffix: self.guard(fn) for suffix, fn in h.items()}
+        table["ingest"] = self.concurrently(self.guard(self.ingest))
+        return table
+
+    def concurrently(self, callback):
+        """A callback that runs `callback` on the ingest threads, so that a query's commit does not hold the
+        next query; refused as busy when INGEST_PENDING queries wait."""
+        def run(query: zenoh.Query) -> None:
+            if not self._pending.acquire(blocking=False):
+                self._busy(query, f"{INGEST_PENDING} ingest queries are waiting on this instance; send it again later")
+                return
+            try:
+                self._ingest.submit(self._run, callback, query)
+            except RuntimeError:  # shut down
+                self._pending.release()
+                self._busy(query, "the service is shutting down")
+        return run
+
+    def _run(self, callback, query) -> None:
+        try:
+            callback(query)
+        finally:
+            self._pending.release()
+
+    @staticmethod
+    def _busy(query, message: str) -> None:
+        try:
+            query.reply_err(dumps({"error": message, "code": "busy"}), encoding=JSON)
+        finally:
+            query.drop()
+
+    def close(self) -> None:
+        """Finish the ingest queries under way (each is committed and answered, or refused)."""
+        self._ingest.shutdown(wait=True)
 
     def guard(self, handler):
         """A callback that replies with the handler's answer, or an error reply {"error", "code"}."""

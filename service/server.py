@@ -99,6 +99,7 @@ class Service:
             except Exception:  # already gone with the session: nothing to release
                 pass
         self._declared.clear()
+        self.handlers.close()  # no query comes now: the ingests under way finish before the store closes
         if self.session is not None:
             self.session.close()
             self.session = None

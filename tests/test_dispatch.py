@@ -349,6 +349,7 @@ def test_listings_are_bounded_to_the_latest(tmp_path):
     finally:
         svc.store.close()
         svc.exports.close()
+        svc.handlers.close()
 
 
 def test_an_estimate_s_payload_round_trips_and_a_short_one_is_refused_naming_what_is_missing():
