@@ -11,11 +11,13 @@ set from the false-alarm rate asked for (Siegmund's approximation of the in-cont
 Model error. Where the model does not describe the data exactly, the parameters that fit a record best
 depend on its excitation: record j's parameters are theta_j = mu + eta_j, eta_j ~ N(0, T) (hierarchical
 model updating: Behmanesh, Moaveni, Lombaert & Papadimitriou 2015, Mech. Syst. Signal Process. 64-65).
-The posterior kept is that of mu. Each record's own estimate of each parameter (its likelihood: the
-fit's marginal posterior divided by the prior it was fitted with) is kept as evidence, and T is the
-DerSimonian-Laird random-effects estimate over it; a fit's information about mu is the fit's, deflated
-by T (its observation of mu has covariance C + T/records). With T = 0 (every record's residual white:
-data the model describes) the posterior is the fits', as without the hierarchy.
+The posterior kept is that of mu. Each such record is also fitted alone against the structure's initial
+prior (a few iterations from the block's estimate): its own estimate and variance of each parameter it
+determines are the evidence of T, T_j = tau^2 c_j with tau^2 one DerSimonian-Laird moment estimate per
+parameter kind; a fit's information about mu is the fit's deflated by T (its observation of mu has
+variance C + T/records), and a record's innovation is its own estimate's distance from the posterior's
+prediction, in units of the predictive std. With T = 0 (every record's residual white: data the model
+describes) the posterior and the test are the fits', as without the hierarchy.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hysid.building import Building
-from hysid.identify import identify
+from hysid.identification import identify
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, parse_prior
@@ -46,12 +48,15 @@ MIN_GAIN = 1e-3
 BLOCK = 4
 #: the record-to-record variability is estimated from the evidence of the latest this many records
 EVIDENCE = 30
+#: the record-to-record variability is learnt from the evidence of all but the latest this many records (the
+#: record being tested among them): a change must show in the change test before it can pass for variability
+LAG = 4
 #: where the model does not describe the data, a parameter's change test waits for this many records of
-#: evidence, from which its record-to-record variability is learnt
-LEARN = 4
+#: evidence, so that its variability is learnt from at least three records
+LEARN = LAG + 3
 #: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
 #: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
-CONSISTENT_Z = 4.0
+CONSISTENT_Z = 8.0
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
 
@@ -148,53 +153,30 @@ def spd(cov: np.ndarray) -> np.ndarray:
     return ((corr + corr.T) / 2) * np.outer(d, d)
 
 
-def _precision(cov: np.ndarray) -> np.ndarray:
-    """Inverse of a covariance whose infinite variances mean no information (zero rows)."""
-    finite = np.isfinite(np.diag(cov))
-    out = np.zeros_like(cov)
-    if finite.any():
-        block = cov[np.ix_(finite, finite)]
-        d = np.sqrt(np.diag(block))
-        out[np.ix_(finite, finite)] = np.linalg.inv(block / np.outer(d, d)) / np.outer(d, d)
-    return (out + out.T) / 2
+def deflated(result_mean: np.ndarray, result_cov: np.ndarray, prior: Prior, variability: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior of mu from a fit (result_mean, result_cov with `prior`) whose observation of each parameter
+    carries the record-to-record variance `variability` on top of its own.
 
-
-def divide(mean: np.ndarray, cov: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """The information a fit added to its prior, (Lambda, eta) with Lambda = P^-1 - P0^-1 made positive
-    semi-definite and eta = P^-1 m - P0^-1 m0: the likelihood of the data, in information form."""
-    post, pre = _precision(cov), _precision(prior_cov)
-    lam = post - pre
-    w, V = np.linalg.eigh((lam + lam.T) / 2)
-    lam = (V * np.maximum(w, 0.0)) @ V.T
-    flat = ~np.isfinite(prior_mean)
-    m0 = np.where(flat, 0.0, prior_mean)
-    return lam, post @ mean - pre @ m0
-
-
-def deflate(lam: np.ndarray, eta: np.ndarray, variability: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Information about mu of an observation theta = mu + eta_T (eta_T ~ N(0, D), D diagonal) of information
-    (lam, eta): (Lambda^-1 + D)^-1 by Woodbury in square-root form, valid for a singular Lambda."""
-    root = np.sqrt(np.maximum(variability, 0.0))
-    if not root.any():
-        return lam, eta
-    inner = np.eye(lam.shape[0]) + root[:, None] * lam * root[None, :]
-    G = lam * root[None, :]  # Lambda D^(1/2)
-    solve = np.linalg.solve(inner, G.T)
-    lam_eff = lam - G @ solve
-    return (lam_eff + lam_eff.T) / 2, eta - G @ np.linalg.solve(inner, root * eta)
-
-
-def combine(prior_mean: np.ndarray, prior_cov: np.ndarray, lam: np.ndarray, eta: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """A prior times a likelihood in information form: the posterior's mean and covariance (positive definite)."""
-    pre = _precision(prior_cov)
-    m0 = np.where(np.isfinite(prior_mean), prior_mean, 0.0)
-    A = pre + lam
-    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
-    cov = np.linalg.inv(A / np.outer(d, d)) / np.outer(d, d)
-    cov = spd(cov)
-    return cov @ (pre @ m0 + eta), cov
+    Parameter by parameter, the fit is the Kalman update of the prior N(m0, P0) by an observation of variance
+    C: m1 = m0 + g (y - m0), P1 = P0 - G with G = g P0. With C + D in place of C the shift and the gain
+    shrink by f = 1 / (1 + D G / P0^2): m' = m0 + f (m1 - m0), P' = P0 - f G; the correlations stay the
+    fit's (the record-to-record variability is estimated per parameter, not as a covariance; added to the
+    whole covariance as a diagonal it would let a shear building's tightly coupled stiffness and isolator
+    parameters re-balance against the prior, moving the stiffnesses away from every record's estimate).
+    D = 0 gives the fit back.
+    """
+    mean, std = result_mean.copy(), np.sqrt(np.diag(result_cov))
+    var0 = np.diag(prior.cov)
+    for j, d in enumerate(variability):
+        gain = var0[j] - std[j] ** 2
+        if d > 0 and math.isfinite(var0[j]) and gain > 0:
+            f = 1.0 / (1.0 + d * gain / var0[j] ** 2)
+            mean[j] = prior.mean[j] + f * (result_mean[j] - prior.mean[j])
+            std[j] = math.sqrt(var0[j] - f * gain)
+    d0 = np.sqrt(np.diag(result_cov))
+    corr = result_cov / np.outer(d0, d0)
+    return mean, spd(corr * np.outer(std, std))
 
 
 # ---------------------------------------------------------------------------------------------- posterior
@@ -318,28 +300,43 @@ def record_evidence(before_mean: np.ndarray, before_cov: np.ndarray, after_mean:
     return out
 
 
-def dersimonian_laird(values: np.ndarray, variances: np.ndarray) -> float:
-    """The random-effects variance between estimates of one quantity with known variances (DerSimonian & Laird
-    1986): max(0, (Q - (n - 1)) / (sum w - sum w^2 / sum w)), w = 1 / variance."""
-    if values.size < 2:
-        return 0.0
+def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, float]:
+    """Cochran's Q of estimates with known variances about their weighted mean, minus its expectation n - 1
+    under no variability, and the factor of a variance T in E Q: sum w - sum w^2 / sum w (DerSimonian &
+    Laird 1986), w = 1 / variance."""
     w = 1.0 / variances
     mean = float(np.sum(w * values) / np.sum(w))
-    q = float(np.sum(w * (values - mean) ** 2))
-    denom = float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
-    return max(0.0, (q - (values.size - 1)) / denom) if denom > 0 else 0.0
+    return float(np.sum(w * (values - mean) ** 2)) - (values.size - 1), float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
 
 
-def estimate_variability(evidence: dict[str, list[list]]) -> dict[str, float]:
+def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None,
+                         lag: int = LAG) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
-    the data), else the DerSimonian-Laird estimate."""
-    out = {}
+    the data), else T_j = tau^2 c_j, c_j the parameter's median single-record variance and tau^2 one
+    DerSimonian-Laird moment estimate per parameter kind, pooled over its parameters (the five stiffnesses of a
+    shear building share one; a variance from the few records of one parameter would be too rough to test
+    against). The latest `lag` records and those of a CUSUM run under way (S > 0, since the record it began
+    with) are left out, so that a change of the structure is not taken for variability, which would hide it."""
+    used: dict[str, list[list]] = {}
     for name, rows in evidence.items():
-        if all(r[3] for r in rows):
-            continue
-        t = dersimonian_laird(np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
-        if t > 0:
-            out[name] = t
+        rows = rows[:-lag] if lag else rows
+        run = (cusum or {}).get(name) or {}
+        if run.get("S", 0.0) > 0 and run.get("since") in [r[0] for r in rows]:
+            rows = rows[:[r[0] for r in rows].index(run["since"])]
+        if len(rows) >= 2 and not all(r[3] for r in rows):
+            used[name] = rows
+    out = {}
+    for kind in sorted({n.split("[")[0] for n in used}):
+        names = [n for n in used if n.split("[")[0] == kind]
+        excess, factor, typical = 0.0, 0.0, {}
+        for n in names:
+            values, variances = np.array([r[1] for r in used[n]]), np.array([r[2] for r in used[n]])
+            q, f = _heterogeneity(values, variances)
+            typical[n] = float(np.median(variances))
+            excess += q
+            factor += f * typical[n]
+        tau2 = max(0.0, excess / factor) if factor > 0 else 0.0
+        out.update({n: tau2 * typical[n] for n in names if tau2 > 0})
     return out
 
 
@@ -397,15 +394,16 @@ class ChangeAlarm:
 
 def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
          threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1, conflict: bool = False,
-         mean: np.ndarray | None = None, cov: np.ndarray | None = None,
-         learning: Sequence[str] = ()) -> tuple[Posterior, list[ChangeAlarm]]:
+         mean: np.ndarray | None = None, cov: np.ndarray | None = None, learning: Sequence[str] = (),
+         shifts: Mapping[str, float] | None = None) -> tuple[Posterior, list[ChangeAlarm]]:
     """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
     (the previous posterior, inflated) raise.
 
     `mean`, `cov` are the posterior of mu after the record (by default the fit's: no record-to-record
     variability); the fit itself is kept while its block is open, for the next record's evidence.
     `monitor` names the parameter kinds whose losses are watched (story stiffness by default); parameters
-    in `learning` are not tested yet. Each watched parameter keeps its CUSUM S, the record its current run
+    in `learning` are not tested yet; `shifts` replaces the standardized innovations (a record's own estimates
+    against the prediction, under model error). Each watched parameter keeps its CUSUM S, the record its current run
     began with and its value and std then; an alarm reports that value as "before" and this record's
     estimate as "after". Records are fitted in blocks of `block`: when the block is full, or an alarm is
     raised, the posterior becomes the base. A `conflict` fit (a record that `prior`
@@ -418,8 +416,9 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
     variability = posterior.variability_vector() if posterior else None
-    shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
-        innovations(prior, mean, cov, result.names)
+    if shifts is None:
+        shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
+            innovations(prior, mean, cov, result.names)
     for name, u in shifts.items():
         if name.split("[")[0] not in monitor or name in learning:
             continue
@@ -550,10 +549,30 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
     with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
-        result = identify(problem, opts, model)
-        own = {} if before is None or not result.converged else record_evidence_by_name(names, before, result)
+
+        def own_estimates(res: IdentificationResult, alone_fit: IdentificationResult | None = None
+                          ) -> dict[str, tuple[float, float]]:
+            """The record's own estimate and variance of each parameter: the fit divided by the one before it
+            where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`,
+            or one started at the block's estimate: a few iterations), of the parameters it determines."""
+            if not res.converged:
+                return {}
+            if res.status == Status.CONVERGED or initial_prior is None:
+                return {} if before is None else record_evidence_by_name(names, before, res)
+            if alone_fit is None:
+                quick = replace(opts, continuation=0.0, restarts=0, profile=())
+                alone_fit = identify(alone(initial_prior), quick, model, start=res.values)
+            return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
+                    zip(names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
+
+        # with a posterior the fit starts where the earlier records put the structure, and a local minimum would
+        # show as a record far from the prediction (the consistency test): no restarts; afresh fits have them
+        local = opts if work is None else replace(opts, restarts=0)
+        result = identify(problem, local, model)
+        own = own_estimates(result, result if work is None else None)
+        learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
         suspect = work is not None and (not result.fit_test.passed if white else
-                                        not result.converged or not _consistent(own, work, variability))
+                                        not result.converged or (learnt and not _consistent(own, work, variability)))
         if suspect and earlier:
             # the new record and the block's do not share one parameter set (a change, or a record the model
             # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
@@ -561,17 +580,17 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             work.base_mean, work.base_cov, work.block, work.reopen = work.mean, work.cov, [], []
             work.fit_mean = work.fit_cov = None
             prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
-            result = identify(alone(prior), opts, model)
-            own = record_evidence_by_name(names, before, result) if result.converged else {}
-            suspect = not accepted(result) or (not white and not _consistent(own, work, variability))
+            result = identify(alone(prior), local, model)
+            own = own_estimates(result)
+            suspect = not accepted(result) or (not white and learnt and not _consistent(own, work, variability))
         if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
             fresh = identify(alone(initial_prior), opts, model)
             if accepted(fresh):
                 result, prior, conflict, fitted = fresh, initial_prior, True, [observation.record_id]
-                own = {} if initial_prior is None else \
-                    record_evidence_by_name(names, (initial_prior.mean, initial_prior.cov), fresh)
+                before = None if initial_prior is None else (initial_prior.mean, initial_prior.cov)
+                own = own_estimates(fresh, fresh)
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
     share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
@@ -579,22 +598,27 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
                       folded=False, error=f"not folded: {result.reason}")
-    mean, cov, learning = result.values, spd(result.covariance), []
+    mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
     if work is not None:
+        if result.status != Status.CONVERGED:
+            # the record's own estimates against the prediction: mu's posterior before, the record-to-record
+            # variability learnt from the records before, and the record's own variance
+            shifts = {n: (v - against.mean[names.index(n)]) /
+                      math.sqrt(against.cov[names.index(n), names.index(n)] + work.variability.get(n, 0.0) + var)
+                      for n, (v, var) in own.items() if math.isfinite(against.cov[names.index(n), names.index(n)])}
         _add_evidence(work, own, observation.record_id, result.status == Status.CONVERGED)
         if settings.variability:
-            work.variability = estimate_variability(work.evidence)
+            work.variability = estimate_variability(work.evidence, work.cusum)
             T = work.variability_vector()
             if T.any() and prior is not None:
                 # the fit's information about mu: deflated by T over the records it stacks
-                lam, eta = divide(result.values, result.covariance, prior.mean, prior.cov)
-                mean, cov = combine(prior.mean, prior.cov, *deflate(lam, eta, T / len(fitted)))
+                mean, cov = deflated(result.values, result.covariance, prior, T / len(fitted))
             if result.status != Status.CONVERGED:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
     new, alarms = fold(work, against, result, observation.record_id, settings.threshold(names), settings.monitor,
-                       settings.block, conflict, mean, cov, learning)
-    if work is None:  # the first record's own estimates: its fit divided by the initial prior
+                       settings.block, conflict, mean, cov, learning, shifts)
+    if work is None:  # the first record's own estimates
         _add_evidence(new, own, observation.record_id, result.status == Status.CONVERGED)
     share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
