@@ -247,7 +247,7 @@ def failover(pg: PostgresServer, d: Path, payloads: list[dict], lease: float, ho
 
 
 def burst(pg: PostgresServer, d: Path, payloads: list[dict], structures: int = 1000, window: float = 10.0,
-          senders: int = 20) -> None:
+          senders: int = 100, sessions: int = 20) -> None:
     """`structures` structures each send one record within `window` s through one router to two instances
     (one worker each): acknowledgement latency, records lost, and the drain rate against the workers'."""
     router = Router().start()
@@ -262,25 +262,28 @@ def burst(pg: PostgresServer, d: Path, payloads: list[dict], structures: int = 1
                 c.configure(s, config())
         time.sleep(2.0)  # the instances subscribe to the new structures' streams (their janitors, every second)
 
-        def send(part: list[str], start: float) -> None:
-            with Client(router.endpoint, timeout=10) as c:
-                for i, s in enumerate(part):
-                    time.sleep(max(0.0, start + window * i / len(part) - time.perf_counter()))
-                    t = time.perf_counter()
-                    try:
-                        c.send(s, dict(payloads[i % len(payloads)], record_id="quake"), retries=5)
-                        with lock:
-                            lat.append(time.perf_counter() - t)
-                            acked.append(s)
-                    except ServiceError as exc:
-                        with lock:
-                            errors.append(str(exc))
+        def send(c: Client, part: list[str], start: float) -> None:
+            for i, s in enumerate(part):
+                time.sleep(max(0.0, start + window * i / len(part) - time.perf_counter()))
+                t = time.perf_counter()
+                try:
+                    c.send(s, dict(payloads[i % len(payloads)], record_id="quake"), retries=8)
+                    with lock:
+                        lat.append(time.perf_counter() - t)
+                        acked.append(s)
+                except ServiceError as exc:
+                    with lock:
+                        errors.append(str(exc))
+        boxes = [Client(router.endpoint, timeout=10) for _ in range(sessions)]  # senders share their sessions
         t0 = time.perf_counter() + 0.5
-        ts = [threading.Thread(target=send, args=(names[k::senders], t0)) for k in range(senders)]
+        ts = [threading.Thread(target=send, args=(boxes[k % sessions], names[k::senders], t0))
+              for k in range(senders)]
         for t in ts:
             t.start()
         for t in ts:
             t.join()
+        for box in boxes:
+            box.close()
         sent_in = time.perf_counter() - t0
         store = open_store(url)
         backlog = [(time.perf_counter(), store.backlog())]
@@ -299,7 +302,8 @@ def burst(pg: PostgresServer, d: Path, payloads: list[dict], structures: int = 1
             if "longest time between two lease renewals" in line]
     print(f"burst: heartbeats of the two instances: {gaps}")
     rate = (backlog[0][1] - backlog[-1][1]) / (backlog[-1][0] - backlog[0][0]) if len(backlog) > 1 else float("nan")
-    print(f"burst: {structures} structures, one record each within {window:g} s ({senders} senders): "
+    print(f"burst: {structures} structures, one record each within {window:g} s ({senders} senders on {sessions} "
+          "zenoh sessions): "
           f"{len(acked)} acknowledged in {sent_in:.1f} s, ack {ms(lat)}, max {max(lat) * 1e3:.0f} ms, errors "
           f"{len(errors)}; backlog {backlog[0][1]} after the burst, drained {drained:.0f} s after its start, "
           f"{identified} identified; drain {rate:.2f} records/s against the 2 workers' {2 / np.median(job_s):.2f} "
