@@ -171,7 +171,8 @@ class Pipeline:
         try:
             result = self._worker(i).run(self.job(claim), self.limits.job_timeout, lost)
         except (JobFailed, SchemaError, RuntimeError) as exc:
-            result = JobResult(error=str(exc))
+            # a worker ended by close() before this thread saw the claim cancelled is no failure of the record
+            result = None if lost.is_set() else JobResult(error=str(exc))
         if result is None:
             if self.stop.is_set():
                 self.store.release(claim)  # the record waits for the next start, its attempt not counted

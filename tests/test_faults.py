@@ -331,7 +331,8 @@ def test_sigterm_during_a_job_exits_within_seconds_and_the_record_is_identified_
     assert svc.proc.returncode == 0 and took < 10, took
     assert workers and all(_gone(p) for p in workers)
     with closing(sqlite3.connect(db)) as con:
-        assert con.execute("SELECT status FROM records").fetchall() == [("pending",)]  # abandoned, not failed
+        rows = con.execute("SELECT status, error FROM records").fetchall()
+        assert [r[0] for r in rows] == ["pending"], (rows, svc.stop())  # abandoned, not failed
     again = ServiceProcess(db).start()
     try:
         with Client(again.endpoint, timeout=30) as c:
