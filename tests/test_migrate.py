@@ -13,7 +13,7 @@ from contextlib import closing
 import pytest
 
 from hysid import Building
-from hysid_service.migrate import TABLES
+from hysid_service.migrate import TABLES, copy_store
 from hysid_service.store import open_store
 
 CONFIG = {"building": Building.paper().to_dict(), "identify": ["k[1]"], "measured": ["a[1]"]}
@@ -103,12 +103,12 @@ def test_db_migrate_copies_sqlite_to_postgresql_and_back(tmp_path, postgres_serv
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == {"structures": 2, "records": 5, "chunks": 1, "estimates": 1, "alerts": 1,
                                       "posteriors": 1}
-    assert migrate(pg, back).returncode == 0
+    assert copy_store(pg, back)["records"] == 5  # the command's function, without a second interpreter
     original, copied = _rows(first), _rows(back)
     for table in TABLES:
         assert copied[table] == original[table], table
-    again = migrate(first, pg)  # the target holds structures now: refused, nothing changed
-    assert again.returncode == 2 and "already holds 2 structures" in again.stderr
+    with pytest.raises(ValueError, match="already holds 2 structures"):  # refused, nothing changed
+        copy_store(first, pg)
     s = open_store(pg)
     try:  # the copy goes on where the original stood: the next record, the next ids
         assert s.claim("other", 30, 3).record_id == "r2"

@@ -110,7 +110,7 @@ def test_router_restart_while_boxes_send_loses_nothing_acknowledged(network, tmp
         with _box(b, timeout=3.0) as c:
             for i in range(40):
                 try:
-                    ack = c.send("n2", dict(payload, record_id=f"b{k}-{i}"), retries=12, backoff=0.25)
+                    ack = c.send("n2", dict(payload, record_id=f"b{k}-{i}"), retries=16, backoff=0.1)
                     with lock:
                         acked.append(ack["record_id"])
                 except ServiceError as exc:
