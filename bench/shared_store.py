@@ -154,6 +154,7 @@ def scale(pg: PostgresServer, d: Path, payloads: list[dict], sizes=(8, 16, 24, 3
                          for k in range(2)]
                 endpoint = router.endpoint
             try:
+                warm(endpoint, payloads)
                 kept, worst, got = real_time(endpoint, payloads, n)
                 cells.append(f"{worst:.2f} ({got} of {5 * n}{'' if kept else ', not kept'})")
             finally:
@@ -162,6 +163,20 @@ def scale(pg: PostgresServer, d: Path, payloads: list[dict], sizes=(8, 16, 24, 3
                 if kind == "postgres":
                     router.stop()
         print(f"| {n} | {cells[0]} | {cells[1]} |", flush=True)
+
+
+def warm(endpoint: str, payloads: list[dict], workers: int = 2) -> None:
+    """Give every worker a first job (its FMU loaded) before a timed run, as a service that has run a while."""
+    with Client(endpoint, timeout=30) as c:
+        names = [f"warm{i}" for i in range(2 * workers)]
+        for s in names:
+            c.configure(s, config())
+        for s in names:
+            c.send(s, dict(payloads[0], record_id="warm"))
+        end = time.monotonic() + 120
+        while time.monotonic() < end and not all(c.request(f"hysid/{s}/status")["records"].get("identified")
+                                                  for s in names):
+            time.sleep(0.2)
 
 
 def _folding(box: Client, names: list[str], instance: str) -> str | None:
