@@ -15,14 +15,15 @@ from pathlib import Path
 
 import pytest
 from conftest import REPO
-from test_service import config, free_port, make_record
+from service_helpers import config, free_port, make_record
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError, Stream
 
 zenoh = pytest.importorskip("zenoh")
 EXAMPLES = REPO / "docs" / "security"
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
+pytestmark = [pytest.mark.service,
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")]
 
 
 def _example(name: str, tmp: Path, port: int, out: str | None = None, **replace: str) -> Path:
