@@ -17,7 +17,11 @@ the service's defaults, from the first event's start: for each event the monitor
 of k (its posterior before the event, the record-to-record variability learnt from the events before, the
 event's own variance) against the event's own fit.
 
-usage: python bench/real_records.py [--json out.json]
+Last (with --service DIR), the same events go through a real service in time order (`hysid serve` on a
+temporary SQLite database, the events sent as a data box would, 20 s each) and `hysid report` writes the
+structure's history to DIR (docs/figures/painter/ holds this version's).
+
+usage: python bench/real_records.py [--json out.json] [--service DIR]
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ import argparse
 import json
 import math
 import platform
+import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,6 +40,7 @@ import numpy as np
 from scipy import signal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from hysid import Building, GroundMotion, Options, Problem, identify  # noqa: E402
 from hysid.records import G  # noqa: E402
@@ -130,9 +137,42 @@ def monitored(events: list[tuple], own_k: list[float]) -> list[dict]:
     return rows
 
 
+def through_the_service(events: list[tuple], start: Building, out: Path) -> None:
+    """The events through `hysid serve` in time order, then `hysid report` of the structure into `out`."""
+    import tempfile
+
+    from service_load import start_service, stop
+
+    from hysid_service.client import Client, record_from_arrays
+    with tempfile.TemporaryDirectory() as d:
+        proc, endpoint = start_service(Path(d) / "s.db", 1, 16)
+        try:
+            with Client(endpoint, timeout=30.0) as c:
+                c.configure("painter", {"building": start.to_dict(), "identify": BOUC_WEN, "measured": ["a[1]"],
+                                        "prior": PRIOR})
+                for record, data, info in events:
+                    payload = record_from_arrays(info["event"], record.dt, record.ag, data)
+                    got = threading.Event()
+                    subs = c.watch("painter", lambda kind, e, rid=info["event"], got=got:
+                                   rid in e.get("record_ids", ()) and got.set())
+                    c.send("painter", payload)
+                    got.wait(600)
+                    for sub in subs:
+                        sub.undeclare()
+                    est = c.request("hysid/painter/estimate")
+                    print(f"  {info['event']:34s} estimate {est['id']}: {est['status_name']}, k[1] "
+                          f"{est['parameters']['k[1]']:.4g} +- {est['std']['k[1]']:.3g}, alerts "
+                          f"{[a['parameter'] for a in est['alerts']] or '-'}")
+            subprocess.run([sys.executable, "-m", "hysid.cli", "report", "painter", "--out", str(out), "--by", "record",
+                            "--connect", endpoint], check=True)
+        finally:
+            stop(proc)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json")
+    ap.add_argument("--service", help="also fold the events through a real service and write its report here")
     args = ap.parse_args()
     print(f"# real records bench, {platform.node()} ({platform.machine()}), python {platform.python_version()}; "
           f"CESMD 89324 transverse, ground ch {GROUND}, girder ch {GIRDER}, per unit mass, prior {PRIOR:g}")
@@ -168,6 +208,12 @@ def main() -> int:
             print(f"  {label}: {sum(r['inside'] for r in rows)} of {len(rows)} events inside the predictive interval")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
+    if args.service:
+        print(f"\nthrough the service (hysid serve, SQLite), mean ground input; report in {args.service}")
+        mean = [event(f, mean_ground=True) for f in folders]
+        first = identify(Problem.create(start_for(LINEAR, *mean[0][:2]), *mean[0][:2], LINEAR, prior=PRIOR),
+                         Options(workers=2))
+        through_the_service(mean, START.with_values(first.parameters), Path(args.service))
     return 0
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hysid.building import BuildingError, load_building
+from hysid.estimate import Estimate
 from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
 from hysid.measurements import load_measured, write_response_csv
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
@@ -105,7 +106,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
         print(f"multi-start: {agree} of {len(runs)} starts reached the best fit")
     else:
         result = identify(problem, opts)
-    out = result.to_dict()
+    # the estimate's shape (hysid.estimate.Estimate, as the service publishes), with what this fit adds: its
+    # covariance and iterations, the inputs, and the identified building
+    full = result.to_dict()
+    out = Estimate.from_result(result).to_json()
+    out["covariance"], out["history"] = full["covariance"], full["history"]
     out["measured"] = [e.channels for e in problem.experiments]
     out["records"] = list(args.measured)
     out["prior"] = problem.prior.to_dict() if problem.prior is not None else None

@@ -27,7 +27,7 @@ from hysid.reference import LinearForces, reference_response
 from hysid.simulator import Simulator
 
 #: DOP853's tolerances for the departures it integrates: its error is then below 1e-9 relative on the
-#: paper's building (5.6e-8 at rtol 1e-10), under the FMU's RK4 at its default hmax (about 1e-7,
+#: paper's building (5.6e-8 at rtol 1e-10), under the FMU's former RK4 at its default hmax (about 1e-7,
 #: docs/performance.md), at no greater cost
 RTOL, ATOL = 1e-12, 1e-15
 #: the kinds of sensor noise: white (the control), AR(1), band-limited (white through a Butterworth band-pass)

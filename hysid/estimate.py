@@ -4,10 +4,14 @@ folded, the change test, the service's ids). One shape for the service, its repo
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any
 
+from hysid.result import credible_interval
+
 if TYPE_CHECKING:
+    from hysid.result import IdentificationResult
     from hysid.sequential import Update
 
 #: the fit's summary (IdentificationResult.to_dict) that an estimate carries; the rest (the iteration
@@ -64,6 +68,8 @@ class Estimate:
     variability: dict[str, float] = field(default_factory=dict)  # record-to-record std of each parameter
     predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
     learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
+    fit_parameters: dict[str, float] | None = None  # where the values are mu's posterior: this record's fit
+    fit_std: dict[str, float | None] | None = None
     previous_estimate: int | None = None  # the id of the structure's estimate before this one
     timing: dict[str, float] = field(default_factory=dict)
     structure: str | None = None  # set by the service: the structure, the estimate's id, its commit time
@@ -82,12 +88,27 @@ class Estimate:
                             (["prior-dominated"] if n in up.prior_dominated else [])
                             for n, flags in fit["flags"].items()}
         post = up.posterior
+        if up.variability and post is not None:
+            # the records disagree beyond their noise (model error): the structure's values are the posterior's
+            # of mu, wider than this record's fit, which stays as fit_parameters and fit_std
+            summary["fit_parameters"], summary["fit_std"] = summary["parameters"], summary["std"]
+            std = [math.sqrt(v) for v in post.cov.diagonal()]
+            summary["parameters"] = dict(zip(post.names, map(float, post.mean)))
+            summary["std"] = dict(zip(post.names, std))
+            summary["interval"] = {n: list(credible_interval(float(m), s, b)) for n, m, s, b in
+                                   zip(post.names, post.mean, std, up.result.bounds)}
         return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
                    alerts=[a.to_dict() for a in up.alarms],
                    cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
                    learning=up.learning, previous_estimate=previous_estimate, timing=dict(timing or {}))
+
+    @classmethod
+    def from_result(cls, result: IdentificationResult) -> Estimate:
+        """The estimate of one identification on its own (hysid identify): the fit's summary, no monitoring."""
+        fit = result.to_dict()
+        return cls(**{k: fit[k] for k in FIT_FIELDS + FIT_LATER if k in fit})
 
     def committed(self, structure: str, estimate_id: int | None, created: float | None) -> Estimate:
         """The same estimate as stored: with its structure, id and commit time."""

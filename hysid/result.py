@@ -120,6 +120,16 @@ class ModelError:
                 "channels": [c.to_dict() for c in self.channels]}
 
 
+def credible_interval(mu: float, sd: float, bounds: tuple[float, float], level: float = 0.95) -> tuple[float, float]:
+    """The central interval of N(mu, sd^2) restricted to `bounds` (a truncated normal)."""
+    lo, hi = bounds
+    if not (math.isfinite(sd) and sd > 0):
+        return (mu, mu) if sd == 0 else (lo, hi)
+    q = (1 - level) / 2
+    low, high = truncnorm.ppf([q, 1 - q], (lo - mu) / sd, (hi - mu) / sd, loc=mu, scale=sd)
+    return float(low), float(high)
+
+
 def percent(share: float) -> str:
     """A share in per cent with the digits that tell it from 100 (0.9999999 -> "99.99999")."""
     if not share < 1:
@@ -218,14 +228,8 @@ class IdentificationResult:
         j = self.names.index(name)
         if name in self.profiles and level == 0.95:
             return tuple(self.profiles[name]["interval"])
-        mu, sd = float(self.values[j]), float(self.std[j])
-        lo, hi = self.bounds[j] if self.bounds else (-math.inf, math.inf)
-        if not (math.isfinite(sd) and sd > 0):
-            return (mu, mu) if sd == 0 else (lo, hi)
-        q = (1 - level) / 2
-        a, b = (lo - mu) / sd, (hi - mu) / sd
-        low, high = truncnorm.ppf([q, 1 - q], a, b, loc=mu, scale=sd)
-        return float(low), float(high)
+        return credible_interval(float(self.values[j]), float(self.std[j]),
+                                 self.bounds[j] if self.bounds else (-math.inf, math.inf), level)
 
     def to_dict(self) -> dict:
         """JSON-ready summary: parameters, std, data share, flags, status, and the diagnostics."""

@@ -75,6 +75,7 @@ class Station:
     outputs: dict[str, ChannelUse] = field(default_factory=dict)
     station: str | None = None
     name: str = ""
+    ground_also: tuple[ChannelUse, ...] = ()  # `ag = [3, 17, 20]`: the ground input is the channels' mean
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "station file") -> Station:
@@ -84,13 +85,18 @@ class Station:
         channels = data.get("channels")
         if not isinstance(channels, dict) or GROUND not in channels:
             raise StrongMotionError(f"{where}: needs a [channels] table with the ground input, e.g. ag = 3")
-        uses = {n: _channel_use(n, v, where) for n, v in channels.items()}
+        grounds = channels[GROUND] if isinstance(channels[GROUND], list) else [channels[GROUND]]
+        if not grounds:
+            raise StrongMotionError(f"{where}: channels.{GROUND}: an empty list; give a channel, or several to average")
+        uses = {n: _channel_use(n, v, where) for n, v in channels.items() if n != GROUND}
+        uses = {GROUND: _channel_use(GROUND, grounds[0], where), **uses}
+        also = tuple(_channel_use(GROUND, g, where) for g in grounds[1:])
         for n in uses:
             if n != GROUND and not _OUTPUT.match(n):
                 raise StrongMotionError(f"{where}: channels.{n}: a V2 file's acceleration is the ground input ag or a "
                                         "level's absolute acceleration a[i] (i = 1, 2, ...)")
         seen: dict[int, str] = {}
-        for n, use in uses.items():
+        for n, use in [*uses.items(), *((GROUND, a) for a in also)]:
             if use.channel in seen:
                 raise StrongMotionError(f"{where}: channel {use.channel} is mapped to both {seen[use.channel]} and {n}")
             seen[use.channel] = n
@@ -102,7 +108,7 @@ class Station:
             raise StrongMotionError(f"{where}: name must be text, not {name!r}")
         outputs = {n: u for n, u in uses.items() if n != GROUND}
         return cls(uses[GROUND], dict(sorted(outputs.items(), key=lambda kv: _level(kv[0]))),
-                   None if station is None else str(station), name)
+                   None if station is None else str(station), name, also)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Station:
@@ -116,8 +122,10 @@ class Station:
         return cls.from_dict(data, str(path))
 
     def uses(self) -> dict[str, ChannelUse]:
-        """Every model name with its channel: ag first, then a[1], a[2], ..."""
-        return {GROUND: self.ground, **self.outputs}
+        """Every model name with its channel: ag first (the further channels of an averaged ground input as
+        ag+2, ag+3, ...), then a[1], a[2], ..."""
+        also = {f"{GROUND}+{k}": u for k, u in enumerate(self.ground_also, 2)}
+        return {GROUND: self.ground, **also, **self.outputs}
 
 
 def _level(name: str) -> int:
@@ -177,11 +185,15 @@ def read_event_record(folder: str | Path, station: Station | str | Path, outputs
     folder = Path(folder)
     station = station if isinstance(station, Station) else Station.from_toml(station)
     uses = station.uses()
-    chosen = _select(folder, station, list(uses) if outputs else [GROUND])
+    grounds = [n for n in uses if n == GROUND or n.startswith(GROUND + "+")]
+    chosen = _select(folder, station, list(uses) if outputs else grounds)
     n, notes = _common(folder, chosen)
     data = {name: c.accel_si[:n] * uses[name].factor for name, c in chosen.items()}
-    ground = chosen[GROUND]
-    record = GroundMotion(data.pop(GROUND), ground.dt, f"{folder.name} channel {ground.channel}")
+    # several ground channels (a structure driven at several supports): their mean is the input
+    ag = np.mean([data.pop(g) for g in grounds], axis=0) if len(grounds) > 1 else data.pop(GROUND)
+    label = ", ".join(str(chosen[g].channel) for g in grounds)
+    record = GroundMotion(ag, chosen[GROUND].dt, f"{folder.name} channel{'s' * (len(grounds) > 1)} {label}"
+                          + (" (mean)" if len(grounds) > 1 else ""))
     return EventRecord(record, data, chosen, notes)
 
 

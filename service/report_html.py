@@ -79,7 +79,8 @@ def _counts(counts: dict) -> str:
 
 
 def latest_rows(est: Estimate) -> list[list[str]]:
-    """The latest estimate's table: parameter, unit, value, std, 95 % interval, prior std, data share, flags."""
+    """The latest estimate's table: parameter, unit, value, std, 95 % interval, prior std, data share, the
+    record-to-record std, flags."""
     rows = []
     for n, v in est.parameters.items():
         lo, hi = (est.interval or {}).get(n) or (None, None)
@@ -88,6 +89,7 @@ def latest_rows(est: Estimate) -> list[list[str]]:
                      _num(est.std.get(n), ".3g"), f"[{_num(lo, '.6g')}, {_num(hi, '.6g')}]",
                      _num((est.prior_std or {}).get(n), ".3g"),
                      _num((est.data_share or {}).get(n), ".2f"),
+                     _num((est.variability or {}).get(n, 0.0), ".3g"),
                      f'<span class="flag">{_e(", ".join(flags))}</span>' if flags else ""])
     return rows
 
@@ -123,10 +125,13 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
             f'{_e(est.record_ids[-1])} (records fitted together: {_e(", ".join(est.record_ids))}; '
             f'{_e(est.records_folded)} records folded in); {converged} ({_e(est.reason or "")})'
             f"{fit_test}</p>",
-            _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share", "flags"],
-                   latest_rows(est), {2, 3, 4, 5, 6}),
+            _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share",
+                              "record-to-record std", "flags"], latest_rows(est), {2, 3, 4, 5, 6, 7}),
             "<p>data share: the share of a parameter's prior variance that the records removed (1: the data "
-            "alone; near 0: the value is the prior's); prior-dominated: below the threshold.</p>",
+            "alone; near 0: the value is the prior's); prior-dominated: below the threshold. Record-to-record "
+            "std: how far the records' own best fits scatter beyond their noise, learnt from the records where "
+            "the model does not describe them fully (0 where it does); the value and std are then those of the "
+            "structure across records.</p>",
             f"<h2>Parameters {'over time' if by == 'time' else 'record by record'}</h2>",
             f"<p>{len(snap.estimates)} estimates"
             + (" (the latest the service lists: truncated)" if snap.estimates_truncated else "") + ".</p>",

@@ -259,8 +259,8 @@ YIELDING_ALL = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "bet
 
 
 def heavy_record(rid: str, seed: int = 0) -> dict:
-    """Within every default limit but heavy: 999 s sampled every 1 s is about 4e6 RK4 steps per
-    simulation, and noise for data keeps the iteration going: a minute or more of a worker."""
+    """Within every default limit but heavy: 999 s sampled every 1 s is at least 5e4 internal steps per
+    simulation, and noise for data keeps the iteration going: far more than the job's budget of a worker."""
     rng = np.random.default_rng(seed)
     t = np.arange(1000.0)
     return {"record_id": rid, "dt": 1.0, "ag": (0.5 * np.sin(0.7 * t)).tolist(),

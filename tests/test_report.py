@@ -67,6 +67,13 @@ def monitored(tmp_path_factory):
         with Client(svc.endpoint) as c:
             for s in ("b1", "b2", "b3"):
                 c.configure(s, config(healthy))
+            # noise for data, 999 s every 1 s, as b1's first record (fitted from the initial prior: continuation
+            # and restarts; a later record's fit starts at the posterior, in a few seconds): too much work for
+            # the 6 s budget, so the record fails
+            rng = np.random.default_rng(7)
+            heavy = record_from_arrays("heavy", 1.0, rng.normal(0, 1, 1000), {ch: rng.normal(0, 1, 1000)
+                                                                                for ch in CHANNELS})
+            c.send("b1", heavy)
             for rid, b, seed in (("r0", healthy, 1), (NASTY, healthy, 2), ("r2", damaged, 3)):
                 c.send("b1", make_record(rid, b, seed))
             for rid, seed in (("q0", 4), ("q1", 5)):
@@ -76,11 +83,6 @@ def monitored(tmp_path_factory):
             # a streamed record that lost a chunk for good: a gap once --gap-timeout passes
             with pytest.raises(ServiceError, match="stream incomplete"):
                 c.stream("b1", make_record("lost", healthy, 6), chunk_samples=20, skip={2}, linger=0.5)
-            # noise for data, 999 s every 1 s: too much work for the 6 s budget, so the record fails
-            rng = np.random.default_rng(7)
-            heavy = record_from_arrays("heavy", 1.0, rng.normal(0, 1, 1000), {ch: rng.normal(0, 1, 1000)
-                                                                                for ch in CHANNELS})
-            c.send("b1", heavy)
             wait_for(lambda: {r["status"] for r in c.request("hysid/b1/records")["records"]} >=
                      {"gap", "failed"}, timeout=120)
         yield svc

@@ -351,10 +351,10 @@ def test_command_line_clients(service, tmp_path):
 
 
 def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_path):
-    """2000 samples every 100 s would be 2e8 RK4 steps per simulation: refused at ingest, as are a
+    """2000 samples every 100 s would be at least 1e7 internal steps per simulation: refused at ingest, as are a
     record over the step limit and a building over the level limit."""
     from hysid_service.payloads import default_hmax
-    steps = 1500 * math.ceil(0.02 / default_hmax())  # 30 s at 50 Hz, in substeps of at most hmax
+    steps = 1500 * math.ceil(0.02 / default_hmax())  # 30 s at 50 Hz, in internal steps of at most hmax
     limit = steps * 5 // 6
     svc = ServiceProcess(tmp_path / "db.sqlite", "--max-steps", str(limit), "--max-levels", "6").start()
     try:
@@ -367,7 +367,7 @@ def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_p
             answer = json.loads(replies[0][1])
             assert answer["code"] == "limit" and answer["limit"] == {"name": "max_duration", "value": 1000}
             assert "199900 s of record" in answer["error"]
-            with pytest.raises(ServiceError, match=rf"{steps} RK4 steps .* above the limit max_steps = {limit}") as e:
+            with pytest.raises(ServiceError, match=rf"at least {steps} internal steps .* above the limit max_steps = {limit}") as e:
                 c.send("w", make_record("long", Building.paper(), seed=1, duration=30.0), retries=0)
             assert e.value.code == "limit"
             with pytest.raises(ServiceError, match="a building of 7 levels, above the limit max_levels = 6"):

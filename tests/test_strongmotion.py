@@ -270,9 +270,9 @@ ag = 3
 """
 
 
-def test_the_readme_station_file_reads_the_main_shock(tmp_path):
-    """The README's example station file: ground = channel 3, response = channel 7 as a[1], in m/s2."""
-    text = (REPO / "README.md").read_text()
+def test_the_documented_station_file_reads_the_main_shock(tmp_path):
+    """docs/usage.md's example station file: ground = channel 3, response = channel 7 as a[1], in m/s2."""
+    text = (REPO / "docs" / "usage.md").read_text()
     section = text[text.index("## Strong-motion records"):]
     example = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     (tmp_path / "painter.toml").write_text(example)
@@ -282,6 +282,20 @@ def test_the_readme_station_file_reads_the_main_shock(tmp_path):
     assert list(event.measured) == ["a[1]"] and np.array_equal(event.measured["a[1]"], girder.accel * 0.01)
     assert event.notes == () and event.channels["a[1]"].location == "UNDERSIDE OF GIRDER AT CENTER BENT"
     assert np.abs(event.record.ag).max() == pytest.approx(4.38594)  # 438.594 cm/s2 is 4.38594 m/s2
+
+
+def test_a_ground_input_averaged_over_several_supports(tmp_path):
+    """`ag = [3, 17, 20]`: the mean of the centre bent's base and the two abutments' ground, each in m/s2 with
+    its own sign and scale; a channel given twice is refused."""
+    (tmp_path / "s.toml").write_text('[channels]\nag = [3, { channel = 17, sign = -1 }, 20]\n"a[1]" = 7\n')
+    event = read_event_record(MAIN_SHOCK, tmp_path / "s.toml")
+    base, east, west = (read_v2(MAIN_SHOCK / f"CHAN{c}.V2").accel_si for c in (3, 17, 20))
+    n = event.record.ag.size
+    assert np.allclose(event.record.ag, (base[:n] - east[:n] + west[:n]) / 3, rtol=0, atol=1e-15)
+    assert "channels 3, 17, 20 (mean)" in event.record.name
+    (tmp_path / "t.toml").write_text('[channels]\nag = [3, 7]\n"a[1]" = 7\n')
+    with pytest.raises(StrongMotionError, match="channel 7 is mapped to both"):
+        read_event_record(MAIN_SHOCK, tmp_path / "t.toml")
 
 
 def test_two_recorders_are_cut_to_the_common_length_with_a_note(tmp_path):

@@ -1,0 +1,37 @@
+"""The README's claims that code can check: its Python example runs and says what it says, the demo's
+excerpt is what the demo prints, every page and figure it links exists."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / "README.md").read_text()
+
+
+def test_the_python_example_runs_and_ends_converged():
+    code = re.search(r"```python\n(.*?)```", README, re.S).group(1)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert out.returncode == 0, out.stderr
+    status, k1 = out.stdout.split()[:2]
+    assert status == "CONVERGED" and abs(float(k1) / 200e3 - 1) < 0.01, out.stdout
+
+
+def test_every_linked_page_and_figure_exists():
+    links = re.findall(r"\]\(([^)#]+)", README)
+    assert links
+    for link in links:
+        assert (REPO / link).exists(), link
+    for page in (REPO / "docs").glob("*.md"):
+        for link in re.findall(r"\]\(([^)#]+)", page.read_text()):
+            if not link.startswith("http"):
+                assert (page.parent / link).exists(), (page.name, link)
+
+
+def demo_excerpt() -> list[str]:
+    """The rows of the README's demo excerpt."""
+    block = re.search(r"An excerpt \(5 % noise\):\n\n```\n(.*?)```", README, re.S).group(1)
+    return [line.rstrip() for line in block.splitlines() if line.strip()]
