@@ -367,7 +367,8 @@ def test_work_a_record_asks_for_is_bounded_and_the_refusal_names_the_limit(tmp_p
             answer = json.loads(replies[0][1])
             assert answer["code"] == "limit" and answer["limit"] == {"name": "max_duration", "value": 1000}
             assert "199900 s of record" in answer["error"]
-            with pytest.raises(ServiceError, match=rf"at least {steps} internal steps .* above the limit max_steps = {limit}") as e:
+            refused = rf"at least {steps} internal steps .* above the limit max_steps = {limit}"
+            with pytest.raises(ServiceError, match=refused) as e:
                 c.send("w", make_record("long", Building.paper(), seed=1, duration=30.0), retries=0)
             assert e.value.code == "limit"
             with pytest.raises(ServiceError, match="a building of 7 levels, above the limit max_levels = 6"):
