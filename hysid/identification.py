@@ -63,7 +63,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     opts = options or Options()
     t_start = time.perf_counter()
     own_model = model is None
-    model = ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, input=opts.input) if own_model else \
+    model = ResponseModel.for_options(problem, opts) if own_model else \
         model.view(problem)
     sims_before = model.simulations
     try:
@@ -291,7 +291,7 @@ def multistart(problem: Problem, starts: int, spread: float, rng: np.random.Gene
     lo, hi = problem.scaled_bounds()
     x0 = problem.initial_values()
     results = []
-    with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, input=opts.input) as model:
+    with ResponseModel.for_options(problem, opts) as model:
         for _ in range(starts):
             theta = np.clip(x0 / problem.scale * (1 + rng.uniform(-spread, spread, x0.size)), lo, hi)
             results.append(identify(problem, opts, model, start=theta * problem.scale))

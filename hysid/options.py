@@ -68,6 +68,7 @@ class Options:
     seed: int = 0  # of the restart draws
     workers: int = 1
     hmax: float | None = None
+    max_steps: int | None = None  # the FMU's work limit per simulation (None: its own, maxSteps)
     input: str | None = None  # the simulator's input reconstruction (None: the simulator's default)
     progress: bool = False
 
@@ -103,5 +104,7 @@ class Options:
             raise ValueError(f"prior_dominated must lie in [0, 1], not {self.prior_dominated!r}")
         if self.fd_step is not None and not (math.isfinite(self.fd_step) and self.fd_step > 0):
             raise ValueError(f"fd_step must be a positive number, not {self.fd_step!r}")
+        if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_steps must be an integer >= 1, not {self.max_steps!r}")
         if self.hmax is not None and not (math.isfinite(self.hmax) and self.hmax > 0):
             raise ValueError(f"hmax must be a positive number, not {self.hmax!r}")

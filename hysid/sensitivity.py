@@ -78,9 +78,10 @@ class ResponseModel:
     """
 
     def __init__(self, problem: Problem, workers: int = 1, fmi: int = 2, hmax: float | None = None,
-                 simulator: Simulator | None = None, input: str | None = None, pool: FMUPool | None = None) -> None:
+                 simulator: Simulator | None = None, input: str | None = None, pool: FMUPool | None = None,
+                 max_steps: int | None = None) -> None:
         self.problem = problem
-        self.hmax, self.input = hmax, input
+        self.hmax, self.input, self.max_steps = hmax, input, max_steps
         outputs = channels_of(problem)
         self._owns_pool = pool is None
         self.pool = pool if pool is not None else FMUPool(problem.building.levels, outputs, workers, fmi, simulator)
@@ -92,7 +93,13 @@ class ResponseModel:
         self._base = problem.building.vector()
         self._where = np.array([PARAMETER_ARRAYS.index(a) * levels + i
                                 for a, i in (parse_name(n, levels, PARAMETER_ARRAYS) for n in problem.identify)], int)
-        self._run_kw = {} if input is None else {"input": input}
+        self._run_kw = {k: v for k, v in (("input", input), ("max_steps", max_steps)) if v is not None}
+
+    @classmethod
+    def for_options(cls, problem: Problem, opts, simulator: Simulator | None = None) -> ResponseModel:
+        """The model an identification's Options ask for: its threads, hmax, input and work limit."""
+        return cls(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input,
+                   max_steps=opts.max_steps)
 
     @property
     def names(self) -> list[str]:
@@ -110,7 +117,7 @@ class ResponseModel:
     def view(self, problem: Problem) -> ResponseModel:
         """A model of another problem on the same FMU instances and threads (e.g. the first seconds of the
         records), counting its runs here; it must measure a subset of this model's outputs."""
-        return ResponseModel(problem, hmax=self.hmax, input=self.input, pool=self.pool)
+        return ResponseModel(problem, hmax=self.hmax, input=self.input, pool=self.pool, max_steps=self.max_steps)
 
     @property
     def simulations(self) -> int:

@@ -558,7 +558,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     before = None if prior is None else (work.fit_mean, work.fit_cov) if pending and work.fit_mean is not None \
         else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
-    with ResponseModel(problem, workers=opts.workers, hmax=opts.hmax, simulator=simulator, input=opts.input) as model:
+    with ResponseModel.for_options(problem, opts, simulator) as model:
 
         def own_estimates(res: IdentificationResult, alone_fit: IdentificationResult | None = None
                           ) -> dict[str, tuple[float, float]]:

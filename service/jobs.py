@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from hysid.estimate import Estimate
 from hysid.sequential import Observation, Posterior, update
@@ -30,6 +30,7 @@ class Job:
     posterior: dict | None
     earlier: list[Record]
     previous_estimate: int | None
+    max_steps: int | None = None  # the service's limit on one simulation's internal steps
 
 
 @dataclass
@@ -65,7 +66,8 @@ def run_identification(job: Job) -> JobResult:
     if posterior is not None and posterior.names != config.identify:
         posterior = None  # a posterior of other parameters (an older config): start afresh
     earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
-    settings = config.settings
+    # the service's step limit bounds each simulation of the job too, not only the record's admission
+    settings = replace(config.settings, options=replace(config.settings.options, max_steps=job.max_steps))
     threshold = settings.threshold(config.identify)
     sim = simulator(config.building.levels, config.measured)
     observation = Observation(record.record_id, record.ground_motion(), record.channels)

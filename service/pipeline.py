@@ -163,7 +163,7 @@ class Pipeline:
             earlier.append(parse_record(stored, cfg, self.limits, validated=True))
         latest = self.store.latest_estimate(s)
         record = parse_record(self.store.record(s, claim.record_id), cfg, self.limits, validated=True)
-        return Job(s, cfg, record, posterior, earlier, latest["id"] if latest else None)
+        return Job(s, cfg, record, posterior, earlier, latest["id"] if latest else None, self.limits.max_steps)
 
     def fold(self, i: int, claim: Claim, lost: threading.Event) -> list[int] | None:
         """Run the claimed record's job on worker i; the ids of the estimates committed ([] when the record
