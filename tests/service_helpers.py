@@ -111,10 +111,18 @@ class Instance:
             if line.startswith("hysid service") and "serving" in line:
                 self.instance = line.split()[2]
                 self._log = [seen]
-                self._drain = threading.Thread(target=lambda: self._log.append(self.proc.stdout.read()), daemon=True)
-                self._drain.start()  # keep the pipe drained, the log kept for stop()
+                self._drain = threading.Thread(target=self._pump, daemon=True)
+                self._drain.start()  # keep the pipe drained, the log kept for log() and stop()
                 return self
         raise RuntimeError("service did not come up: " + seen + self.stop())
+
+    def _pump(self) -> None:
+        for line in self.proc.stdout:
+            self._log.append(line)
+
+    def log(self) -> str:
+        """What the instance has printed so far."""
+        return "".join(self._log)
 
     def records(self) -> list[str]:
         """structure/record of every record in its SQLite store, sorted."""
@@ -142,14 +150,15 @@ def make_record(rid: str, building: Building, seed: int, duration: float = 4.0) 
     return record_from_arrays(rid, rec.dt, rec.ag, noisy)
 
 
-def wait_for(fn, timeout: float = 90.0, every: float = 0.3):
+def wait_for(fn, timeout: float = 90.0, every: float = 0.3, describe=None):
+    """fn()'s first true value within `timeout` s; else AssertionError, with describe()'s account of why."""
     end = time.time() + timeout
     while time.time() < end:
         value = fn()
         if value:
             return value
         time.sleep(every)
-    raise AssertionError("condition not met in time")
+    raise AssertionError(f"condition not met in {timeout:g} s" + (f": {describe()}" if describe else ""))
 
 
 def estimates(client: Client, structure: str) -> list[dict]:

@@ -44,14 +44,39 @@ def _records() -> dict[str, list[dict]]:
     return out
 
 
-def _running_on(box: Client, instance: str) -> bool:
-    for s in STRUCTURES:
-        try:
-            if box.request(f"hysid/{s}/status", timeout=2.0).get("running_on") == instance:
-                return True
-        except ServiceError:
-            pass
-    return False
+def _held_by(url: str, instance: str) -> tuple[str, str] | None:
+    """(structure, record) of a job whose lease the instance holds now, None when it holds none: read from the
+    database, which a stopped instance cannot keep from answering."""
+    import psycopg
+    with psycopg.connect(url, autocommit=True) as conn:
+        row = conn.execute("SELECT s.name, r.record_id FROM structures s JOIN records r ON r.structure = s.name AND "
+                           "r.seq = s.folded_seq + 1 WHERE s.lease_owner = %s AND r.attempts > 0 AND s.lease_expires "
+                           ">= EXTRACT(EPOCH FROM clock_timestamp())::float8", (instance,)).fetchone()
+    return None if row is None else (row[0], row[1])
+
+
+def _signal_during_a_job(url: str, inst: Instance, sig: int) -> tuple[str, str]:
+    """Stop the instance while it folds a record (checked once it is stopped: a job that ended just before the
+    signal does not count), then send `sig`; the (structure, record) it held."""
+    while True:
+        held = wait_for(lambda: _held_by(url, inst.instance), timeout=60, every=0.02)
+        os.kill(inst.proc.pid, signal.SIGSTOP)
+        time.sleep(0.3)  # a commit already on its way lands meanwhile
+        if _held_by(url, inst.instance) == held:
+            if sig != signal.SIGSTOP:
+                os.kill(inst.proc.pid, sig)
+            return held
+        os.kill(inst.proc.pid, signal.SIGCONT)
+
+
+def _record_status(box: Client, s: str, rid: str) -> str | None:
+    return {r["record_id"]: r["status"] for r in _request(box, f"hysid/{s}/records")["records"]}.get(rid)
+
+
+def _settled(box: Client, s: str) -> dict | None:
+    """The structure's record counts once none of its records waits any more."""
+    counts = _request(box, f"hysid/{s}/status")["records"]
+    return counts if sum(counts.get(k, 0) for k in ("identified", "failed", "gap")) == RECORDS else None
 
 
 def _request(box: Client, key: str, timeout: float = 60.0) -> dict:
@@ -84,8 +109,12 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
             for s in STRUCTURES:
                 wait_for(lambda s=s: box.configure(s, _config())["ok"], timeout=30)
 
+            restarting = threading.Event()
+
             def send() -> None:
                 for j in range(RECORDS):
+                    if j == RECORDS - 1:
+                        restarting.wait(timeout=120)  # the last records go while the database restarts
                     for s in STRUCTURES:
                         try:
                             acked[s].append(box.send(s, records[s][j], retries=8, backoff=0.3)["record_id"])
@@ -95,28 +124,34 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
             sender = threading.Thread(target=send)
             sender.start()
             killed, paused = instances[0], instances[1]
-            wait_for(lambda: _running_on(box, killed.instance), timeout=60, every=0.05)
-            os.kill(killed.proc.pid, signal.SIGKILL)  # during one of its jobs
-            wait_for(lambda: _running_on(box, paused.instance), timeout=60, every=0.05)
-            os.kill(paused.proc.pid, signal.SIGSTOP)  # during one of its jobs, past its lease
-            time.sleep(LEASE + 4.0)  # the lease runs out and another instance folds the record meanwhile
+            _signal_during_a_job(url, killed, signal.SIGKILL)
+            s_paused, r_paused = _signal_during_a_job(url, paused, signal.SIGSTOP)
+            # past its lease, another instance takes the structure and folds the record meanwhile
+            wait_for(lambda: _record_status(box, s_paused, r_paused) == "identified", timeout=90, every=0.3)
             os.kill(paused.proc.pid, signal.SIGCONT)
+            # it learns that its claim is gone, and commits nothing
+            wait_for(lambda: any(m in paused.log() for m in ("lease of", "no longer the structure's")),
+                     timeout=30, every=0.1, describe=paused.log)
+            restarting.set()
             postgres_server.restart()  # the database goes away and comes back while the box sends
             sender.join(timeout=240)
             assert not errors, errors[:3]
             assert acked == {s: [r["record_id"] for r in records[s]] for s in STRUCTURES}
-            for s in STRUCTURES:
-                wait_for(lambda s=s: _request(box, f"hysid/{s}/status")["records"].get("identified") == RECORDS,
-                         timeout=180, every=0.5)
+
+            def account() -> dict:
+                return {s: (_request(box, f"hysid/{s}/status"), _request(box, f"hysid/{s}/records")["records"])
+                        for s in STRUCTURES}
+            settled = {s: wait_for(lambda s=s: _settled(box, s), timeout=180, every=0.5, describe=account)
+                       for s in STRUCTURES}
+            assert all(c.get("identified") == RECORDS for c in settled.values()), account()
             ours = {s: _request(box, f"hysid/{s}/posterior") for s in STRUCTURES}
             listed = {s: _request(box, f"hysid/{s}/estimates")["estimates"] for s in STRUCTURES}
             wait_for(lambda: len(published) >= RECORDS * len(STRUCTURES), timeout=30)
     finally:
-        logs = []
         for inst in instances[1:]:
             if inst.proc is not None and inst.proc.poll() is None:
                 os.kill(inst.proc.pid, signal.SIGCONT)
-                logs.append(inst.stop())
+                inst.stop()
         router.stop()
     for s in STRUCTURES:
         assert ours[s]["records"] == acked[s]  # folded once each, in arrival order
@@ -124,8 +159,6 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
         assert _request_free_counts(listed[s])
     ids = {e["id"] for s in STRUCTURES for e in listed[s]}
     assert ids == set(published)  # every estimate committed was published
-    fenced = logs[0]  # the paused instance's
-    assert "lease of" in fenced or "no longer the structure's" in fenced, fenced
     # one SQLite instance fed the same records in the same order ends with the same posteriors
     ref = ServiceProcess(tmp_path / "ref.sqlite", "--workers", "1").start()
     try:
