@@ -14,6 +14,7 @@ B. `--monitor` records of the unchanged structure folded with the service's defa
 C. The same with k[2] losing `--loss` (3 %) from record 11 on: the record of the first k[2] alarm.
 
 usage: python bench/model_error.py [--cases damping,coupling,...] [--records 12] [--monitor 20] [--json out.json]
+                                   [--noise-model ar|white] [--single-only]
 """
 
 from __future__ import annotations
@@ -99,6 +100,7 @@ def main() -> int:
     ap.add_argument("--loss", type=float, default=0.03)
     ap.add_argument("--noise-model", default="ar")
     ap.add_argument("--json")
+    ap.add_argument("--single-only", action="store_true", help="the single fits (A) alone: what --noise-model changes")
     args = ap.parse_args()
     print(f"# model error bench, {platform.node()} ({platform.processor() or platform.machine()}), python "
           f"{platform.python_version()}; {args.records} single fits, {args.monitor} monitored records, loss "
@@ -107,6 +109,12 @@ def main() -> int:
     for case in args.cases.split(","):
         t0 = time.perf_counter()
         a = single_fits(case, args.records, args.noise_model)
+        if args.single_only:
+            print(f"\n{case}, noise model {args.noise_model} ({time.perf_counter() - t0:.0f} s)\n  A. single fits: "
+                  f"{a['statuses']}, median {a['runs_median']:.0f} FMU runs; scatter / mean std of k[1..5]: "
+                  f"{' '.join(f'{v:.2f}' for v in a['scatter_over_std'])}", flush=True)
+            out[case] = {"single": a}
+            continue
         b = monitored(case, args.monitor, 0.0)
         c = monitored(case, 16, args.loss)
         ratio = (np.array(a["scatter"]) / np.array(b["predicted_std"])).tolist() if b["predicted_std"] else None

@@ -4,7 +4,8 @@ published estimate; a job cancelled at its budget while two other structures are
 time on SIGTERM during a job; a refusal at the work limit; and how many structures it keeps up with
 in real time (one 4 s record every 4 s each). The service runs in its own process, as deployed.
 
-usage: python bench/service_load.py [--workers 2] [--records 200] [--skip-real-time]
+usage: python bench/service_load.py [--workers 2] [--records 200] [--skip-real-time | --only-real-time]
+                                    [--sizes 1 2 4 ... 64]
 """
 
 from __future__ import annotations
@@ -305,34 +306,38 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--records", type=int, default=200)
     ap.add_argument("--skip-real-time", action="store_true", help="leave out the structures-in-real-time table")
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1, 2, 4, 8, 12, 16, 24, 32, 48, 64],
+                    help="structures in real time, tried in order until one is not kept up with")
+    ap.add_argument("--only-real-time", action="store_true", help="the structures-in-real-time table alone")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
           f"service with {args.workers} worker processes")
     payloads = records(args.records)
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        proc, endpoint = start_service(d / "db.sqlite", args.workers, queue=100_000)
-        try:
-            direct = ingest_latency(endpoint, payloads)
-            ingest_components(payloads[0], d)
-            receipt_direct = stream_receipt(endpoint, payloads[0], "direct")
-            work_limit(endpoint)
-        finally:
-            stop(proc)
-        ra, a = start_router()
-        rb, b = start_router(a)
-        proc, _ = start_service(d / "routed.sqlite", args.workers, 100_000, via=a, box=b)
-        try:
-            routed = ingest_latency(b, payloads, "service a client of router A, the box a client of router B")
-            receipt_routed = stream_receipt(b, payloads[0], "across the two routers")
-        finally:
-            stop(proc)
-            for r in (rb, ra):
-                stop(r)
-        print(f"across two routers / direct: ingest p50 {routed / direct:.2f}, stream receipt "
-              f"{receipt_routed / receipt_direct:.2f}")
-        budget(d, args.workers, payloads)
-        sigterm_exit(d)
+        if not args.only_real_time:
+            proc, endpoint = start_service(d / "db.sqlite", args.workers, queue=100_000)
+            try:
+                direct = ingest_latency(endpoint, payloads)
+                ingest_components(payloads[0], d)
+                receipt_direct = stream_receipt(endpoint, payloads[0], "direct")
+                work_limit(endpoint)
+            finally:
+                stop(proc)
+            ra, a = start_router()
+            rb, b = start_router(a)
+            proc, _ = start_service(d / "routed.sqlite", args.workers, 100_000, via=a, box=b)
+            try:
+                routed = ingest_latency(b, payloads, "service a client of router A, the box a client of router B")
+                receipt_routed = stream_receipt(b, payloads[0], "across the two routers")
+            finally:
+                stop(proc)
+                for r in (rb, ra):
+                    stop(r)
+            print(f"across two routers / direct: ingest p50 {routed / direct:.2f}, stream receipt "
+                  f"{receipt_routed / receipt_direct:.2f}")
+            budget(d, args.workers, payloads)
+            sigterm_exit(d)
         if args.skip_real_time:
             return
         proc, endpoint = start_service(d / "db2.sqlite", args.workers, queue=1000)
@@ -340,7 +345,7 @@ def main() -> None:
             estimate_latency(endpoint, payloads[0])
             print("| structures (one 4 s record every 4 s each) | estimates | worst lag s | keeps up |")
             print("|---|---|---|---|")
-            for n in (1, 2, 4, 8, 12, 16, 24, 32, 48, 64):
+            for n in args.sizes:
                 kept, worst, got = real_time(endpoint, payloads, n)
                 print(f"| {n} | {got} of {5 * n} | {worst:.2f} | {'yes' if kept else 'no'} |", flush=True)
                 if not kept:
