@@ -36,8 +36,8 @@ BUILDINGS = {
 }
 
 
-@pytest.mark.parametrize("case", BUILDINGS)
-@pytest.mark.parametrize("fmi", [2, 3])
+# FMI 3's co-simulation steps through the same C as FMI 2's (fmu/): every case on FMI 2, two on FMI 3
+@pytest.mark.parametrize("fmi, case", [(2, c) for c in BUILDINGS] + [(3, "yielding, n = 1"), (3, "8 levels")])
 def test_cosimulation_matches_reference(case, fmi, record):
     building = BUILDINGS[case]()
     ref = reference_response(as_params(building), record.ag, record.dt)

@@ -51,7 +51,8 @@ def _stored(db) -> list[str]:
         return [r[0] for r in con.execute("SELECT record_id FROM records WHERE structure = 'f'")]
 
 
-@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+# SIGTERM's path through a job is the default suite's too (the sigterm test below); here it is slow only
+@pytest.mark.parametrize("how", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_service_lost_during_ingest_loses_and_duplicates_nothing(tmp_path, how):
     """SIGKILL (a crash) or SIGTERM (the hub link dropped) while 3 clients send; the service comes back
     on the same endpoint, the clients retry: every record acknowledged, each stored exactly once.
@@ -280,10 +281,10 @@ def _gone(pid: int) -> bool:
 
 
 def test_job_over_its_budget_is_cancelled_while_other_structures_are_served(tmp_path):
-    """A heavy record (heavy_record) would keep a worker for a minute; with --job-timeout 10 it is
-    cancelled at 10 s, its worker ended and replaced, the record failed with the reason, and two other
+    """A heavy record (heavy_record) would keep a worker for a minute; with --job-timeout 6 it is
+    cancelled at 6 s, its worker ended and replaced, the record failed with the reason, and two other
     structures' records sent meanwhile are identified before that, on the other worker."""
-    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2", "--job-timeout", "10").start()
+    svc = ServiceProcess(tmp_path / "db.sqlite", "--workers", "2", "--job-timeout", "6").start()
     try:
         with Client(svc.endpoint, timeout=30) as c:
             c.configure("slow", config(Building.paper()))
@@ -303,9 +304,9 @@ def test_job_over_its_budget_is_cancelled_while_other_structures_are_served(tmp_
             assert status["running"] == "long", (took, status)
             status = wait_for(lambda: (s := c.request("hysid/slow/status"))["records"].get("failed") and s,
                               timeout=60)
-            assert "cancelled at its wall-clock budget (limit job_timeout = 10 s)" in status["last_error"]
+            assert "cancelled at its wall-clock budget (limit job_timeout = 6 s)" in status["last_error"]
             assert [r["error"] for r in c.request("hysid/slow/records")["records"]] == [
-                "identification cancelled at its wall-clock budget (limit job_timeout = 10 s); the worker was "
+                "identification cancelled at its wall-clock budget (limit job_timeout = 6 s); the worker was "
                 "ended and replaced"]
             wait_for(lambda: len(_worker_pids(svc.proc.pid)) == 2, timeout=30)
             assert len(set(workers) - set(_worker_pids(svc.proc.pid))) == 1  # exactly one replaced

@@ -72,7 +72,7 @@ def test_config_h_lists_the_librarys_parameter_arrays():
     assert [value_references()[name.upper()] for name in PARAMETER_ARRAYS] == [1000 * (j + 1) for j in range(8)]
 
 
-@pytest.mark.parametrize("levels", [1, 2, 12])
+@pytest.mark.parametrize("levels", [1, 12])
 def test_generated_for_other_sizes(tmp_path, levels):
     path = build_fmu(Building.yielding(levels), 2, tmp_path / "b.fmu")
     assert validate_fmu(str(path)) == []

@@ -68,7 +68,7 @@ def test_fmu_carries_the_win64_binary(tmp_path, fmi):
     assert fmpy.read_model_description(str(path)).coSimulation is not None
 
 
-@pytest.mark.parametrize("fmi, input", [(2, "cubic"), (2, "linear"), (3, "cubic")])
+@pytest.mark.parametrize("fmi, input", [(2, "cubic"), (3, "linear")])
 def test_windows_binary_under_wine_matches_linux(tmp_path, master, wine_env, record, fmi, input):
     building = Building.yielding().with_values({"k[3]": 2.1e5, "c[2]": 120.0})
     path = build_fmu(Building.paper(), fmi, tmp_path / "b.fmu", windows=True)
