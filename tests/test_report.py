@@ -60,7 +60,7 @@ def monitored(tmp_path_factory):
     """A service with structure b1 (two healthy records, one after a 30 % loss of k[2], a gap, a failed
     record), b2 (two healthy records) and b3 (registered, no record yet)."""
     db = tmp_path_factory.mktemp("report") / "db.sqlite"
-    svc = ServiceProcess(db, "--gap-timeout", "2", "--job-timeout", "6", "--workers", "2").start()
+    svc = ServiceProcess(db, "--gap-timeout", "2", "--job-timeout", "6").start()
     healthy = Building.yielding(LEVELS)
     damaged = healthy.with_values({"k[2]": 0.7 * healthy.k[1]})
     try:

@@ -1,5 +1,5 @@
 """Load and soak: concurrent clients sending records on loopback, bounded in count and time: 10 clients
-x 10 records in the default suite, 10 x 100 as a benchmark (`pytest -m slow tests/test_soak.py -s`)."""
+x 20 records in the default suite, 10 x 100 as a benchmark (`pytest -m slow tests/test_soak.py -s`)."""
 
 from __future__ import annotations
 
@@ -26,8 +26,10 @@ def _rss_mb(pid: int) -> float:
 pytestmark = [pytest.mark.service, pytest.mark.soak]
 
 
-def test_ten_clients_ten_records_each(tmp_path):
-    soak(tmp_path, clients=10, per_client=10)
+def test_ten_clients_twenty_records_each(tmp_path):
+    # 20 each: the ingest threads' allocator arenas grow through about 60 records (measured: 10 x 10 were still
+    # growing at six tenths; 10 x 20 and 10 x 30 flat from two fifths on), so a shorter run cannot tell a leak
+    soak(tmp_path, clients=10, per_client=20)
 
 
 @pytest.mark.slow
