@@ -10,14 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+# only what the parser needs at the top: a data box's `hysid send`, `query` or `watch` then starts in a fraction
+# of the time `import hysid.identification` takes (scipy.stats, fmpy); each command imports what it runs
 from hysid.building import BuildingError, load_building
-from hysid.estimate import Estimate
-from hysid.fmubuild import FMUBuildError, build_fmu, fmu_platforms
-from hysid.measurements import load_measured, write_response_csv
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
-from hysid.simulator import SimulationError, Simulator, StepLimitError
 from hysid.station import print_note
 
 __all__ = ["main", "parser"]
@@ -25,6 +23,7 @@ __all__ = ["main", "parser"]
 
 def measured_inputs(specs: list[str], station: str | None) -> list[tuple[GroundMotion, dict[str, np.ndarray]]]:
     """identify's --measured inputs: CSV files, and event folders of V2 files read through the --station file."""
+    from hysid.measurements import load_measured
     folders = {s for s in specs if Path(s).is_dir()}
     if station is not None and not folders:
         raise RecordError(f"--station {station} names the channels of an event folder of V2 files, and no --measured "
@@ -51,6 +50,9 @@ def windowed(record: GroundMotion, measured: dict[str, np.ndarray], window: str 
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from hysid.measurements import write_response_csv
+    from hysid.simulator import Simulator, StepLimitError
+
     building = load_building(args.building)
     record = load_record(args.record, args.units, args.station, print_note)
     if args.duration:
@@ -79,9 +81,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    from hysid.estimate import Estimate
     from hysid.identification import Options, identify, multistart
     from hysid.problem import Problem
     from hysid.sensitivity import default_workers
+    from hysid.simulator import Simulator
 
     building = load_building(args.building)
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
@@ -153,6 +157,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_fmu_build(args: argparse.Namespace) -> int:
+    from hysid.fmubuild import build_fmu, fmu_platforms
+
     building = load_building(args.building, args.levels)
     out = args.out or f"IsolatedShearBuilding_N{building.levels}_fmi{args.fmi}.fmu"
     path = build_fmu(building, args.fmi, out, binary=not args.source_only)
@@ -280,9 +286,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except (BuildingError, RecordError, ProblemError, FMUBuildError, SimulationError, OSError) as exc:
+    except Exception as exc:
+        if not isinstance(exc, _input_errors()):
+            raise
         print(f"hysid: error: {exc}", file=sys.stderr)
         return 2
+
+
+def _input_errors() -> tuple[type[Exception], ...]:
+    """The errors of bad input, said in one line with exit code 2 (imported when one is raised)."""
+    from hysid.fmubuild import FMUBuildError
+    from hysid.simulator import SimulationError
+    return BuildingError, RecordError, ProblemError, FMUBuildError, SimulationError, OSError
 
 
 if __name__ == "__main__":

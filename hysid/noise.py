@@ -18,8 +18,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter, welch
-from scipy.stats import chi2 as chi2_dist
 
 NOISE_MODELS = ("white", "ar")
 #: the noise model of the CLI, the demo and the service (chosen by measurement: docs/performance.md)
@@ -69,6 +67,7 @@ def colour(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
     if phi.size == 0:
         return x
     a = np.concatenate([[1.0], -phi])
+    from scipy.signal import lfilter  # here: a command line that only parses pays no scipy
     return lfilter([1.0], a, x[::-1], axis=0)[::-1]
 
 
@@ -133,6 +132,7 @@ def correlation_time(e: np.ndarray, dt: float) -> float:
 
 def dominant_frequency(e: np.ndarray, dt: float) -> float:
     """The frequency [Hz] where the residual's power spectral density (Welch) peaks."""
+    from scipy.signal import welch
     f, pxx = welch(e, fs=1.0 / dt, nperseg=min(256, e.size))
     return float(f[int(np.argmax(pxx[1:])) + 1]) if f.size > 1 else 0.0
 
@@ -168,4 +168,5 @@ def describe(e: np.ndarray, data: np.ndarray, dt: float, record: int, channel: s
 
 def whiteness_threshold(alpha: float, dof: int) -> float:
     """The (1 - alpha) quantile of chi-square(dof): a white residual's statistic exceeds it with probability alpha."""
+    from scipy.stats import chi2 as chi2_dist
     return float(chi2_dist.ppf(1 - alpha, max(dof, 1)))

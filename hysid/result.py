@@ -13,7 +13,6 @@ from dataclasses import asdict, dataclass, field
 from enum import Enum, IntEnum
 
 import numpy as np
-from scipy.stats import truncnorm
 
 from hysid.noise import ChannelResidual
 
@@ -126,6 +125,8 @@ def credible_interval(mu: float, sd: float, bounds: tuple[float, float], level: 
     if not (math.isfinite(sd) and sd > 0):
         return (mu, mu) if sd == 0 else (lo, hi)
     q = (1 - level) / 2
+    from scipy.stats import truncnorm  # here: a service's main process, which only reads results, pays no scipy
+
     low, high = truncnorm.ppf([q, 1 - q], (lo - mu) / sd, (hi - mu) / sd, loc=mu, scale=sd)
     return float(low), float(high)
 

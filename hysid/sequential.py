@@ -29,7 +29,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hysid.building import Building
-from hysid.identification import identify
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, parse_prior
@@ -37,6 +36,15 @@ from hysid.records import GroundMotion
 from hysid.result import IdentificationResult, Status
 from hysid.sensitivity import ResponseModel
 from hysid.simulator import Simulator
+
+
+def identify(problem: Problem, options: Options | None = None, model: ResponseModel | None = None,
+             start: np.ndarray | None = None) -> IdentificationResult:
+    """hysid.identification.identify, imported when a record is first fitted: the service's main process reads
+    settings and posteriors from here and never fits (a module attribute, so a test can replace it)."""
+    from hysid.identification import identify as fit
+    return fit(problem, options, model, start)
+
 
 #: the CUSUM's reference value: tuned to detect a shift of 2 kappa = 2.5 standard deviations per record
 CUSUM_KAPPA = 1.25

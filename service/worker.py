@@ -40,6 +40,7 @@ def main(argv: list[str]) -> int:
     parent, job_fd, result_fd = (int(a) for a in argv[:3])
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the service, which ends its workers
+    import hysid.identification  # noqa: F401  (sequential imports it at the first fit: a worker is ready warm)
     from hysid_service.jobs import JobResult, run_identification  # after the watch: imports take a second
     jobs, results = Connection(job_fd, writable=False), Connection(result_fd, readable=False)
     results.send(READY)

@@ -10,9 +10,10 @@ from conftest import as_params
 from reference import reference_response
 
 from hysid import Building, GroundMotion, Simulator
-from hysid.cli import main, write_response_csv
+from hysid.cli import main
 from hysid.demo import initial_guess
 from hysid.identification import Options, identify, multistart
+from hysid.measurements import write_response_csv
 from hysid.problem import PAPER_PARAMETERS, Problem, ProblemError, add_noise
 from hysid.records import RecordError
 from hysid.sensitivity import ResponseModel
