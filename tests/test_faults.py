@@ -56,8 +56,15 @@ def _stored(db) -> list[str]:
 def test_service_lost_during_ingest_loses_and_duplicates_nothing(tmp_path, how):
     """SIGKILL (a crash) or SIGTERM (the hub link dropped) while 3 clients send; the service comes back
     on the same endpoint, the clients retry: every record acknowledged, each stored exactly once.
-    (bench/service_faults.py runs the same faults with 3 x 80 records.)"""
+    (The slow test below runs the same faults with 3 x 80 records.)"""
     lost_during_ingest(tmp_path, how, per_client=24, lose_after=12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+def test_service_lost_during_a_long_ingest_loses_and_duplicates_nothing(tmp_path, how):
+    """The same faults with 3 x 80 records, the service lost after 40 acknowledgements."""
+    lost_during_ingest(tmp_path, how, per_client=80, lose_after=40)
 
 
 def lost_during_ingest(tmp_path: Path, how: int, per_client: int, lose_after: int) -> dict[str, float]:
