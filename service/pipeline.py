@@ -198,6 +198,10 @@ class Pipeline:
             log.warning("alert check of %s/%s failed: %s", s, rid, exc)
         est = est.committed(s, None, None)  # stored with its structure, as published
         eid, created = self._commit(claim, est, result.posterior, alerts, problem)
+        # one line per record, so that an operator watching the log sees the service work
+        log.info("%s/%s: estimate %d, %s, %d FMU runs, %.2f s%s", s, rid, eid, est.status_name or
+                 ("converged" if est.converged else "not converged"), est.simulations, est.wall_time,
+                 f", {len(alerts)} alert(s)" if alerts else "")
         return [self.publish(est.committed(s, eid, created), alerts)]
 
     def _commit(self, claim: Claim, est: Estimate, posterior: dict | None, alerts: list[dict],
