@@ -283,6 +283,9 @@ def test_stiffness_drop_raises_an_alert(service):
     assert "CUSUM" in a["test"] and a["false_alarm_rate"] == 0.001
     assert est["conflict"] is True and est["converged"] and est["parameters"]["k[2]"] == pytest.approx(168e3, rel=0.01)
     assert status["alerts"][0]["parameter"] == "k[2]" and status["alerts"][0]["estimate_id"] == est["id"]
+    log = service.stop()  # one line per estimate committed, its alerts counted
+    assert re.search(r"b8/before: estimate \d+, converged, \d+ FMU runs, [\d.]+ s\n", log), log
+    assert re.search(rf"b8/after: estimate {est['id']}, \w+, \d+ FMU runs, [\d.]+ s, 1 alert\(s\)\n", log), log
 
 
 def test_published_schema_is_the_code_s_and_describes_the_payloads():
