@@ -120,7 +120,9 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
                         opts.agree_cost, opts.agree_std)
         again = fit.continued(draw_start(problem, objective, opts, rng, fit.lo, fit.hi), target)
         if again.termination.stop == Stop.AGREES:
-            confirmed = True  # a second start reached the best fit: it is the best the model gives
+            # a second start reached the best fit: it is the best the model gives, unless a story's stiffness
+            # went to its bound of zero there (then the two found the same wrong basin: look on)
+            confirmed = not _collapsed(problem, fit, best.point.theta)
             continue
         g = laplace(problem, again)
         t = fit_test(objective, again.point, g.p_eff, opts)
@@ -135,6 +137,12 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
         # earlier records established) a converged fit is the best fit, unconfirmed (restarts 0)
         status = Status.BEST_FIT if confirmed or opts.restarts == 0 else Status.LOCAL_MINIMUM
     return _Found(best, gauss, test, status, restarts)
+
+
+def _collapsed(problem: Problem, fit: Fit, theta: np.ndarray) -> list[str]:
+    """The stiffnesses on their exclusive lower bound: a story without stiffness, which no structure that
+    stands is (a start drawn far off can end there: 1 in 100 of the Bayesian Monte Carlo's at 5 % noise)."""
+    return [n for n, t, a in zip(problem.identify, theta, fit.lo) if n.split("[")[0] == "k" and t <= a]
 
 
 def _with_noise_model(fit: Fit, found: _Found) -> _Found:

@@ -253,3 +253,41 @@ def test_cli_identify_bad_input(tmp_path, record, capsys, args, message):
             base += args[i:i + 2]
     assert main(base) == 2
     assert message in capsys.readouterr().err
+
+
+def test_restarts_that_agree_on_a_story_without_stiffness_look_on_to_the_global_minimum():
+    """The Bayesian Monte Carlo's seed 46 at 5 % noise (bench/monte_carlo.py's draws): a start 0.16 and
+    0.18 of the true k[2] and k[5] ends with k[5] on its bound of zero, residual far from white, and the first
+    restart agrees with it. That agreement is not a best fit: a later restart reaches the fit that the
+    start at the truth reaches (an independent run), residual white."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from monte_carlo import CHANNELS, draw_start
+
+    from hysid import Prior, Problem, el_centro
+    from hysid.problem import PAPER_PARAMETERS, add_noise
+    from hysid.result import Status
+    from hysid.sensitivity import ResponseModel
+
+    truth, record, names = Building.paper(), el_centro(4.0), PAPER_PARAMETERS
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r = sim.run(truth, record)
+    clean = {c: r[c] for c in CHANNELS}
+    true = np.array([truth.parameters()[n] for n in names])
+    std = 0.3 * np.abs(true)
+    template = Problem.create(truth, record, clean, names)
+    lo, hi = (np.array([template.bounds[n][j] for n in names]) for j in (0, 1))
+    rng = np.random.default_rng(2076)  # the bench's stream at 5 % noise, to its 47th draw
+    for _ in range(47):
+        measured, start = add_noise(clean, 0.05, rng), None
+        start = draw_start(true, std, lo, hi, rng)
+    assert start[1] / true[1] < 0.2 and start[4] / true[4] < 0.2  # the far-off start
+    problem = Problem.create(truth.with_values(dict(zip(names, start))), record, measured, names,
+                             prior=Prior.independent(names, start, std))
+    with ResponseModel(template, workers=2) as model:
+        res = identify(problem, Options(workers=2), model)
+        check = identify(problem, Options(workers=2), model, start=true)
+    assert res.status == Status.CONVERGED and res.restarts >= 2, (res.status, res.reason)
+    assert res.cost == pytest.approx(check.cost, abs=0.01)
+    assert np.all(np.abs(res.values[:5] / true[:5] - 1) < 0.01), res.values[:5] / true[:5]
