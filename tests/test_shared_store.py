@@ -18,6 +18,7 @@ from service_helpers import Instance, Router, ServiceProcess, make_record, wait_
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError
+from hysid_service.store import Store, open_store
 
 pytestmark = [pytest.mark.service, pytest.mark.postgres]
 STRUCTURES = [f"p{i}" for i in range(4)]
@@ -44,25 +45,24 @@ def _records() -> dict[str, list[dict]]:
     return out
 
 
-def _held_by(url: str, instance: str) -> tuple[str, str] | None:
+def _held_by(store: Store, instance: str) -> tuple[str, str] | None:
     """(structure, record) of a job whose lease the instance holds now, None when it holds none: read from the
-    database, which a stopped instance cannot keep from answering."""
-    import psycopg
-    with psycopg.connect(url, autocommit=True) as conn:
-        row = conn.execute("SELECT s.name, r.record_id FROM structures s JOIN records r ON r.structure = s.name AND "
-                           "r.seq = s.folded_seq + 1 WHERE s.lease_owner = %s AND r.attempts > 0 AND s.lease_expires "
-                           ">= EXTRACT(EPOCH FROM clock_timestamp())::float8", (instance,)).fetchone()
-    return None if row is None else (row[0], row[1])
+    database (Store.running), which a stopped instance cannot keep from answering."""
+    for s in STRUCTURES:
+        running = store.running(s)
+        if running is not None and running[1] == instance:
+            return s, running[0]
+    return None
 
 
-def _signal_during_a_job(url: str, inst: Instance, sig: int) -> tuple[str, str]:
+def _signal_during_a_job(store: Store, inst: Instance, sig: int) -> tuple[str, str]:
     """Stop the instance while it folds a record (checked once it is stopped: a job that ended just before the
     signal does not count), then send `sig`; the (structure, record) it held."""
     while True:
-        held = wait_for(lambda: _held_by(url, inst.instance), timeout=60, every=0.02)
+        held = wait_for(lambda: _held_by(store, inst.instance), timeout=60, every=0.02)
         os.kill(inst.proc.pid, signal.SIGSTOP)
         time.sleep(0.3)  # a commit already on its way lands meanwhile
-        if _held_by(url, inst.instance) == held:
+        if _held_by(store, inst.instance) == held:
             if sig != signal.SIGSTOP:
                 os.kill(inst.proc.pid, sig)
             return held
@@ -124,8 +124,12 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
             sender = threading.Thread(target=send)
             sender.start()
             killed, paused = instances[0], instances[1]
-            _signal_during_a_job(url, killed, signal.SIGKILL)
-            s_paused, r_paused = _signal_during_a_job(url, paused, signal.SIGSTOP)
+            store = open_store(url)  # the test's own view of the leases, closed before the database restarts
+            try:
+                _signal_during_a_job(store, killed, signal.SIGKILL)
+                s_paused, r_paused = _signal_during_a_job(store, paused, signal.SIGSTOP)
+            finally:
+                store.close()
             # past its lease, another instance takes the structure and folds the record meanwhile
             wait_for(lambda: _record_status(box, s_paused, r_paused) == "identified", timeout=90, every=0.3)
             os.kill(paused.proc.pid, signal.SIGCONT)
