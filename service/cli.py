@@ -114,39 +114,121 @@ def cmd_send(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_watch(args: argparse.Namespace) -> int:
-    import threading
-    seen = threading.Semaphore(0)
-
-    def show(kind: str, payload: dict) -> None:
-        if kind == "estimate":
-            std, flags = payload.get("std", {}), payload.get("flags", {})
-            print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
-                  f"({payload.get('records_folded', 1)} records folded in): converged={payload.get('converged')}",
+def _show(kind: str, payload: dict) -> None:
+    """Print one estimate (value +- std per parameter, flags) or alert."""
+    if kind == "estimate":
+        std, flags = payload.get("std", {}), payload.get("flags", {})
+        print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
+              f"({payload.get('records_folded', 1)} records folded in): converged={payload.get('converged')}",
+              flush=True)
+        for n, v in payload.get("parameters", {}).items():
+            sd = std.get(n)
+            note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
+            print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
                   flush=True)
-            for n, v in payload.get("parameters", {}).items():
-                sd = std.get(n)
-                note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
-                print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
-                      flush=True)
+    else:
+        lo, hi = payload.get("before_interval", [None, None]), payload.get("after_interval", [None, None])
+        print(f"ALERT {payload.get('parameter')}: {payload.get('before'):.6g} [{lo[0]:.6g}, {lo[1]:.6g}] -> "
+              f"{payload.get('after'):.6g} [{hi[0]:.6g}, {hi[1]:.6g}] ({payload.get('change', 0) * 100:+.2f} %), "
+              f"CUSUM {payload.get('statistic'):.2f} > {payload.get('threshold'):.2f}, records "
+              f"{', '.join(payload.get('records', []))}", flush=True)
+
+
+def _latest(client, structure: str) -> tuple[dict | None, int]:
+    """The structure's latest estimate (None before its first) and its records not yet identified, by the
+    status and estimate queries; ServiceError naming `hysid configure` for a structure not configured."""
+    from hysid_service.client import ServiceError
+    from hysid_service.schema import key
+    try:
+        status = client.request(key(structure, "status"))
+    except ServiceError as exc:
+        if exc.code == "not_found":  # the status query's only not_found: no config for the structure
+            raise ServiceError(f"structure {structure!r} is not configured on the service at {client.endpoint}: "
+                               f"configure it first (hysid configure {structure})", "not_found") from None
+        raise
+    pending = int(status.get("records", {}).get("pending", 0))
+    if status.get("latest_estimate") is None:
+        return None, pending
+    try:
+        return client.request(key(structure, "estimate")), pending
+    except ServiceError as exc:
+        if exc.code == "not_found":
+            return None, pending
+        raise
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """The structure's latest estimate first (asked for after subscribing, so that nothing published meanwhile
+    is missed), then each estimate and alert as it is published; an estimate that comes both ways, or
+    twice (a successor publishes what a dead instance committed), is shown once (by its id)."""
+    import queue
+
+    from hysid_service.schema import STRUCTURE
+    s = args.structure
+    if args.count is not None and args.count < 1:
+        print("hysid: error: --count must be at least 1 (leave it out to watch until Ctrl-C)", file=sys.stderr)
+        return 2
+    pattern = "*" in s  # a key expression (e.g. "*"): every matching structure, live only
+    if not pattern and not STRUCTURE.match(s):
+        print(f"hysid: error: {s!r} is not a structure name (letters, digits, '_', '.', '-', starting with a "
+              "letter or digit; at most 64)", file=sys.stderr)
+        return 2
+    arrived: queue.SimpleQueue = queue.SimpleQueue()  # filled on zenoh's threads, printed on this one
+    shown: set[int] = set()  # ids of the estimates printed
+    alerted: set[tuple] = set()  # (estimate id, parameter) of the alerts printed
+    floor = -1  # estimates up to the latest one shown at the start are not shown again
+    left = args.count
+
+    def take(kind: str, payload: dict) -> bool:
+        """Show what arrived unless it was shown already; whether it counts."""
+        eid = payload.get("id") if kind == "estimate" else payload.get("estimate_id")
+        if kind == "estimate":
+            if eid is not None and (eid in shown or eid <= floor):
+                return False
+            shown.add(eid)
         else:
-            lo, hi = payload.get("before_interval", [None, None]), payload.get("after_interval", [None, None])
-            print(f"ALERT {payload.get('parameter')}: {payload.get('before'):.6g} [{lo[0]:.6g}, {lo[1]:.6g}] -> "
-                  f"{payload.get('after'):.6g} [{hi[0]:.6g}, {hi[1]:.6g}] ({payload.get('change', 0) * 100:+.2f} %), "
-                  f"CUSUM {payload.get('statistic'):.2f} > {payload.get('threshold'):.2f}, records "
-                  f"{', '.join(payload.get('records', []))}", flush=True)
-        seen.release()
+            tag = (eid, payload.get("parameter"))
+            if eid is not None and (tag in alerted or eid < floor):
+                return False
+            alerted.add(tag)
+        _show(kind, payload)
+        return True
 
     with _client(args) as client:
-        subs = client.watch(args.structure, show)
+        subs = client.watch(s, lambda kind, payload: arrived.put((kind, payload)))
         try:
-            for _ in range(args.count) if args.count else iter(int, 1):
-                while not seen.acquire(timeout=0.2):  # timed: Ctrl-C caught on a zenoh thread acts here
-                    pass
+            if pattern:
+                print(f"watching every structure matching {s!r} (no latest estimate is shown for a pattern): "
+                      "waiting for estimates and alerts ...", file=sys.stderr, flush=True)
+            else:
+                latest, pending = _latest(client, s)
+                records = f"{pending} record{'s' * (pending != 1)} pending" if pending else "no record pending"
+                if latest is not None:
+                    take("estimate", latest)
+                    floor = latest["id"]
+                    left = None if left is None else left - 1
+                if left == 0 and pending:  # what was just sent may not be in it yet
+                    print(f"({s} has {records}: estimate {floor} is the one before; --count 2 waits for the "
+                          "next)", file=sys.stderr, flush=True)
+                elif left is None or left > 0:
+                    if latest is None:
+                        print(f"no estimate of {s} yet ({records}): waiting for its first estimate ...",
+                              file=sys.stderr, flush=True)
+                    else:
+                        print(f"waiting for the next estimate of {s} (latest: estimate {latest['id']} of record "
+                              f"{latest.get('record_ids', ['?'])[-1]}; {records}) ...", file=sys.stderr, flush=True)
+            while left is None or left > 0:
+                try:  # timed: Ctrl-C caught on a zenoh thread acts here
+                    kind, payload = arrived.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                if take(kind, payload) and left is not None:
+                    left -= 1
         except KeyboardInterrupt:
             pass
-        for sub in subs:
-            sub.undeclare()
+        finally:
+            for sub in subs:
+                sub.undeclare()
     return 0
 
 
@@ -278,9 +360,13 @@ def add_commands(sub) -> None:
     zenoh_args(se)
     se.set_defaults(func=_client_command(cmd_send))
 
-    wa = sub.add_parser("watch", help="print estimates and alerts of a structure as they arrive")
+    wa = sub.add_parser("watch", help="print a structure's latest estimate, then its estimates and alerts as they "
+                                      "arrive")
     wa.add_argument("structure")
-    wa.add_argument("--count", type=int, help="stop after this many messages")
+    wa.add_argument("--count", type=int,
+                    help="stop after this many messages (estimates and alerts), the latest estimate shown first "
+                         "counting as one: --count 1 prints the latest estimate, or waits for the first; without "
+                         "it, watch until Ctrl-C")
     zenoh_args(wa)
     wa.set_defaults(func=_client_command(cmd_watch))
 
