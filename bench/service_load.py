@@ -163,11 +163,11 @@ def stream_receipt(endpoint: str, payload: dict, what: str, repeats: int = 10) -
 
 
 def heavy_record(rid: str) -> dict:
-    """Within the default limits but heavy: 999 s every 1 s (4e6 RK4 steps a run), noise for data."""
-    rng = np.random.default_rng(0)
-    t = np.arange(1000.0)
-    return {"record_id": rid, "dt": 1.0, "ag": (0.5 * np.sin(0.7 * t)).tolist(),
-            "channels": {ch: rng.standard_normal(1000).tolist() for ch in CHANNELS}}
+    """Within the default limits but heavy: the paper's building's response to 600 s of shaking every 0.02 s
+    (tests/service_helpers.py's; noise for data is refused at once by the data checks)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from service_helpers import heavy_record as genuine
+    return genuine(rid)
 
 
 def estimate_times(c: Client, structure: str, payloads: list[dict]) -> list[float]:

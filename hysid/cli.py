@@ -16,6 +16,7 @@ from hysid.building import BuildingError, load_building
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
+from hysid.result import Status
 from hysid.station import print_note
 
 __all__ = ["main", "parser"]
@@ -120,16 +121,18 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out["prior"] = problem.prior.to_dict() if problem.prior is not None else None
     out["building"] = problem.building_with(result.values).to_dict()
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    status = "converged" if result.converged else "NOT converged"
-    print(f"{status}, status {result.status.name.lower()} ({result.reason}) after {result.iterations} iterations, "
-          f"{result.simulations} simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: "
+    print(f"status {result.status.name.lower()} after {result.iterations} iterations, {result.simulations} "
+          f"simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: "
           f"{'none (maximum likelihood)' if problem.prior is None else args.prior}, noise model: {args.noise_model}")
-    if not result.model_error.describes_data:
-        print(f"  {result.model_error.summary()}")
+    for line in channel_table(result, [e.channels for e in problem.experiments]):
+        print(f"  {line}")
     flags = result.flags
-    for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
-        share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
-        print(f"  {n:10s} {v:14.6g} +- {e:<10.3g} {share}  {', '.join(flags[n])}")
+    if result.status != Status.INCONSISTENT:
+        for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
+            share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
+            print(f"  {n:10s} {v:14.6g} +- {e:<10.3g} {share}  {', '.join(flags[n])}")
+    code = exit_code(result, args.accept)
+    verdict(result, code)
     print(f"wrote {args.out}")
     if args.figures:
         from hysid.figures import plot_errors, plot_fit, plot_hysteresis, plot_lcurve
@@ -153,7 +156,70 @@ def cmd_identify(args: argparse.Namespace) -> int:
             tv = truth.parameters()
             plot_errors(result.names, result.values, result.std, [tv[n] for n in result.names], d / "errors.png")
         print(f"wrote figures to {d}/")
-    return 0 if result.converged else 1
+    return code
+
+
+def channel_table(result, channels: list[list[str]] | None = None) -> list[str]:
+    """Per record and channel: the share the fit explains, its skill over the rigid-body prediction, the residual's
+    whiteness and independence from the input (Holm-rejected marked *), the fault found, if any; `channels` the
+    problem's (those left out of the fit too), by record."""
+    screen = result.screening
+    tests = {(t.record, t.channel): t for t in (result.fit_test.residuals.channels
+                                                if result.fit_test.residuals is not None else [])}
+    explained = {(c.record, c.channel): c.explained for c in result.model_error.channels}
+    faults = {} if screen is None else {(r, f.channel): f for r, f in screen.faults}
+    dropped = set() if screen is None else set(screen.dropped)
+    skill = {} if screen is None else {(k, c): v for k, row in enumerate(screen.skill) for c, v in row.items()}
+    many = len(result.channels) > 1
+    lines = [f"{'record ' if many else ''}{'channel':8s} {'explained':>9s} {'skill':>6s} {'white p':>8s} "
+             f"{'input p':>8s}  fault"]
+    for k, names in enumerate(channels or result.channels):
+        for c in names:
+            key = (k, c)
+            t = tests.get(key)
+            p_white = "" if t is None else f"{t.p[0]:.1e}{'*' if t.rejected[0] else ' '}"
+            p_input = "" if t is None else f"{min(t.p[1:]):.1e}{'*' if any(t.rejected[1:]) else ' '}"
+            share = f"{100 * explained[key]:.1f} %" if key in explained else ""
+            sk = f"{skill[key]:.2f}" if key in skill else ""
+            fault = faults[key].kind if key in faults else ""
+            if key in dropped:
+                fault += " (left out)"
+            lines.append(f"{f'{k + 1:<7d}' if many else ''}{c:8s} {share:>9s} {sk:>6s} {p_white:>8s} {p_input:>8s}  "
+                         f"{fault}")
+    for t in (result.fit_test.residuals.common if result.fit_test.residuals is not None else []):
+        lines.append(f"channels against one another{f' (record {t.record + 1})' if many else ''}: p {t.p:.1e}"
+                     f"{' *' if t.rejected else ''} (most: {t.pair[0]} and {t.pair[1]}, {t.correlation:.2f})")
+    return lines
+
+
+def exit_code(result, accept: bool = False) -> int:
+    """The command's exit code (docs/usage.md): 0 converged, 3 a best fit to check (model error, or parameters that
+    collapsed), 4 data inconsistent with the input, 1 not converged; --accept takes a best fit as 0."""
+    from hysid.result import EXIT_CODES
+    code = EXIT_CODES[result.status]
+    if code == 0 and result.collapsed:
+        code = 3
+    return 0 if accept and code == 3 else code
+
+
+def verdict(result, code: int) -> None:
+    """The verdict on stderr: what the status means, the data checks' findings, the parameters not to be taken."""
+    def say(kind: str, text: str) -> None:
+        print(f"hysid: {kind}: {text}", file=sys.stderr)
+    screen = result.screening
+    for line in (screen.summary() if screen is not None else []):
+        say("warning", line)
+    if result.collapsed:
+        say("warning", "not to be taken as found: " + ", ".join(
+            f"{n} ({', '.join(f for f in result.flags[n] if f != 'prior-dominated')})" for n in result.collapsed))
+    if result.status in (Status.CONVERGED, Status.COLOURED_NOISE):
+        if result.status == Status.COLOURED_NOISE:
+            say("warning", result.model_error.summary())
+        return
+    if result.status == Status.BEST_FIT:
+        say("warning", f"best fit, not converged to the noise: {result.model_error.summary()}")
+        return
+    say("error", result.reason)
 
 
 def cmd_fmu_build(args: argparse.Namespace) -> int:
@@ -253,6 +319,9 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
     i.add_argument("--input", choices=["cubic", "linear"], default="cubic",
                    help="ag between samples in the model: cubic (not-a-knot spline, default) or linear")
+    i.add_argument("--accept", action="store_true",
+                   help="exit 0 for a best fit (model error, or parameters flagged as collapsed) as for a converged "
+                        "fit: for scripts that take best fits (the warning is still printed)")
     i.set_defaults(func=cmd_identify)
 
     from hysid_service.cli import add_commands

@@ -20,7 +20,7 @@ FIT_FIELDS = ("parameters", "std", "interval", "prior_std", "data_share", "flags
               "iterations", "simulations", "wall_time", "cost", "chi2", "undetermined", "prior_dominated",
               "singular_values", "correlation", "noise_estimate", "fit_test", "restarts", "profiles")
 #: fields of the fit's summary that estimates stored by earlier versions lack
-FIT_LATER = ("status", "status_name", "noise_model", "model_error")
+FIT_LATER = ("status", "status_name", "noise_model", "model_error", "screening", "collapsed", "provenance")
 
 
 @dataclass
@@ -56,6 +56,9 @@ class Estimate:
     status_name: str | None = None
     noise_model: Any = None
     model_error: dict[str, Any] | None = None  # what the residual says about the model (hysid.result.ModelError)
+    screening: dict[str, Any] | None = None  # the data checks: faults, channels left out (hysid.screening)
+    collapsed: list[str] = field(default_factory=list)  # parameters not to be taken as found (IdentificationResult)
+    provenance: dict[str, Any] = field(default_factory=dict)  # data hash, versions, settings, prior
     record_ids: list[str] = field(default_factory=list)  # the records the fit used: the block's, the new one last
     folded: bool = True  # False: no parameter set explained the record; the posterior was left as it was
     conflict: bool = False  # the record disagreed with the posterior and was fitted afresh
@@ -68,6 +71,7 @@ class Estimate:
     variability: dict[str, float] = field(default_factory=dict)  # record-to-record std of each parameter
     predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
     learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
+    restarted: str | None = None  # why the change test started afresh at this record
     fit_parameters: dict[str, float] | None = None  # where the values are mu's posterior: this record's fit
     fit_std: dict[str, float | None] | None = None
     previous_estimate: int | None = None  # the id of the structure's estimate before this one
@@ -83,6 +87,7 @@ class Estimate:
         structure's initial prior (what all its records told), the posterior's records and CUSUMs."""
         fit = up.result.to_dict()
         summary = {k: fit[k] for k in FIT_FIELDS + FIT_LATER if k in fit}
+        summary["screening"] = up.screening  # the record's own checks (the fits themselves run without)
         summary["data_share"], summary["prior_dominated"] = up.data_share, up.prior_dominated
         summary["flags"] = {n: [f for f in flags if f != "prior-dominated"] +
                             (["prior-dominated"] if n in up.prior_dominated else [])
@@ -99,7 +104,7 @@ class Estimate:
                                    zip(post.names, post.mean, std, up.result.bounds)}
         return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
-                   alerts=[a.to_dict() for a in up.alarms],
+                   alerts=[a.to_dict() for a in up.alarms] + list(up.sensor_alerts), restarted=up.restarted,
                    cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
                    learning=up.learning, previous_estimate=previous_estimate, timing=dict(timing or {}))

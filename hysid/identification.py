@@ -11,6 +11,8 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 from threadpoolctl import threadpool_limits
 
+from hysid import screening
+from hysid.faults import comparison_faults
 from hysid.laplace import Laplace, laplace, sandwich
 from hysid.loop import Fit, Solution, Target
 from hysid.noise import describe, fit_noise_model
@@ -18,6 +20,8 @@ from hysid.objective import Objective, Point
 from hysid.options import Options
 from hysid.problem import Problem
 from hysid.profile import profile
+from hysid.provenance import provenance
+from hysid.residuals import analyse, lag_count
 from hysid.result import FitTest, IdentificationResult, Iteration, ModelError, Status, Stop
 from hysid.sensitivity import ResponseModel
 
@@ -50,17 +54,125 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     With `geodesic` each step d gets the geodesic-acceleration correction of Transtrum & Sethna
     (2012), a = -(J^T J + lambda^2)^-1 J^T F_dd from one more run at theta + 0.1 d.
 
-    A fit whose residual is more than white noise (the residual test) is a local minimum or the best
-    fit of a model that does not describe the data: restarts from draws of the prior tell them apart.
-    When two starts reach the same objective the best fit is found (Status.BEST_FIT, converged); when
-    they disagree a local minimum is suspected (Status.LOCAL_MINIMUM). With the "ar" noise model a
-    best fit is refitted with an AR(p) noise model per channel. The covariance is the posterior's,
-    (S^T Sigma^-1 S + P0^-1)^-1 at the estimate (Laplace), with the (whitened) noise of each channel as
-    given or estimated. `start` overrides the initial values (the prior stays centred where the
-    problem says); `model` lends its FMU instances and threads (the fit runs on a view of it for this
-    problem).
+    The residual analysis (hysid.residuals: whiteness, independence of the input, the channels against one
+    another; Holm at `fit_alpha`) gives the status: the residual is the noise (CONVERGED), coloured noise
+    independent of the input (COLOURED_NOISE), or a function of the input, which is a local minimum or the
+    best fit of a model that does not describe the data: restarts from draws of the prior tell them apart.
+    When two starts reach the same objective the best fit is found (Status.BEST_FIT, converged); when they
+    disagree a local minimum is suspected (Status.LOCAL_MINIMUM). With the "ar" noise model the estimate of a
+    fit whose residual is not white stays where it is and its covariance becomes the sandwich of an AR(p)
+    noise model per channel (hysid.noise). The covariance is the posterior's, (S^T Sigma^-1 S + P0^-1)^-1 at
+    the estimate (Laplace), with the (whitened) noise of each channel as given or estimated.
+
+    With `screen` (the default) the data are checked around the fit (hysid.screening): a faulty channel is
+    left out and named, data that the input cannot have produced get Status.INCONSISTENT with what was found,
+    and the result's `screening` says it all. `start` overrides the initial values (the prior stays centred
+    where the problem says); `model` lends its FMU instances and threads (the fit runs on a view of it for
+    this problem).
     """
     opts = options or Options()
+    if not opts.screen:
+        return replace(_fit(problem, opts, model, start), provenance=provenance(problem, opts))
+    t_start = time.perf_counter()
+    own_model = model is None
+    model = ResponseModel.for_options(problem, opts) if own_model else model.view(problem)
+    sims_before = model.simulations
+    inner = replace(opts, screen=False)
+
+    def refuse(screen: screening.Screening) -> IdentificationResult:
+        out = screening.refused_result(problem, screen, model.simulations - sims_before, time.perf_counter() - t_start)
+        return replace(out, provenance=provenance(problem, opts))
+    try:
+        screen = screening.before(problem, opts, model)
+        if screen.refused is not None:
+            return refuse(screen)
+        fit = screening.without(problem, screen.dropped)
+        result = _fit(fit, inner, model, start)
+        if result.converged and (result.fit_test.verdict == "model error" or screening.outlier_channel(result)):
+            result, fit, screen = _diagnosed(problem, fit, result, screen, inner, model)
+        if screen.refused is None and result.converged:
+            screen = _null(fit, result, screen, inner, model)
+        if screen.refused is not None:
+            return refuse(screen)
+        screen = replace(screen, skill=screening.skills(fit, result))
+        skill = screening.pooled_skill(fit, result)
+        if result.converged and skill < 0:
+            # worse than the floors following the ground, which a stiff enough structure does: not the best fit
+            screen = replace(screen, notes=screen.notes + [
+                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}): a better fit exists, "
+                "start elsewhere"])
+            result = replace(result, status=Status.LOCAL_MINIMUM)
+        return replace(result, screening=screen, simulations=model.simulations - sims_before,
+                       wall_time=time.perf_counter() - t_start, provenance=provenance(problem, opts))
+    finally:
+        if own_model:
+            model.close()
+
+
+def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, screen: screening.Screening,
+               opts: Options, model: ResponseModel
+               ) -> tuple[IdentificationResult, Problem, screening.Screening]:
+    """A fit whose residual depends on the input, checked channel by channel: suspects (polarity, exchange, gain,
+    clock) left out and the rest refitted, each confirmed against that refit's prediction of it."""
+    found = screening.suspects(problem, fit, result)
+    # the fit's channels by record: a suspect's record index is the fit's, which is the problem's (same records)
+    for k, e in enumerate(fit.experiments):
+        mine = [f for r, f in found if r == k and f.kind == "clock"]
+        if len(e.channels) > 1 and len(mine) == len(e.channels):
+            where = f"record {k + 1}: " if len(fit.experiments) > 1 else ""
+            lag = float(np.median([f.value for f in mine]))
+            return result, fit, replace(screen, faults=screen.faults + [(k, f) for f in mine], refused=(
+                f"{where}every channel lags the fit by {lag:.3g} s: the record's clock (its input's timing against "
+                "the channels') is off"))
+    if not found:
+        return result, fit, screen
+    dropped = screen.dropped + [(k, f.channel) for k, f in found]
+    reduced = screening.without(problem, dropped)
+    if any(not e.channels for e in reduced.experiments):
+        return result, fit, screen
+    refit = _fit(reduced, opts, model, result.values)
+    predicted = screening.predicted_channels(problem, refit.values, model)
+    confirmed = []
+    for k, f in found:
+        e = problem.experiments[k]
+        again = comparison_faults({f.channel: e.measured[f.channel]}, {f.channel: predicted[k][f.channel]},
+                                  e.record.dt) if f.kind != "swapped" else [f]
+        confirmed += [(k, g) for g in again if g.kind in screening.COMPARISON_DROPS]
+    if not confirmed:
+        return result, fit, screen
+    keep = {(k, g.channel) for k, g in confirmed}
+    if keep != {(k, f.channel) for k, f in found}:
+        reduced = screening.without(problem, screen.dropped + sorted(keep))
+        refit = _fit(reduced, opts, model, result.values)
+    return refit, reduced, replace(screen, faults=screen.faults + confirmed,
+                                   dropped=list(dict.fromkeys(screen.dropped + sorted(keep))))
+
+
+def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
+          model: ResponseModel) -> screening.Screening:
+    """Where the fit's skill is low, the same fit with the input shifted by half the record: an input that explains
+    the data no better than the shifted one is refused (data inconsistent with it)."""
+    if screening.pooled_skill(fit, result) >= screening.SKILL_NULL:
+        return screen
+    if screen.coherence and max(c["p"] for c in screen.coherence) < opts.screen_alpha:
+        # every record's channels are related to its input at the stated level before any fit: a poor fit is then
+        # the model's (a local minimum, model error), not data that the input did not produce
+        return screen
+    # the same search as the fit's (its restarts too): a null fitted with less effort would lose by that alone
+    null = _fit(screening.shifted(fit), replace(opts, profile=()), model, None)
+    test = screening.null_test(result, null, len(fit.identify), opts.screen_alpha)
+    if test["passed"]:
+        return replace(screen, null=test)
+    return replace(screen, null=test, refused=(
+        f"the input explains the data no better than the same input shifted by half the record (2 log likelihood "
+        f"ratio {test['statistic']:.3g}, below {test['threshold']:.3g}; the fit explains "
+        f"{100 * test['explained']:.2g} % of the signal, the shifted one {100 * test['explained_null']:.2g} %): the "
+        "channels are not this structure's response to this input"))
+
+
+def _fit(problem: Problem, opts: Options, model: ResponseModel | None, start: np.ndarray | None
+         ) -> IdentificationResult:
+    """The fit itself, on the channels given (identify without the data checks)."""
     t_start = time.perf_counter()
     own_model = model is None
     model = ResponseModel.for_options(problem, opts) if own_model else \
@@ -73,7 +185,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             x0 = problem.initial_values() if start is None else np.asarray(start, float)
             fit = Fit(problem, Objective(problem, opts), opts, model)
             found = _search(fit, np.clip(x0 / problem.scale, fit.lo, fit.hi))
-            if found.status == Status.BEST_FIT and opts.noise_model == "ar":
+            if found.status in (Status.BEST_FIT, Status.COLOURED_NOISE) and opts.noise_model == "ar":
                 found = _with_noise_model(fit, found)
             gaussian = found.gaussian
             profiles: dict[str, dict] = {}
@@ -111,10 +223,12 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
     opts, problem, objective = fit.opts, fit.problem, fit.objective
     best = fit.continued(theta)
     gauss = laplace(problem, best)
-    test = fit_test(objective, best.point, gauss.p_eff, opts)
+    test = fit_test(problem, objective, best.point, gauss.p_eff, opts)
     rng = np.random.default_rng(opts.seed)
     restarts, confirmed = 0, False
-    while not test.passed and not confirmed and restarts < opts.restarts:
+    # a residual that depends on the input is a local minimum or the model's error: restarts tell them apart (coloured
+    # noise independent of the input needs none: no other start explains noise)
+    while test.verdict == "model error" and not confirmed and restarts < opts.restarts:
         restarts += 1
         target = Target(best.point.objective, best.point.theta, np.sqrt(np.diag(gauss.covariance)) / problem.scale,
                         opts.agree_cost, opts.agree_std)
@@ -125,13 +239,15 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
             confirmed = not _collapsed(problem, fit, best.point.theta)
             continue
         g = laplace(problem, again)
-        t = fit_test(objective, again.point, g.p_eff, opts)
-        if t.passed or again.point.objective < best.point.objective:
+        t = fit_test(problem, objective, again.point, g.p_eff, opts)
+        if t.verdict != "model error" or again.point.objective < best.point.objective:
             best, gauss, test = again, g, t  # the earlier fit was a local minimum
     if not best.termination.converged:
         status = Status.STUCK if best.termination.stop == Stop.STUCK else Status.ITERATION_LIMIT
     elif test.passed:
         status = Status.CONVERGED
+    elif test.verdict == "coloured noise":
+        status = Status.COLOURED_NOISE
     else:
         # one start cannot disagree with itself: without restarts (opts.restarts = 0, where the start is what
         # earlier records established) a converged fit is the best fit, unconfirmed (restarts 0)
@@ -186,29 +302,49 @@ def _profiled(problem: Problem, gaussian: Laplace, opts: Options, model: Respons
                    gaussian.p_eff), profiles
 
 
-def fit_test(objective: Objective, pt: Point, p_eff: float, opts: Options) -> FitTest:
-    """Is the residual what the noise explains?
+def memory(problem: Problem) -> float:
+    """3 / (zeta_1 omega_1) [s] of the start's linear model at rest: how long the first mode remembers the input
+    (the residual analysis's lags)."""
+    from scipy.linalg import eigvals
 
-    Unknown noise levels: each channel's residual must be white; under white noise n rho1^2 of its
-    lag-one autocorrelation is chi-square(1), so the sum over channels is tested. Known levels: the
-    chi-square of the fit against its degrees of freedom as well. A misfit left by a local minimum (or
-    by a model that does not describe the data) is a smooth signal: rho1 near 1.
-    """
+    from hysid.departures import damping_matrix, stiffness_matrix
+    b = problem.building
+    n = b.levels
+    minv = np.diag(1.0 / b.m)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ stiffness_matrix(b), -minv @ damping_matrix(b)]])
+    lam = eigvals(a)
+    lam = lam[np.abs(lam.imag) > 0] if np.any(np.abs(lam.imag) > 0) else lam
+    first = lam[np.argmin(np.abs(lam))]  # the lowest mode
+    decay = -float(first.real)
+    return 3.0 / decay if decay > 0 else math.inf
+
+
+def fit_test(problem: Problem, objective: Objective, pt: Point, p_eff: float, opts: Options,
+             phi: list[np.ndarray] | None = None) -> FitTest:
+    """Is the residual the noise? The residual analysis of hysid.residuals (whiteness and independence of the
+    input per channel, Holm at opts.fit_alpha across the record set's tests); with known noise levels the
+    chi-square of the fit against its degrees of freedom as well. `phi` the noise model to prewhiten with (None:
+    an AR model fitted per channel)."""
     relative = objective.relative_residual(pt)
     # the share of each channel's sum of squares that the fit explains, averaged: near 0 for data the
     # model does not describe at all (noise in place of a response), whatever the test says
     explained = float(np.mean(objective.explained(pt)))
     if relative <= opts.exact_fit:
         return FitTest("exact fit", relative, opts.exact_fit, True, explained)
-    q = 0.0
-    for idx in objective.rows:
-        e = pt.resid[idx]
-        denom = float(e @ e)
-        rho = float(e[1:] @ e[:-1]) / denom if denom > 0 else 0.0
-        q += idx.size * rho ** 2
-    dof = len(objective.rows)
-    threshold = float(chi2_dist.ppf(1 - opts.fit_alpha, dof))
-    test = FitTest("residual whiteness (sum of n rho1^2)", q, threshold, q <= threshold, explained, dof)
+    keep = memory(problem)
+    series, lags, g = [], [], 0
+    for k, e in enumerate(problem.experiments):
+        lag = lag_count(e.samples, e.record.dt, keep)
+        for c in e.channels:
+            series.append((k, c, pt.resid[objective.rows[g]], e.record.ag, objective.data[objective.rows[g]]))
+            lags.append(lag)
+            g += 1
+    analysis = analyse(series, lags, opts.fit_alpha, phi)
+    statistic = sum(t.statistic[0] for t in analysis.channels)
+    dof = sum(t.dof[0] for t in analysis.channels)
+    test = FitTest("residual analysis (whiteness, independence of the input; Holm)", statistic,
+                   float(chi2_dist.ppf(1 - opts.fit_alpha, dof)), analysis.passed, explained, dof,
+                   residuals=analysis)
     if objective.known.any():
         rows = np.concatenate([objective.rows[g] for g in np.flatnonzero(objective.known)])
         chi2 = float(np.sum((pt.resid[rows] / pt.sigma[objective.group[rows]]) ** 2))
@@ -216,15 +352,15 @@ def fit_test(objective: Objective, pt: Point, p_eff: float, opts: Options) -> Fi
         limit = float(chi2_dist.ppf(1 - opts.fit_alpha, nu))
         if chi2 > limit:
             return FitTest("chi-square of the channels with a given noise level", chi2, limit, False, explained, dof,
-                           chi2, nu, limit)
-        return FitTest(test.test, q, threshold, test.passed, explained, dof, chi2, nu, limit)
+                           chi2, nu, limit, residuals=analysis)
+        return replace(test, chi2=chi2, chi2_dof=nu, chi2_threshold=limit)
     return test
 
 
 def model_error(problem: Problem, objective: Objective, pt: Point, test: FitTest,
                 phi: list[np.ndarray] | None = None) -> ModelError:
     """What the residual of each channel says (hysid.noise.describe): explained share, correlation time,
-    dominant frequency, AR order."""
+    dominant frequency, AR order; and the residual analysis's verdict."""
     channels, g = [], 0
     for k, e in enumerate(problem.experiments):
         for c in e.channels:
@@ -232,7 +368,8 @@ def model_error(problem: Problem, objective: Objective, pt: Point, test: FitTest
             channels.append(describe(pt.resid[idx], objective.data[idx], e.record.dt, k, c,
                                      0 if phi is None else int(phi[g].size)))
             g += 1
-    return ModelError(test.passed, channels)
+    return ModelError(test.passed, channels, test.verdict,
+                      test.residuals.summary() if test.residuals is not None else "")
 
 
 def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0: np.ndarray, opts: Options,
@@ -250,6 +387,11 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
     undetermined = [n for n, e in zip(names, rse) if not e <= opts.undetermined_rse] if problem.prior is None else []
     prior_dominated = [n for n, s in zip(names, gauss.data_share) if s < opts.prior_dominated]
     at_bounds = [n for n, t, a, b in zip(names, pt.theta, lo, hi) if t <= a or t >= b]
+    far, uncertain = [], [n for n, v, s in zip(names, values, std) if s > abs(v)]
+    if problem.prior is not None:
+        for n, v, m, s in zip(names, values, problem.prior.mean, problem.prior.std):
+            if math.isfinite(s) and m != 0 and (v == 0 or v / m <= 0 or abs(math.log10(v / m)) >= 1):
+                far.append(n)
     noise, noise_model = [], []
     g = 0
     for e in problem.experiments:
@@ -268,7 +410,8 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
         noise_estimate=noise, fit_test=found.test,
         model_error=model_error(problem, objective, pt, found.test, found.phi), restarts=found.restarts,
         fitted=pt.y, history=solution.history, at_bounds=at_bounds,
-        bounds=[problem.bounds[n] for n in names], profiles=profiles, noise_model=noise_model)
+        bounds=[problem.bounds[n] for n in names], profiles=profiles, noise_model=noise_model, far_from_prior=far,
+        uncertain=uncertain)
 
 
 def draw_start(problem: Problem, objective: Objective, opts: Options, rng: np.random.Generator,

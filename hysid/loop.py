@@ -197,16 +197,6 @@ class Fit:
             theta = np.clip(warm.point.theta * sub.scale / problem.scale, self.lo, self.hi)  # via the values
         return self.solve(theta, target)
 
-    def refit(self, solution: Solution) -> Solution:
-        """The loop again from where `solution` ended, on this fit's objective (e.g. with a noise model), the
-        sensitivities there reused."""
-        pt = self.objective.point(solution.point.theta, solution.point.y)
-        state = replace(solution.state, point=pt, J=self.objective.jacobian(solution.state.S, pt),
-                        lam_memory=math.inf)
-        out = self.iterate(pt.theta, state=state)
-        self.ensure_sensitivities(out.state)
-        return out
-
     # ------------------------------------------------------------------------------------------ one step
     def stationary(self, state: State) -> Termination:
         """No step lowers the objective: converged at a (bound-constrained) stationary point or at round-off,

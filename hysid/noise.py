@@ -80,15 +80,17 @@ def select_order(e: np.ndarray, max_order: int = MAX_ORDER) -> int:
     if m < 8:
         return 0
     lags = lag_matrix(e, top)
+    # the orders are nested: one QR of the lag matrix gives every order's least-squares residual sum of squares
+    # (the squares of Q^T target past the p-th column leave the fit of order p)
+    q, r = np.linalg.qr(lags) if top else (np.zeros((m, 0)), np.zeros((0, 0)))
+    proj = q.T @ target
+    total = float(target @ target)
     best, best_p = math.inf, 0
     for p in range(top + 1):
-        if p:
-            coef, *_ = np.linalg.lstsq(lags[:, :p], target, rcond=None)
-            w = target - lags[:, :p] @ coef
-        else:
-            w = target
-        ssr = float(w @ w)
-        if ssr <= 0:
+        if p and abs(r[p - 1, p - 1]) <= 1e-12 * max(abs(r[0, 0]), 1e-300):
+            break  # a lag dependent on the lower ones (a residual of few distinct values): no higher order
+        ssr = total - float(proj[:p] @ proj[:p])
+        if ssr <= 1e-15 * total:
             return p
         bic = m * math.log(ssr / m) + p * math.log(m)
         if bic < best - 1e-9:
@@ -111,13 +113,6 @@ def autocorrelation(e: np.ndarray, lags: int) -> np.ndarray:
     if not acov[0] > 0:
         return np.concatenate([[1.0], np.zeros(lags)])
     return acov / acov[0]
-
-
-def ljung_box(e: np.ndarray, lags: int) -> float:
-    """The Ljung-Box statistic n (n + 2) sum_k rho_k^2 / (n - k) over lags 1..lags."""
-    n = e.size
-    rho = autocorrelation(e, lags)[1:]
-    return float(n * (n + 2) * np.sum(rho ** 2 / (n - np.arange(1, lags + 1))))
 
 
 def correlation_time(e: np.ndarray, dt: float) -> float:
@@ -165,8 +160,3 @@ def describe(e: np.ndarray, data: np.ndarray, dt: float, record: int, channel: s
     return ChannelResidual(record, channel, 1.0 - float(e @ e) / ss if ss > 0 else 0.0, correlation_time(e, dt),
                            dominant_frequency(e, dt), select_order(e), float(rho), noise_order)
 
-
-def whiteness_threshold(alpha: float, dof: int) -> float:
-    """The (1 - alpha) quantile of chi-square(dof): a white residual's statistic exceeds it with probability alpha."""
-    from scipy.stats import chi2 as chi2_dist
-    return float(chi2_dist.ppf(1 - alpha, max(dof, 1)))

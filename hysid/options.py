@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hysid.noise import MAX_ORDER, NOISE_MODELS
+from hysid.noise import DEFAULT_NOISE_MODEL, MAX_ORDER, NOISE_MODELS
 from hysid.regularization import RULES
 
 DIFFERENCES = ("auto", "forward", "central")
@@ -28,8 +28,9 @@ class Options:
     best fit of a model that does not describe the data exactly. Restarts from draws of the prior tell
     them apart: two starts that reach the same objective (within `agree_cost`, every parameter within
     `agree_std` posterior std) have found the best fit; at most `restarts` of them. With
-    `noise_model` "ar" the best fit is then refitted with an AR noise model per channel (order by BIC,
-    at most `ar_max_order`), whose whitened residual sets the likelihood and the covariance.
+    `noise_model` "ar" a fit whose residual is not white keeps its estimate, and its covariance is that of
+    an AR noise model per channel (order by BIC, at most `ar_max_order`; the sandwich of hysid.noise).
+    With `screen` the data are checked before and after the fit (hysid.screening), at level `screen_alpha`.
     """
 
     lambda_rule: str = "lcurve"  # "lcurve", "gcv" or "fixed"
@@ -54,17 +55,19 @@ class Options:
     undetermined_rse: float = 0.10  # without a prior: flag parameters whose relative standard error exceeds this
     prior_dominated: float = 0.5  # flag parameters whose data share is below this
     noise_floor: float = 1e-12  # an estimated noise std never falls below this fraction of its channel's RMS
-    fit_alpha: float = 1e-3  # the residual test refuses a correct fit this often (then a restart follows)
+    fit_alpha: float = 1e-3  # the residual analysis calls a correct model's residual more than noise this often
     exact_fit: float = 1e-5  # a residual below this fraction of the data is an exact fit: no residual test
     continuation: float = 1.0  # first window [s] of the warm-up fits on the records' first seconds (0: none)
     restarts: int = 3  # at most this many restarts from draws of the prior, to tell a local minimum from model error
     agree_cost: float = 1.0  # two fits agree when their objectives differ by less than this ...
     agree_std: float = 1.0  # ... and no parameter by more than this many posterior std
-    noise_model: str = "white"  # "white", or "ar": an AR(p) noise model per channel where the residual is not white
+    noise_model: str = DEFAULT_NOISE_MODEL  # "white", or "ar": an AR(p) noise model per channel where it is not white
     ar_max_order: int = MAX_ORDER  # the highest AR order the noise model's order selection tries
     restart_spread: float = 0.3  # without a prior, restarts are drawn this far (relative, uniform) off the start
     profile: tuple[str, ...] = ("n",)  # kinds whose marginal is profiled where the Gaussian fails (hysid.profile)
     profile_share: tuple[float, float] = (0.05, 0.995)  # ... when their data share lies in between
+    screen: bool = True  # the data checks around the fit (hysid.screening)
+    screen_alpha: float = 1e-3  # their level: data that the input produced are refused this often
     seed: int = 0  # of the restart draws
     workers: int = 1
     hmax: float | None = None
@@ -95,8 +98,9 @@ class Options:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, not {v!r}")
-        if not 0 < self.fit_alpha < 1:
-            raise ValueError(f"fit_alpha must lie in (0, 1), not {self.fit_alpha!r}")
+        for name in ("fit_alpha", "screen_alpha"):
+            if not 0 < getattr(self, name) < 1:
+                raise ValueError(f"{name} must lie in (0, 1), not {getattr(self, name)!r}")
         lo, hi = self.profile_share
         if not 0 <= lo < hi <= 1:
             raise ValueError(f"profile_share must be (low, high) with 0 <= low < high <= 1, not {self.profile_share!r}")

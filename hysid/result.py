@@ -11,33 +11,51 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from enum import Enum, IntEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hysid.noise import ChannelResidual
+from hysid.residuals import ResidualAnalysis
+
+if TYPE_CHECKING:
+    from hysid.screening import Screening
 
 
 class Status(IntEnum):
-    """What the fit is worth: converged (CONVERGED, BEST_FIT) or not (the others)."""
+    """What the fit is worth: converged (CONVERGED, COLOURED_NOISE, BEST_FIT) or not (the others).
+
+    The residual analysis (hysid.residuals) tells the converged ones apart: the residual is the noise
+    (CONVERGED); it is coloured noise independent of the input (COLOURED_NOISE: the noise model's std
+    holds); it is a function of the input (BEST_FIT: model error, the std is conditional on the model).
+    INCONSISTENT: the data cannot be this structure's response to this input (the data checks,
+    hysid.screening), whatever a fit would give."""
 
     STUCK = -1
     ITERATION_LIMIT = 0
     CONVERGED = 1
     BEST_FIT = 2
     LOCAL_MINIMUM = 3
+    COLOURED_NOISE = 4
+    INCONSISTENT = 5
 
 
 STATUS_MESSAGES = {
     Status.STUCK: "no step lowers the objective, away from a stationary point",
     Status.ITERATION_LIMIT: "the iteration limit was reached",
     Status.CONVERGED: "converged; the residual is what the noise explains",
-    Status.BEST_FIT: "converged to the best fit the model can give: the starts agree (or none was asked for), but "
-                     "the residual is more than white noise (coloured noise, or a model that does not describe the "
-                     "data fully)",
-    Status.LOCAL_MINIMUM: "the residual is more than white noise and the starts disagree on the best fit: a local "
+    Status.COLOURED_NOISE: "converged; the residual is coloured noise independent of the input: the noise model's "
+                           "std holds",
+    Status.BEST_FIT: "converged to the best fit the model can give (the starts agree, or none was asked for), but the "
+                     "residual depends on the input: model error, and the std is conditional on the model",
+    Status.LOCAL_MINIMUM: "the residual depends on the input and the starts disagree on the best fit: a local "
                           "minimum is suspected",
+    Status.INCONSISTENT: "the data cannot be this structure's response to this input",
 }
-CONVERGED_STATUSES = (Status.CONVERGED, Status.BEST_FIT)
+CONVERGED_STATUSES = (Status.CONVERGED, Status.COLOURED_NOISE, Status.BEST_FIT)
+#: the command line's exit code of each status (docs/usage.md); 2 is bad input
+EXIT_CODES = {Status.CONVERGED: 0, Status.COLOURED_NOISE: 0, Status.BEST_FIT: 3, Status.INCONSISTENT: 4,
+              Status.LOCAL_MINIMUM: 1, Status.ITERATION_LIMIT: 1, Status.STUCK: 1}
 
 
 class Stop(Enum):
@@ -54,6 +72,7 @@ class Stop(Enum):
              "gtol")
     WARMUP_EXACT = "warm-up fit exact"
     AGREES = "reached the best fit of an earlier start (objective within {delta:.2g})"
+    REFUSED = "no fit: {why}"
 
 
 @dataclass(frozen=True)
@@ -66,7 +85,7 @@ class Termination:
     @property
     def converged(self) -> bool:
         """Whether the stop is a convergence (not the iteration limit, not stuck)."""
-        return self.stop not in (Stop.ITERATION_LIMIT, Stop.STUCK)
+        return self.stop not in (Stop.ITERATION_LIMIT, Stop.STUCK, Stop.REFUSED)
 
     @property
     def message(self) -> str:
@@ -87,35 +106,55 @@ class FitTest:
     chi2: float | None = None
     chi2_dof: float | None = None
     chi2_threshold: float | None = None
+    residuals: ResidualAnalysis | None = None  # the tests per channel (hysid.residuals)
+
+    @property
+    def verdict(self) -> str:
+        """ "noise", "coloured noise" or "model error" (the residual analysis's; the chi-square's where it failed)."""
+        if self.residuals is None:
+            return "noise" if self.passed else "model error"
+        if self.chi2 is not None and self.chi2_threshold is not None and self.chi2 > self.chi2_threshold:
+            return "model error"
+        return self.residuals.verdict
 
     def to_dict(self) -> dict:
         """JSON-ready (fields that do not apply are left out)."""
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        out = {k: v for k, v in asdict(self).items() if v is not None and k != "residuals"}
+        if self.residuals is not None:
+            out["verdict"] = self.verdict
+            out["residuals"] = self.residuals.to_dict()
+        return out
 
 
 @dataclass(frozen=True)
 class ModelError:
     """What the residual says about the model: per channel the share of the signal explained, the residual's
-    correlation time and dominant frequency, its AR order; `describes_data` when the residual is white."""
+    correlation time and dominant frequency, its AR order; `describes_data` when the residual is the noise, and the
+    residual analysis's verdict ("noise", "coloured noise", "model error") with its one line."""
 
     describes_data: bool
     channels: list[ChannelResidual]
+    verdict: str = ""
+    analysis: str = ""  # hysid.residuals.ResidualAnalysis.summary()
 
     def summary(self) -> str:
         """One line for a user: how far the model falls short, in the figures that show it."""
         if self.describes_data:
-            return "the residual is white: the model describes the data to the noise"
-        worst = min(self.channels, key=lambda c: c.explained)
+            return "the residual is white and independent of the input: the model describes the data to the noise"
         span = [c.explained for c in self.channels]
-        return (f"the model does not describe the data fully: it explains {percent(min(span))}-"
-                f"{percent(max(span))} % of the signal per channel; the residual is correlated over "
-                f"{max(c.correlation_time for c in self.channels):.3g} s (white: half a sample) and peaks at "
-                f"{worst.dominant_frequency:.3g} Hz in {worst.channel} (coloured noise or model error: a single "
-                "record cannot tell them apart; the std holds for the model as given)")
+        share = (f"it explains {percent(min(span))}-{percent(max(span))} % of the signal per channel; "
+                 if span else "")
+        if self.verdict == "coloured noise":
+            return f"{share}{self.analysis}"
+        worst = min(self.channels, key=lambda c: c.explained) if self.channels else None
+        where = "" if worst is None else (
+            f"; the residual is correlated over {max(c.correlation_time for c in self.channels):.3g} s (white: half "
+            f"a sample) and peaks at {worst.dominant_frequency:.3g} Hz in {worst.channel}")
+        return f"the model does not describe the data fully: {share}{self.analysis or 'model error'}{where}"
 
     def to_dict(self) -> dict:
         """JSON-ready."""
-        return {"describes_data": self.describes_data, "summary": self.summary(),
+        return {"describes_data": self.describes_data, "verdict": self.verdict, "summary": self.summary(),
                 "channels": [c.to_dict() for c in self.channels]}
 
 
@@ -189,6 +228,10 @@ class IdentificationResult:
     bounds: list[tuple[float, float]] = field(default_factory=list)  # of each parameter, for the intervals
     profiles: dict[str, dict] = field(default_factory=dict)  # marginals profiled where the Gaussian fails
     noise_model: list[dict[str, dict]] = field(default_factory=list)  # per record and channel: AR order and phi
+    screening: Screening | None = None  # the data checks around the fit (hysid.screening)
+    far_from_prior: list[str] = field(default_factory=list)  # an order of magnitude or more from the prior's mean
+    uncertain: list[str] = field(default_factory=list)  # a posterior std larger than the value
+    provenance: dict = field(default_factory=dict)  # what makes the result reproducible (hysid.provenance)
 
     @property
     def converged(self) -> bool:
@@ -197,14 +240,18 @@ class IdentificationResult:
 
     @property
     def reason(self) -> str:
-        """The status's message and the optimizer's stop, from the tables."""
-        if self.status == Status.CONVERGED:
-            return self.termination.message
-        if self.status in (Status.ITERATION_LIMIT, Status.STUCK):
-            return self.termination.message
+        """The status's message with what shows it, and the optimizer's stop, from the tables."""
         t = self.fit_test
-        return (f"{STATUS_MESSAGES[self.status]} ({t.test}: {t.statistic:.3g} > {t.threshold:.3g}, "
-                f"{self.restarts} restarts); the optimizer's stop: {self.termination.message}")
+        if self.status == Status.INCONSISTENT:
+            return f"{STATUS_MESSAGES[self.status]}: {self.termination.message}"
+        if self.status in (Status.ITERATION_LIMIT, Status.STUCK):
+            return f"{STATUS_MESSAGES[self.status]}: {self.termination.message}"
+        if self.status == Status.CONVERGED:
+            return f"{STATUS_MESSAGES[self.status]}; the optimizer's stop: {self.termination.message}"
+        analysis = t.residuals.summary() if t.residuals is not None else \
+            f"{t.test}: {t.statistic:.3g} > {t.threshold:.3g}"
+        return (f"{STATUS_MESSAGES[self.status]} ({analysis}; {self.restarts} restarts); the optimizer's stop: "
+                f"{self.termination.message}")
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -214,13 +261,27 @@ class IdentificationResult:
     @property
     def flags(self) -> dict[str, list[str]]:
         """Per parameter: "prior-dominated" (data share below the threshold), "undetermined" (no prior and a
-        relative std above the threshold), "at-bound"."""
+        relative std above the threshold), "at-bound", "far-from-prior" (an order of magnitude or more from the
+        prior's mean), "std-exceeds-value"."""
         out: dict[str, list[str]] = {}
         for n in self.names:
             out[n] = [label for label, group in (("prior-dominated", self.prior_dominated),
-                                                 ("undetermined", self.undetermined), ("at-bound", self.at_bounds))
+                                                 ("undetermined", self.undetermined), ("at-bound", self.at_bounds),
+                                                 ("far-from-prior", self.far_from_prior),
+                                                 ("std-exceeds-value", self.uncertain))
                       if n in group]
         return out
+
+    @property
+    def collapsed(self) -> list[str]:
+        """Parameters an engineer must not take as found, whatever their data share: driven to a bound, an order of
+        magnitude or more from the prior, or with a std larger than the value."""
+        # a stiffness or damping at its lower bound of zero: no structure that stands; alpha or n at a bound is a
+        # value (a linear story, a sharp yield)
+        zero = [n for n, (lo, _) in zip(self.names, self.bounds or [(None, None)] * len(self.names))
+                if n in self.at_bounds and n.split("[")[0] in ("k", "c") and lo is not None and
+                self.values[self.names.index(n)] <= lo]
+        return [n for n in self.names if n in zero or n in self.far_from_prior or n in self.uncertain]
 
     def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
         """Central credible interval of a parameter (95 % by default): the Gaussian posterior restricted to
@@ -265,4 +326,7 @@ class IdentificationResult:
             "restarts": self.restarts,
             "profiles": self.profiles,
             "history": [{k: v for k, v in asdict(h).items() if k != "lcurve"} for h in self.history],
+            "screening": None if self.screening is None else self.screening.to_dict(),
+            "collapsed": self.collapsed,
+            "provenance": self.provenance,
         }

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hysid import screening
 from hysid.building import Building
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
@@ -210,6 +211,9 @@ class Posterior:
     fit_cov: np.ndarray | None = None
     evidence: dict[str, list[list]] = field(default_factory=dict)  # name -> [[record, value, variance, white]]
     variability: dict[str, float] = field(default_factory=dict)  # name -> T, the record-to-record variance
+    dropped: dict[str, list[str]] = field(default_factory=dict)  # record -> channels left out of its fits
+    faulty: dict[str, dict] = field(default_factory=dict)  # channel -> {"since": record, "fault": kind}: left out
+    channels: list[str] | None = None  # the channels the latest folded record was fitted with
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
@@ -234,7 +238,8 @@ class Posterior:
         return {"names": self.names, "mean": self.mean.tolist(), "cov": self.cov.tolist(), "records": self.records,
                 "cusum": self.cusum, "reopen": self.reopen, "block": self.block, "base_mean": arr(self.base_mean),
                 "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean), "fit_cov": arr(self.fit_cov),
-                "evidence": self.evidence, "variability": self.variability}
+                "evidence": self.evidence, "variability": self.variability, "dropped": self.dropped,
+                "faulty": self.faulty, "channels": self.channels}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -245,7 +250,8 @@ class Posterior:
                    list(data.get("records", [])), dict(data.get("cusum", {})), list(data.get("reopen", [])),
                    arr("base_mean"), arr("base_cov"), list(data.get("block", [])), arr("fit_mean"), arr("fit_cov"),
                    {k: [list(e) for e in v] for k, v in data.get("evidence", {}).items()},
-                   dict(data.get("variability", {})))
+                   dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
+                   {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"))
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -334,7 +340,7 @@ def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, di
         run = (cusum or {}).get(name) or {}
         if run.get("S", 0.0) > 0 and run.get("since") in [r[0] for r in rows]:
             rows = rows[:[r[0] for r in rows].index(run["since"])]
-        if len(rows) >= 2 and not all(r[3] for r in rows):
+        if len(rows) >= 2 and not all(_input_free(r) for r in rows):
             used[name] = rows
     out = {}
     for kind in sorted({n.split("[")[0] for n in used}):
@@ -402,7 +408,7 @@ class ChangeAlarm:
     def to_dict(self) -> dict:
         """JSON-ready, with 95 % intervals."""
         z = 1.959964
-        return {"parameter": self.parameter, "before": self.before, "before_interval":
+        return {"kind": "change", "parameter": self.parameter, "before": self.before, "before_interval":
                 [self.before - z * self.before_std, self.before + z * self.before_std], "after": self.after,
                 "after_interval": [self.after - z * self.after_std, self.after + z * self.after_std],
                 "change": (self.after - self.before) / self.before if self.before else None,
@@ -463,8 +469,10 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     evidence = {k: [list(e) for e in v] for k, v in (posterior.evidence if posterior else {}).items()}
     for a in alarms:  # the structure changed: what its records said before no longer describes it
         evidence.pop(a.parameter, None)
+    kept = {r: v for r, v in (posterior.dropped if posterior else {}).items() if r in pending}
     return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
-                     pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}), alarms
+                     pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}, kept,
+                     dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None), alarms
 
 
 @dataclass
@@ -485,6 +493,9 @@ class Update:
     predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
     learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
     error: str | None = None  # why the record was not folded, where it failed
+    screening: dict | None = None  # the record's data checks (hysid.screening.Screening.to_dict)
+    sensor_alerts: list[dict] = field(default_factory=list)  # a sensor fault or its recovery, by channel
+    restarted: str | None = None  # why the change test started afresh at this record (a new channel configuration)
 
 
 def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
@@ -494,12 +505,21 @@ def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarr
     return {names[j]: v for j, v in own.items()}
 
 
-def _add_evidence(posterior: Posterior, own: dict[str, tuple[float, float]], record_id: str, white: bool) -> None:
-    """Append a record's own estimates to the evidence (the latest EVIDENCE records of each parameter)."""
+def _add_evidence(posterior: Posterior, own: dict[str, tuple[float, float]], record_id: str,
+                  result: IdentificationResult) -> None:
+    """Append a record's own estimates to the evidence (the latest EVIDENCE records of each parameter), with whether
+    its residual was white and whether it was independent of the input (coloured noise is)."""
+    white = result.status == Status.CONVERGED
+    free = result.status in (Status.CONVERGED, Status.COLOURED_NOISE)
     for name, (value, var) in own.items():
         rows = posterior.evidence.setdefault(name, [])
-        rows.append([record_id, value, var, white])
+        rows.append([record_id, value, var, white, free])
         del rows[:-EVIDENCE]
+
+
+def _input_free(row: list) -> bool:
+    """Whether an evidence row's record left a residual independent of the input (rows of earlier versions: white)."""
+    return bool(row[4] if len(row) > 4 else row[3])
 
 
 def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None, variability: np.ndarray) -> bool:
@@ -513,11 +533,16 @@ def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None
     return True
 
 
-def _white_regime(posterior: Posterior | None) -> bool:
-    """Whether every record so far was described to its noise (white residuals): a record that is not then
-    suspects a change (the model described the structure until now); else model error is the rule."""
+def _regime(posterior: Posterior | None) -> str:
+    """What the structure's records so far were: "white" (every residual the noise: a record that is not suspects a
+    change) or "model error" (the rule, then)."""
     rows = [r for v in (posterior.evidence.values() if posterior else []) for r in v]
-    return bool(rows) and all(r[3] for r in rows)
+    if rows and all(r[3] for r in rows):
+        return "white"
+    # coloured noise counts with model error here: on a short record the tests of dependence on the input can
+    # miss a model's error that whiteness sees (2 s records of a coupled building read coloured noise, and the
+    # first that read model error was then taken for a change: a false alarm)
+    return "model error"
 
 
 def update(building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
@@ -547,26 +572,57 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
                                                                          len(pending) + 1)
     against = initial_prior if posterior is None else posterior.prior(settings.forgetting, initial_prior)
     start = building if against is None else building.with_values(dict(zip(names, map(float, against.mean))))
-    obs = list(earlier) + [observation]
-    problem = Problem.create(start, [o.record for o in obs], [o.measured for o in obs], names, settings.bounds,
-                             settings.noise or None, prior=prior)
-    opts = settings.fit_options()
+    # the block's records without the channels their own checks left out
+    earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
+    current = observation
+
+    def stacked() -> Problem:
+        obs = list(earlier) + [current]
+        return Problem.create(start, [o.record for o in obs], [o.measured for o in obs], names, settings.bounds,
+                              _noise_of(settings.noise, obs), prior=prior)
+    problem = stacked()
+    opts = replace(settings.fit_options(), screen=False)  # the record is checked once, below, not in every fit
     work = Posterior.from_dict(posterior.to_dict()) if posterior is not None else None  # never alter the caller's
-    white = _white_regime(work)
+    regime = _regime(work)
+    white = regime != "model error"
     variability = work.variability_vector() if work is not None else np.zeros(len(names))
 
+    def explained(res: IdentificationResult) -> bool:
+        """Whether the record's fit describes it as the structure's records so far were described."""
+        return res.fit_test.passed
+
     def accepted(res: IdentificationResult) -> bool:
-        return res.fit_test.passed if white else res.converged
+        return res.converged and explained(res) if white else res.converged
 
     def alone(prior_of: Prior | None) -> Problem:
-        return Problem.create(start, [observation.record], [observation.measured], names, settings.bounds,
-                              settings.noise or None, prior=prior_of)
+        return Problem.create(start, [current.record], [current.measured], names, settings.bounds,
+                              _noise_of(settings.noise, [current]), prior=prior_of)
 
     conflict, fitted = False, pending + [observation.record_id]
     before = None if prior is None else (work.fit_mean, work.fit_cov) if pending and work.fit_mean is not None \
         else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
     # one set of FMU instances for every fit below: the single-record fits run on views of it
     with ResponseModel.for_options(problem, opts, simulator) as model:
+        # the record's own checks (hysid.screening), against the structure's prediction once there is one: no channel
+        # of this record was fitted to it, so a gain, a sign, an exchange or a clock shows as it is
+        checked = alone(against)
+        screen = screening.before(checked, opts, model.view(checked),
+                                  screening.COMPARISON_DROPS if work is not None else screening.AGAINST_START)
+        sensors = _sensor_alerts(observation.record_id, screen, work)
+        if screen.refused is not None:
+            refused = screening.refused_result(checked, screen, screen.simulations, 0.0)
+            return Update(refused, against, posterior, [], {}, [], [observation.record_id], folded=False,
+                          error=f"not folded: {refused.reason}", screening=screen.to_dict(), sensor_alerts=sensors)
+        if screen.dropped:
+            current = _without(observation, [c for _, c in screen.dropped])
+            problem = stacked()
+        restarted = None
+        if work is not None and work.channels is not None and sorted(current.measured) != sorted(work.channels):
+            # a channel left out (or back) moves what model error leaves in the estimates: the change test starts
+            # afresh on this configuration instead of reading the step as the structure's
+            restarted = (f"the channels changed from {', '.join(sorted(work.channels))} to "
+                         f"{', '.join(sorted(current.measured))}: the change test starts afresh")
+            work.cusum = {}
 
         def own_estimates(res: IdentificationResult, alone_fit: IdentificationResult | None = None
                           ) -> dict[str, tuple[float, float]]:
@@ -591,7 +647,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         result = identify(problem, local, model)
         own = own_estimates(result, result if work is None else None)
         learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
-        suspect = work is not None and (not result.fit_test.passed if white else
+        suspect = work is not None and (not explained(result) if white else
                                         not result.converged or (learnt and not _consistent(own, work, variability)))
         if suspect and earlier:
             # the new record and the block's do not share one parameter set (a change, or a record the model
@@ -619,7 +675,8 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     if not (accepted(result) if work is not None else result.converged):
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
-                      folded=False, error=f"not folded: {result.reason}")
+                      folded=False, error=f"not folded: {result.reason}", screening=screen.to_dict(),
+                      sensor_alerts=sensors)
     mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
     if work is not None:
         if result.status != Status.CONVERGED:
@@ -628,7 +685,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             shifts = {n: (v - against.mean[names.index(n)]) /
                       math.sqrt(against.cov[names.index(n), names.index(n)] + work.variability.get(n, 0.0) + var)
                       for n, (v, var) in own.items() if math.isfinite(against.cov[names.index(n), names.index(n)])}
-        _add_evidence(work, own, observation.record_id, result.status == Status.CONVERGED)
+        _add_evidence(work, own, observation.record_id, result)
         if settings.variability:
             work.variability = estimate_variability(work.evidence, work.cusum)
             T = work.variability_vector()
@@ -641,12 +698,46 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     new, alarms = fold(work, against, result, observation.record_id, settings.threshold(names), settings.monitor,
                        settings.block, conflict, mean, cov, learning, shifts)
     if work is None:  # the first record's own estimates
-        _add_evidence(new, own, observation.record_id, result.status == Status.CONVERGED)
+        _add_evidence(new, own, observation.record_id, result)
+    if screen.dropped:
+        new.dropped[observation.record_id] = [c for _, c in screen.dropped]
+    new.faulty = {f.channel: {"since": (work.faulty.get(f.channel, {}).get("since") if work else None)
+                              or observation.record_id, "fault": f.kind}
+                  for _, f in screen.faults if (0, f.channel) in screen.dropped}
+    new.channels = sorted(current.measured)
     share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
     return Update(result, prior, new, alarms, dict(zip(names, map(float, share))), dominated, fitted,
                   conflict=conflict, variability={n: math.sqrt(t) for n, t in new.variability.items()},
-                  predictive_std=new.predictive_std(), learning=learning)
+                  predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
+                  sensor_alerts=sensors, restarted=restarted)
+
+
+def _without(o: Observation, channels: Sequence[str]) -> Observation:
+    """An observation with some channels left out."""
+    if not channels:
+        return o
+    return Observation(o.record_id, o.record, {c: v for c, v in o.measured.items() if c not in channels})
+
+
+def _noise_of(noise: Mapping[str, float], obs: Sequence[Observation]) -> dict[str, float] | None:
+    """The given noise levels of the channels that some observation still has."""
+    have = {c for o in obs for c in o.measured}
+    return {c: v for c, v in noise.items() if c in have} or None
+
+
+def _sensor_alerts(record_id: str, screen: screening.Screening, posterior: Posterior | None) -> list[dict]:
+    """A sensor alert for each channel found faulty that was not (or not so) before, and one for each channel that
+    was faulty and is no longer: a sensor's fault has its own alert, never a stiffness alert."""
+    before = posterior.faulty if posterior else {}
+    now = {f.channel: f for _, f in screen.faults}
+    out = [{"kind": "sensor", "record": record_id, "channel": c, "fault": f.kind, "detail": f.detail,
+            "value": f.value, "other": f.other, "left_out": any(ch == c for _, ch in screen.dropped)}
+           for c, f in now.items() if before.get(c, {}).get("fault") != f.kind]
+    out += [{"kind": "sensor-recovered", "record": record_id, "channel": c, "fault": st.get("fault"),
+             "since": st.get("since"), "detail": f"{c} passes its checks again (faulty since record {st.get('since')}, "
+             f"{st.get('fault')}): it is fitted again"} for c, st in before.items() if c not in now]
+    return out
 
 
 class Monitor:

@@ -114,8 +114,15 @@ def cmd_send(args: argparse.Namespace) -> int:
     return 0
 
 
+def _alert_key(payload: dict) -> tuple:
+    """What tells an estimate's alerts apart: the kind (a missing one, of earlier versions, is "change"), the
+    parameter of a change alert, the channel of a sensor alert or recovery."""
+    return payload.get("kind") or "change", payload.get("parameter"), payload.get("channel")
+
+
 def _show(kind: str, payload: dict) -> None:
-    """Print one estimate (value +- std per parameter, flags) or alert."""
+    """Print one estimate (value +- std per parameter, flags, why the change test started afresh) or alert (a
+    stiffness change, a sensor fault or a sensor's recovery)."""
     if kind == "estimate":
         std, flags = payload.get("std", {}), payload.get("flags", {})
         print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
@@ -126,6 +133,21 @@ def _show(kind: str, payload: dict) -> None:
             note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
             print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
                   flush=True)
+        if payload.get("restarted"):
+            print(f"  the change test started afresh: {payload['restarted']}", flush=True)
+        return
+    alert = payload.get("kind") or "change"
+    where = f"{payload.get('structure', '?')} record {payload.get('record', '?')}"
+    if alert == "sensor":
+        other = f" (with {payload['other']})" if payload.get("other") else ""
+        left_out = " (left out of the fit)" if payload.get("left_out") else ""
+        print(f"sensor alert {where}: {payload.get('channel')} {payload.get('fault')}{other}{left_out}: "
+              f"{payload.get('detail', '')}", flush=True)
+    elif alert == "sensor-recovered":
+        print(f"sensor recovered {where}: {payload.get('channel')} (was {payload.get('fault')} from record "
+              f"{payload.get('since', '?')}): {payload.get('detail', '')}", flush=True)
+    elif alert != "change":  # a kind of a later version: shown as it came
+        print(f"alert {alert} {payload.get('structure', '?')}: {json.dumps(payload)}", flush=True)
     else:
         lo, hi = payload.get("before_interval", [None, None]), payload.get("after_interval", [None, None])
         print(f"ALERT {payload.get('parameter')}: {payload.get('before'):.6g} [{lo[0]:.6g}, {lo[1]:.6g}] -> "
@@ -175,7 +197,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
         return 2
     arrived: queue.SimpleQueue = queue.SimpleQueue()  # filled on zenoh's threads, printed on this one
     shown: set[int] = set()  # ids of the estimates printed
-    alerted: set[tuple] = set()  # (estimate id, parameter) of the alerts printed
+    alerted: set[tuple] = set()  # (estimate id, kind, parameter, channel) of the alerts printed
     floor = -1  # estimates up to the latest one shown at the start are not shown again
     left = args.count
 
@@ -187,7 +209,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
                 return False
             shown.add(eid)
         else:
-            tag = (eid, payload.get("parameter"))
+            tag = (eid, *_alert_key(payload))
             if eid is not None and (tag in alerted or eid < floor):
                 return False
             alerted.add(tag)

@@ -66,8 +66,52 @@ class Snapshot:
 
     @property
     def alerts(self) -> list[dict]:
-        """The structure's alerts (the latest --max-listing of them, oldest first)."""
+        """The structure's alerts of every kind (the latest --max-listing of them, oldest first)."""
         return self.status.get("alerts") or []
+
+    @property
+    def change_alerts(self) -> list[dict]:
+        """The alerts of the stiffness-change test, oldest first."""
+        return change_alerts(self.alerts)
+
+    @property
+    def sensor_alerts(self) -> list[dict]:
+        """The sensor faults and recoveries, oldest first."""
+        return sensor_alerts(self.alerts)
+
+    @property
+    def faulty(self) -> dict[str, dict]:
+        """The channels faulty now: channel -> its latest sensor alert (no recovery after it)."""
+        return faulty_channels(self.alerts)
+
+
+def alert_kind(alert: dict) -> str:
+    """An alert's kind: "change" (a story stiffness's change test; alerts stored by earlier versions carry no
+    kind), "sensor" (a sensor fault found in a record) or "sensor-recovered" (a faulty channel passes again)."""
+    return alert.get("kind") or "change"
+
+
+def change_alerts(alerts: list[dict]) -> list[dict]:
+    """The change alerts of `alerts`, in their order."""
+    return [a for a in alerts if alert_kind(a) == "change"]
+
+
+def sensor_alerts(alerts: list[dict]) -> list[dict]:
+    """The sensor faults and recoveries of `alerts`, in their order."""
+    return [a for a in alerts if alert_kind(a) in ("sensor", "sensor-recovered")]
+
+
+def faulty_channels(alerts: list[dict]) -> dict[str, dict]:
+    """Of `alerts` (oldest first), each channel whose latest sensor alert is a fault that no recovery followed:
+    channel -> that alert, in the order the faults were raised."""
+    faulty: dict[str, dict] = {}
+    for a in alerts:
+        kind, channel = alert_kind(a), a.get("channel")
+        if kind in ("sensor", "sensor-recovered"):
+            faulty.pop(channel, None)
+            if kind == "sensor":
+                faulty[channel] = a
+    return faulty
 
 
 def gather(client: Client, structure: str, since: float | None = None, until: float | None = None) -> Snapshot:
@@ -157,7 +201,7 @@ def x_values(snap: Snapshot, by: str) -> tuple[np.ndarray, str]:
 
 def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
     where = {e.id: xi for e, xi in zip(snap.estimates, x)}
-    return [dict(a, x=where[a["estimate_id"]]) for a in snap.alerts if a.get("estimate_id") in where]
+    return [dict(a, x=where[a["estimate_id"]]) for a in snap.change_alerts if a.get("estimate_id") in where]
 
 
 def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple[dict[str, Path], RecordFit | None]:
@@ -235,9 +279,10 @@ class Row:
     structure: str
     latest: Estimate | None = None
     changes: dict[str, tuple[float, bool]] = field(default_factory=dict)  # k[i] -> (relative change, significant)
-    alerts: list[dict] = field(default_factory=list)
+    alerts: list[dict] = field(default_factory=list)  # the change alerts
     counts: dict[str, int] = field(default_factory=dict)
     error: str | None = None
+    faulty: dict[str, dict] = field(default_factory=dict)  # channel -> its sensor alert, for the channels faulty now
 
     @property
     def worst_loss(self) -> float:
@@ -245,16 +290,18 @@ class Row:
         return max((-c for c, _ in self.changes.values()), default=0.0)
 
     def severity(self) -> tuple:
-        """Sort key, worst first: alerted, then without a report, then by the largest stiffness loss (those
-        without an estimate last)."""
-        return (not self.alerts, not self.error, self.latest is None, -self.worst_loss, self.structure)
+        """Sort key, worst first: with change alerts, then without a report, then with a faulty channel, then by
+        the largest stiffness loss (those without an estimate last)."""
+        return (not self.alerts, not self.error, not self.faulty, self.latest is None, -self.worst_loss,
+                self.structure)
 
 
 def summarize(snap: Snapshot) -> Row:
     """A structure's index row: its latest estimate, each story stiffness's change since the first estimate
-    of the window (significant when the two 95 % intervals do not overlap), its alerts and record counts."""
-    row = Row(snap.structure, snap.estimates[-1] if snap.estimates else None, alerts=snap.alerts,
-              counts=snap.status.get("records") or {})
+    of the window (significant when the two 95 % intervals do not overlap), its change alerts, its channels
+    faulty now and its record counts."""
+    row = Row(snap.structure, snap.estimates[-1] if snap.estimates else None, alerts=snap.change_alerts,
+              counts=snap.status.get("records") or {}, faulty=snap.faulty)
     if snap.estimates:
         first, last = snap.estimates[0], snap.estimates[-1]
         for n, v in last.parameters.items():

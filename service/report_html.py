@@ -74,6 +74,18 @@ def alert_text(a: dict) -> str:
             f"{_num(a.get('statistic'), '.2f')} &gt; {_num(a.get('threshold'), '.2f')}")
 
 
+def fault_text(a: dict) -> str:
+    """A sensor fault's channel and kind, with the channel it was exchanged with and whether it was left out."""
+    other = f" (with {_e(a['other'])})" if a.get("other") else ""
+    return f"{_e(a.get('channel'))} {_e(a.get('fault'))}{other}" + \
+        (" (left out of the fit)" if a.get("left_out") else "")
+
+
+def _faulty_text(faulty: dict[str, dict]) -> str:
+    """The channels faulty now, each with its fault and the record it was found in."""
+    return "; ".join(f"{fault_text(a)} from record {_e(a.get('record'))}" for a in faulty.values())
+
+
 def _counts(counts: dict) -> str:
     return ", ".join(f"{counts.get(k, 0)} {k}" for k in STATUSES)
 
@@ -100,12 +112,19 @@ def _header(snap: Snapshot) -> list[str]:
     out = [f"<h1>hysid report: {_e(snap.structure)}</h1>",
            f'<p class="meta">generated {utc(snap.generated)} UTC from the service at {_e(snap.endpoint)} (instance '
            f"{_e(snap.status.get('service', '?'))}); records: {_counts(snap.status.get('records') or {})}{window}</p>"]
-    alerts = snap.alerts
+    alerts = snap.change_alerts
     if alerts:
         out.append(f'<p class="alert" id="alert-state"><b>{len(alerts)} change alert{"s" * (len(alerts) > 1)}</b>; '
                    f"the latest: {alert_text(alerts[-1])}, estimate {_e(alerts[-1].get('estimate_id'))}</p>")
     else:
         out.append('<p class="ok" id="alert-state">No change alert.</p>')
+    faulty = snap.faulty
+    if faulty:
+        out.append(f'<p class="alert" id="sensor-state"><b>{len(faulty)} faulty channel{"s" * (len(faulty) > 1)}'
+                   "</b> (a sensor fault, not a change of the structure): "
+                   + "; ".join(f"{fault_text(a)} from record {_e(a.get('record'))} (estimate "
+                               f"{_e(a.get('estimate_id'))}): {_e(a.get('detail') or '')}" for a in faulty.values())
+                   + "</p>")
     if snap.status.get("last_error"):
         out.append(f'<p class="alert">last error: {_e(snap.status["last_error"])}</p>')
     return out
@@ -120,11 +139,13 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
                 f"{_num(test.get('threshold'), '.3g')}, {'passed' if test.get('passed') else 'failed'}; the fit "
                 f"explains {_num(test.get('explained'), '.3f')} of the signal" if test else "")
     converged = "converged" if est.converged else "<b>not converged</b>"
+    restarted = getattr(est, "restarted", None)
+    restarted = f"; the change test started afresh at this record: {_e(restarted)}" if restarted else ""
     return ["<h2>Latest estimate</h2>",
             f'<p id="latest-meta">estimate {_e(est.id)}, {utc(est.created)} UTC, after record '
             f'{_e(est.record_ids[-1])} (records fitted together: {_e(", ".join(est.record_ids))}; '
             f'{_e(est.records_folded)} records folded in); {converged} ({_e(est.reason or "")})'
-            f"{fit_test}</p>",
+            f"{fit_test}{restarted}</p>",
             _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share",
                               "record-to-record std", "flags"], latest_rows(est), {2, 3, 4, 5, 6, 7}),
             "<p>data share: the share of a parameter's prior variance that the records removed (1: the data "
@@ -142,18 +163,49 @@ def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
     out = ["<h2>Change test and alerts</h2>"]
     if "cusum" in paths:
         out.append(_img("cusum", paths["cusum"], "CUSUM statistic of each story stiffness and its threshold"))
-    if not snap.alerts:
-        return out + ["<p>No alert.</p>"]
+    alerts = snap.change_alerts
+    if not alerts:
+        return out + ["<p>No change alert.</p>"]
     created = {e.id: e.created for e in snap.estimates}
     rows = [[_e(a.get("estimate_id")), utc(created.get(a.get("estimate_id"))), _e(a.get("parameter")),
              _interval(a.get("before"), a.get("before_interval")), _interval(a.get("after"), a.get("after_interval")),
              _percent(a.get("change")), _num(a.get("statistic"), ".3g"), _num(a.get("threshold"), ".3g"),
-             _e(", ".join(a.get("records") or []))] for a in reversed(snap.alerts)]
+             _e(", ".join(a.get("records") or []))] for a in reversed(alerts)]
     out.append(_table("alerts", ["estimate", "time (UTC)", "parameter", "before [95 %]", "after [95 %]", "change %",
                                  "statistic", "threshold", "records"], rows, {5, 6, 7}))
-    last = snap.alerts[-1]
+    last = alerts[-1]
     if last.get("test"):
         out.append(f"<p>test: {_e(last['test'])}; false alarms {_e(last.get('false_alarm_rate'))} per record.</p>")
+    return out
+
+
+def sensor_rows(snap: Snapshot) -> list[list[str]]:
+    """The sensor faults and recoveries, the latest first: estimate, time, record, channel, fault, detail, left out."""
+    created = {e.id: e.created for e in snap.estimates}
+    rows = []
+    for a in reversed(snap.sensor_alerts):
+        if a.get("kind") == "sensor-recovered":
+            fault = f"recovered (was {_e(a.get('fault'))} from record {_e(a.get('since'))})"
+            left_out = ""
+        else:
+            fault = f'<span class="failed">{_e(a.get("fault"))}</span>' + \
+                (f" (with {_e(a['other'])})" if a.get("other") else "")
+            left_out = "yes" if a.get("left_out") else "no"
+        rows.append([_e(a.get("estimate_id")), utc(created.get(a.get("estimate_id"))), _e(a.get("record")),
+                     _e(a.get("channel")), fault, _e(a.get("detail") or ""), left_out])
+    return rows
+
+
+def _sensors(snap: Snapshot) -> list[str]:
+    out = ["<h2>Sensor faults</h2>"]
+    if not snap.sensor_alerts:
+        return out + ["<p>No sensor fault.</p>"]
+    out.append("<p>A record's channel whose data a sensor fault explains (dead, flat, clipped, spikes, gap, offset, "
+               "drift, units, gain, sign, clock, swapped, incoherent) is reported here, not as a change of the "
+               "structure; left out: the channel was left out of the fit. A recovery: the channel passes its checks "
+               "again and is fitted again.</p>")
+    out.append(_table("sensor-alerts", ["estimate", "time (UTC)", "record", "channel", "fault", "detail", "left out"],
+                      sensor_rows(snap)))
     return out
 
 
@@ -171,18 +223,22 @@ def _record(snap: Snapshot, paths: dict[str, Path], fit: RecordFit | None) -> li
 
 
 def _records(snap: Snapshot) -> list[str]:
+    restarted = {e.record_ids[-1]: getattr(e, "restarted", None) for e in snap.estimates if e.record_ids}
     rows = [[_e(r["record_id"]), utc(r.get("received")), f'<span class="{_e(r["status"])}">{_e(r["status"])}</span>',
-             _e(r.get("error") or "")] for r in snap.records]
+             _e(r.get("error") or ""),
+             f"the change test started afresh: {_e(restarted[r['record_id']])}"
+             if restarted.get(r["record_id"]) else ""] for r in snap.records]
     told = f"the latest {len(snap.records)} (truncated)" if snap.records_truncated else str(len(snap.records))
     return ["<h2>Records</h2>", f"<p>{told}, oldest first.</p>",
-            _table("records", ["record", "received (UTC)", "status", "error"], rows)]
+            _table("records", ["record", "received (UTC)", "status", "error", "note"], rows)]
 
 
 def render(snap: Snapshot, paths: dict[str, Path], fit: RecordFit | None, by: str = "time") -> str:
-    """A structure's page: alert state, the latest estimate's table, the parameters over time, the change
-    test and its alerts, the latest record's fit and hysteresis, the records with their status."""
-    parts = _header(snap) + _latest(snap, paths, by) + _alerts(snap, paths) + _record(snap, paths, fit) + \
-        _records(snap)
+    """A structure's page: alert state (and the channels faulty now), the latest estimate's table, the parameters
+    over time, the change test and its alerts, the sensor faults, the latest record's fit and hysteresis, the
+    records with their status."""
+    parts = _header(snap) + _latest(snap, paths, by) + _alerts(snap, paths) + _sensors(snap) + \
+        _record(snap, paths, fit) + _records(snap)
     return page(f"hysid report: {snap.structure}", "\n".join(parts))
 
 
@@ -195,19 +251,21 @@ def render_index(rows: list[Row], endpoint: str, truncated: bool, generated: flo
         if r.error:
             state = f'<span class="failed">no report: {_e(r.error)}</span>'
         elif r.alerts:
-            state = f'<span class="worse">{len(r.alerts)} alert{"s" * (len(r.alerts) > 1)}</span>; latest: ' \
-                    f"{alert_text(r.alerts[-1])}"
+            state = f'<span class="worse">{len(r.alerts)} alert{"s" * (len(r.alerts) > 1)} of the change test</span>' \
+                    f"; latest: {alert_text(r.alerts[-1])}"
         else:
-            state = "none"
+            state = "no change alert" if r.faulty else "none"
+        if r.faulty and not r.error:
+            state += f'; <span class="failed">faulty: {_faulty_text(r.faulty)}</span>'
         latest = f"{_e(r.latest.id)}, {utc(r.latest.created)}" if r.latest else "none"
         cells.append([f'<a href="{_e(r.structure)}/index.html">{_e(r.structure)}</a>', latest, _counts(r.counts),
                       changes, state])
     body = (f"<h1>hysid report: {len(rows)} structures</h1>"
             f'<p class="meta">generated {utc(generated)} UTC from the service at {_e(endpoint)}'
             + ("; the service's listing was truncated" if truncated else "")
-            + ". Worst first: structures with alerts, then those without a report, then by the largest loss of a "
-            "story stiffness since the first estimate. Bold: the first and the latest 95 % intervals do not "
-            "overlap.</p>"
+            + ". Worst first: structures with change alerts, then those without a report, then those with a "
+            "faulty channel, then by the largest loss of a story stiffness since the first estimate. Bold: the "
+            "first and the latest 95 % intervals do not overlap.</p>"
             + _table("structures", ["structure", "latest estimate (UTC)", "records",
                                     "stiffness change since the first estimate", "alerts"], cells))
     return page(f"hysid report: {len(rows)} structures", body)

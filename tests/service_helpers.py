@@ -150,6 +150,21 @@ def make_record(rid: str, building: Building, seed: int, duration: float = 4.0) 
     return record_from_arrays(rid, rec.dt, rec.ag, noisy)
 
 
+def heavy_record(rid: str, building: Building | None = None, channels: list[str] | None = None, seed: int = 0,
+                 duration: float = 600.0) -> dict:
+    """Within every default limit but heavy: a genuine response (5 % noise) to `duration` s of Kanai-Tajimi shaking
+    every 0.02 s, fitted from the initial prior (continuation, restarts): far more than a worker's job budget of a
+    few seconds. (Noise for data no longer is heavy: the data checks refuse it at once as no response.)"""
+    from hysid.synthetic import kanai_tajimi
+    building = building or Building.paper()
+    channels = channels or CHANNELS
+    rec = kanai_tajimi(duration, 0.02, np.random.default_rng(seed), pga_g=0.1)
+    with Simulator(building.levels, outputs=channels) as sim:
+        r = sim.run(building, rec)
+    return record_from_arrays(rid, rec.dt, rec.ag, add_noise({c: r[c] for c in channels}, 0.05,
+                                                             np.random.default_rng(seed + 1)))
+
+
 def wait_for(fn, timeout: float = 90.0, every: float = 0.3, describe=None):
     """fn()'s first true value within `timeout` s; else AssertionError, with describe()'s account of why."""
     end = time.time() + timeout

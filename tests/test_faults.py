@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from service_helpers import CHANNELS, ServiceProcess, config, estimates, make_record, wait_for
+from service_helpers import CHANNELS, ServiceProcess, config, estimates, heavy_record, make_record, wait_for
 
 from hysid import Building
 from hysid_service.client import Client, ServiceError
@@ -264,15 +264,6 @@ def test_limits_are_refused_with_their_name_and_value(tmp_path):
 
 
 YIELDING_ALL = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]"]
-
-
-def heavy_record(rid: str, seed: int = 0) -> dict:
-    """Within every default limit but heavy: 999 s sampled every 1 s is at least 5e4 internal steps per
-    simulation, and noise for data keeps the iteration going: far more than the job's budget of a worker."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(1000.0)
-    return {"record_id": rid, "dt": 1.0, "ag": (0.5 * np.sin(0.7 * t)).tolist(),
-            "channels": {ch: rng.standard_normal(1000).tolist() for ch in CHANNELS}}
 
 
 def _worker_pids(service_pid: int) -> list[int]:

@@ -94,15 +94,22 @@ def test_the_std_of_a_fit_with_correlated_errors_matches_its_scatter():
     assert np.all(scatter / np.mean(stds["white"], axis=0) > 2.0)
 
 
-def test_identify_exits_zero_for_a_best_fit_and_says_the_model_falls_short(coupled, tmp_path):
+def test_identify_exits_three_for_a_best_fit_and_says_the_model_falls_short(coupled, tmp_path):
     record, data = coupled
     path = tmp_path / "m.csv"
     np.savetxt(path, np.column_stack([record.t, record.ag, *[data[c] for c in CHANNELS]]), delimiter=",",
                header="t,ag," + ",".join(CHANNELS), comments="")
     out = subprocess.run([sys.executable, "-m", "hysid.cli", "identify", "--measured", str(path), "--no-progress",
                           "--workers", "2", "--out", str(tmp_path / "r.json")], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert "status best_fit" in out.stdout and "the model does not describe the data fully" in out.stdout
+    # a best fit has an exit code of its own (3: a script tells it from a converged fit), 0 with --accept; the
+    # verdict on stderr
+    assert out.returncode == 3, out.stderr
+    assert "status best_fit" in out.stdout and "hysid: warning: best fit" in out.stderr
+    assert "the model does not describe the data fully" in out.stderr
+    again = subprocess.run([sys.executable, "-m", "hysid.cli", "identify", "--measured", str(path), "--no-progress",
+                            "--workers", "2", "--out", str(tmp_path / "r.json"), "--accept"], capture_output=True,
+                           text=True)
+    assert again.returncode == 0, again.stderr
 
 
 def test_the_bouc_wen_benchmark_regenerated_converges():
@@ -215,7 +222,11 @@ def test_a_monitor_under_model_error_folds_every_record_learns_the_variability_a
         record = kanai_tajimi(2.0, 0.02, rng)
         ups.append(monitor.add(f"r{j}", record, measured("coupling", truth, record, seed=40 + j, noise=0.05)))
     assert all(u.folded and u.error is None and not u.alarms for u in ups), [(u.folded, u.error, u.alarms) for u in ups]
-    assert sum(u.result.status == Status.BEST_FIT for u in ups) >= 6, [u.result.status for u in ups]
+    # not the noise in most records; on 2 s records the tests of dependence on the input find the coupling in about
+    # two of three (5 of these 8), the rest read coloured noise
+    assert sum(u.result.status in (Status.BEST_FIT, Status.COLOURED_NOISE) for u in ups) >= 6, \
+        [u.result.status for u in ups]
+    assert sum(u.result.status == Status.BEST_FIT for u in ups) >= 4, [u.result.status for u in ups]
     assert ups[1].learning and not ups[-1].learning  # tested from record LEARN on
     assert any(ups[-1].variability.get(f"k[{i}]", 0) > 0 for i in range(1, 6)), ups[-1].variability
     post = Posterior.from_dict(monitor.posterior.to_dict())

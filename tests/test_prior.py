@@ -59,7 +59,8 @@ def closed_form(H, y, sigma, mean, P):
 
 
 # tight stopping: on a linear model the loop can reach the closed form to round-off
-LINEAR = Options(continuation=0.0, geodesic=False, chi2_tol=1e-16, ftol=1e-16)
+# screen=False: these data are a linear regression on random regressors, not a structure's response to its input
+LINEAR = Options(continuation=0.0, geodesic=False, chi2_tol=1e-16, ftol=1e-16, screen=False)
 
 
 def test_map_equals_the_closed_form_on_a_linear_problem():
@@ -201,7 +202,8 @@ def test_every_parameter_held_at_a_bound_ends_cleanly(record):
     guess = truth.with_values({"alpha[1]": 0.1})
     problem = Problem.create(guess, record, {c: r[c] for c in CHANNELS}, ["alpha[1]"], bounds={"alpha[1]": (0, 0.1)})
     res = identify(problem, Options(continuation=0.0, restarts=1))
-    assert res.parameters["alpha[1]"] == 0.1 and res.flags["alpha[1]"] == ["at-bound"]
+    # (the default noise model makes a noise-free misfit's std its sandwich: wide enough to read undetermined too)
+    assert res.parameters["alpha[1]"] == 0.1 and "at-bound" in res.flags["alpha[1]"]
     # a second start ends at the same bound: the best fit this bounded model gives, and it says it falls short
     assert res.status == Status.BEST_FIT and res.converged and not res.model_error.describes_data
     assert res.restarts == 1 and np.isfinite(res.std[0])

@@ -24,7 +24,7 @@ from hysid.problem import Problem, add_noise
 zenoh = pytest.importorskip("zenoh")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import browser  # noqa: E402
-from service_helpers import ServiceProcess, wait_for  # noqa: E402
+from service_helpers import ServiceProcess, heavy_record, wait_for  # noqa: E402
 
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
 from hysid_service.report import parse_when  # noqa: E402
@@ -67,12 +67,11 @@ def monitored(tmp_path_factory):
         with Client(svc.endpoint) as c:
             for s in ("b1", "b2", "b3"):
                 c.configure(s, config(healthy))
-            # noise for data, 999 s every 1 s, as b1's first record (fitted from the initial prior: continuation
-            # and restarts; a later record's fit starts at the posterior, in a few seconds): too much work for
-            # the 6 s budget, so the record fails
-            rng = np.random.default_rng(7)
-            heavy = record_from_arrays("heavy", 1.0, rng.normal(0, 1, 1000), {ch: rng.normal(0, 1, 1000)
-                                                                                for ch in CHANNELS})
+            # a genuine response to 10 minutes of shaking as b1's first record (fitted from the initial prior:
+            # continuation and restarts; a later record's fit starts at the posterior, in a few seconds): too much
+            # work for the 6 s budget, so the record fails (noise for data no longer would: the data checks refuse
+            # it at once as no response to its input)
+            heavy = heavy_record("heavy", healthy, CHANNELS, seed=7)
             c.send("b1", heavy)
             for rid, b, seed in (("r0", healthy, 1), (NASTY, healthy, 2), ("r2", damaged, 3)):
                 c.send("b1", make_record(rid, b, seed))

@@ -431,10 +431,10 @@ def test_cli_identify_fits_the_event_the_station_file_names(tmp_path, capsys):
     args = ["identify", "--building", building, "--measured", str(AFTERSHOCK2), "--station",
             str(tmp_path / "east.toml"), "--identify", "k[1]", "--prior", "none", "--restarts", "0",
             "--max-iterations", "6", "--no-progress", "--workers", "1", "--out", str(tmp_path / "r.json")]
-    assert main(args) in (0, 1)  # converged or not (the lead's concern): a fit, not an input error
+    assert main(args) in (0, 1, 3)  # converged, not, or a best fit (the lead's concern): a fit, not an input error
     assert "hysid: note: " in capsys.readouterr().err  # the two recorders' different lengths, on stderr
     args[4], args[6] = str(MAIN_SHOCK), _station(tmp_path)
-    assert main(args) in (0, 1)
+    assert main(args) in (0, 1, 3)
     result = json.loads((tmp_path / "r.json").read_text())
     assert result["measured"] == [["a[1]"]] and result["records"] == [str(MAIN_SHOCK)]
     base, girder = read_v2(MAIN_SHOCK / "CHAN3.V2"), read_v2(MAIN_SHOCK / "CHAN7.V2")

@@ -1,0 +1,310 @@
+"""The data checks around a fit: data that the input cannot have produced is not a fit, and a failing sensor
+is named (channel, cause, the number that shows it), not read as a change of the structure.
+
+Before the first FMU run: each channel's samples alone (hysid.faults.signal_faults: dead, flat, clipped,
+spikes, gaps, a baseline offset or drift) and the coherence of the input with every response channel
+(hysid.coherence: multitaper, against the null of the record's length); then one run of the start's model for
+the units (a channel near 100, 1/100, 9.81... times the model: a gain of that size is no model's error).
+A channel found faulty is left out of the fit and named; a record none of whose channels is coherent with the
+input, or whose channels all share a unit factor, is refused (Status.INCONSISTENT) before any fit.
+
+After the fit, where the residual depends on the input: the measured channels against the fit
+(hysid.faults.comparison_faults: polarity, channels exchanged, gain, clock); a suspect channel is left out and
+the rest refitted, and it is confirmed against that fit's prediction of it (the gain of a channel that was in
+the fit is pulled toward 1; left out it is not). A clock shared by every channel is the record's: refused
+with the lag. And the share the fit explains, as skill over the better of no response and the rigid-body
+prediction (the ground's motion at every floor: a stiff building's lower floors follow the ground), is tested
+where it is low against the same fit with the input circularly shifted by half the record: an input that
+explains the data no better than a shifted one did not produce them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hysid.faults import Fault, comparison_faults, signal_faults
+from hysid.problem import Experiment, Problem
+from hysid.records import GroundMotion
+
+if TYPE_CHECKING:
+    from hysid.options import Options
+    from hysid.result import IdentificationResult
+    from hysid.sensitivity import ResponseModel
+
+#: faults found on the samples alone that leave a channel out of the fit
+SIGNAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap", "offset", "drift")
+#: faults of a channel against the fit that leave it out of the refit
+COMPARISON_DROPS = ("units", "sign", "swapped", "gain", "clock")
+#: a channel whose unexplained share is this many times the others' median (plus 0.01) is checked against the fit
+OUTLIER = 4.0
+#: the level of the tests before the fit: data are refused then only where no test of any channel hints at a relation
+#: to the input at this level (a genuine 6 s record of an isolated building can show no more than p 0.007: its
+#: response rings at one frequency for three cycles); every other record is fitted, and the shifted-input null
+#: decides at Options.screen_alpha
+HINT = 0.01
+#: the skill below which the fit is tested against the shifted-input null (a fit that explains more is no chance)
+SKILL_NULL = 0.5
+
+
+@dataclass(frozen=True)
+class Screening:
+    """What the data checks found: faults by record, the channels left out of the fit, the coherence per record,
+    each channel's skill, the shifted-input null where it ran, and why the data were refused (None: they were not)."""
+
+    faults: list[tuple[int, Fault]] = field(default_factory=list)
+    dropped: list[tuple[int, str]] = field(default_factory=list)
+    coherence: list[dict] = field(default_factory=list)
+    skill: list[dict[str, float]] = field(default_factory=list)
+    null: dict | None = None
+    refused: str | None = None
+    notes: list[str] = field(default_factory=list)
+    simulations: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"faults": [{"record": r, **f.to_dict()} for r, f in self.faults],
+                "dropped": [{"record": r, "channel": c} for r, c in self.dropped],
+                "coherence": self.coherence, "skill": self.skill, "null": self.null, "refused": self.refused,
+                "notes": self.notes}
+
+    def summary(self) -> list[str]:
+        """One line per finding, for the command line's warnings."""
+        lines = [f"record {r + 1}: {f.detail}" if len(self.records) > 1 else f.detail for r, f in self.faults]
+        if self.dropped:
+            lines.append("left out of the fit: " + ", ".join(self._label(r, c) for r, c in self.dropped))
+        return lines + list(self.notes)
+
+    @property
+    def records(self) -> set[int]:
+        return {r for r, _ in self.faults} | {r for r, _ in self.dropped}
+
+    def _label(self, record: int, channel: str) -> str:
+        return f"{channel} of record {record + 1}" if len(self.records) > 1 else channel
+
+
+def without(problem: Problem, dropped: list[tuple[int, str]]) -> Problem:
+    """The problem with the (record, channel) pairs left out; the records keep their order."""
+    if not dropped:
+        return problem
+    out = []
+    for k, e in enumerate(problem.experiments):
+        gone = {c for r, c in dropped if r == k}
+        out.append(Experiment(e.record, {c: v for c, v in e.measured.items() if c not in gone},
+                              {c: v for c, v in e.noise.items() if c not in gone}))
+    return replace(problem, experiments=out)
+
+
+def skill(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray) -> dict[str, float]:
+    """Per channel 1 - |m - fit|^2 / min(|m|^2, |m - b ag|^2), b the best gain: what the fit explains beyond no
+    response and beyond the rigid-body prediction (the ground's motion at the floor)."""
+    out = {}
+    gg = float(ag @ ag)
+    for c, m in measured.items():
+        e = m - fitted[c]
+        mm = float(m @ m)
+        rigid = mm - (float(m @ ag) ** 2 / gg if gg > 0 else 0.0)
+        base = min(mm, rigid)
+        out[c] = 1.0 - float(e @ e) / base if base > 0 else 0.0
+    return out
+
+
+def _coherence(problem: Problem, level: float, predicted: list[dict[str, np.ndarray]] | None
+               ) -> tuple[list[dict], list[tuple[int, Fault]], str | None]:
+    """The relation of input and channels in every record (hysid.coherence): per record its summary, and why the
+    data are refused where no channel of a record is related to its input. A single channel related by no test
+    while others are is only reported (hysid.coherence's `incoherent`): a top floor of a yielding building can be,
+    and a channel left out for it would be a channel lost."""
+    from hysid.coherence import input_coherence
+    checks, faults, refused = [], [], None
+    for k, e in enumerate(problem.experiments):
+        check = input_coherence(e.record.ag, e.measured, e.record.dt, level=level,
+                                predicted=None if predicted is None else predicted[k])
+        checks.append(check.to_dict())
+        if not check.consistent:
+            where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
+            refused = refused or f"{where}{check.summary()}"
+            continue
+    return checks, faults, refused
+
+
+#: the comparisons made against an engineer's start, before any fit: faults that a model 30 % off cannot mimic
+AGAINST_START = ("units", "sign", "swapped", "clock")
+
+
+def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple[str, ...] = AGAINST_START
+           ) -> Screening:
+    """The checks before the fit: samples, coherence, and the faults of kinds `compare` against one run of the
+    problem's start (units alone for a start of an engineer's guess; all of COMPARISON_DROPS where the start is a
+    monitored structure's prediction, which no channel of the record was fitted to)."""
+    faults: list[tuple[int, Fault]] = []
+    for k, e in enumerate(problem.experiments):
+        faults += [(k, f) for f in signal_faults(e.measured, e.record.dt, e.record.ag)]
+    runs_before = model.simulations
+    try:
+        predicted = predicted_channels(problem, problem.initial_values(), model)
+    except Exception:  # the start's model failing is the fit's to report, not the screening's
+        predicted = None
+    coherence, incoherent, refused = _coherence(problem, HINT, predicted)
+    faults += [f for f in incoherent if not any(r == f[0] and g.channel == f[1].channel for r, g in faults)]
+    found: list[tuple[int, Fault]] = []
+    if refused is None and predicted is not None:
+        for k, e in enumerate(problem.experiments):
+            found += [(k, f) for f in comparison_faults(e.measured, predicted[k], e.record.dt, e.record.ag)
+                      if f.kind in compare and not any(r == k and g.channel == f.channel for r, g in faults)]
+    found = _sensor_like(problem, found)
+    faults += found
+    for k, e in enumerate(problem.experiments):
+        where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
+        units = [f for r, f in found if r == k and f.kind == "units"]
+        clocks = [f for r, f in found if r == k and f.kind == "clock"]
+        if refused is None and len(e.channels) > 1 and len(units) == len(e.channels) and \
+                len({round(math.log(abs(f.value)), 1) for f in units}) == 1:
+            refused = f"{where}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
+        if refused is None and len(e.channels) > 1 and len(clocks) == len(e.channels):
+            lag = float(np.median([f.value for f in clocks]))
+            refused = (f"{where}every channel lags the model by {lag:.3g} s: the record's clock (its input's timing "
+                       "against the channels') is off")
+    dropped = list(dict.fromkeys((r, f.channel) for r, f in faults if f.kind in SIGNAL_DROPS + COMPARISON_DROPS))
+    if refused is None:
+        for k, e in enumerate(problem.experiments):
+            if e.channels and all((k, c) in dropped for c in e.channels):
+                where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
+                refused = f"{where}no channel is left to fit: " + "; ".join(f.detail for r, f in faults if r == k)
+    notes = []
+    if any(len(e.channels) - sum(1 for r, _ in dropped if r == k) == 1 for k, e in enumerate(problem.experiments)):
+        notes.append("one response channel: no other channel to check it against (a gain cannot be told from "
+                     "damping, a sign or a clock only from the model)")
+    return Screening(faults, dropped, coherence, refused=refused, notes=notes,
+                     simulations=model.simulations - runs_before)
+
+
+def first_period(problem: Problem) -> float:
+    """The first natural period [s] of the start's linear model at rest."""
+    from hysid.departures import natural_frequencies
+    return float(2 * math.pi / natural_frequencies(problem.building)[0][0])
+
+
+def _sensor_like(problem: Problem, found: list[tuple[int, Fault]]) -> list[tuple[int, Fault]]:
+    """The comparison faults that a change of the structure cannot make: units, sign and exchanged channels always;
+    a gain only where fewer than half the channels show one (a softer story changes every channel's amplitude); a
+    clock on a minority of channels, or on all of them by more than half the first period (a record's clock: a
+    change of the structure moves the phase by less). The rest is the structure's, for the fit to find."""
+    period = first_period(problem)
+    out = []
+    for k, e in enumerate(problem.experiments):
+        mine = [f for r, f in found if r == k]
+        n = len(e.channels)
+        gains = [f for f in mine if f.kind == "gain"]
+        clocks = [f for f in mine if f.kind == "clock"]
+        shared_clock = n > 1 and len(clocks) == n and min(abs(f.value) for f in clocks) > period / 2
+        for f in mine:
+            if f.kind == "gain" and len(gains) > (n - 1) // 2:
+                continue
+            if f.kind == "clock" and not shared_clock and len(clocks) > (n - 1) // 2:
+                continue
+            out.append((k, f))
+    return out
+
+
+def predicted_channels(problem: Problem, values: np.ndarray, model: ResponseModel) -> list[dict[str, np.ndarray]]:
+    """Every channel of every record of `problem` (also those left out of the fit) at the parameter values."""
+    y = model.simulate(values)
+    return [{c: y[k][:, j] for j, c in enumerate(e.channels)} for k, e in enumerate(problem.experiments)]
+
+
+def outlier_channel(result: IdentificationResult) -> bool:
+    """Whether some channel's unexplained share is far above the others' (more than OUTLIER x their median plus
+    a percent): one channel the model misses while it fits the rest, the mark of a sensor's gain, sign or
+    exchange that the fit gave a large noise level of its own (the residual of such a channel can be white)."""
+    for k in {c.record for c in result.model_error.channels}:
+        rest = sorted(1.0 - c.explained for c in result.model_error.channels if c.record == k)
+        if len(rest) > 1 and rest[-1] > OUTLIER * float(np.median(rest[:-1])) + 0.01:
+            return True
+    return False
+
+
+def suspects(problem: Problem, fit: Problem, result: IdentificationResult) -> list[tuple[int, Fault]]:
+    """Channels of the fit that disagree with it the way a sensor fault does (sign, exchange, gain, clock)."""
+    out = []
+    for k, (e, y) in enumerate(zip(fit.experiments, result.fitted)):
+        if len(e.channels) < 2:
+            continue  # a single channel has nothing to be told apart from: the model's error or the sensor's
+        pred = {c: y[:, j] for j, c in enumerate(e.channels)}
+        out += [(k, f) for f in comparison_faults(e.measured, pred, e.record.dt, e.record.ag)
+                if f.kind in COMPARISON_DROPS]
+    return out
+
+
+def shifted(problem: Problem) -> Problem:
+    """The problem with each record's input circularly shifted by half its length: the null of an unrelated input."""
+    out = []
+    for e in problem.experiments:
+        r = e.record
+        ag = np.roll(r.ag, r.ag.size // 2)
+        out.append(Experiment(GroundMotion(ag, r.dt, f"{r.name} (shifted)", r.t0), e.measured, e.noise))
+    return replace(problem, experiments=out)
+
+
+def null_test(result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
+    """The fit against the same fit with the input shifted: 2 (objective_null - objective) against chi-square_p."""
+    from scipy.stats import chi2
+    lr = 2.0 * (null.cost - result.cost)
+    limit = float(chi2.ppf(1 - alpha, p))
+    return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit),
+            "explained": float(np.mean([c.explained for c in result.model_error.channels])),
+            "explained_null": float(np.mean([c.explained for c in null.model_error.channels]))}
+
+
+def fitted_channels(fit: Problem, result: IdentificationResult) -> list[dict[str, np.ndarray]]:
+    """The fit's computed channels of every record, by name."""
+    return [{c: y[:, j] for j, c in enumerate(e.channels)} for e, y in zip(fit.experiments, result.fitted)]
+
+
+def skills(fit: Problem, result: IdentificationResult) -> list[dict[str, float]]:
+    """Each record's per-channel skill of the fit."""
+    return [skill(e.measured, f, e.record.ag) for e, f in zip(fit.experiments, fitted_channels(fit, result))]
+
+
+def pooled_skill(fit: Problem, result: IdentificationResult) -> float:
+    """The skill of the fit over every channel of every record together."""
+    num = den = 0.0
+    for e, f in zip(fit.experiments, fitted_channels(fit, result)):
+        gg = float(e.record.ag @ e.record.ag)
+        for c, m in e.measured.items():
+            err = m - f[c]
+            mm = float(m @ m)
+            rigid = mm - (float(m @ e.record.ag) ** 2 / gg if gg > 0 else 0.0)
+            num += float(err @ err)
+            den += min(mm, rigid)
+    return 1.0 - num / den if den > 0 else 0.0
+
+
+def refused_result(problem: Problem, screen: Screening, simulations: int, wall_time: float) -> IdentificationResult:
+    """The result of data refused before (or instead of) a fit: the start's values with the prior's std, status
+    INCONSISTENT, the reason."""
+    from hysid.result import FitTest, IdentificationResult, ModelError, Status, Stop, Termination
+    names = problem.identify
+    x0 = problem.initial_values()
+    p = len(names)
+    if problem.prior is not None:
+        cov = problem.prior.cov.copy()
+        std = np.sqrt(np.diag(cov))
+    else:
+        cov = np.full((p, p), np.nan)
+        np.fill_diagonal(cov, np.inf)
+        std = np.full(p, np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+    return IdentificationResult(
+        names=list(names), values=x0, initial=x0, std=std, correlation=corr, covariance=cov, prior_std=std,
+        data_share=np.zeros(p), singular_values=np.zeros(0), undetermined=[], prior_dominated=list(names),
+        status=Status.INCONSISTENT, termination=Termination(Stop.REFUSED, {"why": screen.refused}), iterations=0,
+        simulations=simulations, wall_time=wall_time, cost=math.nan, chi2=math.nan,
+        channels=[e.channels for e in problem.experiments], noise_estimate=[{} for _ in problem.experiments],
+        fit_test=FitTest("data checks", math.nan, math.nan, False, 0.0), model_error=ModelError(False, [], "refused",
+                                                                                                 screen.refused or ""),
+        restarts=0, fitted=[], history=[], bounds=[problem.bounds[n] for n in names], screening=screen)

@@ -1,0 +1,149 @@
+"""The verdict on data the field gets wrong (issue 21): data no structure made is never a fit, a faulty channel
+is named with its cause and number and left out, parameters that collapsed are flagged, and the command line
+says it on stderr with an exit code of its own. The full table over two buildings is bench/verdicts.py."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hysid import Building, Options, Problem, Simulator, Status, el_centro, identify
+from hysid.cli import exit_code, main
+from hysid.measurements import write_response_csv
+from hysid.problem import default_parameters
+from hysid.records import G
+
+CHANNELS = ["a[1]", "a[2]", "a[3]"]
+
+
+@pytest.fixture(scope="module")
+def clean():
+    """The 3-level yielding building under El Centro 4 s, and its floor accelerations."""
+    truth, record = Building.yielding(3), el_centro(4.0)
+    with Simulator(3, outputs=CHANNELS) as sim:
+        response = sim.run(truth, record)
+    return truth, record, {c: response[c].copy() for c in CHANNELS}
+
+
+def noisy(clean: dict, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    return {c: v + 0.05 * float(np.sqrt(np.mean(v ** 2))) * rng.standard_normal(v.size) for c, v in clean.items()}
+
+
+def fit(truth, record, measured, building=None):
+    b = building or truth
+    return identify(Problem.create(b, record, measured, default_parameters(b), prior=0.3), Options(workers=2))
+
+
+def faults_of(result) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for _, f in result.screening.faults:
+        out.setdefault(f.channel, []).append(f)
+    return out
+
+
+def k_within(result, truth, z: float = 4.0) -> bool:
+    tv = truth.parameters()
+    return all(abs(result.values[j] - tv[n]) <= z * result.std[j] for j, n in enumerate(result.names) if n[0] == "k")
+
+
+def test_good_data_converge_with_nothing_found(clean):
+    truth, record, data = clean
+    r = fit(truth, record, noisy(data, 1))
+    assert r.status == Status.CONVERGED and exit_code(r) == 0
+    assert r.screening.faults == [] and r.screening.dropped == [] and r.collapsed == []
+    assert k_within(r, truth)
+    assert all(s > 0.9 for s in r.screening.skill[0].values())
+
+
+def test_white_noise_for_data_is_inconsistent_not_a_fit(clean):
+    truth, record, data = clean
+    rng = np.random.default_rng(2)
+    fake = {c: float(np.sqrt(np.mean(v ** 2))) * rng.standard_normal(v.size) for c, v in data.items()}
+    r = fit(truth, record, fake)
+    assert r.status == Status.INCONSISTENT and not r.converged and exit_code(r) == 4
+    assert "not" in r.reason and "response" in r.reason
+
+
+def test_units_of_every_channel_are_named_with_their_factor(clean):
+    truth, record, data = clean
+    for factor, unit in ((100.0, "cm/s^2"), (1 / G, "g")):
+        r = fit(truth, record, {c: factor * v for c, v in noisy(data, 3).items()})
+        assert r.status == Status.INCONSISTENT and exit_code(r) == 4
+        found = faults_of(r)
+        assert set(found) == set(CHANNELS)
+        for c in CHANNELS:
+            assert found[c][0].kind == "units" and found[c][0].value == pytest.approx(factor, rel=0.2)
+        assert unit in r.reason
+
+
+def test_a_flipped_channel_is_named_left_out_and_the_rest_fitted(clean):
+    truth, record, data = clean
+    m = noisy(data, 4)
+    m["a[2]"] = -m["a[2]"]
+    r = fit(truth, record, m)
+    assert [(f.kind, f.channel) for _, f in r.screening.faults] == [("sign", "a[2]")]
+    assert r.screening.dropped == [(0, "a[2]")] and r.channels == [["a[1]", "a[3]"]]
+    assert r.converged and k_within(r, truth)
+
+
+def test_a_half_gain_channel_is_found_against_the_fit_without_it(clean):
+    truth, record, data = clean
+    m = noisy(data, 5)
+    m["a[3]"] = 0.5 * m["a[3]"]
+    r = fit(truth, record, m)
+    found = faults_of(r)
+    assert list(found) == ["a[3]"] and found["a[3]"][0].kind == "gain"
+    assert found["a[3]"][0].value == pytest.approx(0.5, abs=0.05)  # left out of the fit: not pulled toward 1
+    assert (0, "a[3]") in r.screening.dropped and k_within(r, truth)
+
+
+def test_a_dead_channel_is_left_out_and_a_late_clock_refused_with_its_lag(clean):
+    truth, record, data = clean
+    m = noisy(data, 6)
+    m["a[1]"] = np.full(m["a[1]"].size, 0.02)
+    r = fit(truth, record, m)
+    assert faults_of(r)["a[1]"][0].kind == "dead" and (0, "a[1]") in r.screening.dropped and r.converged
+    lag = int(round(1.0 / record.dt))
+    late = noisy({c: np.concatenate([np.zeros(lag), v[:-lag]]) for c, v in data.items()}, 7)
+    r = fit(truth, record, late)
+    assert r.status == Status.INCONSISTENT and exit_code(r) == 4
+    clocks = [f for _, f in r.screening.faults if f.kind == "clock"]
+    assert clocks and all(f.value == pytest.approx(1.0, abs=2 * record.dt) for f in clocks), r.reason
+
+
+def test_a_model_with_levels_the_data_do_not_have_is_flagged(clean):
+    truth, record, data = clean
+    five = Building(**{k: np.concatenate([getattr(truth, k), getattr(truth, k)[-1:].repeat(2)])
+                       for k in ("m", "k", "c", "alpha", "beta", "gamma", "n")})
+    r = fit(truth, record, noisy(data, 8), five)
+    # k[4], k[5] are not in the data: the prior holds them, or they collapse; never a clean exit
+    assert exit_code(r) != 0 or all(d < 0.5 for n, d in zip(r.names, r.data_share) if n in ("k[4]", "k[5]"))
+
+
+def test_the_command_line_says_the_verdict_on_stderr_with_its_exit_code(clean, tmp_path, capsys):
+    truth, record, data = clean
+    building = tmp_path / "b.toml"
+    building.write_text(truth.to_toml())
+    good, fake = tmp_path / "good.csv", tmp_path / "noise.csv"
+    from hysid.simulator import Response
+    m = noisy(data, 9)
+    m["a[2]"] = -m["a[2]"]
+    t = record.t
+    write_response_csv(Response(t, record.ag, list(m), np.column_stack([m[c] for c in m])), good)
+    rng = np.random.default_rng(10)
+    write_response_csv(Response(t, record.ag, list(m), rng.standard_normal((t.size, 3))), fake)
+    out = tmp_path / "r.json"
+    assert main(["identify", "--measured", str(good), "--building", str(building), "--out", str(out),
+                 "--no-progress"]) == 0
+    said = capsys.readouterr()
+    assert "hysid: warning: a[2]" in said.err and "sign" in said.out and "(left out)" in said.out
+    saved = json.loads(out.read_text())
+    assert saved["provenance"]["data_sha256"] and saved["provenance"]["fmu_sources_sha256"]
+    assert saved["screening"]["dropped"] == [{"record": 0, "channel": "a[2]"}]
+    assert main(["identify", "--measured", str(fake), "--building", str(building), "--out", str(out),
+                 "--no-progress"]) == 4
+    said = capsys.readouterr()
+    assert "hysid: error:" in said.err and json.loads(out.read_text())["status_name"] == "inconsistent"
