@@ -106,10 +106,13 @@ def cases(seed: int) -> dict[str, tuple]:
     return out
 
 
-def mahalanobis(result, truth: Building) -> float:
+def mahalanobis(result, truth: Building, kinds: tuple[str, ...] | None = None) -> float:
+    """The estimate's squared Mahalanobis distance to the truth under its posterior covariance (of the parameters
+    of `kinds` alone where given)."""
     tv = truth.parameters()
-    d = result.values - np.array([tv[n] for n in result.names])
-    return float(d @ np.linalg.solve(result.covariance, d))
+    j = [i for i, n in enumerate(result.names) if kinds is None or n.split("[")[0] in kinds]
+    d = result.values[j] - np.array([tv[result.names[i]] for i in j])
+    return float(d @ np.linalg.solve(result.covariance[np.ix_(j, j)], d))
 
 
 def run(case_names: list[str] | None, seeds: int) -> list[dict]:
@@ -126,16 +129,22 @@ def run(case_names: list[str] | None, seeds: int) -> list[dict]:
             screen = result.screening
             faults = [f"{f.channel}:{f.kind}" + (f"->{f.other}" if f.other else "") + f" {f.value:.3g}"
                       for _, f in (screen.faults if screen else [])]
-            d2 = mahalanobis(result, truth) if truth is not None and result.status.name != "INCONSISTENT" else None
+            fitted = truth is not None and result.status.name != "INCONSISTENT"
+            d2 = mahalanobis(result, truth) if fitted else None
+            d2_kc = mahalanobis(result, truth, ("k", "c")) if fitted else None
+            n_kc = sum(n.split("[")[0] in ("k", "c") for n in result.names)
             limit = float(chi2.ppf(0.99, len(result.names)))
             code = exit_code(result)
             named = faulty is None or faulty == "all" or any(f.startswith(faulty + ":") for f in faults)
             ok = code != 0 or (d2 is not None and d2 < limit and named)
             rows.append({"case": name, "seed": seed, "status": result.status.name, "exit": code, "faults": faults,
-                         "mahalanobis2": d2, "limit": limit, "named": named, "target_met": ok,
+                         "mahalanobis2": d2, "limit": limit, "mahalanobis2_k_c": d2_kc,
+                         "limit_k_c": float(chi2.ppf(0.99, n_kc)), "named": named, "target_met": ok,
                          "simulations": result.simulations, "seconds": seconds, "reason": result.reason})
             d2s = "-" if d2 is None else f"{d2:.3g}"
-            print(f"{name:22s} seed {seed}: {result.status.name:14s} exit {code}  d2 {d2s:>7s} (<{limit:.3g})  "
+            kcs = "-" if d2_kc is None else f"{d2_kc:.3g}"
+            print(f"{name:22s} seed {seed}: {result.status.name:14s} exit {code}  d2 {d2s:>7s} (<{limit:.3g}) "
+                  f"k,c {kcs:>6s} (<{float(chi2.ppf(0.99, n_kc)):.3g})  "
                   f"{'ok ' if ok else 'MISS'} {result.simulations:5d} runs {seconds:5.1f} s  {'; '.join(faults)}",
                   flush=True)
     return rows

@@ -17,8 +17,11 @@ The magnitude-squared coherence of u and y from K orthogonal (DPSS) tapers of ti
 Percival & Walden 1993, ch. 7): C(f) = |sum_k U_k Y_k*|^2 / (sum_k |U_k|^2 sum_k |Y_k|^2). Under independence
 (at least one of the two Gaussian) it has the closed-form distribution P(C > c) = (1 - c)^(K - 1), whatever
 the spectra: a short record has few tapers to average and a high chance coherence, which the threshold
-carries. Neighbouring frequencies share a taper's bandwidth 2W = 2 NW / T, so the band tested holds about
-band width / 2W independent estimates; the threshold is Sidak's over that many at the stated level.
+carries; the threshold is Sidak's over the band's frequency bins at the stated level. What the null does not
+carry: two independent records whose strong phases line up share an envelope, and read related far more often
+than the level (for the coherence and the ARX test alike: measured 54-99 % with plain tapers on 4 s). So these
+tests only ever refuse (where nothing hints at a relation); they never confirm one, which the fit and the
+shifted-input null of hysid.screening must.
 
 The coherence: a channel is coherent with the input where some band is. The record is inconsistent only where no
 channel is related to the input by any of the tests (a weak record or a coda has a low share explained by its
@@ -64,21 +67,24 @@ def multitaper_coherence(u: np.ndarray, y: np.ndarray, dt: float, nw: float = NW
 def coherence_threshold(n: int, dt: float, band: tuple[float, float], level: float, nw: float = NW,
                         k: int | None = None) -> float:
     """The coherence that independent series exceed somewhere in `band` with probability `level`: Sidak's over the
-    band's independent estimates (its width over the tapers' bandwidth 2 nw / (n dt)), each with
-    P(C > c) = (1 - c)^(K - 1)."""
+    band's frequency bins, each with P(C > c) = (1 - c)^(K - 1). (Counting the tapers' independent bands instead,
+    width / (2 nw / T), lets 4-7 times the level through: neighbouring bins are correlated, but their maximum is
+    nearly as variable as that of independent ones.)"""
     k = int(2 * nw - 1) if k is None else k
-    bandwidth = 2 * nw / (n * dt)
-    m = max(1.0, (band[1] - band[0]) / bandwidth)
-    per = 1.0 - (1.0 - level) ** (1.0 / m)
+    per = 1.0 - (1.0 - level) ** (1.0 / _bins(n, dt, band))
     return float(1.0 - per ** (1.0 / (k - 1)))
+
+
+def _bins(n: int, dt: float, band: tuple[float, float]) -> float:
+    """The frequency bins of an n-sample record inside `band`."""
+    return max(1.0, (band[1] - band[0]) * n * dt)
 
 
 def coherence_p(peak: float, n: int, dt: float, band: tuple[float, float], nw: float = NW) -> float:
     """The chance that independent series reach coherence `peak` somewhere in `band` (the threshold's inverse)."""
     k = int(2 * nw - 1)
-    m = max(1.0, (band[1] - band[0]) / (2 * nw / (n * dt)))
     one = (1.0 - min(max(peak, 0.0), 1.0)) ** (k - 1)
-    return float(1.0 - (1.0 - one) ** m)
+    return float(1.0 - (1.0 - one) ** _bins(n, dt, band))
 
 
 @dataclass(frozen=True)

@@ -90,18 +90,19 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
         result = _fit(fit, inner, model, start)
         if result.converged and (result.fit_test.verdict == "model error" or screening.outlier_channel(result)):
             result, fit, screen = _diagnosed(problem, fit, result, screen, inner, model)
+        skill = screening.pooled_skill(fit, result)
+        if result.converged and skill < 0:
+            # worse than the floors following the ground, which a stiff enough structure does: not the best fit (and
+            # no test of the data: a poor start's fit says nothing of them)
+            screen = replace(screen, notes=screen.notes + [
+                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}): a better fit exists, "
+                "start elsewhere"])
+            result = replace(result, status=Status.LOCAL_MINIMUM)
         if screen.refused is None and result.converged:
             screen = _null(fit, result, screen, inner, model)
         if screen.refused is not None:
             return refuse(screen)
         screen = replace(screen, skill=screening.skills(fit, result))
-        skill = screening.pooled_skill(fit, result)
-        if result.converged and skill < 0:
-            # worse than the floors following the ground, which a stiff enough structure does: not the best fit
-            screen = replace(screen, notes=screen.notes + [
-                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}): a better fit exists, "
-                "start elsewhere"])
-            result = replace(result, status=Status.LOCAL_MINIMUM)
         return replace(result, screening=screen, simulations=model.simulations - sims_before,
                        wall_time=time.perf_counter() - t_start, provenance=provenance(problem, opts))
     finally:
@@ -153,10 +154,6 @@ def _null(fit: Problem, result: IdentificationResult, screen: screening.Screenin
     """Where the fit's skill is low, the same fit with the input shifted by half the record: an input that explains
     the data no better than the shifted one is refused (data inconsistent with it)."""
     if screening.pooled_skill(fit, result) >= screening.SKILL_NULL:
-        return screen
-    if screen.coherence and max(c["p"] for c in screen.coherence) < opts.screen_alpha:
-        # every record's channels are related to its input at the stated level before any fit: a poor fit is then
-        # the model's (a local minimum, model error), not data that the input did not produce
         return screen
     # the same search as the fit's (its restarts too): a null fitted with less effort would lose by that alone
     null = _fit(screening.shifted(fit), replace(opts, profile=()), model, None)
