@@ -50,13 +50,13 @@ corr(m_i, p_j) and unit-gain misfits e_ij = ||m_i - p_j||^2/||m_i||^2 of every p
   model or the input's scale rather than a sensor.
 - sign: r < -0.5.
 - clock: the lag of the peak of |cross-correlation| normalized by the overlap's norms (sub-sample by a parabola
-  through the peak), searched within +- min(5 s, a quarter of the record), when |lag| >= 2 samples, |corr| there
-  > 0.7, and the shift leaves less than a quarter of lag 0's misfit (1 - r^2): a model's frequency error shifts
-  the phase near its modes only and leaves more (1800 healthy channels against a model 5 % off in stiffness:
-  0.30 at least; lags of 0.1-1 s: 0.06 at most against the exact model, 0.14 typical against the wrong one,
-  where 85 % are found). This replaces "beats lag 0 by 0.1", which a wrong model passes and a lag of half a
-  period (r = -0.9) fails. Every channel (2 or more) at one lag, within a sample: the record's clock (the
-  input's timing).
+  through the peak), searched within +- min(5 s, half the record: a data box 2 s late on a 4 s record), when |lag|
+  >= 2 samples, |corr| there > 0.7, and the shift leaves less than a quarter of lag 0's misfit (1 - r^2): a
+  model's frequency error shifts the phase near its modes only and leaves more (1800 healthy channels against a
+  model 5 % off in stiffness: 0.30 at least; lags of 0.1-1 s: 0.06 at most against the exact model, 0.14 typical
+  against the wrong one, where 85 % are found). This replaces "beats lag 0 by 0.1", which a wrong model passes and
+  a lag of half a period (r = -0.9) fails. Every channel (2 or more) at one lag, within a sample: the record's
+  clock (the input's timing).
 - swapped, a pair i <-> j: both corr(m_i, p_j) and corr(m_j, p_i) > 0.7, each 0.2 above the channel's own; or,
   where floors move alike (one mode, an isolated building: corr near 1 between floors), both e_ij and e_ji
   < 0.25 and each channel's own e_ii above its exchanged one by 0.1 of its signal (floors alike in shape and
@@ -124,7 +124,7 @@ UNIT_TOLERANCE, UNIT_CORRELATION = math.log(1.15), 0.5
 GAIN_RANGE, GAIN_CORRELATION = (0.7, 1.4), 0.8
 #: a correlation below this is a reversed polarity
 SIGN_CORRELATION = -0.5
-#: the clock's search range [s] (and at most a quarter of the record), least lag [samples], least correlation at
+#: the clock's search range [s] (and at most half the record), least lag [samples], least correlation at
 #: the lag, and the largest share of lag 0's misfit (1 - r^2) the lag may leave
 CLOCK_SEARCH, CLOCK_MIN_LAG, CLOCK_CORRELATION, CLOCK_MISFIT = 5.0, 2, 0.7, 0.25
 #: swapped by shape: corr with another channel's prediction above SWAP_CORRELATION (SWAP_PAIR_CORRELATION when
@@ -327,6 +327,17 @@ def baseline_faults(name: str, x: np.ndarray, dt: float) -> list[Fault]:
     return faults
 
 
+def _baseline(name: str, x: np.ndarray, dt: float, ag: np.ndarray | None) -> list[Fault]:
+    """The baseline faults of a channel, judged on the channel less the ground's (and, for a channel mounted the
+    other way, plus the ground's, and on its own): a fault only where every one of them shows it, reported as the
+    channel less the ground's shows it."""
+    if ag is None or np.size(ag) != x.size:
+        return baseline_faults(name, x, dt)
+    g = np.nan_to_num(np.asarray(ag, float))
+    found = [baseline_faults(name, r, dt) for r in (x - g, x + g, x)]
+    return found[0] if all(found) else []
+
+
 def signal_faults(measured: Mapping[str, np.ndarray], dt: float, ag: np.ndarray | None = None) -> list[Fault]:
     """Faults each channel shows on its own: dead, flat, clipped, spikes, gap, offset, drift (the thresholds
     are in the module docstring). With `ag` (the ground acceleration of the same samples) the baseline is judged on
@@ -356,9 +367,7 @@ def signal_faults(measured: Mapping[str, np.ndarray], dt: float, ag: np.ndarray 
         clipped = clipped_fault(name, x)
         faults += [f for f in (clipped, flat) if f]
         # a stuck stretch leaves no local scale to judge spikes by, and has a mean and a slope of its own
-        relative = x if ag is None or np.size(ag) != x.size else x - np.nan_to_num(np.asarray(ag, float))
-        faults += [] if flat else [f for f in [spike_fault(name, x, dt, filled)] if f] + \
-            baseline_faults(name, relative, dt)
+        faults += [] if flat else [f for f in [spike_fault(name, x, dt, filled)] if f] + _baseline(name, x, dt, ag)
     return sorted(faults, key=sort_key)
 
 
@@ -401,7 +410,7 @@ def lag_correlation(m: np.ndarray, p: np.ndarray, max_lag: int) -> tuple[np.ndar
 
 def clock_lag(m: np.ndarray, p: np.ndarray, dt: float) -> tuple[float, float]:
     """The lag [s] of the peak of |cross-correlation| (measured late: positive) and the correlation there."""
-    max_lag = int(min(CLOCK_SEARCH / dt, m.size // 4))
+    max_lag = int(min(CLOCK_SEARCH / dt, m.size // 2))
     if max_lag < 1:
         return 0.0, correlation(m, p)
     lags, rho = lag_correlation(m, p, max_lag)

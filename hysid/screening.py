@@ -151,7 +151,7 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
     coherence, incoherent, refused = _coherence(problem, HINT, predicted)
     faults += [f for f in incoherent if not any(r == f[0] and g.channel == f[1].channel for r, g in faults)]
     found: list[tuple[int, Fault]] = []
-    if refused is None and predicted is not None:
+    if predicted is not None:  # also where no relation was found: a late clock or the units say why
         for k, e in enumerate(problem.experiments):
             found += [(k, f) for f in comparison_faults(e.measured, predicted[k], e.record.dt, e.record.ag)
                       if f.kind in compare and not any(r == k and g.channel == f.channel for r, g in faults)]
@@ -161,10 +161,10 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
         where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
         units = [f for r, f in found if r == k and f.kind == "units"]
         clocks = [f for r, f in found if r == k and f.kind == "clock"]
-        if refused is None and len(e.channels) > 1 and len(units) == len(e.channels) and \
+        if len(e.channels) > 1 and len(units) == len(e.channels) and \
                 len({round(math.log(abs(f.value)), 1) for f in units}) == 1:
             refused = f"{where}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
-        if refused is None and len(e.channels) > 1 and len(clocks) == len(e.channels):
+        elif len(e.channels) > 1 and len(clocks) == len(e.channels):
             lag = float(np.median([f.value for f in clocks]))
             refused = (f"{where}every channel lags the model by {lag:.3g} s: the record's clock (its input's timing "
                        "against the channels') is off")
