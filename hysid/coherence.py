@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -45,13 +46,19 @@ NW = 4.0
 LOW_HZ, HIGH_SHARE = 0.1, 0.8
 
 
+@lru_cache(maxsize=16)
+def _tapers(n: int, nw: float, k: int) -> np.ndarray:
+    """The K DPSS tapers of n samples (the same for every channel of a record)."""
+    from scipy.signal.windows import dpss
+    return dpss(n, nw, k)
+
+
 def multitaper_coherence(u: np.ndarray, y: np.ndarray, dt: float, nw: float = NW, k: int | None = None
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies [Hz] and the multitaper magnitude-squared coherence of u and y (K = 2 nw - 1 DPSS tapers)."""
-    from scipy.signal.windows import dpss
     n = u.size
     k = int(2 * nw - 1) if k is None else k
-    tapers = dpss(n, nw, k)  # (k, n), orthonormal
+    tapers = _tapers(n, nw, k)  # (k, n), orthonormal
     u = u - u.mean()
     y = y - y.mean()
     U = np.fft.rfft(tapers * u, axis=1)
@@ -184,7 +191,7 @@ ARX_OUTPUT, ARX_INPUT = 8, 8
 def arx_test(y: np.ndarray, u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_INPUT) -> float:
     """The p-value of the input's terms of an ARX model of y (na output lags, u at lags 0..nb) against the AR
     model of the same output lags: N log(SSR_AR / SSR_ARX) is chi-square(nb + 1) when y is independent of u."""
-    from scipy.stats import chi2
+    from scipy.special import chdtrc
 
     from hysid.noise import lag_matrix
     m = max(na, nb)
@@ -201,7 +208,7 @@ def arx_test(y: np.ndarray, u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_I
     s0, s1 = ssr(a), ssr(np.hstack([a, b]))
     if not (s0 > 0 and s1 > 0):
         return 0.0 if s0 > 0 else 1.0
-    return float(chi2.sf(target.size * math.log(s0 / s1), nb + 1))
+    return float(chdtrc(nb + 1, target.size * math.log(s0 / s1)))
 
 
 def input_coherence(ag: np.ndarray, measured: Mapping[str, np.ndarray], dt: float, level: float = 1e-3,

@@ -334,8 +334,9 @@ def _baseline(name: str, x: np.ndarray, dt: float, ag: np.ndarray | None) -> lis
     if ag is None or np.size(ag) != x.size:
         return baseline_faults(name, x, dt)
     g = np.nan_to_num(np.asarray(ag, float))
-    found = [baseline_faults(name, r, dt) for r in (x - g, x + g, x)]
-    return found[0] if all(found) else []
+    found = baseline_faults(name, x - g, dt)
+    # the other two only where the first finds one (a healthy channel costs one trend, not three)
+    return found if found and baseline_faults(name, x + g, dt) and baseline_faults(name, x, dt) else []
 
 
 def signal_faults(measured: Mapping[str, np.ndarray], dt: float, ag: np.ndarray | None = None) -> list[Fault]:

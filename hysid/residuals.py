@@ -74,8 +74,17 @@ def cross_correlation(w: np.ndarray, v: np.ndarray, lags: int) -> np.ndarray:
 
 
 def _chi2_sf(x: float, dof: int) -> float:
-    from scipy.stats import chi2  # here: reading a result pays no scipy.stats
-    return float(chi2.sf(x, dof))
+    from scipy.special import chdtrc  # the ufunc: scipy.stats' frozen machinery costs 0.2 ms a call
+    return float(chdtrc(dof, x))
+
+
+def _norm_sf(z: float) -> float:
+    return 0.5 * math.erfc(z / math.sqrt(2.0))
+
+
+def _norm_isf(p: float) -> float:
+    from scipy.special import ndtri
+    return float(-ndtri(p))
 
 
 def independence_statistic(w: np.ndarray, v: np.ndarray, lags: int, coloured: str = "v") -> float:
@@ -94,7 +103,6 @@ def independence_statistic(w: np.ndarray, v: np.ndarray, lags: int, coloured: st
 def correlation_test(m: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """The correlation of m and p at lag 0 and its two-sided p-value against Bartlett's variance for independent
     coloured series (sum over lags of the product of their autocorrelations, over N)."""
-    from scipy.stats import norm
     n = m.size
     m, p = m - m.mean(), p - p.mean()
     den = math.sqrt(float(m @ m) * float(p @ p))
@@ -106,7 +114,7 @@ def correlation_test(m: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     var = (rho[0] + 2 * float(np.sum(rho[1:]))) / n
     if not var > 0:
         return r, 1.0
-    return r, float(2 * norm.sf(abs(r) / math.sqrt(var)))
+    return r, float(2 * _norm_sf(abs(r) / math.sqrt(var)))
 
 
 #: windows of the envelope test: a record's samples / 8, between 8 and 32 windows
@@ -137,7 +145,6 @@ def envelope_test(residual: dict[str, np.ndarray], measured: dict[str, np.ndarra
     of the residual and of the measured signal over consecutive windows (Bartlett's variance: both envelopes are
     smooth), one-sided; Stouffer's z over the channels (their noises are independent). Stationary sensor noise,
     white or coloured, does not follow the shaking; a model's error does (it is the response's own)."""
-    from scipy.stats import norm
     zs, best, best_r = [], "", -2.0
     windows = 0
     for c, e in residual.items():
@@ -150,13 +157,13 @@ def envelope_test(residual: dict[str, np.ndarray], measured: dict[str, np.ndarra
         s = np.array([np.mean(e[i * size:(i + 1) * size] ** 2) for i in range(windows)])
         q = np.array([np.mean(m[i * size:(i + 1) * size] ** 2) for i in range(windows)])
         r, p = correlation_test(np.log(s + 1e-300), np.log(q + 1e-300))
-        zs.append(float(norm.isf(p / 2)) * (1.0 if r > 0 else -1.0))
+        zs.append(_norm_isf(max(p / 2, 1e-300)) * (1.0 if r > 0 else -1.0))
         if r > best_r:
             best, best_r = c, r
     if not zs:
         return EnvelopeTest(record, windows, 0.0, 1.0, "", 0.0)
     z = float(np.sum(zs) / math.sqrt(len(zs)))
-    return EnvelopeTest(record, windows, z, float(norm.sf(z)), best, float(best_r))
+    return EnvelopeTest(record, windows, z, _norm_sf(z), best, float(best_r))
 
 
 def fir_share(e: np.ndarray, u: np.ndarray, taps: int = FIR_TAPS) -> float:
@@ -164,8 +171,7 @@ def fir_share(e: np.ndarray, u: np.ndarray, taps: int = FIR_TAPS) -> float:
     n = e.size
     if n <= 4 * taps:
         taps = max(1, n // 4)
-    X = np.column_stack([u[taps - 1:]] + [lag_matrix(u, taps - 1)[:, k] for k in range(taps - 1)]) \
-        if taps > 1 else u[:, None]
+    X = np.column_stack([u[taps - 1:], lag_matrix(u, taps - 1)]) if taps > 1 else u[:, None]
     y = e[taps - 1:]
     ss = float(y @ y)
     if not ss > 0:

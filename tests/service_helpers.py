@@ -151,14 +151,16 @@ def make_record(rid: str, building: Building, seed: int, duration: float = 4.0) 
 
 
 def heavy_record(rid: str, building: Building | None = None, channels: list[str] | None = None, seed: int = 0,
-                 duration: float = 600.0) -> dict:
-    """Within every default limit but heavy: a genuine response (5 % noise) to `duration` s of Kanai-Tajimi shaking
-    every 0.02 s, fitted from the initial prior (continuation, restarts): far more than a worker's job budget of a
-    few seconds. (Noise for data no longer is heavy: the data checks refuse it at once as no response.)"""
+                 duration: float = 990.0) -> dict:
+    """Within every default limit but heavy: a genuine response (5 % noise) of `building` (by default the yielding
+    one: give a structure the service is not configured with) to `duration` s of Kanai-Tajimi shaking every
+    0.02 s (about 50 000 samples a channel, 6 MB): each run takes tens of ms, and a fit from the initial prior
+    toward a structure it does not start near (continuation, restarts) takes far more than a worker's job budget of
+    a few seconds. (Noise for data is no longer heavy: the data checks refuse it at once as no response.)"""
     from hysid.synthetic import kanai_tajimi
-    building = building or Building.paper()
     channels = channels or CHANNELS
-    rec = kanai_tajimi(duration, 0.02, np.random.default_rng(seed), pga_g=0.1)
+    building = building or Building.yielding(len(channels))
+    rec = kanai_tajimi(duration, 0.02, np.random.default_rng(seed), pga_g=0.2)
     with Simulator(building.levels, outputs=channels) as sim:
         r = sim.run(building, rec)
     return record_from_arrays(rid, rec.dt, rec.ag, add_noise({c: r[c] for c in channels}, 0.05,
