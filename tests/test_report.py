@@ -67,10 +67,10 @@ def monitored(tmp_path_factory):
         with Client(svc.endpoint) as c:
             for s in ("b1", "b2", "b3"):
                 c.configure(s, config(healthy))
-            # a genuine response of another building to 16 minutes of shaking as b1's first record (fitted from the initial prior:
-            # continuation and restarts; a later record's fit starts at the posterior, in a few seconds): too much
-            # work for the 6 s budget, so the record fails (noise for data no longer would: the data checks refuse
-            # it at once as no response to its input)
+            # another building's genuine response to 16 minutes of shaking as b1's first record (fitted from the
+            # initial prior: continuation and restarts; a later record's fit starts at the posterior, in a few
+            # seconds): too much work for the 6 s budget, so the record fails (noise for data no longer would: the
+            # data checks refuse it at once as no response to its input)
             heavy = heavy_record("heavy", Building.paper(LEVELS), CHANNELS, seed=7)  # not the configured building
             c.send("b1", heavy)
             for rid, b, seed in (("r0", healthy, 1), (NASTY, healthy, 2), ("r2", damaged, 3)):
