@@ -98,7 +98,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
                 f"the fit explains less than the rigid-body prediction (skill {skill:.2f}): a better fit exists, "
                 "start elsewhere"])
             result = replace(result, status=Status.LOCAL_MINIMUM)
-        if screen.refused is None and result.converged:
+        if screen.refused is None and result.converged and skill < screening.SKILL_NULL:
             screen = _null(fit, result, screen, inner, model)
         if screen.refused is not None:
             return refuse(screen)
@@ -116,15 +116,12 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
     """A fit whose residual depends on the input, checked channel by channel: suspects (polarity, exchange, gain,
     clock) left out and the rest refitted, each confirmed against that refit's prediction of it."""
     found = screening.suspects(problem, fit, result)
-    # the fit's channels by record: a suspect's record index is the fit's, which is the problem's (same records)
-    for k, e in enumerate(fit.experiments):
-        mine = [f for r, f in found if r == k and f.kind == "clock"]
-        if len(e.channels) > 1 and len(mine) == len(e.channels):
-            where = f"record {k + 1}: " if len(fit.experiments) > 1 else ""
-            lag = float(np.median([f.value for f in mine]))
-            return result, fit, replace(screen, faults=screen.faults + [(k, f) for f in mine], refused=(
-                f"{where}every channel lags the fit by {lag:.3g} s: the record's clock (its input's timing against "
-                "the channels') is off"))
+    # a suspect's record index is the fit's, which is the problem's (the same records)
+    clock = screening.shared_clock(fit, found, "the fit")
+    if clock is not None:
+        k, why = clock
+        return result, fit, replace(screen, faults=screen.faults + [(r, f) for r, f in found
+                                                                    if r == k and f.kind == "clock"], refused=why)
     if not found:
         return result, fit, screen
     dropped = screen.dropped + [(k, f.channel) for k, f in found]
@@ -151,10 +148,8 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
 
 def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
           model: ResponseModel) -> screening.Screening:
-    """Where the fit's skill is low, the same fit with the input shifted by half the record: an input that explains
+    """For a fit whose skill is low, the same fit with the input shifted by half the record: an input that explains
     the data no better than the shifted one is refused (data inconsistent with it)."""
-    if screening.pooled_skill(fit, result) >= screening.SKILL_NULL:
-        return screen
     # the same search as the fit's (its restarts too): a null fitted with less effort would lose by that alone
     null = _fit(screening.shifted(fit), replace(opts, profile=()), model, None)
     test = screening.null_test(result, null, len(fit.identify), opts.screen_alpha)

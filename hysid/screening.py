@@ -98,37 +98,58 @@ def without(problem: Problem, dropped: list[tuple[int, str]]) -> Problem:
     return replace(problem, experiments=out)
 
 
-def skill(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray) -> dict[str, float]:
-    """Per channel 1 - |m - fit|^2 / min(|m|^2, |m - b ag|^2), b the best gain: what the fit explains beyond no
-    response and beyond the rigid-body prediction (the ground's motion at the floor)."""
+def _misfits(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray
+             ) -> dict[str, tuple[float, float]]:
+    """Per channel |m - fit|^2 and the better of the two baselines, |m|^2 (no response) and |m - b ag|^2 (the
+    rigid-body prediction, b the best gain)."""
     out = {}
     gg = float(ag @ ag)
     for c, m in measured.items():
         e = m - fitted[c]
         mm = float(m @ m)
         rigid = mm - (float(m @ ag) ** 2 / gg if gg > 0 else 0.0)
-        base = min(mm, rigid)
-        out[c] = 1.0 - float(e @ e) / base if base > 0 else 0.0
+        out[c] = (float(e @ e), min(mm, rigid))
     return out
 
 
+def skill(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray) -> dict[str, float]:
+    """Per channel 1 - |m - fit|^2 / min(|m|^2, |m - b ag|^2), b the best gain: what the fit explains beyond no
+    response and beyond the rigid-body prediction (the ground's motion at the floor)."""
+    return {c: 1.0 - ssr / base if base > 0 else 0.0 for c, (ssr, base) in _misfits(measured, fitted, ag).items()}
+
+
 def _coherence(problem: Problem, level: float, predicted: list[dict[str, np.ndarray]] | None
-               ) -> tuple[list[dict], list[tuple[int, Fault]], str | None]:
+               ) -> tuple[list[dict], str | None]:
     """The relation of input and channels in every record (hysid.coherence): per record its summary, and why the
     data are refused where no channel of a record is related to its input. A single channel related by no test
     while others are is only reported (hysid.coherence's `incoherent`): a top floor of a yielding building can be,
     and a channel left out for it would be a channel lost."""
     from hysid.coherence import input_coherence
-    checks, faults, refused = [], [], None
+    checks, refused = [], None
     for k, e in enumerate(problem.experiments):
         check = input_coherence(e.record.ag, e.measured, e.record.dt, level=level,
                                 predicted=None if predicted is None else predicted[k])
         checks.append(check.to_dict())
-        if not check.consistent:
-            where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
-            refused = refused or f"{where}{check.summary()}"
-            continue
-    return checks, faults, refused
+        if not check.consistent and refused is None:
+            refused = f"{_where(problem, k)}{check.summary()}"
+    return checks, refused
+
+
+def _where(problem: Problem, k: int) -> str:
+    """"record k: " where the problem has several records, else nothing."""
+    return f"record {k + 1}: " if len(problem.experiments) > 1 else ""
+
+
+def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str) -> tuple[int, str] | None:
+    """The first record every channel of which shows a clock against `against` (the model, the fit), and why its
+    data are refused: the record's clock, with its lag; None where no record's channels all do."""
+    for k, e in enumerate(problem.experiments):
+        clocks = [f for r, f in found if r == k and f.kind == "clock"]
+        if len(e.channels) > 1 and len(clocks) == len(e.channels):
+            lag = float(np.median([f.value for f in clocks]))
+            return k, (f"{_where(problem, k)}every channel lags {against} by {lag:.3g} s: the record's clock (its "
+                       "input's timing against the channels') is off")
+    return None
 
 
 #: the comparisons made against an engineer's start, before any fit: faults that a model 30 % off cannot mimic
@@ -148,8 +169,7 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
         predicted = predicted_channels(problem, problem.initial_values(), model)
     except Exception:  # the start's model failing is the fit's to report, not the screening's
         predicted = None
-    coherence, incoherent, refused = _coherence(problem, HINT, predicted)
-    faults += [f for f in incoherent if not any(r == f[0] and g.channel == f[1].channel for r, g in faults)]
+    coherence, refused = _coherence(problem, HINT, predicted)
     found: list[tuple[int, Fault]] = []
     if predicted is not None:  # also where no relation was found: a late clock or the units say why
         for k, e in enumerate(problem.experiments):
@@ -157,23 +177,20 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
                       if f.kind in compare and not any(r == k and g.channel == f.channel for r, g in faults)]
     found = _sensor_like(problem, found)
     faults += found
+    # units or a clock shared by every channel say why, over no relation found (a late record has none)
+    clock = shared_clock(problem, found, "the model")
+    refused = clock[1] if clock else refused
     for k, e in enumerate(problem.experiments):
-        where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
         units = [f for r, f in found if r == k and f.kind == "units"]
-        clocks = [f for r, f in found if r == k and f.kind == "clock"]
         if len(e.channels) > 1 and len(units) == len(e.channels) and \
                 len({round(math.log(abs(f.value)), 1) for f in units}) == 1:
-            refused = f"{where}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
-        elif len(e.channels) > 1 and len(clocks) == len(e.channels):
-            lag = float(np.median([f.value for f in clocks]))
-            refused = (f"{where}every channel lags the model by {lag:.3g} s: the record's clock (its input's timing "
-                       "against the channels') is off")
+            refused = f"{_where(problem, k)}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
     dropped = list(dict.fromkeys((r, f.channel) for r, f in faults if f.kind in SIGNAL_DROPS + COMPARISON_DROPS))
     if refused is None:
         for k, e in enumerate(problem.experiments):
             if e.channels and all((k, c) in dropped for c in e.channels):
-                where = f"record {k + 1}: " if len(problem.experiments) > 1 else ""
-                refused = f"{where}no channel is left to fit: " + "; ".join(f.detail for r, f in faults if r == k)
+                refused = f"{_where(problem, k)}no channel is left to fit: " + "; ".join(
+                    f.detail for r, f in faults if r == k)
     notes = []
     if any(len(e.channels) - sum(1 for r, _ in dropped if r == k) == 1 for k, e in enumerate(problem.experiments)):
         notes.append("one response channel: no other channel to check it against (a gain cannot be told from "
@@ -271,16 +288,10 @@ def skills(fit: Problem, result: IdentificationResult) -> list[dict[str, float]]
 
 def pooled_skill(fit: Problem, result: IdentificationResult) -> float:
     """The skill of the fit over every channel of every record together."""
-    num = den = 0.0
-    for e, f in zip(fit.experiments, fitted_channels(fit, result)):
-        gg = float(e.record.ag @ e.record.ag)
-        for c, m in e.measured.items():
-            err = m - f[c]
-            mm = float(m @ m)
-            rigid = mm - (float(m @ e.record.ag) ** 2 / gg if gg > 0 else 0.0)
-            num += float(err @ err)
-            den += min(mm, rigid)
-    return 1.0 - num / den if den > 0 else 0.0
+    pairs = [v for e, f in zip(fit.experiments, fitted_channels(fit, result))
+             for v in _misfits(e.measured, f, e.record.ag).values()]
+    den = sum(base for _, base in pairs)
+    return 1.0 - sum(ssr for ssr, _ in pairs) / den if den > 0 else 0.0
 
 
 def refused_result(problem: Problem, screen: Screening, simulations: int, wall_time: float) -> IdentificationResult:

@@ -533,16 +533,14 @@ def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None
     return True
 
 
-def _regime(posterior: Posterior | None) -> str:
-    """What the structure's records so far were: "white" (every residual the noise: a record that is not suspects a
-    change) or "model error" (the rule, then)."""
+def _white_regime(posterior: Posterior | None) -> bool:
+    """Whether every record so far was described to its noise (white residuals): a record that is not then
+    suspects a change (the model described the structure until now); else model error is the rule. Coloured
+    noise counts with model error here: on a short record the tests of dependence on the input can miss a model's
+    error that whiteness sees (2 s records of a coupled building read coloured noise, and the first that read
+    model error was then taken for a change: a false alarm)."""
     rows = [r for v in (posterior.evidence.values() if posterior else []) for r in v]
-    if rows and all(r[3] for r in rows):
-        return "white"
-    # coloured noise counts with model error here: on a short record the tests of dependence on the input can
-    # miss a model's error that whiteness sees (2 s records of a coupled building read coloured noise, and the
-    # first that read model error was then taken for a change: a false alarm)
-    return "model error"
+    return bool(rows) and all(r[3] for r in rows)
 
 
 def update(building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
@@ -583,16 +581,11 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     problem = stacked()
     opts = replace(settings.fit_options(), screen=False)  # the record is checked once, below, not in every fit
     work = Posterior.from_dict(posterior.to_dict()) if posterior is not None else None  # never alter the caller's
-    regime = _regime(work)
-    white = regime != "model error"
+    white = _white_regime(work)
     variability = work.variability_vector() if work is not None else np.zeros(len(names))
 
-    def explained(res: IdentificationResult) -> bool:
-        """Whether the record's fit describes it as the structure's records so far were described."""
-        return res.fit_test.passed
-
     def accepted(res: IdentificationResult) -> bool:
-        return res.converged and explained(res) if white else res.converged
+        return res.converged and res.fit_test.passed if white else res.converged
 
     def alone(prior_of: Prior | None) -> Problem:
         return Problem.create(start, [current.record], [current.measured], names, settings.bounds,
@@ -647,7 +640,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         result = identify(problem, local, model)
         own = own_estimates(result, result if work is None else None)
         learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
-        suspect = work is not None and (not explained(result) if white else
+        suspect = work is not None and (not result.fit_test.passed if white else
                                         not result.converged or (learnt and not _consistent(own, work, variability)))
         if suspect and earlier:
             # the new record and the block's do not share one parameter set (a change, or a record the model
