@@ -147,8 +147,9 @@ def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str)
         clocks = [f for r, f in found if r == k and f.kind == "clock"]
         if len(e.channels) > 1 and len(clocks) == len(e.channels):
             lag = float(np.median([f.value for f in clocks]))
-            return k, (f"{_where(problem, k)}every channel lags {against} by {lag:.3g} s: the record's clock (its "
-                       "input's timing against the channels') is off")
+            side = "behind" if lag > 0 else "ahead of"
+            return k, (f"{_where(problem, k)}every channel runs {abs(lag):.3g} s {side} {against}: the record's clock "
+                       "(its input's timing against the channels') is off")
     return None
 
 
