@@ -131,13 +131,7 @@ class Building:
     @classmethod
     def from_toml(cls, path: str | Path) -> Building:
         """Read a building file whose top-level keys are the FMU parameter arrays."""
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise BuildingError(f"{path}: not valid TOML: {exc}") from None
-        except OSError as exc:
-            raise BuildingError(f"{path}: cannot read the building file: {exc}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(_toml(path))
 
     def to_dict(self) -> dict[str, list[float]]:
         """The parameter arrays as lists."""
@@ -179,6 +173,16 @@ class Building:
         return [i for i, a in enumerate(self.alpha) if a < 1.0]
 
 
+def _toml(path: str | Path) -> dict:
+    """A building file's TOML, or BuildingError naming the file."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise BuildingError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise BuildingError(f"{path}: cannot read the building file: {exc}") from None
+
+
 def parse_name(name: str, levels: int, arrays: tuple[str, ...]) -> tuple[str, int]:
     """Split an FMU name like "k[2]" into ("k", 1), checking it exists in a model of `levels`."""
     head, sep, tail = name.partition("[")
@@ -193,11 +197,47 @@ def parse_name(name: str, levels: int, arrays: tuple[str, ...]) -> tuple[str, in
     return head, index - 1
 
 
+@dataclass(frozen=True)
+class Masses:
+    """A building file that gives the masses alone (`m = [...]`): the start is to be drawn from the records
+    (hysid.start)."""
+
+    m: np.ndarray
+
+    @property
+    def levels(self) -> int:
+        """Number of levels."""
+        return int(self.m.size)
+
+    @property
+    def unit(self) -> bool:
+        """Unit masses on several levels: the levels' mass ratios are assumed, not identified."""
+        return self.levels > 1 and bool(np.all(self.m == 1.0))
+
+
+def read_building_file(path: str | Path) -> Building | Masses:
+    """A building file: the FMU's parameter arrays (the user's start), or the masses alone (a start from the
+    records)."""
+    data = _toml(path)
+    if set(data) != {"m"}:
+        return Building.from_dict(data)
+    try:
+        m = np.array(data["m"], dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise BuildingError(f"{path}: m must hold numbers, got {data['m']!r}") from None
+    if m.size < 1 or not np.all(np.isfinite(m) & (m > 0)):
+        raise BuildingError(f"{path}: m must be one positive mass per level (kg), got {data['m']!r}")
+    return Masses(m)
+
+
 def load_building(path: str | None, levels: int | None = None) -> Building:
     """The building of a TOML file, or the paper's (of `levels` levels, default 5) without one; BuildingError
     when the file describes another number of levels than `levels`."""
     if path:
-        b = Building.from_toml(path)
+        b = read_building_file(path)
+        if isinstance(b, Masses):
+            raise BuildingError(f"{path} gives the masses alone: this command needs every parameter array "
+                                f"({', '.join(PARAMETER_ARRAYS)}); `hysid identify` draws the rest from the records")
         if levels and b.levels != levels:
             raise BuildingError(f"{path} describes {b.levels} levels, --levels says {levels}")
         return b

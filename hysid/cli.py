@@ -1,4 +1,4 @@
-"""The `hysid` command line: demo, simulate, identify, fmu build, export modelica, and the zenoh
+"""The `hysid` command line: demo, simulate, identify, modal, fmu build, export modelica, and the zenoh
 service: serve, configure, send, watch, query, report."""
 
 from __future__ import annotations
@@ -82,19 +82,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from hysid.estimate import Estimate
+    from hysid.building import Masses, read_building_file
     from hysid.identification import Options, identify, multistart
     from hysid.problem import Problem
     from hysid.sensitivity import default_workers
-    from hysid.simulator import Simulator
 
-    building = load_building(args.building)
+    building = read_building_file(args.building) if args.building else load_building(None)
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
-    names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
-        default_parameters(building)
-    problem = Problem.create(building, records, measured, names, parse_bounds(args.bounds), parse_noise(args.noise),
-                             prior=args.prior)
     rule, value = args.lambda_rule, None
     if rule not in ("lcurve", "gcv"):
         try:
@@ -105,12 +100,61 @@ def cmd_identify(args: argparse.Namespace) -> int:
                    max_iterations=args.max_iterations, workers=args.workers or default_workers(),
                    progress=not args.no_progress, restarts=args.restarts, input=args.input,
                    noise_model=args.noise_model)
-    if args.starts > 1:
-        result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
-        agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
-        print(f"multi-start: {agree} of {len(runs)} starts reached the best fit")
+    if isinstance(building, Masses):
+        from hysid.start import identify_from_data
+        if args.identify or args.starts > 1:
+            raise ProblemError(f"{args.building} gives the masses alone: the parameters and the start come from the "
+                               "records (--identify and --starts need a building file with every parameter array)")
+        if args.prior is not None and args.prior.strip().lower() != "none":
+            raise ProblemError(f"--prior {args.prior}: {args.building} gives the masses alone, so the start comes from "
+                               "the records, and a prior centred on it would use the data twice; give design values "
+                               "in a building file with every array (the prior is centred on them), or --prior none")
+        print("the start from the records: modal identification, the linear closed form, then the FMU fits")
+        result, problem = identify_from_data(building, records, measured, opts, parse_bounds(args.bounds),
+                                             parse_noise(args.noise), None if args.prior is None else "none")
+        for line in start_lines(result.start):
+            print(f"  {line}")
+        prior_text = "none (maximum likelihood)" if problem.prior is None else \
+            "the data start's (alpha 0.5 +- 0.3, n 2 +- 1; none on k, c, beta, gamma)"
     else:
-        result = identify(problem, opts)
+        names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
+            default_parameters(building)
+        prior = str(DEFAULT_PRIOR) if args.prior is None else args.prior
+        problem = Problem.create(building, records, measured, names, parse_bounds(args.bounds),
+                                 parse_noise(args.noise), prior=prior)
+        prior_text = "none (maximum likelihood)" if problem.prior is None else prior
+        if args.starts > 1:
+            result, runs = multistart(problem, args.starts, args.spread, np.random.default_rng(args.seed), opts)
+            agree = sum(np.allclose(r.values, result.values, rtol=1e-3) for r in runs)
+            print(f"multi-start: {agree} of {len(runs)} starts reached the best fit")
+        else:
+            result = identify(problem, opts)
+    return _report_identified(args, result, problem, records, prior_text)
+
+
+def start_lines(start: dict) -> list[str]:
+    """What the start from the records was: the modes, the linear closed form's share, the hysteresis, which won."""
+    lines = []
+    for k, modal in enumerate(start.get("modal", [])):
+        for mode in modal["modes"]:
+            lines.append(f"{f'record {k + 1} ' if len(start['modal']) > 1 else ''}mode: {mode['frequency']:.3f} Hz "
+                         f"+- {mode['frequency_std']:.2g}, damping {100 * mode['damping']:.2f} % +- "
+                         f"{100 * mode['damping_std']:.2g}")
+    lines.append(f"linear start ({start['method']}): explains {100 * start['explained']:.1f} %")
+    lines += start.get("notes", [])
+    for t in start.get("tried", []):
+        lines.append(f"from the {t['start']} start: {t['status']}, explains {100 * t['explained']:.1f} %, "
+                     f"{t['simulations']} FMU runs")
+    if "won" in start:
+        lines.append(f"the {start['won']} start won")
+    return lines
+
+
+def _report_identified(args: argparse.Namespace, result, problem, records: list, prior_text: str) -> int:
+    """identify's output: the result JSON, the table of channels and parameters, the verdict, the figures."""
+    from hysid.estimate import Estimate
+    from hysid.simulator import Simulator
+    building = problem.building
     # the estimate's shape (hysid.estimate.Estimate, as the service publishes), with what this fit adds: its
     # covariance and iterations, the inputs, and the identified building
     full = result.to_dict()
@@ -120,10 +164,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out["records"] = list(args.measured)
     out["prior"] = problem.prior.to_dict() if problem.prior is not None else None
     out["building"] = problem.building_with(result.values).to_dict()
+    out["start"] = result.start or {"source": "building file", "file": args.building}
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"status {result.status.name.lower()} after {result.iterations} iterations, {result.simulations} "
-          f"simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: "
-          f"{'none (maximum likelihood)' if problem.prior is None else args.prior}, noise model: {args.noise_model}")
+          f"simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: {prior_text}, noise model: "
+          f"{args.noise_model}")
     for line in channel_table(result, [e.channels for e in problem.experiments]):
         print(f"  {line}")
     flags = result.flags
@@ -222,6 +267,34 @@ def verdict(result, code: int) -> None:
     say("error", result.reason)
 
 
+def cmd_modal(args: argparse.Namespace) -> int:
+    from hysid.modal import identify_modes
+    pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
+    out = []
+    for spec, (record, measured) in zip(args.measured, pairs):
+        channels = {c: v for c, v in measured.items() if c.startswith("a[")}
+        if not channels:
+            raise RecordError(f"{spec}: no absolute acceleration channel a[i] to identify modes from")
+        est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)
+        print(f"{spec}: {len(est.modes)} mode(s), model order {est.order} ({est.rule}), {est.wall_time:.3f} s")
+        for line in est.summary():
+            print(f"  {line}")
+        if est.windows:
+            print(f"  moving windows ({len(est.windows)}): start [s]  peak ag [m/s2]  frequency [Hz]  damping [%]")
+            for w in est.windows:
+                print(f"    {w.start:8.2f}  {w.amplitude:14.3g}  {w.frequency:14.3f}  {100 * w.damping:11.2f}")
+        out.append({"record": spec, **est.to_dict()})
+        if args.figures:
+            from hysid.figures import plot_frequency_amplitude
+            d = Path(args.figures)
+            d.mkdir(parents=True, exist_ok=True)
+            name = "frequency_amplitude.png" if len(out) == 1 else f"frequency_amplitude_{len(out)}.png"
+            print(f"  wrote {plot_frequency_amplitude(est, d / name, spec)}")
+    Path(args.out).write_text(json.dumps(out if len(out) > 1 else out[0], indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_fmu_build(args: argparse.Namespace) -> int:
     from hysid.fmubuild import build_fmu, fmu_platforms
 
@@ -282,7 +355,8 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     i = sub.add_parser("identify", help="identify parameters from measured responses")
-    i.add_argument("--building", help="building TOML file: the initial guesses (default: the paper's)")
+    i.add_argument("--building", help="building TOML file: the initial guesses (default: the paper's), or the masses "
+                                      "alone (m = [...]): the start is then drawn from the records (hysid modal)")
     i.add_argument("--measured", required=True, action="append",
                    help="CSV with header t,ag,<measured outputs> (ag in m/s2), or an event folder of V2 files (with "
                         "--station); repeat it for several records of the same structure (one parameter set)")
@@ -295,10 +369,12 @@ def parser() -> argparse.ArgumentParser:
                                     "n >= 1; beta >= 0; gamma free)")
     i.add_argument("--noise", help='noise std per channel in its units, e.g. "a[1]=0.05" (default: estimated with '
                                    "the parameters)")
-    i.add_argument("--prior", default=str(DEFAULT_PRIOR),
+    i.add_argument("--prior",
                    help=f"Gaussian prior centred on the building file's values: a relative std for every parameter "
                         f"(default {DEFAULT_PRIOR}), per parameter e.g. \"k[1]=0.5,alpha[1]=+-0.05\" (+-: absolute, "
-                        "in the parameter's units; parameters not named get none), or none (maximum likelihood)")
+                        "in the parameter's units; parameters not named get none), or none (maximum likelihood); "
+                        "with a building file of masses alone the start comes from the records and the prior is "
+                        "the data start's (docs/method.md) or none")
     i.add_argument("--window", help="START:END seconds of every record to fit (e.g. 0:20; default the whole "
                                     "records)")
     i.add_argument("--restarts", type=int, default=3, help="at most this many restarts from prior draws of a fit "
@@ -323,6 +399,19 @@ def parser() -> argparse.ArgumentParser:
                    help="exit 0 for a best fit (model error, or parameters flagged as collapsed) as for a converged "
                         "fit: for scripts that take best fits (the warning is still printed)")
     i.set_defaults(func=cmd_identify)
+
+    mo = sub.add_parser("modal", help="linear modal identification of records: frequencies, damping, mode shapes, "
+                                      "and the first frequency in moving windows against the amplitude")
+    mo.add_argument("--measured", required=True, action="append",
+                    help="CSV with header t,ag,a[i]... (m/s2), or an event folder of V2 files (with --station); "
+                         "repeat it for several records")
+    mo.add_argument("--station", help="station file (TOML) that maps the channels of the event folders to ag and a[i]")
+    mo.add_argument("--window", help="START:END seconds of every record (default the whole records)")
+    mo.add_argument("--max-damping", dest="max_damping", type=float, default=0.3,
+                    help="modes more damped than this ratio are rejected as spurious (default 0.3: yielding and soil)")
+    mo.add_argument("--out", default="modes.json", help="modes JSON (default modes.json)")
+    mo.add_argument("--figures", help="folder for frequency_amplitude.png")
+    mo.set_defaults(func=cmd_modal)
 
     from hysid_service.cli import add_commands
     add_commands(sub)  # serve, configure, send, watch, query: the service's own commands

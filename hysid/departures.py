@@ -58,7 +58,7 @@ def _size(name: str, value: float) -> float:
     return value
 
 
-def _story_assembly(values: np.ndarray) -> np.ndarray:
+def story_assembly(values: np.ndarray) -> np.ndarray:
     """The N by N matrix of story elements of `values` joining level i to level i-1 (level 0 the ground)."""
     K = np.diag(values + np.append(values[1:], 0.0))
     K -= np.diag(values[1:], 1) + np.diag(values[1:], -1)
@@ -73,12 +73,12 @@ def initial_tangent(building: Building) -> np.ndarray:
 
 def stiffness_matrix(building: Building) -> np.ndarray:
     """The stiffness matrix at rest (each story's initial tangent)."""
-    return _story_assembly(initial_tangent(building))
+    return story_assembly(initial_tangent(building))
 
 
 def damping_matrix(building: Building) -> np.ndarray:
     """The damping matrix of the model's story dampers c."""
-    return _story_assembly(building.c)
+    return story_assembly(building.c)
 
 
 def natural_frequencies(building: Building) -> tuple[np.ndarray, np.ndarray]:

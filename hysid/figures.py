@@ -281,3 +281,21 @@ def plot_cusum(x, estimates: list[dict], path: str | Path, alerts: list[dict] | 
     _label_axes(fig, axes.values(), firsts, xlabel, dates)
     fig.suptitle(title or "change test: CUSUM of the standardized innovations against its threshold")
     return _save(fig, path)
+
+
+def plot_frequency_amplitude(estimate, path: str | Path, title: str = "") -> Path:
+    """A record's moving-window first frequency against the window's peak ground acceleration, with the whole
+    record's modes as lines: a structure that softens in strong shaking shows a falling curve."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if estimate.windows:
+        amp = np.array([w.amplitude for w in estimate.windows])
+        f = np.array([w.frequency for w in estimate.windows])
+        err = np.array([w.frequency_std for w in estimate.windows])
+        ax.errorbar(amp, f, yerr=err, fmt="o", ms=4, capsize=2, label="moving windows")
+    for j, mode in enumerate(estimate.modes[:1]):
+        ax.axhline(mode.frequency, color="C3", lw=0.8, ls="--", label=f"whole record, mode {j + 1}")
+    ax.set_xlabel("window's peak ground acceleration [m/s2]")
+    ax.set_ylabel("first frequency [Hz]")
+    ax.set_title(title or "first frequency against amplitude")
+    ax.legend(fontsize=8)
+    return _save(fig, path)

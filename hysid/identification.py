@@ -175,7 +175,7 @@ def _fit(problem: Problem, opts: Options, model: ResponseModel | None, start: np
         # idle threads spin on the cores the FMU threads need
         with threadpool_limits(limits=1, user_api="blas"):
             x0 = problem.initial_values() if start is None else np.asarray(start, float)
-            fit = Fit(problem, Objective(problem, opts), opts, model)
+            fit = Fit.for_problem(problem, opts, model)
             found = _search(fit, np.clip(x0 / problem.scale, fit.lo, fit.hi))
             if found.status in (Status.BEST_FIT, Status.COLOURED_NOISE) and opts.noise_model == "ar":
                 found = _with_noise_model(fit, found)
@@ -224,11 +224,11 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
         restarts += 1
         target = Target(best.point.objective, best.point.theta, np.sqrt(np.diag(gauss.covariance)) / problem.scale,
                         opts.agree_cost, opts.agree_std)
-        again = fit.continued(draw_start(problem, objective, opts, rng, fit.lo, fit.hi), target)
+        again = fit.continued(fit.draw_start(rng), target)
         if again.termination.stop == Stop.AGREES:
             # a second start reached the best fit: it is the best the model gives, unless a story's stiffness
             # went to its bound of zero there (then the two found the same wrong basin: look on)
-            confirmed = not _collapsed(problem, fit, best.point.theta)
+            confirmed = not fit.collapsed(best.point.theta)
             continue
         g = laplace(problem, again)
         t = fit_test(problem, objective, again.point, g.p_eff, opts)
@@ -245,12 +245,6 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
         # earlier records established) a converged fit is the best fit, unconfirmed (restarts 0)
         status = Status.BEST_FIT if confirmed or opts.restarts == 0 else Status.LOCAL_MINIMUM
     return _Found(best, gauss, test, status, restarts)
-
-
-def _collapsed(problem: Problem, fit: Fit, theta: np.ndarray) -> list[str]:
-    """The stiffnesses on their exclusive lower bound: a story without stiffness, which no structure that
-    stands is (a start drawn far off can end there: 1 in 100 of the Bayesian Monte Carlo's at 5 % noise)."""
-    return [n for n, t, a in zip(problem.identify, theta, fit.lo) if n.split("[")[0] == "k" and t <= a]
 
 
 def _with_noise_model(fit: Fit, found: _Found) -> _Found:
@@ -375,8 +369,10 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
         corr = gauss.covariance / np.outer(std, std)
     values = gauss.values
     rse = np.where(values != 0, std / np.abs(np.where(values != 0, values, 1.0)), std)
-    # without a prior a weak direction shows as a large relative std; with one, as a small data share
-    undetermined = [n for n, e in zip(names, rse) if not e <= opts.undetermined_rse] if problem.prior is None else []
+    # without a prior a weak direction shows as a large relative std; with one, as a small data share (a parameter
+    # without prior information in a partial prior, such as a start from the data's, is judged as without one)
+    free = np.isinf(objective.prior_var)
+    undetermined = [n for n, e, f in zip(names, rse, free) if f and not e <= opts.undetermined_rse]
     prior_dominated = [n for n, s in zip(names, gauss.data_share) if s < opts.prior_dominated]
     at_bounds = [n for n, t, a, b in zip(names, pt.theta, lo, hi) if t <= a or t >= b]
     far, uncertain = [], [n for n, v, s in zip(names, values, std) if s > abs(v)]
@@ -404,26 +400,6 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
         fitted=pt.y, history=solution.history, at_bounds=at_bounds,
         bounds=[problem.bounds[n] for n in names], profiles=profiles, noise_model=noise_model, far_from_prior=far,
         uncertain=uncertain)
-
-
-def draw_start(problem: Problem, objective: Objective, opts: Options, rng: np.random.Generator,
-                lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """A restart: the prior drawn inside the bounds (or a uniform spread where there is no prior)."""
-    p = lo.size
-    has = np.isfinite(objective.prior_var)
-    cov = np.zeros((p, p))
-    if problem.prior is not None and has.any():
-        cov[np.ix_(has, has)] = problem.prior.cov[np.ix_(has, has)] / np.outer(problem.scale[has], problem.scale[has])
-    base = np.where(has, objective.theta0, problem.initial_values() / problem.scale)
-    theta = base
-    for _ in range(100):
-        theta = base.copy()
-        if has.any():
-            theta[has] = rng.multivariate_normal(base[has], cov[np.ix_(has, has)])
-        theta[~has] = base[~has] * (1 + rng.uniform(-opts.restart_spread, opts.restart_spread, int((~has).sum())))
-        if np.all((theta >= lo) & (theta <= hi)):
-            return theta
-    return np.clip(theta, lo, hi)
 
 
 def multistart(problem: Problem, starts: int, spread: float, rng: np.random.Generator,

@@ -92,6 +92,38 @@ class Fit:
         self.scale = problem.scale
         self.lo, self.hi = problem.scaled_bounds()
 
+    @classmethod
+    def for_problem(cls, problem: Problem, opts: Options, model: ResponseModel) -> Fit:
+        """The fit of `problem` with its own objective, on a view of `model` (its FMU instances and threads)."""
+        return cls(problem, Objective(problem, opts), opts, model.view(problem))
+
+    def draw_start(self, rng: np.random.Generator) -> np.ndarray:
+        """A restart in scaled parameters: the prior drawn inside the bounds (a uniform spread of
+        opts.restart_spread around the start where a parameter has no prior)."""
+        problem, objective = self.problem, self.objective
+        p = self.lo.size
+        has = np.isfinite(objective.prior_var)
+        cov = np.zeros((p, p))
+        if problem.prior is not None and has.any():
+            cov[np.ix_(has, has)] = problem.prior.cov[np.ix_(has, has)] / np.outer(self.scale[has], self.scale[has])
+        base = np.where(has, objective.theta0, problem.initial_values() / self.scale)
+        theta = base
+        spread = self.opts.restart_spread
+        for _ in range(100):
+            theta = base.copy()
+            if has.any():
+                theta[has] = rng.multivariate_normal(base[has], cov[np.ix_(has, has)])
+            theta[~has] = base[~has] * (1 + rng.uniform(-spread, spread, int((~has).sum())))
+            if np.all((theta >= self.lo) & (theta <= self.hi)):
+                return theta
+        return np.clip(theta, self.lo, self.hi)
+
+    def collapsed(self, theta: np.ndarray) -> list[str]:
+        """The stiffnesses on their exclusive lower bound at scaled parameters theta: a story without stiffness,
+        which no structure that stands is (a start drawn far off can end there: 1 in 100 of the Bayesian Monte
+        Carlo's at 5 % noise)."""
+        return [n for n, t, a in zip(self.problem.identify, theta, self.lo) if n.split("[")[0] == "k" and t <= a]
+
     def point(self, theta: np.ndarray) -> Point:
         """The objective at scaled parameters theta (SimulationError where the FMU refuses them)."""
         return self.objective.point(theta, self.model.simulate(theta * self.scale))
@@ -101,8 +133,7 @@ class Fit:
         if state.current:
             return
         pt = state.point
-        state.S = self.model.sensitivities(pt.theta * self.scale, pt.y, self.scale, self.lo, self.hi, state.method,
-                                           self.opts.fd_step)
+        state.S = self.model.sensitivities(pt.theta * self.scale, pt.y, state.method, self.opts.fd_step)
         state.J = self.objective.jacobian(state.S, pt)
         state.current = True
 
@@ -193,7 +224,7 @@ class Fit:
                         chi2_tol=max(opts.chi2_tol, WARMUP_CHI2))
         for duration in windows(problem, opts):
             sub = problem.window(duration)
-            warm = Fit(sub, Objective(sub, opts), loose, self.model.view(sub)).iterate(theta, warmup=True)
+            warm = Fit.for_problem(sub, loose, self.model).iterate(theta, warmup=True)
             theta = np.clip(warm.point.theta * sub.scale / problem.scale, self.lo, self.hi)  # via the values
         return self.solve(theta, target)
 

@@ -22,7 +22,6 @@ from scipy.interpolate import PchipInterpolator
 
 from hysid.laplace import Laplace, laplace
 from hysid.loop import Fit
-from hysid.objective import Objective
 from hysid.options import Options
 from hysid.problem import Prior, Problem
 from hysid.sensitivity import ResponseModel
@@ -71,7 +70,7 @@ def profile(problem: Problem, result: Laplace, j: int, opts: Options, model: Res
         building = problem.building.with_values(dict(base_values, **{name: v}))
         sub_prior, own = conditional_prior(problem.prior, j, v)
         sub = Problem(building, problem.experiments, others, {n: problem.bounds[n] for n in others}, sub_prior)
-        fitter = Fit(sub, Objective(sub, sub_opts), sub_opts, model.view(sub))
+        fitter = Fit.for_problem(sub, sub_opts, model)
         fit = laplace(sub, fitter.solve(np.clip(start / sub.scale, fitter.lo, fitter.hi)))
         sign, logdet = np.linalg.slogdet(fit.covariance)  # in the parameters' own units, as at the estimate
         cost = fit.cost + own if temper == 1.0 else f0 + temper * (fit.cost + own - f0)

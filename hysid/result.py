@@ -232,6 +232,7 @@ class IdentificationResult:
     far_from_prior: list[str] = field(default_factory=list)  # an order of magnitude or more from the prior's mean
     uncertain: list[str] = field(default_factory=list)  # a posterior std larger than the value
     provenance: dict = field(default_factory=dict)  # what makes the result reproducible (hysid.provenance)
+    start: dict = field(default_factory=dict)  # where the start came from when drawn from the records (hysid.start)
 
     @property
     def converged(self) -> bool:
@@ -329,4 +330,5 @@ class IdentificationResult:
             "screening": None if self.screening is None else self.screening.to_dict(),
             "collapsed": self.collapsed,
             "provenance": self.provenance,
+            "start": self.start,
         }

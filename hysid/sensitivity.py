@@ -172,9 +172,11 @@ class ResponseModel:
             out.append(errors[0] if errors else runs)
         return out
 
-    def sensitivities(self, values: np.ndarray, base: Responses, scale: np.ndarray, lo: np.ndarray,
-                      hi: np.ndarray, method: str = "forward", rel_step: float | None = None) -> np.ndarray:
-        """d channels / d scaled parameters, shape (rows, parameters), rows as in `stack`.
+    def sensitivities(self, values: np.ndarray, base: Responses, method: str = "forward",
+                      rel_step: float | None = None, *, scale: np.ndarray | None = None,
+                      bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """d channels / d scaled parameters, shape (rows, parameters), rows as in `stack`; the scale and the
+        scaled bounds are the problem's unless given.
 
         The step of scaled parameter j is rel_step * max(|theta_j|, 1); a forward step that would
         leave the bounds goes backward instead; a central difference next to a bound falls back
@@ -183,6 +185,8 @@ class ResponseModel:
         if method not in FD_STEPS:
             raise ValueError(f"finite differences must be one of {list(FD_STEPS)}, not {method!r}")
         h_rel = FD_STEPS[method] if rel_step is None else rel_step
+        scale = self.problem.scale if scale is None else scale
+        lo, hi = self.problem.scaled_bounds() if bounds is None else bounds
         theta = values / scale
         p = theta.size
         h = h_rel * np.maximum(np.abs(theta), 1.0)

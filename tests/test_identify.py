@@ -55,12 +55,11 @@ def test_data_from_another_integrator(record):
     res = identify(problem)
     assert res.converged, res.reason
     true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
-    lo, hi = problem.scaled_bounds()
     # the noise levels are estimated with the parameters: the fit weights each channel by 1 / its own
     w = np.array([1 / res.noise_estimate[0][c] for c in CHANNELS])
     with ResponseModel(problem) as model:
         y = model.simulate(true)
-        J = model.sensitivities(true, y, problem.scale, lo, hi, "central") * np.tile(w, record.ag.size)[:, None]
+        J = model.sensitivities(true, y, "central") * np.tile(w, record.ag.size)[:, None]
     diff = ((problem.data() - np.column_stack([fmu[c] for c in CHANNELS])) * w).ravel()
     predicted = np.linalg.lstsq(J, diff, rcond=None)[0] * problem.scale
     shift = res.values - true
@@ -117,9 +116,9 @@ def test_sensitivities_against_finer_differences_and_the_reference(record):
     lo, hi = np.full(6, -np.inf), np.full(6, np.inf)
     with ResponseModel(Problem.create(truth, record, _measure(truth, record), names)) as model:
         y = model.simulate(x)
-        fwd = model.sensitivities(x, y, x, lo, hi, "forward")
-        cen = model.sensitivities(x, y, x, lo, hi, "central")
-        fine = model.sensitivities(x, y, x, lo, hi, "central", rel_step=1e-5)
+        fwd = model.sensitivities(x, y, "forward", scale=x, bounds=(lo, hi))
+        cen = model.sensitivities(x, y, "central", scale=x, bounds=(lo, hi))
+        fine = model.sensitivities(x, y, "central", rel_step=1e-5, scale=x, bounds=(lo, hi))
     size = np.linalg.norm(fine, axis=0)
     # the |d'| and |z| kinks of the Bouc-Wen law leave the response only about once differentiable in
     # k and n at these steps (seen: 5e-4 between central steps 1e-4 and 1e-5; 1e-7 for c, alpha, beta)
@@ -142,9 +141,9 @@ def test_threads_give_the_same_sensitivities(record):
     problem = Problem.create(truth, record, _measure(truth, record), names)
     with ResponseModel(problem) as serial:
         y = serial.simulate(x)
-        a = serial.sensitivities(x, y, x, lo, hi)
+        a = serial.sensitivities(x, y, scale=x, bounds=(lo, hi))
     with ResponseModel(problem, workers=2) as pooled:
-        b = pooled.sensitivities(x, y, x, lo, hi)
+        b = pooled.sensitivities(x, y, scale=x, bounds=(lo, hi))
         assert pooled.simulations == 14
     assert np.array_equal(a, b)
 

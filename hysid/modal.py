@@ -1,0 +1,611 @@
+"""Linear modal identification of one earthquake record: frequencies, damping ratios and mode shapes of a
+structure, from the ground acceleration (the one input) to the measured absolute accelerations (the outputs).
+
+The method is input-output subspace identification, PO-MOESP (past-outputs MOESP: Verhaegen 1994, Automatica 30;
+Van Overschee & De Moor 1996, Subspace Identification for Linear Systems, ch. 4 and 6), on numpy/scipy alone. The
+`mdof` package does this, and ERA/OKID, on CESMD records, but it brings an environment of about 1 GB for one
+function; the method itself is a block Hankel matrix, one QR and one SVD. Subspace rather than ERA/OKID: it uses
+the measured input directly (no impulse response to estimate first), a white sensor noise does not bias it (past
+inputs and outputs are its instruments), and one decomposition serves every model order.
+
+1. The record is detrended (means removed) and decimated (scipy.signal.decimate, zero-phase IIR, the same filter
+   on the input and every output, so that their relation is kept) by the largest factor that keeps fmax below
+   NYQUIST_FRACTION of the decimated Nyquist frequency: the Hankel matrices stay small, a block row spans more
+   time, and white noise above the band is filtered out. fmax defaults to BAND_MARGIN times the frequency below
+   which BAND_SHARE of the outputs' power lies (each channel weighted alike), at most STRUCTURAL_FMAX and
+   NYQUIST_FRACTION of the record's Nyquist: the modes that hold the response's power are the ones it excites.
+2. The input leads the outputs by LEAD decimated samples: a sampled band-limited system is not causal (between
+   samples ag is a spline or, after the decimation's filter, a band-limited signal, not a held value), and the
+   lead takes up its anticipation; its states sit at z = 0 (real poles, discarded). Measured noise-free on the
+   paper's building: at 4x decimation and 5-10 block rows the lead took the first mode's damping bias from
+   4-10 % to under 1.2 %; with BLOCK_ROWS = 30 from at most 7.5 % to at most 4.3 %. The continuous model's
+   absolute accelerations have no feedthrough (DESIGN.md: no output depends directly on ag); the sampled model
+   has one, which PO-MOESP allows for (D is not needed for the modes and is not formed).
+3. Input and outputs are scaled to unit RMS; one LQ decomposition (numpy.linalg.qr of the transposed block Hankel
+   matrix [U_future; U_past; Y_past; Y_future], BLOCK_ROWS block rows) and one SVD of the block that relates the
+   future outputs to the past, the future inputs projected out, give the extended observability matrix of every
+   order at once: order n takes its first n columns; A_n follows by shift invariance from one QR of the largest
+   order's shifted matrix, truncated (nested least squares), so that each order costs one n x n eigenproblem.
+4. Poles lambda_c = log(mu) / dt of A_n's eigenvalues mu: frequency |lambda_c| / 2 pi (the undamped natural
+   frequency), damping -Re(lambda_c) / |lambda_c|; the complex shape C_n v at the output channels (in m/s2, the
+   scaling undone), its real shape by the rotation that maximizes its real part, and its modal phase
+   collinearity (MPC, Pappa et al. 1993) |sum phi^2|^2 / (sum |phi|^2)^2.
+
+The stabilization diagram (orders 2 .. 2 max_modes + ORDER_MARGIN): a pole of order n is stable when the nearest
+pole of order n - 1 is within FREQUENCY_TOLERANCE in frequency (relative), within DAMPING_TOLERANCE in damping
+(relative to the damping, |dz| / z; or within DAMPING_FLOOR of critical, absolute, for a lightly damped mode), and
+their complex shapes have a MAC of at least MAC_TOLERANCE. Spurious poles are rejected: damping outside
+(0, max_damping], MPC below MIN_MPC, frequency above fmax (at most NEAR_NYQUIST of the Nyquist frequency) or below
+MIN_CYCLES cycles in the record. Stable poles are grouped into modes (by frequency: a gap above
+FREQUENCY_TOLERANCE, or a MAC below MAC_TOLERANCE to the group's first shape, starts a new one; one pole per order
+kept); a mode must be stable in at least max(MIN_STABLE_ORDERS, MIN_STABLE_SHARE of the orders tried). A mode
+reports its mean and sample standard deviation over the orders where it is stable: that spread is how far the
+orders disagree, not a standard error, though of its size (at 5 % noise the paper building's first-mode damping,
+0.105 %, spreads by 4 % across orders, median of 16 noise seeds, and by 7 % across the seeds; the fifth mode's by
+1.4 % and 3.5 %). The order reported is the lowest order at which every mode is
+stable, else the lowest with the most. `tolerance` widens every stability tolerance (frequency, damping and
+1 - MAC) by a factor, for records that a linear one-input model fits worse.
+
+Moving windows (the first mode through the record): windows of WINDOW_PERIODS periods of the record's first mode
+(at least MIN_WINDOW s; a fifth of the record where it has no mode), step half a window, each identified on its
+own with fewer block rows as its length allows and the stability tolerances WINDOW_RELAX times wider. The
+window's first mode is the one nearest in frequency to the record's first among those shaped like it (MAC at
+least WINDOW_MAC), its lowest where the record has none; a window without one is left out. A yielding
+structure's frequency falls in the strong part of a record: frequency against the window's peak input shows it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+from scipy.linalg import solve_triangular
+from threadpoolctl import threadpool_limits
+
+#: stable between consecutive orders: relative frequency change below this
+FREQUENCY_TOLERANCE = 0.01
+#: stable between consecutive orders: damping change relative to the damping, |dz| / z, below this, or below
+#: DAMPING_FLOOR of critical (absolute): a 0.1 %-damped mode in an 8-period window moves by 0.03 % of critical
+#: from one order to the next, 30 % of itself, while its frequency moves by 0.05 % (measured, 5 % noise)
+DAMPING_TOLERANCE = 0.05
+DAMPING_FLOOR = 0.0005
+#: stable between consecutive orders: MAC of the complex shapes at least this
+MAC_TOLERANCE = 0.95
+#: a mode's shape must be this collinear (MPC; 1 for a real, classically damped shape)
+MIN_MPC = 0.5
+#: a mode must be stable in at least this many orders, and in MIN_STABLE_SHARE of the orders tried (measured over
+#: 12 noise seeds at 5 % noise: the paper building's modes were stable in 10-16 of 19 orders, a 3 Hz oscillator's
+#: in 18-19; spurious poles, that the other rules let through, in at most 4)
+MIN_STABLE_ORDERS = 3
+MIN_STABLE_SHARE = 0.3
+#: modes reported at most, when the caller does not say; orders tried: 2 .. 2 max_modes + ORDER_MARGIN
+DEFAULT_MAX_MODES = 6
+#: states beyond two per mode: the lead's states at z = 0 and those the sampled model's mismatch takes
+ORDER_MARGIN = 8
+#: block rows (past horizon = future horizon) of the Hankel matrix; more where the order needs them
+BLOCK_ROWS = 30
+#: decimated samples by which the input leads the outputs (the sampled system's non-causal part)
+LEAD = 2
+#: the decimation keeps fmax below this fraction of the decimated Nyquist frequency; also the default cap
+NYQUIST_FRACTION = 0.4
+#: no pole is trusted above this fraction of the Nyquist frequency (decimate's filter starts at 0.8)
+NEAR_NYQUIST = 0.8
+#: [Hz] the upper end of the default band: the structural modes that earthquakes excite
+STRUCTURAL_FMAX = 25.0
+#: the default band holds this share of the outputs' power, widened by BAND_MARGIN
+BAND_SHARE = 0.99
+BAND_MARGIN = 1.5
+#: a mode must complete this many cycles in the record (or window)
+MIN_CYCLES = 5
+#: default window: this many periods of the record's first mode, at least MIN_WINDOW s
+WINDOW_PERIODS = 8
+MIN_WINDOW = 2.0
+#: a window's first mode is shaped like the record's first: MAC at least this (a yielding structure's first
+#: shape changes with its frequency; another mode's shape is far from it)
+WINDOW_MAC = 0.8
+#: a window's stability tolerances are this many times wider (2 %, 10 % of the damping or 0.2 % of critical, MAC
+#: 0.9): a window holds a tenth of the record, and a yielding structure's equivalent-linear pole moves more from
+#: order to order (measured: with the record's tolerances the strong windows of a yielding isolator were lost)
+WINDOW_RELAX = 2.0
+#: a window's Hankel matrix has at least this many columns per row (fewer block rows in short windows; measured
+#: on a one-channel 3 Hz oscillator in 2.7 s windows: 21 of 21 windows found with 1.5, 4 of 21 with 3)
+COLUMNS_PER_ROW = 1.5
+#: the fewest block rows a record may have (a shorter record is refused), and a window (a shorter one is skipped)
+MIN_BLOCK_ROWS = 10
+MIN_WINDOW_BLOCK_ROWS = 5
+#: the highest order tried must be at least this: one mode, the lead's states and room to tell stable poles
+MIN_ORDER = 8
+
+
+class ModalError(ValueError):
+    """Input that modal identification cannot use; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One identified mode: its mean over the orders where it is stable, and the spread across them."""
+
+    frequency: float          # [Hz] undamped natural frequency |lambda_c| / 2 pi
+    damping: float            # ratio -Re(lambda_c) / |lambda_c|
+    shape: dict[str, float]   # real shape at the output channels, largest |component| = 1 and positive
+    frequency_std: float      # [Hz] sample std across the stable orders (their disagreement, not a standard error)
+    damping_std: float
+    mpc: float                # modal phase collinearity in [0, 1]
+    stable_orders: int        # orders in which the pole is stable
+
+    def to_dict(self) -> dict:
+        """The mode as JSON-ready values."""
+        return {"frequency": self.frequency, "damping": self.damping, "shape": dict(self.shape),
+                "frequency_std": self.frequency_std, "damping_std": self.damping_std, "mpc": self.mpc,
+                "stable_orders": self.stable_orders}
+
+
+@dataclass(frozen=True)
+class WindowMode:
+    """The first mode identified in one window of the record, with the window's peak input and response."""
+
+    start: float              # [s] from the record's first sample
+    end: float
+    frequency: float          # [Hz]
+    damping: float
+    frequency_std: float      # [Hz] across the window's stable orders
+    amplitude: float          # [m/s2] the window's peak |ag|
+    response: float           # [m/s2] RMS over channels of each channel's peak |output| in the window
+
+    def to_dict(self) -> dict:
+        """The window as JSON-ready values."""
+        return {"start": self.start, "end": self.end, "frequency": self.frequency, "damping": self.damping,
+                "frequency_std": self.frequency_std, "amplitude": self.amplitude, "response": self.response}
+
+
+@dataclass(frozen=True)
+class ModalEstimate:
+    """The modes of one record, how they were found, and the first mode through the record's windows."""
+
+    modes: list[Mode]         # ascending frequency, spurious ones rejected
+    channels: list[str]
+    order: int                # the state dimension chosen, by `rule`
+    rule: str
+    orders: list[int]         # orders tried
+    windows: list[WindowMode]
+    wall_time: float          # [s]
+    fmax: float = math.nan    # [Hz] the band's upper end
+    decimation: int = 1       # the decimation factor
+    block_rows: int = 0       # the Hankel matrix's block rows (past horizon, in decimated samples)
+    window: float = math.nan  # [s] the moving windows' length (NaN without windows)
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """The estimate as JSON-ready values (NaN as None)."""
+        def clean(x: float) -> float | None:
+            return None if not math.isfinite(x) else x
+        return {"modes": [m.to_dict() for m in self.modes], "channels": list(self.channels), "order": self.order,
+                "rule": self.rule, "orders": list(self.orders), "windows": [w.to_dict() for w in self.windows],
+                "wall_time": self.wall_time, "fmax": clean(self.fmax), "decimation": self.decimation,
+                "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes)}
+
+    def summary(self) -> list[str]:
+        """One printable line per mode."""
+        def digits(x: float, significant: int) -> int:
+            # decimals that give `significant` digits to x; its spread is printed to the same decimals
+            return max(0, significant - 1 - math.floor(math.log10(abs(x)))) if x else significant
+        lines = []
+        for j, m in enumerate(self.modes, 1):
+            shape = " ".join(f"{name} {value:.2f}" for name, value in m.shape.items())
+            fd, zd = digits(m.frequency, 4), digits(100 * m.damping, 3)
+            lines.append(f"mode {j}: {m.frequency:.{fd}f} Hz +- {m.frequency_std:.{fd}f}, damping "
+                         f"{100 * m.damping:.{zd}f} % +- {100 * m.damping_std:.{zd}f}, MPC {m.mpc:.2f}, shape {shape}, "
+                         f"stable in {m.stable_orders} orders")
+        return lines
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """A record made ready: decimated, detrended, scaled, the input leading; and the raw record for peaks."""
+
+    u: np.ndarray             # (N, 1) decimated, scaled input, leading by LEAD samples
+    y: np.ndarray             # (N, r) decimated, scaled outputs
+    scale: np.ndarray         # (r,) the outputs' RMS (the shapes' units back)
+    dt: float                 # decimated step [s]
+    q: int                    # decimation factor
+    fmax: float
+    ag: np.ndarray            # raw input
+    outputs: np.ndarray       # raw outputs (n, r)
+    raw_dt: float
+    channels: list[str]
+
+
+def _check(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The input and the outputs as float arrays, or ModalError naming the problem."""
+    if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
+        raise ModalError(f"dt must be a positive number of seconds, not {dt!r}")
+    a = np.asarray(ag, dtype=float)
+    if a.ndim != 1:
+        raise ModalError(f"ag must be one series of samples, not an array of shape {a.shape}")
+    if not isinstance(outputs, Mapping):
+        raise ModalError(f"outputs must map each channel's name to its samples, not a {type(outputs).__name__}")
+    if len(outputs) == 0:
+        raise ModalError("no output channel: give at least one measured response, e.g. {'a[1]': samples}")
+    columns, names = [], []
+    for name, values in outputs.items():
+        v = np.asarray(values, dtype=float)
+        if v.ndim != 1:
+            raise ModalError(f"channel {name!r} must be one series of samples, not an array of shape {v.shape}")
+        if v.size != a.size:
+            raise ModalError(f"mismatched lengths: channel {name!r} has {v.size} samples, ag has {a.size}")
+        columns.append(v)
+        names.append(str(name))
+    y = np.column_stack(columns)
+    for what, x in [("ag", a)] + list(zip(names, columns)):
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size:
+            raise ModalError(f"{what} has {bad.size} non-finite samples (the first at index {bad[0]}, t = "
+                             f"{bad[0] * dt:g} s)")
+    if np.ptp(a) == 0:
+        raise ModalError("ag is constant: the record has no input to identify from")
+    for name, x in zip(names, columns):
+        if np.ptp(x) == 0:
+            raise ModalError(f"channel {name!r} is constant: a dead channel has no modes")
+    return a, y, names
+
+
+def default_fmax(outputs: np.ndarray, dt: float) -> float:
+    """The default band's upper end [Hz] for outputs (samples by row) sampled every dt: see the module's note."""
+    nyquist = 0.5 / dt
+    n = outputs.shape[0]
+    f, p = signal.welch(outputs - outputs.mean(0), fs=1 / dt, axis=0, nperseg=min(n, max(16, int(round(4 / dt)))))
+    p = p / np.maximum(p.sum(0), np.finfo(float).tiny)   # each channel counts alike, whatever its level
+    share = np.cumsum(p.sum(1))
+    f_band = f[min(int(np.searchsorted(share, BAND_SHARE * share[-1])), f.size - 1)]
+    return float(min(STRUCTURAL_FMAX, NYQUIST_FRACTION * nyquist, max(BAND_MARGIN * f_band, 4 * (f[1] - f[0]))))
+
+
+def _decimate(x: np.ndarray, q: int) -> np.ndarray:
+    """x (samples by row) decimated by q, zero-phase, in stages of at most 8 (scipy advises stages below 13 for
+    its IIR filter)."""
+    while q > 1:
+        stage = next(k for k in range(min(q, 8), 1, -1) if q % k == 0)
+        x = signal.decimate(x, stage, axis=0, zero_phase=True)
+        q //= stage
+    return x
+
+
+def _factor(dt: float, fmax: float) -> int:
+    """The largest decimation factor, a product of factors <= 8, that keeps fmax <= NYQUIST_FRACTION x Nyquist."""
+    q_max = max(1, int(math.floor(NYQUIST_FRACTION / (2 * fmax * dt) + 1e-9)))
+
+    def smooth(k: int) -> bool:
+        for p in (2, 3, 5, 7):
+            while k % p == 0:
+                k //= p
+        return k == 1
+    return next(k for k in range(q_max, 0, -1) if smooth(k))
+
+
+def _setup(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float, fmax: float | None) -> _Setup:
+    """Check, band, decimate, detrend, scale and lead a record."""
+    a, y, names = _check(ag, outputs, dt)
+    nyquist = 0.5 / dt
+    if fmax is None:
+        fmax = default_fmax(y, dt)
+    elif not (isinstance(fmax, (int, float, np.floating)) and math.isfinite(fmax) and fmax > 0):
+        raise ModalError(f"fmax must be a positive frequency in Hz, not {fmax!r}")
+    elif fmax > NEAR_NYQUIST * nyquist:
+        raise ModalError(f"fmax = {fmax:g} Hz is above {NEAR_NYQUIST:g} x the Nyquist frequency {nyquist:g} Hz of "
+                         f"dt = {dt:g} s: no pole there can be trusted")
+    q = _factor(dt, float(fmax))
+    both = np.column_stack([a, y])
+    if a.size < 64 * q:   # the zero-phase filter's padding alone takes 27 samples a stage
+        raise ModalError(f"too short a record: {a.size} samples at {dt:g} s")
+    both = _decimate(both - both.mean(0), q)
+    both -= both.mean(0)
+    scale = both.std(0)
+    if not np.all(scale > 0):
+        raise ModalError("a channel has no signal left in the band below fmax")
+    both /= scale
+    u, yd = both[LEAD:, :1], both[:both.shape[0] - LEAD, 1:]
+    return _Setup(u, yd, scale[1:], dt * q, q, float(fmax), a, y, dt, names)
+
+
+def _block_rows(n: int, m: int, r: int, limit: int = BLOCK_ROWS, columns_per_row: float = 1.0) -> int:
+    """Block rows for n samples: `limit`, fewer where the Hankel matrix would have fewer than columns_per_row
+    columns per row."""
+    # columns j = n - 2 s + 1 >= columns_per_row * 2 s (m + r)
+    fit = int((n + 1) // (2 * (columns_per_row * (m + r) + 1)))
+    return max(0, min(limit, fit))
+
+
+def _observability(u: np.ndarray, y: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """PO-MOESP: left singular vectors and singular values of the part of the future outputs that the past
+    explains once the future inputs are projected out (its column space is the extended observability
+    matrix's)."""
+    m, r = u.shape[1], y.shape[1]
+    j = u.shape[0] - 2 * s + 1
+
+    def blocks(x: np.ndarray, first: int) -> list[np.ndarray]:
+        return [x[first + k:first + k + j] for k in range(s)]
+    # the transposed block Hankel matrix [U_future; U_past; Y_past; Y_future]^T: its R' is the LQ's L
+    ht = np.concatenate(blocks(u, s) + blocks(u, 0) + blocks(y, 0) + blocks(y, s), axis=1) / math.sqrt(j)
+    lower = np.linalg.qr(ht, mode="r").T
+    a, b = s * m, s * m + s * (m + r)
+    vectors, values, _ = np.linalg.svd(lower[b:, a:b], full_matrices=False)
+    return vectors, values
+
+
+def _real_shapes(phi: np.ndarray) -> np.ndarray:
+    """Real shapes (columns) from complex ones: the rotation that maximizes the real part, then the largest
+    |component| = 1 and positive."""
+    theta = -0.5 * np.angle(np.sum(phi * phi, axis=0))
+    real = np.real(phi * np.exp(1j * theta))
+    peak = real[np.argmax(np.abs(real), axis=0), np.arange(real.shape[1])]
+    return real / np.where(peak == 0, 1.0, peak)
+
+
+def _mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """MAC of every column of a against every column of b (complex shapes)."""
+    num = np.abs(a.conj().T @ b) ** 2
+    den = np.outer(np.sum(np.abs(a) ** 2, axis=0), np.sum(np.abs(b) ** 2, axis=0))
+    return num / np.maximum(den, np.finfo(float).tiny)
+
+
+@dataclass
+class _Poles:
+    """The oscillating poles (Im lambda_c > 0) of one order."""
+
+    frequency: np.ndarray
+    damping: np.ndarray
+    shapes: np.ndarray        # (r, k) complex, in the outputs' units
+    mpc: np.ndarray
+
+
+def _orders_poles(vectors: np.ndarray, values: np.ndarray, orders: list[int], r: int, dt: float,
+                  scale: np.ndarray) -> dict[int, _Poles]:
+    """The poles of every order, from one truncated observability matrix and one QR of its shifted part."""
+    n_max = max(orders)
+    gamma = vectors[:, :n_max] * np.sqrt(values[:n_max])
+    basis, tri = np.linalg.qr(gamma[:-r])
+    shifted = basis.T @ gamma[r:]
+    result = {}
+    for n in orders:
+        # the least-squares A of order n from the first n columns: nested, so one QR serves every order
+        a = solve_triangular(tri[:n, :n], shifted[:n, :n])
+        mu, v = np.linalg.eig(a)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.log(mu.astype(complex)) / dt
+        keep = np.isfinite(lam) & (lam.imag > 0)
+        lam, phi = lam[keep], (gamma[:r, :n] @ v[:, keep]) * scale[:, None]
+        magnitude = np.abs(lam)
+        power = np.sum(np.abs(phi) ** 2, axis=0)
+        mpc = np.abs(np.sum(phi * phi, axis=0)) ** 2 / np.maximum(power ** 2, np.finfo(float).tiny)
+        result[n] = _Poles(magnitude / (2 * np.pi), -lam.real / magnitude, phi, mpc)
+    return result
+
+
+def _stable_modes(poles: dict[int, _Poles], orders: list[int], fmin: float, fmax: float, max_damping: float,
+                  channels: list[str], max_modes: int, relax: float = 1.0) -> tuple[list[Mode], list[list[int]]]:
+    """Modes from a stabilization diagram (the module's rules, each tolerance `relax` times wider), and the
+    orders where each is stable."""
+    f_tol, z_tol, z_floor = relax * FREQUENCY_TOLERANCE, relax * DAMPING_TOLERANCE, relax * DAMPING_FLOOR
+    mac_tol = 1 - relax * (1 - MAC_TOLERANCE)
+    rows = []   # (order, frequency, damping, complex shape, mpc)
+    for previous, n in zip(orders, orders[1:]):
+        now, before = poles[n], poles[previous]
+        if now.frequency.size == 0 or before.frequency.size == 0:
+            continue
+        physical = ((now.damping > 0) & (now.damping <= max_damping) & (now.mpc >= MIN_MPC)
+                    & (now.frequency >= fmin) & (now.frequency <= fmax))
+        mac = _mac(now.shapes, before.shapes)
+        for i in np.flatnonzero(physical):
+            j = int(np.argmin(np.abs(before.frequency - now.frequency[i])))
+            df = abs(before.frequency[j] - now.frequency[i]) / now.frequency[i]
+            dz = abs(before.damping[j] - now.damping[i])
+            if df < f_tol and dz < max(z_tol * now.damping[i], z_floor) and mac[i, j] >= mac_tol:
+                rows.append((n, now.frequency[i], now.damping[i], now.shapes[:, i], now.mpc[i]))
+    rows.sort(key=lambda row: row[1])
+    groups: list[list[tuple]] = []
+    for row in rows:
+        g = groups[-1] if groups else None
+        if (g is not None and (row[1] - g[-1][1]) / row[1] <= f_tol
+                and _mac(row[3][:, None], g[0][3][:, None])[0, 0] >= mac_tol):
+            g.append(row)
+        else:
+            groups.append([row])
+    needed = max(MIN_STABLE_ORDERS, math.ceil(MIN_STABLE_SHARE * len(orders)))
+    found = []
+    for g in groups:
+        centre = float(np.median([row[1] for row in g]))
+        best: dict[int, tuple] = {}
+        for row in g:   # one pole per order: the nearest to the group's median frequency
+            if row[0] not in best or abs(row[1] - centre) < abs(best[row[0]][1] - centre):
+                best[row[0]] = row
+        if len(best) >= needed:
+            found.append(sorted(best.values(), key=lambda row: row[0]))
+    # the modes stable in most orders, then in ascending frequency
+    found = sorted(sorted(found, key=lambda g: -len(g))[:max_modes], key=lambda g: np.mean([r[1] for r in g]))
+    modes = []
+    for g in found:
+        f = np.array([row[1] for row in g])
+        z = np.array([row[2] for row in g])
+        real = _real_shapes(np.column_stack([row[3] for row in g]))
+        real *= np.where(real.T @ real[:, 0] < 0, -1.0, 1.0)   # one sign for all orders before averaging
+        shape = real.mean(axis=1)
+        shape /= shape[np.argmax(np.abs(shape))]
+        modes.append(Mode(float(f.mean()), float(z.mean()), {c: float(v) for c, v in zip(channels, shape)},
+                          _spread(f), _spread(z), float(np.mean([row[4] for row in g])), len(g)))
+    return modes, [[row[0] for row in g] for g in found]
+
+
+def _spread(x: np.ndarray) -> float:
+    """The sample standard deviation of x (0 for one value)."""
+    return float(np.std(x, ddof=1)) if x.size > 1 else 0.0
+
+
+def _choose_order(stable: list[list[int]], orders: list[int]) -> tuple[int, str]:
+    """The order reported and the rule that chose it."""
+    if not stable:
+        return 0, "no mode is stable in enough orders"
+    count = {n: sum(n in s for s in stable) for n in orders}
+    every = [n for n in orders if count[n] == len(stable)]
+    if every:
+        return every[0], f"the lowest order at which all {len(stable)} modes are stable"
+    most = max(count.values())
+    n = next(n for n in orders if count[n] == most)
+    return n, f"no order holds all {len(stable)} modes stable; the lowest order with the most ({most})"
+
+
+def _identify(u: np.ndarray, y: np.ndarray, dt: float, scale: np.ndarray, channels: list[str], fmax: float,
+              max_modes: int, max_damping: float, s_limit: int, columns_per_row: float, relax: float = 1.0,
+              min_rows: int = MIN_BLOCK_ROWS) -> tuple[list[Mode], list[list[int]], list[int], int]:
+    """Modes of one (decimated, scaled) stretch of record; raises ModalError when it is too short."""
+    m, r = u.shape[1], y.shape[1]
+    s = _block_rows(u.shape[0], m, r, max(s_limit, math.ceil((2 * max_modes + ORDER_MARGIN) / r) + 1),
+                    columns_per_row)
+    n_max = min(2 * max_modes + ORDER_MARGIN, (s - 1) * r)
+    if s < min_rows or n_max < MIN_ORDER:
+        # the fewest block rows that satisfy both, and the samples they take
+        rows = max(min_rows, math.ceil(MIN_ORDER / r) + 1)
+        have, need = u.shape[0] + LEAD, math.ceil(2 * rows * (columns_per_row * (m + r) + 1) - 1 + LEAD)
+        raise ModalError(f"too short a record: {(have - 1) * dt:.3g} s ({have} samples at {dt:g} s after "
+                         f"decimation); at least {(need - 1) * dt:.3g} s ({need} samples) are needed")
+    vectors, values = _observability(u, y, s)
+    n_max = min(n_max, int(np.sum(values > values[0] * 1e-12)))
+    orders = list(range(2, n_max + 1))
+    if len(orders) < 2:
+        raise ModalError("the record's outputs hold no dynamics related to ag (the past and future are unrelated)")
+    poles = _orders_poles(vectors, values, orders, r, dt, scale)
+    fmin = MIN_CYCLES / (dt * (u.shape[0] - 1))
+    modes, stable = _stable_modes(poles, orders, fmin, fmax, max_damping, channels, max_modes, relax)
+    return modes, stable, orders, s
+
+
+def _check_options(max_modes: int | None, max_damping: float) -> int:
+    """max_modes as an int (its default where None); ModalError for a value out of range."""
+    if max_modes is None:
+        max_modes = DEFAULT_MAX_MODES
+    if isinstance(max_modes, bool) or not isinstance(max_modes, (int, np.integer)) or max_modes < 1:
+        raise ModalError(f"max_modes must be a positive integer, not {max_modes!r}")
+    if not (isinstance(max_damping, (int, float, np.floating)) and 0 < max_damping <= 1):
+        raise ModalError(f"max_damping must be a damping ratio in (0, 1], not {max_damping!r}")
+    return int(max_modes)
+
+
+def _windows(setup: _Setup, window: float, step: float, max_modes: int, max_damping: float,
+             reference: Mode | None, tolerance: float) -> list[WindowMode]:
+    """The first mode in each window of a prepared record: the window's mode nearest in frequency to the
+    record's first mode (`reference`) among those of a similar shape, else its lowest."""
+    if not (isinstance(window, (int, float, np.floating)) and math.isfinite(window) and window > 0):
+        raise ModalError(f"window must be a positive number of seconds, not {window!r}")
+    if not (isinstance(step, (int, float, np.floating)) and math.isfinite(step) and step > 0):
+        raise ModalError(f"step must be a positive number of seconds, not {step!r}")
+    duration = setup.raw_dt * (setup.ag.size - 1)
+    if window > duration + 1e-9:
+        raise ModalError(f"the window of {window:g} s is longer than the record ({duration:g} s)")
+    width = int(round(window / setup.dt))
+    result = []
+    for k in range(int(math.floor((duration - window) / step + 1e-9)) + 1):
+        start = k * step
+        i0 = int(round(start / setup.dt))
+        u, y = setup.u[i0:i0 + width], setup.y[i0:i0 + width]
+        if u.shape[0] < width:
+            break
+        try:
+            modes, stable, _, _ = _identify(u - u.mean(0), y - y.mean(0), setup.dt, setup.scale, setup.channels,
+                                            setup.fmax, max_modes, max_damping, BLOCK_ROWS, COLUMNS_PER_ROW,
+                                            WINDOW_RELAX * tolerance, MIN_WINDOW_BLOCK_ROWS)
+        except ModalError:
+            continue
+        first = _first(modes, reference)
+        if first is None:
+            continue
+        r0, r1 = int(round(start / setup.raw_dt)), int(round((start + window) / setup.raw_dt)) + 1
+        peaks = np.max(np.abs(setup.outputs[r0:r1] - setup.outputs.mean(0)), axis=0)
+        result.append(WindowMode(float(start), float(start + window), first.frequency, first.damping,
+                                 first.frequency_std, float(np.max(np.abs(setup.ag[r0:r1]))),
+                                 float(np.sqrt(np.mean(peaks ** 2)))))
+    return result
+
+
+def _first(modes: list[Mode], reference: Mode | None) -> Mode | None:
+    """A window's first mode: of the modes shaped like the record's first (MAC >= WINDOW_MAC), the nearest to it
+    in log frequency; the lowest mode where the record has none."""
+    if reference is None:
+        return modes[0] if modes else None
+    ref = np.array(list(reference.shape.values()))
+    alike = [m for m in modes
+             if _mac(np.array(list(m.shape.values()))[:, None], ref[:, None])[0, 0] >= WINDOW_MAC]
+    return min(alike, key=lambda m: abs(math.log(m.frequency / reference.frequency)), default=None)
+
+
+def default_window(frequency: float | None, duration: float) -> float:
+    """The default window [s]: WINDOW_PERIODS periods of the first mode, at least MIN_WINDOW s (a fifth of the
+    record where no mode is known), at most the record."""
+    wanted = duration / 5 if frequency is None or not frequency > 0 else WINDOW_PERIODS / frequency
+    # rounded up to a tenth of a second: windows that start at readable times
+    return min(duration, max(MIN_WINDOW, math.ceil(10 * wanted - 1e-9) / 10))
+
+
+def _check_tolerance(tolerance: float) -> float:
+    """The tolerance factor, or ModalError."""
+    if not (isinstance(tolerance, (int, float, np.floating)) and math.isfinite(tolerance) and tolerance >= 1):
+        raise ModalError(f"tolerance must be a factor of at least 1 on the stability tolerances, not {tolerance!r}")
+    return float(tolerance)
+
+
+def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
+                   max_modes: int | None = None, windows: bool = True, window: float | None = None,
+                   max_damping: float = 0.3, tolerance: float = 1.0) -> ModalEstimate:
+    """The modes of a structure from one record: ground acceleration `ag` and absolute accelerations `outputs`
+    (by channel name), sampled every `dt` s, in m/s2; with the first mode in moving windows (`windows`).
+
+    `tolerance` widens every stability tolerance by that factor (frequency, damping, 1 - MAC): the module's
+    rules are for a linear structure under one input; a real record (a nonlinear structure, several supports)
+    may need 2-3, and the reader should know it was asked for (it is in `rule`)."""
+    t0 = time.perf_counter()
+    max_modes = _check_options(max_modes, max_damping)
+    tolerance = _check_tolerance(tolerance)
+    # the matrices are small (a few hundred columns): threaded BLAS gains nothing on them, and on a loaded
+    # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
+    with threadpool_limits(limits=1, user_api="blas"):
+        setup = _setup(ag, outputs, dt, fmax)
+        modes, stable, orders, s = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,
+                                             max_modes, max_damping, BLOCK_ROWS, 1.0, tolerance)
+        order, rule = _choose_order(stable, orders)
+        if tolerance != 1:
+            rule += f" (stability tolerances widened {tolerance:g} times)"
+        notes = []
+        if not modes:
+            notes.append("no mode is stable in enough orders: the record may not excite the structure above its "
+                         "noise, or the input-output relation is not that of a linear structure under this input")
+        found, length = [], math.nan
+        if windows:
+            first = modes[0] if modes else None
+            length = window if window is not None else default_window(first.frequency if first else None,
+                                                                      dt * (setup.ag.size - 1))
+            found = _windows(setup, length, 0.5 * length, max_modes, max_damping, first, tolerance)
+            if not found:
+                notes.append(f"no window of {length:g} s held a stable first mode")
+    return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
+                         setup.q, s, float(length), notes)
+
+
+def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,
+                   step: float | None = None, fmax: float | None = None, max_modes: int | None = None,
+                   max_damping: float = 0.3, tolerance: float = 1.0) -> list[WindowMode]:
+    """The first mode in windows through the record (default length: `default_window` of the whole record's
+    first mode; default step half a window); windows without a stable mode are left out."""
+    max_modes = _check_options(max_modes, max_damping)
+    tolerance = _check_tolerance(tolerance)
+    with threadpool_limits(limits=1, user_api="blas"):   # as in identify_modes
+        setup = _setup(ag, outputs, dt, fmax)
+        # the whole record's first mode: the default window's length and the mode the windows follow
+        modes, _, _, _ = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,
+                                   max_modes, max_damping, BLOCK_ROWS, 1.0, tolerance)
+        first = modes[0] if modes else None
+        if window is None:
+            window = default_window(first.frequency if first else None, dt * (setup.ag.size - 1))
+        return _windows(setup, window, 0.5 * window if step is None else step, max_modes, max_damping, first,
+                        tolerance)

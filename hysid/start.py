@@ -1,0 +1,428 @@
+"""Starting values drawn from the records for a building given by its masses alone: the linear shear model that
+reproduces the records' modes and frequency response, the hysteresis from how the first frequency falls with the
+amplitude, the prior that such a start allows, and the fit from there (linear first, then the hysteresis).
+
+The linear shear model's response has a closed form: the modes of its state equations, each a first-order
+recursion exact for a ground acceleration linear between samples (scipy's lfilter): no FMU, about a millisecond per
+record and level (the FMU's cubic input differs from it by about 0.3 % of the response). With every level measured,
+the stiffnesses that reproduce an identified mode solve (K - w^2 M) phi = 0, linear in k (non-negative least
+squares), and the modal
+damping 2 zeta w phi^T M phi = phi^T C phi is linear in c; with levels unmeasured they are not unique (the low modes
+fix the series flexibility between measured levels), so the closed form is fitted to the records themselves
+(scipy's least squares in log k, log c) from a uniform building of the first mode's frequency and damping; what the
+records leave undetermined is named.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import optimize, signal
+
+from hysid.building import Building, Masses
+from hysid.departures import natural_frequencies, story_assembly
+from hysid.modal import ModalEstimate, identify_modes
+from hysid.problem import Prior
+from hysid.records import GroundMotion
+
+#: a parameter whose relative standard error in the closed-form fit exceeds this is named undetermined by the records
+UNDETERMINED_RSE = 0.25
+#: the first frequency "moves" with the amplitude when the strong windows' falls below the weak windows' by this
+#: share (and by three of its standard errors): below it the start is linear
+FREQUENCY_DROP = 0.05
+#: the data start's prior on the Bouc-Wen shape (absolute, centred on generic values, never on the record's fit):
+#: alpha, the post-yield ratio, anywhere in (0, 1); n from a sharp (1) to a smooth (4) yield. k, c, beta and gamma,
+#: which set the structure's own scales, get none
+DATA_PRIOR = {"alpha": (0.5, 0.3), "n": (2.0, 1.0)}
+#: the closed-form fit's effort: at most this many evaluations of its residual (each about 6 ms for 5 levels, 20 s)
+MAX_EVALUATIONS = 25
+#: the exponent of the hysteretic start (the paper's): the yield displacement then fixes beta = gamma
+START_N = 2.0
+
+
+@dataclass(frozen=True)
+class DataStart:
+    """The start drawn from the records: the linear model, the hysteretic one where the frequency moves, how each
+    was found, and what the records leave open."""
+
+    linear: Building
+    hysteretic: Building | None
+    method: str  # "modes" (every level measured) or "frequency response" (the closed form fitted)
+    explained: float  # the share of the measured signal the linear closed form explains (pooled)
+    undetermined: list[str]
+    notes: list[str]
+    modal: list[ModalEstimate]  # per record
+    knee: dict | None = None  # the hysteresis from the windows: k weak, secant points, alpha, yield
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"source": "data", "method": self.method, "explained": self.explained,
+                "linear": self.linear.to_dict(), "hysteretic": None if self.hysteretic is None else
+                self.hysteretic.to_dict(), "undetermined": self.undetermined, "notes": self.notes,
+                "knee": self.knee, "modal": [m.to_dict() for m in self.modal]}
+
+
+# ---------------------------------------------------------------------------------------------- the closed form
+def linear_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion) -> np.ndarray:
+    """The linear shear building's absolute level accelerations under `record` (samples, levels), at rest at its
+    first sample: the closed form by modal superposition of the state equations, exact for a ground acceleration
+    linear between samples (a first-order hold), each complex mode one first-order recursion (scipy's lfilter)."""
+    n = m.size
+    minv = 1.0 / m
+    kk, cc = story_assembly(k), story_assembly(c)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv[:, None] * kk, -minv[:, None] * cc]])
+    lam, vec = np.linalg.eig(a)
+    b = np.linalg.solve(vec, np.r_[np.zeros(n), -np.ones(n)].astype(complex))  # the input on each mode
+    out = (np.hstack([-minv[:, None] * kk, -minv[:, None] * cc]) @ vec) * b  # each mode's share of each level
+    h, u = record.dt, record.ag
+    e = np.exp(lam * h)
+    g0 = (e - 1) / lam
+    g1 = -1 / lam + (e - 1) / (lam * lam * h)
+    steps = np.arange(u.size)
+    y = np.zeros((u.size, n))
+    for r in range(lam.size):
+        q = signal.lfilter([g1[r], g0[r] - g1[r]], [1.0, -e[r]], u.astype(complex))
+        q -= e[r] ** steps * g1[r] * u[0]  # lfilter ramps the input up from 0 over the step before: at rest at t0
+        y += np.real(np.outer(q, out[:, r]))
+    return y
+
+
+# ---------------------------------------------------------------------------------------------- from the modes
+def from_modes(m: np.ndarray, modes: list[tuple[float, float, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """k and c of a shear building whose every level is measured, from identified modes (frequency [Hz], damping
+    ratio, real shape at the levels 1..N): (K - w^2 M) phi = 0 and 2 zeta w phi^T M phi = phi^T C phi, each linear in
+    the story values, by non-negative least squares over the modes."""
+    n = m.size
+    rows_k, rhs_k, rows_c, rhs_c = [], [], [], []
+    for f, zeta, phi in modes:
+        w = 2 * np.pi * f
+        drift = phi - np.r_[0.0, phi[:-1]]  # story i's drift, level i over level i-1
+        a = np.zeros((n, n))
+        for i in range(n):
+            a[i, i] += drift[i]
+            if i + 1 < n:
+                a[i, i + 1] -= drift[i + 1]
+        scale = 1.0 / (w * w * np.max(np.abs(m * phi)))
+        rows_k.append(a * scale)
+        rhs_k.append(w * w * m * phi * scale)
+        rows_c.append(drift ** 2 / float(phi @ (m * phi)))
+        rhs_c.append(2 * zeta * w)
+    k = optimize.nnls(np.vstack(rows_k), np.concatenate(rhs_k))[0]
+    c = optimize.nnls(np.vstack(rows_c), np.asarray(rhs_c))[0]
+    return k, c
+
+
+def uniform(m: np.ndarray, frequency: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """Equal stories whose first mode has `frequency` [Hz], stiffness-proportional damping of ratio `damping` there."""
+    w1 = natural_frequencies(Building(m=m, k=np.ones_like(m), c=np.ones_like(m), alpha=np.ones_like(m),
+                                      beta=np.zeros_like(m), gamma=np.zeros_like(m), n=np.ones_like(m)))[0][0]
+    w = 2 * np.pi * frequency
+    k = np.full(m.size, (w / w1) ** 2)
+    return k, 2 * damping / w * k
+
+
+# ---------------------------------------------------------------------------------------------- the linear start
+def _levels_of(channels: Sequence[str]) -> list[int]:
+    return [int(c[2:-1]) - 1 for c in channels]
+
+
+def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
+                 modal: Sequence[ModalEstimate] | None = None) -> DataStart:
+    """The linear shear model that reproduces the records: from the modes where every level is measured, then the
+    closed-form response fitted to the records (acceleration channels a[i] only)."""
+    m = np.asarray(masses.m, float)
+    n = m.size
+    for meas in measured:
+        if not meas or any(not (c.startswith("a[") and c.endswith("]")) for c in meas):
+            raise ValueError("a start from the records needs measured absolute accelerations a[i] only, got "
+                             f"{sorted(meas)}")
+    modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt) for r, meas in
+                                                   zip(records, measured)]
+    notes: list[str] = [f"record {k + 1}: {note}" if len(modal) > 1 else note for k, est in enumerate(modal)
+                        for note in est.notes]
+    first = modal[0].modes[0] if modal[0].modes else None
+    if first is None:
+        # no stable mode (a record that a linear one-input model fits poorly): the uniform building whose closed form
+        # explains the records best over a grid of first frequencies and dampings
+        f, zeta = _grid(m, records, measured)
+        notes.append(f"no stable mode: the start is the uniform building whose closed form explains the records best "
+                     f"on a grid ({f:.3g} Hz, {100 * zeta:.2g} % damping)")
+        k0, c0 = uniform(m, f, zeta)
+    else:
+        k0, c0 = uniform(m, first.frequency, min(max(first.damping, 0.005), 0.3))
+    method = "frequency response"
+    channels0 = list(measured[0])
+    if first is not None and sorted(_levels_of(channels0)) == list(range(n)):
+        shapes = [(md.frequency, md.damping, np.array([md.shape[f"a[{i + 1}]"] for i in range(n)]))
+                  for md in modal[0].modes[:n]]
+        k_modes, c_modes = from_modes(m, shapes)
+        if np.all(k_modes > 0):
+            # the higher modes' damping, which non-proportional dampers spread, can leave a story's c at zero: then
+            # stiffness-proportional damping of the first mode's ratio, which the closed-form fit refines
+            w1 = 2 * np.pi * first.frequency
+            k0, method = k_modes, "modes"
+            c0 = c_modes if np.all(c_modes > 0) else 2 * min(max(first.damping, 0.005), 0.3) / w1 * k_modes
+    k, c, explained, rse = _fit_closed_form(m, k0, c0, records, measured)
+    names = [f"k[{i + 1}]" for i in range(n)] + [f"c[{i + 1}]" for i in range(n)]
+    undetermined = [nm for nm, e in zip(names, rse) if not e <= UNDETERMINED_RSE]
+    if undetermined:
+        notes.append("the records leave " + ", ".join(undetermined) + " undetermined at the linear level "
+                     f"(relative standard error above {UNDETERMINED_RSE:.0%}): their start is the uniform "
+                     "building's or the modes', and the fit's prior or bounds must carry them")
+    if masses.unit:
+        notes.append(f"unit masses on {n} levels: the levels' mass ratios are assumed equal, not identified; k and c "
+                     "are per unit mass")
+    linear = Building(m=m, k=k, c=c, alpha=np.ones(n), beta=np.zeros(n), gamma=np.zeros(n), n=np.full(n, START_N))
+    return DataStart(linear, None, method, explained, undetermined, notes, modal)
+
+
+#: the grid of the start where no mode is stable: first frequencies [Hz] and damping ratios
+GRID_FREQUENCIES = np.geomspace(0.2, 20.0, 61)
+GRID_DAMPING = (0.02, 0.05, 0.1, 0.2)
+
+
+def _grid(m: np.ndarray, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
+          ) -> tuple[float, float]:
+    """The first frequency and damping of the uniform building whose closed form explains the records best."""
+    best, found = -math.inf, (1.0, 0.05)
+    for f in GRID_FREQUENCIES:
+        for zeta in GRID_DAMPING:
+            k, c = uniform(m, float(f), zeta)
+            share = _explained(m, k, c, records, measured)
+            if share > best:
+                best, found = share, (float(f), zeta)
+    return found
+
+
+def _explained(m: np.ndarray, k: np.ndarray, c: np.ndarray, records: Sequence[GroundMotion],
+               measured: Sequence[dict[str, np.ndarray]]) -> float:
+    """The share of the measured signal (each channel weighted by 1 / its RMS) that the closed form explains."""
+    num = den = 0.0
+    for r, meas in zip(records, measured):
+        y = linear_response(m, k, c, r)
+        for ch, v in meas.items():
+            w = 1.0 / np.mean(v ** 2)
+            num += float(np.sum((y[:, int(ch[2:-1]) - 1] - v) ** 2)) * w
+            den += v.size
+    return 1.0 - num / den
+
+
+def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Sequence[GroundMotion],
+                     measured: Sequence[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The closed-form linear response fitted to the records in log k, log c: values, the pooled share explained,
+    and each value's relative standard error (Gauss-Newton, white residual: a lower bound)."""
+    n = m.size
+    data = [(r, np.column_stack([meas[ch] for ch in meas]), _levels_of(list(meas))) for r, meas in
+            zip(records, measured)]
+    weights = [1.0 / np.sqrt(np.mean(y ** 2, axis=0)) for _, y, _ in data]
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        k, c = np.exp(q[:n]), np.exp(q[n:])
+        out = []
+        for (r, y, idx), w in zip(data, weights):
+            out.append(((linear_response(m, k, c, r)[:, idx] - y) * w).ravel())
+        return np.concatenate(out)
+
+    q0 = np.log(np.r_[k0, c0])
+    # log c may wander where the records say little of a story's damping: bounded to 1e-6..1e3 times the start
+    # a bounded effort: one channel of five levels leaves directions flat, where the search would wander for minutes
+    fit = optimize.least_squares(residual, q0, bounds=(q0 - 14, q0 + 7), x_scale=1.0, method="trf",
+                                 max_nfev=MAX_EVALUATIONS)
+    q = fit.x
+    r = fit.fun
+    total = sum(float(np.sum((y * w) ** 2)) for (_, y, _), w in zip(data, weights))
+    explained = 1.0 - float(r @ r) / total
+    dof = max(r.size - q.size, 1)
+    s2 = float(r @ r) / dof
+    jtj = fit.jac.T @ fit.jac
+    try:
+        cov = s2 * np.linalg.pinv(jtj, rcond=1e-12)
+        rse = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        rse = np.full(q.size, np.inf)
+    return np.exp(q[:n]), np.exp(q[n:]), explained, rse
+
+
+# ---------------------------------------------------------------------------------------------- the hysteresis
+def _first_frequency(m: np.ndarray, k: np.ndarray) -> float:
+    b = Building(m=m, k=k, c=np.ones_like(m), alpha=np.ones_like(m), beta=np.zeros_like(m), gamma=np.zeros_like(m),
+                 n=np.ones_like(m))
+    return float(natural_frequencies(b)[0][0]) / (2 * np.pi)
+
+
+def _isolator_for(m: np.ndarray, k: np.ndarray, frequency: float) -> float:
+    """Story 1's stiffness that gives the building the first frequency `frequency` [Hz], the others as they are."""
+    def gap(log_s: float) -> float:
+        kk = k.copy()
+        kk[0] *= math.exp(log_s)
+        return math.log(_first_frequency(m, kk) / frequency)
+    lo, hi = -12.0, 12.0
+    if gap(lo) > 0 or gap(hi) < 0:
+        return float(k[0] * math.exp(lo if gap(lo) > 0 else hi))
+    return float(k[0] * math.exp(optimize.brentq(gap, lo, hi, xtol=1e-10)))
+
+
+def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]) -> DataStart:
+    """The Bouc-Wen isolation story (level 1) from the moving windows: k from the weak windows, the post-yield ratio
+    and the yield displacement from the secant stiffness against the story's drift amplitude
+    (k_sec / k = alpha + (1 - alpha) y / X beyond the knee); none where the frequency does not move."""
+    windows = [(w, k) for k, est in enumerate(start.modal) for w in est.windows]
+    if len(windows) < 3:
+        return _generic_hysteresis(start, measured)
+    amp = np.array([w.amplitude for w, _ in windows])
+    freq = np.array([w.frequency for w, _ in windows])
+    fstd = np.array([w.frequency_std for w, _ in windows])
+    order = np.argsort(amp)
+    third = max(1, len(windows) // 3)
+    weak, strong = order[:third], order[-third:]
+    f_weak, f_strong = float(np.median(freq[weak])), float(np.min(freq[strong]))
+    spread = float(np.hypot(np.median(fstd[weak]), fstd[strong][np.argmin(freq[strong])]))
+    drop = 1.0 - f_strong / f_weak
+    if drop < FREQUENCY_DROP or f_weak - f_strong < 3 * spread:
+        return replace(start, notes=start.notes + [
+            f"the first frequency does not move with the amplitude ({f_weak:.3g} Hz weak, {f_strong:.3g} Hz strong, "
+            f"a drop of {100 * drop:.1f} %): a linear start"])
+    b = start.linear
+    m = b.m
+    k_weak = b.k.copy()
+    k_weak[0] = _isolator_for(m, b.k, f_weak)
+    shape = natural_frequencies(replace_k(b, k_weak))[1][:, 0]
+    points = []
+    for (w, rec), f in zip(windows, freq):
+        ks = _isolator_for(m, k_weak, f)
+        levels = _levels_of(list(measured[rec]))
+        lowest = min(levels)
+        omega = 2 * np.pi * f
+        # the first mode dominates the response: story 1's drift amplitude from the lowest measured level's peak
+        drift = w.response / omega ** 2 * abs(shape[0] / shape[lowest])
+        points.append((drift, ks / k_weak[0]))
+    x = np.array([p[0] for p in points])
+    ratio = np.array([p[1] for p in points])
+    beyond = ratio < 1 - FREQUENCY_DROP
+    if beyond.sum() >= 2:
+        a, slope = np.polyfit(1.0 / x[beyond], ratio[beyond], 1)[::-1]
+    else:
+        a, slope = 0.2, float(np.min(ratio) - 0.2) * float(x[np.argmin(ratio)])
+    alpha = float(np.clip(a, 0.05, 0.9))
+    y = float(np.clip(slope / (1 - alpha), 1e-2 * np.min(x), np.max(x)))
+    hyst = replace_k(b, k_weak)
+    beta = 0.5 / y ** START_N
+    hyst.alpha[0], hyst.beta[0], hyst.gamma[0], hyst.n[0] = alpha, beta, beta, START_N
+    # the linear fit's damping holds the hysteresis' dissipation: the weak windows' damping is the viscous part
+    z_weak = float(np.median([w.damping for w, _ in (windows[i] for i in weak)]))
+    z_lin = start.modal[0].modes[0].damping if start.modal[0].modes else z_weak
+    hyst.c *= float(np.clip(z_weak / max(z_lin, 1e-6), 0.2, 1.0))
+    hyst.validate()
+    knee = {"frequency_weak_hz": f_weak, "frequency_strong_hz": f_strong, "k_weak": float(k_weak[0]),
+            "alpha": alpha, "yield": y, "points": [[float(p), float(r)] for p, r in points]}
+    return replace(start, hysteretic=hyst, knee=knee, notes=start.notes + [
+        f"the first frequency falls from {f_weak:.3g} Hz (weak windows) to {f_strong:.3g} Hz (strong): a yielding "
+        f"isolation story, alpha {alpha:.2g}, yield about {1e3 * y:.2g} mm"])
+
+
+#: where the windows cannot tell whether the frequency moves: the Bouc-Wen story tried from the linear fit with this
+#: post-yield ratio and a yield at this share of the linear fit's peak drift (docs/real-records.md's start)
+GENERIC_ALPHA, GENERIC_YIELD = 0.5, 1 / 3
+
+
+def _generic_hysteresis(start: DataStart, measured: Sequence[dict[str, np.ndarray]]) -> DataStart:
+    """The hysteretic candidate where too few windows hold a stable mode: the linear fit's stiffness, alpha
+    GENERIC_ALPHA, a yield at GENERIC_YIELD of story 1's peak drift in the linear fit (to be kept only where it
+    explains more than the linear one)."""
+    b = start.linear
+    w, shapes = natural_frequencies(b)
+    phi = shapes[:, 0]
+    peaks = []
+    for meas in measured:
+        lowest = min(_levels_of(list(meas)))
+        peak = float(np.max(np.abs(meas[f"a[{lowest + 1}]"])))
+        peaks.append(peak / w[0] ** 2 * abs(phi[0] / phi[lowest]))
+    y = GENERIC_YIELD * max(peaks)
+    hyst = b.copy()
+    beta = 0.5 / y ** START_N
+    hyst.alpha[0], hyst.beta[0], hyst.gamma[0], hyst.n[0] = GENERIC_ALPHA, beta, beta, START_N
+    hyst.validate()
+    return replace(start, hysteretic=hyst, knee={"source": "generic", "alpha": GENERIC_ALPHA, "yield": y},
+                   notes=start.notes + [
+                       "too few moving windows hold a stable mode to see whether the frequency moves: the Bouc-Wen "
+                       f"story is tried from the linear fit (alpha {GENERIC_ALPHA}, a yield of {1e3 * y:.2g} mm, a "
+                       "third of its peak drift) and kept only where it explains more"])
+
+
+def replace_k(b: Building, k: np.ndarray) -> Building:
+    """A copy of b with the stiffnesses k."""
+    out = b.copy()
+    out.k = np.asarray(k, float).copy()
+    return out
+
+
+def data_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
+               ) -> DataStart:
+    """The linear start and, where the first frequency moves with the amplitude, the hysteretic one."""
+    return hysteretic_start(linear_start(masses, records, measured), measured)
+
+
+def data_prior(names: Sequence[str]) -> Prior:
+    """The prior of a fit started from the records (DATA_PRIOR): none on k, c, beta, gamma; alpha and n centred on
+    generic values, never on the record's own fit (which would use the data twice)."""
+    mean, std = [], []
+    for name in names:
+        kind = name.split("[")[0]
+        mu, sd = DATA_PRIOR.get(kind, (0.0, math.inf))
+        mean.append(mu)
+        std.append(sd)
+    return Prior.independent(list(names), np.array(mean), np.array(std))
+
+
+@dataclass(frozen=True)
+class StartReport:
+    """Which start the fit came from, what else was tried, and why it won."""
+
+    won: str
+    tried: list[dict] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"won": self.won, "tried": self.tried}
+
+
+def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
+                       options=None, bounds: dict | None = None, noise=None, prior=None):  # -> (result, Problem)
+    """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
+    start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
+    be), the hysteretic fit where the frequency moves, the linear fit where it does not or where the hysteretic one
+    fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem."""
+    from hysid.identification import identify
+    from hysid.options import Options
+    from hysid.problem import Problem, default_parameters
+    from hysid.result import CONVERGED_STATUSES
+
+    start = data_start(masses, records, measured)
+    candidates = ([("hysteretic", start.hysteretic)] if start.hysteretic is not None else []) + \
+        [("linear", start.linear)]
+    tried, best, best_key, best_problem = [], None, None, None
+    for label, building in candidates:
+        names = default_parameters(building)
+        chosen = data_prior(names) if prior is None else prior
+        problem = Problem.create(building, list(records), list(measured), names,
+                                 {n: b for n, b in (bounds or {}).items() if n in names}, noise, prior=chosen)
+        # the linear model's global search was the closed form's (grid or modes, then least squares): its FMU fit needs
+        # no restarts to tell a local minimum from model error
+        opts = options if label != "linear" else replace(options or Options(), restarts=0)
+        result = identify(problem, opts)
+        explained = float(np.mean([ch.explained for ch in result.model_error.channels])) if \
+            result.model_error.channels else 0.0
+        tried.append({"start": label, "status": result.status.name.lower(), "explained": explained,
+                      "simulations": result.simulations, "parameters": result.parameters})
+        key = (result.status in CONVERGED_STATUSES and not result.collapsed, explained)
+        if best is None or key > best_key:
+            best, best_key, best_problem = result, key, problem
+        # the hysteretic fit stands when it converged and explains at least what the linear closed form does
+        if key[0] and explained >= start.explained - 0.02:
+            break
+    won = next(t["start"] for t in tried if t["parameters"] == best.parameters)
+    info = dict(start.to_dict(), won=won, tried=tried)
+    return replace(best, start=info, simulations=sum(t["simulations"] for t in tried)), best_problem

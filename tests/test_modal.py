@@ -1,0 +1,257 @@
+"""Linear modal identification (hysid.modal) against the closed form: the eigenvalues and eigenvectors of the
+shear building's state matrix, computed here from the masses, stiffnesses and dampings alone, on responses that
+the FMU computes. Then one channel, three of five floors, the moving windows of a yielding isolator, and the
+messages of bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from hysid import Building
+from hysid.modal import ModalError, identify_modes, moving_windows
+from hysid.problem import add_noise
+from hysid.records import GroundMotion
+from hysid.simulator import Simulator
+from hysid.synthetic import kanai_tajimi
+
+FLOORS = [f"a[{i}]" for i in range(1, 6)]
+
+
+def closed_form(b: Building) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frequencies [Hz], damping ratios and displacement shapes (columns) of a linear shear building, ascending:
+    the eigenvalues of [[0, I], [-M^-1 K, -M^-1 C]]; story i joins level i - 1 and level i (level 0 the ground)."""
+    n = b.levels
+
+    def assemble(story: np.ndarray) -> np.ndarray:
+        matrix = np.zeros((n, n))
+        for i in range(n):
+            matrix[i, i] += story[i]
+            if i > 0:
+                matrix[i - 1, i - 1] += story[i]
+                matrix[i - 1, i] -= story[i]
+                matrix[i, i - 1] -= story[i]
+        return matrix
+    m_inv = np.diag(1 / b.m)
+    state = np.block([[np.zeros((n, n)), np.eye(n)], [-m_inv @ assemble(b.k), -m_inv @ assemble(b.c)]])
+    lam, vectors = np.linalg.eig(state)
+    keep = lam.imag > 0
+    lam, shapes = lam[keep], vectors[:n, keep]
+    order = np.argsort(np.abs(lam))
+    # an absolute acceleration's modal shape is lambda^2 times the displacement's: the same direction
+    return np.abs(lam[order]) / (2 * np.pi), -lam[order].real / np.abs(lam[order]), shapes[:, order]
+
+
+def mac(a: np.ndarray, b: np.ndarray) -> float:
+    """Modal assurance criterion of two shapes (real or complex)."""
+    return float(abs(np.vdot(a, b)) ** 2 / (np.vdot(a, a).real * np.vdot(b, b).real))
+
+
+def linear_paper_building() -> Building:
+    b = Building.paper(5)
+    b.alpha[:] = 1.0
+    return b
+
+
+@pytest.fixture(scope="module")
+def paper_response():
+    """The paper's building made linear, 30 s of Kanai-Tajimi ground motion at 0.2 g, the five floors."""
+    b = linear_paper_building()
+    rec = kanai_tajimi(30.0, 0.01, np.random.default_rng(1), pga_g=0.2)
+    with Simulator(b.levels, outputs=FLOORS) as sim:
+        resp = sim.run(b, rec)
+    return b, rec, {name: resp[name] for name in FLOORS}
+
+
+def test_closed_form_reference_is_the_textbook_one():
+    # the reference itself, against an independent formula: one level, omega = sqrt(k/m), zeta = c / (2 m omega)
+    b = Building(m=[2.0], k=[800.0], c=[4.0], alpha=[1.0], beta=[0.5], gamma=[0.5], n=[2.0])
+    f, z, _ = closed_form(b)
+    assert f[0] == pytest.approx(math.sqrt(400.0) / (2 * math.pi), rel=1e-12)
+    assert z[0] == pytest.approx(4.0 / (2 * 2.0 * 20.0), rel=1e-12)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_paper_building_modes_against_closed_form(paper_response, noise):
+    """Every mode of the paper's building is excited by this record (all five, 0.96-6.68 Hz, lie in the default
+    band and are found): at 5 % noise frequencies within 0.5 %, shapes MAC > 0.99, damping within 10 % of the
+    model's own. Exception, stated: the first mode's damping is 0.105 % of critical (the isolation story's
+    50 N.s/m), and its estimate at 5 % noise spreads by 7 % (relative, sample std over 16 noise seeds on this
+    record; the largest error 14 %): it is held to 25 %. Noise-free, what is left is the sampled model's
+    mismatch: frequencies within 0.05 %, damping within 2 % (5 % for the first mode: 2-4 % measured)."""
+    b, rec, clean = paper_response
+    measured = add_noise(clean, noise, np.random.default_rng(7)) if noise else clean
+    est = identify_modes(rec.ag, measured, rec.dt)
+    f_true, z_true, shapes = closed_form(b)
+    assert len(est.modes) == 5, est.summary()
+    assert [m.frequency for m in est.modes] == sorted(m.frequency for m in est.modes)
+    for j, mode in enumerate(est.modes):
+        assert mode.frequency == pytest.approx(f_true[j], rel=0.005 if noise else 0.0005), est.summary()[j]
+        bound = (0.25 if j == 0 else 0.10) if noise else (0.05 if j == 0 else 0.02)
+        assert mode.damping == pytest.approx(z_true[j], rel=bound), est.summary()[j]
+        shape = np.array([mode.shape[name] for name in FLOORS])
+        assert mac(shape, shapes[:, j]) > 0.99, est.summary()[j]
+        assert max(abs(shape)) == pytest.approx(1.0) and shape[np.argmax(abs(shape))] > 0
+        assert mode.mpc > 0.95 and mode.stable_orders >= 3
+    assert est.order in est.orders and est.rule
+    # the windows follow the first mode: this linear structure's frequency does not move
+    assert len(est.windows) >= 4
+    for w in est.windows:
+        assert w.frequency == pytest.approx(f_true[0], rel=0.01)
+
+
+def test_three_of_five_floors(paper_response):
+    """Floors 1, 3 and 5 measured: the shapes at those floors, the frequencies of the modes found."""
+    b, rec, clean = paper_response
+    chosen = ["a[1]", "a[3]", "a[5]"]
+    measured = add_noise({name: clean[name] for name in chosen}, 0.05, np.random.default_rng(3))
+    est = identify_modes(rec.ag, measured, rec.dt, windows=False)
+    f_true, z_true, shapes = closed_form(b)
+    assert est.channels == chosen and est.windows == []
+    assert len(est.modes) >= 3, est.summary()
+    for mode in est.modes:
+        j = int(np.argmin(abs(f_true - mode.frequency)))
+        assert mode.frequency == pytest.approx(f_true[j], rel=0.005), mode
+        shape = np.array([mode.shape[name] for name in chosen])
+        assert mac(shape, shapes[[0, 2, 4], j]) > 0.99, mode
+    found = {int(np.argmin(abs(f_true - m.frequency))) for m in est.modes}
+    assert {0, 1, 2} <= found
+
+
+def test_one_channel_oscillator():
+    """One level, 3 Hz, 5 % damping, one response channel at 5 % noise (a bridge deck on its bent)."""
+    w = 2 * math.pi * 3.0
+    b = Building(m=[1.0], k=[w * w], c=[2 * 0.05 * w], alpha=[1.0], beta=[0.5], gamma=[0.5], n=[2.0])
+    rec = kanai_tajimi(30.0, 0.01, np.random.default_rng(1), pga_g=0.2)
+    with Simulator(1, outputs=["a[1]"]) as sim:
+        clean = {"a[1]": sim.run(b, rec)["a[1]"]}
+    measured = add_noise(clean, 0.05, np.random.default_rng(5))
+    est = identify_modes(rec.ag, measured, rec.dt)
+    f_true, z_true, _ = closed_form(b)
+    assert len(est.modes) == 1, est.summary()
+    mode = est.modes[0]
+    assert mode.frequency == pytest.approx(f_true[0], rel=0.005)
+    # and the undamped natural frequency, not the damped one (0.125 % lower at 5 % damping): over 16 noise
+    # seeds the error was at most 0.025 %
+    assert mode.frequency == pytest.approx(f_true[0], rel=0.0005)
+    assert mode.damping == pytest.approx(z_true[0], rel=0.10)
+    assert mode.shape == {"a[1]": 1.0} and mode.mpc == pytest.approx(1.0)
+    # windows of 8 periods (2.7 s), step half a window: most found, each near 3 Hz
+    assert est.window == pytest.approx(2.7)
+    assert len(est.windows) >= 15
+    assert all(x.frequency == pytest.approx(3.0, rel=0.03) for x in est.windows)
+
+
+def test_complex_modes_of_non_proportional_damping():
+    """Two levels, all the damping in the lower story (7 and 12 % of critical): complex modes, whose phase
+    collinearity and best real shape the closed form's complex eigenvectors give."""
+    b = Building(m=[1.0, 1.0], k=[600.0, 400.0], c=[10.0, 0.05], alpha=[1.0, 1.0], beta=[0.5, 0.5],
+                 gamma=[0.5, 0.5], n=[2.0, 2.0])
+    f_true, z_true, shapes = closed_form(b)
+    rec = kanai_tajimi(30.0, 0.01, np.random.default_rng(1), pga_g=0.2)
+    with Simulator(2, outputs=["a[1]", "a[2]"]) as sim:
+        resp = sim.run(b, rec)
+    measured = add_noise({"a[1]": resp["a[1]"], "a[2]": resp["a[2]"]}, 0.05, np.random.default_rng(2))
+    est = identify_modes(rec.ag, measured, rec.dt, windows=False)
+    assert len(est.modes) == 2, est.summary()
+    for j, mode in enumerate(est.modes):
+        phi = shapes[:, j]
+        mpc_true = abs(np.sum(phi * phi)) ** 2 / np.sum(abs(phi) ** 2) ** 2
+        real = np.real(phi * np.exp(-0.5j * np.angle(np.sum(phi * phi))))
+        real /= real[np.argmax(abs(real))]
+        assert mpc_true < 0.99                                  # the case is complex enough to tell
+        assert mode.mpc == pytest.approx(mpc_true, abs=0.005)
+        assert [mode.shape["a[1]"], mode.shape["a[2]"]] == pytest.approx(real, abs=0.03)
+        assert mode.frequency == pytest.approx(f_true[j], rel=0.005)
+        assert mode.damping == pytest.approx(z_true[j], rel=0.10)
+
+
+def test_moving_windows_of_a_yielding_isolator():
+    """The isolator yields at about 1 cm (Building.yielding): 30 s of weak shaking (isolator drift 4 mm at
+    most), then 30 s of strong (6 cm). In the weak part the window frequency is the linear (initial stiffness)
+    building's first within 3 %; in the strong part it is lower."""
+    b = Building.yielding(5)
+    linear = b.copy()
+    linear.alpha[:] = 1.0
+    f_linear = closed_form(linear)[0][0]
+    t = np.arange(6001) * 0.01
+    base = kanai_tajimi(60.0, 0.01, np.random.default_rng(3), pga_g=1.0).ag
+    ag = base / np.max(np.abs(base)) * 9.81 * np.where(t < 30, 0.01, 0.3)
+    with Simulator(5, outputs=FLOORS + ["x[1]"]) as sim:
+        resp = sim.run(b, GroundMotion(ag, 0.01))
+    assert np.max(np.abs(resp["x[1]"][t < 30])) < 0.005 < 0.03 < np.max(np.abs(resp["x[1]"][t >= 30]))
+    outputs = {name: resp[name] for name in FLOORS}
+    est = identify_modes(ag, outputs, 0.01)
+    weak = [w for w in est.windows if w.end <= 30]
+    strong = [w for w in est.windows if w.start >= 30]
+    assert len(weak) >= 3 and len(strong) >= 3, [w.to_dict() for w in est.windows]
+    for w in weak:
+        assert w.frequency == pytest.approx(f_linear, rel=0.03)
+    assert max(w.frequency for w in strong) < min(w.frequency for w in weak)
+    assert np.median([w.frequency for w in strong]) < 0.97 * np.median([w.frequency for w in weak])
+    # each window's input and response peaks, recomputed from the record
+    for w in est.windows:
+        span = (t >= w.start - 1e-9) & (t <= w.end + 1e-9)
+        assert w.amplitude == pytest.approx(np.max(np.abs(ag[span])), rel=1e-9)
+        peaks = [np.max(np.abs(outputs[n][span] - outputs[n].mean())) for n in FLOORS]
+        assert w.response == pytest.approx(math.sqrt(np.mean(np.square(peaks))), rel=1e-9)
+    assert np.median([w.amplitude for w in strong]) > 10 * np.median([w.amplitude for w in weak])
+    # the function on its own gives the same windows
+    alone = moving_windows(ag, outputs, 0.01)
+    assert [w.to_dict() for w in alone] == [w.to_dict() for w in est.windows]
+
+
+def test_noise_alone_has_no_modes():
+    """Outputs that are noise, unrelated to the input: no pole is stable and physical in enough orders."""
+    rng = np.random.default_rng(11)
+    rec = kanai_tajimi(30.0, 0.01, rng, pga_g=0.2)
+    est = identify_modes(rec.ag, {f"a[{i}]": rng.standard_normal(rec.ag.size) for i in (1, 2, 3)}, rec.dt)
+    assert est.modes == [] and est.notes
+    assert est.windows == []
+
+
+def test_estimate_is_json_ready_and_printable(paper_response):
+    _, rec, clean = paper_response
+    est = identify_modes(rec.ag, clean, rec.dt, max_modes=2, windows=False)
+    assert len(est.modes) == 2
+    data = json.loads(json.dumps(est.to_dict()))
+    assert data["modes"][0]["frequency"] == est.modes[0].frequency
+    assert data["channels"] == FLOORS and data["window"] is None
+    lines = est.summary()
+    assert len(lines) == 2
+    # the first mode's line: 0.9586 Hz (the closed form's), 0.105 % damping, the shape [0.33 0.57 0.78 0.92 1]
+    assert re.fullmatch(r"mode 1: 0\.95\d\d Hz \+- 0\.0\d\d\d, damping 0\.1\d\d % \+- 0\.\d\d\d, MPC 1\.00, "
+                        r"shape a\[1\] 0\.3\d a\[2\] 0\.5\d a\[3\] 0\.7\d a\[4\] 0\.9\d a\[5\] 1\.00, "
+                        r"stable in \d+ orders", lines[0]), lines[0]
+    assert lines[1].startswith("mode 2: 2.81")
+
+
+@pytest.mark.parametrize("change, words", [
+    (lambda ag, out, dt: (ag[:150], {k: v[:150] for k, v in out.items()}, dt), "too short a record"),
+    (lambda ag, out, dt: (ag, {"a[1]": out["a[1]"][:-1]}, dt), "mismatched lengths: channel 'a[1]'"),
+    (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt),
+     "a[1] has 1 non-finite samples (the first at index 7"),
+    (lambda ag, out, dt: (np.where(np.arange(ag.size) == 3, np.inf, ag), out, dt), "ag has 1 non-finite"),
+    (lambda ag, out, dt: (ag, {}, dt), "no output channel"),
+    (lambda ag, out, dt: (ag, out, 0.0), "dt must be a positive number"),
+    (lambda ag, out, dt: (ag, {"a[1]": np.zeros(ag.size)}, dt), "channel 'a[1]' is constant"),
+])
+def test_bad_input_is_named(paper_response, change, words):
+    _, rec, clean = paper_response
+    ag, outputs, dt = change(rec.ag, clean, rec.dt)
+    with pytest.raises(ModalError, match=words.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
+        identify_modes(ag, outputs, dt)
+
+
+def test_bad_options_are_named(paper_response):
+    _, rec, clean = paper_response
+    with pytest.raises(ModalError, match="fmax = 45 Hz is above 0.8 x the Nyquist frequency 50 Hz"):
+        identify_modes(rec.ag, clean, rec.dt, fmax=45.0)
+    with pytest.raises(ModalError, match="max_modes must be a positive integer"):
+        identify_modes(rec.ag, clean, rec.dt, max_modes=0)
+    with pytest.raises(ModalError, match="the window of 40 s is longer than the record"):
+        identify_modes(rec.ag, clean, rec.dt, window=40.0)

@@ -1,0 +1,109 @@
+"""The start drawn from the records (hysid.start): the closed-form linear response against the FMU, the inverse
+eigenproblem against the building's own modes, the closed form fitted to the FMU's response, the hysteresis from
+the windows, the prior such a start allows, and a building file of masses alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hysid import Building
+from hysid.building import BuildingError, Masses, read_building_file
+from hysid.departures import damping_matrix, natural_frequencies
+from hysid.problem import add_noise
+from hysid.simulator import Simulator
+from hysid.start import DATA_PRIOR, data_prior, from_modes, linear_response, linear_start
+from hysid.synthetic import kanai_tajimi
+
+
+def _linear(building: Building) -> Building:
+    b = building.copy()
+    b.alpha[:] = 1.0
+    return b
+
+
+@pytest.fixture(scope="module")
+def record():
+    return kanai_tajimi(20.0, 0.01, np.random.default_rng(3), pga_g=0.2)
+
+
+@pytest.fixture(scope="module")
+def fmu_linear(record):
+    b = _linear(Building.paper(5))
+    b.c *= 20  # 1-4 % damping: a structure's, not the paper's 0.1 %
+    with Simulator(5) as sim:
+        response = sim.run(b, record)
+    return b, {f"a[{i + 1}]": response[f"a[{i + 1}]"].copy() for i in range(5)}
+
+
+def test_the_closed_form_is_the_fmus_linear_response(record, fmu_linear):
+    b, measured = fmu_linear
+    y = linear_response(b.m, b.k, b.c, record)
+    for i in range(5):
+        a = measured[f"a[{i + 1}]"]
+        # the FMU interpolates the ground acceleration by a cubic spline, the closed form linearly: they differ by
+        # the interpolation alone (0.2-0.4 % seen), which a finer record removes
+        assert np.linalg.norm(y[:, i] - a) <= 6e-3 * np.linalg.norm(a)
+
+
+def test_the_inverse_eigenproblem_returns_the_stories():
+    b = Building.paper(5)
+    b.alpha[:] = 1.0
+    b.k = np.array([150e3, 260e3, 240e3, 200e3, 180e3])
+    w, shapes = natural_frequencies(b)
+    c = np.array([900.0, 1500.0, 1400.0, 1200.0, 1000.0])
+    b.c = c
+    modes = []
+    for j in range(2):
+        phi = shapes[:, j]
+        zeta = float(phi @ damping_matrix(b) @ phi) / (2 * w[j])  # mass-normalised: phi^T C phi = 2 zeta w
+        modes.append((w[j] / (2 * np.pi), zeta, phi / phi[np.argmax(np.abs(phi))]))
+    k, c_found = from_modes(b.m, modes)
+    np.testing.assert_allclose(k, b.k, rtol=1e-9)
+    # two modal dampings do not fix five dampers: the least-squares damping reproduces the modes' damping
+    for f, zeta, phi in modes:
+        bc = b.copy()
+        bc.c = c_found
+        assert float(phi @ damping_matrix(bc) @ phi) / float(phi @ (b.m * phi)) == pytest.approx(
+            2 * zeta * 2 * np.pi * f, rel=1e-6)
+
+
+def test_the_linear_start_recovers_a_linear_building(record, fmu_linear):
+    b, measured = fmu_linear
+    noisy = add_noise(measured, 0.05, np.random.default_rng(0))
+    start = linear_start(Masses(b.m), [record], [noisy])
+    assert start.method == "modes"
+    np.testing.assert_allclose(start.linear.k, b.k, rtol=0.03)
+    assert start.explained > 0.99
+    assert start.hysteretic is None and not start.undetermined
+
+
+def test_three_of_five_floors_leave_the_series_flexibility(record, fmu_linear):
+    b, measured = fmu_linear
+    some = {c: measured[c] for c in ("a[1]", "a[3]", "a[5]")}
+    start = linear_start(Masses(b.m), [record], [some])
+    assert start.method == "frequency response"
+    # the first modes, which the record excites, fit; the closed form explains the channels whatever the split
+    w_found = natural_frequencies(start.linear)[0][:2]
+    np.testing.assert_allclose(w_found, natural_frequencies(b)[0][:2], rtol=0.01)
+    assert start.explained > 0.99
+
+
+def test_the_data_prior_is_never_centred_on_the_record():
+    names = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]"]
+    prior = data_prior(names)
+    assert list(prior.mean[[2, 5]]) == [DATA_PRIOR["alpha"][0], DATA_PRIOR["n"][0]]
+    assert np.all(np.isinf(prior.std[[0, 1, 3, 4]]))
+
+
+def test_a_building_file_of_masses_alone(tmp_path):
+    path = tmp_path / "b.toml"
+    path.write_text("m = [1.0, 1.0]\n")
+    found = read_building_file(path)
+    assert isinstance(found, Masses) and found.unit and found.levels == 2
+    path.write_text("m = [1.0, -2.0]\n")
+    with pytest.raises(BuildingError, match="positive mass"):
+        read_building_file(path)
+    path.write_text("m = [1.0]\nk = [2.0]\n")
+    with pytest.raises(BuildingError, match="missing"):
+        read_building_file(path)
