@@ -375,7 +375,8 @@ def _result(problem: Problem, found: _Found, gauss: Laplace, profiles: dict, x0:
     undetermined = [n for n, e, f in zip(names, rse, free) if f and not e <= opts.undetermined_rse]
     prior_dominated = [n for n, s in zip(names, gauss.data_share) if s < opts.prior_dominated]
     at_bounds = [n for n, t, a, b in zip(names, pt.theta, lo, hi) if t <= a or t >= b]
-    far, uncertain = [], [n for n, v, s in zip(names, values, std) if s > abs(v)]
+    # a value on its bound (beta or alpha at 0) is a value, its std one-sided: not a std that exceeds the value
+    far, uncertain = [], [n for n, v, s in zip(names, values, std) if s > abs(v) and n not in at_bounds]
     if problem.prior is not None:
         for n, v, m, s in zip(names, values, problem.prior.mean, problem.prior.std):
             if math.isfinite(s) and m != 0 and (v == 0 or v / m <= 0 or abs(math.log10(v / m)) >= 1):

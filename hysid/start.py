@@ -16,6 +16,7 @@ records leave undetermined is named.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -39,6 +40,8 @@ FREQUENCY_DROP = 0.05
 DATA_PRIOR = {"alpha": (0.5, 0.3), "n": (2.0, 1.0)}
 #: the closed-form fit's effort: at most this many evaluations of its residual (each about 6 ms for 5 levels, 20 s)
 MAX_EVALUATIONS = 25
+#: the data start's lower bound of beta, as a share of the start's beta (= gamma)
+BETA_FLOOR = 0.1
 #: the exponent of the hysteretic start (the paper's): the yield displacement then fixes beta = gamma
 START_N = 2.0
 
@@ -389,6 +392,15 @@ class StartReport:
         return {"won": self.won, "tried": self.tried}
 
 
+def fitted_parameters(building: Building) -> list[str]:
+    """What a fit from the data start identifies: every k and c, and alpha, beta, gamma of the hysteretic story; its
+    exponent n stays at START_N (it trades against beta and gamma along a valley that the loop crawls: on the 1992
+    Painter Street main shock 50 iterations gained 0.5 % of the signal explained, and beta went to 0, where the
+    Bouc-Wen law is marginally stable)."""
+    from hysid.problem import default_parameters
+    return [n for n in default_parameters(building) if not n.startswith("n[")]
+
+
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
@@ -397,27 +409,38 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem."""
     from hysid.identification import identify
     from hysid.options import Options
-    from hysid.problem import Problem, default_parameters
+    from hysid.problem import Problem
     from hysid.result import CONVERGED_STATUSES
 
+    t0 = time.perf_counter()
     start = data_start(masses, records, measured)
     candidates = ([("hysteretic", start.hysteretic)] if start.hysteretic is not None else []) + \
         [("linear", start.linear)]
     tried, best, best_key, best_problem = [], None, None, None
     for label, building in candidates:
-        names = default_parameters(building)
+        names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
-        problem = Problem.create(building, list(records), list(measured), names,
-                                 {n: b for n, b in (bounds or {}).items() if n in names}, noise, prior=chosen)
-        # the linear model's global search was the closed form's (grid or modes, then least squares): its FMU fit needs
-        # no restarts to tell a local minimum from model error
-        opts = options if label != "linear" else replace(options or Options(), restarts=0)
+        given = {n: b for n, b in (bounds or {}).items() if n in names}
+        for i in building.nonlinear_stories():
+            # beta = 0 leaves the Bouc-Wen law no margin against an overshoot past its saturation (the unloading
+            # branch then runs away: the FMU's step control stalled there on two Painter Street events)
+            given.setdefault(f"beta[{i + 1}]", (BETA_FLOOR * float(building.beta[i]), math.inf))
+        problem = Problem.create(building, list(records), list(measured), names, given, noise, prior=chosen)
+        # the start is a fit of the whole records already (the closed form's): no warm-up fits on their first seconds,
+        # which are for starts far off; and the linear model's global search was the closed form's (grid or modes,
+        # then least squares), so that its FMU fit needs no restarts to tell a local minimum from model error
+        opts = replace(options or Options(), continuation=0.0)
+        if label == "linear":
+            opts = replace(opts, restarts=0)
         result = identify(problem, opts)
         explained = float(np.mean([ch.explained for ch in result.model_error.channels])) if \
             result.model_error.channels else 0.0
         tried.append({"start": label, "status": result.status.name.lower(), "explained": explained,
                       "simulations": result.simulations, "parameters": result.parameters})
-        key = (result.status in CONVERGED_STATUSES and not result.collapsed, explained)
+        # a fit stands when it converged and no stiffness or damping collapsed; a Bouc-Wen value flagged uncertain is
+        # reported as such but does not make the better fit a worse one
+        lost = [n for n in result.collapsed if n.split("[")[0] in ("k", "c")]
+        key = (result.status in CONVERGED_STATUSES and not lost, explained)
         if best is None or key > best_key:
             best, best_key, best_problem = result, key, problem
         # the hysteretic fit stands when it converged and explains at least what the linear closed form does
@@ -425,4 +448,5 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             break
     won = next(t["start"] for t in tried if t["parameters"] == best.parameters)
     info = dict(start.to_dict(), won=won, tried=tried)
-    return replace(best, start=info, simulations=sum(t["simulations"] for t in tried)), best_problem
+    return replace(best, start=info, simulations=sum(t["simulations"] for t in tried),
+                   wall_time=time.perf_counter() - t0), best_problem

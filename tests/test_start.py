@@ -4,15 +4,18 @@ the windows, the prior such a start allows, and a building file of masses alone.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from hysid import Building
+from hysid import Building, Options, el_centro
 from hysid.building import BuildingError, Masses, read_building_file
+from hysid.cli import main
 from hysid.departures import damping_matrix, natural_frequencies
 from hysid.problem import add_noise
 from hysid.simulator import Simulator
-from hysid.start import DATA_PRIOR, data_prior, from_modes, linear_response, linear_start
+from hysid.start import DATA_PRIOR, data_prior, from_modes, identify_from_data, linear_response, linear_start
 from hysid.synthetic import kanai_tajimi
 
 
@@ -107,3 +110,48 @@ def test_a_building_file_of_masses_alone(tmp_path):
     path.write_text("m = [1.0]\nk = [2.0]\n")
     with pytest.raises(BuildingError, match="missing"):
         read_building_file(path)
+
+
+def test_the_yielding_paper_case_from_its_masses_alone():
+    """The paper's building with the yielding isolator, noise-free: the start from the records reaches the truth
+    (13 parameters; n stays at the start's 2, the truth's), which a start 10-30 % off reaches too."""
+    truth = Building.yielding(5)
+    record = el_centro(4.0)
+    channels = [f"a[{i}]" for i in range(1, 6)]
+    with Simulator(5, outputs=channels) as sim:
+        response = sim.run(truth, record)
+    measured = {c: response[c].copy() for c in channels}
+    result, problem = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
+    assert result.start["won"] == "hysteretic" and result.converged
+    assert "n[1]" not in result.names
+    true = truth.parameters()
+    for name, value in result.parameters.items():
+        assert value == pytest.approx(true[name], rel=1e-6), name
+    assert result.simulations < 800
+
+
+def test_the_command_line_from_masses_alone(tmp_path, capsys):
+    w = 2 * np.pi * 3.0
+    truth = Building(m=[1.0], k=[w * w], c=[2 * 0.05 * w], alpha=[1.0], beta=[0.0], gamma=[0.0], n=[2.0])
+    record = kanai_tajimi(20.0, 0.01, np.random.default_rng(5), pga_g=0.1)
+    with Simulator(1) as sim:
+        a = sim.run(truth, record)["a[1]"]
+    a = a + 0.05 * np.std(a) * np.random.default_rng(6).standard_normal(a.size)
+    csv = tmp_path / "m.csv"
+    np.savetxt(csv, np.column_stack([record.t, record.ag, a]), delimiter=",", header="t,ag,a[1]", comments="")
+    (tmp_path / "mass.toml").write_text("m = [1.0]\n")
+    assert main(["modal", "--measured", str(csv), "--out", str(tmp_path / "modes.json")]) == 0
+    modes = json.loads((tmp_path / "modes.json").read_text())
+    assert modes["modes"][0]["frequency"] == pytest.approx(3.0, rel=0.005)
+    assert modes["modes"][0]["damping"] == pytest.approx(0.05, rel=0.1)
+    out = tmp_path / "r.json"
+    assert main(["identify", "--building", str(tmp_path / "mass.toml"), "--measured", str(csv), "--out", str(out),
+                 "--no-progress"]) == 0
+    found = json.loads(out.read_text())
+    assert found["start"]["source"] == "data" and found["start"]["won"] == "linear"
+    assert found["parameters"]["k[1]"] == pytest.approx(w * w, rel=0.01)
+    assert "the linear start won" in capsys.readouterr().out
+    # a prior centred on the records' own start is refused, naming why
+    assert main(["identify", "--building", str(tmp_path / "mass.toml"), "--measured", str(csv), "--prior", "0.3",
+                 "--out", str(out)]) == 2
+    assert "use the data twice" in capsys.readouterr().err
