@@ -274,7 +274,8 @@ def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]
     (k_sec / k = alpha + (1 - alpha) y / X beyond the knee); none where the frequency does not move."""
     windows = [(w, k) for k, est in enumerate(start.modal) for w in est.windows]
     if len(windows) < 3:
-        return _generic_hysteresis(start, measured)
+        return _generic_hysteresis(replace(start, notes=start.notes + [
+            "too few moving windows hold a stable mode to see whether the frequency moves"]), measured)
     amp = np.array([w.amplitude for w, _ in windows])
     freq = np.array([w.frequency for w, _ in windows])
     fstd = np.array([w.frequency_std for w, _ in windows])
@@ -285,9 +286,14 @@ def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]
     spread = float(np.hypot(np.median(fstd[weak]), fstd[strong][np.argmin(freq[strong])]))
     drop = 1.0 - f_strong / f_weak
     if drop < FREQUENCY_DROP or f_weak - f_strong < 3 * spread:
-        return replace(start, notes=start.notes + [
-            f"the first frequency does not move with the amplitude ({f_weak:.3g} Hz weak, {f_strong:.3g} Hz strong, "
-            f"a drop of {100 * drop:.1f} %): a linear start"])
+        still = (f"the first frequency does not move with the amplitude in the windows ({f_weak:.3g} Hz weak, "
+                 f"{f_strong:.3g} Hz strong, a drop of {100 * drop:.1f} %)")
+        if start.explained >= LINEAR_ENOUGH:
+            return replace(start, notes=start.notes + [still + ": a linear start"])
+        # a window's equivalent-linear frequency averages its cycles: an isolator that yields in a few peaks moves it
+        # little (2 % of 2 Hz for a drift 2.3 times the yield, measured), while the linear model's misfit shows it
+        return _generic_hysteresis(replace(start, notes=start.notes + [
+            still + f", but the linear model explains only {100 * start.explained:.1f} % of the records"]), measured)
     b = start.linear
     m = b.m
     k_weak = b.k.copy()
@@ -326,13 +332,16 @@ def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]
         f"isolation story, alpha {alpha:.2g}, yield about {1e3 * y:.2g} mm"])
 
 
+#: a linear start that explains at least this share of the records needs no Bouc-Wen candidate where the windows
+#: see the frequency stay
+LINEAR_ENOUGH = 0.95
 #: where the windows cannot tell whether the frequency moves: the Bouc-Wen story tried from the linear fit with this
 #: post-yield ratio and a yield at this share of the linear fit's peak drift (docs/real-records.md's start)
 GENERIC_ALPHA, GENERIC_YIELD = 0.5, 1 / 3
 
 
 def _generic_hysteresis(start: DataStart, measured: Sequence[dict[str, np.ndarray]]) -> DataStart:
-    """The hysteretic candidate where too few windows hold a stable mode: the linear fit's stiffness, alpha
+    """The hysteretic candidate where the windows cannot tell: the linear fit's stiffness, alpha
     GENERIC_ALPHA, a yield at GENERIC_YIELD of story 1's peak drift in the linear fit (to be kept only where it
     explains more than the linear one)."""
     b = start.linear
@@ -350,9 +359,8 @@ def _generic_hysteresis(start: DataStart, measured: Sequence[dict[str, np.ndarra
     hyst.validate()
     return replace(start, hysteretic=hyst, knee={"source": "generic", "alpha": GENERIC_ALPHA, "yield": y},
                    notes=start.notes + [
-                       "too few moving windows hold a stable mode to see whether the frequency moves: the Bouc-Wen "
-                       f"story is tried from the linear fit (alpha {GENERIC_ALPHA}, a yield of {1e3 * y:.2g} mm, a "
-                       "third of its peak drift) and kept only where it explains more"])
+                       f"the Bouc-Wen story is tried from the linear fit (alpha {GENERIC_ALPHA}, a yield of "
+                       f"{1e3 * y:.2g} mm, a third of its peak drift) and kept only where it explains more"])
 
 
 def replace_k(b: Building, k: np.ndarray) -> Building:

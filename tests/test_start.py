@@ -9,13 +9,22 @@ import json
 import numpy as np
 import pytest
 
-from hysid import Building, Options, el_centro
+from hysid import Building, GroundMotion, Options, el_centro
 from hysid.building import BuildingError, Masses, read_building_file
 from hysid.cli import main
 from hysid.departures import damping_matrix, natural_frequencies
 from hysid.problem import add_noise
 from hysid.simulator import Simulator
-from hysid.start import DATA_PRIOR, data_prior, from_modes, identify_from_data, linear_response, linear_start
+from hysid.start import (
+    DATA_PRIOR,
+    LINEAR_ENOUGH,
+    data_prior,
+    data_start,
+    from_modes,
+    identify_from_data,
+    linear_response,
+    linear_start,
+)
 from hysid.synthetic import kanai_tajimi
 
 
@@ -155,3 +164,22 @@ def test_the_command_line_from_masses_alone(tmp_path, capsys):
     assert main(["identify", "--building", str(tmp_path / "mass.toml"), "--measured", str(csv), "--prior", "0.3",
                  "--out", str(out)]) == 2
     assert "use the data twice" in capsys.readouterr().err
+
+
+def test_a_yielding_story_the_windows_miss_is_still_tried():
+    """One isolator story yielding at 1 cm under a record whose amplitude grows to a drift of 2.3 cm: the windows'
+    equivalent-linear frequency hardly moves (a few percent), the linear model explains under 95 %, so the Bouc-Wen
+    story is tried, and from the masses alone the fit reaches the truth (noise-free)."""
+    w, y = 2 * np.pi * 2.0, 0.01
+    truth = Building(m=[1.0], k=[w * w], c=[2 * 0.03 * w], alpha=[0.3], beta=[0.5 / y ** 2], gamma=[0.5 / y ** 2],
+                     n=[2.0])
+    base = kanai_tajimi(40.0, 0.01, np.random.default_rng(7), pga_g=0.3)
+    record = GroundMotion(base.ag * np.linspace(0.05, 1.0, base.ag.size) ** 2, 0.01, "growing")
+    with Simulator(1) as sim:
+        measured = {"a[1]": sim.run(truth, record)["a[1]"].copy()}
+    start = data_start(Masses(truth.m), [record], [measured])
+    assert start.hysteretic is not None and start.explained < LINEAR_ENOUGH
+    result, _ = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
+    assert result.start["won"] == "hysteretic" and result.converged
+    for name, value in result.parameters.items():
+        assert value == pytest.approx(truth.parameters()[name], rel=1e-4), name
