@@ -11,6 +11,7 @@ __version__ = "0.1.0"
 # data box's command line then does not pay for scipy and fmpy, which the fitting API needs.
 _EXPORTS = {
     "Building": "hysid.building", "BuildingError": "hysid.building", "load_building": "hysid.building",
+    "Masses": "hysid.building", "identify_modes": "hysid.modal", "identify_from_data": "hysid.start",
     "identify": "hysid.identification", "multistart": "hysid.identification",
     "Options": "hysid.options",
     "Prior": "hysid.problem", "Problem": "hysid.problem", "ProblemError": "hysid.problem",
@@ -23,18 +24,21 @@ _EXPORTS = {
 __all__ = [
     "Building", "BuildingError", "GroundMotion", "IdentificationResult", "Options", "Prior", "Problem", "ProblemError",
     "RecordError", "Response", "SimulationError", "Simulator", "Status", "el_centro", "identify", "load_building",
-    "load_record", "multistart", "parse_prior", "read_at2", "read_csv",
+    "load_record", "multistart", "parse_prior", "read_at2", "read_csv", "Masses", "identify_modes",
+    "identify_from_data",
 ]
 assert sorted(__all__) == sorted(_EXPORTS)  # one list of names: the two must not drift apart
 
 if TYPE_CHECKING:  # for type checkers and readers: the same names, eagerly
-    from hysid.building import Building, BuildingError, load_building
+    from hysid.building import Building, BuildingError, Masses, load_building
     from hysid.identification import identify, multistart
+    from hysid.modal import identify_modes
     from hysid.options import Options
     from hysid.problem import Prior, Problem, ProblemError, parse_prior
     from hysid.records import GroundMotion, RecordError, el_centro, load_record, read_at2, read_csv
     from hysid.result import IdentificationResult, Status
     from hysid.simulator import Response, SimulationError, Simulator
+    from hysid.start import identify_from_data
 
 
 def __getattr__(name: str) -> object:
