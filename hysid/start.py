@@ -38,6 +38,8 @@ FREQUENCY_DROP = 0.05
 #: alpha, the post-yield ratio, anywhere in (0, 1); n from a sharp (1) to a smooth (4) yield. k, c, beta and gamma,
 #: which set the structure's own scales, get none
 DATA_PRIOR = {"alpha": (0.5, 0.3), "n": (2.0, 1.0)}
+#: an isolator stiffer than this many times the linear fit's to give the weak windows' frequency: no knee is read
+ISOLATOR_REACH = 100.0
 #: the closed-form fit's effort: at most this many evaluations of its residual (each about 6 ms for 5 levels, 20 s)
 MAX_EVALUATIONS = 25
 #: the data start's lower bound of beta, as a share of the start's beta (= gamma)
@@ -256,6 +258,32 @@ def _first_frequency(m: np.ndarray, k: np.ndarray) -> float:
     return float(natural_frequencies(b)[0][0]) / (2 * np.pi)
 
 
+def _weak_part(start: DataStart, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
+               f_weak: float) -> Building:
+    """The linear model of the records' weak beginnings: the closed form fitted again on each record up to the end
+    of its first windows whose frequency is the weak one's (the structure at rest at the start, the isolator not yet
+    yielding), from the whole records' fit; the whole records' fit where no record begins weak for two windows."""
+    cut_records, cut_measured = [], []
+    for est, r, meas in zip(start.modal, records, measured):
+        end = None
+        for w in sorted(est.windows, key=lambda w: w.start):
+            if w.frequency < f_weak * (1 - FREQUENCY_DROP):
+                break
+            end = w.end
+        if end is None or end < 2 * est.window:
+            continue
+        n = min(r.ag.size, int(round(end / r.dt)) + 1)
+        cut_records.append(GroundMotion(r.ag[:n].copy(), r.dt, r.name, r.t0))
+        cut_measured.append({c: v[:n].copy() for c, v in meas.items()})
+    if not cut_records:
+        return start.linear
+    b = start.linear
+    k, c, _, _ = _fit_closed_form(b.m, b.k, b.c, cut_records, cut_measured)
+    out = b.copy()
+    out.k, out.c = k, c
+    return out
+
+
 def _isolator_for(m: np.ndarray, k: np.ndarray, frequency: float) -> float:
     """Story 1's stiffness that gives the building the first frequency `frequency` [Hz], the others as they are."""
     def gap(log_s: float) -> float:
@@ -268,7 +296,8 @@ def _isolator_for(m: np.ndarray, k: np.ndarray, frequency: float) -> float:
     return float(k[0] * math.exp(optimize.brentq(gap, lo, hi, xtol=1e-10)))
 
 
-def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]) -> DataStart:
+def hysteretic_start(start: DataStart, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
+                     ) -> DataStart:
     """The Bouc-Wen isolation story (level 1) from the moving windows: k from the weak windows, the post-yield ratio
     and the yield displacement from the secant stiffness against the story's drift amplitude
     (k_sec / k = alpha + (1 - alpha) y / X beyond the knee); none where the frequency does not move."""
@@ -294,10 +323,16 @@ def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]
         # little (2 % of 2 Hz for a drift 2.3 times the yield, measured), while the linear model's misfit shows it
         return _generic_hysteresis(replace(start, notes=start.notes + [
             still + f", but the linear model explains only {100 * start.explained:.1f} % of the records"]), measured)
-    b = start.linear
+    b = _weak_part(start, records, measured, f_weak)
     m = b.m
     k_weak = b.k.copy()
     k_weak[0] = _isolator_for(m, b.k, f_weak)
+    if not k_weak[0] < ISOLATOR_REACH * b.k[0]:
+        # the other stories as fitted cannot give the weak frequency with any isolator (the linear fit is poor where
+        # the isolator yields far): no knee to read, the generic candidate
+        return _generic_hysteresis(replace(start, notes=start.notes + [
+            f"the first frequency falls from {f_weak:.3g} Hz (weak windows) to {f_strong:.3g} Hz (strong), but the "
+            "linear fit's upper stories cannot give the weak frequency with any isolator"]), measured)
     shape = natural_frequencies(replace_k(b, k_weak))[1][:, 0]
     points = []
     for (w, rec), f in zip(windows, freq):
@@ -323,7 +358,8 @@ def hysteretic_start(start: DataStart, measured: Sequence[dict[str, np.ndarray]]
     # the linear fit's damping holds the hysteresis' dissipation: the weak windows' damping is the viscous part
     z_weak = float(np.median([w.damping for w, _ in (windows[i] for i in weak)]))
     z_lin = start.modal[0].modes[0].damping if start.modal[0].modes else z_weak
-    hyst.c *= float(np.clip(z_weak / max(z_lin, 1e-6), 0.2, 1.0))
+    if b is start.linear:  # a fit of the weak beginning has the viscous damping already
+        hyst.c *= float(np.clip(z_weak / max(z_lin, 1e-6), 0.2, 1.0))
     hyst.validate()
     knee = {"frequency_weak_hz": f_weak, "frequency_strong_hz": f_strong, "k_weak": float(k_weak[0]),
             "alpha": alpha, "yield": y, "points": [[float(p), float(r)] for p, r in points]}
@@ -373,7 +409,7 @@ def replace_k(b: Building, k: np.ndarray) -> Building:
 def data_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
                ) -> DataStart:
     """The linear start and, where the first frequency moves with the amplitude, the hysteretic one."""
-    return hysteretic_start(linear_start(masses, records, measured), measured)
+    return hysteretic_start(linear_start(masses, records, measured), records, measured)
 
 
 def data_prior(names: Sequence[str]) -> Prior:

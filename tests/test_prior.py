@@ -24,13 +24,15 @@ class LinearModel:
         self.H, self.nc, self.simulations = H, channels, 0
 
     def view(self, problem):
+        self.problem = problem
         return self
 
     def simulate(self, values):
         self.simulations += len(self.H)
         return [(H @ values).reshape(-1, nc) for H, nc in zip(self.H, self.nc)]
 
-    def sensitivities(self, values, base, scale, lo, hi, method="forward", rel_step=None):
+    def sensitivities(self, values, base, method="forward", rel_step=None, *, scale=None, bounds=None):
+        scale = self.problem.scale if scale is None else scale
         return np.vstack(self.H) * scale  # exact: d y / d (value / scale)
 
 
