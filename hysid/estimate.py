@@ -72,6 +72,8 @@ class Estimate:
     predictive_std: dict[str, float] = field(default_factory=dict)  # of the next record's own estimate
     learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
     restarted: str | None = None  # why the change test started afresh at this record
+    modal: dict[str, Any] | None = None  # the record's linear modal estimate (hysid.modal.ModalEstimate.to_dict)
+    start: dict[str, Any] | None = None  # where the model came from when it was drawn from the records (hysid.start)
     fit_parameters: dict[str, float] | None = None  # where the values are mu's posterior: this record's fit
     fit_std: dict[str, float | None] | None = None
     previous_estimate: int | None = None  # the id of the structure's estimate before this one

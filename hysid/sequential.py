@@ -214,6 +214,9 @@ class Posterior:
     dropped: dict[str, list[str]] = field(default_factory=dict)  # record -> channels left out of its fits
     faulty: dict[str, dict] = field(default_factory=dict)  # channel -> {"since": record, "fault": kind}: left out
     channels: list[str] | None = None  # the channels the latest folded record was fitted with
+    # a structure given by its masses alone: the record its model was drawn from and that model, {"record",
+    # "building"} (Building.to_dict: the start of every record's fit, the values of what is not identified)
+    start: dict | None = None
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
@@ -239,7 +242,7 @@ class Posterior:
                 "cusum": self.cusum, "reopen": self.reopen, "block": self.block, "base_mean": arr(self.base_mean),
                 "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean), "fit_cov": arr(self.fit_cov),
                 "evidence": self.evidence, "variability": self.variability, "dropped": self.dropped,
-                "faulty": self.faulty, "channels": self.channels}
+                "faulty": self.faulty, "channels": self.channels, "start": self.start}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -251,7 +254,7 @@ class Posterior:
                    arr("base_mean"), arr("base_cov"), list(data.get("block", [])), arr("fit_mean"), arr("fit_cov"),
                    {k: [list(e) for e in v] for k, v in data.get("evidence", {}).items()},
                    dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
-                   {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"))
+                   {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"))
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -472,7 +475,8 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     kept = {r: v for r, v in (posterior.dropped if posterior else {}).items() if r in pending}
     return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
                      pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}, kept,
-                     dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None), alarms
+                     dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None,
+                     posterior.start if posterior else None), alarms
 
 
 @dataclass
@@ -550,9 +554,9 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
 
     The record is fitted stacked with the records of the current block (`earlier`, the observations of
     posterior.block, in order), with the base posterior inflated by the forgetting as the prior (the initial
-    prior for the first block), starting at the latest estimate. Its own estimate of each parameter (the
-    fit divided by the one before it) is evidence of the record-to-record variability T; the posterior of
-    mu is the base times the block's information deflated by T.
+    prior for the first block), starting at the latest estimate (at the building's values for the first record).
+    Its own estimate of each parameter (the fit divided by the one before it) is evidence of the record-to-record
+    variability T; the posterior of mu is the base times the block's information deflated by T.
 
     A record that does not fit with its block (while the structure's records were white: its residual is
     not; under model error: the fit does not converge, or its own estimate lies more than CONSISTENT_Z
@@ -569,7 +573,9 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     prior = initial_prior if posterior is None else posterior.base_prior(settings.forgetting, initial_prior,
                                                                          len(pending) + 1)
     against = initial_prior if posterior is None else posterior.prior(settings.forgetting, initial_prior)
-    start = building if against is None else building.with_values(dict(zip(names, map(float, against.mean))))
+    # the first record starts at the building (the initial guesses, on which a config's prior is centred; a prior
+    # drawn without the records, hysid.start.data_prior, is centred elsewhere or nowhere), later ones at the posterior
+    start = building if posterior is None else building.with_values(dict(zip(names, map(float, against.mean))))
     # the block's records without the channels their own checks left out
     earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
     current = observation

@@ -445,6 +445,18 @@ def fitted_parameters(building: Building) -> list[str]:
     return [n for n in default_parameters(building) if not n.startswith("n[")]
 
 
+def data_bounds(building: Building, bounds: dict | None = None) -> dict[str, tuple[float, float]]:
+    """The bounds of a fit from the data start: the user's, of the parameters it identifies, and beta at least
+    BETA_FLOOR of its start where the user gives none (beta = 0 leaves the Bouc-Wen law no margin against an
+    overshoot past its saturation: the unloading branch runs away, and the FMU's step control stalled there on two
+    Painter Street events)."""
+    names = fitted_parameters(building)
+    given = {n: b for n, b in (bounds or {}).items() if n in names}
+    for i in building.nonlinear_stories():
+        given.setdefault(f"beta[{i + 1}]", (BETA_FLOOR * float(building.beta[i]), math.inf))
+    return given
+
+
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
@@ -464,12 +476,8 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     for label, building in candidates:
         names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
-        given = {n: b for n, b in (bounds or {}).items() if n in names}
-        for i in building.nonlinear_stories():
-            # beta = 0 leaves the Bouc-Wen law no margin against an overshoot past its saturation (the unloading
-            # branch then runs away: the FMU's step control stalled there on two Painter Street events)
-            given.setdefault(f"beta[{i + 1}]", (BETA_FLOOR * float(building.beta[i]), math.inf))
-        problem = Problem.create(building, list(records), list(measured), names, given, noise, prior=chosen)
+        problem = Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds),
+                                 noise, prior=chosen)
         # the start is a fit of the whole records already (the closed form's): no warm-up fits on their first seconds,
         # which are for starts far off; and the linear model's global search was the closed form's (grid or modes,
         # then least squares), so that its FMU fit needs no restarts to tell a local minimum from model error

@@ -62,13 +62,17 @@ def _client_command(command):
 
 
 def cmd_configure(args: argparse.Namespace) -> int:
-    from hysid.building import load_building
+    from hysid.building import Masses, load_building, read_building_file
     from hysid.problem import default_parameters, parse_bounds, parse_noise
-    building = load_building(args.building)
+    # a building file of the masses alone: the service draws the model from the structure's first record
+    building = read_building_file(args.building) if args.building else load_building(None)
+    masses = isinstance(building, Masses)
     measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
         [f"a[{i + 1}]" for i in range(building.levels)]
-    identify = [c.strip() for c in args.identify.split(",")] if args.identify else default_parameters(building)
-    config = {"building": building.to_dict(), "identify": identify, "measured": measured,
+    identify = [c.strip() for c in args.identify.split(",")] if args.identify else \
+        [] if masses else default_parameters(building)
+    config = {"building": {"m": building.m.tolist()} if masses else building.to_dict(), "identify": identify,
+              "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
     for name in ("prior", "forgetting", "alert_rate", "block", "input", "noise_model"):
         if getattr(args, name) is not None:
@@ -348,7 +352,8 @@ def add_commands(sub) -> None:
 
     cf = sub.add_parser("configure", help="register or update a structure with the service")
     cf.add_argument("structure")
-    cf.add_argument("--building", help="building TOML (initial guesses; default the paper's)")
+    cf.add_argument("--building", help="building TOML (initial guesses; default the paper's; m = [...] alone: the "
+                                       "model is drawn from the first record)")
     cf.add_argument("--identify", help="parameters by FMU name (default: every k and c, and the Bouc-Wen "
                                        "parameters of the nonlinear stories)")
     cf.add_argument("--measured", help="measured channels (default a[1..N])")

@@ -125,11 +125,13 @@ class Client:
             st.send(i for i in range(st.count) if not (skip and i in skip))
             return st.receipt(receipt_timeout if receipt_timeout is not None else self.timeout, linger)
 
-    def watch(self, structure: str, callback: Callable[[str, dict], None]):
-        """Call callback(kind, payload) for every estimate and alert published for `structure`;
-        returns the subscribers (undeclare them, or close the client, to stop)."""
+    def watch(self, structure: str, callback: Callable[[str, dict], None],
+              kinds: tuple[str, ...] = ("estimate", "alert")):
+        """Call callback(kind, payload) for every publication of these kinds for `structure` (estimate, alert,
+        modal: each record's modal estimate); returns the subscribers (undeclare them, or close the client, to
+        stop)."""
         subs = []
-        for kind in ("estimate", "alert"):
+        for kind in kinds:
             def handler(sample, kind=kind):
                 callback(kind, json.loads(sample.payload.to_bytes()))
             subs.append(self.session.declare_subscriber(key(structure, kind), handler))

@@ -12,7 +12,7 @@ import threading
 import time
 from multiprocessing.connection import Connection
 
-from hysid_service.jobs import Job, JobResult
+from hysid_service.jobs import Job, JobResult, ModalJob
 from hysid_service.store import Claim, Store, StoreError
 from hysid_service.worker import READY
 
@@ -24,19 +24,34 @@ class JobFailed(RuntimeError):
 
 
 class WorkerProcess:
-    """One identification worker (`python -m hysid_service.worker`) and its two pipes."""
+    """One worker (`python -m hysid_service.worker`, or the modal worker's module) and its two pipes."""
 
-    def __init__(self) -> None:
+    def __init__(self, module: str = "hysid_service.worker") -> None:
         job_r, job_w = os.pipe()
         res_r, res_w = os.pipe()
-        # started from the dispatch thread that owns it: PR_SET_PDEATHSIG follows that thread
-        self.proc = subprocess.Popen([sys.executable, "-m", "hysid_service.worker", str(os.getpid()), str(job_r),
-                                      str(res_w)], pass_fds=(job_r, res_w), stdin=subprocess.DEVNULL)
+        # started from the thread that owns it (a dispatch slot, the modal thread): PR_SET_PDEATHSIG follows it
+        self.proc = subprocess.Popen([sys.executable, "-m", module, str(os.getpid()), str(job_r), str(res_w)],
+                                     pass_fds=(job_r, res_w), stdin=subprocess.DEVNULL)
         os.close(job_r)
         os.close(res_w)
         self.jobs, self.results = Connection(job_w, readable=False), Connection(res_r, writable=False)
 
-    def run(self, job: Job, budget: float, cancel: threading.Event) -> JobResult | None:
+    def wait_ready(self, timeout: float, niceness: int = 0) -> bool:
+        """Wait up to `timeout` s for the worker's imports to end (before its first job); then, with `niceness` > 0,
+        lower its CPU priority (the modal worker's: it takes what the identification and ingest leave, its imports
+        having run at full speed)."""
+        try:
+            ready = self.results.poll(timeout) and self.results.recv() == READY
+        except (EOFError, OSError):
+            return False
+        if ready and niceness:
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, niceness)
+            except OSError as exc:  # not allowed here: it runs at the service's priority
+                log.warning("worker %d keeps the service's priority: %s", self.proc.pid, exc)
+        return ready
+
+    def run(self, job: Job | ModalJob, budget: float, cancel: threading.Event) -> JobResult | tuple | None:
         """Send a job and wait for its result: JobFailed with the reason when the worker dies or the budget
         runs out (the worker is then ended); None when `cancel` is set first (the worker is ended too: its
         job is no longer this instance's)."""

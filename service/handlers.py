@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
+from hysid.building import BuildingError
 from hysid_service.exports import KINDS
-from hysid_service.payloads import Config, parse_config
+from hysid_service.payloads import Config, model_building, parse_config
 from hysid_service.schema import SchemaError, dumps, parse_json, structure_of
 from hysid_service.store import StoreError
 
@@ -186,7 +187,8 @@ class Handlers:
                 "last_error": svc.store.last_error(s), "limits": svc.limits.to_json(),
                 "gaps": [{"record_id": r["record_id"], "error": r["error"]}
                          for r in svc.store.records(s, n, status="gap")],
-                "alerts": svc.store.alerts(s, n), "posterior": self._posterior_summary(s)}
+                "alerts": svc.store.alerts(s, n), "posterior": self._posterior_summary(s),
+                "modal": svc.pipeline.modal.status()}
 
     def _posterior_summary(self, s: str) -> dict | None:
         post = self.svc.store.posterior(s)
@@ -200,7 +202,11 @@ class Handlers:
         kind = str(query.key_expr).rsplit("/", 1)[-1]
         assert kind in KINDS, kind
         est = self.svc.store.latest_estimate(s)
-        building = cfg.building.with_values(est["parameters"]) if est else cfg.building
+        try:
+            building = model_building(cfg.to_json(), est)
+        except BuildingError as exc:  # masses alone and no estimate yet: no model to export
+            raise SchemaError(f"no model of {s!r} to export yet: {exc}", "not_found") from None
+        building = building.with_values(est["parameters"]) if est else building
         enc = zenoh.Encoding("application/octet-stream") if kind == "fmu" else zenoh.Encoding.TEXT_PLAIN
 
         def reply(data: bytes) -> None:

@@ -1,6 +1,6 @@
-"""Identification jobs: a Job (a structure's config, its next record, what its earlier records left) in,
-a JobResult (the estimate and the new posterior, or the reason there is none) out; run in the worker
-processes, so both cross the process boundary (pickled)."""
+"""The worker processes' jobs: a Job (a structure's config, its next record, what its earlier records left) in,
+a JobResult (the estimate and the new posterior, or the reason there is none) out; or a ModalJob (a record) in,
+its modal estimate out. Run in the worker processes (run_job), so they cross the process boundary (pickled)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,12 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 
+from hysid.building import Building
 from hysid.estimate import Estimate
-from hysid.sequential import Observation, Posterior, update
+from hysid.modal import ModalError, identify_modes
+from hysid.sequential import MonitorSettings, Observation, Posterior, update
 from hysid.simulator import Simulator
+from hysid.start import data_bounds, data_prior, data_start, fitted_parameters
 from hysid_service.payloads import Config, Record
 
 #: FMUs kept loaded per (levels, channels); the least recently used beyond this many is closed
@@ -43,6 +46,31 @@ class JobResult:
     error: str | None = None
 
 
+@dataclass
+class ModalJob:
+    """A record whose modal estimate is to be published (hysid_service.modal)."""
+
+    record: Record
+
+
+def record_modal(record: Record) -> tuple[dict | None, str | None]:
+    """The record's modal estimate from its ground and its absolute accelerations a[i] (ModalEstimate.to_dict),
+    or None and why there is none."""
+    channels = {c: v for c, v in record.channels.items() if c.startswith("a[")}
+    if not channels:
+        return None, (f"no absolute acceleration a[i] among the record's channels "
+                      f"({', '.join(sorted(record.channels))}): no modal estimate")
+    try:
+        return identify_modes(record.ag, channels, record.dt).to_dict(), None
+    except ModalError as exc:
+        return None, f"no modal estimate: {exc}"
+
+
+def run_job(job: Job | ModalJob) -> JobResult | tuple[dict | None, str | None]:
+    """What a worker process does with a job: fold the record (run_identification), or its modal estimate."""
+    return record_modal(job.record) if isinstance(job, ModalJob) else run_identification(job)
+
+
 def simulator(levels: int, channels: list[str]) -> Simulator:
     """A loaded FMU for this size and these outputs, reused across jobs (a bounded LRU cache)."""
     key = (levels, tuple(channels))
@@ -56,24 +84,69 @@ def simulator(levels: int, channels: list[str]) -> Simulator:
     return sim
 
 
+#: what a structure of masses alone remembers in its posterior of the start drawn from its first record
+KEPT = ("source", "record", "building")
+
+
+@dataclass
+class StructureModel:
+    """What a record is folded with: the building (the first fit's start and the values not identified), the
+    parameters, the settings (their prior and bounds), and with masses alone where the model came from."""
+
+    building: Building
+    names: list[str]
+    settings: MonitorSettings
+    start: dict | None = None  # the estimate's `start`: the data start (drawn now) or what the posterior kept of it
+    modal: dict | None = None  # the record's modal estimate, where drawing the start made it
+
+
+def structure_model(config: Config, posterior: Posterior | None, observation: Observation) -> StructureModel:
+    """The config's building and parameters; with masses alone the model the structure's first record chose (kept in
+    its posterior), or, with no posterior yet, one drawn from this record (hysid.start.data_start: the hysteretic
+    start where the records show a yielding story, else the linear), the parameters a fit from such a start
+    identifies (hysid.start.fitted_parameters: every k and c, alpha, beta, gamma of the hysteretic story) and the
+    prior it allows (hysid.start.data_prior)."""
+    if not config.from_records:
+        return StructureModel(config.building, config.identify, config.settings)
+    modal = None
+    if posterior is not None and posterior.start is not None:
+        start = dict(posterior.start)
+        building = Building.from_dict(start["building"])
+    else:
+        drawn = data_start(config.building, [observation.record], [observation.measured])
+        building = drawn.hysteretic or drawn.linear
+        modal = drawn.modal[0].to_dict()  # the estimate's own `modal`: not repeated in its start
+        start = dict({k: v for k, v in drawn.to_dict().items() if k != "modal"}, record=observation.record_id,
+                     building=building.to_dict())
+    names = fitted_parameters(building)
+    settings = replace(config.settings, prior=data_prior(names), bounds=data_bounds(building, config.bounds))
+    return StructureModel(building, names, settings, start, modal)
+
+
 def run_identification(job: Job) -> JobResult:
     """Fold one record of a structure into its posterior (hysid.sequential.update): the record is fitted
     with the current posterior (inflated by the config's forgetting) as its prior, stacked with the
-    records of the current block."""
+    records of the current block; the estimate carries the record's modal estimate."""
     t0 = time.perf_counter()
     config, record = job.config, job.record
     posterior = Posterior.from_dict(job.posterior) if job.posterior else None
-    if posterior is not None and posterior.names != config.identify:
+    observation = Observation(record.record_id, record.ground_motion(), record.channels)
+    model = structure_model(config, posterior, observation)
+    if posterior is not None and posterior.names != model.names:
         posterior = None  # a posterior of other parameters (an older config): start afresh
     earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
     # the service's step limit bounds each simulation of the job too, not only the record's admission
-    settings = replace(config.settings, options=replace(config.settings.options, max_steps=job.max_steps))
-    threshold = settings.threshold(config.identify)
-    sim = simulator(config.building.levels, config.measured)
-    observation = Observation(record.record_id, record.ground_motion(), record.channels)
-    up = update(config.building, config.identify, settings, posterior, observation, earlier, sim)
+    settings = replace(model.settings, options=replace(model.settings.options, max_steps=job.max_steps))
+    threshold = settings.threshold(model.names)
+    sim = simulator(model.building.levels, config.measured)
+    up = update(model.building, model.names, settings, posterior, observation, earlier, sim)
     if up.result is None:
         return JobResult(error=up.error)
-    timing = {"identify_s": up.result.wall_time, "job_s": time.perf_counter() - t0}
-    estimate = Estimate.from_update(up, threshold, config.alert_rate, job.previous_estimate, timing)
+    t1 = time.perf_counter()
+    modal = model.modal if model.modal is not None else record_modal(record)[0]
+    timing = {"identify_s": up.result.wall_time, "modal_s": time.perf_counter() - t1, "job_s": time.perf_counter() - t0}
+    if model.start is not None and up.posterior is not None and up.folded:
+        up.posterior.start = {k: model.start[k] for k in KEPT}  # every later record is folded with this model
+    estimate = replace(Estimate.from_update(up, threshold, config.alert_rate, job.previous_estimate, timing),
+                       modal=modal, start=model.start)
     return JobResult(estimate, up.posterior.to_dict() if up.posterior and up.folded else None)

@@ -10,7 +10,7 @@ from functools import cache
 
 import numpy as np
 
-from hysid.building import OUTPUT_ARRAYS, Building, BuildingError, parse_name
+from hysid.building import OUTPUT_ARRAYS, Building, BuildingError, Masses, parse_name
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, ProblemError, parse_prior
@@ -31,11 +31,16 @@ def default_hmax() -> float:
     return config_number("DEFAULT_HMAX")
 
 
+#: the parameter arrays a config of masses alone may bound: those a start drawn from the records identifies
+DRAWN_ARRAYS = ("k", "c", "alpha", "beta", "gamma", "n")
+
+
 @dataclass
 class Config:
-    """A structure's registration: building (initial guesses), what to identify from which channels."""
+    """A structure's registration: building (initial guesses, or the masses alone: the model drawn from the first
+    record), what to identify (empty with masses alone: chosen at the first record) from which channels."""
 
-    building: Building
+    building: Building | Masses
     identify: list[str]
     measured: list[str]
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -49,6 +54,11 @@ class Config:
     noise_model: str = DEFAULT_NOISE_MODEL
 
     @property
+    def from_records(self) -> bool:
+        """Whether the config gives the masses alone: the model and its prior are drawn from the first record."""
+        return isinstance(self.building, Masses)
+
+    @property
     def settings(self) -> MonitorSettings:
         """How the structure is followed record by record (hysid.sequential.MonitorSettings)."""
         return MonitorSettings(prior=self.prior, forgetting=self.forgetting, alert_rate=self.alert_rate,
@@ -56,16 +66,22 @@ class Config:
                                noise=self.noise, options=Options(lambda_rule=self.lambda_rule))
 
     def to_json(self) -> dict:
-        """The config as stored and served (an infinite bound is null)."""
-        return {"schema": SCHEMA_VERSION, "building": self.building.to_dict(), "identify": self.identify,
-                "measured": self.measured,
-                "bounds": {k: [v if math.isfinite(v) else None for v in b] for k, b in self.bounds.items()},
-                "noise": self.noise, "lambda": self.lambda_rule, "prior": self.prior, "forgetting": self.forgetting,
-                "alert_rate": self.alert_rate, "block": self.block, "input": self.input,
-                "noise_model": self.noise_model}
+        """The config as stored and served (an infinite bound is null; no prior with masses alone: it is drawn)."""
+        building = {"m": self.building.m.tolist()} if self.from_records else self.building.to_dict()
+        out = {"schema": SCHEMA_VERSION, "building": building, "identify": self.identify, "measured": self.measured,
+               "bounds": {k: [v if math.isfinite(v) else None for v in b] for k, b in self.bounds.items()},
+               "noise": self.noise, "lambda": self.lambda_rule, "prior": self.prior, "forgetting": self.forgetting,
+               "alert_rate": self.alert_rate, "block": self.block, "input": self.input,
+               "noise_model": self.noise_model}
+        if self.from_records:
+            del out["prior"]
+        return out
 
     def initial_prior(self) -> Prior | None:
-        """The structure's prior before any record: centred on the building's values."""
+        """The structure's prior before any record: centred on the building's values (None with masses alone:
+        hysid.start.data_prior of the parameters the first record chooses)."""
+        if self.from_records:
+            return None
         values = np.array([self.building.parameters()[n] for n in self.identify])
         return parse_prior(self.prior, self.identify, values)
 
@@ -73,7 +89,7 @@ class Config:
         """What a posterior depends on (building, names, bounds, prior): a config that changes it starts
         the structure's history afresh; forgetting, alert rate, block, input and noise model do not."""
         j = self.to_json()
-        return json.dumps({k: j[k] for k in ("building", "identify", "measured", "bounds", "noise", "prior")},
+        return json.dumps({k: j.get(k) for k in ("building", "identify", "measured", "bounds", "noise", "prior")},
                           sort_keys=True)
 
 
@@ -87,16 +103,18 @@ def parse_config(data, limits: Limits) -> Config:
         raise limit_error(f"config: a building of {levels} levels", "max_levels", limits.max_levels)
     if len(data["measured"]) > limits.max_channels:
         raise limit_error(f"config: {len(data['measured'])} measured channels", "max_channels", limits.max_channels)
+    masses = set(b) == {"m"}
     try:
-        building = Building.from_dict(b)
+        building = Masses(np.asarray(b["m"], float)) if masses else Building.from_dict(b)
+        stand_in = _stand_in(building) if masses else building  # the masses checked as the model checks them
     except BuildingError as exc:
         raise SchemaError(f"config: building: {exc}") from None
     # null is an unbounded side: JSON has no infinity
     bounds = {k: (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
               for k, (lo, hi) in (data.get("bounds") or {}).items()}
     noise = {k: float(v) for k, v in (data.get("noise") or {}).items()}
-    cfg = Config(building, list(data["identify"]), list(data["measured"]), bounds, noise,
-                 data.get("lambda", "lcurve"), data.get("prior", DEFAULT_PRIOR),
+    cfg = Config(building, list(data.get("identify") or []), list(data["measured"]), bounds, noise,
+                 data.get("lambda", "lcurve"), None if masses else data.get("prior", DEFAULT_PRIOR),
                  float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
                  int(data.get("block", BLOCK)), data.get("input", "cubic"),
                  data.get("noise_model", DEFAULT_NOISE_MODEL))
@@ -104,11 +122,54 @@ def parse_config(data, limits: Limits) -> Config:
     try:
         for name in cfg.measured:
             parse_name(name, building.levels, OUTPUT_ARRAYS)
-        Problem.create(building, dummy, {c: np.ones(3) for c in cfg.measured}, cfg.identify, cfg.bounds,
-                       cfg.noise or None, prior=cfg.prior)
+        if masses:
+            _check_from_records(data, cfg)
+        # the channels and noise levels (and for a full building the names, bounds and prior) as an identification
+        # checks them; with masses alone the parameters are chosen at the first record
+        Problem.create(stand_in, dummy, {c: np.ones(3) for c in cfg.measured}, ["k[1]"] if masses else cfg.identify,
+                       None if masses else cfg.bounds, cfg.noise or None, prior=None if masses else cfg.prior)
     except (BuildingError, ProblemError) as exc:
         raise SchemaError(f"config: {exc}") from None
     return cfg
+
+
+def model_building(config: dict, estimate: dict | None) -> Building:
+    """The building whose values a structure's estimates are: the config's (`config` as to_json gives it), or with
+    masses alone the one drawn from the first record, which every estimate's `start` carries; BuildingError before
+    the first estimate of masses alone."""
+    if set(config["building"]) != {"m"}:
+        return Building.from_dict(config["building"])
+    drawn = ((estimate or {}).get("start") or {}).get("building")
+    if drawn is None:
+        raise BuildingError("the structure's config gives the masses alone: its model is drawn from its first "
+                            "record, and no estimate has one yet")
+    return Building.from_dict(drawn)
+
+
+def _stand_in(masses: Masses) -> Building:
+    """A linear building of these masses, for the checks that need a whole one (the model refuses bad masses)."""
+    ones = np.ones(masses.levels)
+    return Building(m=masses.m, k=ones, c=ones, alpha=ones, beta=0 * ones, gamma=0 * ones, n=ones)
+
+
+def _check_from_records(data: dict, cfg: Config) -> None:
+    """What a config of masses alone may say: the start drawn from the records needs absolute accelerations
+    a[i] and chooses the parameters and the prior itself; bounds name parameters it may choose."""
+    if cfg.identify:
+        raise SchemaError("config.building: the masses alone draw the model from the records, which choose the "
+                          "parameters: leave identify out (or empty), or give every parameter array")
+    if "prior" in data:
+        raise SchemaError("config.prior: the masses alone draw the start from the records, whose prior is fixed "
+                          "(none on k, c, beta, gamma; alpha 0.5 +- 0.3, n 2 +- 1): leave prior out, or give every "
+                          "parameter array")
+    others = [c for c in cfg.measured if not c.startswith("a[")]
+    if others:
+        raise SchemaError(f"config.measured: the masses alone draw the model from absolute accelerations a[i] "
+                          f"only, not {others}")
+    for name, (lo, hi) in cfg.bounds.items():
+        parse_name(name, cfg.building.levels, DRAWN_ARRAYS)
+        if not lo < hi:
+            raise SchemaError(f"config.bounds: {name} needs lower < upper, got [{lo:g}, {hi:g}]")
 
 
 @dataclass

@@ -3,7 +3,8 @@
 1. In: the ingest query's callback (or a streamed record once its chunks are in, hysid_service.streams)
    validates the record, applies the rate limit, and `admit` commits it with its structure's next
    sequence number (arrival order) unless the backlog is full; the reply acknowledges what is committed.
-   Ingest never waits for identification: the backlog lives in the database.
+   Ingest never waits for identification: the backlog lives in the database. A record committed is handed
+   to the modal queue (hysid_service.modal), whose thread publishes its linear modal estimate.
 2. Claim: each worker slot (a thread and its worker process) claims, in the database, the structure whose
    next unfolded record is the oldest among those no one holds; the claim leases it (an epoch, renewed by
    the heartbeat) and first publishes whatever estimates a dead instance committed and never published.
@@ -29,6 +30,7 @@ from hysid_service.alerts import alert_payloads
 from hysid_service.configs import Configs
 from hysid_service.dispatch import Heartbeat, JobFailed, WorkerProcess
 from hysid_service.jobs import Job, JobResult
+from hysid_service.modal import ModalPublisher
 from hysid_service.payloads import Record, parse_record
 from hysid_service.schema import Limits, SchemaError, dumps, key, parse_json
 from hysid_service.store import LEASE, Claim, Fenced, Store, StoreError
@@ -65,6 +67,7 @@ class Pipeline:
         self.store, self.configs, self.limits, self.publisher = store, configs, limits, publisher
         self.instance, self.queue_size, self.lease, self.poll = instance, queue_size, lease, poll
         self.rate = RateLimiter(limits)
+        self.modal = ModalPublisher(publisher.put, limits.modal_queue)
         self.heartbeat = Heartbeat(store, lease)
         self.stop = threading.Event()
         self.workers: list[WorkerProcess | None] = [None] * max(1, workers)
@@ -87,11 +90,14 @@ class Pipeline:
         if status == "full":
             raise SchemaError(f"identification queue is full (limit queue_size = {self.queue_size} jobs); the record "
                               "was not stored, send it again later", "queue_full", ("queue_size", self.queue_size))
+        if status == "stored":
+            self.modal.submit(structure, record)
         return {"ok": True, "record_id": record.record_id, "status": status}
 
     # ------------------------------------------------------------------------------------------ 2. claim
     def start(self) -> None:
         self.heartbeat.start()
+        self.modal.start()
         for t in self._threads:
             t.start()
 
@@ -202,6 +208,7 @@ class Pipeline:
         log.info("%s/%s: estimate %d, %s, %d FMU runs, %.2f s%s", s, rid, eid, est.status_name or
                  ("converged" if est.converged else "not converged"), est.simulations, est.wall_time,
                  f", {len(alerts)} alert(s)" if alerts else "")
+        self.modal.settle(s, rid)  # the record's modal estimate, in the making, goes out first
         return [self.publish(est.committed(s, eid, created), alerts)]
 
     def _commit(self, claim: Claim, est: Estimate, posterior: dict | None, alerts: list[dict],
@@ -235,6 +242,7 @@ class Pipeline:
         """Abandon running jobs (their records wait for the next claim) and end every worker."""
         self.stop.set()
         self.heartbeat.cancel_all()
+        self.modal.close()
         for t in self._threads:
             t.join(timeout)
         for w in self.workers:

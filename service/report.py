@@ -18,7 +18,7 @@ from hysid_service.report_html import render, render_index, utc
 from hysid_service.schema import STRUCTURE, STRUCTURES, key
 
 #: the figures of a structure's page (PNG files of these names), in page order
-FIGURES = ("sequence", "cusum", "fit", "hysteresis")
+FIGURES = ("sequence", "modal", "cusum", "fit", "hysteresis")
 _DURATION = re.compile(r"^(\d+(?:\.\d+)?)\s*([smhdw])$")
 _SECONDS = {"s": 1, "m": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
 
@@ -199,6 +199,16 @@ def x_values(snap: Snapshot, by: str) -> tuple[np.ndarray, str]:
         "record (arrival order)"
 
 
+def record_x(snap: Snapshot, by: str) -> tuple[np.ndarray, str]:
+    """Each estimate's new record on the x axis: the time it was received (epoch s; the estimate's own where the
+    listing lacks the record), or its number in arrival order."""
+    if by != "time":
+        return x_values(snap, by)
+    received = {r["record_id"]: r.get("received") for r in snap.records}
+    return np.array([received.get(e.record_ids[-1]) or e.created for e in snap.estimates], float), \
+        "record received (UTC)"
+
+
 def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
     where = {e.id: xi for e, xi in zip(snap.estimates, x)}
     return [dict(a, x=where[a["estimate_id"]]) for a in snap.change_alerts if a.get("estimate_id") in where]
@@ -206,9 +216,11 @@ def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
 
 def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple[dict[str, Path], RecordFit | None]:
     """The page's figures as PNG files in `out` (those the data allow), and the latest record's fit."""
-    from hysid.building import Building, BuildingError
+    from hysid.building import BuildingError
     from hysid.figures import plot_cusum, plot_fit, plot_hysteresis, plot_sequence
     from hysid.records import GroundMotion
+    from hysid_service.payloads import model_building
+    from hysid_service.report_figures import plot_modal
     paths: dict[str, Path] = {}
     if not snap.estimates:
         return paths, None
@@ -219,6 +231,11 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
     paths["sequence"] = plot_sequence(x, payloads, out / "sequence.png", alerts=alerts, xlabel=xlabel,
                                       dates=dates, title=f"{snap.structure}: estimates +- 2 std (hollow: "
                                                          "prior-dominated; red: alert)")
+    if any(e.modal is not None for e in snap.estimates):
+        xr, rlabel = record_x(snap, by)
+        paths["modal"] = plot_modal(xr, payloads, out / "modal.png", xlabel=rlabel, dates=dates,
+                                    title=f"{snap.structure}: each record's first modal frequency beside the "
+                                          "story stiffnesses")
     if any(e.cusum for e in snap.estimates):
         paths["cusum"] = plot_cusum(x, payloads, out / "cusum.png", alerts=alerts, xlabel=xlabel, dates=dates,
                                     title=f"{snap.structure}: stiffness-loss test, CUSUM S of the standardized "
@@ -227,7 +244,10 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
         return paths, None
     latest, first = snap.estimates[-1], snap.estimates[0]
     rec = snap.record
-    building = Building.from_dict(snap.config["building"])
+    try:
+        building = model_building(snap.config, latest.to_json())
+    except BuildingError:  # masses alone and an estimate without its model (of an earlier version): nothing to run
+        return paths, None
     motion = GroundMotion(np.asarray(rec["ag"], float), float(rec["dt"]), rec["record_id"], float(rec.get("t0", 0.0)))
     sim = sims.get(building.levels, snap.config.get("input", "cubic"))
     fitted = sim.run(building.with_values(latest.parameters), motion)

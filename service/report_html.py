@@ -141,11 +141,14 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
     converged = "converged" if est.converged else "<b>not converged</b>"
     restarted = getattr(est, "restarted", None)
     restarted = f"; the change test started afresh at this record: {_e(restarted)}" if restarted else ""
+    # masses alone: the model (its parameters, the start of its fits) was drawn from a record
+    drawn = f"; the model was drawn from record {_e(est.start.get('record'))} (the config gives the masses alone)" \
+        if est.start else ""
     return ["<h2>Latest estimate</h2>",
             f'<p id="latest-meta">estimate {_e(est.id)}, {utc(est.created)} UTC, after record '
             f'{_e(est.record_ids[-1])} (records fitted together: {_e(", ".join(est.record_ids))}; '
             f'{_e(est.records_folded)} records folded in); {converged} ({_e(est.reason or "")})'
-            f"{fit_test}{restarted}</p>",
+            f"{fit_test}{restarted}{drawn}</p>",
             _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share",
                               "record-to-record std", "flags"], latest_rows(est), {2, 3, 4, 5, 6, 7}),
             "<p>data share: the share of a parameter's prior variance that the records removed (1: the data "
@@ -157,6 +160,40 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
             f"<p>{len(snap.estimates)} estimates"
             + (" (the latest the service lists: truncated)" if snap.estimates_truncated else "") + ".</p>",
             _img("sequence", paths["sequence"], "each parameter's estimate with +-2 std")]
+
+
+def modes_rows(modal: dict) -> list[list[str]]:
+    """A record's modes: number, frequency and its spread across orders [Hz], damping and its spread [%], MPC,
+    shape at the channels."""
+    def percent(x):
+        return None if x is None else 100 * x
+    return [[str(j), _num(m.get("frequency"), ".4g"), _num(m.get("frequency_std"), ".2g"),
+             _num(percent(m.get("damping")), ".3g"), _num(percent(m.get("damping_std")), ".2g"),
+             _num(m.get("mpc"), ".2f"), _e(", ".join(f"{c} {v:.2f}" for c, v in (m.get("shape") or {}).items()))]
+            for j, m in enumerate(modal.get("modes") or [], 1)]
+
+
+def _modal(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
+    if "modal" not in paths:
+        return []
+    out = ["<h2>Modal frequency record by record</h2>",
+           "<p>Each record's linear modal identification (subspace, from the ground acceleration to the absolute "
+           "accelerations, published on hysid/&lt;s&gt;/modal before the record's fit): its first frequency (bars: "
+           "the spread across model orders; a grey x: no mode stable in enough orders, or no modal estimate), beside "
+           "each story stiffness's estimate +- 2 std. A structure that softens shows both falling; a strong "
+           "record's linear frequency is its secant one, below the weak records'.</p>",
+           _img("modal", paths["modal"], "each record's first modal frequency beside the story stiffnesses")]
+    est = snap.estimates[-1]
+    modal, rid = est.modal, _e(est.record_ids[-1])
+    if modal is None:
+        out.append(f"<p>Record {rid} has no modal estimate.</p>")
+    elif not modal.get("modes"):
+        out.append(f"<p>No stable mode in record {rid}: {_e('; '.join(modal.get('notes') or []))}</p>")
+    else:
+        out.append(f"<p>The modes of record {rid}:</p>")
+        out.append(_table("modes", ["mode", "frequency [Hz]", "spread [Hz]", "damping [%]", "spread [%]", "MPC",
+                                    "shape"], modes_rows(modal), {1, 2, 3, 4, 5}))
+    return out
 
 
 def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
@@ -235,10 +272,10 @@ def _records(snap: Snapshot) -> list[str]:
 
 def render(snap: Snapshot, paths: dict[str, Path], fit: RecordFit | None, by: str = "time") -> str:
     """A structure's page: alert state (and the channels faulty now), the latest estimate's table, the parameters
-    over time, the change test and its alerts, the sensor faults, the latest record's fit and hysteresis, the
-    records with their status."""
-    parts = _header(snap) + _latest(snap, paths, by) + _alerts(snap, paths) + _sensors(snap) + \
-        _record(snap, paths, fit) + _records(snap)
+    over time, the modal frequency record by record, the change test and its alerts, the sensor faults, the latest
+    record's fit and hysteresis, the records with their status."""
+    parts = _header(snap) + _latest(snap, paths, by) + _modal(snap, paths) + _alerts(snap, paths) + \
+        _sensors(snap) + _record(snap, paths, fit) + _records(snap)
     return page(f"hysid report: {snap.structure}", "\n".join(parts))
 
 

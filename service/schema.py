@@ -47,16 +47,23 @@ JSON_SCHEMA = {
         "samples": _samples,
         "config": {
             "type": "object",
-            "required": ["building", "identify", "measured"],
+            "required": ["building", "measured"],
             "properties": {
                 "schema": {"const": SCHEMA_VERSION},
                 "building": {
-                    "type": "object", "description": "FMU parameter arrays, one value per level: the initial guesses",
-                    "required": ["m", "k", "c", "alpha", "beta", "gamma", "n"],
+                    "type": "object", "description": "FMU parameter arrays, one value per level: the initial guesses; "
+                                                     "or the masses alone, {\"m\": [kg, ...]}: the model is then "
+                                                     "drawn from the structure's first record",
+                    "required": ["m"],
                     "properties": {a: _number_array for a in ("m", "k", "c", "alpha", "beta", "gamma", "n", "A")},
                     "additionalProperties": False,
+                    # every array but A, or m alone (a JSON Schema condition, so that a building that lacks an
+                    # array is refused naming the arrays it lacks)
+                    "if": {"maxProperties": 1}, "else": {"required": ["k", "c", "alpha", "beta", "gamma", "n"]},
                 },
-                "identify": _name_list,
+                "identify": dict(_name_list, minItems=0,
+                                 description="parameters by FMU name; omitted or empty with a building of masses "
+                                             "alone: chosen at the structure's first record"),
                 "measured": _name_list,
                 "bounds": {"type": "object", "description": "[lower, upper]; null for an unbounded side",
                            "additionalProperties": {"type": "array", "items": {"type": ["number", "null"]},
@@ -121,6 +128,32 @@ JSON_SCHEMA = {
                 "channels": {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}}},
             },
             "additionalProperties": False,
+        },
+        "modal": {
+            "type": "object", "description": "published on hysid/<s>/modal for each record stored, before its fit: "
+                                             "the record's linear modal estimate from its ground and its absolute "
+                                             "accelerations a[i] (hysid.modal), or null and the reason",
+            "required": ["structure", "record_id", "modal", "reason"],
+            "properties": {
+                "structure": {"type": "string"}, "record_id": {"type": "string"},
+                "modal": {"anyOf": [{"type": "null"}, {
+                    "type": "object", "required": ["modes", "channels", "windows", "notes"],
+                    "properties": {
+                        "modes": {"type": "array", "description": "ascending frequency; empty where no mode is "
+                                                                  "stable (the notes say why)",
+                                  "items": {"type": "object", "required": ["frequency", "damping", "shape"],
+                                            "properties": {"frequency": {"type": "number", "description": "Hz"},
+                                                           "damping": {"type": "number", "description": "ratio"},
+                                                           "shape": {"type": "object", "additionalProperties":
+                                                                     {"type": "number"}}}}},
+                        "channels": {"type": "array", "items": {"type": "string"}},
+                        "windows": {"type": "array", "description": "the first mode in moving windows: start, end "
+                                                                    "[s], frequency [Hz], amplitude (the window's "
+                                                                    "peak |ag|, m/s2)", "items": {"type": "object"}},
+                        "notes": {"type": "array", "items": {"type": "string"}}}}]},
+                "reason": {"type": ["string", "null"], "description": "why there is no modal estimate"},
+                "delay": {"type": "number", "description": "seconds from the record's commit to this publication"},
+            },
         },
         "ack": {
             "type": "object", "required": ["ok", "record_id", "status"],
@@ -191,6 +224,9 @@ class Limits:
     max_attempts: int = field(default=3, metadata={
         "help": "most claims of one record: a record whose instances or workers all died or lost their lease "
                 "while folding it is failed after this many"})
+    modal_queue: int = field(default=16, metadata={  # a record's modal estimate costs about 0.03 s (4 s, 5 channels)
+        "help": "most records waiting for their modal estimate's publication on hysid/<s>/modal; past it a record's "
+                "is dropped (logged and counted; its estimate still carries it); 0: none published"})
     max_listing: int = field(default=1000, metadata={
         "help": "most entries of a records or estimates reply, of the alerts in a status reply and of "
                 "hysid/_structures, the latest"})

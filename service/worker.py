@@ -1,6 +1,6 @@
 """An identification worker process: `python -m hysid_service.worker PARENT_PID JOB_FD RESULT_FD`.
 
-It reads Jobs from one pipe and writes JobResults to the other (hysid_service.jobs). It ends with its
+It reads jobs from one pipe and writes their results to the other (hysid_service.jobs). It ends with its
 service however the service ends: the kernel sends it SIGKILL when the service's thread that started it
 exits (PR_SET_PDEATHSIG), and it exits when its parent changes or its job pipe closes.
 """
@@ -36,12 +36,15 @@ def die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="hysid-parent-watch").start()
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], identifies: bool = True) -> int:
+    """The worker's loop; `identifies`: it folds records (its fitting code imported ahead, so that it is ready
+    warm), else it makes modal estimates only (hysid_service.modal_worker)."""
     parent, job_fd, result_fd = (int(a) for a in argv[:3])
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the service, which ends its workers
-    import hysid.identification  # noqa: F401  (sequential imports it at the first fit: a worker is ready warm)
-    from hysid_service.jobs import JobResult, run_identification  # after the watch: imports take a second
+    if identifies:
+        import hysid.identification  # noqa: F401  (sequential imports it at the first fit: a worker is ready warm)
+    from hysid_service.jobs import JobResult, run_job  # after the watch: imports take a second
     jobs, results = Connection(job_fd, writable=False), Connection(result_fd, readable=False)
     results.send(READY)
     while True:
@@ -50,7 +53,7 @@ def main(argv: list[str]) -> int:
         except (EOFError, OSError):
             return 0
         try:
-            results.send(run_identification(job))
+            results.send(run_job(job))
         except Exception as exc:  # the job's failure is its record's, reported; the worker goes on
             results.send(JobResult(error=f"{type(exc).__name__}: {exc}"))
 

@@ -315,6 +315,10 @@ def test_published_schema_is_the_code_s_and_describes_the_payloads():
     check("record", dict(record, dt=True), False)
     check("config", dict(config(Building.paper()), schema=2), False)
     check("config", dict(config(Building.paper()), noise={"a[1]": "x"}), False)
+    # a building of masses alone (its model drawn from the records), identify left out; not some arrays of many
+    check("config", {"building": {"m": [500.0, 500.0]}, "measured": ["a[1]", "a[2]"]}, True)
+    check("config", {"building": {"m": [500.0], "k": [1e5]}, "measured": ["a[1]"]}, False)
+    check("config", {"building": {"k": [1e5]}, "measured": ["a[1]"]}, False)
     check("chunk", {"record_id": "r", "index": 0, "count": 1, "dt": 0.02, "ag": [1.0], "channels": {"a[1]": [1]}},
           True)
     check("chunk", {"record_id": "r", "index": -1, "count": 1, "dt": 0.02, "ag": [1.0], "channels": {}}, False)
