@@ -1,7 +1,7 @@
 """Each record's linear modal estimate (hysid.modal), published on hysid/<s>/modal within a second of its arrival,
 before its nonlinear fit: ingest hands the record just committed to a bounded queue and answers at once; one thread
-takes the records in turn to a worker process of low CPU priority (hysid_service.jobs.record_modal; until the
-worker's imports are done, a second or two after the service's start, it makes them itself) and publishes what it
+takes the records in turn to a worker process of low CPU priority (hysid_service.jobs.record_modal), started at the
+first record (until its imports are done, a second or two, the thread makes them itself) and publishes what it
 finds. When the queue is full the record's publication is dropped (logged, counted): its estimate carries the same
 modal estimate later (hysid_service.jobs).
 
@@ -95,9 +95,10 @@ class ModalPublisher:
                     "all (each record's estimate still carries its modal estimate)", count, self.size, total)
 
     def _run(self) -> None:
-        # the worker is this thread's (PR_SET_PDEATHSIG follows the thread that starts it); until its imports are
-        # done (a second or two after the service's start) the records' modal estimates are made here
-        worker = None if self.compute else WorkerProcess(WORKER)
+        # the worker is this thread's (PR_SET_PDEATHSIG follows the thread that starts it), started at the first
+        # record (a service that gets none, or not yet, pays nothing for its imports); until they are done (a second
+        # or two) the records' modal estimates are made here
+        worker = None
         ready = False
         try:
             while not self._stop.is_set():
@@ -112,7 +113,9 @@ class ModalPublisher:
                 with self._lock:
                     self._making = (structure, record.record_id)
                 try:
-                    if worker is not None and not worker.alive():  # ended by a crash or its budget: replaced
+                    if worker is None and not self.compute:
+                        worker = WorkerProcess(WORKER)
+                    elif worker is not None and not worker.alive():  # ended by a crash or its budget: replaced
                         worker.kill()
                         worker, ready = WorkerProcess(WORKER), False
                     # its imports at full priority, its work then at low priority
