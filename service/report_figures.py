@@ -27,11 +27,11 @@ def plot_modal(x, estimates: list[dict], path: str | Path, xlabel: str = "record
     f, spread = np.array([first_frequency(e) for e in estimates], float).T
     found = np.isfinite(f)
     top.errorbar(x[found], f[found], yerr=spread[found], fmt="o-", color="C0", ms=3.5, lw=1, capsize=2,
-                 label="first mode of the record")
+                 label="lowest stable mode of the record")
     if (~found).any():
         top.plot(x[~found], np.zeros((~found).sum()), "x", color="0.5", ms=5, clip_on=False,
                  transform=top.get_xaxis_transform(), label="no stable mode (or no modal estimate)")
-    top.set_ylabel("first frequency [Hz]", fontsize=9)
+    top.set_ylabel("lowest mode found [Hz]", fontsize=9)
     names = list(dict.fromkeys(n for e in estimates for n in e["parameters"] if n.startswith("k[")))
     for j, name in enumerate(names):
         v = np.array([e["parameters"].get(name, np.nan) for e in estimates], float)

@@ -178,10 +178,12 @@ def _modal(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
         return []
     out = ["<h2>Modal frequency record by record</h2>",
            "<p>Each record's linear modal identification (subspace, from the ground acceleration to the absolute "
-           "accelerations, published on hysid/&lt;s&gt;/modal before the record's fit): its first frequency (bars: "
+           "accelerations, published on hysid/&lt;s&gt;/modal before the record's fit): its lowest stable mode (bars: "
            "the spread across model orders; a grey x: no mode stable in enough orders, or no modal estimate), beside "
            "each story stiffness's estimate +- 2 std. A structure that softens shows both falling; a strong "
-           "record's linear frequency is its secant one, below the weak records'.</p>",
+           "record's linear frequency is its secant one, below the weak records'. A mode that the stability rule "
+           "rejects (a strongly yielding isolator's, whose equivalent damping and frequency move with the "
+           "amplitude) is not shown: the lowest stable one may be the structure's second.</p>",
            _img("modal", paths["modal"], "each record's first modal frequency beside the story stiffnesses")]
     est = snap.estimates[-1]
     modal, rid = est.modal, _e(est.record_ids[-1])

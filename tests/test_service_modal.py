@@ -138,6 +138,12 @@ def test_the_report_page_shows_each_record_s_modal_frequency(service, tmp_path):
 
     from hysid_service.report import gather, write_report
     with Client(service.endpoint) as c:
+        try:  # the masses-alone structure of the test before; registered here where that test did not run (-k)
+            c.request("hysid/mo/config")
+        except ServiceError:
+            c.configure("mo", {"building": {"m": TRUTH.m.tolist()}, "measured": CHANNELS})
+            c.send("mo", record("r1", seed=3))
+            c.send("mo", record("r2", seed=4, scale=1.5))
         wait_for(lambda: len(estimates(c, "mo")) == 2, timeout=60)
         snap = gather(c, "mo")
     page = write_report(snap, tmp_path)
