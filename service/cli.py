@@ -125,8 +125,8 @@ def _alert_key(payload: dict) -> tuple:
 
 
 def _show(kind: str, payload: dict) -> None:
-    """Print one estimate (value +- std per parameter, flags, why the change test started afresh) or alert (a
-    stiffness change, a sensor fault or a sensor's recovery)."""
+    """Print one estimate (value +- std per parameter, flags, why the change test started afresh), a record's modes,
+    or an alert (a stiffness change, a sensor fault or a sensor's recovery)."""
     if kind == "estimate":
         std, flags = payload.get("std", {}), payload.get("flags", {})
         print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
@@ -139,6 +139,16 @@ def _show(kind: str, payload: dict) -> None:
                   flush=True)
         if payload.get("restarted"):
             print(f"  the change test started afresh: {payload['restarted']}", flush=True)
+        start = payload.get("start") or {}
+        if start.get("source") == "data":
+            print(f"  the model drawn from record {start.get('record', '?')} (masses alone)", flush=True)
+        return
+    if kind == "modal":
+        modal = payload.get("modal") or {}
+        modes = ", ".join(f"{m['frequency']:.3g} Hz ({100 * m['damping']:.2g} %)" for m in modal.get("modes", []))
+        why = payload.get("reason") or "; ".join(modal.get("notes", [])) or "no stable mode"
+        print(f"modes of record {payload.get('record_id', '?')} ({payload.get('delay', 0):.2f} s after it was "
+              f"stored): {modes or why}", flush=True)
         return
     alert = payload.get("kind") or "change"
     where = f"{payload.get('structure', '?')} record {payload.get('record', '?')}"
@@ -206,7 +216,11 @@ def cmd_watch(args: argparse.Namespace) -> int:
     left = args.count
 
     def take(kind: str, payload: dict) -> bool:
-        """Show what arrived unless it was shown already; whether it counts."""
+        """Show what arrived unless it was shown already; whether it counts (a record's modes, published before its
+        estimate, do not: --count counts estimates and alerts)."""
+        if kind == "modal":
+            _show(kind, payload)
+            return False
         eid = payload.get("id") if kind == "estimate" else payload.get("estimate_id")
         if kind == "estimate":
             if eid is not None and (eid in shown or eid <= floor):
@@ -221,7 +235,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
         return True
 
     with _client(args) as client:
-        subs = client.watch(s, lambda kind, payload: arrived.put((kind, payload)))
+        subs = client.watch(s, lambda kind, payload: arrived.put((kind, payload)), ("estimate", "alert", "modal"))
         try:
             if pattern:
                 print(f"watching every structure matching {s!r} (no latest estimate is shown for a pattern): "

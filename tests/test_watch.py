@@ -134,7 +134,7 @@ class RacingClient:
     def __exit__(self, *exc) -> None:
         pass
 
-    def watch(self, structure, callback):
+    def watch(self, structure, callback, kinds=("estimate", "alert")):
         self.callback = callback
 
         class Sub:
@@ -158,18 +158,22 @@ def estimate(eid: int, rid: str) -> dict:
 def test_watch_shows_the_latest_once_when_it_also_arrives_by_the_subscription(monkeypatch, capsys):
     alert = {"parameter": "k[2]", "estimate_id": 4, "before": 1.0, "before_interval": [0.9, 1.1], "after": 0.5,
              "after_interval": [0.4, 0.6], "change": -0.5, "statistic": 9.0, "threshold": 5.0, "records": ["r4"]}
+    modal = {"record_id": "r4", "delay": 0.14, "reason": None,
+             "modal": {"modes": [{"frequency": 2.881, "damping": 0.021}], "notes": []}}
     fake = RacingClient(estimate(3, "r3"), ("estimate", estimate(3, "r3")), ("estimate", estimate(2, "r2")),
-                        ("estimate", estimate(4, "r4")), ("estimate", estimate(4, "r4")), ("alert", alert),
-                        ("alert", alert), ("estimate", estimate(5, "r5")))
+                        ("modal", modal), ("estimate", estimate(4, "r4")), ("estimate", estimate(4, "r4")),
+                        ("alert", alert), ("alert", alert), ("estimate", estimate(5, "r5")))
     monkeypatch.setattr(service_cli, "_client", lambda args: fake)
     args = argparse.Namespace(structure="b1", count=4)
     assert service_cli.cmd_watch(args) == 0
     out, err = capsys.readouterr()
     heads = [line for line in out.splitlines() if not line.startswith("  ")]
     assert heads[0] == "estimate 3 after record r3 (3 records folded in): converged=True"
-    assert heads[1] == "estimate 4 after record r4 (4 records folded in): converged=True"
-    assert heads[2].startswith("ALERT k[2]: 1 [0.9, 1.1] -> 0.5 [0.4, 0.6] (-50.00 %), CUSUM 9.00 > 5.00")
-    assert heads[3].startswith("estimate 5 after record r5") and len(heads) == 4, out
+    # a record's modes are shown as they come, before its estimate, and do not count toward --count
+    assert heads[1] == "modes of record r4 (0.14 s after it was stored): 2.88 Hz (2.1 %)"
+    assert heads[2] == "estimate 4 after record r4 (4 records folded in): converged=True"
+    assert heads[3].startswith("ALERT k[2]: 1 [0.9, 1.1] -> 0.5 [0.4, 0.6] (-50.00 %), CUSUM 9.00 > 5.00")
+    assert heads[4].startswith("estimate 5 after record r5") and len(heads) == 5, out
     assert "waiting for the next estimate of b1 (latest: estimate 3 of record r3; no record pending) ..." in err
 
 
