@@ -217,10 +217,9 @@ def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
 def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple[dict[str, Path], RecordFit | None]:
     """The page's figures as PNG files in `out` (those the data allow), and the latest record's fit."""
     from hysid.building import BuildingError
-    from hysid.figures import plot_cusum, plot_fit, plot_hysteresis, plot_sequence
+    from hysid.figures import plot_cusum, plot_fit, plot_hysteresis, plot_modal, plot_sequence
     from hysid.records import GroundMotion
     from hysid_service.payloads import model_building
-    from hysid_service.report_figures import plot_modal
     paths: dict[str, Path] = {}
     if not snap.estimates:
         return paths, None
