@@ -183,3 +183,24 @@ def test_a_yielding_story_the_windows_miss_is_still_tried():
     assert result.start["won"] == "hysteretic" and result.converged
     for name, value in result.parameters.items():
         assert value == pytest.approx(truth.parameters()[name], rel=1e-4), name
+
+
+def test_the_knee_gives_back_the_secant_law_of_an_elastoplastic_story():
+    """Windows whose frequencies follow the elastoplastic secant law k_sec / k = alpha + (1 - alpha) y / X (the
+    closed form of a bilinear story's secant stiffness at drift amplitude X) give back alpha and y."""
+    from hysid.modal import ModalEstimate, WindowMode
+    from hysid.start import DataStart, hysteretic_start
+    w0, alpha, y = 2 * np.pi * 2.0, 0.3, 0.01
+    linear = Building(m=[1.0], k=[w0 * w0], c=[2 * 0.03 * w0], alpha=[1.0], beta=[0.0], gamma=[0.0], n=[2.0])
+    windows = []
+    for j, x in enumerate([0.002, 0.003, 0.004, 0.005, 0.015, 0.02, 0.03, 0.04, 0.06]):
+        ratio = 1.0 if x <= y else alpha + (1 - alpha) * y / x
+        w = w0 * np.sqrt(ratio)
+        windows.append(WindowMode(2.0 * j, 2.0 * j + 4.0, w / (2 * np.pi), 0.03, 0.001, 0.5 + j, x * w * w))
+    modal = ModalEstimate([], ["a[1]"], 0, "", [], windows, 0.0, window=4.0)
+    start = hysteretic_start(DataStart(linear, None, "frequency response", 0.8, [], [], [modal]), [], [{"a[1]": None}])
+    assert start.knee["alpha"] == pytest.approx(alpha, rel=1e-6)
+    assert start.knee["yield"] == pytest.approx(y, rel=1e-6)
+    h = start.hysteretic
+    assert h.k[0] == pytest.approx(w0 * w0, rel=1e-6) and h.alpha[0] == pytest.approx(alpha, rel=1e-6)
+    assert (1.0 / (h.beta[0] + h.gamma[0])) ** (1 / h.n[0]) == pytest.approx(y, rel=1e-6)  # the yield of its z
