@@ -114,8 +114,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                              parse_noise(args.noise), None if args.prior is None else "none")
         for line in start_lines(result.start):
             print(f"  {line}")
-        prior_text = "none (maximum likelihood)" if problem.prior is None else \
-            "the data start's (alpha 0.5 +- 0.3, n 2 +- 1; none on k, c, beta, gamma)"
+        prior_text = "none (maximum likelihood)" if problem.prior is None else "the data start's (" + ", ".join(
+            f"{n} {m:g} +- {sd:g}" for n, m, sd in zip(problem.prior.names, problem.prior.mean, problem.prior.std)
+            if np.isfinite(sd)) + "; none on the others)"
     else:
         names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
             default_parameters(building)
@@ -268,11 +269,11 @@ def verdict(result, code: int) -> None:
 
 
 def cmd_modal(args: argparse.Namespace) -> int:
-    from hysid.modal import identify_modes
+    from hysid.modal import accelerations, identify_modes
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     out = []
     for spec, (record, measured) in zip(args.measured, pairs):
-        channels = {c: v for c, v in measured.items() if c.startswith("a[")}
+        channels = accelerations(measured)
         if not channels:
             raise RecordError(f"{spec}: no absolute acceleration channel a[i] to identify modes from")
         est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)

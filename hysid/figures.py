@@ -292,8 +292,8 @@ def plot_frequency_amplitude(estimate, path: str | Path, title: str = "") -> Pat
         f = np.array([w.frequency for w in estimate.windows])
         err = np.array([w.frequency_std for w in estimate.windows])
         ax.errorbar(amp, f, yerr=err, fmt="o", ms=4, capsize=2, label="moving windows")
-    for j, mode in enumerate(estimate.modes[:1]):
-        ax.axhline(mode.frequency, color="C3", lw=0.8, ls="--", label=f"whole record, mode {j + 1}")
+    if estimate.modes:
+        ax.axhline(estimate.modes[0].frequency, color="C3", lw=0.8, ls="--", label="whole record, mode 1")
     ax.set_xlabel("window's peak ground acceleration [m/s2]")
     ax.set_ylabel("first frequency [Hz]")
     ax.set_title(title or "first frequency against amplitude")

@@ -555,6 +555,11 @@ def _check_tolerance(tolerance: float) -> float:
     return float(tolerance)
 
 
+def accelerations(channels: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The absolute accelerations a[i] among a record's channels: what the modes are identified from."""
+    return {c: v for c, v in channels.items() if c.startswith("a[")}
+
+
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
                    max_modes: int | None = None, windows: bool = True, window: float | None = None,
                    max_damping: float = 0.3, tolerance: float = 1.0) -> ModalEstimate:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import optimize, signal
@@ -122,11 +122,8 @@ def from_modes(m: np.ndarray, modes: list[tuple[float, float, np.ndarray]]) -> t
 
 def uniform(m: np.ndarray, frequency: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
     """Equal stories whose first mode has `frequency` [Hz], stiffness-proportional damping of ratio `damping` there."""
-    w1 = natural_frequencies(Building(m=m, k=np.ones_like(m), c=np.ones_like(m), alpha=np.ones_like(m),
-                                      beta=np.zeros_like(m), gamma=np.zeros_like(m), n=np.ones_like(m)))[0][0]
-    w = 2 * np.pi * frequency
-    k = np.full(m.size, (w / w1) ** 2)
-    return k, 2 * damping / w * k
+    k = np.full(m.size, (frequency / _first_frequency(m, np.ones_like(m))) ** 2)
+    return k, 2 * damping / (2 * np.pi * frequency) * k
 
 
 # ---------------------------------------------------------------------------------------------- the linear start
@@ -149,6 +146,7 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
     notes: list[str] = [f"record {k + 1}: {note}" if len(modal) > 1 else note for k, est in enumerate(modal)
                         for note in est.notes]
     first = modal[0].modes[0] if modal[0].modes else None
+    zeta1 = min(max(first.damping, 0.005), 0.3) if first is not None else math.nan
     if first is None:
         # no stable mode (a record that a linear one-input model fits poorly): the uniform building whose closed form
         # explains the records best over a grid of first frequencies and dampings
@@ -157,7 +155,7 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
                      f"on a grid ({f:.3g} Hz, {100 * zeta:.2g} % damping)")
         k0, c0 = uniform(m, f, zeta)
     else:
-        k0, c0 = uniform(m, first.frequency, min(max(first.damping, 0.005), 0.3))
+        k0, c0 = uniform(m, first.frequency, zeta1)
     method = "frequency response"
     channels0 = list(measured[0])
     if first is not None and sorted(_levels_of(channels0)) == list(range(n)):
@@ -167,9 +165,8 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
         if np.all(k_modes > 0):
             # the higher modes' damping, which non-proportional dampers spread, can leave a story's c at zero: then
             # stiffness-proportional damping of the first mode's ratio, which the closed-form fit refines
-            w1 = 2 * np.pi * first.frequency
             k0, method = k_modes, "modes"
-            c0 = c_modes if np.all(c_modes > 0) else 2 * min(max(first.damping, 0.005), 0.3) / w1 * k_modes
+            c0 = c_modes if np.all(c_modes > 0) else 2 * zeta1 / (2 * np.pi * first.frequency) * k_modes
     k, c, explained, rse = _fit_closed_form(m, k0, c0, records, measured)
     names = [f"k[{i + 1}]" for i in range(n)] + [f"c[{i + 1}]" for i in range(n)]
     undetermined = [nm for nm, e in zip(names, rse) if not e <= UNDETERMINED_RSE]
@@ -192,27 +189,28 @@ GRID_DAMPING = (0.02, 0.05, 0.1, 0.2)
 def _grid(m: np.ndarray, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
           ) -> tuple[float, float]:
     """The first frequency and damping of the uniform building whose closed form explains the records best."""
+    residual, total = _weighted_residual(m, records, measured)
     best, found = -math.inf, (1.0, 0.05)
     for f in GRID_FREQUENCIES:
         for zeta in GRID_DAMPING:
-            k, c = uniform(m, float(f), zeta)
-            share = _explained(m, k, c, records, measured)
+            r = residual(*uniform(m, float(f), zeta))
+            share = 1.0 - float(r @ r) / total
             if share > best:
                 best, found = share, (float(f), zeta)
     return found
 
 
-def _explained(m: np.ndarray, k: np.ndarray, c: np.ndarray, records: Sequence[GroundMotion],
-               measured: Sequence[dict[str, np.ndarray]]) -> float:
-    """The share of the measured signal (each channel weighted by 1 / its RMS) that the closed form explains."""
-    num = den = 0.0
-    for r, meas in zip(records, measured):
-        y = linear_response(m, k, c, r)
-        for ch, v in meas.items():
-            w = 1.0 / np.mean(v ** 2)
-            num += float(np.sum((y[:, int(ch[2:-1]) - 1] - v) ** 2)) * w
-            den += v.size
-    return 1.0 - num / den
+def _weighted_residual(m: np.ndarray, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]):
+    """The closed form's residual against the records as a function of (k, c), each channel weighted by 1 / its RMS,
+    and the weighted signal's sum of squares (1 - |residual|^2 / it is the share explained)."""
+    data = [(r, np.column_stack([meas[ch] for ch in meas]), _levels_of(list(meas))) for r, meas in
+            zip(records, measured)]
+    weights = [1.0 / np.sqrt(np.mean(y ** 2, axis=0)) for _, y, _ in data]
+
+    def residual(k: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return np.concatenate([((linear_response(m, k, c, r)[:, idx] - y) * w).ravel()
+                               for (r, y, idx), w in zip(data, weights)])
+    return residual, sum(float(np.sum((y * w) ** 2)) for (_, y, _), w in zip(data, weights))
 
 
 def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Sequence[GroundMotion],
@@ -220,25 +218,14 @@ def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Seq
     """The closed-form linear response fitted to the records in log k, log c: values, the pooled share explained,
     and each value's relative standard error (Gauss-Newton, white residual: a lower bound)."""
     n = m.size
-    data = [(r, np.column_stack([meas[ch] for ch in meas]), _levels_of(list(meas))) for r, meas in
-            zip(records, measured)]
-    weights = [1.0 / np.sqrt(np.mean(y ** 2, axis=0)) for _, y, _ in data]
-
-    def residual(q: np.ndarray) -> np.ndarray:
-        k, c = np.exp(q[:n]), np.exp(q[n:])
-        out = []
-        for (r, y, idx), w in zip(data, weights):
-            out.append(((linear_response(m, k, c, r)[:, idx] - y) * w).ravel())
-        return np.concatenate(out)
-
+    residual, total = _weighted_residual(m, records, measured)
     q0 = np.log(np.r_[k0, c0])
     # log c may wander where the records say little of a story's damping: bounded to 1e-6..1e3 times the start
     # a bounded effort: one channel of five levels leaves directions flat, where the search would wander for minutes
-    fit = optimize.least_squares(residual, q0, bounds=(q0 - 14, q0 + 7), x_scale=1.0, method="trf",
-                                 max_nfev=MAX_EVALUATIONS)
+    fit = optimize.least_squares(lambda q: residual(np.exp(q[:n]), np.exp(q[n:])), q0, bounds=(q0 - 14, q0 + 7),
+                                 x_scale=1.0, method="trf", max_nfev=MAX_EVALUATIONS)
     q = fit.x
     r = fit.fun
-    total = sum(float(np.sum((y * w) ** 2)) for (_, y, _), w in zip(data, weights))
     explained = 1.0 - float(r @ r) / total
     dof = max(r.size - q.size, 1)
     s2 = float(r @ r) / dof
@@ -352,15 +339,12 @@ def hysteretic_start(start: DataStart, records: Sequence[GroundMotion], measured
         a, slope = 0.2, float(np.min(ratio) - 0.2) * float(x[np.argmin(ratio)])
     alpha = float(np.clip(a, 0.05, 0.9))
     y = float(np.clip(slope / (1 - alpha), 1e-2 * np.min(x), np.max(x)))
-    hyst = replace_k(b, k_weak)
-    beta = 0.5 / y ** START_N
-    hyst.alpha[0], hyst.beta[0], hyst.gamma[0], hyst.n[0] = alpha, beta, beta, START_N
+    hyst = _with_isolator(replace_k(b, k_weak), alpha, y)
     # the linear fit's damping holds the hysteresis' dissipation: the weak windows' damping is the viscous part
     z_weak = float(np.median([w.damping for w, _ in (windows[i] for i in weak)]))
     z_lin = start.modal[0].modes[0].damping if start.modal[0].modes else z_weak
     if b is start.linear:  # a fit of the weak beginning has the viscous damping already
         hyst.c *= float(np.clip(z_weak / max(z_lin, 1e-6), 0.2, 1.0))
-    hyst.validate()
     knee = {"frequency_weak_hz": f_weak, "frequency_strong_hz": f_strong, "k_weak": float(k_weak[0]),
             "alpha": alpha, "yield": y, "points": [[float(p), float(r)] for p, r in points]}
     return replace(start, hysteretic=hyst, knee=knee, notes=start.notes + [
@@ -389,14 +373,21 @@ def _generic_hysteresis(start: DataStart, measured: Sequence[dict[str, np.ndarra
         peak = float(np.max(np.abs(meas[f"a[{lowest + 1}]"])))
         peaks.append(peak / w[0] ** 2 * abs(phi[0] / phi[lowest]))
     y = GENERIC_YIELD * max(peaks)
-    hyst = b.copy()
-    beta = 0.5 / y ** START_N
-    hyst.alpha[0], hyst.beta[0], hyst.gamma[0], hyst.n[0] = GENERIC_ALPHA, beta, beta, START_N
-    hyst.validate()
-    return replace(start, hysteretic=hyst, knee={"source": "generic", "alpha": GENERIC_ALPHA, "yield": y},
+    return replace(start, hysteretic=_with_isolator(b, GENERIC_ALPHA, y),
+                   knee={"source": "generic", "alpha": GENERIC_ALPHA, "yield": y},
                    notes=start.notes + [
                        f"the Bouc-Wen story is tried from the linear fit (alpha {GENERIC_ALPHA}, a yield of "
                        f"{1e3 * y:.2g} mm, a third of its peak drift) and kept only where it explains more"])
+
+
+def _with_isolator(b: Building, alpha: float, y: float) -> Building:
+    """A copy of b whose story 1 is a Bouc-Wen isolator of post-yield ratio alpha and yield displacement y (n START_N,
+    beta = gamma: (A / (beta + gamma))^(1/n) = y)."""
+    out = b.copy()
+    beta = 0.5 / y ** START_N
+    out.alpha[0], out.beta[0], out.gamma[0], out.n[0] = alpha, beta, beta, START_N
+    out.validate()
+    return out
 
 
 def replace_k(b: Building, k: np.ndarray) -> Building:
@@ -422,18 +413,6 @@ def data_prior(names: Sequence[str]) -> Prior:
         mean.append(mu)
         std.append(sd)
     return Prior.independent(list(names), np.array(mean), np.array(std))
-
-
-@dataclass(frozen=True)
-class StartReport:
-    """Which start the fit came from, what else was tried, and why it won."""
-
-    won: str
-    tried: list[dict] = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        """JSON-ready."""
-        return {"won": self.won, "tried": self.tried}
 
 
 def fitted_parameters(building: Building) -> list[str]:
@@ -472,7 +451,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     start = data_start(masses, records, measured)
     candidates = ([("hysteretic", start.hysteretic)] if start.hysteretic is not None else []) + \
         [("linear", start.linear)]
-    tried, best, best_key, best_problem = [], None, None, None
+    tried, best, best_key, best_problem, won = [], None, None, None, None
     for label, building in candidates:
         names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
@@ -494,11 +473,10 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         lost = [n for n in result.collapsed if n.split("[")[0] in ("k", "c")]
         key = (result.status in CONVERGED_STATUSES and not lost, explained)
         if best is None or key > best_key:
-            best, best_key, best_problem = result, key, problem
+            best, best_key, best_problem, won = result, key, problem, label
         # the hysteretic fit stands when it converged and explains at least what the linear closed form does
         if key[0] and explained >= start.explained - 0.02:
             break
-    won = next(t["start"] for t in tried if t["parameters"] == best.parameters)
     info = dict(start.to_dict(), won=won, tried=tried)
     return replace(best, start=info, simulations=sum(t["simulations"] for t in tried),
                    wall_time=time.perf_counter() - t0), best_problem

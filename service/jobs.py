@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 from hysid.building import Building
 from hysid.estimate import Estimate
-from hysid.modal import ModalError, identify_modes
+from hysid.modal import ModalError, accelerations, identify_modes
 from hysid.sequential import MonitorSettings, Observation, Posterior, update
 from hysid.simulator import Simulator
 from hysid.start import data_bounds, data_prior, data_start, fitted_parameters
@@ -56,7 +56,7 @@ class ModalJob:
 def record_modal(record: Record) -> tuple[dict | None, str | None]:
     """The record's modal estimate from its ground and its absolute accelerations a[i] (ModalEstimate.to_dict),
     or None and why there is none."""
-    channels = {c: v for c, v in record.channels.items() if c.startswith("a[")}
+    channels = accelerations(record.channels)
     if not channels:
         return None, (f"no absolute acceleration a[i] among the record's channels "
                       f"({', '.join(sorted(record.channels))}): no modal estimate")
