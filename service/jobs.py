@@ -4,6 +4,7 @@ its modal estimate out. Run in the worker processes (run_job), so they cross the
 
 from __future__ import annotations
 
+import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -13,7 +14,7 @@ from hysid.estimate import Estimate
 from hysid.modal import ModalError, accelerations, identify_modes
 from hysid.sequential import MonitorSettings, Observation, Posterior, update
 from hysid.simulator import Simulator
-from hysid.start import data_bounds, data_prior, data_start, fitted_parameters
+from hysid.start import data_prior, fitted_parameters, identify_from_data
 from hysid_service.payloads import Config, Record
 
 #: FMUs kept loaded per (levels, channels); the least recently used beyond this many is closed
@@ -85,7 +86,7 @@ def simulator(levels: int, channels: list[str]) -> Simulator:
 
 
 #: what a structure of masses alone remembers in its posterior of the start drawn from its first record
-KEPT = ("source", "record", "building")
+KEPT = ("source", "record", "building", "bounds")
 
 
 @dataclass
@@ -100,26 +101,37 @@ class StructureModel:
     modal: dict | None = None  # the record's modal estimate, where drawing the start made it
 
 
-def structure_model(config: Config, posterior: Posterior | None, observation: Observation) -> StructureModel:
+def structure_model(config: Config, posterior: Posterior | None, observation: Observation,
+                    max_steps: int | None = None) -> StructureModel:
     """The config's building and parameters; with masses alone the model the structure's first record chose (kept in
-    its posterior), or, with no posterior yet, one drawn from this record (hysid.start.data_start: the hysteretic
-    start where the records show a yielding story, else the linear), the parameters a fit from such a start
-    identifies (hysid.start.fitted_parameters: every k and c, alpha, beta, gamma of the hysteretic story) and the
-    prior it allows (hysid.start.data_prior)."""
+    its posterior), or, with no posterior yet, the one the library's fit from the masses alone chooses on this record
+    (hysid.start.identify_from_data: the hysteretic start where it converges and explains more, else the linear),
+    the parameters a fit from such a start identifies (hysid.start.fitted_parameters) and the prior it allows
+    (hysid.start.data_prior)."""
     if not config.from_records:
         return StructureModel(config.building, config.identify, config.settings)
     modal = None
     if posterior is not None and posterior.start is not None:
         start = dict(posterior.start)
         building = Building.from_dict(start["building"])
+        bounds = {n: (-math.inf if lo is None else lo, math.inf if hi is None else hi)
+                  for n, (lo, hi) in start["bounds"].items()}
     else:
-        drawn = data_start(config.building, [observation.record], [observation.measured])
-        building = drawn.hysteretic or drawn.linear
-        modal = drawn.modal[0].to_dict()  # the estimate's own `modal`: not repeated in its start
-        start = dict({k: v for k, v in drawn.to_dict().items() if k != "modal"}, record=observation.record_id,
-                     building=building.to_dict())
+        # the record is fitted here to choose the model, as `hysid identify` does, and update() folds it from that
+        # fit (it then converges at once): the service has no model choice of its own
+        opts = replace(config.settings.fit_options(), max_steps=max_steps)
+        result, problem = identify_from_data(config.building, [observation.record], [observation.measured], opts,
+                                             config.bounds, config.noise or None)
+        building = problem.building_with(result.values)
+        bounds = problem.bounds  # the data start's (beta's floor is a share of the start's, not of the fit's)
+        modal = result.start["modal"][0]  # the estimate's own `modal`: not repeated in its start
+        start = dict({k: v for k, v in result.start.items() if k != "modal"}, record=observation.record_id,
+                     building=building.to_dict(),
+                     bounds={n: [v if math.isfinite(v) else None for v in b] for n, b in bounds.items()})
     names = fitted_parameters(building)
-    settings = replace(config.settings, prior=data_prior(names), bounds=data_bounds(building, config.bounds))
+    # the start fits the whole record already: no warm-up fits on its first seconds (hysid.start.identify_from_data)
+    settings = replace(config.settings, prior=data_prior(names), bounds=dict(bounds),
+                       options=replace(config.settings.options, continuation=0.0))
     return StructureModel(building, names, settings, start, modal)
 
 
@@ -131,7 +143,7 @@ def run_identification(job: Job) -> JobResult:
     config, record = job.config, job.record
     posterior = Posterior.from_dict(job.posterior) if job.posterior else None
     observation = Observation(record.record_id, record.ground_motion(), record.channels)
-    model = structure_model(config, posterior, observation)
+    model = structure_model(config, posterior, observation, job.max_steps)
     if posterior is not None and posterior.names != model.names:
         posterior = None  # a posterior of other parameters (an older config): start afresh
     earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in job.earlier] if posterior else []

@@ -19,6 +19,7 @@ zenoh = pytest.importorskip("zenoh")
 from service_helpers import ServiceProcess, estimates, wait_for  # noqa: E402
 
 from hysid_service.client import Client, ServiceError, record_from_arrays  # noqa: E402
+from hysid_service.jobs import KEPT  # noqa: E402
 from hysid_service.schema import JSON_SCHEMA  # noqa: E402
 
 pytestmark = pytest.mark.service
@@ -126,7 +127,7 @@ def test_a_structure_of_masses_alone_draws_its_model_from_its_first_record(servi
         assert first["prior_std"][name] is None and first["data_share"][name] == 1.0
     assert first["fit_test"]["explained"] > 0.99 and first["modal"]["modes"][0]["frequency"] > 0
     # the second record: the same model, the posterior's start
-    assert second["start"] == {k: start[k] for k in ("source", "record", "building")}
+    assert second["start"] == {k: start[k] for k in KEPT} and set(KEPT) >= {"source", "record", "building"}
     assert list(second["parameters"]) == LINEAR and second["records_folded"] == 2
     assert second["parameters"]["k[1]"] == pytest.approx(TRUTH.k[0], rel=0.03)
     assert posterior["names"] == LINEAR and posterior["start"]["record"] == "r1"
@@ -229,5 +230,5 @@ def test_a_yielding_structure_of_masses_alone_gets_its_isolator_from_its_first_r
         assert est.parameters[name] == pytest.approx(truth.parameters()[name], rel=0.02), name
     assert "n[1]" not in est.parameters and est.fit_test["explained"] > 0.99  # n stays at the start's
     second = run_identification(Job("y", cfg, records[1], first.posterior, [records[0]], 1)).estimate
-    assert second.start == {k: est.start[k] for k in ("source", "record", "building")}
+    assert second.start == {k: est.start[k] for k in KEPT}
     assert list(second.parameters) == list(est.parameters) and second.records_folded == 2
