@@ -55,6 +55,11 @@
 /* number of continuous states: x, v and z of every level */
 #define NX (3 * NLEVELS)
 
+/* the sensitivity columns one simulation can integrate: NSENS = min(8 NLEVELS, SENSITIVITY_COLUMNS), every
+ * parameter of up to five levels (hysid.fmuconfig.sensitivity_columns says the same) */
+#define SENSITIVITY_COLUMNS 40
+#define NSENS (8 * NLEVELS < SENSITIVITY_COLUMNS ? 8 * NLEVELS : SENSITIVITY_COLUMNS)
+
 /* value references: scalars below 1000, arrays in blocks of 1000 (element i at base + i - 1) */
 #define VR_TIME 0
 #define VR_AG 1
@@ -74,6 +79,16 @@
 #define VR_DER_X 16000
 #define VR_DER_V 17000
 #define VR_DER_Z 18000
+/* the parameters differentiated by: sensitivityParameter[j] (j = 1..NSENS) holds the value reference of
+ * a parameter (m[i] .. A[i]) or 0 (column j off) */
+#define VR_SENSITIVITY 9000
+/* the sensitivities of the outputs (co-simulation integrates them with the state, integrator.c):
+ * d a[i] / d sensitivityParameter[j] at VR_DA + 1000 (i - 1) + j - 1, and so on for x, v, z, fs */
+#define VR_DA 1000000
+#define VR_DX 2000000
+#define VR_DV 3000000
+#define VR_DZ 4000000
+#define VR_DFS 5000000
 
 /* The parameter arrays, one row each, in value-reference order: the one list of them that the
  * parameter struct, its start values, the value references and the checks are made from.

@@ -178,6 +178,7 @@ Status instance_get_fmu_state(ModelInstance *comp, void **state, const char *fun
 Status instance_set_fmu_state(ModelInstance *comp, const void *state, const char *function) {
     if (model_null_pointer(comp, function, "FMUstate", state)) return StatusError;
     memcpy(&comp->st, state, sizeof(ModelState));
+    model_fix_columns(comp); /* the state's parameters may ask for other sensitivities */
     comp->cacheValid = 0;
     return StatusOK;
 }

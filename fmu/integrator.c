@@ -95,13 +95,15 @@ typedef struct {
     double controlled[NX]; /* 1 for the states the error control watches, else 0 */
     int nControlled;
     double rough; /* how far from smooth the step's start is: z of a story with n not an integer at 0 */
+    StageRecord *record; /* where each step keeps its stages for the sensitivities; NULL when none are asked */
+    double *pz;          /* where the right-hand side writes |z|^(n-1) (NULL: nowhere) */
 } Stepper;
 
 /* the drift of story i in state s */
 static double drift(const double *s, int i) { return s[i] - (i > 0 ? s[i - 1] : 0.0); }
 
 static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
-    model_rhs(w->p, &w->d, s, input_at(w->a, tau), ds, w->f, w->fs);
+    model_rhs(w->p, &w->d, s, input_at(w->a, tau), ds, w->f, w->fs, w->pz);
 }
 
 /* One step of the pair from s at tau to tauEnd (k: the rates at the start): the new state to out, the
@@ -110,8 +112,17 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
                     double *kOut, double *err) {
     double stage[STAGES][NX], sum[NX];
     const double h = tauEnd - tau;
+    StageRecord *r = w->record;
     int i, j, m, e;
     memcpy(stage[0], k, sizeof(stage[0]));
+    if (r) {
+        /* the stages of this step, for the sensitivities if it is the one taken; stage 0's |z|^(n-1) is
+         * not known here (model_linearize forms it) */
+        r->tau = tau;
+        r->h = h;
+        memcpy(r->arg[0], s, sizeof(r->arg[0]));
+        memcpy(r->rate[0], k, sizeof(r->rate[0]));
+    }
     for (i = 1; i <= STAGES; i++) {
         const double *a = i < STAGES ? A[i] : B; /* the last combination is the new state */
         for (j = 0; j < NX; j++) sum[j] = a[0] * stage[0][j];
@@ -119,12 +130,18 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
             if (a[m] != 0.0) /* DOP853's are often zero */
                 for (j = 0; j < NX; j++) sum[j] += a[m] * stage[m][j];
         for (j = 0; j < NX; j++) out[j] = s[j] + h * sum[j];
+        w->pz = r && i < STAGES ? r->pz[i] : NULL;
         /* the stages at the end are at tauEnd itself: the input there is the one the next step starts with */
         if (i < STAGES)
             rhs_at(w, out, C[i] == 1.0 ? tauEnd : tau + C[i] * h, stage[i]);
         else
             rhs_at(w, out, tauEnd, kOut);
+        if (r && i < STAGES) {
+            memcpy(r->arg[i], out, sizeof(r->arg[i]));
+            memcpy(r->rate[i], stage[i], sizeof(r->rate[i]));
+        }
     }
+    w->pz = NULL;
     for (e = 0; e < ESTIMATES; e++) {
         const double *E_ = e == 0 ? E : E3;
         for (j = 0; j < NX; j++) sum[j] = E_[0] * stage[0][j];
@@ -276,6 +293,64 @@ static double step_to_kink(Stepper *w, const double *s, const double *k, double 
     return theta * h;
 }
 
+/* ---- the sensitivities ---- */
+
+/* The sensitivities through the internal step just taken (its stages in comp->record), sens[column] in
+ * place: the derivative of the step's Runge-Kutta formula in the parameter, the stages' tangents
+ * J(Y_i) dY_i + df/dp(Y_i) on the same stages, the step's length held. This is direct differentiation
+ * on the stages; it differs from the derivative of the discrete solution (Bock's internal numerical
+ * differentiation, which also differentiates the step lengths that the error control and the kinks
+ * choose) by the dependence of the truncation error on the steps, of the order of the tolerance, and it
+ * needs no derivative of the step control. At a kink the right-hand side is continuous (n >= 1), so the
+ * sensitivities are too; only the Jacobian changes, and each stage takes it on the side the step goes
+ * to (justCrossed: the indicator the step starts on, whose side is its rate's). */
+enum { BLOCK = 8 };
+static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *cols, int justCrossed, double *S) {
+    const StageRecord *r = &comp->record;
+    const double h = r->h;
+    const int crossedStory = justCrossed >= 0 ? w->d.kinked[justCrossed / 2] : -1, size = NX * cols->n;
+    double side[2 * NLEVELS], *sum = comp->tangentSum;
+    int i, j, m, q;
+    for (i = 0; i < STAGES; i++) {
+        const double *s = r->arg[i], *k = r->rate[i];
+        for (j = 0, m = 0; j < NLEVELS; j++) {
+            /* a located kink is never inside a step: a hysteretic story's indicators keep the side of the
+             * step's start at every stage (the stages at its end lie on a kink the step was cut at, on
+             * either side by round-off); the side at the start is its rate's where the step starts on
+             * that kink. Other stories' indicators are not located: each stage takes its own side. */
+            const int kinked = m < w->d.nKinked && w->d.kinked[m] == j, on = j == crossedStory;
+            if (i == 0 || !kinked) {
+                side[j] = side_of(drift(s + NLEVELS, j), drift(k + NLEVELS, j), i == 0 && on && justCrossed % 2 == 0);
+                side[NLEVELS + j] = side_of(s[2 * NLEVELS + j], k[2 * NLEVELS + j], i == 0 && on && justCrossed % 2 == 1);
+            }
+            m += kinked;
+        }
+        model_linearize(w->p, &w->d, s, k, input_at(w->a, C[i] == 1.0 ? r->tau + h : r->tau + C[i] * h),
+                        i ? r->pz[i] : NULL, side, &comp->lin[i]);
+    }
+    model_tangents(w->p, &w->d, &comp->lin[0], cols, S, comp->tangentStage[0], NULL, comp->tangentScratch);
+    for (i = 1; i <= STAGES; i++) {
+        const double *a = i < STAGES ? A[i] : B;
+        const double *t[STAGES];
+        double weight[STAGES];
+        int terms = 0;
+        for (m = 0; m < i; m++)
+            if (a[m] != 0.0) {
+                weight[terms] = h * a[m];
+                t[terms++] = comp->tangentStage[m];
+            }
+        for (q = 0; q < size; q++) sum[q] = weight[0] * t[0][q];
+        for (m = 1; m < terms; m++)
+            for (q = 0; q < size; q++) sum[q] += weight[m] * t[m][q];
+        if (i < STAGES) {
+            for (q = 0; q < size; q++) sum[q] += S[q]; /* the stage's argument */
+            model_tangents(w->p, &w->d, &comp->lin[i], cols, sum, comp->tangentStage[i], NULL, comp->tangentScratch);
+        } else {
+            for (q = 0; q < size; q++) S[q] += sum[q];
+        }
+    }
+}
+
 /* ---- the step control ---- */
 
 /* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1; longest: the
@@ -417,6 +492,8 @@ void integrator_start(ModelInstance *comp) {
     story_coordinates(comp->st.s, comp->st.scale);
     for (j = 0; j < NX; j++) comp->st.scale[j] = fabs(comp->st.scale[j]);
     comp->st.steps = 0.0;
+    memset(comp->st.sens, 0, sizeof(comp->st.sens)); /* the initial state is given: it depends on no parameter */
+    model_fix_columns(comp);
 }
 
 /* the refusal of a simulation that reached maxSteps: where, and what held the step down */
@@ -436,6 +513,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     ModelState *st = &comp->st;
     const Parameters *p = &st->p;
     Stepper w;
+    const Columns *cols = &comp->cols;
     double s[NX], k[NX], trial[NX], kTrial[NX], scale[NX], q[NX];
     double tau = 0.0, proposal = st->stepProposal, steps = st->steps;
     int j, justCrossed = -1, cuts = 0;
@@ -465,6 +543,9 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     }
     memcpy(s, st->s, sizeof(s));
     memcpy(scale, st->scale, sizeof(scale));
+    w.record = cols->n > 0 ? &comp->record : NULL;
+    w.pz = NULL;
+    if (cols->n > 0) model_gather(st, cols, comp->sensStep);
     rhs_at(&w, s, 0.0, k);
     for (;;) {
         const double stable = step_start(&w, s, k, justCrossed, smaller(proposal, p->hmax));
@@ -473,6 +554,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
         if (steps >= p->maxSteps) return out_of_steps(comp, currentTime + tau, nominal, stable, proposal);
         /* past MAX_CUTS cuts in a row (indicators that touch zero together) the step goes on as smooth */
         step = take_step(&w, s, k, tau, h, nominal, justCrossed, cuts < MAX_CUTS, scale, trial, kTrial);
+        if (cols->n > 0) sensitivity_step(comp, &w, cols, justCrossed, comp->sensStep);
         proposal = next_proposal(proposal * step.nominal / nominal, step.nominal, step.taken, step.error);
         memcpy(s, trial, sizeof(s));
         memcpy(k, kTrial, sizeof(k));
@@ -494,6 +576,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     }
     memcpy(st->s, s, sizeof(s));
     memcpy(st->scale, scale, sizeof(scale));
+    if (cols->n > 0) model_scatter(st, cols, comp->sensStep);
     st->stepProposal = proposal;
     st->steps = steps;
     st->time = currentTime + h;
@@ -506,6 +589,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     memcpy(comp->der, k, sizeof(comp->der));
     memcpy(comp->f, w.f, sizeof(comp->f));
     memcpy(comp->fs, w.fs, sizeof(comp->fs));
+    comp->sensCached = 0;
     comp->cacheValid = 1;
     return StatusOK;
 }

@@ -23,6 +23,10 @@ typedef enum {
 
 typedef enum { ModelExchange, CoSimulation } InterfaceType;
 
+/* the parameter arrays' indices in PARAMETER_ARRAYS order: P_M = 0 .. P_A = 7 */
+#define HYSID_PARAMETER_INDEX(array, ARRAY, ...) P_##ARRAY,
+enum { PARAMETER_ARRAYS(HYSID_PARAMETER_INDEX) N_PARAMETER_ARRAYS };
+
 #define HYSID_PARAMETER_FIELD(array, ...) double array[NLEVELS];
 typedef struct {
     PARAMETER_ARRAYS(HYSID_PARAMETER_FIELD) /* m[NLEVELS], k[NLEVELS], ... A[NLEVELS] */
@@ -30,6 +34,8 @@ typedef struct {
     double tolerance; /* relative error aimed at per internal step */
     double hmax;      /* largest internal step [s] */
     double maxSteps;  /* most internal steps from initialization on */
+    /* the parameters the sensitivities are integrated for: value references (0: column off) */
+    double sensitivity[NSENS];
 } Parameters;
 
 /* number of derivatives of ag an importer may give (FMI 2 input derivatives of orders 1..3, the
@@ -49,9 +55,40 @@ typedef struct {
     double stepProposal; /* the step the error control proposes next [s] */
     double scale[NX];    /* the largest magnitude so far of each drift, drift rate and z: errors are relative to it */
     double steps;        /* internal steps taken since initialization */
+    /* d s / d p of the parameter whose value reference is p.sensitivity[j] (0 for columns off) */
+    double sens[NSENS][NX];
     int mode;
 } ModelState;
 
+/* the DOP853 stages of co-simulation's last internal step (integrator.c), kept for its sensitivities */
+#define RECORDED_STAGES 12
+
+/* What the tangent of the right-hand side needs at one state (model_linearize): the Jacobian of z'
+ * in the drift rate and in z, and the values its partial derivatives in the parameters are made of. */
+typedef struct {
+    double dzdd[NLEVELS], dzdz[NLEVELS]; /* d z'_i / d d'_i, d z'_i / d z_i */
+    double d[NLEVELS], dd[NLEVELS], z[NLEVELS];
+    double zn[NLEVELS];  /* |z|^n */
+    double zpz[NLEVELS]; /* z |z|^(n-1) */
+    double gzn[NLEVELS]; /* the hysteretic part of z' = A d' - gzn: beta |d'| z |z|^(n-1) + gamma d' |z|^n */
+    double acc[NLEVELS]; /* (f_i+1 - f_i) / m_i */
+} Linearization;
+
+/* The stages of one internal step: each one's state and rates, and |z|^(n-1) there (written by the
+ * right-hand side: the costly pow is not taken twice). */
+typedef struct {
+    double arg[RECORDED_STAGES][NX];
+    double rate[RECORDED_STAGES][NX];
+    double pz[RECORDED_STAGES][NLEVELS];
+    double tau, h; /* the step's start within the communication step, and its length */
+} StageRecord;
+
+/* The sensitivity columns asked for (p->sensitivity): n of them, which, and each one's parameter (the
+ * index of its array in PARAMETER_ARRAYS and its level). */
+typedef struct {
+    int n;
+    int column[NSENS], array[NSENS], level[NSENS];
+} Columns;
 struct ModelInstance;
 typedef void (*LogFunction)(struct ModelInstance *comp, Status status, const char *category, const char *message);
 
@@ -76,6 +113,23 @@ typedef struct ModelInstance {
     double f[NLEVELS];  /* story force including the viscous part [N] */
     double fs[NLEVELS]; /* restoring force without it [N] */
     double der[NX];
+    /* the sensitivities' scratch (integrator.c): the last internal step's stages, their linearizations */
+    StageRecord record;
+    Linearization lin[RECORDED_STAGES];
+    /* the sensitivities of the columns asked for within a communication step, laid out as model_tangents
+     * takes them, and the tangents at each stage (integrator.c) */
+    double sensStep[NX * NSENS];
+    double tangentStage[RECORDED_STAGES][NX * NSENS];
+    double tangentSum[NX * NSENS];
+    double tangentScratch[NLEVELS * NSENS];
+    /* the outputs' sensitivities at the cached state: d a[i] of column c at [i n + c], d fs[i] at
+     * [(NLEVELS + i) n + c] (n columns asked for; valid while sensCached) */
+    double sensOut[2 * NLEVELS * NSENS];
+    int sensCached;
+    /* the columns asked for, fixed when initialization ends (integrator_start), and each column's place
+     * among them (-1: off) */
+    Columns cols;
+    int columnIndex[NSENS];
     char message[512];
 } ModelInstance;
 
@@ -97,8 +151,30 @@ typedef struct {
 } Derived;
 
 void model_derive(const Parameters *p, Derived *d);
-/* right-hand side of the equations of motion for state s and ground acceleration ag */
-void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs);
+/* right-hand side of the equations of motion for state s and ground acceleration ag; pz (NULL: not
+ * wanted) receives |z_i|^(n_i - 1) */
+void model_rhs(const Parameters *p, const Derived *dp, const double *s, double ag, double *ds, double *f, double *fs,
+               double *pz);
+/* The linearization at state s (rates ds there under ground acceleration ag, pz as model_rhs gives it or NULL) on
+ * the sides `side` of each story's drift rate and z (2 NLEVELS signs, d' first: the side a step
+ * goes to where a value is at its kink). */
+void model_linearize(const Parameters *p, const Derived *dp, const double *s, const double *ds, double ag,
+                     const double *pz, const double *side, Linearization *lin);
+void model_columns(const Parameters *p, Columns *cols);
+/* comp->cols and columnIndex from the parameters (when initialization ends, or a state is set) */
+void model_fix_columns(ModelInstance *comp);
+/* The columns' sensitivities in st.sens gathered into t, laid out as model_tangents takes them, or
+ * scattered back from t. */
+void model_gather(const ModelState *st, const Columns *cols, double *t);
+void model_scatter(ModelState *st, const Columns *cols, const double *t);
+/* The tangents of the right-hand side for every column: dt = J t + d rhs / d p, t and dt laid out state
+ * component by component, the columns within (t[j n + c], n = cols->n), so that each operation runs over
+ * the columns at once; tfs (NULL: not wanted) receives the tangents of the restoring forces (tfs[i n + c]);
+ * scratch holds NLEVELS n doubles. */
+void model_tangents(const Parameters *p, const Derived *dp, const Linearization *lin, const Columns *cols,
+                    const double *t, double *dt, double *tfs, double *scratch);
+/* the index in PARAMETER_ARRAYS of the parameter behind value reference vr, its level to *level; -1 for none */
+int model_parameter_of(unsigned vr, int *level);
 /* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
 double model_nominal(int j);
 /* make f, fs and der current */

@@ -14,6 +14,7 @@ import numpy as np
 # of the time `import hysid.identification` takes (scipy.stats, fmpy); each command imports what it runs
 from hysid.building import BuildingError, load_building
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
+from hysid.options import DIFFERENCES
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
 from hysid.result import Status
@@ -385,7 +386,9 @@ def parser() -> argparse.ArgumentParser:
                    help=f"noise of a channel whose level is not given: white, or ar (an AR(p) model per channel by "
                         f"BIC where the best fit's residual is not white; default {DEFAULT_NOISE_MODEL})")
     i.add_argument("--lambda", dest="lambda_rule", default="lcurve", help="lcurve (default), gcv, or a number")
-    i.add_argument("--differences", choices=["auto", "forward", "central"], default="auto")
+    i.add_argument("--sensitivities", "--differences", dest="differences", choices=list(DIFFERENCES),
+                   default="exact", help="exact (integrated by the FMU with the state; default), or finite "
+                                         "differences: forward, central, auto (forward, then central near the end)")
     i.add_argument("--max-iterations", type=int, default=50)
     i.add_argument("--workers", type=int, help="FMU threads for the sensitivities (default: the cores)")
     i.add_argument("--starts", type=int, default=1, help="random initial guesses (multi-start)")

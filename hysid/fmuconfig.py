@@ -30,6 +30,21 @@ def value_references() -> dict[str, int]:
     return {name: int(value) for name, value in found} | {r.constant: r.vr for r in _parameter_rows()}
 
 
+def sensitivity_columns(levels: int) -> int:
+    """How many sensitivity columns one simulation of an FMU of `levels` levels integrates (config.h's NSENS)."""
+    return min(8 * levels, int(config_number("SENSITIVITY_COLUMNS")))
+
+
+#: the outputs whose sensitivities the FMU gives, and the VR_* base of each
+SENSITIVITY_OUTPUTS = {"a": "DA", "x": "DX", "v": "DV", "z": "DZ", "fs": "DFS"}
+
+
+def sensitivity_name(output: str, column: int) -> str:
+    """The FMU's variable of the sensitivity of output `output` ("a[2]") in column `column` (1-based): "dadp[2,1]"."""
+    array, index = output.rstrip("]").split("[")
+    return f"d{array}dp[{index},{column}]"
+
+
 def config_number(name: str) -> float:
     """The number #defined as `name` in config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
     match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", config_h().read_text(), flags=re.M)

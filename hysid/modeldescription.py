@@ -14,7 +14,15 @@ from hysid.building import (
     PARAMETER_UNITS,
     Building,
 )
-from hysid.fmuconfig import config_number, log_categories, model_identifier, value_references
+from hysid.fmuconfig import (
+    SENSITIVITY_OUTPUTS,
+    config_number,
+    log_categories,
+    model_identifier,
+    sensitivity_columns,
+    sensitivity_name,
+    value_references,
+)
 
 MODEL_IDENTIFIER = model_identifier()
 LOG_CATEGORIES = log_categories()
@@ -82,6 +90,12 @@ def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, f
                      " refused", None, numbers["DEFAULT_MAX_STEPS"], "exact"),
             Variable("steps", vr["STEPS"], "local", "discrete",
                      "internal steps co-simulation has taken since initialization", None, 0.0, "exact")]
+    columns = sensitivity_columns(N)
+    for j in range(columns):
+        out.append(Variable(f"sensitivityParameter[{j + 1}]", vr["SENSITIVITY"] + j, "parameter", "fixed",
+                            f"the value reference of the parameter (m[i] .. A[i]) that column {j + 1} of the"
+                            " sensitivities d<output>dp[i,j] is the derivative by; 0: column off (co-simulation"
+                            " integrates the columns asked for with the state)", None, 0.0, "exact"))
     for name in PARAMETER_ARRAYS:
         unit = PARAMETER_UNITS[name]
         for i, value in enumerate(getattr(building, name)):
@@ -124,7 +138,11 @@ def model_variables(building: Building, vr: dict[str, int], numbers: dict[str, f
         der.append(Variable(f"der(z[{i + 1}])", vr["DER_Z"] + i, "local", "continuous",
                             f"rate of the hysteretic displacement of story {i + 1}", "m/s", derivative_of=z[i],
                             depends_on=tuple(near(v, i - 1, i) + [z[i]])))
-    return out + der
+    sens = [Variable(sensitivity_name(f"{array}[{i + 1}]", j + 1), vr[base] + 1000 * i + j, "local", "continuous",
+                     f"d {array}[{i + 1}] / d (the parameter whose value reference is sensitivityParameter[{j + 1}]),"
+                     " co-simulation only", depends_on=())
+            for array, base in SENSITIVITY_OUTPUTS.items() for i in range(N) for j in range(columns)]
+    return out + der + sens
 
 
 def _units_xml(variables: list[Variable]) -> list[str]:
@@ -227,7 +245,9 @@ def _model_structure(variables: list[Variable], fmi: int, index: dict[int, int])
     outputs = [v for v in variables if v.causality == "output"]
     derivatives = [v for v in variables if v.derivative_of is not None]
     # at initialization everything not given exactly is computed: outputs a, fs and the derivatives
-    initial = [v for v in variables if v.causality in ("output", "local") and v.initial != "exact"]
+    # (not the sensitivities: locals that are neither states nor their derivatives)
+    initial = [v for v in variables
+               if (v.causality == "output" or v.derivative_of is not None) and v.initial != "exact"]
 
     def deps(v: Variable) -> str:
         refs = [index[d.vr] for d in v.depends_on] if fmi == 2 else [d.vr for d in v.depends_on]

@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from hysid.noise import DEFAULT_NOISE_MODEL, MAX_ORDER, NOISE_MODELS
 from hysid.regularization import RULES
 
-DIFFERENCES = ("auto", "forward", "central")
+#: how the loop's sensitivities are computed: "exact" (the FMU integrates them with the state), or finite
+#: differences "forward", "central", or "auto" (forward until the steps fall below auto_switch, then central)
+DIFFERENCES = ("exact", "auto", "forward", "central")
 
 
 @dataclass
@@ -35,7 +37,7 @@ class Options:
 
     lambda_rule: str = "lcurve"  # "lcurve", "gcv" or "fixed"
     lambda_value: float | None = None  # for "fixed"
-    differences: str = "auto"  # "forward", "central", or "auto": forward until steps fall below auto_switch
+    differences: str = "exact"  # the sensitivities: "exact", "forward", "central" or "auto" (DIFFERENCES)
     auto_switch: float = 1e-2  # largest scaled step below which "auto" turns to central differences
     fd_step: float | None = None  # relative step of the scaled parameters (default by `differences`)
     max_iterations: int = 50
@@ -83,7 +85,7 @@ class Options:
         if self.noise_model not in NOISE_MODELS:
             raise ValueError(f"noise_model must be one of {NOISE_MODELS}, not {self.noise_model!r}")
         if self.differences not in DIFFERENCES:
-            raise ValueError(f"differences must be one of {DIFFERENCES}, not {self.differences!r}")
+            raise ValueError(f"sensitivities (differences) must be one of {DIFFERENCES}, not {self.differences!r}")
         for name in ("max_iterations", "stall_window", "workers"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, not {getattr(self, name)!r}")

@@ -1,4 +1,5 @@
-"""Responses of a problem's measured channels and their finite-difference sensitivities, on FMU threads."""
+"""Responses of a problem's measured channels and their sensitivities (the FMU's own, integrated with the state,
+or finite differences), on FMU threads."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from hysid.simulator import SimulationError, Simulator
 #: at about sqrt(1e-15) ~ 3e-8, and the Bouc-Wen kinks make a larger step safer; central
 #: differences balance at about (1e-15)^(1/3) ~ 1e-5
 FD_STEPS = {"forward": 1e-6, "central": 1e-4}
+#: how the sensitivities are computed: integrated by the FMU with the state, or finite differences
+METHODS = ("exact", *FD_STEPS)
 
 #: what a response is for the loop: the computed channels of each record (samples by row)
 Responses = list[np.ndarray]
@@ -178,14 +181,18 @@ class ResponseModel:
         """d channels / d scaled parameters, shape (rows, parameters), rows as in `stack`; the scale and the
         scaled bounds are the problem's unless given.
 
-        The step of scaled parameter j is rel_step * max(|theta_j|, 1); a forward step that would
-        leave the bounds goes backward instead; a central difference next to a bound falls back
-        to a one-sided one.
+        "exact": the FMU integrates the sensitivities with the state (one run per record; fmu/integrator.c),
+        the derivative of its Runge-Kutta steps on the same stages. "forward", "central": finite differences,
+        the step of scaled parameter j rel_step * max(|theta_j|, 1); a forward step that would leave the
+        bounds goes backward instead; a central difference next to a bound falls back to a one-sided one.
         """
-        if method not in FD_STEPS:
-            raise ValueError(f"finite differences must be one of {list(FD_STEPS)}, not {method!r}")
-        h_rel = FD_STEPS[method] if rel_step is None else rel_step
+        if method not in METHODS:
+            raise ValueError(f"sensitivities must be one of {list(METHODS)}, not {method!r}")
         scale = self.problem.scale if scale is None else scale
+        if method == "exact":
+            return self._integrated(values) * scale
+
+        h_rel = FD_STEPS[method] if rel_step is None else rel_step
         lo, hi = self.problem.scaled_bounds() if bounds is None else bounds
         theta = values / scale
         p = theta.size
@@ -217,6 +224,25 @@ class ResponseModel:
                 col = (stack(ys[0]) - base_rows) / steps[0]
             columns.append(col)
         return np.column_stack(columns)
+
+    def _integrated(self, values: np.ndarray) -> np.ndarray:
+        """d channels / d parameter values as the FMU integrates them, one run per record on the threads."""
+        parameters = self._parameters(np.asarray(values, float))
+        self.pool.runs += len(self.experiments)
+
+        def task(e: int) -> np.ndarray:
+            sim = self.pool.acquire()
+            try:
+                _, sens = sim.run_sensitivities(parameters, self.experiments[e].record, self.names, self.hmax,
+                                                **self._run_kw)
+            finally:
+                self.pool.release(sim)
+            return sens[:, self._cols[e], :].reshape(-1, len(self.names))
+
+        executor = self.pool.executor
+        n = len(self.experiments)
+        blocks = list(executor.map(task, range(n))) if executor is not None and n > 1 else [task(e) for e in range(n)]
+        return np.vstack(blocks)
 
     def close(self) -> None:
         """Stop the threads and free the FMU instances of the pool this model made (a view leaves them)."""

@@ -24,6 +24,7 @@ from fmpy.fmi3 import FMU3Slave
 
 from hysid.building import OUTPUT_ARRAYS, PARAMETER_ARRAYS, Building, BuildingError, parse_name
 from hysid.fmubuild import cached_fmu, record_loop_library
+from hysid.fmuconfig import sensitivity_columns, sensitivity_name
 from hysid.records import GroundMotion
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
@@ -185,10 +186,16 @@ class Simulator:
         self.model_description = md
         self.messages: list[str] = []
         self.parameter_names = [f"{a}[{i + 1}]" for a in PARAMETER_ARRAYS for i in range(levels)] + list(STEP_CONTROL)
+        #: how many sensitivity columns one run integrates (the FMU's sensitivityParameter[1..])
+        self.sensitivity_columns = sensitivity_columns(levels)
+        self._sens_names = [f"sensitivityParameter[{j + 1}]" for j in range(self.sensitivity_columns)]
+        if self._sens_names and self._sens_names[-1] not in self.vr:
+            self.sensitivity_columns, self._sens_names = 0, []  # an FMU of an older hysid: no sensitivities
         #: the FMU's defaults of the step control (start values of tolerance, hmax, maxSteps)
         self.step_control = {v.name: float(v.start) for v in md.modelVariables if v.name in STEP_CONTROL}
-        self._param_vr = np.array([self.vr[n] for n in self.parameter_names], dtype=np.uint32)
-        self._param_val = np.zeros(len(self.parameter_names))
+        self._param_vr = np.array([self.vr[n] for n in self.parameter_names + self._sens_names], dtype=np.uint32)
+        self._param_val = np.zeros(self._param_vr.size)
+        self._sens_outputs: dict[tuple[str, ...], tuple[np.ndarray, list[float]]] = {}
         self._out_vr = np.array([self.vr[n] for n in self.outputs], dtype=np.uint32)
         # FMI 3: ag then the inputs that carry its derivatives (an FMU without them takes hold input only)
         self._input_vr = np.array([self.vr.get(n, 0) for n in ("ag", "dag", "d2ag", "d3ag")], dtype=np.uint32)
@@ -259,14 +266,18 @@ class Simulator:
         log = "\n".join(self.messages[-10:]) or "(the FMU logged nothing)"
         return SimulationError(f"{what} returned {STATUS[status] if 0 <= status < 6 else status}:\n{log}")
 
-    def _initialize(self, parameters: np.ndarray, t0: float, control: tuple[float | None, ...]) -> None:
+    def _initialize(self, parameters: np.ndarray, t0: float, control: tuple[float | None, ...],
+                    sensitivity: Sequence[float] = ()) -> None:
         if self.fmu is None:
             raise SimulationError("the simulator is closed")
         self.messages.clear()
         c, val = self._c, self._param_val
-        n = len(STEP_CONTROL)
-        val[:-n] = parameters
-        val[-n:] = [self.step_control[name] if value is None else value for name, value in zip(STEP_CONTROL, control)]
+        n, p = len(STEP_CONTROL), parameters.size
+        val[:p] = parameters
+        val[p:p + n] = [self.step_control[name] if value is None else value
+                        for name, value in zip(STEP_CONTROL, control)]
+        val[p + n:] = 0.0
+        val[p + n:p + n + len(sensitivity)] = sensitivity
         # every call made, then checked once (a refused call leaves the FMU failed, so the later ones
         # are refused too): the first failure is the one reported
         vr, nval, pval = self._param_vr_ptr, val.size, self._param_val_ptr
@@ -333,20 +344,64 @@ class Simulator:
         changes a few parameters of one building calls, without a Building per run."""
         if interpolation is not None and input is not None and interpolation != input:
             raise ValueError(f"input={input!r} and interpolation={interpolation!r} disagree")
-        kind = input_kind(input or interpolation or self.input)
+        kind = self._input_kind(input or interpolation or self.input)
+        return self._run_record(parameters, record, kind, (tolerance, hmax, max_steps), self._out_vr)[0]
+
+    def _input_kind(self, input: str) -> int:
+        """The record loop's kind of input reconstruction `input`, refused where the FMU cannot take it."""
+        kind = input_kind(input)
         if self.fmi == 3 and kind > 0 and not all(name in self.vr for name in ("dag", "d2ag", "d3ag")[:min(kind, 3)]):
             raise SimulationError(f"{self.fmu_path} has no inputs for the derivatives of ag: "
-                                  f"input {input or interpolation or self.input!r} needs dag, d2ag, d3ag")
-        self._initialize(parameters, record.t0, (tolerance, hmax, max_steps))
+                                  f"input {input!r} needs dag, d2ag, d3ag")
+        return kind
+
+    def run_sensitivities(self, parameters: np.ndarray, record: GroundMotion, names: Sequence[str],
+                          hmax: float | None = None, input: str | None = None, tolerance: float | None = None,
+                          max_steps: float | None = None) -> tuple[Response, np.ndarray]:
+        """`run_parameters` and the sensitivities of its outputs to the parameters `names` ("k[1]", ...),
+        integrated by the FMU with the state: shape (samples, outputs, len(names)). More parameters than the
+        FMU's columns take one run per `sensitivity_columns` of them."""
+        if not self.sensitivity_columns:
+            raise SimulationError(f"{self.fmu_path} integrates no sensitivities (built by an older hysid)")
+        kind = self._input_kind(input or self.input)
+        names = list(names)
+        sens = np.empty((record.ag.size, self._nout, len(names)))
+        response = None
+        for start in range(0, max(len(names), 1), self.sensitivity_columns):
+            chunk = tuple(names[start:start + self.sensitivity_columns])
+            vr, columns = self._sensitivity_outputs(chunk)
+            response, out = self._run_record(parameters, record, kind, (tolerance, hmax, max_steps), vr, columns)
+            sens[:, :, start:start + len(chunk)] = out[:, self._nout:].reshape(-1, self._nout, len(chunk))
+        return response, sens
+
+    def _sensitivity_outputs(self, names: tuple[str, ...]) -> tuple[np.ndarray, list[float]]:
+        """The value references read by a run with sensitivities to `names` (the outputs, then each output's
+        columns) and the values of sensitivityParameter[1..] that ask for them."""
+        if names not in self._sens_outputs:
+            for n in names:
+                parse_name(n, self.levels, PARAMETER_ARRAYS)  # a name that is no parameter is refused, named
+            columns = [float(self.vr[n]) for n in names]
+            vr = list(self._out_vr) + [self.vr[sensitivity_name(o, j + 1)] for o in self.outputs
+                                       for j in range(len(names))]
+            self._sens_outputs[names] = (np.array(vr, dtype=np.uint32), columns)
+        return self._sens_outputs[names]
+
+    def _run_record(self, parameters: np.ndarray, record: GroundMotion, kind: int,
+                    control: tuple[float | None, ...], output_vr: np.ndarray,
+                    sensitivity: Sequence[float] = ()) -> tuple[Response, np.ndarray]:
+        """One run of the record through the C loop reading `output_vr` at every sample: the Response of the
+        simulator's outputs (the first columns) and everything read."""
+        self._initialize(parameters, record.t0, control, sensitivity)
         ag, dt, t0 = np.ascontiguousarray(record.ag, dtype=float), float(record.dt), float(record.t0)
         n = ag.size
-        out = np.empty((n, self._nout))
+        out = np.empty((n, output_vr.size))
         if self._work.size < 5 * n:
             self._work = np.empty(5 * n)
             self._work_ptr = self._work.ctypes.data
         if ag is not self._ag:  # the same record run again (identification): its address is known
             self._ag, self._ag_ptr = ag, ag.ctypes.data
         run = self._run
+        run.outputVr, run.nOutputs = output_vr.ctypes.data, output_vr.size
         run.ag, run.n, run.t0, run.dt, run.kind = self._ag_ptr, n, t0, dt, kind
         run.work, run.out = self._work_ptr, ctypes.addressof(ctypes.c_char.from_buffer(out))
         # one call for the whole record: the GIL is released until it returns
@@ -359,7 +414,8 @@ class Simulator:
             if call == _CALLS.index("doStep") and "maxSteps" in str(error):
                 raise StepLimitError(str(error))
             raise error
-        return Response(self._times(record), ag, list(self.outputs), out)
+        values = out if output_vr.size == self._nout else out[:, :self._nout]
+        return Response(self._times(record), ag, list(self.outputs), values), out
 
     def close(self) -> None:
         """Free the instance and remove the unzipped FMU."""

@@ -1,0 +1,197 @@
+"""The sensitivities the FMU integrates with the state (fmu/integrator.c): against finite differences of the
+discrete solution at a tight tolerance on the accuracy grid, continuous across the kinks of the Bouc-Wen law,
+one-sided at n's bound, the same through FMI 2 and FMI 3 and through fmpy's own calls, and what they cost the
+identification."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from accuracy_grid import CASES, QUICK
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+from hysid import Building, GroundMotion, Simulator, el_centro
+from hysid.building import BuildingError
+from hysid.demo import initial_guess
+from hysid.fmubuild import cached_fmu
+from hysid.fmuconfig import sensitivity_columns, sensitivity_name
+from hysid.identification import Options, identify
+from hysid.problem import PAPER_PARAMETERS, Problem
+
+#: the reference: central differences (forward at n's bound) of the discrete solution at this tolerance
+TIGHT = dict(tolerance=1e-12)
+#: the agreement asked of every column: this fraction of the reference's norm, beside the differences' own
+#: round-off, NOISE of the response's norm over the step (the sensitivities of an isolator that barely
+#: yields, 1e-10 of the response for a change of 100 %, are below what differences resolve)
+AGREE, NOISE = 1e-4, 1e-12
+ISOLATOR = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]", "A[1]", "m[1]"]
+#: the default suite's share of them (the whole list on the whole grid is a slow test)
+QUICK_NAMES = ["k[1]", "alpha[1]", "beta[1]", "n[1]"]
+
+
+def reference_column(sim: Simulator, v: np.ndarray, record: GroundMotion, name: str) -> tuple[np.ndarray, float]:
+    """d outputs / d `name` by differences of tight-tolerance runs, and their step: central, step 1e-7 of the
+    value (of 1 for the dimensionless ones; the stiff corners need so small a step); forward at n = 1, where
+    the model's domain ends."""
+    j = sim.parameter_names.index(name)
+    h = 1e-7 * (max(abs(v[j]), 1.0) if name.split("[")[0] in ("alpha", "n", "A") else abs(v[j]))
+    up, down = v.copy(), v.copy()
+    up[j] += h
+    down[j] -= h if not (name.startswith("n[") and v[j] - h < 1.0) else 0.0
+    return (sim.run_parameters(up, record, **TIGHT).values - sim.run_parameters(down, record, **TIGHT).values) / (
+        up[j] - down[j]), up[j] - down[j]
+
+
+def _grid_case(case, isolator: list[str]) -> None:
+    building, record = case.building(), case.ground_motion()
+    names = isolator + [f"k[{building.levels}]"] + (["alpha[4]", "n[4]"] if building.levels == 8 else [])
+    with Simulator(building.levels, outputs=[f"a[{i + 1}]" for i in range(building.levels)]) as sim:
+        v = sim.parameter_vector(building)
+        response, S = sim.run_sensitivities(v, record, names)
+        y = np.linalg.norm(response.values)
+        for c, name in enumerate(names):
+            ref, h = reference_column(sim, v, record, name)
+            err = np.linalg.norm(S[:, :, c] - ref)
+            assert err <= AGREE * np.linalg.norm(ref) + NOISE * y / h, \
+                f"{case.name}, d a / d {name}: off by {err / np.linalg.norm(ref):.1e} of its norm"
+
+
+@pytest.mark.parametrize("case", QUICK, ids=lambda c: c.name)
+def test_sensitivities_agree_with_differences_on_the_accuracy_grid(case):
+    """The isolator's k, alpha, beta, n and a top story's k within AGREE of the tight-tolerance differences of
+    the discrete solution (the grid's stiff corners: n = 1 with beta + gamma = 1e4 at 1.5 g, n = 1.5, an
+    8-level building with a second Bouc-Wen story)."""
+    _grid_case(case, QUICK_NAMES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_sensitivities_agree_on_the_whole_grid(case):
+    """Every parameter of the isolator on every case of the accuracy grid."""
+    _grid_case(case, ISOLATOR)
+
+
+def test_sensitivities_are_continuous_across_a_kink():
+    """Sampled every 0.5 ms through the isolator's velocity reversals and the zero crossings of z (n = 1.5,
+    where |z|^n ln|z| enters the derivative in n), no sensitivity jumps: the largest change between two
+    samples is within a few times the typical one (a jump of the Jacobian alone bends them; a jump of the
+    sensitivities themselves would be a bug)."""
+    b = Building.yielding()
+    b.n[0], b.beta[0], b.gamma[0] = 1.5, 3000.0, 1000.0
+    fine = el_centro(4.0)
+    t = np.arange(0.0, 4.0, 5e-4)
+    record = GroundMotion(np.interp(t, fine.t, fine.ag), 5e-4, "El Centro every 0.5 ms")
+    names = ["k[1]", "alpha[1]", "beta[1]", "n[1]"]
+    with Simulator(5, outputs=["v[1]", "z[1]", "a[1]"]) as sim:
+        response, S = sim.run_sensitivities(sim.parameter_vector(b), record, names)
+    v, z = response["v[1]"], response["z[1]"]
+    kinks = np.flatnonzero((np.sign(v[1:]) != np.sign(v[:-1])) | (np.sign(z[1:]) != np.sign(z[:-1])))
+    assert kinks.size >= 10, "the record crosses the isolator's kinks"
+    for c, name in enumerate(names):
+        for o, output in enumerate(("v[1]", "z[1]", "a[1]")):
+            steps = np.abs(np.diff(S[:, o, c]))
+            typical = np.median(steps[steps > 0])
+            # the second differences: a jump at sample k shows as a spike against its neighbours
+            assert steps[kinks].max() <= 50 * max(np.percentile(steps, 99), typical), \
+                f"d {output} / d {name} jumps at a kink: {steps[kinks].max():.2e} against {typical:.2e}"
+
+
+def test_fmi3_gives_the_same_sensitivities_and_the_base_response_is_unchanged():
+    """FMI 3 steps through the same C as FMI 2; a run with sensitivities computes the very response of a
+    run without them (the sensitivities follow the state's steps, they do not choose them)."""
+    b, record = Building.yielding(), el_centro(2.0)
+    out = {}
+    for fmi in (2, 3):
+        with Simulator(5, fmi, outputs=["a[1]", "x[5]", "fs[1]"]) as sim:
+            v = sim.parameter_vector(b)
+            plain = sim.run_parameters(v, record).values
+            response, out[fmi] = sim.run_sensitivities(v, record, ["k[1]", "beta[1]", "c[3]"])
+            np.testing.assert_array_equal(response.values, plain)
+    np.testing.assert_allclose(out[3], out[2], rtol=0, atol=1e-12 * np.abs(out[2]).max())
+
+
+def test_sensitivity_variables_through_fmpys_own_calls(tmp_path, capfd):
+    """What another simulator's optimizer sees: set sensitivityParameter[1..] before initialization ends, step,
+    read d<output>dp[i,j]: the same numbers as hysid's record loop (a second path into the same FMU); a value
+    that is no parameter's value reference is refused, naming the variable; Model Exchange refuses to read
+    them, saying co-simulation integrates them."""
+    b, record = Building.yielding(), el_centro(1.0)
+    names = ["k[1]", "alpha[1]"]
+    with Simulator(5, outputs=["a[2]"]) as sim:
+        _, S = sim.run_sensitivities(sim.parameter_vector(b), record, names, input="hold")
+    path = cached_fmu(5, 2)
+    unzipped = extract(str(path), str(tmp_path / "fmu"))
+    md = read_model_description(unzipped)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    assert sum(name.startswith("sensitivityParameter[") for name in vr) == sensitivity_columns(5)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier)
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        params = b.parameters()
+        fmu.setReal([vr[n] for n in params], list(params.values()))
+        fmu.setReal([vr["sensitivityParameter[1]"], vr["sensitivityParameter[2]"]], [float(vr[n]) for n in names])
+        fmu.exitInitializationMode()
+        read = [vr[sensitivity_name("a[2]", j + 1)] for j in range(2)]
+        got = [fmu.getReal(read)]
+        for k in range(record.ag.size - 1):
+            fmu.setReal([vr["ag"]], [record.ag[k]])
+            fmu.doStep(record.t[k], record.dt)
+            got.append(fmu.getReal(read))
+        np.testing.assert_allclose(np.array(got), S[:, 0, :], rtol=0, atol=1e-12 * np.abs(S).max())
+        fmu.reset()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal([vr["sensitivityParameter[1]"]], [float(vr["k[1]"]) + 0.5])
+        with pytest.raises(FMICallException):
+            fmu.exitInitializationMode()
+        refusal = "parameter sensitivityParameter[1] = 2000.5: must be 0 (off) or the value reference"
+        assert refusal in capfd.readouterr().out
+    finally:
+        fmu.freeInstance()
+    me = FMU2Model(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.modelExchange.modelIdentifier)
+    me.instantiate()
+    try:
+        me.setupExperiment(startTime=0.0)
+        me.enterInitializationMode()
+        me.exitInitializationMode()
+        with pytest.raises(FMICallException):
+            me.getReal([vr[sensitivity_name("a[1]", 1)]])
+        assert "is a sensitivity, integrated by co-simulation only" in capfd.readouterr().out
+    finally:
+        me.freeInstance()
+    with Simulator(5) as sim:
+        with pytest.raises(BuildingError, match="q"):
+            sim.run_sensitivities(sim.parameter_vector(b), record, ["q[1]"])
+
+
+def test_more_parameters_than_columns_take_more_runs():
+    """A building of 8 levels has 64 parameters and the FMU 40 columns: asking for all of them takes two runs,
+    and each column is the one a run of it alone gives."""
+    b, record = Building.yielding(8), el_centro(1.0)
+    names = [f"{a}[{i + 1}]" for a in ("m", "k", "c", "alpha", "beta", "gamma", "n", "A") for i in range(8)]
+    with Simulator(8, outputs=["a[8]"]) as sim:
+        v = sim.parameter_vector(b)
+        _, S = sim.run_sensitivities(v, record, names)
+        for name in ("m[1]", "A[8]"):
+            _, alone = sim.run_sensitivities(v, record, [name])
+            np.testing.assert_array_equal(S[:, :, names.index(name)], alone[:, :, 0])
+
+
+def test_identification_with_exact_sensitivities_reaches_the_finite_differences_estimate(record):
+    """The paper's case from the demo's first guess: the FMU's sensitivities and today's finite differences
+    reach the truth alike (noise-free data), the exact ones in fewer FMU runs."""
+    truth = Building.paper()
+    channels = [f"a[{i}]" for i in range(1, 6)]
+    with Simulator(5, outputs=channels) as sim:
+        r = sim.run(truth, record)
+    problem = Problem.create(initial_guess(truth, np.random.default_rng(1)), record, {c: r[c] for c in channels},
+                             PAPER_PARAMETERS)
+    true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
+    results = {m: identify(problem, Options(differences=m, progress=False, workers=1)) for m in ("exact", "auto")}
+    for method, res in results.items():
+        assert np.max(np.abs(res.values / true - 1)) < 1e-5, method
+    assert results["exact"].simulations < results["auto"].simulations
