@@ -223,6 +223,50 @@ static void fmi2_abuse(void) {
     EXPECT(fmi2Reset(c) == fmi2OK);
     EXPECT(fmi2GetDirectionalDerivative(c, &vr, 1, &vr, 1, &v, &v) == fmi2Error && failed2(c));
     EXPECT(fmi2CancelStep(c) == fmi2Error);
+
+    /* the sensitivities: a column or level past the last, a selection that is no parameter's value reference */
+    EXPECT(fmi2Reset(c) == fmi2OK && ready2(c));
+    vr = VR_DA + NSENS;
+    EXPECT(fmi2GetReal(c, &vr, 1, &v) == fmi2Error && failed2(c));
+    EXPECT(fmi2Reset(c) == fmi2OK && ready2(c));
+    vr = VR_DFS + 1000 * NLEVELS;
+    EXPECT(fmi2GetReal(c, &vr, 1, &v) == fmi2Error && failed2(c));
+    EXPECT(fmi2Reset(c) == fmi2OK && ready2(c));
+    vr = VR_DZ + NSENS - 1; /* the last column, off: 0 */
+    EXPECT(fmi2GetReal(c, &vr, 1, &v) == fmi2OK && v == 0.0);
+    {
+        const fmi2Real selections[] = {VR_K + NLEVELS, VR_A + 1000, 1.5, -VR_K, 1e300, NAN};
+        fmi2ValueReference column = VR_SENSITIVITY + NSENS - 1;
+        size_t j;
+        for (j = 0; j < sizeof(selections) / sizeof(selections[0]); j++) {
+            EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK &&
+                   fmi2EnterInitializationMode(c) == fmi2OK);
+            EXPECT(fmi2SetReal(c, &column, 1, &selections[j]) == (isfinite(selections[j]) ? fmi2OK : fmi2Error));
+            if (isfinite(selections[j])) EXPECT(fmi2ExitInitializationMode(c) == fmi2Error && failed2(c));
+        }
+        column = VR_SENSITIVITY + NSENS; /* no such column */
+        EXPECT(fmi2Reset(c) == fmi2OK && fmi2EnterInitializationMode(c) == fmi2OK);
+        v = VR_K;
+        EXPECT(fmi2SetReal(c, &column, 1, &v) == fmi2Error);
+    }
+    /* every column asked for, stepped and read: the sanitizers watch the sensitivities' arrays */
+    {
+        fmi2ValueReference columns[NSENS], read[NSENS];
+        fmi2Real values[NSENS], out[NSENS];
+        int j;
+        for (j = 0; j < NSENS; j++) {
+            columns[j] = VR_SENSITIVITY + j;
+            values[j] = VR_M + 1000 * (j / NLEVELS % 8) + j % NLEVELS;
+            read[j] = VR_DA + 1000 * (NLEVELS - 1) + j;
+        }
+        EXPECT(fmi2Reset(c) == fmi2OK && fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == fmi2OK &&
+               fmi2EnterInitializationMode(c) == fmi2OK);
+        EXPECT(fmi2SetReal(c, columns, NSENS, values) == fmi2OK && fmi2ExitInitializationMode(c) == fmi2OK);
+        v = 3.0;
+        EXPECT(fmi2SetReal(c, &ag, 1, &v) == fmi2OK && fmi2DoStep(c, 0.0, 0.05, 1) == fmi2OK);
+        EXPECT(fmi2GetReal(c, read, NSENS, out) == fmi2OK);
+        for (j = 0; j < NSENS; j++) EXPECT(isfinite(out[j]));
+    }
     fmi2FreeInstance(c);
 
     /* Model Exchange */
@@ -243,6 +287,9 @@ static void fmi2_abuse(void) {
     EXPECT(fmi2SetTime(c, NAN) == fmi2Error && failed2(c));
     EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
     EXPECT(fmi2CompletedIntegratorStep(c, 1, NULL, NULL) == fmi2Error && failed2(c));
+    EXPECT(fmi2Reset(c) == fmi2OK && ready_me2(c));
+    vr = VR_DA; /* Model Exchange does not integrate the sensitivities */
+    EXPECT(fmi2GetReal(c, &vr, 1, &v) == fmi2Error && failed2(c));
     fmi2FreeInstance(c);
 }
 
