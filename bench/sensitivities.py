@@ -4,13 +4,15 @@
             against forward and central differences (14 and 28 runs); each method's accuracy against central
             differences of tight-tolerance runs (tolerance 1e-12), as the largest error of a column over its
             norm; the cost of one column against one run, at 1, 4 and 14 columns
+  stage     one DOP853 stage in the C core alone (bench/sensitivity_stage.c, compiled as the FMU is): one
+            column's tangent and stage combination against one state right-hand side
   identify  noise-free identifications with --sensitivities exact against auto (today's default: forward,
             then central near the end), one thread: the paper's case (14 parameters, 5 of 5 floors) and the
             yielding isolator, 8 seeds of the demo's first guess each; an 8-level building with two Bouc-Wen
             stories, 24 parameters, 4 of 8 floors measured, 3 seeds: CPU time, FMU runs, largest parameter
             error
 
-usage: python bench/sensitivities.py [matrix] [identify] [--seeds 8]
+usage: python bench/sensitivities.py [matrix] [stage] [identify] [--seeds 8]
 """
 
 from __future__ import annotations
@@ -19,11 +21,15 @@ import argparse
 import os
 import platform
 import statistics
+import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from hysid import Building, Simulator, el_centro
+from hysid.fmubuild import CFLAGS, c_sources, compiler
 from hysid.identification import Options, identify
 from hysid.problem import PAPER_PARAMETERS, Problem
 from hysid.sensitivity import ResponseModel
@@ -82,6 +88,17 @@ def matrix() -> None:
         model.pool.release(sim)
 
 
+def stage() -> None:
+    with tempfile.TemporaryDirectory() as d:
+        exe = Path(d) / "stage"
+        src = c_sources()
+        subprocess.run([compiler(), *(f for f in CFLAGS if f not in ("-fPIC", "-fvisibility=hidden")),
+                        "-D_POSIX_C_SOURCE=199309L", "-I", str(src), str(src / "model.c"),
+                        str(Path(__file__).with_name("sensitivity_stage.c")), "-o", str(exe), "-lm"], check=True)
+        print("one stage, the paper's building (n = 1.7), CPU time per call:")
+        print(subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout, end="")
+
+
 def eight_levels() -> Building:
     """8 levels, the isolator and story 4 yielding (Bouc-Wen), stiffer at the bottom, 2 % damping."""
     k = np.array([120e3, 300e3, 280e3, 260e3, 240e3, 220e3, 200e3, 180e3])
@@ -130,13 +147,15 @@ def identify_cases(seeds: int) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", nargs="*", default=["matrix", "identify"])
+    ap.add_argument("what", nargs="*", default=["matrix", "stage", "identify"])
     ap.add_argument("--seeds", type=int, default=8)
     args = ap.parse_args()
     print(f"# {platform.node()} ({platform.machine()}, {os.cpu_count()} cores), python {platform.python_version()}, "
           f"load average {os.getloadavg()[0]:.1f}")
     if "matrix" in args.what:
         matrix()
+    if "stage" in args.what:
+        stage()
     if "identify" in args.what:
         identify_cases(args.seeds)
     return 0
