@@ -142,6 +142,19 @@ def _record_loop() -> ctypes.CDLL:
     return lib
 
 
+_DESCRIPTIONS: dict[tuple[str, int, float], object] = {}
+
+
+def _model_description(fmu: Path, unzipped: Path):
+    """The FMU's parsed modelDescription, once per FMU file and version of it in the process: an FMU of N levels
+    declares 200 N sensitivity variables, and parsing them is most of a Simulator's start."""
+    stat = fmu.stat()
+    key = (str(fmu.resolve()), stat.st_size, stat.st_mtime)
+    if key not in _DESCRIPTIONS:
+        _DESCRIPTIONS[key] = fmpy.read_model_description(str(unzipped))
+    return _DESCRIPTIONS[key]
+
+
 def input_derivatives(record: GroundMotion, input: str) -> np.ndarray:
     """Derivatives of orders 1..3 of the reconstruction of ag at the start of each interval, as the
     record loop gives them to the FMU: shape (samples - 1, 3)."""
@@ -173,7 +186,7 @@ class Simulator:
         self.fmu_path = Path(fmu) if fmu else cached_fmu(levels, fmi)
         self.unzipdir = Path(fmpy.extract(str(self.fmu_path))).resolve()
         try:  # a refused FMU or output name must not leave the unzipped FMU behind
-            md = fmpy.read_model_description(str(self.unzipdir))
+            md = _model_description(self.fmu_path, self.unzipdir)
             self.vr = {v.name: v.valueReference for v in md.modelVariables}
             if f"m[{levels}]" not in self.vr or f"m[{levels + 1}]" in self.vr:
                 raise BuildingError(f"{self.fmu_path} is not an FMU of {levels} levels")
