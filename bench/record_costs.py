@@ -6,6 +6,9 @@ the sensitivities at its end, the restarts, the n profile, the single-record fit
 record's own estimates, the fits alone and afresh of a record that does not fit with its block. A run of a
 stacked fit of k records counts k runs (one per record), as the service's work does.
 
+Then, per case, the records whose folded fit ran the n profile and the others by why not (Update.profile), and the
+process's CPU time per record.
+
 usage: python bench/record_costs.py [--records 20] [--cases exact,damping]
 """
 
@@ -27,7 +30,7 @@ from model_error import data, records  # noqa: E402
 import hysid.identification as identification  # noqa: E402
 import hysid.loop as loop  # noqa: E402
 import hysid.sequential as sequential  # noqa: E402
-from hysid import Building, Options  # noqa: E402
+from hysid import Building, Options, Simulator  # noqa: E402
 from hysid.problem import PAPER_PARAMETERS  # noqa: E402
 
 runs: Counter = Counter()
@@ -93,15 +96,27 @@ def main() -> int:
     truth = Building.paper()
     for case in args.cases.split(","):
         runs.clear()
-        monitor = sequential.Monitor(truth, PAPER_PARAMETERS, sequential.MonitorSettings(options=Options(workers=2)))
-        t0 = time.perf_counter()
-        for j, rec in enumerate(records(args.records, 200), 1):
-            monitor.add(f"r{j}", rec, data(case, truth, rec, 2000 + j))
+        # one loaded FMU for every record, as the service's workers keep theirs (hysid_service.jobs.simulator): the
+        # CPU time is the records', not that of unpacking the FMU for each
+        sim = Simulator(truth.levels, outputs=[f"a[{i}]" for i in range(1, truth.levels + 1)])
+        monitor = sequential.Monitor(truth, PAPER_PARAMETERS, sequential.MonitorSettings(options=Options(workers=2)),
+                                     simulator=sim)
+        measured = [(rec, data(case, truth, rec, 2000 + j)) for j, rec in enumerate(records(args.records, 200), 1)]
+        t0, c0 = time.perf_counter(), time.process_time()  # the records' fits alone, not the making of their data
+        outcomes: dict[str, list[str]] = {}
+        for j, (rec, channels) in enumerate(measured, 1):
+            up = monitor.add(f"r{j}", rec, channels)
+            for row in getattr(up, "profile", {}).values():  # (the code before the profile's report has none)
+                outcomes.setdefault(row["outcome"], []).append(f"r{j}")
+        cpu = time.process_time() - c0
+        sim.close()
         total = sum(runs.values())
         print(f"\n{case}: {total} FMU runs in {args.records} records ({total / args.records:.0f} per record), "
-              f"{time.perf_counter() - t0:.0f} s")
+              f"{time.perf_counter() - t0:.0f} s wall, {cpu:.1f} s CPU ({cpu / args.records:.3f} s CPU per record)")
         for name, n in runs.most_common():
             print(f"  {100 * n / total:5.1f} %  {n:6d}  {name}")
+        if outcomes:
+            print("  n profile: " + "; ".join(f"{k} {len(v)} ({', '.join(v)})" for k, v in sorted(outcomes.items())))
     return 0
 
 

@@ -22,6 +22,7 @@ describes) the posterior and the test are the fits', as without the hierarchy.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -217,6 +218,9 @@ class Posterior:
     # a structure given by its masses alone: the record its model was drawn from and that model, {"record",
     # "building"} (Building.to_dict: the start of every record's fit, the values of what is not identified)
     start: dict | None = None
+    # parameter -> its latest profile's refits and outcome, with the records of that fit (hysid.profile.Memory): the
+    # starts of the next fit's profile, and its outcome while the block's next fit stacks one record more
+    profiles: dict[str, dict] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
@@ -242,7 +246,7 @@ class Posterior:
                 "cusum": self.cusum, "reopen": self.reopen, "block": self.block, "base_mean": arr(self.base_mean),
                 "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean), "fit_cov": arr(self.fit_cov),
                 "evidence": self.evidence, "variability": self.variability, "dropped": self.dropped,
-                "faulty": self.faulty, "channels": self.channels, "start": self.start}
+                "faulty": self.faulty, "channels": self.channels, "start": self.start, "profiles": self.profiles}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -254,7 +258,8 @@ class Posterior:
                    arr("base_mean"), arr("base_cov"), list(data.get("block", [])), arr("fit_mean"), arr("fit_cov"),
                    {k: [list(e) for e in v] for k, v in data.get("evidence", {}).items()},
                    dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
-                   {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"))
+                   {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"),
+                   {k: dict(v) for k, v in (data.get("profiles") or {}).items()})
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -476,7 +481,7 @@ def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult
     return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
                      pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}, kept,
                      dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None,
-                     posterior.start if posterior else None), alarms
+                     posterior.start if posterior else None, dict(posterior.profiles) if posterior else {}), alarms
 
 
 @dataclass
@@ -500,6 +505,9 @@ class Update:
     screening: dict | None = None  # the record's data checks (hysid.screening.Screening.to_dict)
     sensor_alerts: list[dict] = field(default_factory=list)  # a sensor fault or its recovery, by channel
     restarted: str | None = None  # why the change test started afresh at this record (a new channel configuration)
+    # per parameter of a profiled kind (Options.profile): whether its profile ran in the folded fit, and where
+    # (the records of that fit, the grid's span, its refits and FMU runs), or why not (_profile_report)
+    profile: dict[str, dict] = field(default_factory=dict)
 
 
 def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
@@ -566,6 +574,8 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     fit explains is not folded in (Update.folded is False). `building` holds the values of the parameters
     that are not identified.
     """
+    from hysid.profile import Memory, remembering  # the service's main process never fits: imported where one is
+
     pending = list(posterior.block) if posterior else []
     if len(earlier) != len(pending):
         raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
@@ -592,6 +602,18 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
 
     def accepted(res: IdentificationResult) -> bool:
         return res.converged and res.fit_test.passed if white else res.converged
+
+    remembered = work.profiles if work is not None else {}
+    # an earlier fit of this block (its records all in the block: the same prior) may lend its profile's outcome
+    standing = {n: e for n, e in remembered.items() if e.get("records") and set(e["records"]) <= set(pending)}
+    initial_var = {} if initial_prior is None else dict(zip(initial_prior.names, np.diag(initial_prior.cov)))
+
+    def remembering_fit(p: Problem, o: Options, block_fit: bool = False) -> tuple[IdentificationResult, Memory]:
+        """The fit of `p` with its profiles started from the structure's latest ones (the block's stacked fit may
+        keep their outcome where they stand for it: hysid.profile.Memory)."""
+        memory = Memory(remembered, standing if block_fit else {}, initial_var)
+        with remembering(memory):
+            return identify(p, o, model), memory
 
     def alone(prior_of: Prior | None) -> Problem:
         return Problem.create(start, [current.record], [current.measured], names, settings.bounds,
@@ -643,7 +665,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         # and a local minimum would show as a record far from the prediction (the consistency test): neither
         # continuation nor restarts; afresh fits have both
         local = opts if work is None else replace(opts, restarts=0, continuation=0.0)
-        result = identify(problem, local, model)
+        result, memory = remembering_fit(problem, local, block_fit=True)
         own = own_estimates(result, result if work is None else None)
         learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
         suspect = work is not None and (not result.fit_test.passed if white else
@@ -655,7 +677,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             work.base_mean, work.base_cov, work.block, work.reopen = work.mean, work.cov, [], []
             work.fit_mean = work.fit_cov = None
             prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
-            result = identify(alone(prior), local, model)
+            result, memory = remembering_fit(alone(prior), local)
             own = own_estimates(result)
             # alone against a narrow posterior, a large change is taken part way and the other parameters bend to
             # fit the rest: its own estimates far from the prediction send it to the afresh fit, which attributes
@@ -663,9 +685,10 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
-            fresh = identify(alone(initial_prior), opts, model)
+            fresh, fresh_memory = remembering_fit(alone(initial_prior), opts)
             if accepted(fresh):
                 result, prior, conflict, fitted = fresh, initial_prior, True, [observation.record_id]
+                memory = fresh_memory
                 before = None if initial_prior is None else (initial_prior.mean, initial_prior.cov)
                 own = own_estimates(fresh, fresh)
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
@@ -675,7 +698,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
                       folded=False, error=f"not folded: {result.reason}", screening=screen.to_dict(),
-                      sensor_alerts=sensors)
+                      sensor_alerts=sensors, profile=_profile_report(result, memory.found, opts, fitted))
     mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
     if work is not None:
         if result.status != Status.CONVERGED:
@@ -704,12 +727,58 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
                               or observation.record_id, "fault": f.kind}
                   for _, f in screen.faults if (0, f.channel) in screen.dropped}
     new.channels = sorted(current.measured)
+    new.profiles = _kept_profiles(remembered, memory.found, fitted)
     share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
     dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
     return Update(result, prior, new, alarms, dict(zip(names, map(float, share))), dominated, fitted,
                   conflict=conflict, variability={n: math.sqrt(t) for n, t in new.variability.items()},
                   predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
-                  sensor_alerts=sensors, restarted=restarted)
+                  sensor_alerts=sensors, restarted=restarted,
+                  profile=_profile_report(result, memory.found, opts, fitted))
+
+
+def _kept_profiles(remembered: Mapping[str, dict], found: Mapping[str, dict], fitted: list[str]) -> dict[str, dict]:
+    """What the posterior keeps of the profiles (hysid.profile.Memory): each parameter's latest refits and outcome,
+    with the records of its fit; one that kept an earlier fit's outcome, or did not profile, keeps that fit's."""
+    out = dict(remembered)
+    for name, entry in found.items():
+        if entry["outcome"] in ("profiled", "gaussian"):
+            try:  # the service stores posteriors as JSON, where PostgreSQL refuses NaN and infinity
+                json.dumps(entry, allow_nan=False)
+            except ValueError:
+                continue
+            out[name] = dict(entry, records=list(fitted))
+    return out
+
+
+def _profile_report(result: IdentificationResult, found: Mapping[str, dict], opts: Options, fitted: list[str]
+                   ) -> dict[str, dict]:
+    """Per parameter of a profiled kind: whether the folded fit's profile ran and where (`ran`; `outcome` profiled,
+    gaussian (its +-2 std check found the Gaussian), reused (an earlier fit's of this block stands), determined
+    (the records so far place it) or not needed (the fit's data share outside Options.profile_share, or no
+    converged fit); the fit's records, the grid's span, its refits and FMU runs)."""
+    out: dict[str, dict] = {}
+    lo, hi = opts.profile_share
+    for j, name in enumerate(result.names):
+        if name.split("[")[0] not in opts.profile:
+            continue
+        entry = found.get(name)
+        row: dict = {"records": list(fitted), "ran": False, "runs": 0}
+        if entry is not None and entry["outcome"] == "reused":
+            row.update(outcome="reused", source=entry["from"].get("records"),
+                       why="the Gaussian marginal is within the tolerance of an earlier fit of this block's")
+        elif entry is not None and entry["outcome"] == "determined":
+            row.update(outcome="determined", why=f"data share {entry['share']:.3f} against the initial prior")
+        elif entry is not None and entry["outcome"] in ("profiled", "gaussian"):
+            row.update(outcome=entry["outcome"], ran=True, grid=[min(entry["grid"]), max(entry["grid"])],
+                       refits=int(entry["refits"]), runs=int(entry["runs"]))
+        elif result.status not in (Status.CONVERGED, Status.BEST_FIT):
+            row.update(outcome="not needed", why=f"status {result.status.name.lower()}: no profile")
+        else:
+            row.update(outcome="not needed", why=f"data share {float(result.data_share[j]):.3f} outside "
+                                                   f"({lo:g}, {hi:g})")
+        out[name] = row
+    return out
 
 
 def _without(o: Observation, channels: Sequence[str]) -> Observation:
