@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hysid import Building, Simulator
+from hysid.estimate import Estimate
 from hysid.identification import IdentificationResult, Options, identify
 from hysid.laplace import Laplace
 from hysid.loop import Fit
@@ -102,6 +103,8 @@ def test_a_block_keeps_its_profile_where_the_next_record_does_not_move_n(observa
         assert stored.profiles["n[1]"]["records"] == ["r1", "r2", "r3"]
         kept = update(truth, NAMES, settings, stored, observations[3], observations[:3], sim)
         assert kept.profile["n[1]"]["outcome"] == "reused" and kept.profile["n[1]"]["runs"] == 0
+        # the published estimate says so too
+        assert Estimate.from_update(kept).to_json()["profile"]["n[1]"]["outcome"] == "reused"
         assert kept.result.profiles["n[1]"]["reused"]["records"] == ["r1", "r2", "r3"]
         starts_only = Posterior.from_dict(stored.to_dict())
         starts_only.profiles = {n: {k: v for k, v in e.items() if k != "records"} for n, e in stored.profiles.items()}
