@@ -305,7 +305,8 @@ static double step_to_kink(Stepper *w, const double *s, const double *k, double 
  * sensitivities are too; only the Jacobian changes, and each stage takes it on the side the step goes
  * to (justCrossed: the indicator the step starts on, whose side is its rate's). */
 enum { BLOCK = 8 };
-static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *cols, int justCrossed, double *S) {
+static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *cols, int justCrossed, int located,
+                             double *S) {
     const StageRecord *r = &comp->record;
     const double h = r->h;
     const int crossedStory = justCrossed >= 0 ? w->d.kinked[justCrossed / 2] : -1, size = NX * cols->n;
@@ -315,15 +316,17 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
         const double *s = r->arg[i], *k = r->rate[i];
         for (j = 0, m = 0; j < NLEVELS; j++) {
             /* a located kink is never inside a step: a hysteretic story's indicators keep the side of the
-             * step's start at every stage (the stages at its end lie on a kink the step was cut at, on
-             * either side by round-off); the side at the start is its rate's where the step starts on
-             * that kink. Other stories' indicators are not located: each stage takes its own side. */
-            const int kinked = m < w->d.nKinked && w->d.kinked[m] == j, on = j == crossedStory;
+             * step's start at every stage (the stages at its end, C = 1, lie on a kink the step was cut at
+             * to within their own truncation error, on either side); the side at the start is its rate's
+             * where the step starts on that kink. Other stories' indicators, and every indicator of a step
+             * taken as smooth after MAX_CUTS cuts in a row (located = 0), are not located: each stage takes
+             * its own side. */
+            const int kinked = located && m < w->d.nKinked && w->d.kinked[m] == j, on = j == crossedStory;
             if (i == 0 || !kinked) {
                 side[j] = side_of(drift(s + NLEVELS, j), drift(k + NLEVELS, j), i == 0 && on && justCrossed % 2 == 0);
                 side[NLEVELS + j] = side_of(s[2 * NLEVELS + j], k[2 * NLEVELS + j], i == 0 && on && justCrossed % 2 == 1);
             }
-            m += kinked;
+            m += m < w->d.nKinked && w->d.kinked[m] == j;
         }
         model_linearize(w->p, &w->d, s, k, input_at(w->a, C[i] == 1.0 ? r->tau + h : r->tau + C[i] * h),
                         i ? r->pz[i] : NULL, side, &comp->lin[i]);
@@ -554,7 +557,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
         if (steps >= p->maxSteps) return out_of_steps(comp, currentTime + tau, nominal, stable, proposal);
         /* past MAX_CUTS cuts in a row (indicators that touch zero together) the step goes on as smooth */
         step = take_step(&w, s, k, tau, h, nominal, justCrossed, cuts < MAX_CUTS, scale, trial, kTrial);
-        if (cols->n > 0) sensitivity_step(comp, &w, cols, justCrossed, comp->sensStep);
+        if (cols->n > 0) sensitivity_step(comp, &w, cols, justCrossed, cuts < MAX_CUTS, comp->sensStep);
         proposal = next_proposal(proposal * step.nominal / nominal, step.nominal, step.taken, step.error);
         memcpy(s, trial, sizeof(s));
         memcpy(k, kTrial, sizeof(k));

@@ -24,6 +24,7 @@ void model_set_defaults(ModelInstance *comp) {
     memset(comp->st.scale, 0, sizeof(comp->st.scale));
     memset(comp->st.sens, 0, sizeof(comp->st.sens));
     comp->cacheValid = 0;
+    model_fix_columns(comp); /* none until initialization ends: a column read before then is 0 */
 }
 
 void model_log(ModelInstance *comp, Status status, int category, const char *format, ...) {
@@ -173,9 +174,12 @@ void model_columns(const Parameters *p, Columns *cols) {
     int j;
     cols->n = 0;
     for (j = 0; j < NSENS; j++) {
-        if (p->sensitivity[j] == 0.0) continue;
+        const double v = p->sensitivity[j];
+        /* what model_check_parameters accepts; anything else (a crafted FMU state) leaves the column off */
+        if (!(v > 0.0 && v < 1e6 && v == floor(v))) continue;
+        cols->array[cols->n] = model_parameter_of((unsigned)v, &cols->level[cols->n]);
+        if (cols->array[cols->n] < 0) continue;
         cols->column[cols->n] = j;
-        cols->array[cols->n] = model_parameter_of((unsigned)p->sensitivity[j], &cols->level[cols->n]);
         cols->n++;
     }
 }

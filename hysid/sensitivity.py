@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from hysid.building import PARAMETER_ARRAYS, parse_name
+from hysid.fmuconfig import sensitivity_columns
 from hysid.problem import Experiment, Problem
 from hysid.simulator import SimulationError, Simulator
 
@@ -228,7 +229,8 @@ class ResponseModel:
     def _integrated(self, values: np.ndarray) -> np.ndarray:
         """d channels / d parameter values as the FMU integrates them, one run per record on the threads."""
         parameters = self._parameters(np.asarray(values, float))
-        self.pool.runs += len(self.experiments)
+        # one run per record for every sensitivity_columns parameters (the FMU's columns)
+        self.pool.runs += len(self.experiments) * max(1, -(-len(self.names) // sensitivity_columns(self.pool.levels)))
 
         def task(e: int) -> np.ndarray:
             sim = self.pool.acquire()

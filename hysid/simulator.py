@@ -285,7 +285,10 @@ class Simulator:
             raise SimulationError("the simulator is closed")
         self.messages.clear()
         c, val = self._c, self._param_val
-        n, p = len(STEP_CONTROL), parameters.size
+        n, p = len(STEP_CONTROL), len(self.parameter_names) - len(STEP_CONTROL)
+        if parameters.size != p:
+            raise ValueError(f"a parameter vector of {parameters.size} values for an FMU of {self.levels} levels, "
+                             f"which takes {p} (m, k, c, alpha, beta, gamma, n, A of every level)")
         val[:p] = parameters
         val[p:p + n] = [self.step_control[name] if value is None else value
                         for name, value in zip(STEP_CONTROL, control)]
@@ -379,8 +382,10 @@ class Simulator:
         kind = self._input_kind(input or self.input)
         names = list(names)
         sens = np.empty((record.ag.size, self._nout, len(names)))
+        if not names:
+            return self._run_record(parameters, record, kind, (tolerance, hmax, max_steps), self._out_vr)[0], sens
         response = None
-        for start in range(0, max(len(names), 1), self.sensitivity_columns):
+        for start in range(0, len(names), self.sensitivity_columns):
             chunk = tuple(names[start:start + self.sensitivity_columns])
             vr, columns = self._sensitivity_outputs(chunk)
             response, out = self._run_record(parameters, record, kind, (tolerance, hmax, max_steps), vr, columns)

@@ -28,7 +28,7 @@ TIGHT = dict(tolerance=1e-12)
 AGREE, NOISE = 1e-4, 1e-12
 ISOLATOR = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]", "n[1]", "A[1]", "m[1]"]
 #: the default suite's share of them (the whole list on the whole grid is a slow test)
-QUICK_NAMES = ["k[1]", "alpha[1]", "beta[1]", "n[1]"]
+QUICK_NAMES = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "n[1]"]
 
 
 def reference_column(sim: Simulator, v: np.ndarray, record: GroundMotion, name: str) -> tuple[np.ndarray, float]:
@@ -47,22 +47,25 @@ def reference_column(sim: Simulator, v: np.ndarray, record: GroundMotion, name: 
 def _grid_case(case, isolator: list[str]) -> None:
     building, record = case.building(), case.ground_motion()
     names = isolator + [f"k[{building.levels}]"] + (["alpha[4]", "n[4]"] if building.levels == 8 else [])
-    with Simulator(building.levels, outputs=[f"a[{i + 1}]" for i in range(building.levels)]) as sim:
+    outputs = {o: [f"{o}[{i + 1}]" for i in range(building.levels)] for o in ("a", "x", "fs")}
+    with Simulator(building.levels, outputs=[n for names_ in outputs.values() for n in names_]) as sim:
         v = sim.parameter_vector(building)
         response, S = sim.run_sensitivities(v, record, names)
-        y = np.linalg.norm(response.values)
         for c, name in enumerate(names):
             ref, h = reference_column(sim, v, record, name)
-            err = np.linalg.norm(S[:, :, c] - ref)
-            assert err <= AGREE * np.linalg.norm(ref) + NOISE * y / h, \
-                f"{case.name}, d a / d {name}: off by {err / np.linalg.norm(ref):.1e} of its norm"
+            for o, of in outputs.items():  # each output array against its own norms
+                cols = [sim.outputs.index(n) for n in of]
+                y, r = np.linalg.norm(response.values[:, cols]), ref[:, cols]
+                err = np.linalg.norm(S[:, cols, c] - r)
+                assert err <= AGREE * np.linalg.norm(r) + NOISE * y / h, \
+                    f"{case.name}, d {o} / d {name}: off by {err / np.linalg.norm(r):.1e} of its norm"
 
 
 @pytest.mark.parametrize("case", QUICK, ids=lambda c: c.name)
 def test_sensitivities_agree_with_differences_on_the_accuracy_grid(case):
-    """The isolator's k, alpha, beta, n and a top story's k within AGREE of the tight-tolerance differences of
-    the discrete solution (the grid's stiff corners: n = 1 with beta + gamma = 1e4 at 1.5 g, n = 1.5, an
-    8-level building with a second Bouc-Wen story)."""
+    """The floor accelerations, displacements and restoring forces by the isolator's k, c, alpha, beta, n and a
+    top story's k within AGREE of the tight-tolerance differences of the discrete solution (the grid's stiff
+    corners: n = 1 with beta + gamma = 1e4 at 1.5 g, n = 1.5, an 8-level building with a second Bouc-Wen story)."""
     _grid_case(case, QUICK_NAMES)
 
 
@@ -75,9 +78,9 @@ def test_sensitivities_agree_on_the_whole_grid(case):
 
 def test_sensitivities_are_continuous_across_a_kink():
     """Sampled every 0.5 ms through the isolator's velocity reversals and the zero crossings of z (n = 1.5,
-    where |z|^n ln|z| enters the derivative in n), no sensitivity jumps: the largest change between two
-    samples is within a few times the typical one (a jump of the Jacobian alone bends them; a jump of the
-    sensitivities themselves would be a bug)."""
+    where |z|^n ln|z| enters the derivative in n), no sensitivity jumps: its change over the sample that holds a
+    kink is within twice the largest change over the ten samples on either side (a jump of the Jacobian alone
+    bends them: 1.3 at most here; a jump of 1 % of a sensitivity's range would be 10 to 100 times that)."""
     b = Building.yielding()
     b.n[0], b.beta[0], b.gamma[0] = 1.5, 3000.0, 1000.0
     fine = el_centro(4.0)
@@ -92,10 +95,10 @@ def test_sensitivities_are_continuous_across_a_kink():
     for c, name in enumerate(names):
         for o, output in enumerate(("v[1]", "z[1]", "a[1]")):
             steps = np.abs(np.diff(S[:, o, c]))
-            typical = np.median(steps[steps > 0])
-            # the second differences: a jump at sample k shows as a spike against its neighbours
-            assert steps[kinks].max() <= 50 * max(np.percentile(steps, 99), typical), \
-                f"d {output} / d {name} jumps at a kink: {steps[kinks].max():.2e} against {typical:.2e}"
+            for k in kinks:
+                near = np.r_[steps[max(k - 10, 0):max(k - 1, 0)], steps[k + 2:k + 11]]
+                assert steps[k] <= 2 * near.max(), \
+                    f"d {output} / d {name} jumps at t = {t[k]:.4f} s: {steps[k]:.2e} against {near.max():.2e} nearby"
 
 
 def test_fmi3_gives_the_same_sensitivities_and_the_base_response_is_unchanged():
@@ -170,15 +173,20 @@ def test_sensitivity_variables_through_fmpys_own_calls(tmp_path, capfd):
 
 def test_more_parameters_than_columns_take_more_runs():
     """A building of 8 levels has 64 parameters and the FMU 40 columns: asking for all of them takes two runs,
-    and each column is the one a run of it alone gives."""
+    and each column is the one a run of it alone gives, output by output; no parameter asks for a plain run."""
     b, record = Building.yielding(8), el_centro(1.0)
     names = [f"{a}[{i + 1}]" for a in ("m", "k", "c", "alpha", "beta", "gamma", "n", "A") for i in range(8)]
-    with Simulator(8, outputs=["a[8]"]) as sim:
+    with Simulator(8, outputs=["a[8]", "x[3]"]) as sim:
         v = sim.parameter_vector(b)
         _, S = sim.run_sensitivities(v, record, names)
         for name in ("m[1]", "A[8]"):
             _, alone = sim.run_sensitivities(v, record, [name])
             np.testing.assert_array_equal(S[:, :, names.index(name)], alone[:, :, 0])
+        response, none = sim.run_sensitivities(v, record, [])
+        assert none.shape == (record.ag.size, 2, 0)
+        np.testing.assert_array_equal(response.values, sim.run_parameters(v, record).values)
+        with pytest.raises(ValueError, match="takes 64"):
+            sim.run_parameters(v[:-1], record)
 
 
 def test_identification_with_exact_sensitivities_reaches_the_finite_differences_estimate(record):
