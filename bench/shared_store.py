@@ -325,6 +325,11 @@ def burst(pg: PostgresServer, d: Path, payloads: list[dict], structures: int = 1
           f"(2 / median job {np.median(job_s):.3f} s)")
 
 
+def load() -> str:
+    """The machine's load averages over 1, 5 and 15 minutes (other engineers' jobs share the cores)."""
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", nargs="*", default=["latency", "folds", "scale", "failover", "burst"])
@@ -334,7 +339,7 @@ def main() -> None:
     args = ap.parse_args()
     server = subprocess.run(["psql", "--version"], capture_output=True, text=True).stdout.strip()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.python_implementation()} "
-          f"{platform.python_version()}; {server}")
+          f"{platform.python_version()}; {server}; load average {load()}")
     payloads = records(40)
     pg = PostgresServer().start()
     try:
@@ -352,6 +357,7 @@ def main() -> None:
                     failover(pg, d, payloads, lease, "stop", repeats=2)
             if "burst" in args.what:
                 burst(pg, d, payloads, args.structures)
+        print(f"load average at the end: {load()}")
     finally:
         pg.close()
 

@@ -46,13 +46,24 @@ class Configs:
             if count >= self.limits.max_structures:
                 raise limit_error(f"{count} structures registered; {name!r} not registered", "max_structures",
                                   self.limits.max_structures)
-        self.store.put_config(name, cfg.to_json(), reset_posterior=old is not None and
-                              old.model_key() != cfg.model_key())
+        version = self.store.put_config(name, cfg.to_json(), reset_posterior=old is not None and
+                                        old.model_key() != cfg.model_key())
+        with self._lock:  # this instance's first ingest of the structure needs no look-up (a burst's every one)
+            self._parsed[name] = (version, cfg)
 
     def known(self, name: str) -> Config:
         """The structure's config, or SchemaError(not_found) saying how to register it."""
-        cfg = self.get(name)
-        if cfg is None:
+        return self.versioned(name)[0]
+
+    def versioned(self, name: str, cached: bool = False) -> tuple[Config, int]:
+        """The structure's config and its version, or SchemaError(not_found); with `cached`, the one parsed last
+        without asking the store (an ingest's commit then checks the version, hysid_service.store.Ingest)."""
+        with self._lock:
+            hit = self._parsed.get(name) if cached else None
+        if hit is not None:
+            return hit[1], hit[0]
+        stored = self.store.config(name)
+        if stored is None:
             raise SchemaError(f"unknown structure {name!r}: register it first with a query on {key(name, 'config')}",
                               "not_found")
-        return cfg
+        return self.parsed(name, *stored), stored[1]

@@ -33,6 +33,11 @@ class Tx:
         rows = self.execute(sql, args).rows
         return tuple(rows[0]) if rows else None
 
+    def many(self, statements: list[tuple[str, tuple]]) -> list[list[tuple]]:
+        """Run statements in order; each one's rows. A backend may send them together (PostgreSQL: one round
+        trip), so no statement's arguments may depend on an earlier one's rows."""
+        return [self.execute(sql, args).rows for sql, args in statements]
+
     def rollback(self) -> None:
         """End the transaction without keeping anything, when the block ends."""
         self.rolled_back = True
@@ -53,6 +58,9 @@ class Backend:
     skip_locked: str = ""
     #: executed in the ingest transaction: wakes the workers of other instances when it commits
     notify: str = ""
+    #: appended to a SELECT of one structure's row: lock it until the transaction ends (SQLite's transactions
+    #: are serialized already)
+    lock_row: str = ""
     #: the migrations' column types ({float}, {serial})
     tokens: dict[str, str]
     #: called when another instance ingested a record (set by the Store)
@@ -81,8 +89,6 @@ def first_line(exc: BaseException) -> str:
     """An exception's message on one line (PostgreSQL's span several)."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
 
 
 def redacted(url: str) -> str:

@@ -22,7 +22,9 @@ log = logging.getLogger("hysid.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 DEFERRED = object()  # a handler's answer when another thread replies and releases the query
 #: ingest queries handled at once: zenoh runs one queryable's callbacks one after another, and an ingest
-#: waits for its commit (a disk flush) most of its time; concurrent commits share flushes (PostgreSQL)
+#: waits for its commit (a disk flush) most of its time; the ingests waiting meanwhile are committed together
+#: (hysid_service.groupcommit), at most this many in a batch: 16 or 32 threads were no faster under a burst,
+#: their parsing took the GIL from the committing thread (docs/performance.md)
 INGEST_THREADS = 8
 #: ingest queries waiting for those threads; past it an ingest is refused as busy (retried by clients)
 INGEST_PENDING = 256

@@ -1,8 +1,9 @@
 """A record's path through the service, top to bottom.
 
 1. In: the ingest query's callback (or a streamed record once its chunks are in, hysid_service.streams)
-   validates the record, applies the rate limit, and `admit` commits it with its structure's next
-   sequence number (arrival order) unless the backlog is full; the reply acknowledges what is committed.
+   validates the record, applies the rate limit, and commits it with its structure's next sequence number
+   (arrival order) unless the backlog is full, in one transaction with the other ingests waiting meanwhile
+   (hysid_service.groupcommit); the reply acknowledges what is committed.
    Ingest never waits for identification: the backlog lives in the database. A record committed is handed
    to the modal queue (hysid_service.modal), whose thread publishes its linear modal estimate.
 2. Claim: each worker slot (a thread and its worker process) claims, in the database, the structure whose
@@ -29,17 +30,25 @@ from hysid_service.admission import RateLimiter
 from hysid_service.alerts import alert_payloads
 from hysid_service.configs import Configs
 from hysid_service.dispatch import Heartbeat, JobFailed, WorkerProcess
+from hysid_service.groupcommit import GroupCommit
 from hysid_service.jobs import Job, JobResult
 from hysid_service.modal import ModalPublisher
 from hysid_service.payloads import Record, parse_record
 from hysid_service.schema import Limits, SchemaError, dumps, key, parse_json
-from hysid_service.store import LEASE, Claim, Fenced, Store, StoreError
+from hysid_service.store import LEASE, Claim, Fenced, Ingest, Store, StoreError, encode
 
 log = logging.getLogger("hysid.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 #: seconds a free worker waits for a NOTIFY before it looks for work again (a dead instance's expired
 #: lease notifies no one)
 POLL = 0.5
+#: ingests committed in one transaction at most, and their payloads' bytes (one record at least)
+BATCH_RECORDS = 64
+BATCH_BYTES = 16 << 20
+#: ingest transactions committing at once: while one waits for its disk flush the next is sent
+BATCHES = 2
+#: times a record is checked again against its structure's config that changed before its commit
+STALE_TRIES = 3
 
 
 class Publisher:
@@ -67,6 +76,8 @@ class Pipeline:
         self.store, self.configs, self.limits, self.publisher = store, configs, limits, publisher
         self.instance, self.queue_size, self.lease, self.poll = instance, queue_size, lease, poll
         self.rate = RateLimiter(limits)
+        self.commits: GroupCommit[Ingest, tuple[str, int]] = GroupCommit(
+            lambda batch: store.ingest_batch(batch, queue_size), BATCH_RECORDS, BATCH_BYTES, BATCHES)
         self.modal = ModalPublisher(publisher.put, limits.modal_queue)
         self.heartbeat = Heartbeat(store, lease)
         self.stop = threading.Event()
@@ -76,17 +87,32 @@ class Pipeline:
 
     # ------------------------------------------------------------------------------------------ 1. in
     def ingest(self, structure: str, payload: bytes | None) -> dict:
-        """The ingest query's answer: the record checked (config, rate, schema, meaning) and admitted."""
-        cfg = self.configs.known(structure)
+        """The ingest query's answer: the record checked (config, rate, schema, meaning) and committed with the
+        other ingests waiting meanwhile (group commit); acknowledged once its transaction is committed. The
+        config is the one parsed last, and the commit checks it is still the store's version: a record checked
+        against an older one (changed on any instance since) is checked again against the new one."""
+        cfg, version = self.configs.versioned(structure, cached=True)
         self.rate.take(structure)
         data = parse_json(payload, self.limits, "record")
-        return self.admit(structure, parse_record(data, cfg, self.limits, validated=True))
+        for _ in range(STALE_TRIES):
+            record = parse_record(data, cfg, self.limits, validated=True)
+            stored = record.to_json()
+            status, _ = self.commits.submit(Ingest(structure, stored, version, encode(stored)), len(payload or b""))
+            if status != "stale":
+                return self._acknowledge(structure, record, status)
+            cfg, version = self.configs.versioned(structure)
+        raise StoreError(f"the config of {structure!r} changed {STALE_TRIES} times while its record was being "
+                         "stored; nothing was stored, send it again")
 
     def admit(self, structure: str, record: Record, chunks: int | None = None) -> dict:
         """Commit the record with its structure's next sequence number (with `chunks`: taking its streamed
         chunks); the acknowledgement. Refused (queue_full) while `queue_size` records wait, over every
         structure and every instance; status "taken" when another instance assembled the stream first."""
         status, _ = self.store.ingest(structure, record.to_json(), self.queue_size, chunks)
+        return self._acknowledge(structure, record, status)
+
+    def _acknowledge(self, structure: str, record: Record, status: str) -> dict:
+        """The answer for a record the store took (stored, duplicate, taken) or refused as the queue was full."""
         if status == "full":
             raise SchemaError(f"identification queue is full (limit queue_size = {self.queue_size} jobs); the record "
                               "was not stored, send it again later", "queue_full", ("queue_size", self.queue_size))

@@ -294,6 +294,11 @@ def parse_json(payload: bytes | None, limits: Limits, what: str) -> dict:
 
 def dumps(obj) -> bytes:
     """JSON bytes for the wire (non-finite numbers become null)."""
+    try:  # plain finite data (every record a box sends): the encoder alone, without a walk of every number
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    except (ValueError, TypeError):  # a non-finite number, or numpy's: cleaned first
+        pass
+
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
             return None

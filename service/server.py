@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -145,15 +146,18 @@ def serve(db: str, listen: str | None, config_file: str | None, workers: int, qu
     zenoh.init_log_from_env_or("error")  # RUST_LOG shows zenoh's own log (e.g. access control decisions)
     conf = zenoh_config(config_file, listen=[listen] if listen else ([DEFAULT_LISTEN] if not config_file else None),
                         mode=None if config_file else "peer")
-    done = threading.Event()
+    # a flag, not an Event: the handler runs on the main thread between two bytecodes, possibly inside
+    # Event.wait while it holds the Event's lock, and Event.set would then wait for that lock forever (seen:
+    # an instance that never ended on SIGTERM at the end of a burst)
+    signalled: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, lambda signum, _frame: signalled.append(signum))
     with Service(db, conf, workers=workers, queue_size=queue_size, limits=limits, gap_timeout=gap_timeout,
                  lease=lease) as service:
         print(f"hysid service {service.instance} serving {PREFIX}/** (db {redacted(db)}, store {service.store.id})",
               flush=True)
-        # a timed wait: a signal that lands on one of zenoh's threads only sets a flag, which the main
+        # a timed sleep: a signal that lands on one of zenoh's threads only sets a flag, which the main
         # thread acts on when it next runs Python code; an untimed wait would never return
-        while not done.wait(0.2):
-            pass
+        while not signalled:
+            time.sleep(0.2)
     return 0

@@ -24,7 +24,8 @@ from pathlib import Path
 
 from hysid_service.db import Backend, StoreError, Tx
 
-__all__ = ["LEASE", "Claim", "ConflictError", "Fenced", "Store", "StoreError", "digest", "open_store"]
+__all__ = ["LEASE", "Claim", "ConflictError", "Fenced", "Ingest", "Store", "StoreError", "digest", "encode",
+           "open_store"]
 
 MIGRATIONS = Path(__file__).parent / "migrations"
 #: seconds a claim leases its structure unless renewed (every third of it): a dead instance's structures are
@@ -47,8 +48,42 @@ class Fenced(RuntimeError):
 
 def digest(data: dict) -> str:
     """Content hash of a record, to tell a re-send from a different record under the same id."""
-    body = {k: v for k, v in data.items() if k != "schema"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return encode(data)[0]
+
+
+def encode(data: dict) -> tuple[str, str]:
+    """A record's digest and the JSON text it is stored as, its numbers encoded once for both (their text is most
+    of an ingest's CPU time): the digest is of the canonical text (keys sorted, no schema version), the stored
+    text keeps the record's order (its channels' order is the measured order)."""
+    parts = {k: _texts(v) for k, v in data.items()}
+    keys = {k: json.dumps(k) for k in data}
+    body = "{" + ",".join(f"{keys[k]}:{parts[k][0]}" for k in sorted(data) if k != "schema") + "}"
+    text = "{" + ",".join(f"{keys[k]}:{parts[k][1]}" for k in data) + "}"
+    return hashlib.sha256(body.encode()).hexdigest(), text
+
+
+def _texts(value) -> tuple[str, str]:
+    """A value's JSON text with its keys sorted (compact, as json.dumps(sort_keys=True) gives) and in its own
+    order, from one encoding of its leaves."""
+    if isinstance(value, dict) and all(isinstance(k, str) for k in value):
+        parts = {k: _texts(v) for k, v in value.items()}
+        keys = {k: json.dumps(k) for k in value}
+        return ("{" + ",".join(f"{keys[k]}:{parts[k][0]}" for k in sorted(value)) + "}",
+                "{" + ",".join(f"{keys[k]}:{parts[k][1]}" for k in value) + "}")
+    leaf = json.dumps(value, sort_keys=True, separators=(",", ":"))
+    return leaf, leaf
+
+
+@dataclass
+class Ingest:
+    """One record of a batch of ingests: its structure, its data (Record.to_json), the config version it was
+    checked against (None: any; another version makes its outcome "stale", nothing stored), and its digest and
+    text (`encode`) when the caller made them (off the batch's critical path)."""
+
+    structure: str
+    data: dict
+    config_version: int | None = None
+    encoded: tuple[str, str] | None = None
 
 
 @dataclass
@@ -124,18 +159,19 @@ class Store:
         return float(self.db.read(f"SELECT {self.db.now}")[0][0])
 
     # ---------------------------------------------------------------- structures
-    def put_config(self, name: str, config: dict, reset_posterior: bool = False) -> None:
+    def put_config(self, name: str, config: dict, reset_posterior: bool = False) -> int:
         """Store a structure's config; its epoch is bumped and its lease released, so a record being folded
         with the old config cannot commit. With `reset_posterior` the posterior goes in the same transaction
-        (a config that changes the model starts the structure's history afresh)."""
+        (a config that changes the model starts the structure's history afresh). Returns its version."""
         now = self.db.now
         with self.db.transaction() as tx:
-            tx.execute(f"INSERT INTO structures (name, config, updated) VALUES (?, ?, {now}) ON CONFLICT (name) DO "
-                       "UPDATE SET config = excluded.config, updated = excluded.updated, config_version = "
-                       "structures.config_version + 1, epoch = structures.epoch + 1, lease_owner = NULL, "
-                       "lease_expires = NULL", (name, json.dumps(config)))
+            version = tx.one(f"INSERT INTO structures (name, config, updated) VALUES (?, ?, {now}) ON CONFLICT (name) "
+                             "DO UPDATE SET config = excluded.config, updated = excluded.updated, config_version = "
+                             "structures.config_version + 1, epoch = structures.epoch + 1, lease_owner = NULL, "
+                             "lease_expires = NULL RETURNING config_version", (name, json.dumps(config)))[0]
             if reset_posterior:
                 tx.execute("DELETE FROM posteriors WHERE structure = ?", (name,))
+        return int(version)
 
     def config(self, name: str) -> tuple[dict, int] | None:
         """The structure's config and its version (bumped by every change), None for an unknown structure."""
@@ -160,9 +196,14 @@ class Store:
         instance took them first.
 
         Raises ConflictError for an id already used by different data. A record that was a gap (a
-        stream never completed) may be sent again under its id.
+        stream never completed) may be sent again under its id. Without `chunks`: `ingest_batch` of one.
         """
-        rid, h = data["record_id"], digest(data)
+        if chunks is None:
+            out = self.ingest_batch([Ingest(structure, data)], max_backlog)[0]
+            if isinstance(out, Exception):
+                raise out
+            return out
+        rid, (h, text) = data["record_id"], encode(data)
         with self.db.transaction() as tx:
             # the structure's row locked and its next number taken at once (rolled back unless the record is stored)
             seq = tx.one("UPDATE structures SET next_seq = next_seq + 1 WHERE name = ? RETURNING next_seq",
@@ -189,14 +230,73 @@ class Store:
             if status == "gap":  # a gap sent again
                 tx.execute(f"UPDATE records SET received = {self.db.now}, digest = ?, data = ?, status = 'pending', "
                            "error = NULL, seq = ?, attempts = 0 WHERE structure = ? AND record_id = ?",
-                           (h, json.dumps(data), seq[0], structure, rid))
+                           (h, text, seq[0], structure, rid))
             else:
                 tx.execute(f"INSERT INTO records (structure, record_id, received, digest, data, status, seq) "
-                           f"VALUES (?, ?, {self.db.now}, ?, ?, 'pending', ?)", (structure, rid, h, json.dumps(data),
-                                                                                 seq[0]))
+                           f"VALUES (?, ?, {self.db.now}, ?, ?, 'pending', ?)", (structure, rid, h, text, seq[0]))
             tx.execute(self.db.notify)
         self._work.set()
         return "stored", backlog + 1
+
+    def ingest_batch(self, batch: list[Ingest], max_backlog: int | None = None) -> list[tuple[str, int] | Exception]:
+        """Store several records in one transaction (one disk flush for all: group commit), each as `ingest`
+        would alone: per record ("stored", backlog), ("duplicate", backlog), ("full", backlog), ("stale", 0)
+        when its structure's config is no longer the version it was checked against, or the exception that
+        refuses it (ConflictError, StoreError for an unknown structure); nothing of a refused record is kept.
+        A transaction that fails raises StoreError: none of the batch is stored.
+
+        The structures' rows are locked in name order, so that two instances' batches cannot deadlock; a
+        structure's records keep their order in the batch (their sequence numbers)."""
+        now, lock = self.db.now, self.db.lock_row
+        order = sorted(range(len(batch)), key=lambda i: batch[i].structure)
+        coded = {i: batch[i].encoded or encode(batch[i].data) for i in order}
+        out: list[tuple[str, int] | Exception] = [("stale", 0)] * len(batch)  # each set below unless stale
+        with self.db.transaction() as tx:
+            # one round trip: the backlog, then each structure's row locked with what it holds of the record
+            rows = tx.many([("SELECT COALESCE(SUM(next_seq - folded_seq), 0) FROM structures", ())] + [
+                (f"SELECT config_version, (SELECT digest FROM records WHERE structure = ? AND record_id = ?), "
+                 f"(SELECT status FROM records WHERE structure = ? AND record_id = ?) FROM structures WHERE "
+                 f"name = ?{lock}", (b.structure, b.data["record_id"], b.structure, b.data["record_id"], b.structure))
+                for b in (batch[i] for i in order)])
+            backlog = int(rows[0][0][0])
+            stored: dict[tuple[str, str], str] = {}  # records stored by this batch: their digests
+            writes: list[tuple[str, tuple]] = []
+            for i, found in zip(order, rows[1:]):
+                b, (h, text) = batch[i], coded[i]
+                rid = b.data["record_id"]
+                if not found:
+                    out[i] = StoreError(f"unknown structure {b.structure!r}")
+                    continue
+                version, old, status = found[0]
+                if (b.structure, rid) in stored:  # the same record twice in one batch (a re-send)
+                    old, status = stored[b.structure, rid], "pending"
+                if b.config_version is not None and int(version) != b.config_version:
+                    continue  # stale: checked against another config
+                if status is not None and status != "gap":
+                    out[i] = ("duplicate", backlog) if old == h else ConflictError(
+                        f"record_id {rid!r} is already stored with different data; use a new id")
+                    continue
+                if max_backlog is not None and backlog >= max_backlog:
+                    out[i] = ("full", backlog)
+                    continue
+                seq = "(SELECT next_seq FROM structures WHERE name = ?)"  # the number the statement before took
+                writes.append(("UPDATE structures SET next_seq = next_seq + 1 WHERE name = ?", (b.structure,)))
+                if status == "gap":  # a gap sent again
+                    writes.append((f"UPDATE records SET received = {now}, digest = ?, data = ?, status = 'pending', "
+                                   f"error = NULL, seq = {seq}, attempts = 0 WHERE structure = ? AND record_id = ?",
+                                   (h, text, b.structure, b.structure, rid)))
+                else:
+                    writes.append((f"INSERT INTO records (structure, record_id, received, digest, data, status, seq) "
+                                   f"VALUES (?, ?, {now}, ?, ?, 'pending', {seq})", (b.structure, rid, h, text,
+                                                                                    b.structure)))
+                stored[b.structure, rid] = h
+                backlog += 1
+                out[i] = ("stored", backlog)
+            if writes:
+                tx.many(writes + [(self.db.notify, ())] if self.db.notify else writes)
+        if stored:
+            self._work.set()
+        return out
 
     @staticmethod
     def _backlog(tx: Tx) -> int:
@@ -278,7 +378,7 @@ class Store:
         """Extend the leases of these claims by `lease` s from now; returns the claims that are lost."""
         lost = []
         with self.db.transaction(durable=False) as tx:  # a renewal lost in a crash only shortens the lease
-            for c in claims:
+            for c in sorted(claims, key=lambda c: c.structure):  # rows locked in name order, as a batch of ingests
                 if tx.execute(f"UPDATE structures SET lease_expires = {self.db.now} + ? WHERE name = ? AND epoch = ? "
                               "AND lease_owner = ?", (lease, c.structure, c.epoch, c.owner)).rowcount != 1:
                     lost.append(c)
