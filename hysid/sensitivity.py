@@ -41,6 +41,9 @@ class FMUPool:
             if simulator.levels != levels or not set(self.outputs) <= set(simulator.outputs):
                 raise ValueError(f"the simulator handed in collects {simulator.outputs} of {simulator.levels} "
                                  f"levels; this problem needs {self.outputs} of {levels}")
+            # its outputs in its own order: a record's channels may come in another (the columns are looked up
+            # by name in these); the pool's other instances collect the same
+            self.outputs = list(simulator.outputs)
             sims.append(simulator)  # reused and left open
         try:
             while len(sims) < self.workers:

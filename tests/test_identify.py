@@ -290,3 +290,19 @@ def test_restarts_that_agree_on_a_story_without_stiffness_look_on_to_the_global_
     assert res.status == Status.CONVERGED and res.restarts >= 2, (res.status, res.reason)
     assert res.cost == pytest.approx(check.cost, abs=0.01)
     assert np.all(np.abs(res.values[:5] / true[:5] - 1) < 0.01), res.values[:5] / true[:5]
+
+
+def test_a_simulator_handed_in_serves_channels_in_any_order(record):
+    """The service hands the fit a Simulator collecting its config's channels; a record whose channels come in
+    another order is computed channel by channel, not column by column (it once paired x[5] with a[1])."""
+    truth = Building.paper()
+    with Simulator(5, outputs=["a[1]", "x[5]"]) as sim:
+        r = sim.run(truth, record)
+        problem = Problem.create(truth, record, {"x[5]": r["x[5]"], "a[1]": r["a[1]"]}, ["k[1]"])
+        with ResponseModel(problem, simulator=sim, workers=2) as model:
+            y = model.simulate(problem.initial_values())[0]
+            S = model.sensitivities(problem.initial_values(), [y], "exact")
+    with ResponseModel(problem) as own:  # its own instances, collecting the record's channels in its order
+        expected = own.sensitivities(problem.initial_values(), [y], "exact")
+    np.testing.assert_array_equal(y, np.column_stack([r["x[5]"], r["a[1]"]]))
+    np.testing.assert_array_equal(S, expected)
