@@ -35,6 +35,8 @@ class Job:
     earlier: list[Record]
     previous_estimate: int | None
     max_steps: int | None = None  # the service's limit on one simulation's internal steps
+    # the record's modal estimate and why there is none, as the modal worker published it (None: made here)
+    modal: tuple[dict | None, str | None] | None = None
 
 
 @dataclass
@@ -155,7 +157,8 @@ def run_identification(job: Job) -> JobResult:
     if up.result is None:
         return JobResult(error=up.error)
     t1 = time.perf_counter()
-    modal = model.modal if model.modal is not None else record_modal(record)[0]
+    modal = model.modal if model.modal is not None else job.modal[0] if job.modal is not None else \
+        record_modal(record)[0]
     timing = {"identify_s": up.result.wall_time, "modal_s": time.perf_counter() - t1, "job_s": time.perf_counter() - t0}
     if model.start is not None and up.posterior is not None and up.folded:
         up.posterior.start = {k: model.start[k] for k in KEPT}  # every later record is folded with this model

@@ -16,6 +16,7 @@ import logging
 import queue
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 
 from hysid_service.dispatch import WorkerProcess
@@ -35,6 +36,9 @@ WORKER = "hysid_service.modal_worker"
 BUDGET = 60.0
 #: seconds a record's estimate waits, at most, for its modal estimate in the making (0.03-0.2 s for 4-30 s records)
 SETTLE = 1.0
+#: the latest records' modal estimates kept for their jobs, which then do not make them again (a third of the
+#: service's CPU was the modal estimate made twice per record: docs/performance.md)
+FOUND_KEPT = 256
 
 
 class ModalPublisher:
@@ -52,6 +56,7 @@ class ModalPublisher:
         self._lock = threading.Condition()  # the counts, and the record whose modal estimate is being made
         self._making: tuple[str, str] | None = None
         self.counts = {"published": 0, "dropped": 0, "failed": 0}
+        self._found: OrderedDict[tuple[str, str], tuple[dict | None, str | None]] = OrderedDict()
         self._unlogged, self._logged = 0, -DROP_LOG_EVERY
         self._thread = threading.Thread(target=self._run, name="hysid-modal", daemon=True) if size > 0 else None
 
@@ -78,6 +83,12 @@ class ModalPublisher:
         not, so that a burst never holds the identification)."""
         with self._lock:
             self._lock.wait_for(lambda: self._making != (structure, record_id), timeout)
+
+    def known(self, structure: str, record_id: str) -> tuple[dict | None, str | None] | None:
+        """The record's modal estimate and the reason there is none, as published, or None when it was not made here
+        (dropped from a full queue, still queued, failed, or made by another instance)."""
+        with self._lock:
+            return self._found.get((structure, record_id))
 
     def status(self) -> dict:
         """What the status reply says of this instance's modal publications."""
@@ -135,6 +146,10 @@ class ModalPublisher:
                                                        "delay": time.monotonic() - queued})
                 with self._lock:
                     self.counts["failed" if failed else "published"] += 1
+                    if not failed:
+                        self._found[(structure, record.record_id)] = found
+                        while len(self._found) > FOUND_KEPT:
+                            self._found.popitem(last=False)
                     self._making = None
                     self._lock.notify_all()
         finally:

@@ -195,7 +195,10 @@ class Pipeline:
             earlier.append(parse_record(stored, cfg, self.limits, validated=True))
         latest = self.store.latest_estimate(s)
         record = parse_record(self.store.record(s, claim.record_id), cfg, self.limits, validated=True)
-        return Job(s, cfg, record, posterior, earlier, latest["id"] if latest else None, self.limits.max_steps)
+        # the record's modal estimate, where the modal worker has made it already, goes with the job (not waited for:
+        # that worker runs at low priority, and under load the identification would wait on it)
+        return Job(s, cfg, record, posterior, earlier, latest["id"] if latest else None, self.limits.max_steps,
+                   self.modal.known(s, claim.record_id))
 
     def fold(self, i: int, claim: Claim, lost: threading.Event) -> list[int] | None:
         """Run the claimed record's job on worker i; the ids of the estimates committed ([] when the record

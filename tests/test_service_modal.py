@@ -232,3 +232,30 @@ def test_a_yielding_structure_of_masses_alone_gets_its_isolator_from_its_first_r
     second = run_identification(Job("y", cfg, records[1], first.posterior, [records[0]], 1)).estimate
     assert second.start == {k: est.start[k] for k in KEPT}
     assert list(second.parameters) == list(est.parameters) and second.records_folded == 2
+
+
+def test_a_job_takes_the_modal_estimate_published_and_does_not_make_it_again(monkeypatch):
+    """The modal worker's result, kept by the publisher, goes with the record's job: the estimate's `modal` is the
+    one published, and the worker does not compute it a second time (it was a third of the service's CPU)."""
+    from hysid_service import jobs
+    from hysid_service.modal import ModalPublisher
+    from hysid_service.payloads import parse_config, parse_record
+    from hysid_service.schema import Limits
+    cfg = parse_config({"building": TRUTH.to_dict(), "identify": LINEAR, "measured": CHANNELS}, Limits())
+    one = parse_record(record("m1", seed=7), cfg, Limits())
+    published: list[dict] = []
+    modal = ModalPublisher(lambda k, p: published.append(p), size=4, compute=jobs.record_modal)
+    modal.start()
+    modal.submit("s", one)
+    wait_for(lambda: modal.known("s", "m1") is not None, timeout=10, every=0.05)
+    modal.close()
+    assert modal.known("s", "other") is None
+    kept = modal.known("s", "m1")
+    assert kept == (published[0]["modal"], published[0]["reason"]) and kept[0]["modes"]
+
+    def again(record):
+        raise AssertionError("the modal estimate made again")
+
+    monkeypatch.setattr(jobs, "record_modal", again)
+    est = jobs.run_identification(jobs.Job("s", cfg, one, None, [], None, modal=kept)).estimate
+    assert est.modal == kept[0]
