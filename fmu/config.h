@@ -56,8 +56,10 @@
 #define NX (3 * NLEVELS)
 
 /* the sensitivity columns one simulation can integrate: NSENS = min(8 NLEVELS, SENSITIVITY_COLUMNS), every
- * parameter of up to five levels (hysid.fmuconfig.sensitivity_columns says the same) */
-#define SENSITIVITY_COLUMNS 40
+ * parameter of up to three levels, the paper's 14 and an 8-level building's k, c and two Bouc-Wen stories (24);
+ * more take more runs. Each column declares 5 N variables: 40 made an FMU of 12 levels take 5 s to validate
+ * (hysid.fmuconfig.sensitivity_columns says the same) */
+#define SENSITIVITY_COLUMNS 24
 #define NSENS (8 * NLEVELS < SENSITIVITY_COLUMNS ? 8 * NLEVELS : SENSITIVITY_COLUMNS)
 
 /* value references: scalars below 1000, arrays in blocks of 1000 (element i at base + i - 1) */

@@ -147,7 +147,7 @@ _DESCRIPTIONS: dict[tuple[str, int, float], object] = {}
 
 def _model_description(fmu: Path, unzipped: Path):
     """The FMU's parsed modelDescription, once per FMU file and version of it in the process: an FMU of N levels
-    declares 200 N sensitivity variables, and parsing them is most of a Simulator's start."""
+    declares 5 N min(8 N, 24) sensitivity variables, and parsing them is most of a Simulator's start."""
     stat = fmu.stat()
     key = (str(fmu.resolve()), stat.st_size, stat.st_mtime)
     if key not in _DESCRIPTIONS:

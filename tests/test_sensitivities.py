@@ -172,7 +172,7 @@ def test_sensitivity_variables_through_fmpys_own_calls(tmp_path, capfd):
 
 
 def test_more_parameters_than_columns_take_more_runs():
-    """A building of 8 levels has 64 parameters and the FMU 40 columns: asking for all of them takes two runs,
+    """A building of 8 levels has 64 parameters and the FMU 24 columns: asking for all of them takes three runs,
     and each column is the one a run of it alone gives, output by output; no parameter asks for a plain run."""
     b, record = Building.yielding(8), el_centro(1.0)
     names = [f"{a}[{i + 1}]" for a in ("m", "k", "c", "alpha", "beta", "gamma", "n", "A") for i in range(8)]
