@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import fmpy
@@ -128,10 +129,16 @@ def compile_windows_binary(root: Path, fmi: int) -> Path:
 
 
 def _compile_fmu(root: Path, fmi: int, cc: list[str], out: Path, libs: list[str], what: str) -> Path:
-    """Compile the FMU's sources in `root` with the compiler command `cc` into the shared library `out`."""
+    """Compile the FMU's sources in `root` with the compiler command `cc` into the shared library `out`: each source
+    to an object on its own core (the integrator's, with the sensitivities, takes most of a build), then linked."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    sources = [str(root / "sources" / f) for f in SOURCE_FILES[fmi]]
-    _compile([*cc, "-shared", "-I", str(root / "sources"), *sources, "-o", str(out), *libs], what)
+    sources = [root / "sources" / f for f in SOURCE_FILES[fmi]]
+    with tempfile.TemporaryDirectory(prefix="hysid-objects-") as tmp:  # not in `root`: it is zipped whole
+        objects = [str(Path(tmp) / f"{source.stem}.o") for source in sources]
+        with ThreadPoolExecutor(max(1, min(len(sources), os.cpu_count() or 1))) as pool:
+            list(pool.map(lambda so: _compile([*cc, "-c", "-I", str(root / "sources"), str(so[0]), "-o", so[1]],
+                                              what), zip(sources, objects)))
+        _compile([*cc, "-shared", *objects, "-o", str(out), *libs], what)
     return out
 
 
