@@ -217,13 +217,6 @@ static int near_zero(double g0, double dg0, double g1, double dg1, double h, int
     return justCrossed || smaller(fabs(g0), fabs(g1)) <= bulge;
 }
 
-/* which side of its kink indicator j is on at the start of a piece: the sign of g, or of its rate
- * when g is zero or was just crossed; 0 when neither says */
-static double side_of(double g, double dg, int justCrossed) {
-    if (!justCrossed && g != 0.0) return g > 0.0 ? 1.0 : -1.0;
-    return dg > 0.0 ? 1.0 : dg < 0.0 ? -1.0 : 0.0;
-}
-
 /* The first kink indicator that changes sign over the step from (s, k) to (s1, k1) of length h, where
  * (theta in (0, 1)) and the side it leaves; -1 when none does inside. */
 static int first_kink(const Stepper *w, const double *s, const double *k, const double *s1, const double *k1,
@@ -234,7 +227,7 @@ static int first_kink(const Stepper *w, const double *s, const double *k, const 
         double g0, dg0, g1, dg1, side, t;
         indicator(w, s, k, j, &g0, &dg0);
         indicator(w, s1, k1, j, &g1, &dg1);
-        side = side_of(g0, dg0, j == justCrossed);
+        side = model_side(g0, dg0, j == justCrossed);
         /* a crossing: the end is on the other side, or the indicator comes near enough zero that the
          * interpolant may dip across and back (two crossings inside one piece: the response would
          * jump where the dip starts to cross as parameters change) */
@@ -295,8 +288,8 @@ static double step_to_kink(Stepper *w, const double *s, const double *k, double 
 
 /* ---- the sensitivities ---- */
 
-/* The sensitivities through the internal step just taken (its stages in comp->record), sens[column] in
- * place: the derivative of the step's Runge-Kutta formula in the parameter, the stages' tangents
+/* The sensitivities through the internal step just taken (its stages in comp->record), S in place (laid
+ * out as model_tangents takes it): the derivative of the step's Runge-Kutta formula in the parameter, the stages' tangents
  * J(Y_i) dY_i + df/dp(Y_i) on the same stages, the step's length held. This is direct differentiation
  * on the stages; it differs from the derivative of the discrete solution (Bock's internal numerical
  * differentiation, which also differentiates the step lengths that the error control and the kinks
@@ -304,7 +297,6 @@ static double step_to_kink(Stepper *w, const double *s, const double *k, double 
  * needs no derivative of the step control. At a kink the right-hand side is continuous (n >= 1), so the
  * sensitivities are too; only the Jacobian changes, and each stage takes it on the side the step goes
  * to (justCrossed: the indicator the step starts on, whose side is its rate's). */
-enum { BLOCK = 8 };
 static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *cols, int justCrossed, int located,
                              double *S) {
     const StageRecord *r = &comp->record;
@@ -323,8 +315,8 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
              * its own side. */
             const int kinked = located && m < w->d.nKinked && w->d.kinked[m] == j, on = j == crossedStory;
             if (i == 0 || !kinked) {
-                side[j] = side_of(drift(s + NLEVELS, j), drift(k + NLEVELS, j), i == 0 && on && justCrossed % 2 == 0);
-                side[NLEVELS + j] = side_of(s[2 * NLEVELS + j], k[2 * NLEVELS + j], i == 0 && on && justCrossed % 2 == 1);
+                side[j] = model_side(drift(s + NLEVELS, j), drift(k + NLEVELS, j), i == 0 && on && justCrossed % 2 == 0);
+                side[NLEVELS + j] = model_side(s[2 * NLEVELS + j], k[2 * NLEVELS + j], i == 0 && on && justCrossed % 2 == 1);
             }
             m += m < w->d.nKinked && w->d.kinked[m] == j;
         }
@@ -376,8 +368,8 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
     for (i = 0; i < NLEVELS; i++) {
         const int kinked = m < w->d.nKinked && w->d.kinked[m] == i;
         const double dd = drift(s + NLEVELS, i), z = s[2 * NLEVELS + i], az = fabs(z);
-        const double sd = side_of(dd, drift(k + NLEVELS, i), kinked && justCrossed == 2 * m);
-        const double sz = side_of(z, k[2 * NLEVELS + i], kinked && justCrossed == 2 * m + 1);
+        const double sd = model_side(dd, drift(k + NLEVELS, i), kinked && justCrossed == 2 * m);
+        const double sz = model_side(z, k[2 * NLEVELS + i], kinked && justCrossed == 2 * m + 1);
         const double c = p->beta[i] * sd * sz + p->gamma[i];
         const double pz = w->d.exponent[i] == 2 ? az : w->d.exponent[i] == 1 ? 1.0 : pow(az, p->n[i] - 1.0);
         /* |z|^(n-1) taken where z gets to over the step: at z = 0 it is 0 for any n > 1 but 1 at n = 1,

@@ -76,7 +76,7 @@ Status model_check_parameters(ModelInstance *comp) {
     for (i = 0; i < NSENS; i++) {
         const double v = p->sensitivity[i];
         int level;
-        if (v != 0.0 && !(v == floor(v) && v > 0 && v < 1e6 && model_parameter_of((unsigned)v, &level) >= 0)) {
+        if (v != 0.0 && model_selected(v, &level) < 0) {
             model_log(comp, StatusError, LOG_STATUS_ERROR,
                       "parameter sensitivityParameter[%d] = %g: must be 0 (off) or the value reference of a parameter "
                       "m[i] .. A[i] (%d + i - 1 .. %d + i - 1, i = 1..%d)", i + 1, v, VR_M, VR_A, NLEVELS);
@@ -170,14 +170,17 @@ void model_linearize(const Parameters *p, const Derived *dp, const double *s, co
     }
 }
 
+int model_selected(double v, int *level) {
+    /* a guard before the cast, which is undefined for NaN, negative or huge values (a crafted FMU state) */
+    return v > 0.0 && v < 1e6 && v == floor(v) ? model_parameter_of((unsigned)v, level) : -1;
+}
+
 void model_columns(const Parameters *p, Columns *cols) {
     int j;
     cols->n = 0;
     for (j = 0; j < NSENS; j++) {
-        const double v = p->sensitivity[j];
-        /* what model_check_parameters accepts; anything else (a crafted FMU state) leaves the column off */
-        if (!(v > 0.0 && v < 1e6 && v == floor(v))) continue;
-        cols->array[cols->n] = model_parameter_of((unsigned)v, &cols->level[cols->n]);
+        /* what model_check_parameters accepts; anything else leaves the column off */
+        cols->array[cols->n] = model_selected(p->sensitivity[j], &cols->level[cols->n]);
         if (cols->array[cols->n] < 0) continue;
         cols->column[cols->n] = j;
         cols->n++;
@@ -264,11 +267,6 @@ void model_tangents(const Parameters *p, const Derived *dp, const Linearization 
         if (cols->array[c] == P_M) dt[(NLEVELS + cols->level[c]) * n + c] -= lin->acc[cols->level[c]] / p->m[cols->level[c]];
 }
 
-/* the sign of x, or of its rate where x is 0 */
-static double sign_of(double x, double rate) {
-    return x > 0.0 ? 1.0 : x < 0.0 ? -1.0 : rate > 0.0 ? 1.0 : rate < 0.0 ? -1.0 : 0.0;
-}
-
 /* the sensitivities of a and fs of every column at the cached state (co-simulation's), as sensOut holds them */
 static const double *output_sensitivities(ModelInstance *comp, const Columns *cols) {
     model_update(comp);
@@ -282,9 +280,9 @@ static const double *output_sensitivities(ModelInstance *comp, const Columns *co
         int i;
         model_derive(p, &dp);
         for (i = 0; i < NLEVELS; i++) {
-            side[i] = sign_of(s[NLEVELS + i] - (i ? s[NLEVELS + i - 1] : 0.0),
-                              ds[NLEVELS + i] - (i ? ds[NLEVELS + i - 1] : 0.0));
-            side[NLEVELS + i] = sign_of(s[2 * NLEVELS + i], ds[2 * NLEVELS + i]);
+            side[i] = model_side(s[NLEVELS + i] - (i ? s[NLEVELS + i - 1] : 0.0),
+                                 ds[NLEVELS + i] - (i ? ds[NLEVELS + i - 1] : 0.0), 0);
+            side[NLEVELS + i] = model_side(s[2 * NLEVELS + i], ds[2 * NLEVELS + i], 0);
         }
         model_linearize(p, &dp, s, ds, comp->st.ag[0], NULL, side, &lin);
         model_gather(&comp->st, cols, comp->sensStep);

@@ -150,6 +150,14 @@ typedef struct {
     int nKinked;
 } Derived;
 
+/* which side of its kink a Bouc-Wen indicator g (a drift rate, a z) is on at the start of a piece: the sign of
+ * g, or of its rate dg when g is zero or was just crossed; 0 when neither says (in the header: the integrator's
+ * inner loops call it) */
+static inline double model_side(double g, double dg, int justCrossed) {
+    if (!justCrossed && g != 0.0) return g > 0.0 ? 1.0 : -1.0;
+    return dg > 0.0 ? 1.0 : dg < 0.0 ? -1.0 : 0.0;
+}
+
 void model_derive(const Parameters *p, Derived *d);
 /* right-hand side of the equations of motion for state s and ground acceleration ag; pz (NULL: not
  * wanted) receives |z_i|^(n_i - 1) */
@@ -175,6 +183,9 @@ void model_tangents(const Parameters *p, const Derived *dp, const Linearization 
                     const double *t, double *dt, double *tfs, double *scratch);
 /* the index in PARAMETER_ARRAYS of the parameter behind value reference vr, its level to *level; -1 for none */
 int model_parameter_of(unsigned vr, int *level);
+/* the same for a value of sensitivityParameter[j]: -1 for 0 (off) or for any value that is no parameter's
+ * value reference */
+int model_selected(double v, int *level);
 /* nominal value of continuous state j (x, v, z): sets the absolute tolerance of ME solvers */
 double model_nominal(int j);
 /* make f, fs and der current */

@@ -419,7 +419,9 @@ class Simulator:
         if ag is not self._ag:  # the same record run again (identification): its address is known
             self._ag, self._ag_ptr = ag, ag.ctypes.data
         run = self._run
-        run.outputVr, run.nOutputs = output_vr.ctypes.data, output_vr.size
+        # a plain run reads the simulator's outputs, whose address is known (each .ctypes access costs a microsecond)
+        run.outputVr = self._out_vr_ptr if output_vr is self._out_vr else output_vr.ctypes.data
+        run.nOutputs = output_vr.size
         run.ag, run.n, run.t0, run.dt, run.kind = self._ag_ptr, n, t0, dt, kind
         run.work, run.out = self._work_ptr, ctypes.addressof(ctypes.c_char.from_buffer(out))
         # one call for the whole record: the GIL is released until it returns
