@@ -109,7 +109,7 @@ class Estimate:
         return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
                    alerts=[a.to_dict() for a in up.alarms] + list(up.sensor_alerts), restarted=up.restarted,
-                   cusum={n: st["S"] for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
+                   cusum={n: st.S for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
                    learning=up.learning, profile=up.profile, previous_estimate=previous_estimate,
                    timing=dict(timing or {}))

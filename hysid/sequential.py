@@ -26,6 +26,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from hysid.records import GroundMotion
 from hysid.result import IdentificationResult, Status
 from hysid.sensitivity import ResponseModel
 from hysid.simulator import Simulator
+
+if TYPE_CHECKING:
+    from hysid.profile import Memory
 
 
 def identify(problem: Problem, options: Options | None = None, model: ResponseModel | None = None,
@@ -144,11 +148,66 @@ class MonitorSettings:
 
 @dataclass(frozen=True)
 class Observation:
-    """One record of a structure: its id, the ground motion and the measured channels at its samples."""
+    """One record of a structure: its id, the ground motion, the measured channels at its samples, and the
+    covariates its data box sent with it (temperature and the like: name -> value, on the box's own scale)."""
 
     record_id: str
     record: GroundMotion
     measured: Mapping[str, np.ndarray]
+    covariates: Mapping[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------- state
+@dataclass(frozen=True)
+class EvidenceRow:
+    """One record's own estimate of one parameter and its variance: the evidence of the record-to-record
+    variability, with what the record's residual was and the record's covariates."""
+
+    record: str
+    value: float
+    variance: float
+    white: bool  # the record's residual was white: the model describes the record
+    free: bool  # its residual was independent of the input (white, or coloured noise)
+    covariates: Mapping[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-ready (the service stores posteriors as JSON)."""
+        return {"record": self.record, "value": self.value, "variance": self.variance, "white": self.white,
+                "free": self.free, "covariates": dict(self.covariates)}
+
+    @classmethod
+    def of(cls, data: EvidenceRow | Mapping | Sequence) -> EvidenceRow:
+        """A row from to_dict, or from the list [record, value, variance, white(, free)] that posteriors stored
+        before this type (a row without `free` was white or not, and independent of the input when white)."""
+        if isinstance(data, EvidenceRow):
+            return data
+        if isinstance(data, Mapping):
+            return cls(str(data["record"]), float(data["value"]), float(data["variance"]), bool(data["white"]),
+                       bool(data["free"]), {k: float(v) for k, v in (data.get("covariates") or {}).items()})
+        white = bool(data[3])
+        return cls(str(data[0]), float(data[1]), float(data[2]), white, bool(data[4]) if len(data) > 4 else white)
+
+
+@dataclass
+class CusumState:
+    """One watched parameter's CUSUM: the statistic S, and while a run is under way (S > 0) the record it began
+    with and the parameter's value and std then (an alarm's "before")."""
+
+    S: float = 0.0
+    since: str | None = None
+    before: float | None = None
+    before_std: float | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"S": self.S, "since": self.since, "before": self.before, "before_std": self.before_std}
+
+    @classmethod
+    def of(cls, data: CusumState | Mapping) -> CusumState:
+        """A state from to_dict (or a copy of one)."""
+        if isinstance(data, CusumState):
+            return replace(data)
+        return cls(float(data.get("S", 0.0)), data.get("since"), data.get("before"), data.get("before_std"))
 
 
 # ---------------------------------------------------------------------------------------------- Gaussians
@@ -203,14 +262,14 @@ class Posterior:
     mean: np.ndarray
     cov: np.ndarray
     records: list[str] = field(default_factory=list)
-    cusum: dict[str, dict] = field(default_factory=dict)  # per watched parameter, see fold
+    cusum: dict[str, CusumState] = field(default_factory=dict)  # per watched parameter, see fold
     reopen: list[str] = field(default_factory=list)  # parameters that changed: the next base forgets them
     base_mean: np.ndarray | None = None  # None: the structure's initial prior
     base_cov: np.ndarray | None = None
     block: list[str] = field(default_factory=list)  # records since the base, fitted with the next one
     fit_mean: np.ndarray | None = None  # the block's latest stacked fit (None: the same as mean, cov)
     fit_cov: np.ndarray | None = None
-    evidence: dict[str, list[list]] = field(default_factory=dict)  # name -> [[record, value, variance, white]]
+    evidence: dict[str, list[EvidenceRow]] = field(default_factory=dict)  # name -> its records' own estimates
     variability: dict[str, float] = field(default_factory=dict)  # name -> T, the record-to-record variance
     dropped: dict[str, list[str]] = field(default_factory=dict)  # record -> channels left out of its fits
     faulty: dict[str, dict] = field(default_factory=dict)  # channel -> {"since": record, "fault": kind}: left out
@@ -225,6 +284,8 @@ class Posterior:
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
         self.cov = np.asarray(self.cov, float)
+        self.cusum = {k: CusumState.of(v) for k, v in self.cusum.items()}
+        self.evidence = {k: [EvidenceRow.of(r) for r in rows] for k, rows in self.evidence.items()}
         for name in ("base_mean", "base_cov", "fit_mean", "fit_cov"):
             if getattr(self, name) is not None:
                 setattr(self, name, np.asarray(getattr(self, name), float))
@@ -243,10 +304,12 @@ class Posterior:
         def arr(a):
             return None if a is None else a.tolist()
         return {"names": self.names, "mean": self.mean.tolist(), "cov": self.cov.tolist(), "records": self.records,
-                "cusum": self.cusum, "reopen": self.reopen, "block": self.block, "base_mean": arr(self.base_mean),
-                "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean), "fit_cov": arr(self.fit_cov),
-                "evidence": self.evidence, "variability": self.variability, "dropped": self.dropped,
-                "faulty": self.faulty, "channels": self.channels, "start": self.start, "profiles": self.profiles}
+                "cusum": {k: v.to_dict() for k, v in self.cusum.items()}, "reopen": self.reopen, "block": self.block,
+                "base_mean": arr(self.base_mean), "base_cov": arr(self.base_cov), "fit_mean": arr(self.fit_mean),
+                "fit_cov": arr(self.fit_cov),
+                "evidence": {k: [r.to_dict() for r in v] for k, v in self.evidence.items()},
+                "variability": self.variability, "dropped": self.dropped, "faulty": self.faulty,
+                "channels": self.channels, "start": self.start, "profiles": self.profiles}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -256,7 +319,7 @@ class Posterior:
         return cls(list(data["names"]), np.array(data["mean"], float), np.array(data["cov"], float),
                    list(data.get("records", [])), dict(data.get("cusum", {})), list(data.get("reopen", [])),
                    arr("base_mean"), arr("base_cov"), list(data.get("block", [])), arr("fit_mean"), arr("fit_cov"),
-                   {k: [list(e) for e in v] for k, v in data.get("evidence", {}).items()},
+                   {k: list(v) for k, v in data.get("evidence", {}).items()},
                    dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
                    {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"),
                    {k: dict(v) for k, v in (data.get("profiles") or {}).items()})
@@ -281,7 +344,7 @@ class Posterior:
         the record-to-record variability and a record's own (the evidence's median), combined."""
         out = {}
         for j, n in enumerate(self.names):
-            own = [e[2] for e in self.evidence.get(n, [])]
+            own = [e.variance for e in self.evidence.get(n, [])]
             out[n] = float(math.sqrt(self.cov[j, j] + self.variability.get(n, 0.0) + (float(np.median(own)) if own
                                                                                        else 0.0)))
         return out
@@ -333,38 +396,52 @@ def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, fl
     return float(np.sum(w * (values - mean) ** 2)) - (values.size - 1), float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
 
 
-def estimate_variability(evidence: dict[str, list[list]], cusum: Mapping[str, dict] | None = None,
+def in_control(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None = None,
+               lag: int = LAG) -> dict[str, list[EvidenceRow]]:
+    """The evidence that the record-to-record variability (and what explains it) is learnt from: of each parameter
+    with at least two such records, some of them not independent of the input (model error), all but the latest
+    `lag` records and those of a CUSUM run under way (S > 0, since the record it began with), so that a change of the
+    structure is not taken for variability, which would hide it."""
+    used: dict[str, list[EvidenceRow]] = {}
+    for name, rows in evidence.items():
+        rows = [EvidenceRow.of(r) for r in rows]
+        rows = rows[:-lag] if lag else rows
+        run, ids = CusumState.of((cusum or {}).get(name) or {}), [r.record for r in rows]
+        if run.S > 0 and run.since in ids:
+            rows = rows[:ids.index(run.since)]
+        if len(rows) >= 2 and not all(r.free for r in rows):
+            used[name] = rows
+    return used
+
+
+def _values(rows: Sequence[EvidenceRow]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' own estimates and their variances."""
+    return np.array([r.value for r in rows]), np.array([r.variance for r in rows])
+
+
+def estimate_variability(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None = None,
                          lag: int = LAG) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
     the data), else the parameter's own DerSimonian-Laird estimate (DerSimonian & Laird 1986) from its k
     records shrunk toward its kind's, (k T_own + SHRINK tau^2 c_j) / (k + SHRINK): tau^2 one moment estimate
     pooled over the parameters of the kind (the five stiffnesses of a shear building), c_j the parameter's
     median single-record variance (a variance from the few records of one parameter alone would be too rough
-    to test against). The latest `lag` records and those of a CUSUM run under way (S > 0, since the record it began
-    with) are left out, so that a change of the structure is not taken for variability, which would hide it."""
-    used: dict[str, list[list]] = {}
-    for name, rows in evidence.items():
-        rows = rows[:-lag] if lag else rows
-        run = (cusum or {}).get(name) or {}
-        if run.get("S", 0.0) > 0 and run.get("since") in [r[0] for r in rows]:
-            rows = rows[:[r[0] for r in rows].index(run["since"])]
-        if len(rows) >= 2 and not all(_input_free(r) for r in rows):
-            used[name] = rows
+    to test against). The evidence is in_control's."""
+    used = in_control(evidence, cusum, lag)
     out = {}
     for kind in sorted({n.split("[")[0] for n in used}):
         names = [n for n in used if n.split("[")[0] == kind]
         excess, factor, typical = 0.0, 0.0, {}
         for n in names:
-            values, variances = np.array([r[1] for r in used[n]]), np.array([r[2] for r in used[n]])
-            q, f = _heterogeneity(values, variances)
-            typical[n] = float(np.median(variances))
+            q, f = _heterogeneity(*_values(used[n]))
+            typical[n] = float(np.median(_values(used[n])[1]))
             excess += q
             factor += f * typical[n]
         tau2 = max(0.0, excess / factor) if factor > 0 else 0.0
         for n in names:
             # each parameter's own estimate, shrunk toward the kind's by the records it rests on: the model
             # error of one story need not be another's, but a few records cannot tell them apart
-            q, f = _heterogeneity(np.array([r[1] for r in used[n]]), np.array([r[2] for r in used[n]]))
+            q, f = _heterogeneity(*_values(used[n]))
             own, k = max(0.0, q / f) if f > 0 else 0.0, len(used[n])
             t = (k * own + SHRINK * tau2 * typical[n]) / (k + SHRINK)
             if t > 0:
@@ -424,57 +501,71 @@ class ChangeAlarm:
                 f"standardized innovations (kappa {CUSUM_KAPPA:g})", "records": self.records}
 
 
-def fold(posterior: Posterior | None, prior: Prior, result: IdentificationResult, record_id: str,
-         threshold: float, monitor: tuple[str, ...] = ("k",), block: int = 1, conflict: bool = False,
-         mean: np.ndarray | None = None, cov: np.ndarray | None = None, learning: Sequence[str] = (),
-         shifts: Mapping[str, float] | None = None) -> tuple[Posterior, list[ChangeAlarm]]:
-    """The posterior after a record, from its fit `result`, and the alarms its innovations against `prior`
-    (the previous posterior, inflated) raise.
+@dataclass(frozen=True)
+class FoldStep:
+    """What a record's accepted fit hands to fold: the record, the fit, the prior its innovations are measured
+    against (the previous posterior, inflated), the posterior of mu after it (`mean`, `cov`; None: the fit's, no
+    record-to-record variability), whether it was a conflict (a record that `prior` could not explain, fitted
+    afresh: tested by the difference of the two estimates in units of their combined std, and the new base), the
+    watched parameters not tested yet (`learning`), and the standardized innovations where they are not the fit's
+    own shifts (`shifts`: the record's own estimates against the prediction, under model error)."""
 
-    `mean`, `cov` are the posterior of mu after the record (by default the fit's: no record-to-record
-    variability); the fit itself is kept while its block is open, for the next record's evidence.
-    `monitor` names the parameter kinds whose losses are watched (story stiffness by default); parameters
-    in `learning` are not tested yet; `shifts` replaces the standardized innovations (a record's own estimates
-    against the prediction, under model error). Each watched parameter keeps its CUSUM S, the record its current run
-    began with and its value and std then; an alarm reports that value as "before" and this record's
-    estimate as "after". Records are fitted in blocks of `block`: when the block is full, or an alarm is
-    raised, the posterior becomes the base. A `conflict` fit (a record that `prior`
-    could not explain, fitted afresh) is tested by the difference of the two estimates in units of their
-    combined std, and becomes the base.
+    record_id: str
+    result: IdentificationResult
+    prior: Prior
+    mean: np.ndarray | None = None
+    cov: np.ndarray | None = None
+    conflict: bool = False
+    learning: Sequence[str] = ()
+    shifts: Mapping[str, float] | None = None
+
+
+def fold(posterior: Posterior | None, step: FoldStep, settings: MonitorSettings, threshold: float | None = None
+         ) -> tuple[Posterior, list[ChangeAlarm]]:
+    """The posterior after a record and the alarms its innovations raise.
+
+    The block's fit is kept while its block is open, for the next record's evidence. The parameter kinds of
+    settings.monitor are watched, at the threshold of settings.threshold (or `threshold`): each keeps its CUSUM
+    (CusumState); an alarm reports the value when its run began as "before" and this record's estimate as
+    "after". Records are fitted in blocks of settings.block: when the block is full, an alarm is raised, or the
+    record is a conflict, the posterior becomes the base.
     """
-    mean = result.values if mean is None else mean
-    cov = result.covariance if cov is None else cov
-    cusum = {k: dict(v) for k, v in (posterior.cusum if posterior else {}).items()}
+    result, prior, record_id = step.result, step.prior, step.record_id
+    mean = result.values if step.mean is None else step.mean
+    cov = result.covariance if step.cov is None else step.cov
+    threshold = settings.threshold(result.names) if threshold is None else threshold
+    cusum = {k: CusumState.of(v) for k, v in (posterior.cusum if posterior else {}).items()}
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
     variability = posterior.variability_vector() if posterior else None
+    shifts = step.shifts
     if shifts is None:
-        shifts = differences(prior, mean, cov, result.names, variability) if conflict else \
+        shifts = differences(prior, mean, cov, result.names, variability) if step.conflict else \
             innovations(prior, mean, cov, result.names)
     for name, u in shifts.items():
-        if name.split("[")[0] not in monitor or name in learning:
+        if name.split("[")[0] not in settings.monitor or name in step.learning:
             continue
         j, jp = result.names.index(name), prior.names.index(name)
-        state = cusum.get(name) or {"S": 0.0}
-        if state["S"] == 0.0:  # a new run: remember where it starts from
-            state.update(since=record_id, before=float(prior.mean[jp]), before_std=float(math.sqrt(prior.cov[jp, jp])))
-        state["S"] = max(0.0, state["S"] - u - CUSUM_KAPPA)
-        if state["S"] > threshold:
-            alarms.append(ChangeAlarm(name, state["before"], state["before_std"], float(mean[j]),
-                                      float(math.sqrt(cov[j, j])), state["S"], threshold,
-                                      records[records.index(state["since"]):]))
-            state = {"S": 0.0}  # the posterior follows the new value: watch afresh from here
+        state = cusum.get(name) or CusumState()
+        if state.S == 0.0:  # a new run: remember where it starts from
+            state = CusumState(0.0, record_id, float(prior.mean[jp]), float(math.sqrt(prior.cov[jp, jp])))
+        state.S = max(0.0, state.S - u - CUSUM_KAPPA)
+        if state.S > threshold:
+            alarms.append(ChangeAlarm(name, state.before, state.before_std, float(mean[j]),
+                                      float(math.sqrt(cov[j, j])), state.S, threshold,
+                                      records[records.index(state.since):]))
+            state = CusumState()  # the posterior follows the new value: watch afresh from here
         cusum[name] = state
     pending = (list(posterior.block) if posterior else []) + [record_id]
     base_mean = posterior.base_mean if posterior else None
     base_cov = posterior.base_cov if posterior else None
     reopen = list(posterior.reopen) if posterior else []
     fit_mean, fit_cov = result.values.copy(), result.covariance.copy()
-    if len(pending) >= block or alarms or conflict:
+    if len(pending) >= settings.block or alarms or step.conflict:
         base_mean, base_cov, pending, reopen = mean.copy(), cov.copy(), [], []
         fit_mean = fit_cov = None
     reopen += [a.parameter for a in alarms if a.parameter not in reopen]
-    evidence = {k: [list(e) for e in v] for k, v in (posterior.evidence if posterior else {}).items()}
+    evidence = {k: list(v) for k, v in (posterior.evidence if posterior else {}).items()}
     for a in alarms:  # the structure changed: what its records said before no longer describes it
         evidence.pop(a.parameter, None)
     kept = {r: v for r, v in (posterior.dropped if posterior else {}).items() if r in pending}
@@ -518,20 +609,15 @@ def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarr
 
 
 def _add_evidence(posterior: Posterior, own: dict[str, tuple[float, float]], record_id: str,
-                  result: IdentificationResult) -> None:
+                  result: IdentificationResult, covariates: Mapping[str, float] | None = None) -> None:
     """Append a record's own estimates to the evidence (the latest EVIDENCE records of each parameter), with whether
-    its residual was white and whether it was independent of the input (coloured noise is)."""
+    its residual was white and whether it was independent of the input (coloured noise is), and its covariates."""
     white = result.status == Status.CONVERGED
     free = result.status in (Status.CONVERGED, Status.COLOURED_NOISE)
     for name, (value, var) in own.items():
         rows = posterior.evidence.setdefault(name, [])
-        rows.append([record_id, value, var, white, free])
+        rows.append(EvidenceRow(record_id, float(value), float(var), white, free, dict(covariates or {})))
         del rows[:-EVIDENCE]
-
-
-def _input_free(row: list) -> bool:
-    """Whether an evidence row's record left a residual independent of the input (rows of earlier versions: white)."""
-    return bool(row[4] if len(row) > 4 else row[3])
 
 
 def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None, variability: np.ndarray) -> bool:
@@ -552,7 +638,166 @@ def _white_regime(posterior: Posterior | None) -> bool:
     error that whiteness sees (2 s records of a coupled building read coloured noise, and the first that read
     model error was then taken for a change: a false alarm)."""
     rows = [r for v in (posterior.evidence.values() if posterior else []) for r in v]
-    return bool(rows) and all(r[3] for r in rows)
+    return bool(rows) and all(r.white for r in rows)
+
+
+@dataclass
+class Attempt:
+    """One fit of a record on one of update's paths: the fit and its profiles' memory, the prior it was fitted with,
+    the fit before the record (whose division by it gives the record's own estimates; None: no prior), the records it
+    stacks, the record's own estimates (name -> value, variance) and whether it was fitted afresh (a conflict)."""
+
+    result: IdentificationResult
+    memory: Memory
+    prior: Prior | None
+    before: tuple[np.ndarray, np.ndarray] | None
+    fitted: list[str]
+    own: dict[str, tuple[float, float]]
+    conflict: bool = False
+
+
+@dataclass
+class _Case:
+    """One record against a structure's state: what update's paths share (the priors, the starting building, the
+    block's records, the fit's options, the FMU instances and the profiles to start from)."""
+
+    names: list[str]
+    settings: MonitorSettings
+    work: Posterior | None  # a copy of the structure's posterior, never the caller's
+    current: Observation  # the record, without the channels its checks left out
+    earlier: list[Observation]  # the block's records, likewise
+    start: Building
+    initial_prior: Prior | None
+    prior: Prior | None  # the block's: the base inflated over the block's records and this one
+    against: Prior | None  # the record's own: the posterior inflated by one record
+    opts: Options
+    model: ResponseModel | None = None
+
+    @classmethod
+    def of(cls, building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
+           observation: Observation, earlier: Sequence[Observation]) -> _Case:
+        """The case of a record: its priors, and the starting building (the first record starts at the building,
+        the initial guesses on which a config's prior is centred, later ones at the posterior)."""
+        pending = list(posterior.block) if posterior else []
+        if len(earlier) != len(pending):
+            raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
+        initial = settings.initial_prior(building, names)
+        prior = initial if posterior is None else posterior.base_prior(settings.forgetting, initial, len(pending) + 1)
+        against = initial if posterior is None else posterior.prior(settings.forgetting, initial)
+        start = building if posterior is None else building.with_values(dict(zip(names, map(float, against.mean))))
+        work = Posterior.from_dict(posterior.to_dict()) if posterior is not None else None
+        earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
+        # the record is checked once, in update, not in every fit
+        return cls(names, settings, work, observation, earlier, start, initial, prior, against,
+                   replace(settings.fit_options(), screen=False))
+
+    @property
+    def white(self) -> bool:
+        """Whether every record so far was described to its noise (_white_regime)."""
+        return _white_regime(self.work)
+
+    @property
+    def variability(self) -> np.ndarray:
+        """T of every parameter before this record."""
+        return self.work.variability_vector() if self.work is not None else np.zeros(len(self.names))
+
+    def problem(self, prior: Prior | None, stacked: bool = True) -> Problem:
+        """The block's records and this one (`stacked`), or this one alone, with `prior`."""
+        obs = [*self.earlier, self.current] if stacked else [self.current]
+        return Problem.create(self.start, [o.record for o in obs], [o.measured for o in obs], self.names,
+                              self.settings.bounds, _noise_of(self.settings.noise, obs), prior=prior)
+
+    def accepted(self, res: IdentificationResult) -> bool:
+        """Whether a fit explains the record: converged, and to its noise while the structure's records were."""
+        return res.converged and res.fit_test.passed if self.white else res.converged
+
+    def fit(self, p: Problem, o: Options, block_fit: bool = False) -> tuple[IdentificationResult, Memory]:
+        """The fit of `p` with its profiles started from the structure's latest ones (the block's stacked fit may
+        keep their outcome where they stand for it: hysid.profile.Memory)."""
+        from hysid.profile import Memory, remembering  # the service's main process never fits: imported where one is
+        remembered = self.work.profiles if self.work is not None else {}
+        pending = set(self.work.block) if self.work is not None else set()
+        # an earlier fit of this block (its records all in the block: the same prior) may lend its profile's outcome
+        standing = {n: e for n, e in remembered.items() if e.get("records") and set(e["records"]) <= pending}
+        initial_var = {} if self.initial_prior is None else \
+            dict(zip(self.initial_prior.names, np.diag(self.initial_prior.cov)))
+        memory = Memory(remembered, standing if block_fit else {}, initial_var)
+        with remembering(memory):
+            return identify(p, o, self.model), memory
+
+    def own_estimates(self, res: IdentificationResult, before: tuple[np.ndarray, np.ndarray] | None,
+                      alone_fit: IdentificationResult | None = None) -> dict[str, tuple[float, float]]:
+        """The record's own estimate and variance of each parameter: the fit divided by the one before it (`before`)
+        where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`, or
+        one started at the fit's estimate: a few iterations), of the parameters it determines."""
+        if not res.converged:
+            return {}
+        if res.status == Status.CONVERGED or self.initial_prior is None:
+            return {} if before is None else record_evidence_by_name(self.names, before, res)
+        if alone_fit is None:
+            quick = replace(self.opts, continuation=0.0, restarts=0, profile=())
+            alone_fit = identify(self.problem(self.initial_prior, stacked=False), quick, self.model, start=res.values)
+        return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
+                zip(self.names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
+
+    def local(self) -> Options:
+        """The options of a fit against the posterior: with one, the fit starts where the earlier records put the
+        structure, in the basin of the right answer which the warm-up fits on the first seconds are there to find (a
+        quarter of a record's runs), and a local minimum would show as a record far from the prediction (the
+        consistency test): neither continuation nor restarts; afresh fits have both."""
+        return self.opts if self.work is None else replace(self.opts, restarts=0, continuation=0.0)
+
+    def learnt(self, own: Mapping[str, tuple[float, float]]) -> bool:
+        """Whether every parameter the record determines has the evidence its change test waits for."""
+        return self.work is not None and all(len(self.work.evidence.get(n, [])) >= LEARN for n in own)
+
+    def block_attempt(self) -> Attempt:
+        """The record stacked with its block's, against the block's prior, from the block's latest fit."""
+        pending = list(self.work.block) if self.work is not None else []
+        w = self.work
+        before = None if self.prior is None else (w.fit_mean, w.fit_cov) if pending and w.fit_mean is not None \
+            else (w.mean, w.cov) if pending else (self.prior.mean, self.prior.cov)
+        result, memory = self.fit(self.problem(self.prior), self.local(), block_fit=True)
+        own = self.own_estimates(result, before, result if self.work is None else None)
+        return Attempt(result, memory, self.prior, before, pending + [self.current.record_id], own)
+
+    def block_suspect(self, a: Attempt) -> bool:
+        """Whether the record and its block do not share one parameter set: while the structure's records were white,
+        its residual is not; under model error, the fit did not converge or its own estimates lie far from the
+        prediction."""
+        if self.work is None:
+            return False
+        if self.white:
+            return not a.result.fit_test.passed
+        return not a.result.converged or (self.learnt(a.own) and not _consistent(a.own, self.work, self.variability))
+
+    def end_block(self) -> None:
+        """The block ends at the latest estimate: the record is fitted on its own, so that its innovation shows what
+        it says (stacked, its misfit would be taken for noise)."""
+        w = self.work
+        w.base_mean, w.base_cov, w.block, w.reopen = w.mean, w.cov, [], []
+        w.fit_mean = w.fit_cov = None
+
+    def alone_attempt(self) -> Attempt:
+        """The record alone against its own prior (the posterior inflated by one record)."""
+        before = (self.against.mean, self.against.cov)
+        result, memory = self.fit(self.problem(self.against, stacked=False), self.local())
+        return Attempt(result, memory, self.against, before, [self.current.record_id],
+                       self.own_estimates(result, before))
+
+    def alone_suspect(self, a: Attempt, learnt: bool) -> bool:
+        """Whether the record alone is still not explained: alone against a narrow posterior, a large change is taken
+        part way and the other parameters bend to fit the rest; its own estimates far from the prediction send it to
+        the afresh fit, which attributes."""
+        return not self.accepted(a.result) or ((self.white or learnt) and
+                                               not _consistent(a.own, self.work, self.variability))
+
+    def afresh_attempt(self) -> Attempt:
+        """The record alone from the initial prior, with continuation and restarts: where it fits, a change."""
+        result, memory = self.fit(self.problem(self.initial_prior, stacked=False), self.opts)
+        before = None if self.initial_prior is None else (self.initial_prior.mean, self.initial_prior.cov)
+        return Attempt(result, memory, self.initial_prior, before, [self.current.record_id],
+                       self.own_estimates(result, before, result), conflict=True)
 
 
 def update(building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
@@ -574,131 +819,65 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
     fit explains is not folded in (Update.folded is False). `building` holds the values of the parameters
     that are not identified.
     """
-    from hysid.profile import Memory, remembering  # the service's main process never fits: imported where one is
-
-    pending = list(posterior.block) if posterior else []
-    if len(earlier) != len(pending):
-        raise ValueError(f"the block holds {len(pending)} records ({pending}); {len(earlier)} given")
-    initial_prior = settings.initial_prior(building, names)
-    prior = initial_prior if posterior is None else posterior.base_prior(settings.forgetting, initial_prior,
-                                                                         len(pending) + 1)
-    against = initial_prior if posterior is None else posterior.prior(settings.forgetting, initial_prior)
-    # the first record starts at the building (the initial guesses, on which a config's prior is centred; a prior
-    # drawn without the records, hysid.start.data_prior, is centred elsewhere or nowhere), later ones at the posterior
-    start = building if posterior is None else building.with_values(dict(zip(names, map(float, against.mean))))
-    # the block's records without the channels their own checks left out
-    earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
-    current = observation
-
-    def stacked() -> Problem:
-        obs = list(earlier) + [current]
-        return Problem.create(start, [o.record for o in obs], [o.measured for o in obs], names, settings.bounds,
-                              _noise_of(settings.noise, obs), prior=prior)
-    problem = stacked()
-    opts = replace(settings.fit_options(), screen=False)  # the record is checked once, below, not in every fit
-    work = Posterior.from_dict(posterior.to_dict()) if posterior is not None else None  # never alter the caller's
-    white = _white_regime(work)
-    variability = work.variability_vector() if work is not None else np.zeros(len(names))
-
-    def accepted(res: IdentificationResult) -> bool:
-        return res.converged and res.fit_test.passed if white else res.converged
-
-    remembered = work.profiles if work is not None else {}
-    # an earlier fit of this block (its records all in the block: the same prior) may lend its profile's outcome
-    standing = {n: e for n, e in remembered.items() if e.get("records") and set(e["records"]) <= set(pending)}
-    initial_var = {} if initial_prior is None else dict(zip(initial_prior.names, np.diag(initial_prior.cov)))
-
-    def remembering_fit(p: Problem, o: Options, block_fit: bool = False) -> tuple[IdentificationResult, Memory]:
-        """The fit of `p` with its profiles started from the structure's latest ones (the block's stacked fit may
-        keep their outcome where they stand for it: hysid.profile.Memory)."""
-        memory = Memory(remembered, standing if block_fit else {}, initial_var)
-        with remembering(memory):
-            return identify(p, o, model), memory
-
-    def alone(prior_of: Prior | None) -> Problem:
-        return Problem.create(start, [current.record], [current.measured], names, settings.bounds,
-                              _noise_of(settings.noise, [current]), prior=prior_of)
-
-    conflict, fitted = False, pending + [observation.record_id]
-    before = None if prior is None else (work.fit_mean, work.fit_cov) if pending and work.fit_mean is not None \
-        else (work.mean, work.cov) if pending else (prior.mean, prior.cov)
+    case = _Case.of(building, names, settings, posterior, observation, earlier)
+    work = case.work
     # one set of FMU instances for every fit below: the single-record fits run on views of it
-    with ResponseModel.for_options(problem, opts, simulator) as model:
+    with ResponseModel.for_options(case.problem(case.prior), case.opts, simulator) as model:
+        case.model = model
         # the record's own checks (hysid.screening), against the structure's prediction once there is one: no channel
         # of this record was fitted to it, so a gain, a sign, an exchange or a clock shows as it is
-        checked = alone(against)
-        screen = screening.before(checked, opts, model.view(checked),
+        checked = case.problem(case.against, stacked=False)
+        screen = screening.before(checked, case.opts, model.view(checked),
                                   screening.COMPARISON_DROPS if work is not None else screening.AGAINST_START)
         sensors = _sensor_alerts(observation.record_id, screen, work)
         if screen.refused is not None:
             refused = screening.refused_result(checked, screen, screen.simulations, 0.0)
-            return Update(refused, against, posterior, [], {}, [], [observation.record_id], folded=False,
+            return Update(refused, case.against, posterior, [], {}, [], [observation.record_id], folded=False,
                           error=f"not folded: {refused.reason}", screening=screen.to_dict(), sensor_alerts=sensors)
         if screen.dropped:
-            current = _without(observation, [c for _, c in screen.dropped])
-            problem = stacked()
+            case.current = _without(observation, [c for _, c in screen.dropped])
         restarted = None
-        if work is not None and work.channels is not None and sorted(current.measured) != sorted(work.channels):
+        if work is not None and work.channels is not None and sorted(case.current.measured) != sorted(work.channels):
             # a channel left out (or back) moves what model error leaves in the estimates: the change test starts
             # afresh on this configuration instead of reading the step as the structure's
             restarted = (f"the channels changed from {', '.join(sorted(work.channels))} to "
-                         f"{', '.join(sorted(current.measured))}: the change test starts afresh")
+                         f"{', '.join(sorted(case.current.measured))}: the change test starts afresh")
             work.cusum = {}
-
-        def own_estimates(res: IdentificationResult, alone_fit: IdentificationResult | None = None
-                          ) -> dict[str, tuple[float, float]]:
-            """The record's own estimate and variance of each parameter: the fit divided by the one before it
-            where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`,
-            or one started at the block's estimate: a few iterations), of the parameters it determines."""
-            if not res.converged:
-                return {}
-            if res.status == Status.CONVERGED or initial_prior is None:
-                return {} if before is None else record_evidence_by_name(names, before, res)
-            if alone_fit is None:
-                quick = replace(opts, continuation=0.0, restarts=0, profile=())
-                alone_fit = identify(alone(initial_prior), quick, model, start=res.values)
-            return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
-                    zip(names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
-
-        # with a posterior the fit starts where the earlier records put the structure: in the basin of the right
-        # answer, which the warm-up fits on the first seconds are there to find (a quarter of a record's runs),
-        # and a local minimum would show as a record far from the prediction (the consistency test): neither
-        # continuation nor restarts; afresh fits have both
-        local = opts if work is None else replace(opts, restarts=0, continuation=0.0)
-        result, memory = remembering_fit(problem, local, block_fit=True)
-        own = own_estimates(result, result if work is None else None)
-        learnt = work is not None and all(len(work.evidence.get(n, [])) >= LEARN for n in own)
-        suspect = work is not None and (not result.fit_test.passed if white else
-                                        not result.converged or (learnt and not _consistent(own, work, variability)))
-        if suspect and earlier:
-            # the new record and the block's do not share one parameter set (a change, or a record the model
-            # cannot explain): the block ends at the latest estimate and the record is fitted on its own, so
-            # that its innovation shows what it says (stacked, its misfit would be taken for noise)
-            work.base_mean, work.base_cov, work.block, work.reopen = work.mean, work.cov, [], []
-            work.fit_mean = work.fit_cov = None
-            prior, before, fitted = against, (against.mean, against.cov), [observation.record_id]
-            result, memory = remembering_fit(alone(prior), local)
-            own = own_estimates(result)
-            # alone against a narrow posterior, a large change is taken part way and the other parameters bend to
-            # fit the rest: its own estimates far from the prediction send it to the afresh fit, which attributes
-            suspect = not accepted(result) or ((white or learnt) and not _consistent(own, work, variability))
+        attempt = case.block_attempt()
+        learnt = case.learnt(attempt.own)
+        suspect = case.block_suspect(attempt)
+        if suspect and case.earlier:
+            case.end_block()
+            attempt = case.alone_attempt()
+            suspect = case.alone_suspect(attempt, learnt)
         if suspect:
             # still not explained: the structure may have changed by more than the random walk allows (an
             # earthquake's damage); fitted afresh from the initial prior, a record that then fits is a change
-            fresh, fresh_memory = remembering_fit(alone(initial_prior), opts)
-            if accepted(fresh):
-                result, prior, conflict, fitted = fresh, initial_prior, True, [observation.record_id]
-                memory = fresh_memory
-                before = None if initial_prior is None else (initial_prior.mean, initial_prior.cov)
-                own = own_estimates(fresh, fresh)
+            fresh = case.afresh_attempt()
+            if case.accepted(fresh.result):
+                attempt = fresh
+    return _folded(case, posterior, attempt, screen, sensors, restarted)
+
+
+def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: screening.Screening,
+            sensors: list[dict], restarted: str | None) -> Update:
+    """The record's one fold step: its accepted attempt folded into the posterior (or, where no attempt explains the
+    record, the posterior as it was), with the record's evidence, change test and report."""
+    names, settings, work, initial_prior, against = case.names, case.settings, case.work, case.initial_prior, \
+        case.against
+    result, prior, fitted, own, record_id = attempt.result, attempt.prior, attempt.fitted, attempt.own, \
+        case.current.record_id
     var0 = np.full(len(names), np.inf) if initial_prior is None else np.diag(initial_prior.cov)
-    share = np.where(np.isfinite(var0), 1 - np.diag(result.covariance) / var0, 1.0)
-    dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
-    if not (accepted(result) if work is not None else result.converged):
+
+    def shares(cov: np.ndarray) -> tuple[dict[str, float], list[str]]:
+        share = np.where(np.isfinite(var0), 1 - np.diag(cov) / var0, 1.0)
+        return dict(zip(names, map(float, share))), [n for n, s in zip(names, share) if s < case.opts.prior_dominated]
+    report = _profile_report(result, attempt.memory.found, case.opts, fitted)
+    if not (case.accepted(result) if work is not None else result.converged):
         # no parameter set explains this record: it is reported, and the posterior stays as it was
-        return Update(result, prior, posterior, [], dict(zip(names, map(float, share))), dominated, fitted,
-                      folded=False, error=f"not folded: {result.reason}", screening=screen.to_dict(),
-                      sensor_alerts=sensors, profile=_profile_report(result, memory.found, opts, fitted))
+        return Update(result, prior, posterior, [], *shares(result.covariance), fitted, folded=False,
+                      error=f"not folded: {result.reason}", screening=screen.to_dict(), sensor_alerts=sensors,
+                      profile=report)
     mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
     if work is not None:
         if result.status != Status.CONVERGED:
@@ -707,7 +886,7 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             shifts = {n: (v - against.mean[names.index(n)]) /
                       math.sqrt(against.cov[names.index(n), names.index(n)] + work.variability.get(n, 0.0) + var)
                       for n, (v, var) in own.items() if math.isfinite(against.cov[names.index(n), names.index(n)])}
-        _add_evidence(work, own, observation.record_id, result)
+        _add_evidence(work, own, record_id, result, case.current.covariates)
         if settings.variability:
             work.variability = estimate_variability(work.evidence, work.cusum)
             T = work.variability_vector()
@@ -717,24 +896,21 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
             if result.status != Status.CONVERGED:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
-    new, alarms = fold(work, against, result, observation.record_id, settings.threshold(names), settings.monitor,
-                       settings.block, conflict, mean, cov, learning, shifts)
+    new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
+                       settings)
     if work is None:  # the first record's own estimates
-        _add_evidence(new, own, observation.record_id, result)
+        _add_evidence(new, own, record_id, result, case.current.covariates)
     if screen.dropped:
-        new.dropped[observation.record_id] = [c for _, c in screen.dropped]
+        new.dropped[record_id] = [c for _, c in screen.dropped]
     new.faulty = {f.channel: {"since": (work.faulty.get(f.channel, {}).get("since") if work else None)
-                              or observation.record_id, "fault": f.kind}
+                              or record_id, "fault": f.kind}
                   for _, f in screen.faults if (0, f.channel) in screen.dropped}
-    new.channels = sorted(current.measured)
-    new.profiles = _kept_profiles(remembered, memory.found, fitted)
-    share = np.where(np.isfinite(var0), 1 - np.diag(new.cov) / var0, 1.0)
-    dominated = [n for n, s in zip(names, share) if s < opts.prior_dominated]
-    return Update(result, prior, new, alarms, dict(zip(names, map(float, share))), dominated, fitted,
-                  conflict=conflict, variability={n: math.sqrt(t) for n, t in new.variability.items()},
+    new.channels = sorted(case.current.measured)
+    new.profiles = _kept_profiles(work.profiles if work is not None else {}, attempt.memory.found, fitted)
+    return Update(result, prior, new, alarms, *shares(new.cov), fitted, conflict=attempt.conflict,
+                  variability={n: math.sqrt(t) for n, t in new.variability.items()},
                   predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
-                  sensor_alerts=sensors, restarted=restarted,
-                  profile=_profile_report(result, memory.found, opts, fitted))
+                  sensor_alerts=sensors, restarted=restarted, profile=report)
 
 
 def _kept_profiles(remembered: Mapping[str, dict], found: Mapping[str, dict], fitted: list[str]) -> dict[str, dict]:
@@ -785,7 +961,8 @@ def _without(o: Observation, channels: Sequence[str]) -> Observation:
     """An observation with some channels left out."""
     if not channels:
         return o
-    return Observation(o.record_id, o.record, {c: v for c, v in o.measured.items() if c not in channels})
+    return Observation(o.record_id, o.record, {c: v for c, v in o.measured.items() if c not in channels},
+                       o.covariates)
 
 
 def _noise_of(noise: Mapping[str, float], obs: Sequence[Observation]) -> dict[str, float] | None:

@@ -10,7 +10,16 @@ from hysid.demo import initial_guess
 from hysid.identification import Options, Status, identify
 from hysid.problem import PAPER_PARAMETERS, Prior, Problem, ProblemError, parse_prior
 from hysid.sensitivity import ResponseModel, stack
-from hysid.sequential import CUSUM_KAPPA, Posterior, cusum_threshold, fold, innovations, siegmund_arl
+from hysid.sequential import (
+    CUSUM_KAPPA,
+    FoldStep,
+    MonitorSettings,
+    Posterior,
+    cusum_threshold,
+    fold,
+    innovations,
+    siegmund_arl,
+)
 from hysid.synthetic import kanai_tajimi
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
@@ -63,6 +72,8 @@ def closed_form(H, y, sigma, mean, P):
 # tight stopping: on a linear model the loop can reach the closed form to round-off
 # screen=False: these data are a linear regression on random regressors, not a structure's response to its input
 LINEAR = Options(continuation=0.0, geodesic=False, chi2_tol=1e-16, ftol=1e-16, screen=False)
+#: the fold's settings where no parameter is watched: the posterior alone is tested
+UNWATCHED = MonitorSettings(monitor=(), block=1)
 
 
 def test_map_equals_the_closed_form_on_a_linear_problem():
@@ -90,7 +101,7 @@ def test_two_records_stacked_equal_the_closed_form_and_two_sequential_updates():
     assert np.allclose(both.values, expected, rtol=1e-9) and np.allclose(both.covariance, cov, rtol=1e-8)
     first = Problem(problem.building, problem.experiments[:1], NAMES, problem.bounds, problem.prior)
     r1 = identify(first, LINEAR, LinearModel(H[:1], [2]))
-    post, _ = fold(None, problem.prior, r1, "r1", threshold=1e9)
+    post, _ = fold(None, FoldStep("r1", r1, problem.prior), UNWATCHED)
     prior2 = post.prior(forgetting=0.0)
     second = Problem(problem.building.with_values(dict(zip(NAMES, prior2.mean))), problem.experiments[1:], NAMES,
                      problem.bounds, prior2)
@@ -115,7 +126,7 @@ def test_innovations_are_standard_normal_on_a_linear_model():
                              prior=prior)
         res = identify(rec, LINEAR, LinearModel([Hk], [2]))
         us.append([innovations(prior, res.values, res.covariance, res.names)[n] for n in NAMES])
-        post, _ = fold(post, prior, res, f"r{j}", threshold=1e9)
+        post, _ = fold(post, FoldStep(f"r{j}", res, prior), UNWATCHED)
         prior = post.prior(forgetting=0.0)
     u = np.array(us)
     assert np.all(np.abs(u.mean(axis=0)) < 3.3 / np.sqrt(len(u)))
