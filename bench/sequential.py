@@ -73,6 +73,8 @@ def fold_all(design, prior0, recs, forgetting, alert_rate, opts, sim):
 
 
 def part_a(sequences: int, count: int, opts: Options) -> bool:
+    if sequences <= 0:
+        return True
     truth = Building.paper()
     true = np.array([truth.parameters()[n] for n in NAMES])
     rng = np.random.default_rng(11)
@@ -173,7 +175,7 @@ def part_c(count: int, opts: Options) -> bool:
         return True
     truth = Building.paper()
     rng = np.random.default_rng(13)
-    alarms, done = 0, 0
+    alarms, done, heterogeneous = 0, 0, 0
     t0 = time.perf_counter()
     with Simulator(5, outputs=CHANNELS) as sim:
         while done < count:
@@ -181,9 +183,12 @@ def part_c(count: int, opts: Options) -> bool:
             design, prior0 = start_and_prior(truth, rng)
             ups = fold_all(design, prior0, records(truth, n, rng, sim), FORGETTING, ALERT_RATE, opts, sim)
             alarms += sum(len(u.alarms) for u in ups)
+            found = next((u.posterior.heterogeneous for u in ups if u.posterior and u.posterior.heterogeneous), None)
+            heterogeneous += found is not None
             done += n
     print(f"\nC. {count} records of unchanged buildings ({time.perf_counter() - t0:.0f} s): {alarms} false alarms "
-          f"({alarms / count * 100:.1f} % of records)")
+          f"({alarms / count * 100:.1f} % of records); sequences whose white records were found to disagree beyond "
+          f"their noise (hysid.sequential.heterogeneity_found): {heterogeneous}")
     ok = alarms <= 0.01 * count
     print(f"false alarms at most 1 % of records: {'PASS' if ok else 'FAIL'}")
     return ok

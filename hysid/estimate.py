@@ -73,6 +73,10 @@ class Estimate:
     learning: list[str] = field(default_factory=list)  # watched parameters whose change test waits for evidence
     # per profiled parameter: whether the block fit's profile ran, and where (hysid.sequential.Update.profile)
     profile: dict[str, dict] = field(default_factory=dict)
+    # per watched parameter the record's prediction before it, given its covariates, beside its own estimate and the
+    # innovation (hysid.sequential.Update.predictions); the record's covariates
+    predictions: dict[str, dict] = field(default_factory=dict)
+    covariates: dict[str, float] = field(default_factory=dict)
     restarted: str | None = None  # why the change test started afresh at this record
     modal: dict[str, Any] | None = None  # the record's linear modal estimate (hysid.modal.ModalEstimate.to_dict)
     start: dict[str, Any] | None = None  # where the model came from when it was drawn from the records (hysid.start)
@@ -111,8 +115,8 @@ class Estimate:
                    alerts=[a.to_dict() for a in up.alarms] + list(up.sensor_alerts), restarted=up.restarted,
                    cusum={n: st.S for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
-                   learning=up.learning, profile=up.profile, previous_estimate=previous_estimate,
-                   timing=dict(timing or {}))
+                   learning=up.learning, profile=up.profile, predictions=up.predictions, covariates=up.covariates,
+                   previous_estimate=previous_estimate, timing=dict(timing or {}))
 
     @classmethod
     def from_result(cls, result: IdentificationResult) -> Estimate:

@@ -339,3 +339,56 @@ def plot_modal(x, estimates: list[dict], path: str | Path, xlabel: str = "record
     _label_axes(fig, (top, bottom), [], xlabel, dates)
     fig.suptitle(title or "first modal frequency and story stiffnesses record by record")
     return _save(fig, path)
+
+
+def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "record", title: str = "",
+                     dates: bool = False) -> Path:
+    """Each watched stiffness record by record: above, the record's own estimate against its peak ground
+    acceleration beside the prediction made before it (bars: +- 2 predictive std, given the record's covariates:
+    the regression band sampled at the records; the first MAX_COLUMNS stories); below, the innovation (the record's
+    own estimate against its prediction, a N(0, 1) score) against the record's time or number, with +-2 marked.
+
+    `estimates` are dicts with `predictions` (hysid.sequential.Update.predictions) and `covariates` (log_pga: ln of
+    the peak ground acceleration in m/s2), as the service's estimates. ValueError when none carries a prediction.
+    """
+    x = _time_axis(x, dates)
+    names = sorted({n for e in estimates for n in e.get("predictions") or {} if n.startswith("k[")},
+                   key=lambda n: int(n.split("[")[1].rstrip("]")))
+    if not names:
+        raise ValueError("no estimate carries a prediction of a story stiffness (field predictions)")
+    columns = min(len(names), MAX_COLUMNS)
+    fig, axes = plt.subplots(2, columns, figsize=(2.6 * columns, 4.6), squeeze=False)
+    pga = np.array([np.exp((e.get("covariates") or {}).get("log_pga", np.nan)) / 9.80665 for e in estimates],
+                   float)
+    for c, name in enumerate(names[:columns]):
+        rows = [(e.get("predictions") or {}).get(name) for e in estimates]
+        have = np.array([r is not None for r in rows])
+        value, std, own, own_std, u = (np.array([r[k] if r is not None else np.nan for r in rows], float)
+                                       for k in ("value", "std", "own", "own_std", "innovation"))
+        top, bottom = axes[0, c], axes[1, c]
+        top.errorbar(pga[have], value[have], yerr=2 * std[have], fmt="_", color="C7", capsize=2, lw=1,
+                     label="prediction +- 2 std")
+        top.errorbar(pga[have], own[have], yerr=own_std[have], fmt="o", color="C0", ms=3, lw=0.8,
+                     label="record's own +- 1 std")
+        if np.isfinite(pga[have]).any():
+            top.set_xscale("log")
+        top.set_title(name, fontsize=9)
+        top.set_xlabel("peak ground acceleration [g]", fontsize=8)
+        bottom.plot(x[have], u[have], "o-", color="C0", ms=3, lw=0.8)
+        for level in (-2, 2):
+            bottom.axhline(level, color="k", ls="--", lw=0.7)
+        for ax in (top, bottom):
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("story stiffness k [N/m]", fontsize=9)
+    axes[1, 0].set_ylabel("innovation [std]", fontsize=9)
+    axes[0, 0].legend(fontsize=6, loc="best")
+    for c in range(columns):
+        axes[1, c].set_xlabel(xlabel, fontsize=8)
+        if dates:
+            locator = mdates.AutoDateLocator(minticks=2, maxticks=4)
+            axes[1, c].xaxis.set_major_locator(locator)
+            axes[1, c].xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator))
+            axes[1, c].xaxis.get_offset_text().set_fontsize(6)
+    fig.suptitle(title or "each record's own stiffness against its prediction, and the innovation")
+    return _save(fig, path)

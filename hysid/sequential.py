@@ -41,6 +41,7 @@ from hysid.sensitivity import ResponseModel
 from hysid.simulator import Simulator
 
 if TYPE_CHECKING:
+    from hysid.covariates import Regression
     from hysid.profile import Memory
 
 
@@ -75,6 +76,20 @@ LEARN = LAG + 3
 CONSISTENT_Z = 8.0
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
+#: white records' own estimates of a watched parameter that disagree beyond their variances at this p-value (Cochran's
+#: Q over the in-control records, at least HETEROGENEITY_RECORDS of them) end the white regime: the model fits each
+#: record to its noise but no one parameter set fits them all (a stiffness that moves with the shaking)
+HETEROGENEITY_P = 1e-4
+HETEROGENEITY_RECORDS = 6
+#: the covariates computed from every record's input (hysid.covariates.input_covariates): a data box may not send them
+INPUT_COVARIATES = ("log_pga", "log_sa")
+#: the prior std of a parameter's slope on an input-side covariate (the log of an amplitude): this share of the
+#: parameter's value per unit (an e-fold of amplitude; the upper stories of bench/amplitude.py soften by about 1.3 % per
+#: unit, Painter Street's deck by tens of %: the records learn it, the prior only says that it may not be zero)
+SLOPE_PRIOR_LOG = 0.02
+#: on a covariate the data box sends (on the box's own scale): this share of the parameter's value per std of the
+#: covariate over the records
+SLOPE_PRIOR = 0.1
 
 
 def siegmund_arl(kappa: float, h: float, shift: float = 0.0) -> float:
@@ -108,8 +123,12 @@ class MonitorSettings:
     `alert_rate`: false alarms per record of the change test, over the monitored parameters; `block`:
     records fitted together; `noise_model` and `input` as in Options; `bounds` and `noise` (given noise
     levels) as in Problem.create; `monitor`: the parameter kinds whose losses are watched; `variability`:
-    estimate the record-to-record variability where the model does not describe the data; `options`: the
-    rest of the identification's options (its noise_model and input are these settings').
+    estimate the record-to-record variability where the model does not describe the data; `covariates`: regress
+    the records' own estimates on their covariates where the evidence asks for it (theta_j = mu + B x_j + eta_j);
+    `amplitude_guard`: while every record is white, read each record's shift against what its covariates may say
+    (covariate_effect: a record of another amplitude is not taken for a change while the dependence on amplitude is
+    not known; it costs the change test power on data the model describes: docs/method.md);
+    `options`: the rest of the identification's options (its noise_model and input are these settings').
     """
 
     prior: object = DEFAULT_PRIOR
@@ -122,6 +141,8 @@ class MonitorSettings:
     noise: Mapping[str, float] = field(default_factory=dict)
     monitor: tuple[str, ...] = ("k",)
     variability: bool = True
+    covariates: bool = True
+    amplitude_guard: bool = False
     options: Options = field(default_factory=Options)
 
     def __post_init__(self) -> None:
@@ -280,6 +301,12 @@ class Posterior:
     # parameter -> its latest profile's refits and outcome, with the records of that fit (hysid.profile.Memory): the
     # starts of the next fit's profile, and its outcome while the block's next fit stacks one record more
     profiles: dict[str, dict] = field(default_factory=dict)
+    # parameter -> the regression of its records' own estimates on their covariates (hysid.covariates.Regression
+    # .to_dict), where the evidence asks for one: what the latest record's prediction rested on
+    regressions: dict[str, dict] = field(default_factory=dict)
+    # where white records disagreed beyond their noise (heterogeneity_found): the record, the parameter, Cochran's Q,
+    # its dof and p-value; from then on model error is the rule (None: not found)
+    heterogeneous: dict | None = None
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
@@ -309,7 +336,8 @@ class Posterior:
                 "fit_cov": arr(self.fit_cov),
                 "evidence": {k: [r.to_dict() for r in v] for k, v in self.evidence.items()},
                 "variability": self.variability, "dropped": self.dropped, "faulty": self.faulty,
-                "channels": self.channels, "start": self.start, "profiles": self.profiles}
+                "channels": self.channels, "start": self.start, "profiles": self.profiles,
+                "regressions": self.regressions, "heterogeneous": self.heterogeneous}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -322,7 +350,8 @@ class Posterior:
                    {k: list(v) for k, v in data.get("evidence", {}).items()},
                    dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
                    {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"),
-                   {k: dict(v) for k, v in (data.get("profiles") or {}).items()})
+                   {k: dict(v) for k, v in (data.get("profiles") or {}).items()},
+                   {k: dict(v) for k, v in (data.get("regressions") or {}).items()}, data.get("heterogeneous"))
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -397,11 +426,12 @@ def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, fl
 
 
 def in_control(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None = None,
-               lag: int = LAG) -> dict[str, list[EvidenceRow]]:
+               lag: int = LAG, every: bool = False) -> dict[str, list[EvidenceRow]]:
     """The evidence that the record-to-record variability (and what explains it) is learnt from: of each parameter
-    with at least two such records, some of them not independent of the input (model error), all but the latest
-    `lag` records and those of a CUSUM run under way (S > 0, since the record it began with), so that a change of the
-    structure is not taken for variability, which would hide it."""
+    with at least two such records, some of them not independent of the input (model error; `every`: also where all
+    were, once white records disagreed beyond their noise), all but the latest `lag` records and those of a CUSUM run
+    under way (S > 0, since the record it began with), so that a change of the structure is not taken for
+    variability, which would hide it."""
     used: dict[str, list[EvidenceRow]] = {}
     for name, rows in evidence.items():
         rows = [EvidenceRow.of(r) for r in rows]
@@ -409,9 +439,39 @@ def in_control(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str
         run, ids = CusumState.of((cusum or {}).get(name) or {}), [r.record for r in rows]
         if run.S > 0 and run.since in ids:
             rows = rows[:ids.index(run.since)]
-        if len(rows) >= 2 and not all(r.free for r in rows):
+        if len(rows) >= 2 and (every or not all(r.free for r in rows)):
             used[name] = rows
     return used
+
+
+def heterogeneity_found(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None,
+                        monitor: Sequence[str]) -> dict | None:
+    """The first watched parameter whose in-control records' own estimates disagree beyond their variances (Cochran's
+    Q about their weighted mean, chi-square with k - 1 dof, below HETEROGENEITY_P over at least HETEROGENEITY_RECORDS
+    records, and still without its most outlying record), with the test; None where none does. The latest LAG records
+    and an open CUSUM run are left out as they are of the variability: a change of the structure shows in the change
+    test first."""
+    from scipy import stats
+
+    def test(values: np.ndarray, variances: np.ndarray) -> tuple[float, int, float]:
+        excess, _ = _heterogeneity(values, variances)
+        q, dof = excess + values.size - 1, values.size - 1
+        return q, dof, float(stats.chi2.sf(q, dof))
+    for name, rows in sorted(in_control(evidence, cusum, every=True).items()):
+        if name.split("[")[0] not in monitor or len(rows) < HETEROGENEITY_RECORDS:
+            continue
+        values, variances = _values(rows)
+        q, dof, p = test(values, variances)
+        if p >= HETEROGENEITY_P:
+            continue
+        # one outlying record is that record's (a white record's own estimate, the division of two nonlinear fits,
+        # can be: 210.6 +- 2.2 against 200.0 +- 0.4 kN/m on the model's own data): without it they must still disagree
+        w = 1 / variances
+        worst = int(np.argmax(w * (values - np.sum(w * values) / np.sum(w)) ** 2))
+        keep = np.arange(values.size) != worst
+        if test(values[keep], variances[keep])[2] < HETEROGENEITY_P:
+            return {"record": rows[-1].record, "parameter": name, "q": q, "dof": dof, "p": p}
+    return None
 
 
 def _values(rows: Sequence[EvidenceRow]) -> tuple[np.ndarray, np.ndarray]:
@@ -420,14 +480,14 @@ def _values(rows: Sequence[EvidenceRow]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def estimate_variability(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None = None,
-                         lag: int = LAG) -> dict[str, float]:
+                         lag: int = LAG, every: bool = False) -> dict[str, float]:
     """T of each parameter from its evidence: zero where every record's residual was white (the model describes
     the data), else the parameter's own DerSimonian-Laird estimate (DerSimonian & Laird 1986) from its k
     records shrunk toward its kind's, (k T_own + SHRINK tau^2 c_j) / (k + SHRINK): tau^2 one moment estimate
     pooled over the parameters of the kind (the five stiffnesses of a shear building), c_j the parameter's
     median single-record variance (a variance from the few records of one parameter alone would be too rough
-    to test against). The evidence is in_control's."""
-    used = in_control(evidence, cusum, lag)
+    to test against). The evidence is in_control's (`every` as there)."""
+    used = in_control(evidence, cusum, lag, every)
     out = {}
     for kind in sorted({n.split("[")[0] for n in used}):
         names = [n for n in used if n.split("[")[0] == kind]
@@ -572,7 +632,9 @@ def fold(posterior: Posterior | None, step: FoldStep, settings: MonitorSettings,
     return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
                      pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}, kept,
                      dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None,
-                     posterior.start if posterior else None, dict(posterior.profiles) if posterior else {}), alarms
+                     posterior.start if posterior else None, dict(posterior.profiles) if posterior else {},
+                     {k: v for k, v in (posterior.regressions if posterior else {}).items() if k in evidence},
+                     posterior.heterogeneous if posterior else None), alarms
 
 
 @dataclass
@@ -599,6 +661,104 @@ class Update:
     # per parameter of a profiled kind (Options.profile): whether its profile ran in the folded fit, and where
     # (the records of that fit, the grid's span, its refits and FMU runs), or why not (_profile_report)
     profile: dict[str, dict] = field(default_factory=dict)
+    # per watched parameter the record's own estimate: the prediction before it, given the record's covariates
+    # (value, predictive std of the record's own estimate, the t's dof, what it rests on), the record's own estimate
+    # and std, and its innovation (a N(0, 1) score)
+    predictions: dict[str, dict] = field(default_factory=dict)
+    covariates: dict[str, float] = field(default_factory=dict)  # the record's: computed from its input, and the box's
+
+
+def record_covariates(observation: Observation, building: Building) -> dict[str, float]:
+    """A record's covariates: the input-side ones (log PGA, log of the 5 %-damped spectral acceleration at the
+    building's first period at rest: hysid.covariates.input_covariates) and those its data box sent."""
+    from hysid.covariates import input_covariates
+    from hysid.departures import natural_frequencies
+    reserved = sorted(set(observation.covariates) & set(INPUT_COVARIATES))
+    if reserved:
+        raise ValueError(f"record {observation.record_id}: covariates {reserved} are computed from the record's input, "
+                         "not sent with it")
+    omega, _ = natural_frequencies(building)
+    out = input_covariates(observation.record.ag, observation.record.dt, 2 * math.pi / float(omega[0]))
+    return {**out, **{k: float(v) for k, v in observation.covariates.items()}}
+
+
+def slope_prior(name: str, rows: Sequence[EvidenceRow], scale: float) -> float | None:
+    """The prior std of a parameter's slope (parameter units per covariate unit) on covariate `name`, for a parameter
+    of size `scale`: SLOPE_PRIOR_LOG x scale on an input-side covariate, SLOPE_PRIOR x scale per std of a box's over
+    `rows` (None where the box's does not vary over them)."""
+    if name in INPUT_COVARIATES:
+        return SLOPE_PRIOR_LOG * scale
+    spread = float(np.std([r.covariates[name] for r in rows])) if rows else 0.0
+    return SLOPE_PRIOR * scale / spread if spread > 0 else None
+
+
+def covariate_regression(rows: Sequence[EvidenceRow], x: Mapping[str, float], scale: float | None = None
+                         ) -> Regression | None:
+    """The regression of a parameter's in-control evidence on the covariates that every row and the record `x` carry,
+    where the evidence asks for one (hysid.covariates.select's BIC; slopes with slope_prior's, centred at zero, so
+    that a structure without the dependence keeps its random-effects mean); None where none enters."""
+    from hysid.covariates import select
+    if len(rows) < 2:
+        return None
+    values, variances = _values(rows)
+    scale = abs(float(np.average(values, weights=1 / variances))) if scale is None else scale
+    priors = {c: slope_prior(c, rows, scale) for c in x if all(c in r.covariates for r in rows)}
+    priors = {c: p for c, p in priors.items() if p is not None and p > 0}
+    if not priors:
+        return None
+    reg = select(values, variances, {c: np.array([r.covariates[c] for r in rows]) for c in priors}, priors)
+    return reg if reg.names else None
+
+
+@dataclass(frozen=True)
+class CovariateEffect:
+    """What a record's covariates say of a parameter beside mu's posterior: the shift (the selected covariates' slopes
+    times the record's distance from the records' centre), its variance (the selected slopes' covariance, and each
+    covariate not selected with its slope's spread under its prior and the records: not shown to matter, nor shown
+    not to), and the regression selected (None: none)."""
+
+    shift: float = 0.0
+    variance: float = 0.0
+    regression: Regression | None = None
+
+
+def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], x: Mapping[str, float],
+                     scale: float) -> CovariateEffect:
+    """The effect of the record's covariates `x` on a parameter of size `scale`, against its records so far (`every`,
+    whose covariates' mean is the centre mu's posterior stands at) and learnt from its in-control ones (`rows`)."""
+    from hysid.covariates import fit
+    names = [c for c in x if every and all(c in r.covariates for r in every)]
+    if not names:
+        return CovariateEffect()
+    dx = {c: float(x[c]) - float(np.mean([r.covariates[c] for r in every])) for c in names}
+    reg = covariate_regression(rows, {c: x[c] for c in names}, scale)
+    shift = variance = 0.0
+    if reg is not None:
+        g = np.array([dx[c] for c in reg.names])
+        shift = float(reg.coefficients[1:] @ g)
+        variance = float(g @ reg.covariance[1:, 1:] @ g)
+    # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
+    # (log PGA and log Sa measure nearly one amplitude: their slopes' posterior is anti-correlated, not counted twice)
+    # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
+    # (log PGA and log Sa measure nearly one amplitude: their slopes' joint posterior does not count it twice)
+    rest = [c for c in names if (reg is None or c not in reg.names) and slope_prior(c, every, scale) is not None]
+    prior = {c: slope_prior(c, every, scale) for c in rest}
+    column = {c: np.array([r.covariates[c] for r in rows]) for c in rest}
+    learnt = [c for c in rest if rows and np.ptp(column[c]) > 0]
+    unknown = [c for c in rest if c not in learnt and dx[c] != 0.0]
+    if learnt and len(rows) >= len(learnt) + 2:
+        g = np.array([dx[c] for c in learnt])
+        try:
+            slopes = fit(*_values(rows), np.column_stack([column[c] for c in learnt]),
+                         np.array([prior[c] for c in learnt]), learnt).covariance[1:, 1:]
+            variance += float(g @ slopes @ g)
+        except ValueError:
+            unknown += learnt
+    else:
+        unknown += learnt
+    if unknown:  # before the records can say: the prior of the one amplitude that moves most
+        variance += max((prior[c] * dx[c]) ** 2 for c in unknown)
+    return CovariateEffect(shift, variance, reg)
 
 
 def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
@@ -636,9 +796,10 @@ def _white_regime(posterior: Posterior | None) -> bool:
     suspects a change (the model described the structure until now); else model error is the rule. Coloured
     noise counts with model error here: on a short record the tests of dependence on the input can miss a model's
     error that whiteness sees (2 s records of a coupled building read coloured noise, and the first that read
-    model error was then taken for a change: a false alarm)."""
+    model error was then taken for a change: a false alarm). White records that disagree beyond their noise
+    (Posterior.heterogeneous) end it too."""
     rows = [r for v in (posterior.evidence.values() if posterior else []) for r in v]
-    return bool(rows) and all(r.white for r in rows)
+    return bool(rows) and all(r.white for r in rows) and posterior.heterogeneous is None
 
 
 @dataclass
@@ -671,6 +832,7 @@ class _Case:
     prior: Prior | None  # the block's: the base inflated over the block's records and this one
     against: Prior | None  # the record's own: the posterior inflated by one record
     opts: Options
+    covariates: dict[str, float]  # the record's (record_covariates)
     model: ResponseModel | None = None
 
     @classmethod
@@ -689,7 +851,7 @@ class _Case:
         earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
         # the record is checked once, in update, not in every fit
         return cls(names, settings, work, observation, earlier, start, initial, prior, against,
-                   replace(settings.fit_options(), screen=False))
+                   replace(settings.fit_options(), screen=False), record_covariates(observation, building))
 
     @property
     def white(self) -> bool:
@@ -878,28 +1040,38 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         return Update(result, prior, posterior, [], *shares(result.covariance), fitted, folded=False,
                       error=f"not folded: {result.reason}", screening=screen.to_dict(), sensor_alerts=sensors,
                       profile=report)
-    mean, cov, learning, shifts = result.values, spd(result.covariance), [], None
+    mean, cov, learning, shifts, predictions = result.values, spd(result.covariance), [], None, {}
     if work is not None:
-        if result.status != Status.CONVERGED:
-            # the record's own estimates against the prediction: mu's posterior before, the record-to-record
-            # variability learnt from the records before, and the record's own variance
-            shifts = {n: (v - against.mean[names.index(n)]) /
-                      math.sqrt(against.cov[names.index(n), names.index(n)] + work.variability.get(n, 0.0) + var)
-                      for n, (v, var) in own.items() if math.isfinite(against.cov[names.index(n), names.index(n)])}
-        _add_evidence(work, own, record_id, result, case.current.covariates)
+        # model error, or white records that disagree beyond their noise: each record's own estimates are tested
+        # against their prediction (what the covariates and the record-to-record variability do not explain)
+        across = work.heterogeneous is not None
+        predictions, regressions = _predictions(case, own)
+        if result.status != Status.CONVERGED or across:
+            shifts = {n: p["innovation"] for n, p in predictions.items()}
+        elif settings.covariates and settings.amplitude_guard:
+            # the record and the records before were white: the change test reads the fit's own shifts (a conflict's:
+            # its difference from the posterior), with what the record's covariates say of them
+            shifts = _white_shifts(case, mean, cov, attempt.conflict)
+            for n, u in shifts.items():
+                if n in predictions:
+                    predictions[n]["innovation"] = u
+        work.regressions = regressions
+        _add_evidence(work, own, record_id, result, case.covariates)
+        if work.heterogeneous is None and case.white and settings.variability:
+            work.heterogeneous = heterogeneity_found(work.evidence, work.cusum, settings.monitor)
         if settings.variability:
-            work.variability = estimate_variability(work.evidence, work.cusum)
+            work.variability = estimate_variability(work.evidence, work.cusum, every=work.heterogeneous is not None)
             T = work.variability_vector()
             if T.any() and prior is not None:
                 # the fit's information about mu: deflated by T over the records it stacks
                 mean, cov = deflated(result.values, result.covariance, prior, T / len(fitted))
-            if result.status != Status.CONVERGED:
+            if result.status != Status.CONVERGED or across:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)
     if work is None:  # the first record's own estimates
-        _add_evidence(new, own, record_id, result, case.current.covariates)
+        _add_evidence(new, own, record_id, result, case.covariates)
     if screen.dropped:
         new.dropped[record_id] = [c for _, c in screen.dropped]
     new.faulty = {f.channel: {"since": (work.faulty.get(f.channel, {}).get("since") if work else None)
@@ -910,7 +1082,71 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
     return Update(result, prior, new, alarms, *shares(new.cov), fitted, conflict=attempt.conflict,
                   variability={n: math.sqrt(t) for n, t in new.variability.items()},
                   predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
-                  sensor_alerts=sensors, restarted=restarted, profile=report)
+                  sensor_alerts=sensors, restarted=restarted, profile=report, predictions=predictions,
+                  covariates=dict(case.covariates))
+
+
+def _predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Each parameter's prediction of the record's own estimate before it, and the regressions they rest on.
+
+    mu's posterior before the record shifted by the record's covariates (covariate_effect), with the variance of that
+    shift, the record-to-record variability that the covariates do not explain (the regression's tau^2 where one
+    was selected, else T) and the record's own variance; where a regression was selected, a t with its
+    Knapp-Hartung dof (the innovation its normal score), else a normal. Parameters whose prior is infinite have
+    none."""
+    from hysid.covariates import Prediction
+    work, against, names, x = case.work, case.against, case.names, case.covariates
+    across = work.heterogeneous is not None
+    used = in_control(work.evidence, work.cusum, every=across)
+    out, regressions = {}, {}
+    for n, (value, var) in own.items():
+        j = names.index(n)
+        if not math.isfinite(against.cov[j, j]):
+            continue
+        mean = float(against.mean[j])
+        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean)) \
+            if case.settings.covariates else CovariateEffect()
+        reg = effect.regression
+        spread = reg.tau2 if reg is not None else work.variability.get(n, 0.0)
+        std = math.sqrt(against.cov[j, j] + effect.variance + spread + var)
+        p = Prediction(mean + effect.shift, math.sqrt(against.cov[j, j] + effect.variance), std,
+                       reg.dof if reg is not None else math.inf)
+        out[n] = {"value": p.mean, "std": std, "dof": p.dof if reg is not None else None,
+                  "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
+                  "slopes": reg.slopes if reg is not None else {}, "records": len(used.get(n, [])),
+                  "innovation": p.normal_score(value) if reg is not None else (value - p.mean) / std,
+                  "own": float(value), "own_std": math.sqrt(var)}
+        if reg is not None:
+            regressions[n] = reg.to_dict()
+    return out, regressions
+
+
+def _white_shifts(case: _Case, mean: np.ndarray, cov: np.ndarray, conflict: bool = False) -> dict[str, float]:
+    """The white regime's innovations with the record's covariates taken in: the fit's shift of each parameter
+    against its prior, u = delta / sqrt(P0 - P1) (the Kalman filter's, innovations), read as the record's own
+    estimate's distance from mu, y - m0 = delta P0 / (P0 - P1) with variance P0^2 / (P0 - P1), from which the
+    covariates' shift is taken and to whose variance theirs is added (covariate_effect): a record of another amplitude
+    than the records before is not taken for a change while the dependence on amplitude is not known. A `conflict` (a
+    record fitted afresh) is tested by its difference from the posterior (differences), likewise."""
+    work, against, names = case.work, case.against, case.names
+    used = in_control(work.evidence, work.cusum, every=True)
+    out = differences(against, mean, cov, names, work.variability_vector()) if conflict else \
+        innovations(against, mean, cov, names)
+    for n in list(out):
+        j = names.index(n)
+        if n.split("[")[0] not in case.settings.monitor:
+            continue
+        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), case.covariates, abs(float(mean[j])))
+        if effect.shift == 0.0 and effect.variance == 0.0:
+            continue
+        if conflict:  # two estimates from separate information: their difference's variance is the sum of theirs
+            var = float(against.cov[j, j] + cov[j, j]) + work.variability.get(n, 0.0)
+            out[n] = (float(mean[j] - against.mean[j]) - effect.shift) / math.sqrt(var + effect.variance)
+            continue
+        p0, gain = float(against.cov[j, j]), float(against.cov[j, j] - cov[j, j])
+        distance = float(mean[j] - against.mean[j]) * p0 / gain
+        out[n] = (distance - effect.shift) / math.sqrt(p0 ** 2 / gain + effect.variance)
+    return out
 
 
 def _kept_profiles(remembered: Mapping[str, dict], found: Mapping[str, dict], fitted: list[str]) -> dict[str, dict]:
@@ -995,10 +1231,11 @@ class Monitor:
         self.posterior: Posterior | None = None
         self._data: dict[str, Observation] = {}
 
-    def add(self, record_id: str, record: GroundMotion, measured: Mapping[str, np.ndarray]) -> Update:
-        """Fold one record in; a record whose fit or fold fails is reported (Update.error) and not folded, and
-        the posterior goes on as it was."""
-        observation = Observation(record_id, record, measured)
+    def add(self, record_id: str, record: GroundMotion, measured: Mapping[str, np.ndarray],
+            covariates: Mapping[str, float] | None = None) -> Update:
+        """Fold one record in (with the covariates its data box sent); a record whose fit or fold fails is reported
+        (Update.error) and not folded, and the posterior goes on as it was."""
+        observation = Observation(record_id, record, measured, dict(covariates or {}))
         earlier = [self._data[r] for r in (self.posterior.block if self.posterior else [])]
         try:
             up = update(self.building, self.names, self.settings, self.posterior, observation, earlier,

@@ -74,7 +74,7 @@ def cmd_configure(args: argparse.Namespace) -> int:
     config = {"building": {"m": building.m.tolist()} if masses else building.to_dict(), "identify": identify,
               "measured": measured,
               "bounds": {k: list(v) for k, v in parse_bounds(args.bounds).items()}, "noise": parse_noise(args.noise)}
-    for name in ("prior", "forgetting", "alert_rate", "block", "input", "noise_model"):
+    for name in ("prior", "forgetting", "alert_rate", "block", "input", "noise_model", "amplitude_guard"):
         if getattr(args, name) is not None:
             config[name] = getattr(args, name)
     if isinstance(config.get("prior"), str):
@@ -87,7 +87,34 @@ def cmd_configure(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_send(args: argparse.Namespace) -> int:
+class CovariateAction(argparse.Action):
+    """send's --covariate NAME=VALUE, repeatable: collected as a dict in the order given; a malformed one (no '=', a
+    value that is not a finite number, a name that is not a covariate's or is one the monitor computes, a name given
+    twice) is an argparse error before anything is read or sent."""
+
+    def __call__(self, parser, namespace, value, option_string=None) -> None:
+        from hysid_service.schema import SchemaError, check_covariates
+        covariates = dict(getattr(namespace, self.dest, None) or {})
+        name, eq, number = value.partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise argparse.ArgumentError(self, f"{value!r} is not NAME=VALUE (e.g. temperature=12.5)")
+        if name in covariates:
+            raise argparse.ArgumentError(self, f"covariate {name!r} is given twice")
+        try:
+            parsed = float(number)
+        except ValueError:
+            raise argparse.ArgumentError(self, f"{value!r}: {number.strip()!r} is not a number") from None
+        try:
+            covariates.update(check_covariates({name: parsed}, "--covariate"))
+        except SchemaError as exc:
+            raise argparse.ArgumentError(self, str(exc).removeprefix("--covariate: ")) from None
+        setattr(namespace, self.dest, covariates)
+
+
+def send_payload(args: argparse.Namespace) -> dict:
+    """The record `hysid send` sends: read (a CSV, an event folder through its station file) or simulated (the
+    building with noise, as a data box would send), with its id and its --covariate values."""
     import numpy as np
 
     from hysid.building import load_building
@@ -109,7 +136,11 @@ def cmd_send(args: argparse.Namespace) -> int:
             r = sim.run(building, record)
         channels = add_noise({n: r[n] for n in r.names}, args.noise, np.random.default_rng(args.seed))
     rid = args.record_id or f"{args.structure}-{int(time.time() * 1000)}"
-    payload = record_from_arrays(rid, record.dt, record.ag, channels, record.t0)
+    return record_from_arrays(rid, record.dt, record.ag, channels, record.t0, args.covariates)
+
+
+def cmd_send(args: argparse.Namespace) -> int:
+    payload = send_payload(args)
     with _client(args) as client:
         if args.stream:  # the service's receipt: stored or duplicate, else ServiceError
             print(json.dumps(client.stream(args.structure, payload, box=args.box, chunk_samples=args.chunk)))
@@ -381,6 +412,9 @@ def add_commands(sub) -> None:
     cf.add_argument("--input", choices=["cubic", "linear"], help="ag between samples (default cubic)")
     cf.add_argument("--noise-model", dest="noise_model", choices=["white", "ar"],
                     help="noise of channels whose level is not given (default ar)")
+    cf.add_argument("--amplitude-guard", dest="amplitude_guard", action="store_true", default=None,
+                    help="while every record is white, read a record's shift against what its amplitude may say "
+                         "(docs/method.md)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))
 
@@ -398,6 +432,9 @@ def add_commands(sub) -> None:
     se.add_argument("--stream", action="store_true", help="publish chunks from an advanced publisher")
     se.add_argument("--box", default="box", help="data box name (stream key hysid/<structure>/stream/<box>)")
     se.add_argument("--chunk", type=int, default=100, help="samples per chunk")
+    se.add_argument("--covariate", dest="covariates", action=CovariateAction, metavar="NAME=VALUE",
+                    help="a value measured with the record, in the box's units (e.g. temperature=12.5), regressed on "
+                         "by the monitor; repeat it for several (log_pga and log_sa are computed from the record)")
     zenoh_args(se)
     se.set_defaults(func=_client_command(cmd_send))
 

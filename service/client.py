@@ -6,13 +6,13 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import zenoh
 import zenoh.ext
 
-from hysid_service.schema import DEFAULT_LISTEN, RETRYABLE, SCHEMA_VERSION, dumps, key, zenoh_config
+from hysid_service.schema import DEFAULT_LISTEN, RETRYABLE, SCHEMA_VERSION, check_covariates, dumps, key, zenoh_config
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -141,7 +141,8 @@ class Client:
 class Stream:
     """A record streamed as chunks on hysid/<structure>/stream/<box> from an advanced publisher (a cache
     of every chunk, sample-miss detection, so that a subscriber recovers what it missed), and the
-    service's receipt on hysid/<structure>/receipt/<box>, subscribed to before the first chunk."""
+    service's receipt on hysid/<structure>/receipt/<box>, subscribed to before the first chunk. Every chunk carries
+    the record's dt and t0, its first (index 0) also the record's covariates."""
 
     def __init__(self, client: Client, structure: str, record: dict, box: str = "box", chunk_samples: int = 100):
         self.client, self.structure, self.record, self.box = client, structure, record, box
@@ -183,6 +184,8 @@ class Stream:
             chunk = {"schema": SCHEMA_VERSION, "record_id": r["record_id"], "index": i, "count": self.count,
                      "dt": r["dt"], "t0": r.get("t0", 0.0), "ag": list(r["ag"][a:a + n]),
                      "channels": {k: list(v[a:a + n]) for k, v in r["channels"].items()}}
+            if i == 0 and r.get("covariates"):  # the record's covariates come with its first chunk
+                chunk["covariates"] = dict(r["covariates"])
             self._pub.put(dumps(chunk))
 
     def receipt(self, timeout: float, linger: float = 1.0) -> dict:
@@ -200,7 +203,13 @@ class Stream:
         return dict(got, chunks=self.count)
 
 
-def record_from_arrays(record_id: str, dt: float, ag, channels: dict, t0: float = 0.0) -> dict:
-    """A record payload from numpy arrays."""
-    return {"record_id": record_id, "dt": float(dt), "t0": float(t0), "ag": np.asarray(ag, float).tolist(),
-            "channels": {k: np.asarray(v, float).tolist() for k, v in channels.items()}}
+def record_from_arrays(record_id: str, dt: float, ag, channels: dict, t0: float = 0.0,
+                       covariates: Mapping[str, float] | None = None) -> dict:
+    """A record payload from numpy arrays, with the covariates the box measured with it (name -> value in its own
+    units, e.g. {"temperature": 12.5}; checked here as the service checks them, but for its max_covariates:
+    SchemaError)."""
+    out = {"record_id": record_id, "dt": float(dt), "t0": float(t0), "ag": np.asarray(ag, float).tolist(),
+           "channels": {k: np.asarray(v, float).tolist() for k, v in channels.items()}}
+    if covariates:
+        out["covariates"] = check_covariates(dict(covariates), f"record {record_id}")
+    return out

@@ -69,6 +69,12 @@ def record_modal(record: Record) -> tuple[dict | None, str | None]:
         return None, f"no modal estimate: {exc}"
 
 
+def observation_of(record: Record) -> Observation:
+    """A stored record as the monitor folds it (hysid.sequential.Observation): its ground motion, its channels and
+    the covariates its data box sent with it."""
+    return Observation(record.record_id, record.ground_motion(), record.channels, dict(record.covariates))
+
+
 def run_job(job: Job | ModalJob) -> JobResult | tuple[dict | None, str | None]:
     """What a worker process does with a job: fold the record (run_identification), or its modal estimate."""
     return record_modal(job.record) if isinstance(job, ModalJob) else run_identification(job)
@@ -144,11 +150,11 @@ def run_identification(job: Job) -> JobResult:
     t0 = time.perf_counter()
     config, record = job.config, job.record
     posterior = Posterior.from_dict(job.posterior) if job.posterior else None
-    observation = Observation(record.record_id, record.ground_motion(), record.channels)
+    observation = observation_of(record)
     model = structure_model(config, posterior, observation, job.max_steps)
     if posterior is not None and posterior.names != model.names:
         posterior = None  # a posterior of other parameters (an older config): start afresh
-    earlier = [Observation(r.record_id, r.ground_motion(), r.channels) for r in job.earlier] if posterior else []
+    earlier = [observation_of(r) for r in job.earlier] if posterior else []
     # the service's step limit bounds each simulation of the job too, not only the record's admission
     settings = replace(model.settings, options=replace(model.settings.options, max_steps=job.max_steps))
     threshold = settings.threshold(model.names)

@@ -16,7 +16,7 @@ from hysid.options import Options
 from hysid.problem import DEFAULT_PRIOR, Prior, Problem, ProblemError, parse_prior
 from hysid.records import GroundMotion, RecordError
 from hysid.sequential import BLOCK, MonitorSettings
-from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, limit_error, validate
+from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, check_covariates, limit_error, validate
 
 #: the service's defaults for following a structure record by record (README, "The zenoh service"): a
 #: random walk of 0.1 % per record, and a stiffness-loss test that errs once in 1000 records
@@ -52,6 +52,7 @@ class Config:
     block: int = BLOCK
     input: str = "cubic"
     noise_model: str = DEFAULT_NOISE_MODEL
+    amplitude_guard: bool = False
 
     @property
     def from_records(self) -> bool:
@@ -63,7 +64,8 @@ class Config:
         """How the structure is followed record by record (hysid.sequential.MonitorSettings)."""
         return MonitorSettings(prior=self.prior, forgetting=self.forgetting, alert_rate=self.alert_rate,
                                block=self.block, noise_model=self.noise_model, input=self.input, bounds=self.bounds,
-                               noise=self.noise, options=Options(lambda_rule=self.lambda_rule))
+                               noise=self.noise, amplitude_guard=self.amplitude_guard,
+                               options=Options(lambda_rule=self.lambda_rule))
 
     def to_json(self) -> dict:
         """The config as stored and served (an infinite bound is null; no prior with masses alone: it is drawn)."""
@@ -72,7 +74,7 @@ class Config:
                "bounds": {k: [v if math.isfinite(v) else None for v in b] for k, b in self.bounds.items()},
                "noise": self.noise, "lambda": self.lambda_rule, "prior": self.prior, "forgetting": self.forgetting,
                "alert_rate": self.alert_rate, "block": self.block, "input": self.input,
-               "noise_model": self.noise_model}
+               "noise_model": self.noise_model, "amplitude_guard": self.amplitude_guard}
         if self.from_records:
             del out["prior"]
         return out
@@ -86,8 +88,8 @@ class Config:
         return parse_prior(self.prior, self.identify, values)
 
     def model_key(self) -> str:
-        """What a posterior depends on (building, names, bounds, prior): a config that changes it starts
-        the structure's history afresh; forgetting, alert rate, block, input and noise model do not."""
+        """What a posterior depends on (building, names, bounds, prior): a config that changes it starts the
+        structure's history afresh; forgetting, alert rate, block, input, noise model and amplitude guard do not."""
         j = self.to_json()
         return json.dumps({k: j.get(k) for k in ("building", "identify", "measured", "bounds", "noise", "prior")},
                           sort_keys=True)
@@ -117,7 +119,7 @@ def parse_config(data, limits: Limits) -> Config:
                  data.get("lambda", "lcurve"), None if masses else data.get("prior", DEFAULT_PRIOR),
                  float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
                  int(data.get("block", BLOCK)), data.get("input", "cubic"),
-                 data.get("noise_model", DEFAULT_NOISE_MODEL))
+                 data.get("noise_model", DEFAULT_NOISE_MODEL), bool(data.get("amplitude_guard", False)))
     dummy = GroundMotion(np.zeros(3), 0.01)
     try:
         for name in cfg.measured:
@@ -174,17 +176,24 @@ def _check_from_records(data: dict, cfg: Config) -> None:
 
 @dataclass
 class Record:
-    """A validated record: ground acceleration and measured channels at the same samples."""
+    """A validated record: ground acceleration and measured channels at the same samples, and the covariates its
+    data box sent with it (name -> value, in the box's units; empty when it sent none)."""
 
     record_id: str
     dt: float
     t0: float
     ag: np.ndarray
     channels: dict[str, np.ndarray]
+    covariates: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
-        return {"schema": SCHEMA_VERSION, "record_id": self.record_id, "dt": self.dt, "t0": self.t0,
-                "ag": self.ag.tolist(), "channels": {k: v.tolist() for k, v in self.channels.items()}}
+        """The record as stored and served; `covariates` only when there are some, so that a record without them
+        is stored (and its content hash, which tells a re-send from a conflict, made) as before they existed."""
+        out = {"schema": SCHEMA_VERSION, "record_id": self.record_id, "dt": self.dt, "t0": self.t0,
+               "ag": self.ag.tolist(), "channels": {k: v.tolist() for k, v in self.channels.items()}}
+        if self.covariates:
+            out["covariates"] = dict(self.covariates)
+        return out
 
     def ground_motion(self) -> GroundMotion:
         return GroundMotion(self.ag, self.dt, self.record_id, self.t0)
@@ -207,7 +216,8 @@ def _finite(values: list, what: str, limits: Limits) -> np.ndarray:
 
 
 def parse_record(data, config: Config, limits: Limits, validated: bool = False) -> Record:
-    """Check a record: the schema (unless `validated`), the structure's channels, and the work it asks."""
+    """Check a record: the schema (unless `validated`), the structure's channels, its covariates
+    (schema.check_covariates, at most limits.max_covariates), and the work it asks."""
     if not validated:
         validate(data, "record")
     rid, dt, t0 = data["record_id"], float(data["dt"]), float(data.get("t0", 0.0))
@@ -225,6 +235,8 @@ def parse_record(data, config: Config, limits: Limits, validated: bool = False) 
         raise limit_error(f"record {rid}: at least {steps} internal steps per simulation ({ag.size - 1} "
                           f"intervals of {dt:g} s in steps of at most hmax = {default_hmax():g} s)", "max_steps",
                           limits.max_steps)
+    # a record stored before covariates existed has none
+    covariates = check_covariates(data.get("covariates", {}), f"record {rid}", limits.max_covariates)
     channels = {}
     for name, values in data["channels"].items():
         if name not in config.measured:
@@ -241,4 +253,4 @@ def parse_record(data, config: Config, limits: Limits, validated: bool = False) 
         GroundMotion(ag, dt, rid, t0)
     except RecordError as exc:
         raise SchemaError(f"record {rid}: {exc}") from None
-    return Record(rid, dt, t0, ag, channels)
+    return Record(rid, dt, t0, ag, channels, covariates)

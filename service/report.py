@@ -18,7 +18,7 @@ from hysid_service.report_html import render, render_index, utc
 from hysid_service.schema import STRUCTURE, STRUCTURES, key
 
 #: the figures of a structure's page (PNG files of these names), in page order
-FIGURES = ("sequence", "modal", "cusum", "fit", "hysteresis")
+FIGURES = ("sequence", "modal", "cusum", "predictions", "fit", "hysteresis")
 _DURATION = re.compile(r"^(\d+(?:\.\d+)?)\s*([smhdw])$")
 _SECONDS = {"s": 1, "m": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
 
@@ -217,7 +217,7 @@ def _alerts_on_axis(snap: Snapshot, x: np.ndarray) -> list[dict]:
 def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple[dict[str, Path], RecordFit | None]:
     """The page's figures as PNG files in `out` (those the data allow), and the latest record's fit."""
     from hysid.building import BuildingError
-    from hysid.figures import plot_cusum, plot_fit, plot_hysteresis, plot_modal, plot_sequence
+    from hysid.figures import plot_cusum, plot_fit, plot_hysteresis, plot_modal, plot_predictions, plot_sequence
     from hysid.records import GroundMotion
     from hysid_service.payloads import model_building
     paths: dict[str, Path] = {}
@@ -239,6 +239,11 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
         paths["cusum"] = plot_cusum(x, payloads, out / "cusum.png", alerts=alerts, xlabel=xlabel, dates=dates,
                                     title=f"{snap.structure}: stiffness-loss test, CUSUM S of the standardized "
                                           "innovations and its alarm threshold h")
+    if any(any(n.startswith("k[") for n in e.predictions or {}) for e in snap.estimates):
+        xr, rlabel = record_x(snap, by)
+        paths["predictions"] = plot_predictions(xr, payloads, out / "predictions.png", xlabel=rlabel, dates=dates,
+                                                title=f"{snap.structure}: each record's own stiffness against the "
+                                                      "prediction before it, and the innovation")
     if snap.record is None:
         return paths, None
     latest, first = snap.estimates[-1], snap.estimates[0]

@@ -202,6 +202,13 @@ def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
     out = ["<h2>Change test and alerts</h2>"]
     if "cusum" in paths:
         out.append(_img("cusum", paths["cusum"], "CUSUM statistic of each story stiffness and its threshold"))
+    if "predictions" in paths:
+        out.append("<p>Each record's own estimate of a story stiffness beside the prediction made before it, given "
+                   "the record's covariates (its peak ground acceleration, its spectral acceleration at the "
+                   "structure's first period, and what its data box sent), and the innovation the change test "
+                   "reads: what the covariates and the record-to-record variability do not explain.</p>")
+        out.append(_img("predictions", paths["predictions"], "each record's own stiffness against its prediction "
+                        "and the innovation"))
     alerts = snap.change_alerts
     if not alerts:
         return out + ["<p>No change alert.</p>"]

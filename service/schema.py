@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import re
 from dataclasses import asdict, dataclass, field
 
@@ -20,6 +21,12 @@ STRUCTURE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 ALIVE = f"{PREFIX}/_alive"  # liveliness tokens of running services: hysid/_alive/<instance>
 STORES = f"{PREFIX}/_store"  # liveliness tokens of the instances' store: hysid/_store/<store id>/<instance>
 STRUCTURES = f"{PREFIX}/_structures"  # query: the structures the store holds (one instance answers)
+#: a covariate's name (a record's `covariates`): a lower-case letter, then lower-case letters, digits and '_', at most
+#: 32 characters in all
+COVARIATE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+#: the input's covariates the monitor computes from the record itself (its peak ground acceleration, its spectral
+#: acceleration): a data box may not send them
+COMPUTED_COVARIATES = ("log_pga", "log_sa")
 
 #: error codes of error replies; True where a client should retry later (the record was not stored)
 CODES = {
@@ -38,6 +45,13 @@ RETRYABLE = {code for code, retry in CODES.items() if retry}
 _samples = {"type": "array", "items": {"type": "number"}, "minItems": 2}
 _number_array = {"type": "array", "items": {"type": "number"}, "minItems": 1}
 _name_list = {"type": "array", "items": {"type": "string", "minLength": 1, "maxLength": 32}, "minItems": 1}
+_covariates = {"type": "object",
+               "description": "values the data box sends with the record (a temperature, a humidity, ...), in its own "
+                              "units: name -> finite number, regressed on by the monitor; at most max_covariates of "
+                              "them (a limit of the service, 16 by default); log_pga and log_sa are computed from the "
+                              "record and may not be sent",
+               "propertyNames": {"pattern": COVARIATE.pattern, "not": {"enum": list(COMPUTED_COVARIATES)}},
+               "additionalProperties": {"type": "number"}}
 
 #: JSON Schema (draft 7) of every payload; published as docs/schema.json and checked at run time
 JSON_SCHEMA = {
@@ -45,6 +59,7 @@ JSON_SCHEMA = {
     "$id": "https://hysid.invalid/schema/1",
     "$defs": {
         "samples": _samples,
+        "covariates": _covariates,
         "config": {
             "type": "object",
             "required": ["building", "measured"],
@@ -80,6 +95,9 @@ JSON_SCHEMA = {
                                     {"type": "object", "additionalProperties": {
                                         "anyOf": [{"type": "number", "exclusiveMinimum": 0},
                                                   {"type": "string", "minLength": 1, "maxLength": 64}]}}]},
+                "amplitude_guard": {"type": "boolean",
+                                    "description": "while every record is white, read a record's shift against "
+                                                   "what its amplitude may say (default false: docs/method.md)"},
                 "forgetting": {"type": "number", "minimum": 0, "maximum": 1,
                                "description": "relative std of a random walk per record of every parameter, so "
                                               "that real change can be followed (default 0.001)"},
@@ -111,6 +129,7 @@ JSON_SCHEMA = {
                 "t0": {"type": "number"},
                 "ag": {"$ref": "#/$defs/samples", "description": "ground acceleration [m/s2]"},
                 "channels": {"type": "object", "additionalProperties": {"$ref": "#/$defs/samples"}},
+                "covariates": {"$ref": "#/$defs/covariates"},
             },
             "additionalProperties": False,
         },
@@ -126,6 +145,9 @@ JSON_SCHEMA = {
                 "t0": {"type": "number"},
                 "ag": {"type": "array", "items": {"type": "number"}, "minItems": 1},
                 "channels": {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}}},
+                "covariates": {"$ref": "#/$defs/covariates",
+                               "description": "the record's covariates, sent with its first chunk (index 0); a later "
+                                              "chunk may leave them out or repeat them, not change them"},
             },
             "additionalProperties": False,
         },
@@ -199,6 +221,43 @@ def limit_error(message: str, name: str, value: float) -> SchemaError:
     return SchemaError(f"{message}, above the limit {name} = {value:g}", "limit", (name, value))
 
 
+def _where(data: dict, what: str) -> str:
+    """How a refusal names a record or a chunk: "record r1", "chunk 3 of record r1"."""
+    rid = data.get("record_id")
+    if what == "chunk":
+        return f"chunk {data.get('index')} of record {rid}"
+    return f"record {rid}"
+
+
+def check_covariates(covariates, where: str, limit: int | None = None) -> dict[str, float]:
+    """A record's covariates checked, as floats: an object of at most `limit` (the service's max_covariates) names
+    matching COVARIATE, none of COMPUTED_COVARIATES, each a finite number; else SchemaError naming `where` (the
+    record), the covariate and the problem. What the schema says, with the reason; a box may call it before sending
+    (without the limit, which is the service's)."""
+    if not isinstance(covariates, dict):
+        raise SchemaError(f"{where}: covariates must be an object of name -> number, got {type(covariates).__name__}")
+    if limit is not None and len(covariates) > limit:
+        raise limit_error(f"{where}: {len(covariates)} covariates", "max_covariates", limit)
+    out = {}
+    for name, value in covariates.items():
+        if name in COMPUTED_COVARIATES:
+            raise SchemaError(f"{where}: covariate {name!r} is computed from the record by the monitor: leave it out "
+                              f"(the covariates {', '.join(COMPUTED_COVARIATES)} are never sent)")
+        if not isinstance(name, str) or not COVARIATE.fullmatch(name):
+            raise SchemaError(f"{where}: covariate name {name!r} is not a short identifier (a lower-case letter, then "
+                              "lower-case letters, digits or '_', at most 32 characters)")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise SchemaError(f"{where}: covariate {name} must be a number, got {json.dumps(value, default=repr)[:40]}")
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            number = math.inf
+        if not math.isfinite(number):  # 1e400 is valid JSON and becomes inf
+            raise SchemaError(f"{where}: covariate {name} is not a finite number ({value!r:.40})")
+        out[name] = number
+    return out
+
+
 @dataclass(frozen=True)
 class Limits:
     """What the service accepts (`hysid serve` options); each refusal names the limit and its value."""
@@ -215,6 +274,7 @@ class Limits:
         "help": "most internal steps of one simulation of a record: refused at ingest when its samples x "
                 "steps of at most hmax pass it"})
     max_chunks: int = field(default=10_000, metadata={"help": "most chunks of a streamed record"})
+    max_covariates: int = field(default=16, metadata={"help": "most covariates of a record (temperature and the like)"})
     max_streams: int = field(default=16, metadata={
         "help": "most streamed records of one structure incomplete at a time"})
     rate_limit: float = field(default=0.0, metadata={
@@ -263,6 +323,11 @@ def validate(data, what: str) -> dict:
     try:
         _validators[what](data)
     except fastjsonschema.JsonSchemaValueException as exc:
+        if what in ("record", "chunk") and (exc.name or "").startswith("data.covariates"):
+            try:  # the reason, naming the record and the covariate
+                check_covariates(data["covariates"], _where(data, what))
+            except SchemaError as friendly:
+                raise friendly from None
         where = exc.name.replace("data", what, 1) if exc.name else what
         raise SchemaError(f"{where}: {exc.message.replace(exc.name or 'data', '', 1).strip()}") from None
     return data

@@ -11,10 +11,31 @@ import threading
 from hysid_service.configs import Configs
 from hysid_service.payloads import parse_record
 from hysid_service.pipeline import Pipeline, Publisher
-from hysid_service.schema import RETRYABLE, Limits, SchemaError, key, limit_error, parse_json, structure_of
+from hysid_service.schema import (
+    RETRYABLE,
+    Limits,
+    SchemaError,
+    check_covariates,
+    key,
+    limit_error,
+    parse_json,
+    structure_of,
+)
 from hysid_service.store import Store, StoreError, StreamState
 
 log = logging.getLogger("hysid.service")
+
+
+def stream_covariates(rid: str, chunks: list[dict]) -> dict:
+    """A streamed record's covariates: its first chunk's (none when it has none). A later chunk may leave them out
+    or repeat them; one that carries others refuses the record, naming it."""
+    covariates = chunks[0].get("covariates", {})
+    for c in chunks[1:]:
+        if "covariates" in c and c["covariates"] != covariates:
+            raise SchemaError(f"chunk {c['index']} of record {rid}: covariates {c['covariates']} differ from those "
+                              f"of its first chunk ({covariates or 'none'}); a stream's covariates come with its first "
+                              "chunk and may not change")
+    return covariates
 
 
 class Streams:
@@ -47,6 +68,8 @@ class Streams:
                 raise limit_error(f"chunk of record {rid}: {count} chunks", "max_chunks", self.limits.max_chunks)
             if index >= count:
                 raise SchemaError(f"chunk of record {rid}: index {index} is not below count {count}")
+            # checked as it comes (names, values, max_covariates); that they agree with the first chunk's, at assembly
+            check_covariates(data.get("covariates", {}), f"chunk {index} of record {rid}", self.limits.max_covariates)
             state = self._state(s, rid)
             if state is None:
                 streams = len(self.store.streams(s))
@@ -89,6 +112,9 @@ class Streams:
             data = {"record_id": rid, "dt": first["dt"], "t0": first.get("t0", 0.0),
                     "ag": [v for c in chunks for v in c["ag"]],
                     "channels": {n: [v for c in chunks for v in c["channels"].get(n, [])] for n in names}}
+            covariates = stream_covariates(rid, chunks)
+            if covariates:
+                data["covariates"] = covariates
             self.pipeline.rate.take(s)
             ack = self.pipeline.admit(s, parse_record(data, self.configs.known(s), self.limits), chunks=len(chunks))
         except (SchemaError, StoreError) as exc:

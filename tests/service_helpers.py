@@ -19,6 +19,11 @@ import numpy as np
 from hysid import Building, Simulator, el_centro
 from hysid.problem import add_noise
 from hysid_service.client import Client, ServiceError, record_from_arrays
+from hysid_service.configs import Configs
+from hysid_service.pipeline import Pipeline, Publisher
+from hysid_service.schema import Limits
+from hysid_service.store import open_store
+from hysid_service.streams import Streams
 
 HERE = Path(__file__).parent
 IDENTIFY = ["k[1]", "k[2]", "k[3]", "k[4]", "k[5]", "c[1]", "alpha[1]", "n[1]"]
@@ -180,3 +185,25 @@ def wait_for(fn, timeout: float = 90.0, every: float = 0.3, describe=None):
 
 def estimates(client: Client, structure: str) -> list[dict]:
     return client.request(f"hysid/{structure}/estimates")["estimates"]
+
+
+class Sent(Publisher):
+    """A publisher that keeps what it would put."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent = []
+
+    def put(self, key_expr: str, payload: dict) -> None:
+        self.sent.append((key_expr, payload))
+
+
+def streams_rig(path: Path, config: dict):
+    """A structure's stream receiver on a store at `path` without a network: (Streams, the store, what it sent)."""
+    store = open_store(path)
+    limits = Limits()
+    store.put_config("b1", config)
+    configs, publisher = Configs(store, limits), Sent()
+    pipeline = Pipeline(store, configs, limits, publisher, "me", queue_size=10)
+    yield Streams(store, configs, limits, pipeline, publisher, gap_timeout=60, admit_timeout=60), store, publisher.sent
+    store.close()

@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+from service_helpers import streams_rig
 
 from hysid import Building
 from hysid.estimate import Estimate
@@ -186,27 +187,9 @@ def _chunks(rid: str, n: int = 3, value: float = 0.1) -> list[bytes]:
                         "channels": {"a[1]": [0.3, 0.4]}}).encode() for i in range(n)]
 
 
-class Sent(Publisher):
-    """A publisher that keeps what it would put."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.sent = []
-
-    def put(self, key_expr: str, payload: dict) -> None:
-        self.sent.append((key_expr, payload))
-
-
 @pytest.fixture
 def streams(tmp_path):
-    store = open_store(tmp_path / "db.sqlite")
-    limits = Limits()
-    store.put_config("b1", CONFIG)
-    configs, publisher = Configs(store, limits), Sent()
-    pipeline = Pipeline(store, configs, limits, publisher, "me", queue_size=10)
-    st = Streams(store, configs, limits, pipeline, publisher, gap_timeout=60, admit_timeout=60)
-    yield st, store, publisher.sent
-    store.close()
+    yield from streams_rig(tmp_path / "db.sqlite", CONFIG)
 
 
 def test_stream_of_an_id_stored_with_other_data_is_refused_once_not_retried(streams, caplog):

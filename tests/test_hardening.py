@@ -4,6 +4,7 @@ the FMU's C entry points fed bad calls under AddressSanitizer and UBSan."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 from pathlib import Path
@@ -41,6 +42,8 @@ def record_like():
         "ag": samples | json_values,
         "channels": st.dictionaries(st.sampled_from(CHANNELS + ["v[2]", "x"]), samples | json_values, max_size=3)
         | json_values,
+        "covariates": st.dictionaries(st.sampled_from(["temperature", "log_pga", "T1", ""]) | st.text(max_size=4),
+                                      st.floats() | st.integers() | json_values, max_size=3) | json_values,
         "extra": n,
     })
 
@@ -56,6 +59,7 @@ def test_record_schema_never_crashes(data):
     else:
         assert np.all(np.isfinite(rec.ag)) and rec.dt > 0
         assert all(v.size == rec.ag.size for v in rec.channels.values())
+        assert all(math.isfinite(v) for v in rec.covariates.values())
 
 
 @FUZZ

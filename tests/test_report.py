@@ -214,7 +214,8 @@ def test_the_fitted_response_is_the_service_s_model(report):
 def test_the_figures_are_embedded_written_and_not_blank(report):
     out, _ = report
     page = Page((out / "index.html").read_text(encoding="utf-8"))
-    assert set(page.images) == {f"fig-{n}" for n in ("sequence", "modal", "cusum", "fit", "hysteresis")}
+    assert set(page.images) == {f"fig-{n}" for n in ("sequence", "modal", "cusum", "predictions", "fit",
+                                                      "hysteresis")}
     for eid, src in page.images.items():
         head, _, data = src.partition(",")
         assert head == "data:image/png;base64"  # embedded: nothing to fetch
@@ -239,8 +240,8 @@ def test_chromium_shows_the_figures_and_the_tables(report, tmp_path):
     seen = browser.layout(page, width)
     shot = png(browser.screenshot(page, tmp_path / "shot.png", width, seen["height"]).read_bytes())
     assert shot.shape == (seen["height"], width)
-    assert [i["id"] for i in seen["images"]] == ["fig-sequence", "fig-modal", "fig-cusum", "fig-fit",
-                                                 "fig-hysteresis"]
+    assert [i["id"] for i in seen["images"]] == ["fig-sequence", "fig-modal", "fig-cusum", "fig-predictions",
+                                                 "fig-fit", "fig-hysteresis"]
     assert [t["id"] for t in seen["tables"]] == ["latest", "alerts", "fit", "records"]
     assert {t["id"]: t["rows"] for t in seen["tables"]} == {"latest": 1 + len(IDENTIFY), "alerts": 2,
                                                             "fit": 1 + LEVELS, "records": 6}
