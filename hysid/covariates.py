@@ -1,7 +1,7 @@
 """Covariates of the record-to-record variability: a random-effects meta-regression of records' own estimates.
 
-The monitor's evidence of one parameter is each record's own estimate y_j with its known variance v_j. Today
-they are modelled as y_j = mu + eta_j + e_j, eta_j ~ N(0, tau^2) (DerSimonian-Laird), e_j ~ N(0, v_j). A real
+The monitor's evidence of one parameter is each record's own estimate y_j with its known variance v_j. Without
+covariates they are y_j = mu + eta_j + e_j, eta_j ~ N(0, tau^2) (DerSimonian-Laird), e_j ~ N(0, v_j). A real
 structure is stiffer in weak shaking than in strong (and in the cold than in the heat), so part of eta_j
 follows the record's input: here y_j = a + b^T (x_j - c) + eta_j + e_j, with x_j covariates measured on the
 input side (`input_covariates`: log peak ground acceleration, log spectral acceleration at the baseline
@@ -438,7 +438,8 @@ def select(values: np.ndarray, variances: np.ndarray, candidates: Mapping[str, n
     chosen: list[str] = []
     # Newton starts from the moment estimate times dof / k, then from the last model's ML estimate
     excess, factor = _dersimonian_laird(y, v)
-    best, start = score(chosen, max(0.0, excess / factor) * (k - 1) / k)
+    # factor is 0 where one record's weight swamps the others' to round-off: no spread to start from
+    best, start = score(chosen, max(0.0, excess / factor) * (k - 1) / k if factor > 0 else 0.0)
     while k >= RECORDS_PER_COEFFICIENT * (len(chosen) + 2):
         trials = [(score(chosen + [n], start), i, n) for i, n in enumerate(varying) if n not in chosen]
         if not trials:

@@ -706,7 +706,12 @@ def covariate_regression(rows: Sequence[EvidenceRow], x: Mapping[str, float], sc
     priors = {c: p for c, p in priors.items() if p is not None and p > 0}
     if not priors:
         return None
-    reg = select(values, variances, {c: np.array([r.covariates[c] for r in rows]) for c in priors}, priors)
+    try:
+        reg = select(values, variances, {c: np.array([r.covariates[c] for r in rows]) for c in priors}, priors)
+    except (ValueError, np.linalg.LinAlgError):
+        # evidence the regression cannot use (collinear covariates, one record's weight swamping the rest): the
+        # prediction stays the random-effects one, as without covariates; the record is still folded
+        return None
     return reg if reg.names else None
 
 

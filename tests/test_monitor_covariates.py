@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -125,3 +126,15 @@ def test_the_covariate_effect_is_the_slopes_posterior_at_the_record_s_distance_f
     assert effect.variance == pytest.approx(expected, rel=0.05), (effect.variance, expected)
     still = [EvidenceRow(r.record, r.value, r.variance, r.white, r.free, {"log_pga": 1.0}) for r in evidence]
     assert covariate_effect(still, still, {"log_pga": 1.0}, scale) == CovariateEffect()
+
+
+def test_evidence_that_one_record_swamps_is_still_folded():
+    """One record's variance 1e-30 of the others' (a parameter the data box's record pins to round-off): the
+    selection's moment start has no spread to use, and the prediction falls back to the random-effects one rather than
+    raising (a raise would leave the record unfolded)."""
+    rng = np.random.default_rng(4)
+    evidence = rows(rng, -12e3, k=14)
+    evidence[3] = replace(evidence[3], variance=evidence[3].variance * 1e-30)
+    covariate_regression(evidence, {"log_pga": 1.0, "temperature": 10.0})  # no exception
+    effect = covariate_effect(evidence, evidence, {"log_pga": 1.0, "temperature": 10.0}, 240e3)
+    assert math.isfinite(effect.variance) and math.isfinite(effect.shift)
