@@ -21,7 +21,12 @@ Last (with --service DIR), the same events go through a real service in time ord
 temporary SQLite database, the events sent as a data box would, 20 s each) and `hysid report` writes the
 structure's history to DIR (docs/figures/painter/ holds this version's).
 
-usage: python bench/real_records.py [--json out.json] [--service DIR]
+With --loo, only the mean-ground fits, then each event's own k predicted from the other events' (leave one event
+out): today's random-effects prediction (DerSimonian-Laird, what the monitor's variability is) against the
+covariates' (hysid.covariates.fit on log PGA and on log Sa at the events' median first period, the slope prior of
+hysid.sequential.SLOPE_PRIOR_LOG, Knapp-Hartung t): log predictive density, 95 % interval width, coverage.
+
+usage: python bench/real_records.py [--json out.json] [--service DIR] [--loo]
 """
 
 from __future__ import annotations
@@ -137,6 +142,41 @@ def monitored(events: list[tuple], own_k: list[float]) -> list[dict]:
     return rows
 
 
+def leave_one_out(events: list[tuple], fits: list[dict]) -> dict:
+    """Each event's own k (its mean-ground fit, its std) predicted from the other events': the random-effects mean
+    and variability (no covariate) against the regression on each input-side covariate."""
+    from scipy import stats
+
+    from hysid.covariates import fit as regress
+    from hysid.covariates import input_covariates
+    from hysid.sequential import SLOPE_PRIOR_LOG
+    k = np.array([f["k"] for f in fits])
+    v = np.array([f["k_std"] for f in fits]) ** 2
+    period = 2 * math.pi / math.sqrt(float(np.median(k)))  # the events' median first period: an input-side choice
+    x = [input_covariates(rec.ag, rec.dt, period) for rec, _, _ in events]
+    out = {"period_s": period, "events": [info["event"] for _, _, info in events], "models": {}}
+    for model in ("none", "log_pga", "log_sa"):
+        rows = []
+        for j in range(len(k)):
+            others = [i for i in range(len(k)) if i != j]
+            if model == "none":
+                reg = regress(k[others], v[others])
+                p = reg.predict(variance=float(v[j]))
+            else:
+                col = np.array([[x[i][model]] for i in others])
+                reg = regress(k[others], v[others], col, SLOPE_PRIOR_LOG * float(np.median(k)), [model])
+                p = reg.predict({model: x[j][model]}, variance=float(v[j]))
+            lo, hi = p.interval(0.95)
+            z = (k[j] - p.mean) / p.predictive_std
+            rows.append({"event": events[j][2]["event"], "k": float(k[j]), "predicted": p.mean,
+                         "std": p.predictive_std, "dof": p.dof, "inside": bool(lo <= k[j] <= hi), "width": hi - lo,
+                         "log_density": float(stats.t.logpdf(z, p.dof) - math.log(p.predictive_std))})
+        out["models"][model] = {"rows": rows, "coverage": float(np.mean([r["inside"] for r in rows])),
+                                "mean_width": float(np.mean([r["width"] for r in rows])),
+                                "log_predictive_density": float(np.sum([r["log_density"] for r in rows]))}
+    return out
+
+
 def through_the_service(events: list[tuple], start: Building, out: Path) -> None:
     """The events through `hysid serve` in time order, then `hysid report` of the structure into `out`."""
     import tempfile
@@ -173,10 +213,25 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json")
     ap.add_argument("--service", help="also fold the events through a real service and write its report here")
+    ap.add_argument("--loo", action="store_true", help="the mean-ground fits and the leave-one-event-out predictions "
+                                                       "alone")
     args = ap.parse_args()
     print(f"# real records bench, {platform.node()} ({platform.machine()}), python {platform.python_version()}; "
           f"CESMD 89324 transverse, ground ch {GROUND}, girder ch {GIRDER}, per unit mass, prior {PRIOR:g}")
     folders = sorted(p for p in DATA.iterdir() if p.is_dir())
+    if args.loo:
+        mean = [event(f, mean_ground=True) for f in folders]
+        fits = [fit(rec, data, BOUC_WEN) for rec, data, _ in mean]
+        loo = leave_one_out(mean, fits)
+        print(f"each event's own k [N/m per kg] from the other five (log Sa at {loo['period_s']:.3f} s):")
+        for model, m in loo["models"].items():
+            print(f"  {model:8s}: log predictive density {m['log_predictive_density']:.2f}, coverage "
+                  f"{m['coverage']:.2f}, mean 95 % width {m['mean_width']:.0f}; " + ", ".join(
+                      f"{r['event'][:4]} {r['k']:.0f} vs {r['predicted']:.0f} +- {r['std']:.0f}"
+                      f"{'' if r['inside'] else ' OUT'}" for r in m["rows"]))
+        if args.json:
+            Path(args.json).write_text(json.dumps({"fits": fits, "loo": loo}, indent=1))
+        return 0
     events = [event(f) for f in folders]
     out = {"fits": [], "monitor": None}
     for (record, data, info), folder in zip(events, folders):

@@ -84,9 +84,10 @@ HETEROGENEITY_RECORDS = 6
 #: the covariates computed from every record's input (hysid.covariates.input_covariates): a data box may not send them
 INPUT_COVARIATES = ("log_pga", "log_sa")
 #: the prior std of a parameter's slope on an input-side covariate (the log of an amplitude): this share of the
-#: parameter's value per unit (an e-fold of amplitude; the upper stories of bench/amplitude.py soften by about 1.3 % per
-#: unit, Painter Street's deck by tens of %: the records learn it, the prior only says that it may not be zero)
-SLOPE_PRIOR_LOG = 0.02
+#: parameter's value per unit (an e-fold of amplitude). Measured structures soften by tens of % from weak to strong
+#: shaking (Painter Street's deck: k about 20 % lower per e-fold of PGA); with 2 % the prior held five events' slope
+#: at zero (leave-one-event-out: bench/real_records.py --loo)
+SLOPE_PRIOR_LOG = 0.1
 #: on a covariate the data box sends (on the box's own scale): this share of the parameter's value per std of the
 #: covariate over the records
 SLOPE_PRIOR = 0.1
@@ -728,9 +729,10 @@ class CovariateEffect:
 
 
 def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], x: Mapping[str, float],
-                     scale: float) -> CovariateEffect:
+                     scale: float, hedge: bool = True) -> CovariateEffect:
     """The effect of the record's covariates `x` on a parameter of size `scale`, against its records so far (`every`,
-    whose covariates' mean is the centre mu's posterior stands at) and learnt from its in-control ones (`rows`)."""
+    whose covariates' mean is the centre mu's posterior stands at) and learnt from its in-control ones (`rows`);
+    without `hedge`, the selected regression's alone (the covariates not selected add nothing)."""
     from hysid.covariates import fit
     names = [c for c in x if every and all(c in r.covariates for r in every)]
     if not names:
@@ -742,6 +744,8 @@ def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], 
         g = np.array([dx[c] for c in reg.names])
         shift = float(reg.coefficients[1:] @ g)
         variance = float(g @ reg.covariance[1:, 1:] @ g)
+    if not hedge:
+        return CovariateEffect(shift, variance, reg)
     # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
     # (log PGA and log Sa measure nearly one amplitude: their slopes' posterior is anti-correlated, not counted twice)
     # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
@@ -1050,14 +1054,22 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # model error, or white records that disagree beyond their noise: each record's own estimates are tested
         # against their prediction (what the covariates and the record-to-record variability do not explain)
         across = work.heterogeneous is not None
-        predictions, regressions = _predictions(case, own)
-        if result.status != Status.CONVERGED or across:
+        white_record = result.status == Status.CONVERGED and not across
+        guard = settings.covariates and settings.amplitude_guard
+        # a white record without the guard is tested as without covariates: its prediction is published so
+        predictions, regressions = _predictions(case, own, with_covariates=settings.covariates and
+                                                (guard or not white_record))
+        if not white_record:
             shifts = {n: p["innovation"] for n, p in predictions.items()}
-        elif settings.covariates and settings.amplitude_guard:
+        else:
             # the record and the records before were white: the change test reads the fit's own shifts (a conflict's:
-            # its difference from the posterior), with what the record's covariates say of them
-            shifts = _white_shifts(case, mean, cov, attempt.conflict)
-            for n, u in shifts.items():
+            # its difference from the posterior), with the guard against what the record's covariates say of them;
+            # the published innovation is the one tested
+            tested = _white_shifts(case, mean, cov, attempt.conflict) if guard else \
+                differences(against, mean, cov, names, work.variability_vector()) if attempt.conflict else \
+                innovations(against, mean, cov, names)
+            shifts = tested if guard else None
+            for n, u in tested.items():
                 if n in predictions:
                     predictions[n]["innovation"] = u
         work.regressions = regressions
@@ -1091,14 +1103,16 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                   covariates=dict(case.covariates))
 
 
-def _predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -> tuple[dict[str, dict], dict[str, dict]]:
+def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True
+                 ) -> tuple[dict[str, dict], dict[str, dict]]:
     """Each parameter's prediction of the record's own estimate before it, and the regressions they rest on.
 
-    mu's posterior before the record shifted by the record's covariates (covariate_effect), with the variance of that
-    shift, the record-to-record variability that the covariates do not explain (the regression's tau^2 where one
-    was selected, else T) and the record's own variance; where a regression was selected, a t with its
-    Knapp-Hartung dof (the innovation its normal score), else a normal. Parameters whose prior is infinite have
-    none."""
+    mu's posterior before the record shifted by the record's covariates (covariate_effect: the selected regression's;
+    with the amplitude guard also the spread of the slopes not selected), with the variance of that shift, the
+    record-to-record variability that the covariates do not explain (the regression's tau^2 where one was selected,
+    else T) and the record's own variance; where a regression was selected, a t with its Knapp-Hartung dof (the
+    innovation its normal score), else a normal. Without `with_covariates`, as without
+    covariates. Parameters whose prior is infinite have none."""
     from hysid.covariates import Prediction
     work, against, names, x = case.work, case.against, case.names, case.covariates
     across = work.heterogeneous is not None
@@ -1109,8 +1123,8 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -> tuple[d
         if not math.isfinite(against.cov[j, j]):
             continue
         mean = float(against.mean[j])
-        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean)) \
-            if case.settings.covariates else CovariateEffect()
+        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean),
+                                  hedge=case.settings.amplitude_guard) if with_covariates else CovariateEffect()
         reg = effect.regression
         spread = reg.tau2 if reg is not None else work.variability.get(n, 0.0)
         std = math.sqrt(against.cov[j, j] + effect.variance + spread + var)

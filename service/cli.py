@@ -168,6 +168,12 @@ def _show(kind: str, payload: dict) -> None:
             note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
             print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
                   flush=True)
+        predictions = {n: p for n, p in (payload.get("predictions") or {}).items() if n.startswith("k[")}
+        if predictions:
+            # the record's own stiffness against the prediction made before it: the innovation the change test read
+            print("  the record's own k against its prediction: " + ", ".join(
+                f"{n} {p['own']:.6g} vs {p['value']:.6g} +- {p['std']:.3g} ({p['innovation']:+.2f} std)"
+                for n, p in predictions.items()), flush=True)
         if payload.get("restarted"):
             print(f"  the change test started afresh: {payload['restarted']}", flush=True)
         start = payload.get("start") or {}
