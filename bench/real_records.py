@@ -22,8 +22,8 @@ temporary SQLite database, the events sent as a data box would, 20 s each) and `
 structure's history to DIR (docs/figures/painter/ holds this version's).
 
 With --loo, only the mean-ground fits, then each event's own k predicted from the other events' (leave one event
-out): today's random-effects prediction (DerSimonian-Laird, what the monitor's variability is) against the
-covariates' (hysid.covariates.fit on log PGA and on log Sa at the events' median first period, the slope prior of
+out): the random-effects prediction (DerSimonian-Laird, with a Knapp-Hartung t) against the covariates'
+(hysid.covariates.fit on log PGA and on log Sa at the other events' median first period, the slope prior of
 hysid.sequential.SLOPE_PRIOR_LOG, Knapp-Hartung t): log predictive density, 95 % interval width, coverage.
 
 usage: python bench/real_records.py [--json out.json] [--service DIR] [--loo]
@@ -143,8 +143,9 @@ def monitored(events: list[tuple], own_k: list[float]) -> list[dict]:
 
 
 def leave_one_out(events: list[tuple], fits: list[dict]) -> dict:
-    """Each event's own k (its mean-ground fit, its std) predicted from the other events': the random-effects mean
-    and variability (no covariate) against the regression on each input-side covariate."""
+    """Each event's own k (its mean-ground fit, its std) predicted from the other events' alone (their median k sets
+    the first period of log Sa and the slope prior's scale): the random-effects mean and variability with a
+    Knapp-Hartung t (no covariate) against the regression on each input-side covariate."""
     from scipy import stats
 
     from hysid.covariates import fit as regress
@@ -152,23 +153,23 @@ def leave_one_out(events: list[tuple], fits: list[dict]) -> dict:
     from hysid.sequential import SLOPE_PRIOR_LOG
     k = np.array([f["k"] for f in fits])
     v = np.array([f["k_std"] for f in fits]) ** 2
-    period = 2 * math.pi / math.sqrt(float(np.median(k)))  # the events' median first period: an input-side choice
-    x = [input_covariates(rec.ag, rec.dt, period) for rec, _, _ in events]
-    out = {"period_s": period, "events": [info["event"] for _, _, info in events], "models": {}}
+    out = {"events": [info["event"] for _, _, info in events], "models": {}}
     for model in ("none", "log_pga", "log_sa"):
         rows = []
         for j in range(len(k)):
             others = [i for i in range(len(k)) if i != j]
+            scale = float(np.median(k[others]))
+            period = 2 * math.pi / math.sqrt(scale)
+            x = [input_covariates(rec.ag, rec.dt, period) for rec, _, _ in events]
             if model == "none":
-                reg = regress(k[others], v[others])
-                p = reg.predict(variance=float(v[j]))
+                p = regress(k[others], v[others]).predict(variance=float(v[j]))
             else:
                 col = np.array([[x[i][model]] for i in others])
-                reg = regress(k[others], v[others], col, SLOPE_PRIOR_LOG * float(np.median(k)), [model])
+                reg = regress(k[others], v[others], col, SLOPE_PRIOR_LOG * scale, [model])
                 p = reg.predict({model: x[j][model]}, variance=float(v[j]))
             lo, hi = p.interval(0.95)
             z = (k[j] - p.mean) / p.predictive_std
-            rows.append({"event": events[j][2]["event"], "k": float(k[j]), "predicted": p.mean,
+            rows.append({"event": events[j][2]["event"], "k": float(k[j]), "predicted": p.mean, "period_s": period,
                          "std": p.predictive_std, "dof": p.dof, "inside": bool(lo <= k[j] <= hi), "width": hi - lo,
                          "log_density": float(stats.t.logpdf(z, p.dof) - math.log(p.predictive_std))})
         out["models"][model] = {"rows": rows, "coverage": float(np.mean([r["inside"] for r in rows])),
@@ -223,7 +224,7 @@ def main() -> int:
         mean = [event(f, mean_ground=True) for f in folders]
         fits = [fit(rec, data, BOUC_WEN) for rec, data, _ in mean]
         loo = leave_one_out(mean, fits)
-        print(f"each event's own k [N/m per kg] from the other five (log Sa at {loo['period_s']:.3f} s):")
+        print("each event's own k [N/m per kg] from the other five (log Sa at their median first period):")
         for model, m in loo["models"].items():
             print(f"  {model:8s}: log predictive density {m['log_predictive_density']:.2f}, coverage "
                   f"{m['coverage']:.2f}, mean 95 % width {m['mean_width']:.0f}; " + ", ".join(

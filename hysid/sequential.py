@@ -669,18 +669,33 @@ class Update:
     covariates: dict[str, float] = field(default_factory=dict)  # the record's: computed from its input, and the box's
 
 
-def record_covariates(observation: Observation, building: Building) -> dict[str, float]:
+def record_covariates(observation: Observation, building: Building, input_side: bool = True) -> dict[str, float]:
     """A record's covariates: the input-side ones (log PGA, log of the 5 %-damped spectral acceleration at the
-    building's first period at rest: hysid.covariates.input_covariates) and those its data box sent."""
+    building's first period at rest: hysid.covariates.input_covariates; none where the record cannot give them, such
+    as a ground that does not move, which the record's checks report) and those its data box sent (finite numbers,
+    other names than the input side's: a ValueError names the one that is not)."""
     from hysid.covariates import input_covariates
     from hysid.departures import natural_frequencies
-    reserved = sorted(set(observation.covariates) & set(INPUT_COVARIATES))
-    if reserved:
-        raise ValueError(f"record {observation.record_id}: covariates {reserved} are computed from the record's input, "
-                         "not sent with it")
-    omega, _ = natural_frequencies(building)
-    out = input_covariates(observation.record.ag, observation.record.dt, 2 * math.pi / float(omega[0]))
-    return {**out, **{k: float(v) for k, v in observation.covariates.items()}}
+    box = {}
+    for name, value in observation.covariates.items():
+        if name in INPUT_COVARIATES:
+            raise ValueError(f"record {observation.record_id}: covariate {name!r} is computed from the record's input, "
+                             "not sent with it")
+        try:
+            box[name] = float(value)
+        except (TypeError, ValueError):
+            box[name] = math.nan
+        if not math.isfinite(box[name]):
+            raise ValueError(f"record {observation.record_id}: covariate {name!r} must be a finite number, got "
+                             f"{value!r}")
+    if not input_side:
+        return box
+    try:
+        omega, _ = natural_frequencies(building)
+        out = input_covariates(observation.record.ag, observation.record.dt, 2 * math.pi / float(omega[0]))
+    except ValueError:
+        out = {}
+    return {**out, **box}
 
 
 def slope_prior(name: str, rows: Sequence[EvidenceRow], scale: float) -> float | None:
@@ -737,7 +752,9 @@ def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], 
     names = [c for c in x if every and all(c in r.covariates for r in every)]
     if not names:
         return CovariateEffect()
-    dx = {c: float(x[c]) - float(np.mean([r.covariates[c] for r in every])) for c in names}
+    # mu's posterior weighs the records by their precision: so does the centre the record's distance is taken from
+    weights = 1.0 / np.array([r.variance for r in every])
+    dx = {c: float(x[c]) - float(np.average([r.covariates[c] for r in every], weights=weights)) for c in names}
     reg = covariate_regression(rows, {c: x[c] for c in names}, scale)
     shift = variance = 0.0
     if reg is not None:
@@ -860,7 +877,8 @@ class _Case:
         earlier = [_without(o, posterior.dropped.get(o.record_id, []) if posterior else []) for o in earlier]
         # the record is checked once, in update, not in every fit
         return cls(names, settings, work, observation, earlier, start, initial, prior, against,
-                   replace(settings.fit_options(), screen=False), record_covariates(observation, building))
+                   replace(settings.fit_options(), screen=False),
+                   record_covariates(observation, building, input_side=settings.covariates))
 
     @property
     def white(self) -> bool:
@@ -1055,23 +1073,13 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # against their prediction (what the covariates and the record-to-record variability do not explain)
         across = work.heterogeneous is not None
         white_record = result.status == Status.CONVERGED and not across
-        guard = settings.covariates and settings.amplitude_guard
+        # the guard acts while every record so far was white (the white regime's Kalman shifts)
+        guard = settings.covariates and settings.amplitude_guard and case.white
         # a white record without the guard is tested as without covariates: its prediction is published so
         predictions, regressions = _predictions(case, own, with_covariates=settings.covariates and
-                                                (guard or not white_record))
+                                                (guard or not white_record), hedge=guard)
         if not white_record:
             shifts = {n: p["innovation"] for n, p in predictions.items()}
-        else:
-            # the record and the records before were white: the change test reads the fit's own shifts (a conflict's:
-            # its difference from the posterior), with the guard against what the record's covariates say of them;
-            # the published innovation is the one tested
-            tested = _white_shifts(case, mean, cov, attempt.conflict) if guard else \
-                differences(against, mean, cov, names, work.variability_vector()) if attempt.conflict else \
-                innovations(against, mean, cov, names)
-            shifts = tested if guard else None
-            for n, u in tested.items():
-                if n in predictions:
-                    predictions[n]["innovation"] = u
         work.regressions = regressions
         _add_evidence(work, own, record_id, result, case.covariates)
         if work.heterogeneous is None and case.white and settings.variability:
@@ -1085,6 +1093,15 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
             if result.status != Status.CONVERGED or across:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
+        if white_record:
+            # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior), with the guard
+            # against what the record's covariates say of them: what fold tests, published as the innovation
+            shifts = _white_shifts(case, mean, cov, attempt.conflict) if guard else \
+                differences(against, mean, cov, names, work.variability_vector()) if attempt.conflict else \
+                innovations(against, mean, cov, names)
+            for n, u in shifts.items():
+                if n in predictions:
+                    predictions[n]["innovation"] = u
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)
     if work is None:  # the first record's own estimates
@@ -1103,8 +1120,8 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                   covariates=dict(case.covariates))
 
 
-def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True
-                 ) -> tuple[dict[str, dict], dict[str, dict]]:
+def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True,
+                 hedge: bool = False) -> tuple[dict[str, dict], dict[str, dict]]:
     """Each parameter's prediction of the record's own estimate before it, and the regressions they rest on.
 
     mu's posterior before the record shifted by the record's covariates (covariate_effect: the selected regression's;
@@ -1112,19 +1129,21 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covar
     record-to-record variability that the covariates do not explain (the regression's tau^2 where one was selected,
     else T) and the record's own variance; where a regression was selected, a t with its Knapp-Hartung dof (the
     innovation its normal score), else a normal. Without `with_covariates`, as without
-    covariates. Parameters whose prior is infinite have none."""
+    covariates; with `hedge` (the amplitude guard) the slopes not selected add their spread. Parameters whose prior
+    is infinite have none."""
     from hysid.covariates import Prediction
     work, against, names, x = case.work, case.against, case.names, case.covariates
-    across = work.heterogeneous is not None
-    used = in_control(work.evidence, work.cusum, every=across)
+    # the evidence the regression learns from: that of the variability, or with the guard (white records) the
+    # in-control records of every kind, as _white_shifts
+    used = in_control(work.evidence, work.cusum, every=work.heterogeneous is not None or hedge)
     out, regressions = {}, {}
     for n, (value, var) in own.items():
         j = names.index(n)
         if not math.isfinite(against.cov[j, j]):
             continue
         mean = float(against.mean[j])
-        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean),
-                                  hedge=case.settings.amplitude_guard) if with_covariates else CovariateEffect()
+        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean), hedge=hedge) \
+            if with_covariates else CovariateEffect()
         reg = effect.regression
         spread = reg.tau2 if reg is not None else work.variability.get(n, 0.0)
         std = math.sqrt(against.cov[j, j] + effect.variance + spread + var)

@@ -31,7 +31,7 @@ def stream_covariates(rid: str, chunks: list[dict]) -> dict:
     or repeat them; one that carries others refuses the record, naming it."""
     covariates = chunks[0].get("covariates", {})
     for c in chunks[1:]:
-        if "covariates" in c and c["covariates"] != covariates:
+        if c.get("covariates") and c["covariates"] != covariates:  # an empty object is the same as leaving them out
             raise SchemaError(f"chunk {c['index']} of record {rid}: covariates {c['covariates']} differ from those "
                               f"of its first chunk ({covariates or 'none'}); a stream's covariates come with its first "
                               "chunk and may not change")

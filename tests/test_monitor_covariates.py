@@ -138,3 +138,18 @@ def test_evidence_that_one_record_swamps_is_still_folded():
     covariate_regression(evidence, {"log_pga": 1.0, "temperature": 10.0})  # no exception
     effect = covariate_effect(evidence, evidence, {"log_pga": 1.0, "temperature": 10.0}, 240e3)
     assert math.isfinite(effect.variance) and math.isfinite(effect.shift)
+
+
+def test_a_box_s_covariate_that_is_not_a_finite_number_is_refused_naming_it_and_a_still_ground_has_none():
+    """A NaN or a reserved name from the data box is a ValueError naming the record and the covariate (the monitor
+    reports it and does not fold the record); a ground that does not move gives no input-side covariate, only the
+    box's (the record's own checks say what is wrong with it)."""
+    b = Building.paper()
+    moving = GroundMotion(np.sin(np.linspace(0, 20, 400)), 0.01)
+    with pytest.raises(ValueError, match=r"record r1: covariate 'temperature' must be a finite number"):
+        record_covariates(Observation("r1", moving, {}, {"temperature": float("nan")}), b)
+    with pytest.raises(ValueError, match=r"record r1: covariate 'log_sa' is computed"):
+        record_covariates(Observation("r1", moving, {}, {"log_sa": 1.0}), b)
+    still = GroundMotion(np.zeros(400), 0.01)
+    assert record_covariates(Observation("r1", still, {}, {"temperature": 3.0}), b) == {"temperature": 3.0}
+    assert record_covariates(Observation("r1", moving, {}, {"t": 1}), b, input_side=False) == {"t": 1.0}
