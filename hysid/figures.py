@@ -383,12 +383,6 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
     axes[0, 0].set_ylabel("story stiffness k [N/m]", fontsize=9)
     axes[1, 0].set_ylabel("innovation [std]", fontsize=9)
     axes[0, 0].legend(fontsize=6, loc="best")
-    for c in range(columns):
-        axes[1, c].set_xlabel(xlabel, fontsize=8)
-        if dates:
-            locator = mdates.AutoDateLocator(minticks=2, maxticks=4)
-            axes[1, c].xaxis.set_major_locator(locator)
-            axes[1, c].xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator))
-            axes[1, c].xaxis.get_offset_text().set_fontsize(6)
+    _label_axes(fig, axes[1, :columns], [], xlabel, dates)  # the innovations' row: the record's time or number
     fig.suptitle(title or "each record's own stiffness against its prediction, and the innovation")
     return _save(fig, path)

@@ -538,6 +538,13 @@ def differences(before: Prior, mean: np.ndarray, cov: np.ndarray, names: list[st
             for j, n in enumerate(names) if math.isfinite(var[j]) and var[j] > 0}
 
 
+def fit_shifts(prior: Prior, mean: np.ndarray, cov: np.ndarray, names: list[str], variability: np.ndarray | None,
+               conflict: bool) -> dict[str, float]:
+    """The standardized shifts a fit makes of mu's posterior `prior`: for a conflict (a record fitted afresh) the
+    difference of the two estimates (differences), else the Kalman innovations (innovations)."""
+    return differences(prior, mean, cov, names, variability) if conflict else innovations(prior, mean, cov, names)
+
+
 @dataclass
 class ChangeAlarm:
     """A parameter whose CUSUM crossed its threshold: what it was and is, the statistic, the records."""
@@ -599,10 +606,8 @@ def fold(posterior: Posterior | None, step: FoldStep, settings: MonitorSettings,
     records = (list(posterior.records) if posterior else []) + [record_id]
     alarms = []
     variability = posterior.variability_vector() if posterior else None
-    shifts = step.shifts
-    if shifts is None:
-        shifts = differences(prior, mean, cov, result.names, variability) if step.conflict else \
-            innovations(prior, mean, cov, result.names)
+    shifts = fit_shifts(prior, mean, cov, result.names, variability, step.conflict) if step.shifts is None \
+        else step.shifts
     for name, u in shifts.items():
         if name.split("[")[0] not in settings.monitor or name in step.learning:
             continue
@@ -764,11 +769,10 @@ def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], 
     if not hedge:
         return CovariateEffect(shift, variance, reg)
     # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
-    # (log PGA and log Sa measure nearly one amplitude: their slopes' posterior is anti-correlated, not counted twice)
-    # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
     # (log PGA and log Sa measure nearly one amplitude: their slopes' joint posterior does not count it twice)
-    rest = [c for c in names if (reg is None or c not in reg.names) and slope_prior(c, every, scale) is not None]
-    prior = {c: slope_prior(c, every, scale) for c in rest}
+    prior = {c: slope_prior(c, every, scale) for c in names if reg is None or c not in reg.names}
+    prior = {c: p for c, p in prior.items() if p is not None}
+    rest = list(prior)
     column = {c: np.array([r.covariates[c] for r in rows]) for c in rest}
     learnt = [c for c in rest if rows and np.ptp(column[c]) > 0]
     unknown = [c for c in rest if c not in learnt and dx[c] != 0.0]
@@ -1076,8 +1080,8 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # the guard acts while every record so far was white (the white regime's Kalman shifts)
         guard = settings.covariates and settings.amplitude_guard and case.white
         # a white record without the guard is tested as without covariates: its prediction is published so
-        predictions, regressions = _predictions(case, own, with_covariates=settings.covariates and
-                                                (guard or not white_record), hedge=guard)
+        predictions, regressions, effects = _predictions(case, own, with_covariates=settings.covariates and
+                                                         (guard or not white_record), hedge=guard)
         if not white_record:
             shifts = {n: p["innovation"] for n, p in predictions.items()}
         work.regressions = regressions
@@ -1096,9 +1100,9 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         if white_record:
             # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior), with the guard
             # against what the record's covariates say of them: what fold tests, published as the innovation
-            shifts = _white_shifts(case, mean, cov, attempt.conflict) if guard else \
-                differences(against, mean, cov, names, work.variability_vector()) if attempt.conflict else \
-                innovations(against, mean, cov, names)
+            shifts = fit_shifts(against, mean, cov, names, work.variability_vector(), attempt.conflict)
+            if guard:
+                shifts = _white_shifts(case, mean, cov, shifts, effects, attempt.conflict)
             for n, u in shifts.items():
                 if n in predictions:
                     predictions[n]["innovation"] = u
@@ -1121,8 +1125,9 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
 
 
 def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True,
-                 hedge: bool = False) -> tuple[dict[str, dict], dict[str, dict]]:
-    """Each parameter's prediction of the record's own estimate before it, and the regressions they rest on.
+                 hedge: bool = False) -> tuple[dict[str, dict], dict[str, dict], dict[str, CovariateEffect]]:
+    """Each parameter's prediction of the record's own estimate before it, the regressions they rest on, and the
+    covariates' effects (covariate_effect) that moved them.
 
     mu's posterior before the record shifted by the record's covariates (covariate_effect: the selected regression's;
     with the amplitude guard also the spread of the slopes not selected), with the variance of that shift, the
@@ -1134,15 +1139,15 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covar
     from hysid.covariates import Prediction
     work, against, names, x = case.work, case.against, case.names, case.covariates
     # the evidence the regression learns from: that of the variability, or with the guard (white records) the
-    # in-control records of every kind, as _white_shifts
+    # in-control records of every kind
     used = in_control(work.evidence, work.cusum, every=work.heterogeneous is not None or hedge)
-    out, regressions = {}, {}
+    out, regressions, effects = {}, {}, {}
     for n, (value, var) in own.items():
         j = names.index(n)
         if not math.isfinite(against.cov[j, j]):
             continue
         mean = float(against.mean[j])
-        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean), hedge=hedge) \
+        effect = effects[n] = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean), hedge=hedge) \
             if with_covariates else CovariateEffect()
         reg = effect.regression
         spread = reg.tau2 if reg is not None else work.variability.get(n, 0.0)
@@ -1156,27 +1161,25 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covar
                   "own": float(value), "own_std": math.sqrt(var)}
         if reg is not None:
             regressions[n] = reg.to_dict()
-    return out, regressions
+    return out, regressions, effects
 
 
-def _white_shifts(case: _Case, mean: np.ndarray, cov: np.ndarray, conflict: bool = False) -> dict[str, float]:
-    """The white regime's innovations with the record's covariates taken in: the fit's shift of each parameter
-    against its prior, u = delta / sqrt(P0 - P1) (the Kalman filter's, innovations), read as the record's own
-    estimate's distance from mu, y - m0 = delta P0 / (P0 - P1) with variance P0^2 / (P0 - P1), from which the
-    covariates' shift is taken and to whose variance theirs is added (covariate_effect): a record of another amplitude
-    than the records before is not taken for a change while the dependence on amplitude is not known. A `conflict` (a
-    record fitted afresh) is tested by its difference from the posterior (differences), likewise."""
+def _white_shifts(case: _Case, mean: np.ndarray, cov: np.ndarray, shifts: Mapping[str, float],
+                  effects: Mapping[str, CovariateEffect], conflict: bool = False) -> dict[str, float]:
+    """The white regime's innovations with the record's covariates taken in: the fit's shift of each watched parameter
+    against its prior (`shifts`, fit_shifts), u = delta / sqrt(P0 - P1), read as the record's own estimate's distance
+    from mu, y - m0 = delta P0 / (P0 - P1) with variance P0^2 / (P0 - P1), from which the covariates' shift is taken
+    and to whose variance theirs is added (`effects`, as _predictions made them): a record of another amplitude than
+    the records before is not taken for a change while the dependence on amplitude is not known. A `conflict` (a
+    record fitted afresh) is read by its difference from the posterior, likewise."""
     work, against, names = case.work, case.against, case.names
-    used = in_control(work.evidence, work.cusum, every=True)
-    out = differences(against, mean, cov, names, work.variability_vector()) if conflict else \
-        innovations(against, mean, cov, names)
-    for n in list(out):
+    out = dict(shifts)
+    for n in out:
+        effect = effects.get(n)
+        if n.split("[")[0] not in case.settings.monitor or effect is None or (effect.shift == 0.0 and
+                                                                               effect.variance == 0.0):
+            continue
         j = names.index(n)
-        if n.split("[")[0] not in case.settings.monitor:
-            continue
-        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), case.covariates, abs(float(mean[j])))
-        if effect.shift == 0.0 and effect.variance == 0.0:
-            continue
         if conflict:  # two estimates from separate information: their difference's variance is the sum of theirs
             var = float(against.cov[j, j] + cov[j, j]) + work.variability.get(n, 0.0)
             out[n] = (float(mean[j] - against.mean[j]) - effect.shift) / math.sqrt(var + effect.variance)
