@@ -281,6 +281,11 @@ def cmd_modal(args: argparse.Namespace) -> int:
         print(f"{spec}: {len(est.modes)} mode(s), model order {est.order} ({est.rule}), {est.wall_time:.3f} s")
         for line in est.summary():
             print(f"  {line}")
+        if est.refined:
+            print(f"  values refined by an output-error fit of the record (the modes explain "
+                  f"{100 * est.explained:.1f} %; the +- are the orders' spread)")
+        for note in est.notes:
+            print(f"  note: {note}")
         if est.windows:
             print(f"  moving windows ({len(est.windows)}): start [s]  peak ag [m/s2]  frequency [Hz]  damping [%]")
             for w in est.windows:

@@ -46,6 +46,19 @@ orders disagree, not a standard error, though of its size (at 5 % noise the pape
 stable, else the lowest with the most. `tolerance` widens every stability tolerance (frequency, damping and
 1 - MAC) by a factor, for records that a linear one-input model fits worse.
 
+The output-error refinement (`refine`, on by default): the stable modes' poles fitted to the whole record, each
+channel weighted alike, as the modal superposition y_c = sum_r Re(R_cr q_r) + D_c ag + offset_c, q_r' = lambda_r
+q_r + ag exact for ag linear between samples (`mode_responses`). The residues R, the quasi-static share D of the
+modes out of band and the offsets are linear given the poles and are solved for (variable projection, Golub &
+Pereyra 1973; Kaufman's Jacobian), so that the search is over each mode's log frequency (within REFINE_FREQUENCY
+of the subspace's) and log damping alone. The subspace step is consistent but not efficient: at 5 % noise the
+paper building's first-mode damping (0.105 %) spread by 6.8 % over 16 noise seeds from the subspace, 1.2 % refined,
+against a Cramer-Rao bound of 1.1 % (tests/test_modal.py). The refined values replace the orders' means (the
+spreads stay the orders'), the shapes are the residues' real shapes, and `explained` is the share of the record
+the modes reproduce; where that is below REFINE_EXPLAINED, or the search ends on a bound, the subspace estimates
+are kept and a note says why (residues fitted beside dynamics the modes found do not hold absorb them: a yielding
+building's shapes).
+
 Moving windows (the first mode through the record): windows of WINDOW_PERIODS periods of the record's first mode
 (at least MIN_WINDOW s; a fifth of the record where it has no mode), step half a window, each identified on its
 own with fewer block rows as its length allows and the stability tolerances WINDOW_RELAX times wider. The
@@ -62,7 +75,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
+from scipy import optimize, signal
 from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
@@ -119,6 +132,14 @@ MIN_BLOCK_ROWS = 10
 MIN_WINDOW_BLOCK_ROWS = 5
 #: the highest order tried must be at least this: one mode, the lead's states and room to tell stable poles
 MIN_ORDER = 8
+#: the output-error refinement: each mode's frequency within this factor of its subspace estimate, its damping at
+#: least REFINE_MIN_DAMPING (and at most max_damping), at most REFINE_EVALUATIONS evaluations of the fit
+REFINE_FREQUENCY = 1.1
+REFINE_MIN_DAMPING = 1e-5
+REFINE_EVALUATIONS = 50
+#: the refinement stands only where the modes found explain at least this share of the record: residues fitted
+#: beside unmodelled dynamics absorb them (a yielding 3-level building's one mode: MPC 0.95, a shape 12 % off)
+REFINE_EXPLAINED = 0.9
 
 
 class ModalError(ValueError):
@@ -127,7 +148,8 @@ class ModalError(ValueError):
 
 @dataclass(frozen=True)
 class Mode:
-    """One identified mode: its mean over the orders where it is stable, and the spread across them."""
+    """One identified mode: its output-error refinement (or, unrefined, its mean over the orders where it is
+    stable), and the spread across those orders."""
 
     frequency: float          # [Hz] undamped natural frequency |lambda_c| / 2 pi
     damping: float            # ratio -Re(lambda_c) / |lambda_c|
@@ -178,6 +200,8 @@ class ModalEstimate:
     block_rows: int = 0       # the Hankel matrix's block rows (past horizon, in decimated samples)
     window: float = math.nan  # [s] the moving windows' length (NaN without windows)
     notes: list[str] = field(default_factory=list)
+    refined: bool = False     # the modes' values from the output-error fit of the whole record (else the orders' mean)
+    explained: float = math.nan  # the share of the record (its channels weighted alike) that the modes found explain
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -186,7 +210,8 @@ class ModalEstimate:
         return {"modes": [m.to_dict() for m in self.modes], "channels": list(self.channels), "order": self.order,
                 "rule": self.rule, "orders": list(self.orders), "windows": [w.to_dict() for w in self.windows],
                 "wall_time": self.wall_time, "fmax": clean(self.fmax), "decimation": self.decimation,
-                "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes)}
+                "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes),
+                "refined": self.refined, "explained": clean(self.explained)}
 
     def summary(self) -> list[str]:
         """One printable line per mode."""
@@ -482,6 +507,96 @@ def _identify(u: np.ndarray, y: np.ndarray, dt: float, scale: np.ndarray, channe
     return modes, stable, orders, s
 
 
+def mode_responses(lam: np.ndarray, h: float, u: np.ndarray, derivative: bool
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Each mode's response q' = lam q + u to u sampled every h s (samples, modes): exact for u linear between
+    samples (a first-order hold), at rest at the first sample; and, if asked, its derivative in lam, by the same
+    recursion differentiated (else None)."""
+    e = np.exp(lam * h)
+    g0 = (e - 1) / lam
+    g1 = -1 / lam + (e - 1) / (lam * lam * h)
+    du = np.diff(u)
+    q = np.zeros((u.size, lam.size), complex)
+    dq = np.zeros_like(q) if derivative else None
+    for r in range(lam.size):
+        # q[j] = e q[j-1] + g0 u[j-1] + g1 (u[j] - u[j-1]), q[0] = 0
+        q[1:, r] = signal.lfilter([1.0], [1.0, -e[r]], g0[r] * u[:-1] + g1[r] * du)
+        if derivative:
+            de = h * e[r]
+            dg0 = (h * e[r] * lam[r] - (e[r] - 1)) / lam[r] ** 2
+            dg1 = (1 + e[r]) / lam[r] ** 2 - 2 * (e[r] - 1) / (lam[r] ** 3 * h)
+            dq[1:, r] = signal.lfilter([1.0], [1.0, -e[r]], de * q[:-1, r] + dg0 * u[:-1] + dg1 * du)
+    return q, dq
+
+
+def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[Mode], str, float]:
+    """The modes refined by an output-error fit of the whole record (see the module's note): the modes, a note
+    where the subspace's are kept, and the share of the record the fitted modes explain."""
+    u = setup.ag - setup.ag.mean()
+    y = setup.outputs - setup.outputs.mean(0)
+    y = y / setup.outputs.std(0)   # each channel weighted alike, as in the subspace step
+    h, k = setup.raw_dt, len(modes)
+    omega0 = np.array([2 * np.pi * m.frequency for m in modes])
+    zeta0 = np.array([m.damping for m in modes])
+    lower = np.r_[np.log(omega0 / REFINE_FREQUENCY), np.full(k, math.log(REFINE_MIN_DAMPING))]
+    upper = np.r_[np.log(omega0 * REFINE_FREQUENCY), np.full(k, math.log(max_damping))]
+    x0 = np.clip(np.r_[np.log(omega0), np.log(zeta0)], lower + 1e-9, upper - 1e-9)
+    extra = np.column_stack([u, np.ones_like(u)])   # the modes out of band (their quasi-static share) and an offset
+    cache: dict[bytes, tuple] = {}
+
+    def poles(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        omega, zeta = np.exp(x[:k]), np.exp(x[k:])
+        root = np.sqrt(1 - zeta ** 2)
+        lam = omega * (-zeta + 1j * root)
+        return lam, lam, zeta * omega * (-1 - 1j * zeta / root)   # lam, d lam / d log omega, d lam / d log zeta
+
+    def solve(x: np.ndarray) -> tuple:
+        key = x.tobytes()
+        if key not in cache:
+            lam, dlw, dlz = poles(x)
+            q, dq = mode_responses(lam, h, u, True)
+            basis = np.column_stack([q.real, -q.imag, extra])
+            qb, _ = np.linalg.qr(basis)
+            coef = np.linalg.lstsq(basis, y, rcond=None)[0]
+            res = y - basis @ coef
+            residue = coef[:k] + 1j * coef[k:2 * k]   # each mode's complex residue at each channel (modes, channels)
+            cols = []
+            for d in (dlw, dlz):
+                for j in range(k):
+                    # Kaufman's variable-projection Jacobian: the basis' derivative on the solved coefficients,
+                    # projected off the basis
+                    v = np.real(np.outer(dq[:, j] * d[j], residue[j]))
+                    cols.append(-(v - qb @ (qb.T @ v)).ravel())
+            cache.clear()
+            cache[key] = (res.ravel(), np.column_stack(cols), residue, lam)
+        return cache[key]
+
+    fit = optimize.least_squares(lambda x: solve(x)[0], x0, jac=lambda x: solve(x)[1], bounds=(lower, upper),
+                                 method="trf", x_scale=1.0, max_nfev=REFINE_EVALUATIONS)
+    span = upper - lower
+    held = np.flatnonzero((fit.x - lower < 1e-6 * span) | (upper - fit.x < 1e-6 * span))
+    res, _, residue, lam = solve(fit.x)
+    explained = 1.0 - float(res @ res) / float(np.sum(y ** 2))
+    if explained < REFINE_EXPLAINED:
+        return modes, (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} "
+                       f"{100 * explained:.0f} % of the record (output-error fit), below {100 * REFINE_EXPLAINED:.0f}"
+                       " %: a fit of so incomplete a model is biased, and the subspace estimates are kept"), explained
+    if not fit.success or held.size:
+        which = ", ".join(f"mode {j % k + 1}" for j in held) or "its search"
+        return modes, (f"the output-error refinement did not settle ({which} on its bound or "
+                       f"{fit.message.rstrip('.')}): the subspace estimates are kept"), explained
+    shapes = residue.T * setup.outputs.std(0)[:, None]   # (channels, modes) in the outputs' units
+    real = _real_shapes(shapes)
+    power = np.sum(np.abs(shapes) ** 2, axis=0)
+    mpc = np.abs(np.sum(shapes * shapes, axis=0)) ** 2 / np.maximum(power ** 2, np.finfo(float).tiny)
+    refined = []
+    for j, m in enumerate(modes):
+        refined.append(Mode(float(abs(lam[j]) / (2 * np.pi)), float(-lam[j].real / abs(lam[j])),
+                            {c: float(v) for c, v in zip(setup.channels, real[:, j])}, m.frequency_std,
+                            m.damping_std, float(mpc[j]), m.stable_orders))
+    return refined, "", explained
+
+
 def _check_options(max_modes: int | None, max_damping: float) -> int:
     """max_modes as an int (its default where None); ModalError for a value out of range."""
     if max_modes is None:
@@ -562,7 +677,7 @@ def accelerations(channels: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
                    max_modes: int | None = None, windows: bool = True, window: float | None = None,
-                   max_damping: float = 0.3, tolerance: float = 1.0) -> ModalEstimate:
+                   max_damping: float = 0.3, tolerance: float = 1.0, refine: bool = True) -> ModalEstimate:
     """The modes of a structure from one record: ground acceleration `ag` and absolute accelerations `outputs`
     (by channel name), sampled every `dt` s, in m/s2; with the first mode in moving windows (`windows`).
 
@@ -582,6 +697,12 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         if tolerance != 1:
             rule += f" (stability tolerances widened {tolerance:g} times)"
         notes = []
+        refined, explained = False, math.nan
+        if modes and refine:
+            modes, note, explained = _refine(setup, modes, max_damping)
+            modes.sort(key=lambda m: m.frequency)
+            refined = not note
+            notes += [note] if note else []
         if not modes:
             notes.append("no mode is stable in enough orders: the record may not excite the structure above its "
                          "noise, or the input-output relation is not that of a linear structure under this input")
@@ -594,7 +715,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             if not found:
                 notes.append(f"no window of {length:g} s held a stable first mode")
     return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
-                         setup.q, s, float(length), notes)
+                         setup.q, s, float(length), notes, refined, explained)
 
 
 def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,

@@ -3,8 +3,10 @@ reproduces the records' modes and frequency response, the hysteresis from how th
 amplitude, the prior that such a start allows, and the fit from there (linear first, then the hysteresis).
 
 The linear shear model's response has a closed form: the modes of its state equations, each a first-order
-recursion exact for a ground acceleration linear between samples (scipy's lfilter): no FMU, about a millisecond per
-record and level (the FMU's cubic input differs from it by about 0.3 % of the response). With every level measured,
+recursion exact for a ground acceleration linear between samples (scipy's lfilter), a conjugate pair by one of its
+two: no FMU, 0.3-0.9 ms for 20 s of 1-8 levels (the FMU's cubic input differs from it by about 0.3 % of the
+response), and its derivatives in log k and log c in closed form beside it (2.8 ms for 5 levels), so that the
+least-squares fit needs no difference quotients. With every level measured,
 the stiffnesses that reproduce an identified mode solve (K - w^2 M) phi = 0, linear in k (non-negative least
 squares), and the modal
 damping 2 zeta w phi^T M phi = phi^T C phi is linear in c; with levels unmeasured they are not unique (the low modes
@@ -21,11 +23,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
-from hysid.modal import ModalEstimate, identify_modes
+from hysid.modal import ModalEstimate, identify_modes, mode_responses
 from hysid.problem import Prior
 from hysid.records import GroundMotion
 
@@ -40,7 +42,7 @@ FREQUENCY_DROP = 0.05
 DATA_PRIOR = {"alpha": (0.5, 0.3), "n": (2.0, 1.0)}
 #: an isolator stiffer than this many times the linear fit's to give the weak windows' frequency: no knee is read
 ISOLATOR_REACH = 100.0
-#: the closed-form fit's effort: at most this many evaluations of its residual (each about 6 ms for 5 levels, 20 s)
+#: the closed-form fit's effort: at most this many evaluations of its residual and Jacobian (2.8 ms for 5 levels, 20 s)
 MAX_EVALUATIONS = 25
 #: the data start's lower bound of beta, as a share of the start's beta (= gamma)
 BETA_FLOOR = 0.1
@@ -71,28 +73,59 @@ class DataStart:
 
 
 # ---------------------------------------------------------------------------------------------- the closed form
-def linear_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion) -> np.ndarray:
-    """The linear shear building's absolute level accelerations under `record` (samples, levels), at rest at its
-    first sample: the closed form by modal superposition of the state equations, exact for a ground acceleration
-    linear between samples (a first-order hold), each complex mode one first-order recursion (scipy's lfilter)."""
+def _modes(m: np.ndarray, k: np.ndarray, c: np.ndarray):
+    """The state matrix's modes of the linear shear building: its matrices, eigenvalues, right and left vectors, and
+    each mode's residue at each level's absolute acceleration (levels, modes)."""
     n = m.size
     minv = 1.0 / m
     kk, cc = story_assembly(k), story_assembly(c)
-    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv[:, None] * kk, -minv[:, None] * cc]])
+    out_rows = np.hstack([-minv[:, None] * kk, -minv[:, None] * cc])  # the absolute accelerations from the state
+    a = np.vstack([np.hstack([np.zeros((n, n)), np.eye(n)]), out_rows])
     lam, vec = np.linalg.eig(a)
-    b = np.linalg.solve(vec, np.r_[np.zeros(n), -np.ones(n)].astype(complex))  # the input on each mode
-    out = (np.hstack([-minv[:, None] * kk, -minv[:, None] * cc]) @ vec) * b  # each mode's share of each level
-    h, u = record.dt, record.ag
-    e = np.exp(lam * h)
-    g0 = (e - 1) / lam
-    g1 = -1 / lam + (e - 1) / (lam * lam * h)
-    steps = np.arange(u.size)
-    y = np.zeros((u.size, n))
-    for r in range(lam.size):
-        q = signal.lfilter([g1[r], g0[r] - g1[r]], [1.0, -e[r]], u.astype(complex))
-        q -= e[r] ** steps * g1[r] * u[0]  # lfilter ramps the input up from 0 over the step before: at rest at t0
-        y += np.real(np.outer(q, out[:, r]))
-    return y
+    inv = np.linalg.inv(vec)
+    b = inv @ np.r_[np.zeros(n), -np.ones(n)]  # the input on each mode
+    out = out_rows @ vec  # each mode at each level
+    return lam, vec, inv, b, out
+
+
+def linear_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion, jacobian: bool = False):
+    """The linear shear building's absolute level accelerations under `record` (samples, levels), at rest at its
+    first sample: the closed form by modal superposition of the state equations, exact for a ground acceleration
+    linear between samples (a first-order hold), each complex mode one first-order recursion (scipy's lfilter), a
+    conjugate pair by one of its two. With `jacobian`, also their derivatives in log k and log c (samples, levels,
+    2 levels): the eigenvalues' and residues' derivatives in closed form (distinct eigenvalues), each mode's
+    derivative in its eigenvalue by its recursion differentiated."""
+    n = m.size
+    lam, vec, inv, b, out = _modes(m, k, c)
+    keep = lam.imag >= 0
+    weight = np.where(lam.imag > 0, 2.0, 1.0)[keep]  # a conjugate pair's sum is twice either's real part
+    residue = out * b  # (levels, modes)
+    q, dq = mode_responses(lam[keep], record.dt, np.asarray(record.ag, float), jacobian)
+    y = np.real(q @ (weight * residue[:, keep]).T)
+    if not jacobian:
+        return y
+    minv = 1.0 / m
+    rows = np.zeros((2 * n, n, 2 * n))  # d(out_rows)/d(log k_i), d(out_rows)/d(log c_i)
+    for i in range(n):
+        unit = np.zeros(n)
+        unit[i] = 1.0
+        s = -minv[:, None] * story_assembly(unit)
+        rows[i, :, :n] = k[i] * s
+        rows[n + i, :, n:] = c[i] * s
+    p = rows @ vec  # (params, levels, modes)
+    g = inv[:, n:] @ p  # the state matrix's derivative in the modal coordinates (params, modes, modes)
+    dlam = np.diagonal(g, axis1=1, axis2=2)
+    gap = lam[None, :] - lam[:, None]
+    np.fill_diagonal(gap, np.inf)
+    f = g / gap  # the right vectors' derivative: d vec = vec f
+    dout = p + out @ f
+    db = -(f @ b)
+    dres = dout * b + out * db[:, None, :]  # (params, levels, modes)
+    nm = int(keep.sum())
+    direct = (weight * dres[:, :, keep]).reshape(-1, nm).T  # (modes, params x levels)
+    through = (weight * residue[:, keep] * dlam[:, None, keep]).reshape(-1, nm).T
+    jac = np.real(q @ direct + dq @ through).reshape(q.shape[0], 2 * n, n)
+    return y, jac.transpose(0, 2, 1)
 
 
 # ---------------------------------------------------------------------------------------------- from the modes
@@ -202,14 +235,21 @@ def _grid(m: np.ndarray, records: Sequence[GroundMotion], measured: Sequence[dic
 
 def _weighted_residual(m: np.ndarray, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]):
     """The closed form's residual against the records as a function of (k, c), each channel weighted by 1 / its RMS,
-    and the weighted signal's sum of squares (1 - |residual|^2 / it is the share explained)."""
+    and the weighted signal's sum of squares (1 - |residual|^2 / it is the share explained); with `jacobian=True`
+    the residual's derivatives in log k and log c beside it."""
     data = [(r, np.column_stack([meas[ch] for ch in meas]), _levels_of(list(meas))) for r, meas in
             zip(records, measured)]
     weights = [1.0 / np.sqrt(np.mean(y ** 2, axis=0)) for _, y, _ in data]
 
-    def residual(k: np.ndarray, c: np.ndarray) -> np.ndarray:
-        return np.concatenate([((linear_response(m, k, c, r)[:, idx] - y) * w).ravel()
-                               for (r, y, idx), w in zip(data, weights)])
+    def residual(k: np.ndarray, c: np.ndarray, jacobian: bool = False):
+        if not jacobian:
+            return np.concatenate([((linear_response(m, k, c, r)[:, idx] - y) * w).ravel()
+                                   for (r, y, idx), w in zip(data, weights)])
+        parts = [linear_response(m, k, c, r, jacobian=True) for r, _, _ in data]
+        res = np.concatenate([((yr[:, idx] - y) * w).ravel() for (yr, _), (_, y, idx), w in zip(parts, data, weights)])
+        jac = np.vstack([(jr[:, idx, :] * w[None, :, None]).reshape(-1, jr.shape[2])
+                         for (_, jr), (_, _, idx), w in zip(parts, data, weights)])
+        return res, jac
     return residual, sum(float(np.sum((y * w) ** 2)) for (_, y, _), w in zip(data, weights))
 
 
@@ -222,7 +262,16 @@ def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Seq
     q0 = np.log(np.r_[k0, c0])
     # log c may wander where the records say little of a story's damping: bounded to 1e-6..1e3 times the start
     # a bounded effort: one channel of five levels leaves directions flat, where the search would wander for minutes
-    fit = optimize.least_squares(lambda q: residual(np.exp(q[:n]), np.exp(q[n:])), q0, bounds=(q0 - 14, q0 + 7),
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def both(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # least_squares asks for the residual and its Jacobian at the same point apart: one closed form serves both
+        key = q.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = residual(np.exp(q[:n]), np.exp(q[n:]), jacobian=True)
+        return cache[key]
+    fit = optimize.least_squares(lambda q: both(q)[0], q0, jac=lambda q: both(q)[1], bounds=(q0 - 14, q0 + 7),
                                  x_scale=1.0, method="trf", max_nfev=MAX_EVALUATIONS)
     q = fit.x
     r = fit.fun

@@ -17,6 +17,7 @@ from hysid.modal import ModalError, identify_modes, moving_windows
 from hysid.problem import add_noise
 from hysid.records import GroundMotion
 from hysid.simulator import Simulator
+from hysid.start import linear_response
 from hysid.synthetic import kanai_tajimi
 
 FLOORS = [f"a[{i}]" for i in range(1, 6)]
@@ -79,10 +80,9 @@ def test_closed_form_reference_is_the_textbook_one():
 def test_paper_building_modes_against_closed_form(paper_response, noise):
     """Every mode of the paper's building is excited by this record (all five, 0.96-6.68 Hz, lie in the default
     band and are found): at 5 % noise frequencies within 0.5 %, shapes MAC > 0.99, damping within 10 % of the
-    model's own. Exception, stated: the first mode's damping is 0.105 % of critical (the isolation story's
-    50 N.s/m), and its estimate at 5 % noise spreads by 7 % (relative, sample std over 16 noise seeds on this
-    record; the largest error 14 %): it is held to 25 %. Noise-free, what is left is the sampled model's
-    mismatch: frequencies within 0.05 %, damping within 2 % (5 % for the first mode: 2-4 % measured)."""
+    model's own (the output-error refinement's; the subspace estimate alone spread the first mode's 0.105 % by
+    7 % over 16 noise seeds, its largest error 14 %). Noise-free, what is left is the sampled model's mismatch
+    (the FMU's cubic input against the refinement's linear one): frequencies within 0.05 %, damping within 2 %."""
     b, rec, clean = paper_response
     measured = add_noise(clean, noise, np.random.default_rng(7)) if noise else clean
     est = identify_modes(rec.ag, measured, rec.dt)
@@ -91,17 +91,46 @@ def test_paper_building_modes_against_closed_form(paper_response, noise):
     assert [m.frequency for m in est.modes] == sorted(m.frequency for m in est.modes)
     for j, mode in enumerate(est.modes):
         assert mode.frequency == pytest.approx(f_true[j], rel=0.005 if noise else 0.0005), est.summary()[j]
-        bound = (0.25 if j == 0 else 0.10) if noise else (0.05 if j == 0 else 0.02)
+        bound = 0.10 if noise else 0.02
         assert mode.damping == pytest.approx(z_true[j], rel=bound), est.summary()[j]
         shape = np.array([mode.shape[name] for name in FLOORS])
         assert mac(shape, shapes[:, j]) > 0.99, est.summary()[j]
         assert max(abs(shape)) == pytest.approx(1.0) and shape[np.argmax(abs(shape))] > 0
         assert mode.mpc > 0.95 and mode.stable_orders >= 3
-    assert est.order in est.orders and est.rule
+    assert est.order in est.orders and est.rule and est.refined and est.explained > 0.99
     # the windows follow the first mode: this linear structure's frequency does not move
     assert len(est.windows) >= 4
     for w in est.windows:
         assert w.frequency == pytest.approx(f_true[0], rel=0.01)
+
+
+def test_the_damping_over_noise_seeds_is_near_its_cramer_rao_bound(paper_response):
+    """Over 16 noise seeds at 5 %: every mode's damping within 10 % of the model's own in every seed, and the first
+    mode's spread within 2x its Cramer-Rao bound (the Fisher information of the linear shear model's closed form,
+    k and c of every story, propagated to zeta_1: 1.1 % of 0.105 %; the subspace estimate alone spread by 6.8 %)."""
+    b, rec, clean = paper_response
+    f_true, z_true, _ = closed_form(b)
+    _, jac = linear_response(b.m, b.k, b.c, rec, jacobian=True)
+    sigma = np.array([0.05 * np.sqrt(np.mean(clean[name] ** 2)) for name in FLOORS])  # add_noise's 5 % of RMS
+    white = (jac / sigma[None, :, None]).reshape(-1, 2 * b.levels)
+    cov = np.linalg.inv(white.T @ white)
+    q = np.log(np.r_[b.k, b.c])
+    grad = np.zeros(q.size)
+    for j in range(q.size):
+        up = q.copy()
+        up[j] += 1e-6
+        moved = b.copy()
+        moved.k, moved.c = np.exp(up[:b.levels]), np.exp(up[b.levels:])
+        grad[j] = (closed_form(moved)[1][0] - z_true[0]) / 1e-6
+    bound = math.sqrt(grad @ cov @ grad) / z_true[0]
+    errors = []
+    for seed in range(16):
+        est = identify_modes(rec.ag, add_noise(clean, 0.05, np.random.default_rng(seed)), rec.dt, windows=False)
+        assert len(est.modes) == 5 and est.refined, est.notes
+        errors.append([m.damping / z_true[j] - 1 for j, m in enumerate(est.modes)])
+    errors = np.array(errors)
+    assert np.max(np.abs(errors)) < 0.10, np.abs(errors).max(0)
+    assert 0.005 < bound < 0.02 and np.std(errors[:, 0]) < 2 * bound, (bound, np.std(errors[:, 0]))
 
 
 def test_three_of_five_floors(paper_response):
@@ -200,6 +229,10 @@ def test_moving_windows_of_a_yielding_isolator():
         peaks = [np.max(np.abs(outputs[n][span] - outputs[n].mean())) for n in FLOORS]
         assert w.response == pytest.approx(math.sqrt(np.mean(np.square(peaks))), rel=1e-9)
     assert np.median([w.amplitude for w in strong]) > 10 * np.median([w.amplitude for w in weak])
+    # a linear model fits this record worse (its modes explain 63 %): below REFINE_EXPLAINED the output-error
+    # refinement is not used, and the estimate says so
+    assert not est.refined and est.explained < 0.9, est.notes
+    assert any("subspace estimates are kept" in note for note in est.notes), est.notes
     # the function on its own gives the same windows
     alone = moving_windows(ag, outputs, 0.01)
     assert [w.to_dict() for w in alone] == [w.to_dict() for w in est.windows]

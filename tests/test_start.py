@@ -58,6 +58,25 @@ def test_the_closed_form_is_the_fmus_linear_response(record, fmu_linear):
         assert np.linalg.norm(y[:, i] - a) <= 6e-3 * np.linalg.norm(a)
 
 
+def test_the_closed_forms_jacobian_is_its_derivative(record):
+    # against central differences of the closed form itself (their truncation and round-off about 1e-7 of a
+    # column here), on stories of unequal stiffness and damping and a record that does not start at rest
+    m = np.array([800.0, 500.0, 450.0, 400.0])
+    k = np.array([40e3, 300e3, 250e3, 180e3])
+    c = np.array([300.0, 900.0, 400.0, 700.0])
+    shaken = GroundMotion(np.r_[0.5, record.ag[1:]], record.dt)
+    y, jac = linear_response(m, k, c, shaken, jacobian=True)
+    np.testing.assert_array_equal(y, linear_response(m, k, c, shaken))
+    q, h = np.log(np.r_[k, c]), 1e-6
+    for j in range(q.size):
+        up, down = q.copy(), q.copy()
+        up[j] += h
+        down[j] -= h
+        fd = (linear_response(m, np.exp(up[:4]), np.exp(up[4:]), shaken)
+              - linear_response(m, np.exp(down[:4]), np.exp(down[4:]), shaken)) / (2 * h)
+        assert np.linalg.norm(jac[:, :, j] - fd) <= 1e-5 * np.linalg.norm(fd), j
+
+
 def test_the_inverse_eigenproblem_returns_the_stories():
     b = Building.paper(5)
     b.alpha[:] = 1.0
