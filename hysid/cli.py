@@ -1,4 +1,4 @@
-"""The `hysid` command line: demo, simulate, identify, modal, fmu build, export modelica, and the zenoh
+"""The `hysid` command line: demo, simulate, identify, modal, supports, fmu build, export modelica, and the zenoh
 service: serve, configure, send, watch, query, report."""
 
 from __future__ import annotations
@@ -302,6 +302,40 @@ def cmd_modal(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_supports(args: argparse.Namespace) -> int:
+    from hysid.building import Masses, read_building_file
+    from hysid.station import Station, read_event_input
+    from hysid.supports import SupportRecord, SupportsError, fit_weights, station_lines
+    station = Station.from_toml(args.station)
+    grounds = [station.ground, *station.ground_also]
+    if len(grounds) < 2:
+        raise SupportsError(f"{args.station}: ag names one channel; list the supports, e.g. ag = [3, 17, 20]")
+    masses = Masses(np.array([1.0])) if args.building is None else read_building_file(args.building)
+    if not isinstance(masses, Masses):
+        masses = Masses(np.asarray(masses.m, float))   # the stories are each record's own: only the masses count
+    records = []
+    for spec in args.measured:
+        event = read_event_input(spec, station, True, print_note)
+        records.append(SupportRecord(list(event.supports.values()), event.record.dt, event.measured, Path(spec).name))
+    found = fit_weights(masses, records)
+    channels = [g.channel for g in grounds]
+    print(f"supports {', '.join(map(str, channels))}: weights " + ", ".join(
+        f"{w:.3f} +- {s:.3f}" for w, s in zip(found.weights, found.std)) + f" ({len(records)} record"
+          f"{'s' * (len(records) > 1)}, each with its own linear stories; the +- Gauss-Newton's, a lower bound)")
+    print(f"  explained {100 * found.explained:.1f} % of the records' signal, {100 * found.explained_mean:.1f} % "
+          "with the supports' mean")
+    if len(records) > 1:
+        for name, w in zip(found.records, found.own):
+            print(f"  {name}: alone {', '.join(f'{x:.3f}' for x in w)}")
+        print("  spread between records " + ", ".join(f"{x:.3f}" for x in found.between_std)
+              + (": the records disagree on the weights beyond their errors (they are not the structure's alone)"
+                 if found.heterogeneous else ""))
+    print(f"station file: {station_lines(channels, found)}")
+    Path(args.out).write_text(json.dumps({"channels": channels, **found.to_dict()}, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_fmu_build(args: argparse.Namespace) -> int:
     from hysid.fmubuild import build_fmu, fmu_platforms
 
@@ -421,6 +455,15 @@ def parser() -> argparse.ArgumentParser:
     mo.add_argument("--out", default="modes.json", help="modes JSON (default modes.json)")
     mo.add_argument("--figures", help="folder for frequency_amplitude.png")
     mo.set_defaults(func=cmd_modal)
+
+    su = sub.add_parser("supports", help="the weights of several supports' ground accelerations (ag = [3, 17, 20]) "
+                                         "that best reproduce event records, each with its own linear stories")
+    su.add_argument("--measured", required=True, action="append",
+                    help="an event folder of V2 files; repeat it for several events")
+    su.add_argument("--station", required=True, help="station file whose ag lists the supports' channels")
+    su.add_argument("--building", help="building TOML (its masses; default one level of unit mass)")
+    su.add_argument("--out", default="supports.json", help="weights JSON (default supports.json)")
+    su.set_defaults(func=cmd_supports)
 
     from hysid_service.cli import add_commands
     add_commands(sub)  # serve, configure, send, watch, query: the service's own commands

@@ -11,8 +11,11 @@ A station file is TOML:
     "a[1]" = { channel = 7, sign = 1, scale = 1.0 } # level 1: the girder at the centre bent
 
 `sign` (+1 or -1: a sensor mounted the other way round) and `scale` (a positive factor) are optional;
-they multiply the channel after its conversion to m/s2. Channel numbers are the station's (line 8's
-`(Sta Chn: n)`, else its `Chan n`), which is also the number in CESMD's file names.
+they multiply the channel after its conversion to m/s2. A structure driven at several supports takes a list:
+`ag = [3, 17, 20]` is their mean; `ag = [{ channel = 3, weight = 0.5 }, { channel = 17, weight = 0.3 },
+{ channel = 20, weight = 0.2 }]` their weighted sum (every entry weighted, the weights summing to 1 so that the
+supports moving together move the structure with them: `hysid supports` fits them). Channel numbers are the
+station's (line 8's `(Sta Chn: n)`, else its `Chan n`), which is also the number in CESMD's file names.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ GROUND = "ag"
 _OUTPUT = re.compile(r"^a\[([1-9]\d*)\]$")
 _TOP_KEYS = {"name", "station", "channels"}
 _CHANNEL_KEYS = {"channel", "sign", "scale"}
+#: the weights of several supports must sum to 1 within this
+WEIGHT_SUM_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,7 @@ class Station:
     station: str | None = None
     name: str = ""
     ground_also: tuple[ChannelUse, ...] = ()  # `ag = [3, 17, 20]`: the ground input is the channels' mean
+    weights: tuple[float, ...] | None = None  # the supports' weights (ag first), None for their mean
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "station file") -> Station:
@@ -88,6 +94,8 @@ class Station:
         grounds = channels[GROUND] if isinstance(channels[GROUND], list) else [channels[GROUND]]
         if not grounds:
             raise StrongMotionError(f"{where}: channels.{GROUND}: an empty list; give a channel, or several to average")
+        weights = _weights(grounds, where)
+        grounds = [{k: v for k, v in g.items() if k != "weight"} if isinstance(g, dict) else g for g in grounds]
         uses = {n: _channel_use(n, v, where) for n, v in channels.items() if n != GROUND}
         uses = {GROUND: _channel_use(GROUND, grounds[0], where), **uses}
         also = tuple(_channel_use(GROUND, g, where) for g in grounds[1:])
@@ -108,7 +116,7 @@ class Station:
             raise StrongMotionError(f"{where}: name must be text, not {name!r}")
         outputs = {n: u for n, u in uses.items() if n != GROUND}
         return cls(uses[GROUND], dict(sorted(outputs.items(), key=lambda kv: _level(kv[0]))),
-                   None if station is None else str(station), name, also)
+                   None if station is None else str(station), name, also, weights)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Station:
@@ -128,6 +136,24 @@ class Station:
         return {GROUND: self.ground, **also, **self.outputs}
 
 
+def _weights(grounds: list, where: str) -> tuple[float, ...] | None:
+    """The supports' weights of an `ag` list: None where no entry has one; else every entry's, summing to 1."""
+    given = [g.get("weight") if isinstance(g, dict) else None for g in grounds]
+    if all(w is None for w in given):
+        return None
+    if len(grounds) < 2 or any(w is None for w in given):
+        raise StrongMotionError(f"{where}: channels.{GROUND}: a weight is for several supports, and then for every "
+                                "one of them (e.g. ag = [{ channel = 3, weight = 0.6 }, "
+                                "{ channel = 17, weight = 0.4 }])")
+    for w in given:
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w):
+            raise StrongMotionError(f"{where}: channels.{GROUND}: a support's weight must be a number, not {w!r}")
+    if abs(sum(given) - 1.0) > WEIGHT_SUM_TOLERANCE:
+        raise StrongMotionError(f"{where}: channels.{GROUND}: the supports' weights sum to {sum(given):.6g}, not 1 "
+                                "(the supports moving together must move the structure with them)")
+    return tuple(float(w) for w in given)
+
+
 def _level(name: str) -> int:
     return int(_OUTPUT.match(name).group(1))
 
@@ -140,6 +166,7 @@ class EventRecord:
     measured: dict[str, np.ndarray]
     channels: dict[str, V2Channel]   # model name -> the V2 channel it came from
     notes: tuple[str, ...] = ()      # what was done to the data that a user should know (cut lengths)
+    supports: dict[str, np.ndarray] = field(default_factory=dict)  # several supports: each one's (ag, ag+2, ...)
 
 
 def _select(folder: Path, station: Station, names: list[str]) -> dict[str, V2Channel]:
@@ -189,12 +216,15 @@ def read_event_record(folder: str | Path, station: Station | str | Path, outputs
     chosen = _select(folder, station, list(uses) if outputs else grounds)
     n, notes = _common(folder, chosen)
     data = {name: c.accel_si[:n] * uses[name].factor for name, c in chosen.items()}
-    # several ground channels (a structure driven at several supports): their mean is the input
-    ag = np.mean([data.pop(g) for g in grounds], axis=0) if len(grounds) > 1 else data.pop(GROUND)
+    # several ground channels (a structure driven at several supports): their mean, or weighted sum, is the input
+    supports = {g: data.pop(g) for g in grounds}
+    weights = station.weights if station.weights is not None else (1.0 / len(grounds),) * len(grounds)
+    ag = sum(w * a for w, a in zip(weights, supports.values())) if len(grounds) > 1 else supports[GROUND]
     label = ", ".join(str(chosen[g].channel) for g in grounds)
-    record = GroundMotion(ag, chosen[GROUND].dt, f"{folder.name} channel{'s' * (len(grounds) > 1)} {label}"
-                          + (" (mean)" if len(grounds) > 1 else ""))
-    return EventRecord(record, data, chosen, notes)
+    how = "" if len(grounds) == 1 else " (mean)" if station.weights is None else \
+        " (weighted " + ", ".join(f"{w:.4g}" for w in weights) + ")"
+    record = GroundMotion(ag, chosen[GROUND].dt, f"{folder.name} channel{'s' * (len(grounds) > 1)} {label}{how}")
+    return EventRecord(record, data, chosen, notes, supports if len(grounds) > 1 else {})
 
 
 

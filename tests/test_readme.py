@@ -35,3 +35,16 @@ def demo_excerpt() -> list[str]:
     """The rows of the README's demo excerpt."""
     block = re.search(r"An excerpt \(5 % noise\):\n\n```\n(.*?)```", README, re.S).group(1)
     return [line.rstrip() for line in block.splitlines() if line.strip()]
+
+
+def test_every_command_the_readme_shows_is_one_of_the_clis():
+    from hysid.cli import parser
+    sub = next(a for a in parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    shown, inside = set(), False
+    for line in README.splitlines():
+        if line.startswith("```"):
+            inside = not inside
+        elif inside:
+            shown |= set(re.findall(r"(?:^|&&\s*)hysid ([a-z]+)", line))
+    assert {"demo", "modal", "supports", "identify", "serve", "send"} <= shown, shown
+    assert shown <= set(sub.choices), shown - set(sub.choices)

@@ -1,0 +1,212 @@
+"""The weights of several supports' ground accelerations: a structure driven at its bent and its abutments takes
+ag = sum_s w_s a_s (sum_s w_s = 1, so that supports moving together move it with them), the mean being the
+equal-weight case; the weights are fitted to one or more records, each with its own linear shear model.
+
+The fit is the closed-form linear response of hysid.start (no FMU): for given stories the response is linear in
+the weights, so they are solved for (variable projection, Golub & Pereyra 1973, with Kaufman's Jacobian) while
+scipy's least squares searches each record's log k and log c (every channel weighted by 1 / its RMS, as the data
+start's fit). Each record keeps its own stiffness and damping (a weak and a strong event soften differently):
+the weights alone are shared. Their standard errors are Gauss-Newton's with the residual taken as white, a lower
+bound; with several records each is also fitted alone, and the spread of those weights says whether the records
+agree on them (`heterogeneous`: on Painter Street they do not, by 0.05-0.1 against standard errors of 0.004, and
+weights learnt from five events explained the sixth no better than the mean: `bench/supports.py`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from hysid.building import Masses
+from hysid.records import GroundMotion, RecordError
+from hysid.start import MAX_EVALUATIONS, linear_response, linear_start
+
+#: the joint fit's effort: at most this many evaluations per record fitted
+EVALUATIONS_PER_RECORD = MAX_EVALUATIONS
+
+
+class SupportsError(RecordError):
+    """Input that the support weights cannot be fitted from; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class SupportRecord:
+    """One record of a structure driven at several supports: each support's ground acceleration (m/s2, the
+    same length and interval) and the measured absolute accelerations a[i]."""
+
+    supports: list[np.ndarray]
+    dt: float
+    measured: dict[str, np.ndarray]
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class SupportWeights:
+    """Fitted weights of the supports (summing to 1), their standard errors, and what they explain."""
+
+    weights: np.ndarray
+    std: np.ndarray           # Gauss-Newton, residual taken as white (a lower bound)
+    explained: float          # share of the records' signal (channels weighted alike) with these weights
+    explained_mean: float     # the same with the supports' mean (each record's own stories refitted)
+    records: list[str]
+    stories: list[dict]       # each record's fitted linear stories {"k": [...], "c": [...]}
+    own: list[np.ndarray]     # several records: each one's weights fitted alone
+    between_std: np.ndarray   # several records: the sample std of their own weights (NaN for one record)
+
+    @property
+    def heterogeneous(self) -> bool:
+        """The records' own weights differ by more than three times their pooled standard errors: the weights are
+        not the structure's alone (the records disagree on them), and `between_std` is their honest spread."""
+        return bool(np.any(self.between_std > 3 * np.maximum(self.std, 1e-12)))
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"weights": self.weights.tolist(), "std": self.std.tolist(), "explained": self.explained,
+                "explained_mean": self.explained_mean, "records": list(self.records), "stories": self.stories,
+                "own": [w.tolist() for w in self.own], "between_std": [None if not np.isfinite(x) else float(x)
+                                                                        for x in self.between_std],
+                "heterogeneous": self.heterogeneous}
+
+
+def weighted_input(supports: Sequence[np.ndarray], weights: Sequence[float]) -> np.ndarray:
+    """The structure's ground input: the supports' accelerations weighted."""
+    return np.sum([w * np.asarray(a, float) for w, a in zip(weights, supports)], axis=0)
+
+
+def _check(records: Sequence[SupportRecord]) -> int:
+    """The number of supports, or SupportsError naming what is wrong."""
+    if not records:
+        raise SupportsError("no record to fit the supports' weights from")
+    count = {len(r.supports) for r in records}
+    if len(count) > 1:
+        raise SupportsError(f"the records have different numbers of supports ({sorted(count)}): give each the same")
+    n = count.pop()
+    if n < 2:
+        raise SupportsError(f"{n} support: weights are for a structure driven at several supports (ag = [3, 17, 20])")
+    for r in records:
+        sizes = {np.asarray(a).size for a in r.supports} | {np.asarray(v).size for v in r.measured.values()}
+        if len(sizes) > 1:
+            raise SupportsError(f"record {r.name or '?'}: the supports and channels differ in length {sorted(sizes)}")
+        if not r.measured or any(not (c.startswith("a[") and c.endswith("]")) for c in r.measured):
+            raise SupportsError(f"record {r.name or '?'}: the weights are fitted to absolute accelerations a[i], got "
+                                f"{sorted(r.measured)}")
+        for k, a in enumerate(r.supports):
+            if not np.all(np.isfinite(a)) or np.ptp(a) == 0:
+                raise SupportsError(f"record {r.name or '?'}: support {k + 1} is constant or not finite")
+    return n
+
+
+def _levels(measured: dict[str, np.ndarray]) -> list[int]:
+    return [int(c[2:-1]) - 1 for c in measured]
+
+
+def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Sequence[float] | None = None
+                ) -> SupportWeights:
+    """The supports' weights that, with each record's own linear shear model, best reproduce the records; with
+    `weights` given, those held (each record's stories still fitted): what they explain elsewhere."""
+    n_supports = _check(records)
+    m = np.asarray(masses.m, float)
+    n = m.size
+    data = []
+    for r in records:
+        levels = _levels(r.measured)
+        if max(levels) >= n:
+            raise SupportsError(f"record {r.name or '?'}: channel a[{max(levels) + 1}] is above the building's {n} "
+                                "levels")
+        y = np.column_stack([r.measured[c] for c in r.measured])
+        w = 1.0 / np.sqrt(np.mean(y ** 2, axis=0))
+        data.append((r, levels, (y * w).ravel(), w))
+    total = float(sum(np.sum(d[2] ** 2) for d in data))
+
+    def start(r: SupportRecord) -> np.ndarray:
+        mean = GroundMotion(weighted_input(r.supports, np.full(n_supports, 1.0 / n_supports)), r.dt)
+        b = linear_start(masses, [mean], [r.measured]).linear
+        return np.log(np.r_[b.k, b.c])
+
+    q0 = np.concatenate([start(r) for r in records])
+    held = None if weights is None else np.asarray(weights, float)
+    if held is not None and (held.size != n_supports or abs(held.sum() - 1) > 1e-6):
+        raise SupportsError(f"weights {held.tolist()}: one per support ({n_supports}), summing to 1")
+
+    def responses(q: np.ndarray) -> list[tuple[list[np.ndarray], list[np.ndarray]]]:
+        # each record's weighted response to each support alone and its Jacobian in that record's log k, log c
+        out = []
+        for j, (r, levels, _, w) in enumerate(data):
+            k, c = np.exp(q[2 * n * j:2 * n * j + n]), np.exp(q[2 * n * j + n:2 * n * (j + 1)])
+            ys, js = [], []
+            for a in r.supports:
+                yr, jr = linear_response(m, k, c, GroundMotion(a, r.dt), jacobian=True)
+                ys.append((yr[:, levels] * w).ravel())
+                js.append((jr[:, levels, :] * w[None, :, None]).reshape(-1, 2 * n))
+            out.append((ys, js))
+        return out
+
+    def solve(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Residual, Kaufman's Jacobian in q, the weights, the basis in the free weights, and the Jacobian in q
+        with the weights held (for their covariance)."""
+        parts = responses(q)
+        # sum_s w_s Y_s = Y_1 + sum_{s>1} w_s (Y_s - Y_1): the free weights are w_2.., w_1 = 1 - their sum
+        basis = np.concatenate([np.column_stack([ys[s] - ys[0] for s in range(1, n_supports)])
+                                for ys, _ in parts])
+        rhs = np.concatenate([d[2] - ys[0] for d, (ys, _) in zip(data, parts)])
+        free = held[1:] if held is not None else np.linalg.lstsq(basis, rhs, rcond=None)[0]
+        w_all = held.copy() if held is not None else np.r_[1 - free.sum(), free]
+        res = rhs - basis @ free
+        rows = [sum(wt * js[s] for s, wt in enumerate(w_all)) for _, js in parts]
+        jac = np.zeros((res.size, q.size))
+        row = 0
+        for j, block in enumerate(rows):
+            jac[row:row + block.shape[0], 2 * n * j:2 * n * (j + 1)] = -block
+            row += block.shape[0]
+        raw = jac.copy()
+        if held is None:
+            qb, _ = np.linalg.qr(basis)
+            jac -= qb @ (qb.T @ jac)   # projected off the weights' basis (variable projection)
+        return res, jac, w_all, basis, raw
+
+    cache: dict[bytes, tuple] = {}
+
+    def cached(q: np.ndarray) -> tuple:
+        key = q.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = solve(q)
+        return cache[key]
+
+    fit = optimize.least_squares(lambda q: cached(q)[0], q0, jac=lambda q: cached(q)[1], bounds=(q0 - 14, q0 + 7),
+                                 method="trf", max_nfev=EVALUATIONS_PER_RECORD * len(records))
+    res, _, w_all, basis, raw = cached(fit.x)
+    explained = 1.0 - float(res @ res) / total
+    std = np.zeros(n_supports)
+    if held is None:
+        # the full Jacobian (stories and free weights) for the weights' Gauss-Newton covariance
+        full = np.column_stack([raw, -basis])
+        dof = max(res.size - full.shape[1], 1)
+        cov = float(res @ res) / dof * np.linalg.pinv(full.T @ full, rcond=1e-12)
+        free_cov = cov[q0.size:, q0.size:]
+        ones = np.ones(n_supports - 1)
+        std = np.sqrt(np.clip(np.r_[ones @ free_cov @ ones, np.diag(free_cov)], 0, None))
+    mean = explained if held is not None and np.allclose(held, 1.0 / n_supports) else \
+        fit_weights(masses, records, np.full(n_supports, 1.0 / n_supports)).explained
+    stories = [{"k": np.exp(fit.x[2 * n * j:2 * n * j + n]).tolist(),
+                "c": np.exp(fit.x[2 * n * j + n:2 * n * (j + 1)]).tolist()} for j in range(len(records))]
+    own = [fit_weights(masses, [r]).weights for r in records] if held is None and len(records) > 1 else [w_all]
+    between = np.std(own, axis=0, ddof=1) if len(own) > 1 else np.full(n_supports, np.nan)
+    return SupportWeights(w_all, std, explained, mean, [r.name for r in records], stories, own, between)
+
+
+def station_lines(channels: Sequence[int], weights: SupportWeights) -> str:
+    """The station file's `ag` line with the fitted weights."""
+    if len(channels) != weights.weights.size:
+        raise SupportsError(f"{len(channels)} channels for {weights.weights.size} weights")
+    # rounded to 4 decimals, the last support takes the rest so that they sum to 1 exactly as written
+    w = [round(float(x), 4) for x in weights.weights[:-1]]
+    w.append(round(1.0 - sum(w), 4))
+    entries = ", ".join(f"{{ channel = {c}, weight = {x:g} }}" for c, x in zip(channels, w))
+    return f"ag = [{entries}]"
+
+
+__all__ = ["SupportRecord", "SupportWeights", "SupportsError", "fit_weights", "station_lines", "weighted_input"]
