@@ -91,15 +91,31 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
         if result.converged and (result.fit_test.verdict == "model error" or screening.outlier_channel(result)):
             result, fit, screen = _diagnosed(problem, fit, result, screen, inner, model)
         skill = screening.pooled_skill(fit, result)
-        if result.converged and skill < 0:
-            # worse than the floors following the ground, which a stiff enough structure does: not the best fit (and
-            # no test of the data: a poor start's fit says nothing of them)
-            screen = replace(screen, notes=screen.notes + [
-                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}): a better fit exists, "
-                "start elsewhere"])
-            result = replace(result, status=Status.LOCAL_MINIMUM)
-        if screen.refused is None and result.converged and skill < screening.SKILL_NULL:
+        explained = float(np.mean([c.explained for c in result.model_error.channels])) \
+            if result.model_error.channels else 0.0
+        if screen.refused is None and result.converged and skill < screening.SKILL_NULL and \
+                (skill >= 0 or explained >= 0):
+            # first whether the input explains the data at all: noise for a response, or another event's, fits a
+            # shifted input as well, and is refused as such rather than sent to look for a better start. A fit worse
+            # than no response at all is a poor start's, and says nothing of the data: it is sent to start elsewhere
             screen = _null(fit, result, screen, inner, model)
+        unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 else None
+        if screen.refused is None and unrelated is not None:
+            # worse than the ground's motion, and most channels related to the input by no test: not a response
+            k, names = unrelated
+            where = f"record {k + 1}: " if len(fit.experiments) > 1 else ""
+            screen = replace(screen, refused=(
+                f"{where}{', '.join(names)} ({len(names)} of {len(screen.coherence[k]['channels'])} channels) are "
+                f"related to the input by no test, and the fit explains less than the ground's motion would (skill "
+                f"{skill:.2f}): they are not this ground motion's response (noise, dead sensors, or another event's "
+                "record)"))
+        if screen.refused is None and result.converged and skill < 0:
+            # worse than the floors following the ground, which a stiff enough structure does: not the best fit
+            screen = replace(screen, notes=screen.notes + [
+                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}: the ground's motion, at "
+                "its best gain, explains more): a better fit exists, start elsewhere; or the floors follow more "
+                "than this input (a structure driven at several supports)"])
+            result = replace(result, status=Status.LOCAL_MINIMUM)
         if screen.refused is not None:
             return refuse(screen)
         screen = replace(screen, skill=screening.skills(fit, result))

@@ -153,6 +153,38 @@ def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str)
     return None
 
 
+def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[int, str] | None:
+    """The first record every channel of which reads reversed against the model, or reversed and late: one cause
+    for all (the ground channel's polarity: every response of a linear structure to -ag is reversed; or the record's
+    clock off by about half the first period, where a lag and a reversal look alike) rather than as many faulty
+    sensors; and why its data are refused. None where no record's channels all do."""
+    period = first_period(problem)
+    for k, e in enumerate(problem.experiments):
+        mine = [f for r, f in found if r == k and f.kind in ("sign", "clock")]
+        if len(e.channels) < 2 or {f.channel for f in mine} != set(e.channels) or \
+                not any(f.kind == "sign" for f in mine):
+            continue
+        lags = [f.value for f in mine if f.kind == "clock"]
+        seen = f"{len(mine) - len(lags)} reversed" + (f", {len(lags)} off by {abs(float(np.median(lags))):.3g} s" if
+                                                      lags else "")
+        return k, (f"{_where(problem, k)}every channel disagrees with the model as one ({seen}): the ground channel's "
+                   f"polarity (a response to -ag is reversed on every floor), or the record's clock off by about half "
+                   f"the first period ({period / 2:.3g} s of {period:.3g} s, where a lag and a reversal look alike); "
+                   "not as many faulty sensors")
+    return None
+
+
+def unrelated_majority(problem: Problem, screen: Screening) -> tuple[int, list[str]] | None:
+    """The first record most of whose channels the relation tests before the fit found related to its input by no
+    test (while one or more were, by chance or not), with those channels; None where no record's are."""
+    for k, check in enumerate(screen.coherence):
+        related = {c: v["related"] for c, v in check.get("channels", {}).items()}
+        unrelated = [c for c, r in related.items() if not r]
+        if len(related) > 1 and 2 * len(unrelated) > len(related):
+            return k, unrelated
+    return None
+
+
 #: the comparisons made against an engineer's start, before any fit: faults that a model 30 % off cannot mimic
 AGAINST_START = ("units", "sign", "swapped", "clock")
 
@@ -181,6 +213,8 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
     # units or a clock shared by every channel say why, over no relation found (a late record has none)
     clock = shared_clock(problem, found, "the model")
     refused = clock[1] if clock else refused
+    common = reversed_record(problem, found)
+    refused = common[1] if common else refused
     for k, e in enumerate(problem.experiments):
         units = [f for r, f in found if r == k and f.kind == "units"]
         if len(e.channels) > 1 and len(units) == len(e.channels) and \

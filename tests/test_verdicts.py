@@ -114,6 +114,50 @@ def test_a_dead_channel_is_left_out_and_a_late_clock_refused_with_its_lag(clean)
     assert clocks and all(f.value == pytest.approx(1.0, abs=2 * record.dt) for f in clocks), r.reason
 
 
+def test_every_response_reversed_is_one_cause_not_as_many_faulty_sensors(clean):
+    """The ground channel's polarity reversed (or the clock off by half a period) reads as every floor reversed: one
+    cause is named, not three sensors."""
+    truth, record, data = clean
+    r = fit(truth, record, {c: -v for c, v in noisy(data, 11).items()})
+    assert r.status == Status.INCONSISTENT and exit_code(r) == 4
+    assert "ground channel's polarity" in r.reason and "record's clock" in r.reason and "3 reversed" in r.reason
+    assert {f.channel for _, f in r.screening.faults if f.kind == "sign"} == set(CHANNELS)
+
+
+def test_noise_that_one_channel_passes_by_chance_is_refused_by_the_shifted_input():
+    """The paper's building, 4 s, every floor replaced by white noise: at the screening's hint level one channel of
+    five passes a relation test by chance, so the data are fitted; the fit explains nothing beyond the ground's
+    motion, and the shifted-input null, run before any advice to start elsewhere, refuses them."""
+    from hysid.demo import initial_guess
+    truth, record = Building.paper(5), el_centro(4.0)
+    with Simulator(5) as sim:
+        response = sim.run(truth, record)
+    rng = np.random.default_rng(0)
+    fake = {f"a[{i}]": np.std(response[f"a[{i}]"]) * rng.standard_normal(record.ag.size) for i in range(1, 6)}
+    start = initial_guess(truth, np.random.default_rng(2))
+    r = identify(Problem.create(start, record, fake, default_parameters(start), prior=0.3), Options(workers=2))
+    assert r.screening.coherence[0]["consistent"], r.screening.coherence  # the path: some channel passed
+    assert r.status == Status.INCONSISTENT and "shifted by half the record" in r.reason, r.reason
+
+
+def test_noise_that_the_model_cannot_follow_is_refused_naming_the_unrelated_channels(clean):
+    """White noise for the 3-level building's floors (bench/verdicts.py's case A, seed 0), the start 20 % off: one
+    channel of three passes a relation test by chance, the fit explains less than no response at all (the shifted
+    input cannot judge a fit that poor), and the two channels related by no test are named."""
+    truth, record, data = clean
+    rng = np.random.default_rng(0)
+    noisy(data, 0)  # the bench's draws for its good case come first
+    for v in data.values():
+        rng.standard_normal(v.size)
+    fake = {c: float(np.sqrt(np.mean(v ** 2))) * rng.standard_normal(v.size) for c, v in data.items()}
+    values = truth.parameters()
+    start = truth.with_values({n: values[n] * (1.2 if j % 2 == 0 else 0.85)
+                               for j, n in enumerate(default_parameters(truth))})
+    r = fit(truth, record, fake, start)
+    assert r.status == Status.INCONSISTENT and exit_code(r) == 4, r.reason
+    assert "a[1], a[3] (2 of 3 channels) are related to the input by no test" in r.reason, r.reason
+
+
 def test_a_model_with_levels_the_data_do_not_have_is_flagged(clean):
     truth, record, data = clean
     five = Building(**{k: np.concatenate([getattr(truth, k), getattr(truth, k)[-1:].repeat(2)])
