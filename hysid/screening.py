@@ -156,8 +156,8 @@ def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str)
 def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[int, str] | None:
     """The first record every channel of which reads reversed against the model, or reversed and late: one cause
     for all (the ground channel's polarity: every response of a linear structure to -ag is reversed; or the record's
-    clock off by about half the first period, where a lag and a reversal look alike) rather than as many faulty
-    sensors; and why its data are refused. None where no record's channels all do."""
+    clock, a lag of an odd number of half periods looking like a reversal) rather than as many faulty sensors; and
+    why its data are refused. None where no record's channels all do."""
     period = first_period(problem)
     for k, e in enumerate(problem.experiments):
         mine = [f for r, f in found if r == k and f.kind in ("sign", "clock")]
@@ -168,8 +168,8 @@ def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[i
         seen = f"{len(mine) - len(lags)} reversed" + (f", {len(lags)} off by {abs(float(np.median(lags))):.3g} s" if
                                                       lags else "")
         return k, (f"{_where(problem, k)}every channel disagrees with the model as one ({seen}): the ground channel's "
-                   f"polarity (a response to -ag is reversed on every floor), or the record's clock off by about half "
-                   f"the first period ({period / 2:.3g} s of {period:.3g} s, where a lag and a reversal look alike); "
+                   "polarity (a response to -ag is reversed on every floor), or the record's clock (a lag of an odd "
+                   f"number of half periods of the motion looks like a reversal; the first period is {period:.3g} s); "
                    "not as many faulty sensors")
     return None
 
