@@ -5,10 +5,11 @@ The six events of tests/data/cesmd/CE89324, each the 20 s around the girder's pe
 window), supports = channels 3 (base of the centre bent), 17 and 20 (the abutments' ground), response = channel 7
 (the girder at the centre bent), unit mass:
 - in sample: the weights fitted to all six (each event its own linear stories), and to each event alone;
-- across events (the issue's test): each event's weights learnt from the other five, then on the held-out event
-  its own linear stories fitted (closed form) with those weights held, against the mean and the bent's base alone;
-  and the Bouc-Wen fit of the held-out event through the FMU (bench/real_records.py's `fit`) with the learnt
-  weights against the mean: the share of the girder's signal explained.
+- across events (the issue's test): each event's weights learnt from the other five (pooled, and as the line of
+  their own weights in log PGA taken at the held-out event's amplitude: hysid.supports.amplitude_weights), then on
+  the held-out event its own linear stories fitted (closed form) with those weights held, against the mean and the
+  bent's base alone; and the Bouc-Wen fit of the held-out event through the FMU (bench/real_records.py's `fit`)
+  with each set of weights against the mean: the share of the girder's signal explained.
 
 usage: python bench/supports.py [--json out.json]
 """
@@ -32,7 +33,7 @@ from real_records import ABUTMENT_GROUNDS, BOUC_WEN, GIRDER, GROUND, fit  # noqa
 from hysid import GroundMotion  # noqa: E402
 from hysid.building import Masses  # noqa: E402
 from hysid.strongmotion import read_event  # noqa: E402
-from hysid.supports import SupportRecord, fit_weights, weighted_input  # noqa: E402
+from hysid.supports import SupportRecord, amplitude_weights, fit_weights, peak_input, weighted_input  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "cesmd" / "CE89324"
 SUPPORTS = (GROUND, *ABUTMENT_GROUNDS)
@@ -69,31 +70,37 @@ def main() -> int:
     for h, held in enumerate(events):
         others = [e for j, e in enumerate(events) if j != h]
         learnt = fit_weights(UNIT, others).weights
+        by_amplitude = amplitude_weights(UNIT, others).at(peak_input(held))
         own = fit_weights(UNIT, [held])
         row = {"event": held.name, "learnt": learnt.tolist(), "own": own.weights.tolist(),
-               "own_explained": own.explained,
+               "by_amplitude": by_amplitude.tolist(), "own_explained": own.explained,
                "learnt_explained": fit_weights(UNIT, [held], learnt).explained,
+               "amplitude_explained": fit_weights(UNIT, [held], by_amplitude).explained,
                "mean_explained": fit_weights(UNIT, [held], mean).explained,
                "bent_explained": fit_weights(UNIT, [held], bent).explained}
-        for label, w in (("learnt", learnt), ("mean", mean)):
+        for label, w in (("learnt", learnt), ("amplitude", by_amplitude), ("mean", mean)):
             record = GroundMotion(weighted_input(held.supports, w), held.dt, held.name)
             res = fit(record, held.measured, BOUC_WEN)
             row[f"bouc_wen_{label}"] = {"status": res["status"], "explained": res["explained"], "f0_hz": res["f0_hz"]}
         rows.append(row)
-        print(f"{held.name:34s} learnt from the others {np.round(learnt, 3).tolist()}, its own "
-              f"{np.round(own.weights, 3).tolist()}; linear: learnt {100 * row['learnt_explained']:.1f} %, mean "
+        print(f"{held.name:34s} learnt from the others {np.round(learnt, 3).tolist()}, at its amplitude "
+              f"{np.round(by_amplitude, 3).tolist()}, its own {np.round(own.weights, 3).tolist()}; linear: learnt "
+              f"{100 * row['learnt_explained']:.1f} %, by amplitude {100 * row['amplitude_explained']:.1f} %, mean "
               f"{100 * row['mean_explained']:.1f} %, bent {100 * row['bent_explained']:.1f} %, own "
-              f"{100 * row['own_explained']:.1f} %; Bouc-Wen: learnt {100 * row['bouc_wen_learnt']['explained']:.1f} % "
-              f"({row['bouc_wen_learnt']['status']}), mean {100 * row['bouc_wen_mean']['explained']:.1f} % "
+              f"{100 * row['own_explained']:.1f} %; Bouc-Wen: learnt {100 * row['bouc_wen_learnt']['explained']:.1f} %"
+              f", by amplitude {100 * row['bouc_wen_amplitude']['explained']:.1f} % "
+              f"({row['bouc_wen_amplitude']['status']}), mean {100 * row['bouc_wen_mean']['explained']:.1f} % "
               f"({row['bouc_wen_mean']['status']})", flush=True)
     out["held_out"] = rows
-    better = sum(r["learnt_explained"] > r["mean_explained"] for r in rows)
-    better_bw = sum(r["bouc_wen_learnt"]["explained"] > r["bouc_wen_mean"]["explained"] for r in rows)
-    print(f"held out: the learnt weights explain more than the mean in {better} of {len(rows)} events (linear), "
-          f"{better_bw} of {len(rows)} (Bouc-Wen); medians {100 * np.median([r['learnt_explained'] for r in rows]):.1f}"
-          f" against {100 * np.median([r['mean_explained'] for r in rows]):.1f} % (linear), "
-          f"{100 * np.median([r['bouc_wen_learnt']['explained'] for r in rows]):.1f} against "
-          f"{100 * np.median([r['bouc_wen_mean']['explained'] for r in rows]):.1f} % (Bouc-Wen)")
+    for label, key in (("the learnt weights", "learnt"), ("the weights at the event's amplitude", "amplitude")):
+        better = sum(r[f"{key}_explained"] > r["mean_explained"] for r in rows)
+        better_bw = sum(r[f"bouc_wen_{key}"]["explained"] > r["bouc_wen_mean"]["explained"] for r in rows)
+        print(f"held out: {label} explain more than the mean in {better} of {len(rows)} events (linear), "
+              f"{better_bw} of {len(rows)} (Bouc-Wen); medians "
+              f"{100 * np.median([r[f'{key}_explained'] for r in rows]):.1f} against "
+              f"{100 * np.median([r['mean_explained'] for r in rows]):.1f} % (linear), "
+              f"{100 * np.median([r[f'bouc_wen_{key}']['explained'] for r in rows]):.1f} against "
+              f"{100 * np.median([r['bouc_wen_mean']['explained'] for r in rows]):.1f} % (Bouc-Wen)")
     print(f"bench: {time.perf_counter() - t0:.1f} s")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

@@ -304,8 +304,16 @@ def cmd_modal(args: argparse.Namespace) -> int:
 
 def cmd_supports(args: argparse.Namespace) -> int:
     from hysid.building import Masses, read_building_file
+    from hysid.records import G
     from hysid.station import Station, read_event_input
-    from hysid.supports import SupportRecord, SupportsError, fit_weights, station_lines
+    from hysid.supports import (
+        SupportRecord,
+        SupportsError,
+        amplitude_weights,
+        fit_weights,
+        peak_input,
+        station_lines,
+    )
     station = Station.from_toml(args.station)
     grounds = [station.ground, *station.ground_also]
     if len(grounds) < 2:
@@ -331,7 +339,25 @@ def cmd_supports(args: argparse.Namespace) -> int:
               + (": the records disagree on the weights beyond their errors (they are not the structure's alone)"
                  if found.heterogeneous else ""))
     print(f"station file: {station_lines(channels, found)}")
-    Path(args.out).write_text(json.dumps({"channels": channels, **found.to_dict()}, indent=2) + "\n")
+    out = {"channels": channels, **found.to_dict()}
+    if args.predict:
+        # the weights of another event from its amplitude: their line in log PGA over the events measured
+        event = read_event_input(args.predict, station, True, print_note)
+        target = SupportRecord(list(event.supports.values()), event.record.dt, event.measured, Path(args.predict).name)
+        line = amplitude_weights(masses, records)
+        pga = peak_input(target)
+        weights = line.at(pga)
+        print("per e-fold of the peak input (the supports' mean), the weights change by "
+              + ", ".join(f"{x:+.3f}" for x in line.slope) + f" (from {len(records)} records, "
+              f"{line.pga.min() / G:.3g}-{line.pga.max() / G:.3g} g)")
+        outside = not line.pga.min() <= pga <= line.pga.max()
+        beyond = ", outside the records' range: extrapolated" if outside else ""
+        listed = ", ".join(f"{x:.3f}" for x in weights)
+        print(f"{target.name} (peak input {pga / G:.3g} g{beyond}): weights {listed}")
+        print(f"station file for it: {station_lines(channels, weights)}")
+        out["amplitude"] = dict(line.to_dict(), predicted=target.name, predicted_pga=pga,
+                                predicted_weights=weights.tolist(), outside=outside)
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0
 
@@ -463,6 +489,8 @@ def parser() -> argparse.ArgumentParser:
     su.add_argument("--station", required=True, help="station file whose ag lists the supports' channels")
     su.add_argument("--building", help="building TOML (its masses; default one level of unit mass)")
     su.add_argument("--out", default="supports.json", help="weights JSON (default supports.json)")
+    su.add_argument("--predict", help="an event folder not fitted: its weights from its amplitude (the line of the "
+                                      "measured events' own weights in log PGA; at least 3 events)")
     su.set_defaults(func=cmd_supports)
 
     from hysid_service.cli import add_commands

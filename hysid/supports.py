@@ -14,6 +14,7 @@ weights learnt from five events explained the sixth no better than the mean: `be
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -198,15 +199,71 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
     return SupportWeights(w_all, std, explained, mean, [r.name for r in records], stories, own, between)
 
 
-def station_lines(channels: Sequence[int], weights: SupportWeights) -> str:
-    """The station file's `ag` line with the fitted weights."""
-    if len(channels) != weights.weights.size:
-        raise SupportsError(f"{len(channels)} channels for {weights.weights.size} weights")
+#: the least number of records the weights' amplitude dependence is fitted from (an intercept and a slope)
+AMPLITUDE_RECORDS = 3
+
+
+@dataclass(frozen=True)
+class AmplitudeWeights:
+    """The supports' weights as each record's own, and their straight line in the log of the record's peak input
+    (the supports' mean's peak |ag|): the weights of a record of another amplitude, which the supports' stiffness
+    shares follow where their soil softens with the shaking (a linear multi-support model's weights are its
+    supports' stiffness shares: docs/real-records.md)."""
+
+    records: list[str]
+    pga: np.ndarray           # [m/s2] each record's peak of the supports' mean
+    own: np.ndarray           # (records, supports) each record's weights fitted alone
+    reference: float          # the records' mean log PGA (ln m/s2): the intercept's amplitude
+    intercept: np.ndarray     # (supports,) the weights at the reference amplitude
+    slope: np.ndarray         # (supports,) their change per e-fold of PGA (the slopes sum to 0)
+
+    def at(self, pga: float) -> np.ndarray:
+        """The weights of a record whose supports' mean peaks at `pga` [m/s2] (they sum to 1)."""
+        if not (np.isfinite(pga) and pga > 0):
+            raise SupportsError(f"the peak input must be a positive acceleration in m/s2, not {pga!r}")
+        return self.intercept + self.slope * (math.log(pga) - self.reference)
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"records": list(self.records), "pga": self.pga.tolist(), "own": self.own.tolist(),
+                "reference_log_pga": self.reference, "intercept": self.intercept.tolist(),
+                "slope": self.slope.tolist()}
+
+
+def peak_input(record: SupportRecord) -> float:
+    """The peak |ag| [m/s2] of the supports' mean: the record's amplitude, whatever the weights."""
+    return float(np.max(np.abs(np.mean([np.asarray(a, float) for a in record.supports], axis=0))))
+
+
+def amplitude_weights(masses: Masses, records: Sequence[SupportRecord]) -> AmplitudeWeights:
+    """Each record's own weights and their least-squares line in log PGA (each weight alike: the predictions sum to
+    1, as every record's weights do); at least AMPLITUDE_RECORDS records, of different amplitudes."""
+    if len(records) < AMPLITUDE_RECORDS:
+        raise SupportsError(f"{len(records)} record(s): the weights' dependence on the amplitude needs at least "
+                            f"{AMPLITUDE_RECORDS}")
+    _check(records)
+    pga = np.array([peak_input(r) for r in records])
+    x = np.log(pga)
+    if np.ptp(x) < 1e-6:
+        raise SupportsError("the records share one amplitude: no dependence on it can be fitted")
+    own = np.array([fit_weights(masses, [r]).weights for r in records])
+    reference = float(x.mean())
+    design = np.column_stack([np.ones_like(x), x - reference])
+    coef = np.linalg.lstsq(design, own, rcond=None)[0]
+    return AmplitudeWeights([r.name for r in records], pga, own, reference, coef[0], coef[1])
+
+
+def station_lines(channels: Sequence[int], weights: SupportWeights | np.ndarray) -> str:
+    """The station file's `ag` line with the fitted (or given) weights."""
+    values = weights.weights if isinstance(weights, SupportWeights) else np.asarray(weights, float)
+    if len(channels) != values.size:
+        raise SupportsError(f"{len(channels)} channels for {values.size} weights")
     # rounded to 4 decimals, the last support takes the rest so that they sum to 1 exactly as written
-    w = [round(float(x), 4) for x in weights.weights[:-1]]
+    w = [round(float(x), 4) for x in values[:-1]]
     w.append(round(1.0 - sum(w), 4))
     entries = ", ".join(f"{{ channel = {c}, weight = {x:g} }}" for c, x in zip(channels, w))
     return f"ag = [{entries}]"
 
 
-__all__ = ["SupportRecord", "SupportWeights", "SupportsError", "fit_weights", "station_lines", "weighted_input"]
+__all__ = ["AmplitudeWeights", "SupportRecord", "SupportWeights", "SupportsError", "amplitude_weights", "fit_weights",
+           "peak_input", "station_lines", "weighted_input"]

@@ -17,7 +17,15 @@ from hysid.records import GroundMotion
 from hysid.start import linear_response
 from hysid.station import Station, read_event_record
 from hysid.strongmotion import StrongMotionError, read_v2
-from hysid.supports import SupportRecord, SupportsError, fit_weights, station_lines, weighted_input
+from hysid.supports import (
+    SupportRecord,
+    SupportsError,
+    amplitude_weights,
+    fit_weights,
+    peak_input,
+    station_lines,
+    weighted_input,
+)
 from hysid.synthetic import kanai_tajimi
 
 DATA = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
@@ -25,12 +33,12 @@ MAIN_SHOCK = DATA / "1992-04-25_petrolia"
 UNIT = Masses(np.array([1.0]))
 
 
-def _records(weights_of, seeds=(0, 1, 2)) -> list[SupportRecord]:
-    """Three records of a one-level structure (3, 2.5, 3.3 Hz) driven by a mixture of three supports (two of
-    them correlated, as a bridge's are), its response from the closed form with 5 % noise."""
+def _records(weights_of, seeds=(0, 1, 2), pga_of=lambda e: 0.2) -> list[SupportRecord]:
+    """Records of a one-level structure (3, 2.5, 3.3, 2.8 Hz) driven by a mixture of three supports (two of them
+    correlated, as a bridge's are), its response from the closed form with 5 % noise."""
     out = []
-    for e, (f, z) in zip(seeds, [(3.0, 0.05), (2.5, 0.08), (3.3, 0.04)]):
-        sup = [kanai_tajimi(20.0, 0.01, np.random.default_rng(10 * e + s), pga_g=0.2).ag for s in range(3)]
+    for e, (f, z) in zip(seeds, [(3.0, 0.05), (2.5, 0.08), (3.3, 0.04), (2.8, 0.06)]):
+        sup = [kanai_tajimi(20.0, 0.01, np.random.default_rng(10 * e + s), pga_g=pga_of(e)).ag for s in range(3)]
         sup[1] = 0.7 * sup[0] + 0.3 * sup[1]
         w0 = 2 * np.pi * f
         ag = weighted_input(sup, weights_of(e))
@@ -125,3 +133,43 @@ def test_station_lines_round_to_weights_that_sum_to_one():
     line = station_lines([3, 17, 20], found)
     weights = [float(x.split("weight = ")[1].rstrip(" }]")) for x in line.split("},")]
     assert sum(weights) == pytest.approx(1.0, abs=1e-12) and line.startswith("ag = [{ channel = 3, weight = ")
+
+
+def test_weights_that_move_with_the_amplitude_are_followed():
+    """Four records of 0.05-0.4 g whose bent's weight falls by 0.1 per e-fold of the shaking: the line of their own
+    weights gives each slope within 0.02, and a record left out its weights at its amplitude within 0.03."""
+    pga = {0: 0.05, 1: 0.1, 2: 0.2, 3: 0.4}
+
+    def truth(e):
+        shift = -0.1 * np.log(pga[e] / 0.1)
+        return np.array([0.5 + shift, 0.3 - 0.6 * shift, 0.2 - 0.4 * shift])
+    records = _records(truth, seeds=(0, 1, 2, 3), pga_of=lambda e: pga[e])
+    line = amplitude_weights(UNIT, records)
+    assert line.slope.sum() == pytest.approx(0.0, abs=1e-12) and line.at(1.0).sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(line.slope, [-0.1, 0.06, 0.04], atol=0.02)
+    for e, own in enumerate(line.own):
+        np.testing.assert_allclose(own, truth(e), atol=0.02)
+    held = amplitude_weights(UNIT, records[:3]).at(peak_input(records[3]))
+    np.testing.assert_allclose(held, truth(3), atol=0.03)
+    with pytest.raises(SupportsError, match="at least 3"):
+        amplitude_weights(UNIT, records[:2])
+    with pytest.raises(SupportsError, match="positive acceleration"):
+        line.at(0.0)
+    same = _records(truth, seeds=(0, 1, 2))
+    with pytest.raises(SupportsError, match="one amplitude"):
+        amplitude_weights(UNIT, [same[0], same[0], same[0]])
+
+
+def test_the_command_predicts_an_events_weights_from_its_amplitude(tmp_path, capsys):
+    (tmp_path / "s.toml").write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
+    fitted = ["1992-04-25_petrolia", "1992-04-26_petrolia_aftershock2", "2016-12-05_petrolia"]
+    code = main(["supports", "--station", str(tmp_path / "s.toml"), "--out", str(tmp_path / "w.json"),
+                 "--predict", str(DATA / "2022-12-20_ferndale")] + [a for e in fitted for a in ("--measured",
+                                                                                                 str(DATA / e))])
+    out = capsys.readouterr().out
+    assert code == 0 and "2022-12-20_ferndale (peak input" in out, out
+    saved = json.loads((tmp_path / "w.json").read_text())["amplitude"]
+    assert saved["predicted"] == "2022-12-20_ferndale" and sum(saved["predicted_weights"]) == pytest.approx(1.0)
+    assert len(saved["own"]) == 3 and sum(saved["slope"]) == pytest.approx(0.0, abs=1e-9)
+    line = next(x for x in out.splitlines() if x.startswith("station file for it: "))
+    assert line.count("weight = ") == 3
