@@ -99,13 +99,16 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             # shifted input as well, and is refused as such rather than sent to look for a better start. A fit worse
             # than no response at all is a poor start's, and says nothing of the data: it is sent to start elsewhere
             screen = _null(fit, result, screen, inner, model)
-        unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 else None
+        # the shifted-input null, where it ran and the input beat it, says the data are this input's response: the
+        # relation tests' hints do not overrule it
+        unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 and \
+            (screen.null is None or not screen.null["passed"]) else None
         if screen.refused is None and unrelated is not None:
             # worse than the ground's motion, and most channels related to the input by no test: not a response
             k, names = unrelated
             where = f"record {k + 1}: " if len(fit.experiments) > 1 else ""
             screen = replace(screen, refused=(
-                f"{where}{', '.join(names)} ({len(names)} of {len(screen.coherence[k]['channels'])} channels) are "
+                f"{where}{', '.join(names)} ({len(names)} of {len(fit.experiments[k].channels)} channels) are "
                 f"related to the input by no test, and the fit explains less than the ground's motion would (skill "
                 f"{skill:.2f}): they are not this ground motion's response (noise, dead sensors, or another event's "
                 "record)"))

@@ -55,9 +55,11 @@ of the subspace's) and log damping alone. The subspace step is consistent but no
 paper building's first-mode damping (0.105 %) spread by 6.8 % over 16 noise seeds from the subspace, 1.2 % refined,
 against a Cramer-Rao bound of 1.1 % (tests/test_modal.py). The refined values replace the orders' means (the
 spreads stay the orders'), the shapes are the residues' real shapes, and `explained` is the share of the record
-the modes reproduce; where that is below REFINE_EXPLAINED, or the search ends on a bound, the subspace estimates
-are kept and a note says why (residues fitted beside dynamics the modes found do not hold absorb them: a yielding
-building's shapes).
+below fmax that the modes reproduce (noise above the band, which no mode explains, does not count: the paper
+building at 50 % noise still explains 92 % there); where that is below REFINE_EXPLAINED, or the search ends on a
+bound, the subspace estimates are kept and a note says why (residues fitted beside dynamics the modes found do
+not hold absorb them: a yielding building's shapes). The phi functions of the recursion go by their series where
+|lambda h| is small (SERIES_BELOW), where the closed forms cancel.
 
 Moving windows (the first mode through the record): windows of WINDOW_PERIODS periods of the record's first mode
 (at least MIN_WINDOW s; a fifth of the record where it has no mode), step half a window, each identified on its
@@ -75,9 +77,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import signal
 from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
+
+from hysid.leastsq import least_squares
 
 #: stable between consecutive orders: relative frequency change below this
 FREQUENCY_TOLERANCE = 0.01
@@ -136,10 +140,13 @@ MIN_ORDER = 8
 #: least REFINE_MIN_DAMPING (and at most max_damping), at most REFINE_EVALUATIONS evaluations of the fit
 REFINE_FREQUENCY = 1.1
 REFINE_MIN_DAMPING = 1e-5
+REFINE_MAX_DAMPING = 0.99   # the damped frequency sqrt(1 - zeta^2) vanishes at critical damping
 REFINE_EVALUATIONS = 50
 #: the refinement stands only where the modes found explain at least this share of the record: residues fitted
 #: beside unmodelled dynamics absorb them (a yielding 3-level building's one mode: MPC 0.95, a shape 12 % off)
 REFINE_EXPLAINED = 0.9
+#: mode_responses' phi functions by their series where |lambda h| is below this
+SERIES_BELOW = 1e-2
 
 
 class ModalError(ValueError):
@@ -201,7 +208,7 @@ class ModalEstimate:
     window: float = math.nan  # [s] the moving windows' length (NaN without windows)
     notes: list[str] = field(default_factory=list)
     refined: bool = False     # the modes' values from the output-error fit of the whole record (else the orders' mean)
-    explained: float = math.nan  # the share of the record (its channels weighted alike) that the modes found explain
+    explained: float = math.nan  # the share of the record below fmax (channels weighted alike) the modes found explain
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -370,6 +377,13 @@ def _real_shapes(phi: np.ndarray) -> np.ndarray:
     return real / np.where(peak == 0, 1.0, peak)
 
 
+def _mpc(phi: np.ndarray) -> np.ndarray:
+    """The modal phase collinearity of each complex shape (columns): |sum phi^2|^2 / (sum |phi|^2)^2, 1 for a real
+    shape (Pappa et al. 1993)."""
+    power = np.sum(np.abs(phi) ** 2, axis=0)
+    return np.abs(np.sum(phi * phi, axis=0)) ** 2 / np.maximum(power ** 2, np.finfo(float).tiny)
+
+
 def _mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """MAC of every column of a against every column of b (complex shapes)."""
     num = np.abs(a.conj().T @ b) ** 2
@@ -404,9 +418,7 @@ def _orders_poles(vectors: np.ndarray, values: np.ndarray, orders: list[int], r:
         keep = np.isfinite(lam) & (lam.imag > 0)
         lam, phi = lam[keep], (gamma[:r, :n] @ v[:, keep]) * scale[:, None]
         magnitude = np.abs(lam)
-        power = np.sum(np.abs(phi) ** 2, axis=0)
-        mpc = np.abs(np.sum(phi * phi, axis=0)) ** 2 / np.maximum(power ** 2, np.finfo(float).tiny)
-        result[n] = _Poles(magnitude / (2 * np.pi), -lam.real / magnitude, phi, mpc)
+        result[n] = _Poles(magnitude / (2 * np.pi), -lam.real / magnitude, phi, _mpc(phi))
     return result
 
 
@@ -507,14 +519,35 @@ def _identify(u: np.ndarray, y: np.ndarray, dt: float, scale: np.ndarray, channe
     return modes, stable, orders, s
 
 
+def _phi(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """phi1 = (e^z - 1)/z, phi2 = (e^z - 1 - z)/z^2 and their derivatives in z, by series where |z| is small (the
+    closed forms cancel there: at z = -1e-7 the derivative of phi2 lost every digit)."""
+    small = np.abs(z) < SERIES_BELOW
+    zs = np.where(small, 0.0, z)
+    zs = np.where(zs == 0, 1.0, zs)   # only the series is used where z is small
+    em1 = np.expm1(zs)
+    p1, p2 = em1 / zs, (em1 - zs) / zs ** 2
+    d1 = (zs * (em1 + 1) - em1) / zs ** 2
+    d2 = (zs * em1 - 2 * (em1 - zs)) / zs ** 3
+    # the series to z^4: their error below 1e-12 relative at |z| < SERIES_BELOW
+    p1s = 1 + z / 2 + z ** 2 / 6 + z ** 3 / 24 + z ** 4 / 120
+    p2s = 0.5 + z / 6 + z ** 2 / 24 + z ** 3 / 120 + z ** 4 / 720
+    d1s = 0.5 + z / 3 + z ** 2 / 8 + z ** 3 / 30 + z ** 4 / 144
+    d2s = 1 / 6 + z / 12 + z ** 2 / 40 + z ** 3 / 180 + z ** 4 / 1008
+    return (np.where(small, p1s, p1), np.where(small, p2s, p2), np.where(small, d1s, d1), np.where(small, d2s, d2))
+
+
 def mode_responses(lam: np.ndarray, h: float, u: np.ndarray, derivative: bool
-                ) -> tuple[np.ndarray, np.ndarray | None]:
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
     """Each mode's response q' = lam q + u to u sampled every h s (samples, modes): exact for u linear between
     samples (a first-order hold), at rest at the first sample; and, if asked, its derivative in lam, by the same
     recursion differentiated (else None)."""
-    e = np.exp(lam * h)
-    g0 = (e - 1) / lam
-    g1 = -1 / lam + (e - 1) / (lam * lam * h)
+    lam = np.asarray(lam, complex)
+    z = lam * h
+    e = np.exp(z)
+    p1, p2, d1, d2 = _phi(z)
+    g0, g1 = h * p1, h * p2             # (e - 1) / lam and -1 / lam + (e - 1) / (lam^2 h)
+    dg0, dg1 = h * h * d1, h * h * d2   # their derivatives in lam
     du = np.diff(u)
     q = np.zeros((u.size, lam.size), complex)
     dq = np.zeros_like(q) if derivative else None
@@ -522,11 +555,20 @@ def mode_responses(lam: np.ndarray, h: float, u: np.ndarray, derivative: bool
         # q[j] = e q[j-1] + g0 u[j-1] + g1 (u[j] - u[j-1]), q[0] = 0
         q[1:, r] = signal.lfilter([1.0], [1.0, -e[r]], g0[r] * u[:-1] + g1[r] * du)
         if derivative:
-            de = h * e[r]
-            dg0 = (h * e[r] * lam[r] - (e[r] - 1)) / lam[r] ** 2
-            dg1 = (1 + e[r]) / lam[r] ** 2 - 2 * (e[r] - 1) / (lam[r] ** 3 * h)
-            dq[1:, r] = signal.lfilter([1.0], [1.0, -e[r]], de * q[:-1, r] + dg0 * u[:-1] + dg1 * du)
+            dq[1:, r] = signal.lfilter([1.0], [1.0, -e[r]], h * e[r] * q[:-1, r] + dg0[r] * u[:-1] + dg1[r] * du)
     return q, dq
+
+
+def _band_share(res: np.ndarray, y: np.ndarray, setup: _Setup) -> float:
+    """The share of the outputs (samples by row) that a fit with residual `res` explains in the band the modes were
+    sought in (below fmax, a zero-phase Butterworth low-pass): white noise above it, which no mode could explain,
+    does not count against the modes (at 35 % noise the paper building's five modes explained 89 % of the whole
+    band)."""
+    nyquist = 0.5 / setup.raw_dt
+    if setup.fmax < 0.95 * nyquist:
+        sos = signal.butter(8, setup.fmax / nyquist, output="sos")
+        res, y = signal.sosfiltfilt(sos, res, axis=0), signal.sosfiltfilt(sos, y, axis=0)
+    return 1.0 - float(np.sum(res ** 2)) / float(np.sum(y ** 2))
 
 
 def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[Mode], str, float]:
@@ -539,10 +581,9 @@ def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[
     omega0 = np.array([2 * np.pi * m.frequency for m in modes])
     zeta0 = np.array([m.damping for m in modes])
     lower = np.r_[np.log(omega0 / REFINE_FREQUENCY), np.full(k, math.log(REFINE_MIN_DAMPING))]
-    upper = np.r_[np.log(omega0 * REFINE_FREQUENCY), np.full(k, math.log(max_damping))]
+    upper = np.r_[np.log(omega0 * REFINE_FREQUENCY), np.full(k, math.log(min(max_damping, REFINE_MAX_DAMPING)))]
     x0 = np.clip(np.r_[np.log(omega0), np.log(zeta0)], lower + 1e-9, upper - 1e-9)
     extra = np.column_stack([u, np.ones_like(u)])   # the modes out of band (their quasi-static share) and an offset
-    cache: dict[bytes, tuple] = {}
 
     def poles(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         omega, zeta = np.exp(x[:k]), np.exp(x[k:])
@@ -551,32 +592,26 @@ def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[
         return lam, lam, zeta * omega * (-1 - 1j * zeta / root)   # lam, d lam / d log omega, d lam / d log zeta
 
     def solve(x: np.ndarray) -> tuple:
-        key = x.tobytes()
-        if key not in cache:
-            lam, dlw, dlz = poles(x)
-            q, dq = mode_responses(lam, h, u, True)
-            basis = np.column_stack([q.real, -q.imag, extra])
-            qb, _ = np.linalg.qr(basis)
-            coef = np.linalg.lstsq(basis, y, rcond=None)[0]
-            res = y - basis @ coef
-            residue = coef[:k] + 1j * coef[k:2 * k]   # each mode's complex residue at each channel (modes, channels)
-            cols = []
-            for d in (dlw, dlz):
-                for j in range(k):
-                    # Kaufman's variable-projection Jacobian: the basis' derivative on the solved coefficients,
-                    # projected off the basis
-                    v = np.real(np.outer(dq[:, j] * d[j], residue[j]))
-                    cols.append(-(v - qb @ (qb.T @ v)).ravel())
-            cache.clear()
-            cache[key] = (res.ravel(), np.column_stack(cols), residue, lam)
-        return cache[key]
+        lam, dlw, dlz = poles(x)
+        q, dq = mode_responses(lam, h, u, True)
+        basis = np.column_stack([q.real, -q.imag, extra])
+        qb, _ = np.linalg.qr(basis)
+        coef = np.linalg.lstsq(basis, y, rcond=None)[0]
+        res = y - basis @ coef
+        residue = coef[:k] + 1j * coef[k:2 * k]   # each mode's complex residue at each channel (modes, channels)
+        cols = []
+        for d in (dlw, dlz):
+            for j in range(k):
+                # Kaufman's variable-projection Jacobian: the basis' derivative on the solved coefficients,
+                # projected off the basis
+                v = np.real(np.outer(dq[:, j] * d[j], residue[j]))
+                cols.append(-(v - qb @ (qb.T @ v)).ravel())
+        return res.ravel(), np.column_stack(cols), residue, lam
 
-    fit = optimize.least_squares(lambda x: solve(x)[0], x0, jac=lambda x: solve(x)[1], bounds=(lower, upper),
-                                 method="trf", x_scale=1.0, max_nfev=REFINE_EVALUATIONS)
+    fit, (res, _, residue, lam) = least_squares(solve, x0, (lower, upper), REFINE_EVALUATIONS)
     span = upper - lower
     held = np.flatnonzero((fit.x - lower < 1e-6 * span) | (upper - fit.x < 1e-6 * span))
-    res, _, residue, lam = solve(fit.x)
-    explained = 1.0 - float(res @ res) / float(np.sum(y ** 2))
+    explained = _band_share(res.reshape(y.shape), y, setup)
     if explained < REFINE_EXPLAINED:
         return modes, (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} "
                        f"{100 * explained:.0f} % of the record (output-error fit), below {100 * REFINE_EXPLAINED:.0f}"
@@ -587,8 +622,7 @@ def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[
                        f"{fit.message.rstrip('.')}): the subspace estimates are kept"), explained
     shapes = residue.T * setup.outputs.std(0)[:, None]   # (channels, modes) in the outputs' units
     real = _real_shapes(shapes)
-    power = np.sum(np.abs(shapes) ** 2, axis=0)
-    mpc = np.abs(np.sum(shapes * shapes, axis=0)) ** 2 / np.maximum(power ** 2, np.finfo(float).tiny)
+    mpc = _mpc(shapes)
     refined = []
     for j, m in enumerate(modes):
         refined.append(Mode(float(abs(lam[j]) / (2 * np.pi)), float(-lam[j].real / abs(lam[j])),

@@ -168,17 +168,19 @@ def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[i
         seen = f"{len(mine) - len(lags)} reversed" + (f", {len(lags)} off by {abs(float(np.median(lags))):.3g} s" if
                                                       lags else "")
         return k, (f"{_where(problem, k)}every channel disagrees with the model as one ({seen}): the ground channel's "
-                   "polarity (a response to -ag is reversed on every floor), or the record's clock (a lag of an odd "
-                   f"number of half periods of the motion looks like a reversal; the first period is {period:.3g} s); "
-                   "not as many faulty sensors")
+                   "polarity (a response to -ag is reversed on every floor), or the record's clock (a lag of half a "
+                   "period of the motion, or an odd multiple, looks like a reversal; the first period at rest is "
+                   f"{period:.3g} s, a yielding structure's motion slower); not as many faulty sensors")
     return None
 
 
-def unrelated_majority(problem: Problem, screen: Screening) -> tuple[int, list[str]] | None:
-    """The first record most of whose channels the relation tests before the fit found related to its input by no
-    test (while one or more were, by chance or not), with those channels; None where no record's are."""
-    for k, check in enumerate(screen.coherence):
-        related = {c: v["related"] for c, v in check.get("channels", {}).items()}
+def unrelated_majority(fit: Problem, screen: Screening) -> tuple[int, list[str]] | None:
+    """The first record most of whose fitted channels (those of `fit`: a channel left out does not count) the
+    relation tests before the fit found related to its input by no test, with those channels; None where no
+    record's are."""
+    for k, check in enumerate(screen.coherence[:len(fit.experiments)]):
+        kept = set(fit.experiments[k].channels)
+        related = {c: v["related"] for c, v in check.get("channels", {}).items() if c in kept}
         unrelated = [c for c, r in related.items() if not r]
         if len(related) > 1 and 2 * len(unrelated) > len(related):
             return k, unrelated

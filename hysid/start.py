@@ -24,9 +24,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import optimize
+from scipy.linalg import expm
 
 from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
+from hysid.leastsq import least_squares
 from hysid.modal import ModalEstimate, identify_modes, mode_responses
 from hysid.problem import Prior
 from hysid.records import GroundMotion
@@ -48,6 +50,12 @@ MAX_EVALUATIONS = 25
 BETA_FLOOR = 0.1
 #: the exponent of the hysteretic start (the paper's): the yield displacement then fixes beta = gamma
 START_N = 2.0
+#: modal superposition where the state matrix's eigenvectors are conditioned better than this; else the exact
+#: first-order-hold discretization (a story at critical damping has a repeated eigenvalue and no eigenvector basis)
+MODAL_CONDITION = 1e8
+#: the same for the Jacobian in closed form (its error grows as the eigenvalues' gap shrinks: 5e-3 of a column at
+#: 1 - 1e-7 of critical damping); beyond it, central differences of the discretization
+JACOBIAN_CONDITION = 1e3
 
 
 @dataclass(frozen=True)
@@ -73,19 +81,67 @@ class DataStart:
 
 
 # ---------------------------------------------------------------------------------------------- the closed form
-def _modes(m: np.ndarray, k: np.ndarray, c: np.ndarray):
-    """The state matrix's modes of the linear shear building: its matrices, eigenvalues, right and left vectors, and
-    each mode's residue at each level's absolute acceleration (levels, modes)."""
+def _state(m: np.ndarray, k: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The linear shear building's state matrix [[0, I], [-M^-1 K, -M^-1 C]] and the rows that give the absolute
+    level accelerations from the state."""
     n = m.size
     minv = 1.0 / m
-    kk, cc = story_assembly(k), story_assembly(c)
-    out_rows = np.hstack([-minv[:, None] * kk, -minv[:, None] * cc])  # the absolute accelerations from the state
-    a = np.vstack([np.hstack([np.zeros((n, n)), np.eye(n)]), out_rows])
+    out_rows = np.hstack([-minv[:, None] * story_assembly(k), -minv[:, None] * story_assembly(c)])
+    return np.vstack([np.hstack([np.zeros((n, n)), np.eye(n)]), out_rows]), out_rows
+
+
+def _modes(m: np.ndarray, k: np.ndarray, c: np.ndarray, limit: float):
+    """The state matrix's modes of the linear shear building: its eigenvalues, right and left vectors, each mode's
+    input and each mode at each level's absolute acceleration (levels, modes); None where the eigenvectors'
+    condition number passes `limit` (a story near critical damping: a repeated eigenvalue)."""
+    n = m.size
+    a, out_rows = _state(m, k, c)
     lam, vec = np.linalg.eig(a)
+    if not np.linalg.cond(vec) < limit:
+        return None
     inv = np.linalg.inv(vec)
     b = inv @ np.r_[np.zeros(n), -np.ones(n)]  # the input on each mode
     out = out_rows @ vec  # each mode at each level
     return lam, vec, inv, b, out
+
+
+def _held_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion) -> np.ndarray:
+    """The same response by the state equations' exact first-order-hold discretization (one matrix exponential of
+    the augmented matrix, then the recursion): where modal superposition cannot serve."""
+    n = m.size
+    a, out_rows = _state(m, k, c)
+    h, u = record.dt, np.asarray(record.ag, float)
+    s = 2 * n
+    aug = np.zeros((s + 2, s + 2))
+    aug[:s, :s] = a * h
+    aug[:s, s] = np.r_[np.zeros(n), -np.ones(n)] * h
+    aug[s, s + 1] = 1.0
+    e = expm(aug)
+    phi, g0, g1 = e[:s, :s], e[:s, s], e[:s, s + 1]   # x+ = phi x + g0 u + g1 (u+ - u)
+    x = np.zeros(s)
+    y = np.zeros((u.size, n))
+    for j in range(1, u.size):
+        x = phi @ x + g0 * u[j - 1] + g1 * (u[j] - u[j - 1])
+        y[j] = out_rows @ x
+    return y
+
+
+def _held(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion, jacobian: bool):
+    """linear_response where modal superposition cannot serve: _held_response, its Jacobian by central differences
+    in log k, log c."""
+    y = _held_response(m, k, c, record)
+    if not jacobian:
+        return y
+    n, step = m.size, 1e-6
+    q = np.log(np.r_[k, c])
+    jac = np.zeros(y.shape + (2 * n,))
+    for j in range(2 * n):
+        up, down = q.copy(), q.copy()
+        up[j] += step
+        down[j] -= step
+        jac[:, :, j] = (_held_response(m, np.exp(up[:n]), np.exp(up[n:]), record)
+                        - _held_response(m, np.exp(down[:n]), np.exp(down[n:]), record)) / (2 * step)
+    return y, jac
 
 
 def linear_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundMotion, jacobian: bool = False):
@@ -96,7 +152,11 @@ def linear_response(m: np.ndarray, k: np.ndarray, c: np.ndarray, record: GroundM
     2 levels): the eigenvalues' and residues' derivatives in closed form (distinct eigenvalues), each mode's
     derivative in its eigenvalue by its recursion differentiated."""
     n = m.size
-    lam, vec, inv, b, out = _modes(m, k, c)
+    # the eigenvectors' derivatives divide by the eigenvalues' gaps, squared in effect: the Jacobian wants them wider
+    modes = _modes(m, k, c, JACOBIAN_CONDITION if jacobian else MODAL_CONDITION)
+    if modes is None:
+        return _held(m, k, c, record, jacobian)
+    lam, vec, inv, b, out = modes
     keep = lam.imag >= 0
     weight = np.where(lam.imag > 0, 2.0, 1.0)[keep]  # a conjugate pair's sum is twice either's real part
     residue = out * b  # (levels, modes)
@@ -262,17 +322,8 @@ def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Seq
     q0 = np.log(np.r_[k0, c0])
     # log c may wander where the records say little of a story's damping: bounded to 1e-6..1e3 times the start
     # a bounded effort: one channel of five levels leaves directions flat, where the search would wander for minutes
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-    def both(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # least_squares asks for the residual and its Jacobian at the same point apart: one closed form serves both
-        key = q.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = residual(np.exp(q[:n]), np.exp(q[n:]), jacobian=True)
-        return cache[key]
-    fit = optimize.least_squares(lambda q: both(q)[0], q0, jac=lambda q: both(q)[1], bounds=(q0 - 14, q0 + 7),
-                                 x_scale=1.0, method="trf", max_nfev=MAX_EVALUATIONS)
+    fit, _ = least_squares(lambda q: residual(np.exp(q[:n]), np.exp(q[n:]), jacobian=True), q0, (q0 - 14, q0 + 7),
+                           MAX_EVALUATIONS)
     q = fit.x
     r = fit.fun
     explained = 1.0 - float(r @ r) / total

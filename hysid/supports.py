@@ -15,18 +15,24 @@ weights learnt from five events explained the sixth no better than the mean: `be
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize
+from scipy.stats import chi2
 
 from hysid.building import Masses
+from hysid.leastsq import least_squares
 from hysid.records import GroundMotion, RecordError
 from hysid.start import MAX_EVALUATIONS, linear_response, linear_start
 
 #: the joint fit's effort: at most this many evaluations per record fitted
 EVALUATIONS_PER_RECORD = MAX_EVALUATIONS
+#: the records disagree on the weights where Cochran's Q of a support's weight has a p-value below this
+HETEROGENEITY_P = 1e-3
+#: two supports whose accelerations correlate beyond this cannot be told apart (a channel listed twice)
+COLLINEAR = 1 - 1e-9
 
 
 class SupportsError(RecordError):
@@ -56,12 +62,20 @@ class SupportWeights:
     stories: list[dict]       # each record's fitted linear stories {"k": [...], "c": [...]}
     own: list[np.ndarray]     # several records: each one's weights fitted alone
     between_std: np.ndarray   # several records: the sample std of their own weights (NaN for one record)
+    own_std: list[np.ndarray] = field(default_factory=list)  # each record's own weights' standard errors
 
     @property
     def heterogeneous(self) -> bool:
-        """The records' own weights differ by more than three times their pooled standard errors: the weights are
-        not the structure's alone (the records disagree on them), and `between_std` is their honest spread."""
-        return bool(np.any(self.between_std > 3 * np.maximum(self.std, 1e-12)))
+        """The records' own weights disagree beyond their own standard errors (Cochran's Q of some support's weight
+        above chi-square_(records - 1) at 1 - HETEROGENEITY_P): the weights are not the structure's alone, and
+        `between_std` is their honest spread."""
+        if len(self.own) < 2 or len(self.own_std) != len(self.own):
+            return False
+        w, sd = np.array(self.own), np.maximum(np.array(self.own_std), 1e-12)
+        precision = 1.0 / sd ** 2
+        centre = np.sum(precision * w, axis=0) / np.sum(precision, axis=0)
+        q = np.sum(precision * (w - centre) ** 2, axis=0)
+        return bool(np.any(q > chi2.ppf(1 - HETEROGENEITY_P, len(self.own) - 1)))
 
     def to_dict(self) -> dict:
         """JSON-ready."""
@@ -97,17 +111,33 @@ def _check(records: Sequence[SupportRecord]) -> int:
         for k, a in enumerate(r.supports):
             if not np.all(np.isfinite(a)) or np.ptp(a) == 0:
                 raise SupportsError(f"record {r.name or '?'}: support {k + 1} is constant or not finite")
+        for c, v in r.measured.items():
+            if not _LEVEL.match(c):
+                raise SupportsError(f"record {r.name or '?'}: {c!r} is not a level's acceleration a[i], i = 1, 2, ...")
+            if not np.all(np.isfinite(v)) or np.ptp(v) == 0:
+                raise SupportsError(f"record {r.name or '?'}: channel {c} is constant or not finite")
+        corr = np.corrcoef(np.array([np.asarray(a, float) for a in r.supports]))
+        for i in range(n):
+            for j in range(i + 1, n):
+                if abs(corr[i, j]) > COLLINEAR:
+                    raise SupportsError(f"record {r.name or '?'}: supports {i + 1} and {j + 1} move as one "
+                                        f"(correlation {corr[i, j]:.9f}): their weights cannot be told apart (a "
+                                        "channel listed twice?)")
     return n
+
+
+_LEVEL = re.compile(r"^a\[([1-9]\d*)\]$")
 
 
 def _levels(measured: dict[str, np.ndarray]) -> list[int]:
     return [int(c[2:-1]) - 1 for c in measured]
 
 
-def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Sequence[float] | None = None
-                ) -> SupportWeights:
+def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Sequence[float] | None = None,
+                starts: Sequence[np.ndarray] | None = None) -> SupportWeights:
     """The supports' weights that, with each record's own linear shear model, best reproduce the records; with
-    `weights` given, those held (each record's stories still fitted): what they explain elsewhere."""
+    `weights` given, those held (each record's stories still fitted): what they explain elsewhere. `starts`: each
+    record's log k, log c to start from (default: the data start's linear stories under the supports' mean)."""
     n_supports = _check(records)
     m = np.asarray(masses.m, float)
     n = m.size
@@ -127,9 +157,10 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
         b = linear_start(masses, [mean], [r.measured]).linear
         return np.log(np.r_[b.k, b.c])
 
-    q0 = np.concatenate([start(r) for r in records])
+    starts = [start(r) for r in records] if starts is None else [np.asarray(q, float) for q in starts]
+    q0 = np.concatenate(starts)
     held = None if weights is None else np.asarray(weights, float)
-    if held is not None and (held.size != n_supports or abs(held.sum() - 1) > 1e-6):
+    if held is not None and (held.size != n_supports or not np.all(np.isfinite(held)) or abs(held.sum() - 1) > 1e-6):
         raise SupportsError(f"weights {held.tolist()}: one per support ({n_supports}), summing to 1")
 
     def responses(q: np.ndarray) -> list[tuple[list[np.ndarray], list[np.ndarray]]]:
@@ -168,18 +199,8 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
             jac -= qb @ (qb.T @ jac)   # projected off the weights' basis (variable projection)
         return res, jac, w_all, basis, raw
 
-    cache: dict[bytes, tuple] = {}
-
-    def cached(q: np.ndarray) -> tuple:
-        key = q.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = solve(q)
-        return cache[key]
-
-    fit = optimize.least_squares(lambda q: cached(q)[0], q0, jac=lambda q: cached(q)[1], bounds=(q0 - 14, q0 + 7),
-                                 method="trf", max_nfev=EVALUATIONS_PER_RECORD * len(records))
-    res, _, w_all, basis, raw = cached(fit.x)
+    fit, (res, _, w_all, basis, raw) = least_squares(solve, q0, (q0 - 14, q0 + 7),
+                                                     EVALUATIONS_PER_RECORD * len(records))
     explained = 1.0 - float(res @ res) / total
     std = np.zeros(n_supports)
     if held is None:
@@ -191,12 +212,15 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
         ones = np.ones(n_supports - 1)
         std = np.sqrt(np.clip(np.r_[ones @ free_cov @ ones, np.diag(free_cov)], 0, None))
     mean = explained if held is not None and np.allclose(held, 1.0 / n_supports) else \
-        fit_weights(masses, records, np.full(n_supports, 1.0 / n_supports)).explained
+        fit_weights(masses, records, np.full(n_supports, 1.0 / n_supports), starts).explained
     stories = [{"k": np.exp(fit.x[2 * n * j:2 * n * j + n]).tolist(),
                 "c": np.exp(fit.x[2 * n * j + n:2 * n * (j + 1)]).tolist()} for j in range(len(records))]
-    own = [fit_weights(masses, [r]).weights for r in records] if held is None and len(records) > 1 else [w_all]
+    alone = [fit_weights(masses, [r], starts=[q]) for r, q in zip(records, starts)] \
+        if held is None and len(records) > 1 else []
+    own = [a.weights for a in alone] or [w_all]
     between = np.std(own, axis=0, ddof=1) if len(own) > 1 else np.full(n_supports, np.nan)
-    return SupportWeights(w_all, std, explained, mean, [r.name for r in records], stories, own, between)
+    return SupportWeights(w_all, std, explained, mean, [r.name for r in records], stories, own, between,
+                          [a.std for a in alone] or [std])
 
 
 #: the least number of records the weights' amplitude dependence is fitted from (an intercept and a slope)

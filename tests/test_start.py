@@ -77,6 +77,26 @@ def test_the_closed_forms_jacobian_is_its_derivative(record):
         assert np.linalg.norm(jac[:, :, j] - fd) <= 1e-5 * np.linalg.norm(fd), j
 
 
+@pytest.mark.parametrize("zeta", [0.05, 1.0 - 1e-7, 1.0, 3.0])
+def test_the_closed_form_holds_at_and_beyond_critical_damping(record, zeta):
+    """Under-, near-critically, critically and over-damped stories: the response against scipy's lsim (the exact
+    first-order hold, an independent integration), its Jacobian against central differences of lsim."""
+    from scipy import signal
+    short = GroundMotion(record.ag[:1001], record.dt)
+    t = np.arange(short.ag.size) * short.dt
+
+    def lsim(k: float, c: float) -> np.ndarray:
+        system = signal.StateSpace([[0, 1], [-k, -c]], [[0], [-1]], [[-k, -c]], [[0]])
+        return signal.lsim(system, short.ag, t, interp=True)[1]
+    k, c = 100.0, 2 * zeta * 10.0
+    y, jac = linear_response(np.array([1.0]), np.array([k]), np.array([c]), short, jacobian=True)
+    ref = lsim(k, c)
+    assert np.linalg.norm(y[:, 0] - ref) <= 1e-8 * np.linalg.norm(ref)
+    for j, (dk, dc) in enumerate(((1e-6, 0.0), (0.0, 1e-6))):
+        fd = (lsim(k * np.exp(dk), c * np.exp(dc)) - lsim(k * np.exp(-dk), c * np.exp(-dc))) / 2e-6
+        assert np.linalg.norm(jac[:, 0, j] - fd) <= 1e-5 * np.linalg.norm(fd), (zeta, j)
+
+
 def test_the_inverse_eigenproblem_returns_the_stories():
     b = Building.paper(5)
     b.alpha[:] = 1.0

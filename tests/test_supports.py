@@ -33,12 +33,12 @@ MAIN_SHOCK = DATA / "1992-04-25_petrolia"
 UNIT = Masses(np.array([1.0]))
 
 
-def _records(weights_of, seeds=(0, 1, 2), pga_of=lambda e: 0.2) -> list[SupportRecord]:
+def _records(weights_of, seeds=(0, 1, 2), pga_of=lambda e: 0.2, duration=20.0) -> list[SupportRecord]:
     """Records of a one-level structure (3, 2.5, 3.3, 2.8 Hz) driven by a mixture of three supports (two of them
     correlated, as a bridge's are), its response from the closed form with 5 % noise."""
     out = []
     for e, (f, z) in zip(seeds, [(3.0, 0.05), (2.5, 0.08), (3.3, 0.04), (2.8, 0.06)]):
-        sup = [kanai_tajimi(20.0, 0.01, np.random.default_rng(10 * e + s), pga_g=pga_of(e)).ag for s in range(3)]
+        sup = [kanai_tajimi(duration, 0.01, np.random.default_rng(10 * e + s), pga_g=pga_of(e)).ag for s in range(3)]
         sup[1] = 0.7 * sup[0] + 0.3 * sup[1]
         w0 = 2 * np.pi * f
         ag = weighted_input(sup, weights_of(e))
@@ -57,7 +57,7 @@ def test_the_weights_of_a_known_mixture_are_found():
     # each record's stiffness is its own: (2 pi f)^2 for 3, 2.5 and 3.3 Hz
     for story, f in zip(found.stories, (3.0, 2.5, 3.3)):
         assert story["k"][0] == pytest.approx((2 * np.pi * f) ** 2, rel=0.01)
-    assert not found.heterogeneous, (found.between_std, found.std)
+    assert not found.heterogeneous, (found.between_std, found.own_std)
     # held weights: the mean explains what the pooled fit says of it
     mean = fit_weights(UNIT, _records(lambda e: truth), np.full(3, 1 / 3))
     assert mean.explained == pytest.approx(found.explained_mean, rel=1e-9)
@@ -88,6 +88,16 @@ def test_bad_support_records_are_named():
         fit_weights(UNIT, [SupportRecord(good.supports, good.dt, {"a[2]": good.measured["a[1]"]}, "high")])
     with pytest.raises(SupportsError, match="summing to 1"):
         fit_weights(UNIT, [good], [0.5, 0.5, 0.5])
+    with pytest.raises(SupportsError, match="summing to 1"):
+        fit_weights(UNIT, [good], [0.5, float("nan"), 0.5])
+    with pytest.raises(SupportsError, match="supports 1 and 3 move as one"):
+        fit_weights(UNIT, [SupportRecord([good.supports[0], good.supports[1], good.supports[0]], good.dt,
+                                         good.measured, "twice")])
+    for name, words in (("a[0]", "not a level's acceleration"), ("a[x]", "not a level's acceleration")):
+        with pytest.raises(SupportsError, match=words):
+            fit_weights(UNIT, [SupportRecord(good.supports, good.dt, {name: good.measured["a[1]"]}, "bad")])
+    with pytest.raises(SupportsError, match="channel a\\[1\\] is constant"):
+        fit_weights(UNIT, [SupportRecord(good.supports, good.dt, {"a[1]": np.zeros_like(good.supports[0])}, "flat")])
 
 
 def test_the_station_files_weights_make_the_input(tmp_path):
@@ -109,7 +119,7 @@ def test_the_station_files_weights_make_the_input(tmp_path):
 
 def test_the_command_fits_two_events_and_writes_a_station_line(tmp_path, capsys):
     (tmp_path / "s.toml").write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
-    events = [str(DATA / "2016-12-05_petrolia"), str(DATA / "1992-04-26_petrolia_aftershock2")]
+    events = [str(DATA / "1992-04-25_petrolia"), str(DATA / "1992-04-26_petrolia_aftershock2")]
     code = main(["supports", "--station", str(tmp_path / "s.toml"), "--out", str(tmp_path / "w.json")]
                 + [a for e in events for a in ("--measured", e)])
     out = capsys.readouterr().out
@@ -162,7 +172,7 @@ def test_weights_that_move_with_the_amplitude_are_followed():
 
 def test_the_command_predicts_an_events_weights_from_its_amplitude(tmp_path, capsys):
     (tmp_path / "s.toml").write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
-    fitted = ["1992-04-25_petrolia", "1992-04-26_petrolia_aftershock2", "2016-12-05_petrolia"]
+    fitted = ["1992-04-25_petrolia", "1992-04-26_petrolia_aftershock1", "1992-04-26_petrolia_aftershock2"]
     code = main(["supports", "--station", str(tmp_path / "s.toml"), "--out", str(tmp_path / "w.json"),
                  "--predict", str(DATA / "2022-12-20_ferndale")] + [a for e in fitted for a in ("--measured",
                                                                                                  str(DATA / e))])
@@ -173,3 +183,12 @@ def test_the_command_predicts_an_events_weights_from_its_amplitude(tmp_path, cap
     assert len(saved["own"]) == 3 and sum(saved["slope"]) == pytest.approx(0.0, abs=1e-9)
     line = next(x for x in out.splitlines() if x.startswith("station file for it: "))
     assert line.count("weight = ") == 3
+
+
+def test_ten_records_of_one_mixture_are_not_called_heterogeneous():
+    """The records' agreement is judged against each one's own standard errors, not the pooled fit's (which shrink
+    as the records grow: against them ten records of one mixture disagreed)."""
+    records = [r for seeds in ((0, 1, 2, 3), (4, 5, 6, 7), (8, 9)) for r in
+               _records(lambda e: np.array([0.6, 0.3, 0.1]), seeds=seeds, duration=4.0)]
+    found = fit_weights(UNIT, records)
+    assert len(found.own) == 10 and not found.heterogeneous, (found.between_std, np.mean(found.own_std, axis=0))

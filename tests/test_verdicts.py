@@ -124,6 +124,24 @@ def test_every_response_reversed_is_one_cause_not_as_many_faulty_sensors(clean):
     assert {f.channel for _, f in r.screening.faults if f.kind == "sign"} == set(CHANNELS)
 
 
+def test_the_ground_half_a_period_late_is_one_cause_reversed_and_late():
+    """The paper's building (first period about 1 s), its ground 0.5 s late: four floors read reversed and one
+    0.52 s ahead; one cause is named with both readings."""
+    from hysid import GroundMotion
+    from hysid.demo import initial_guess
+    truth, record = Building.paper(5), el_centro(4.0)
+    with Simulator(5) as sim:
+        response = sim.run(truth, record)
+    late = GroundMotion(np.r_[np.zeros(25), record.ag[:-25]], record.dt)
+    rng = np.random.default_rng(3)
+    data = {f"a[{i}]": response[f"a[{i}]"] + 0.05 * np.std(response[f"a[{i}]"]) * rng.standard_normal(late.ag.size)
+            for i in range(1, 6)}
+    start = initial_guess(truth, np.random.default_rng(2))
+    r = identify(Problem.create(start, late, data, default_parameters(start), prior=0.3), Options(workers=2))
+    assert r.status == Status.INCONSISTENT, r.reason
+    assert "4 reversed, 1 off by 0.52" in r.reason and "record's clock" in r.reason, r.reason
+
+
 def test_noise_that_one_channel_passes_by_chance_is_refused_by_the_shifted_input():
     """The paper's building, 4 s, every floor replaced by white noise: at the screening's hint level one channel of
     five passes a relation test by chance, so the data are fitted; the fit explains nothing beyond the ground's
