@@ -58,7 +58,8 @@ spreads stay the orders'), the shapes are the residues' real shapes, and `explai
 below fmax that the modes reproduce (noise above the band, which no mode explains, does not count: the paper
 building at 50 % noise still explains 92 % there); where that is below REFINE_EXPLAINED, or the search ends on a
 bound, the subspace estimates are kept and a note says why (residues fitted beside dynamics the modes found do
-not hold absorb them: a yielding building's shapes). The phi functions of the recursion go by their series where
+not hold absorb them: a yielding building's shapes); where the subspace's own poles explain less than that by
+REFINE_REACH, the search is not run. The phi functions of the recursion go by their series where
 |lambda h| is small (SERIES_BELOW), where the closed forms cancel.
 
 Moving windows (the first mode through the record): windows of WINDOW_PERIODS periods of the record's first mode
@@ -145,6 +146,9 @@ REFINE_EVALUATIONS = 50
 #: the refinement stands only where the modes found explain at least this share of the record: residues fitted
 #: beside unmodelled dynamics absorb them (a yielding 3-level building's one mode: MPC 0.95, a shape 12 % off)
 REFINE_EXPLAINED = 0.9
+#: the search is run only where the subspace's poles already explain REFINE_EXPLAINED less this (moving the poles
+#: gained at most 0.03 on the records measured: bench/modal.py's)
+REFINE_REACH = 0.05
 #: mode_responses' phi functions by their series where |lambda h| is below this
 SERIES_BELOW = 1e-2
 
@@ -608,6 +612,14 @@ def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[
                 cols.append(-(v - qb @ (qb.T @ v)).ravel())
         return res.ravel(), np.column_stack(cols), residue, lam
 
+    # the subspace's poles first: a record they explain far below the threshold no search of the poles brings to it
+    # (the residues are already the best for them), and the search is not run
+    start = _band_share(solve(x0)[0].reshape(y.shape), y, setup)
+    if start < REFINE_EXPLAINED - REFINE_REACH:
+        return modes, (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} "
+                       f"{100 * start:.0f} % of the record (output-error fit at their poles), below "
+                       f"{100 * REFINE_EXPLAINED:.0f} %: a fit of so incomplete a model is biased, and the subspace "
+                       "estimates are kept"), start
     fit, (res, _, residue, lam) = least_squares(solve, x0, (lower, upper), REFINE_EVALUATIONS)
     span = upper - lower
     held = np.flatnonzero((fit.x - lower < 1e-6 * span) | (upper - fit.x < 1e-6 * span))
