@@ -63,7 +63,7 @@ def first_arrival_window(folder: Path) -> tuple[GroundMotion, dict[str, np.ndarr
 
 def explained(result) -> float:
     """The share of the signal the fit explains (its channels' mean)."""
-    return float(np.mean([c.explained for c in result.model_error.channels]))
+    return result.model_error.explained
 
 
 def timed(run, *args):

@@ -91,8 +91,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
         if result.converged and (result.fit_test.verdict == "model error" or screening.outlier_channel(result)):
             result, fit, screen = _diagnosed(problem, fit, result, screen, inner, model)
         skill = screening.pooled_skill(fit, result)
-        explained = float(np.mean([c.explained for c in result.model_error.channels])) \
-            if result.model_error.channels else 0.0
+        explained = result.model_error.explained
         if screen.refused is None and result.converged and skill < screening.SKILL_NULL and \
                 (skill >= 0 or explained >= 0):
             # first whether the input explains the data at all: noise for a response, or another event's, fits a

@@ -137,6 +137,11 @@ class ModelError:
     verdict: str = ""
     analysis: str = ""  # hysid.residuals.ResidualAnalysis.summary()
 
+    @property
+    def explained(self) -> float:
+        """The share of the signal explained, the channels' mean (0 without channels)."""
+        return float(np.mean([c.explained for c in self.channels])) if self.channels else 0.0
+
     def summary(self) -> str:
         """One line for a user: how far the model falls short, in the figures that show it."""
         if self.describes_data:

@@ -309,8 +309,7 @@ def null_test(result: IdentificationResult, null: IdentificationResult, p: int, 
     lr = 2.0 * (null.cost - result.cost)
     limit = float(chi2.ppf(1 - alpha, p))
     return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit),
-            "explained": float(np.mean([c.explained for c in result.model_error.channels])),
-            "explained_null": float(np.mean([c.explained for c in null.model_error.channels]))}
+            "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 
 
 def fitted_channels(fit: Problem, result: IdentificationResult) -> list[dict[str, np.ndarray]]:

@@ -564,8 +564,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         if label == "linear":
             opts = replace(opts, restarts=0)
         result = identify(problem, opts)
-        explained = float(np.mean([ch.explained for ch in result.model_error.channels])) if \
-            result.model_error.channels else 0.0
+        explained = result.model_error.explained
         tried.append({"start": label, "status": result.status.name.lower(), "explained": explained,
                       "simulations": result.simulations, "parameters": result.parameters})
         # a fit stands when it converged and no stiffness or damping collapsed; a Bouc-Wen value flagged uncertain is
