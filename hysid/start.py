@@ -32,6 +32,7 @@ from hysid.leastsq import least_squares
 from hysid.modal import ModalEstimate, identify_modes, mode_responses
 from hysid.problem import Prior
 from hysid.records import GroundMotion
+from hysid.station import OUTPUT_NAME, output_level
 
 #: a parameter whose relative standard error in the closed-form fit exceeds this is named undetermined by the records
 UNDETERMINED_RSE = 0.25
@@ -221,7 +222,7 @@ def uniform(m: np.ndarray, frequency: float, damping: float) -> tuple[np.ndarray
 
 # ---------------------------------------------------------------------------------------------- the linear start
 def _levels_of(channels: Sequence[str]) -> list[int]:
-    return [int(c[2:-1]) - 1 for c in channels]
+    return [output_level(c) - 1 for c in channels]
 
 
 def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
@@ -231,7 +232,7 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
     m = np.asarray(masses.m, float)
     n = m.size
     for meas in measured:
-        if not meas or any(not (c.startswith("a[") and c.endswith("]")) for c in meas):
+        if not meas or any(not OUTPUT_NAME.match(c) for c in meas):
             raise ValueError("a start from the records needs measured absolute accelerations a[i] only, got "
                              f"{sorted(meas)}")
     modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt) for r, meas in

@@ -24,7 +24,7 @@ import math
 import re
 import sys
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +34,8 @@ from hysid.records import GroundMotion
 from hysid.strongmotion import StrongMotionError, V2Channel, read_event
 
 GROUND = "ag"
-_OUTPUT = re.compile(r"^a\[([1-9]\d*)\]$")
+#: a level's absolute acceleration, the model's output a[i] (i = 1, 2, ...)
+OUTPUT_NAME = re.compile(r"^a\[([1-9]\d*)\]$")
 _TOP_KEYS = {"name", "station", "channels"}
 _CHANNEL_KEYS = {"channel", "sign", "scale"}
 #: the weights of several supports must sum to 1 within this
@@ -100,7 +101,7 @@ class Station:
         uses = {GROUND: _channel_use(GROUND, grounds[0], where), **uses}
         also = tuple(_channel_use(GROUND, g, where) for g in grounds[1:])
         for n in uses:
-            if n != GROUND and not _OUTPUT.match(n):
+            if n != GROUND and not OUTPUT_NAME.match(n):
                 raise StrongMotionError(f"{where}: channels.{n}: a V2 file's acceleration is the ground input ag or a "
                                         "level's absolute acceleration a[i] (i = 1, 2, ...)")
         seen: dict[int, str] = {}
@@ -115,7 +116,7 @@ class Station:
         if not isinstance(name, str):
             raise StrongMotionError(f"{where}: name must be text, not {name!r}")
         outputs = {n: u for n, u in uses.items() if n != GROUND}
-        return cls(uses[GROUND], dict(sorted(outputs.items(), key=lambda kv: _level(kv[0]))),
+        return cls(uses[GROUND], dict(sorted(outputs.items(), key=lambda kv: output_level(kv[0]))),
                    None if station is None else str(station), name, also, weights)
 
     @classmethod
@@ -154,8 +155,17 @@ def _weights(grounds: list, where: str) -> tuple[float, ...] | None:
     return tuple(float(w) for w in given)
 
 
-def _level(name: str) -> int:
-    return int(_OUTPUT.match(name).group(1))
+def output_level(name: str) -> int:
+    """The level (1, 2, ...) of an output a[i]; ValueError for a name that is not one."""
+    match = OUTPUT_NAME.match(name)
+    if match is None:
+        raise ValueError(f"{name!r} is not a level's acceleration a[i], i = 1, 2, ...")
+    return int(match.group(1))
+
+
+def weighted_input(supports: Sequence[np.ndarray], weights: Sequence[float]) -> np.ndarray:
+    """A structure's ground input from its supports' accelerations: their weighted sum."""
+    return sum(w * np.asarray(a, float) for w, a in zip(weights, supports))
 
 
 @dataclass(frozen=True)
@@ -219,7 +229,7 @@ def read_event_record(folder: str | Path, station: Station | str | Path, outputs
     # several ground channels (a structure driven at several supports): their mean, or weighted sum, is the input
     supports = {g: data.pop(g) for g in grounds}
     weights = station.weights if station.weights is not None else (1.0 / len(grounds),) * len(grounds)
-    ag = sum(w * a for w, a in zip(weights, supports.values())) if len(grounds) > 1 else supports[GROUND]
+    ag = weighted_input(list(supports.values()), weights) if len(grounds) > 1 else supports[GROUND]
     label = ", ".join(str(chosen[g].channel) for g in grounds)
     how = "" if len(grounds) == 1 else " (mean)" if station.weights is None else \
         " (weighted " + ", ".join(f"{w:.4g}" for w in weights) + ")"

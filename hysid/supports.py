@@ -15,7 +15,6 @@ weights learnt from five events explained the sixth no better than the mean: `be
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -26,6 +25,7 @@ from hysid.building import Masses
 from hysid.leastsq import least_squares
 from hysid.records import GroundMotion, RecordError
 from hysid.start import MAX_EVALUATIONS, linear_response, linear_start
+from hysid.station import OUTPUT_NAME, output_level, weighted_input
 
 #: the joint fit's effort: at most this many evaluations per record fitted
 EVALUATIONS_PER_RECORD = MAX_EVALUATIONS
@@ -86,11 +86,6 @@ class SupportWeights:
                 "heterogeneous": self.heterogeneous}
 
 
-def weighted_input(supports: Sequence[np.ndarray], weights: Sequence[float]) -> np.ndarray:
-    """The structure's ground input: the supports' accelerations weighted."""
-    return np.sum([w * np.asarray(a, float) for w, a in zip(weights, supports)], axis=0)
-
-
 def _check(records: Sequence[SupportRecord]) -> int:
     """The number of supports, or SupportsError naming what is wrong."""
     if not records:
@@ -105,15 +100,16 @@ def _check(records: Sequence[SupportRecord]) -> int:
         sizes = {np.asarray(a).size for a in r.supports} | {np.asarray(v).size for v in r.measured.values()}
         if len(sizes) > 1:
             raise SupportsError(f"record {r.name or '?'}: the supports and channels differ in length {sorted(sizes)}")
-        if not r.measured or any(not (c.startswith("a[") and c.endswith("]")) for c in r.measured):
+        if not r.measured:
             raise SupportsError(f"record {r.name or '?'}: the weights are fitted to absolute accelerations a[i], got "
-                                f"{sorted(r.measured)}")
+                                "none")
         for k, a in enumerate(r.supports):
             if not np.all(np.isfinite(a)) or np.ptp(a) == 0:
                 raise SupportsError(f"record {r.name or '?'}: support {k + 1} is constant or not finite")
         for c, v in r.measured.items():
-            if not _LEVEL.match(c):
-                raise SupportsError(f"record {r.name or '?'}: {c!r} is not a level's acceleration a[i], i = 1, 2, ...")
+            if not OUTPUT_NAME.match(c):
+                raise SupportsError(f"record {r.name or '?'}: {c!r} is not a level's acceleration a[i], i = 1, 2, ... "
+                                    "(the weights are fitted to absolute accelerations)")
             if not np.all(np.isfinite(v)) or np.ptp(v) == 0:
                 raise SupportsError(f"record {r.name or '?'}: channel {c} is constant or not finite")
         corr = np.corrcoef(np.array([np.asarray(a, float) for a in r.supports]))
@@ -126,13 +122,6 @@ def _check(records: Sequence[SupportRecord]) -> int:
     return n
 
 
-_LEVEL = re.compile(r"^a\[([1-9]\d*)\]$")
-
-
-def _levels(measured: dict[str, np.ndarray]) -> list[int]:
-    return [int(c[2:-1]) - 1 for c in measured]
-
-
 def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Sequence[float] | None = None,
                 starts: Sequence[np.ndarray] | None = None) -> SupportWeights:
     """The supports' weights that, with each record's own linear shear model, best reproduce the records; with
@@ -143,7 +132,7 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
     n = m.size
     data = []
     for r in records:
-        levels = _levels(r.measured)
+        levels = [output_level(c) - 1 for c in r.measured]
         if max(levels) >= n:
             raise SupportsError(f"record {r.name or '?'}: channel a[{max(levels) + 1}] is above the building's {n} "
                                 "levels")
