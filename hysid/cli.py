@@ -344,7 +344,7 @@ def cmd_supports(args: argparse.Namespace) -> int:
         # the weights of another event from its amplitude: their line in log PGA over the events measured
         event = read_event_input(args.predict, station, True, print_note)
         target = SupportRecord(list(event.supports.values()), event.record.dt, event.measured, Path(args.predict).name)
-        line = amplitude_weights(masses, records)
+        line = amplitude_weights(masses, records, found.own)
         pga = peak_input(target)
         weights = line.at(pga)
         print("per e-fold of the peak input (the supports' mean), the weights change by "

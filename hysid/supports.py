@@ -128,29 +128,53 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
     `weights` given, those held (each record's stories still fitted): what they explain elsewhere. `starts`: each
     record's log k, log c to start from (default: the data start's linear stories under the supports' mean)."""
     n_supports = _check(records)
+    for r in records:
+        top = max(output_level(c) for c in r.measured)
+        if top > masses.levels:
+            raise SupportsError(f"record {r.name or '?'}: channel a[{top}] is above the building's {masses.levels} "
+                                "levels")
+    starts = _starts(masses, records, n_supports) if starts is None else [np.asarray(q, float) for q in starts]
+    held = None if weights is None else np.asarray(weights, float)
+    if held is not None and (held.size != n_supports or not np.all(np.isfinite(held)) or abs(held.sum() - 1) > 1e-6):
+        raise SupportsError(f"weights {held.tolist()}: one per support ({n_supports}), summing to 1")
+    w_all, std, explained, stories = _fitted(masses, records, held, starts)
+    mean = np.full(n_supports, 1.0 / n_supports)
+    mean_explained = explained if held is not None and np.allclose(held, mean) else \
+        _fitted(masses, records, mean, starts)[2]
+    # each record alone, for whether they agree (its own fit's share explained with the mean is not needed)
+    alone = [_fitted(masses, [r], None, [q]) for r, q in zip(records, starts)] \
+        if held is None and len(records) > 1 else []
+    own = [a[0] for a in alone] or [w_all]
+    between = np.std(own, axis=0, ddof=1) if len(own) > 1 else np.full(n_supports, np.nan)
+    return SupportWeights(w_all, std, explained, mean_explained, [r.name for r in records], stories, own, between,
+                          [a[1] for a in alone] or [std])
+
+
+def _starts(masses: Masses, records: Sequence[SupportRecord], n_supports: int) -> list[np.ndarray]:
+    """Each record's log k, log c to start from: the data start's linear stories under the supports' mean."""
+    out = []
+    for r in records:
+        mean = GroundMotion(weighted_input(r.supports, np.full(n_supports, 1.0 / n_supports)), r.dt)
+        b = linear_start(masses, [mean], [r.measured]).linear
+        out.append(np.log(np.r_[b.k, b.c]))
+    return out
+
+
+def _fitted(masses: Masses, records: Sequence[SupportRecord], held: np.ndarray | None, starts: Sequence[np.ndarray]
+            ) -> tuple[np.ndarray, np.ndarray, float, list[dict]]:
+    """The joint fit of records fit_weights checked: the weights (`held`, or fitted), their standard errors (0 where
+    held), the share explained, each record's stories."""
+    n_supports = len(records[0].supports)
     m = np.asarray(masses.m, float)
     n = m.size
     data = []
     for r in records:
         levels = [output_level(c) - 1 for c in r.measured]
-        if max(levels) >= n:
-            raise SupportsError(f"record {r.name or '?'}: channel a[{max(levels) + 1}] is above the building's {n} "
-                                "levels")
         y = np.column_stack([r.measured[c] for c in r.measured])
         w = 1.0 / np.sqrt(np.mean(y ** 2, axis=0))
         data.append((r, levels, (y * w).ravel(), w))
     total = float(sum(np.sum(d[2] ** 2) for d in data))
-
-    def start(r: SupportRecord) -> np.ndarray:
-        mean = GroundMotion(weighted_input(r.supports, np.full(n_supports, 1.0 / n_supports)), r.dt)
-        b = linear_start(masses, [mean], [r.measured]).linear
-        return np.log(np.r_[b.k, b.c])
-
-    starts = [start(r) for r in records] if starts is None else [np.asarray(q, float) for q in starts]
     q0 = np.concatenate(starts)
-    held = None if weights is None else np.asarray(weights, float)
-    if held is not None and (held.size != n_supports or not np.all(np.isfinite(held)) or abs(held.sum() - 1) > 1e-6):
-        raise SupportsError(f"weights {held.tolist()}: one per support ({n_supports}), summing to 1")
 
     def responses(q: np.ndarray) -> list[tuple[list[np.ndarray], list[np.ndarray]]]:
         # each record's weighted response to each support alone and its Jacobian in that record's log k, log c
@@ -200,16 +224,9 @@ def fit_weights(masses: Masses, records: Sequence[SupportRecord], weights: Seque
         free_cov = cov[q0.size:, q0.size:]
         ones = np.ones(n_supports - 1)
         std = np.sqrt(np.clip(np.r_[ones @ free_cov @ ones, np.diag(free_cov)], 0, None))
-    mean = explained if held is not None and np.allclose(held, 1.0 / n_supports) else \
-        fit_weights(masses, records, np.full(n_supports, 1.0 / n_supports), starts).explained
     stories = [{"k": np.exp(fit.x[2 * n * j:2 * n * j + n]).tolist(),
                 "c": np.exp(fit.x[2 * n * j + n:2 * n * (j + 1)]).tolist()} for j in range(len(records))]
-    alone = [fit_weights(masses, [r], starts=[q]) for r, q in zip(records, starts)] \
-        if held is None and len(records) > 1 else []
-    own = [a.weights for a in alone] or [w_all]
-    between = np.std(own, axis=0, ddof=1) if len(own) > 1 else np.full(n_supports, np.nan)
-    return SupportWeights(w_all, std, explained, mean, [r.name for r in records], stories, own, between,
-                          [a.std for a in alone] or [std])
+    return w_all, std, explained, stories
 
 
 #: the least number of records the weights' amplitude dependence is fitted from (an intercept and a slope)
@@ -248,9 +265,11 @@ def peak_input(record: SupportRecord) -> float:
     return float(np.max(np.abs(np.mean([np.asarray(a, float) for a in record.supports], axis=0))))
 
 
-def amplitude_weights(masses: Masses, records: Sequence[SupportRecord]) -> AmplitudeWeights:
-    """Each record's own weights and their least-squares line in log PGA (each weight alike: the predictions sum to
-    1, as every record's weights do); at least AMPLITUDE_RECORDS records, of different amplitudes."""
+def amplitude_weights(masses: Masses, records: Sequence[SupportRecord], own: Sequence[np.ndarray] | None = None
+                      ) -> AmplitudeWeights:
+    """Each record's own weights (`own`, as fit_weights found them for these records, or fitted here) and their
+    least-squares line in log PGA (each weight alike: the predictions sum to 1, as every record's weights do); at
+    least AMPLITUDE_RECORDS records, of different amplitudes."""
     if len(records) < AMPLITUDE_RECORDS:
         raise SupportsError(f"{len(records)} record(s): the weights' dependence on the amplitude needs at least "
                             f"{AMPLITUDE_RECORDS}")
@@ -259,7 +278,9 @@ def amplitude_weights(masses: Masses, records: Sequence[SupportRecord]) -> Ampli
     x = np.log(pga)
     if np.ptp(x) < 1e-6:
         raise SupportsError("the records share one amplitude: no dependence on it can be fitted")
-    own = np.array([fit_weights(masses, [r]).weights for r in records])
+    if own is not None and len(own) != len(records):
+        raise SupportsError(f"{len(own)} records' own weights for {len(records)} records")
+    own = np.array([fit_weights(masses, [r]).weights for r in records] if own is None else own, float)
     reference = float(x.mean())
     design = np.column_stack([np.ones_like(x), x - reference])
     coef = np.linalg.lstsq(design, own, rcond=None)[0]
