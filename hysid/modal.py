@@ -612,22 +612,22 @@ def _refine(setup: _Setup, modes: list[Mode], max_damping: float) -> tuple[list[
                 cols.append(-(v - qb @ (qb.T @ v)).ravel())
         return res.ravel(), np.column_stack(cols), residue, lam
 
+    def incomplete(share: float, fit: str) -> str:
+        return (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} {100 * share:.0f} % of the "
+                f"record ({fit}), below {100 * REFINE_EXPLAINED:.0f} %: a fit of so incomplete a model is biased, and "
+                "the subspace estimates are kept")
+
     # the subspace's poles first: a record they explain far below the threshold no search of the poles brings to it
     # (the residues are already the best for them), and the search is not run
     start = _band_share(solve(x0)[0].reshape(y.shape), y, setup)
     if start < REFINE_EXPLAINED - REFINE_REACH:
-        return modes, (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} "
-                       f"{100 * start:.0f} % of the record (output-error fit at their poles), below "
-                       f"{100 * REFINE_EXPLAINED:.0f} %: a fit of so incomplete a model is biased, and the subspace "
-                       "estimates are kept"), start
+        return modes, incomplete(start, "output-error fit at their poles"), start
     fit, (res, _, residue, lam) = least_squares(solve, x0, (lower, upper), REFINE_EVALUATIONS)
     span = upper - lower
     held = np.flatnonzero((fit.x - lower < 1e-6 * span) | (upper - fit.x < 1e-6 * span))
     explained = _band_share(res.reshape(y.shape), y, setup)
     if explained < REFINE_EXPLAINED:
-        return modes, (f"the {k} mode{'s' if k > 1 else ''} found explain{'s' if k == 1 else ''} "
-                       f"{100 * explained:.0f} % of the record (output-error fit), below {100 * REFINE_EXPLAINED:.0f}"
-                       " %: a fit of so incomplete a model is biased, and the subspace estimates are kept"), explained
+        return modes, incomplete(explained, "output-error fit"), explained
     if not fit.success or held.size:
         which = ", ".join(f"mode {j % k + 1}" for j in held) or "its search"
         return modes, (f"the output-error refinement did not settle ({which} on its bound or "
