@@ -158,7 +158,6 @@ def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[i
     for all (the ground channel's polarity: every response of a linear structure to -ag is reversed; or the record's
     clock, a lag of an odd number of half periods looking like a reversal) rather than as many faulty sensors; and
     why its data are refused. None where no record's channels all do."""
-    period = first_period(problem)
     for k, e in enumerate(problem.experiments):
         mine = [f for r, f in found if r == k and f.kind in ("sign", "clock")]
         if len(e.channels) < 2 or {f.channel for f in mine} != set(e.channels) or \
@@ -170,7 +169,7 @@ def reversed_record(problem: Problem, found: list[tuple[int, Fault]]) -> tuple[i
         return k, (f"{_where(problem, k)}every channel disagrees with the model as one ({seen}): the ground channel's "
                    "polarity (a response to -ag is reversed on every floor), or the record's clock (a lag of half a "
                    "period of the motion, or an odd multiple, looks like a reversal; the first period at rest is "
-                   f"{period:.3g} s, a yielding structure's motion slower); not as many faulty sensors")
+                   f"{first_period(problem):.3g} s, a yielding structure's motion slower); not as many faulty sensors")
     return None
 
 
