@@ -335,12 +335,13 @@ def _profile_loglik(y: np.ndarray, v: np.ndarray, design: np.ndarray, start: flo
     return value, t
 
 
-def _dersimonian_laird(y: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """Cochran's Q less its expectation k - 1 without variability, and tau^2's factor in E Q (DerSimonian &
-    Laird 1986): the moment estimate with no covariate is their ratio."""
+def dersimonian_laird(y: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """Cochran's Q of estimates y with known variances v about their weighted mean, less its expectation k - 1
+    without variability, and the factor of a variance tau^2 in E Q, sum w - sum w^2 / sum w (DerSimonian & Laird
+    1986), w = 1 / v: the moment estimate of tau^2 with no covariate is their ratio (the monitor's variability)."""
     w = 1.0 / v
-    mean = float(w @ y) / float(w.sum())
-    return float(w @ (y - mean) ** 2) - (y.size - 1), float(w.sum() - (w @ w) / w.sum())
+    mean = float(np.sum(w * y) / np.sum(w))
+    return float(np.sum(w * (y - mean) ** 2)) - (y.size - 1), float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
 
 
 def _evidence(values: np.ndarray, variances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -437,7 +438,7 @@ def select(values: np.ndarray, variances: np.ndarray, candidates: Mapping[str, n
 
     chosen: list[str] = []
     # Newton starts from the moment estimate times dof / k, then from the last model's ML estimate
-    excess, factor = _dersimonian_laird(y, v)
+    excess, factor = dersimonian_laird(y, v)
     # factor is 0 where one record's weight swamps the others' to round-off: no spread to start from
     best, start = score(chosen, max(0.0, excess / factor) * (k - 1) / k if factor > 0 else 0.0)
     while k >= RECORDS_PER_COEFFICIENT * (len(chosen) + 2):

@@ -418,12 +418,9 @@ def record_evidence(before_mean: np.ndarray, before_cov: np.ndarray, after_mean:
 
 
 def _heterogeneity(values: np.ndarray, variances: np.ndarray) -> tuple[float, float]:
-    """Cochran's Q of estimates with known variances about their weighted mean, minus its expectation n - 1
-    under no variability, and the factor of a variance T in E Q: sum w - sum w^2 / sum w (DerSimonian &
-    Laird 1986), w = 1 / variance."""
-    w = 1.0 / variances
-    mean = float(np.sum(w * values) / np.sum(w))
-    return float(np.sum(w * (values - mean) ** 2)) - (values.size - 1), float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
+    """Cochran's Q less n - 1 and the factor of a variance T in E Q (hysid.covariates.dersimonian_laird)."""
+    from hysid.covariates import dersimonian_laird  # imported where used, as the module's other covariates' code
+    return dersimonian_laird(values, variances)
 
 
 def in_control(evidence: Mapping[str, Sequence[EvidenceRow]], cusum: Mapping[str, CusumState] | None = None,
