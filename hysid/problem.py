@@ -216,7 +216,14 @@ class Problem:
     def __post_init__(self) -> None:
         x0 = self.initial_values()
         # scaled parameters theta = value / scale: order one, so that the sensitivity matrix is balanced
-        self.scale = np.where(x0 != 0, np.abs(x0), 1.0)
+        scale = np.where(x0 != 0, np.abs(x0), 1.0)
+        if self.prior is not None and list(self.prior.names) == list(self.identify):
+            # no scale below the prior's std: a start at a value that collapsed toward zero (a damper at its bound in
+            # a monitor's posterior, 5e-17 N s/m) would stretch that parameter by orders of magnitude, and the fit
+            # from there stalls (lambda raised 16 times at the first step)
+            sd = np.sqrt(np.diag(self.prior.cov))
+            scale = np.where(np.isfinite(sd) & (sd > scale), sd, scale)
+        self.scale = scale
 
     @classmethod
     def create(cls, building: Building, record: GroundMotion | Sequence[GroundMotion],

@@ -254,11 +254,12 @@ def test_cli_identify_bad_input(tmp_path, record, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
-def test_restarts_that_agree_on_a_story_without_stiffness_look_on_to_the_global_minimum():
-    """The Bayesian Monte Carlo's seed 46 at 5 % noise (bench/monte_carlo.py's draws): a start 0.16 and
-    0.18 of the true k[2] and k[5] ends with k[5] on its bound of zero, residual far from white, and the first
-    restart agrees with it. That agreement is not a best fit: a later restart reaches the fit that the
-    start at the truth reaches (an independent run), residual white."""
+def test_a_start_a_fifth_of_two_stiffnesses_off_reaches_the_global_minimum():
+    """The Bayesian Monte Carlo's seed 46 at 5 % noise (bench/monte_carlo.py's draws): a start 0.16 and 0.18 of the
+    true k[2] and k[5], with the prior centred there. Scaled by their start's values, those two ended with k[5] on its
+    bound of zero and a restart agreeing with it (the restarts looked on, past that agreement, to the global minimum);
+    scaled by the prior's std, where it is the larger, the first start reaches the fit that the start at the truth
+    reaches (an independent run), residual white, with no restart."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
@@ -287,7 +288,7 @@ def test_restarts_that_agree_on_a_story_without_stiffness_look_on_to_the_global_
     with ResponseModel(template, workers=2) as model:
         res = identify(problem, Options(workers=2), model)
         check = identify(problem, Options(workers=2), model, start=true)
-    assert res.status == Status.CONVERGED and res.restarts >= 2, (res.status, res.reason)
+    assert res.status == Status.CONVERGED and res.restarts == 0, (res.status, res.reason)
     assert res.cost == pytest.approx(check.cost, abs=0.01)
     assert np.all(np.abs(res.values[:5] / true[:5] - 1) < 0.01), res.values[:5] / true[:5]
 

@@ -338,3 +338,21 @@ def test_the_paper_isolators_bouc_wen_parameters_are_not_in_the_data_and_the_pri
     assert map_.converged, map_.reason
     assert all(share[n] < 0.05 for n in bouc_wen) and set(bouc_wen) <= set(map_.prior_dominated), share
     assert all(share[f"k[{i}]"] > 0.99 for i in range(1, 6)), share
+
+
+def test_a_fit_started_where_a_damper_collapsed_to_zero_converges(record):
+    """A monitor's posterior can hold a damper at its bound (c[1] 5e-17 N s/m) and the next record's fit starts there:
+    the parameter's scale is then its prior std, not the start's value (which stretched it by 1e18 and stalled the
+    fit at its first step: lambda raised 16 times). Noise-free, the 14 come back to 1e-6 as from the design values."""
+    truth = Building.paper()
+    with Simulator(5, outputs=CHANNELS) as sim:
+        r = sim.run(truth, record)
+    measured = {c: r[c] for c in CHANNELS}
+    prior = Problem.create(truth, record, measured, PAPER_PARAMETERS, prior=0.3).prior
+    start = truth.with_values({"c[1]": 5e-17, "c[2]": 5e-4, "k[2]": 230e3})
+    problem = Problem.create(start, record, measured, PAPER_PARAMETERS, prior=prior)
+    assert problem.scale[PAPER_PARAMETERS.index("c[1]")] == pytest.approx(0.3 * truth.c[0])
+    res = identify(problem, Options(workers=2, continuation=0.0, restarts=0))
+    assert res.converged, res.reason
+    true = np.array([truth.parameters()[n] for n in PAPER_PARAMETERS])
+    assert np.max(np.abs(res.values / true - 1)) <= 1e-6, res.values / true - 1
