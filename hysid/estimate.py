@@ -78,6 +78,9 @@ class Estimate:
     predictions: dict[str, dict] = field(default_factory=dict)
     covariates: dict[str, float] = field(default_factory=dict)
     restarted: str | None = None  # why the change test started afresh at this record
+    # the block's records' own estimates against its stacked fit (hysid.sequential.Update.block_test); where it
+    # failed once the variability was learnt, the record was fitted alone
+    block_test: dict[str, Any] | None = None
     modal: dict[str, Any] | None = None  # the record's linear modal estimate (hysid.modal.ModalEstimate.to_dict)
     start: dict[str, Any] | None = None  # where the model came from when it was drawn from the records (hysid.start)
     fit_parameters: dict[str, float] | None = None  # where the values are mu's posterior: this record's fit
@@ -113,6 +116,7 @@ class Estimate:
         return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
                    alerts=[a.to_dict() for a in up.alarms] + list(up.sensor_alerts), restarted=up.restarted,
+                   block_test=up.block_test,
                    cusum={n: st.S for n, st in post.cusum.items()} if post else {}, alert_threshold=threshold,
                    alert_rate=alert_rate, variability=up.variability, predictive_std=up.predictive_std,
                    learning=up.learning, profile=up.profile, predictions=up.predictions, covariates=up.covariates,

@@ -74,6 +74,11 @@ LEARN = LAG + 3
 #: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
 #: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
 CONSISTENT_Z = 8.0
+#: a block's records whose own estimates disagree with the block's fit beyond their variances and the record-to-record
+#: variability at this p-value (block_consistency) do not share one parameter set: under model error, records of
+#: different amplitude stacked in one fit trade the parameters only some of them inform (a weak record's k against a
+#: strong one's Bouc-Wen values): once the variability is learnt, the record is fitted alone against the posterior
+BLOCK_P = 1e-3
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
 #: white records' own estimates of a watched parameter that disagree beyond their variances at this p-value (Cochran's
@@ -308,6 +313,9 @@ class Posterior:
     # where white records disagreed beyond their noise (heterogeneity_found): the record, the parameter, Cochran's Q,
     # its dof and p-value; from then on model error is the rule (None: not found)
     heterogeneous: dict | None = None
+    # record -> its own estimate, jointly, of the parameters it determines ({"names", "mean", "cov"}; model error: the
+    # record alone against the initial prior), for the records of the block that have one: block_consistency's rows
+    block_own: dict[str, dict] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, float)
@@ -338,7 +346,7 @@ class Posterior:
                 "evidence": {k: [r.to_dict() for r in v] for k, v in self.evidence.items()},
                 "variability": self.variability, "dropped": self.dropped, "faulty": self.faulty,
                 "channels": self.channels, "start": self.start, "profiles": self.profiles,
-                "regressions": self.regressions, "heterogeneous": self.heterogeneous}
+                "regressions": self.regressions, "heterogeneous": self.heterogeneous, "block_own": self.block_own}
 
     @classmethod
     def from_dict(cls, data: dict) -> Posterior:
@@ -352,7 +360,8 @@ class Posterior:
                    dict(data.get("variability", {})), {k: list(v) for k, v in data.get("dropped", {}).items()},
                    {k: dict(v) for k, v in data.get("faulty", {}).items()}, data.get("channels"), data.get("start"),
                    {k: dict(v) for k, v in (data.get("profiles") or {}).items()},
-                   {k: dict(v) for k, v in (data.get("regressions") or {}).items()}, data.get("heterogeneous"))
+                   {k: dict(v) for k, v in (data.get("regressions") or {}).items()}, data.get("heterogeneous"),
+                   {k: dict(v) for k, v in (data.get("block_own") or {}).items()})
 
     def prior(self, forgetting: float = 0.0, cap: Prior | None = None) -> Prior:
         """The prior of the next record on its own: this posterior with each variance raised by
@@ -632,12 +641,13 @@ def fold(posterior: Posterior | None, step: FoldStep, settings: MonitorSettings,
     for a in alarms:  # the structure changed: what its records said before no longer describes it
         evidence.pop(a.parameter, None)
     kept = {r: v for r, v in (posterior.dropped if posterior else {}).items() if r in pending}
+    own = {r: v for r, v in (posterior.block_own if posterior else {}).items() if r in pending}
     return Posterior(list(result.names), mean.copy(), cov.copy(), records, cusum, reopen, base_mean, base_cov,
                      pending, fit_mean, fit_cov, evidence, dict(posterior.variability) if posterior else {}, kept,
                      dict(posterior.faulty) if posterior else {}, posterior.channels if posterior else None,
                      posterior.start if posterior else None, dict(posterior.profiles) if posterior else {},
                      {k: v for k, v in (posterior.regressions if posterior else {}).items() if k in evidence},
-                     posterior.heterogeneous if posterior else None), alarms
+                     posterior.heterogeneous if posterior else None, own), alarms
 
 
 @dataclass
@@ -669,6 +679,10 @@ class Update:
     # and std, and its innovation (a N(0, 1) score)
     predictions: dict[str, dict] = field(default_factory=dict)
     covariates: dict[str, float] = field(default_factory=dict)  # the record's: computed from its input, and the box's
+    # the block's records' own estimates against the block's stacked fit (block_consistency: records, chi2, dof, p,
+    # passed); where it failed once the record's parameters were learnt, the block ended and the record was fitted
+    # alone. None: not tested (a white record, a block of one, or a record that failed with its block otherwise)
+    block_test: dict | None = None
 
 
 def record_covariates(observation: Observation, building: Building, input_side: bool = True) -> dict[str, float]:
@@ -818,6 +832,48 @@ def _consistent(own: dict[str, tuple[float, float]], posterior: Posterior | None
     return True
 
 
+def joint_own(names: Sequence[str], fit: IdentificationResult, keep: Sequence[int]) -> dict:
+    """A record's own estimate, jointly, of the parameters `keep` (indices into `names`) from a fit of it alone."""
+    j = list(keep)
+    return {"names": [names[i] for i in j], "mean": fit.values[j].tolist(),
+            "cov": fit.covariance[np.ix_(j, j)].tolist()}
+
+
+def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], mean: np.ndarray,
+                      variability: np.ndarray) -> dict | None:
+    """The chi-square test of a block's records' own estimates against the block's fit: whether they share one
+    parameter set.
+
+    Q = sum_j d_j' (C_j + T_j)^-1 d_j, d_j the record's own estimate (joint, of the parameters it determines: `own`,
+    record -> {"names", "mean", "cov"}) less the fit's values `mean` (in the order of `names`), C_j its covariance,
+    T_j the record-to-record variability (`variability`, diagonal); its dof the records' parameters less the
+    parameters the block holds (the multivariate Cochran Q). Where the fit is the records' generalized least squares
+    combination (a stacked fit of a model linear in its parameters, no prior) Q is chi-square (tested); the fit's
+    prior and the model's nonlinearity make it a little larger: BLOCK_P is strict. A marginal may rightly lie
+    outside every record's own interval (the records' correlations place it there); a joint inconsistency may not.
+    None: fewer than two records, or no dof."""
+    from scipy import stats  # a monitor that never tests a block does not import scipy.stats
+
+    q, count, shared = 0.0, 0, set()
+    for e in own.values():
+        idx = [names.index(n) for n in e["names"]]
+        if not idx:
+            continue
+        d = np.asarray(e["mean"], float) - mean[idx]
+        v = np.asarray(e["cov"], float) + np.diag(variability[idx])
+        s = np.sqrt(np.diag(v))
+        # scaled to correlations (a stiffness's variance is 1e12 times a Bouc-Wen exponent's): a pseudo-inverse, as
+        # a record's determined parameters can be nearly collinear
+        q += float((d / s) @ np.linalg.pinv(v / np.outer(s, s), rcond=1e-10, hermitian=True) @ (d / s))
+        count += len(idx)
+        shared |= set(e["names"])
+    dof = count - len(shared)
+    if len(own) < 2 or dof < 1:
+        return None
+    p = float(stats.chi2.sf(q, dof))
+    return {"records": list(own), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
+
+
 def _white_regime(posterior: Posterior | None) -> bool:
     """Whether every record so far was described to its noise (white residuals): a record that is not then
     suspects a change (the model described the structure until now); else model error is the rule. Coloured
@@ -841,6 +897,7 @@ class Attempt:
     before: tuple[np.ndarray, np.ndarray] | None
     fitted: list[str]
     own: dict[str, tuple[float, float]]
+    joint: dict | None = None  # the record's own estimate jointly (joint_own), where it comes from a fit of it alone
     conflict: bool = False
 
 
@@ -861,6 +918,7 @@ class _Case:
     opts: Options
     covariates: dict[str, float]  # the record's (record_covariates)
     model: ResponseModel | None = None
+    tested: dict | None = None  # the block's consistency test of the record's block attempt (block_consistency)
 
     @classmethod
     def of(cls, building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
@@ -916,19 +974,22 @@ class _Case:
             return identify(p, o, self.model), memory
 
     def own_estimates(self, res: IdentificationResult, before: tuple[np.ndarray, np.ndarray] | None,
-                      alone_fit: IdentificationResult | None = None) -> dict[str, tuple[float, float]]:
+                      alone_fit: IdentificationResult | None = None
+                      ) -> tuple[dict[str, tuple[float, float]], dict | None]:
         """The record's own estimate and variance of each parameter: the fit divided by the one before it (`before`)
         where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`, or
-        one started at the fit's estimate: a few iterations), of the parameters it determines."""
+        one started at the fit's estimate: a few iterations), of the parameters it determines, with their joint
+        estimate (joint_own; None where the record is white)."""
         if not res.converged:
-            return {}
+            return {}, None
         if res.status == Status.CONVERGED or self.initial_prior is None:
-            return {} if before is None else record_evidence_by_name(self.names, before, res)
+            return ({} if before is None else record_evidence_by_name(self.names, before, res)), None
         if alone_fit is None:
             quick = replace(self.opts, continuation=0.0, restarts=0, profile=())
             alone_fit = identify(self.problem(self.initial_prior, stacked=False), quick, self.model, start=res.values)
-        return {n: (float(v), float(sd) ** 2) for n, v, sd, d in
-                zip(self.names, alone_fit.values, alone_fit.std, alone_fit.data_share) if d >= 0.5}
+        keep = [j for j, d in enumerate(alone_fit.data_share) if d >= 0.5]
+        return ({self.names[j]: (float(alone_fit.values[j]), float(alone_fit.std[j]) ** 2) for j in keep},
+                joint_own(self.names, alone_fit, keep))
 
     def local(self) -> Options:
         """The options of a fit against the posterior: with one, the fit starts where the earlier records put the
@@ -948,8 +1009,17 @@ class _Case:
         before = None if self.prior is None else (w.fit_mean, w.fit_cov) if pending and w.fit_mean is not None \
             else (w.mean, w.cov) if pending else (self.prior.mean, self.prior.cov)
         result, memory = self.fit(self.problem(self.prior), self.local(), block_fit=True)
-        own = self.own_estimates(result, before, result if self.work is None else None)
-        return Attempt(result, memory, self.prior, before, pending + [self.current.record_id], own)
+        own, joint = self.own_estimates(result, before, result if self.work is None else None)
+        return Attempt(result, memory, self.prior, before, pending + [self.current.record_id], own, joint)
+
+    def block_test(self, a: Attempt) -> dict | None:
+        """The block's records' own estimates against the block's fit (block_consistency): the earlier records' as
+        they were folded, the record's from its attempt."""
+        if self.work is None or a.joint is None or not self.work.block_own:
+            return None
+        own = {r: e for r, e in self.work.block_own.items() if r in a.fitted}
+        return block_consistency({**own, self.current.record_id: a.joint}, self.names, a.result.values,
+                                 self.variability)
 
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,
@@ -959,13 +1029,19 @@ class _Case:
             return False
         if self.white:
             return not a.result.fit_test.passed
-        return not a.result.converged or (self.learnt(a.own) and not _consistent(a.own, self.work, self.variability))
+        if not a.result.converged or (self.learnt(a.own) and not _consistent(a.own, self.work, self.variability)):
+            return True
+        # tested and reported always; acted on once the variability it reads is learnt: before, records that disagree
+        # may only vary (T = 0 is not yet measured), and a record alone reads model error less often than stacked (2 s
+        # records of a coupled building then learnt no variability at all, and alarmed on three stiffnesses at once)
+        self.tested = self.block_test(a)
+        return self.tested is not None and not self.tested["passed"] and self.learnt(a.own)
 
     def end_block(self) -> None:
         """The block ends at the latest estimate: the record is fitted on its own, so that its innovation shows what
         it says (stacked, its misfit would be taken for noise)."""
         w = self.work
-        w.base_mean, w.base_cov, w.block, w.reopen = w.mean, w.cov, [], []
+        w.base_mean, w.base_cov, w.block, w.reopen, w.block_own = w.mean, w.cov, [], [], {}
         w.fit_mean = w.fit_cov = None
 
     def alone_attempt(self) -> Attempt:
@@ -973,7 +1049,7 @@ class _Case:
         before = (self.against.mean, self.against.cov)
         result, memory = self.fit(self.problem(self.against, stacked=False), self.local())
         return Attempt(result, memory, self.against, before, [self.current.record_id],
-                       self.own_estimates(result, before))
+                       *self.own_estimates(result, before))
 
     def alone_suspect(self, a: Attempt, learnt: bool) -> bool:
         """Whether the record alone is still not explained: alone against a narrow posterior, a large change is taken
@@ -987,7 +1063,7 @@ class _Case:
         result, memory = self.fit(self.problem(self.initial_prior, stacked=False), self.opts)
         before = None if self.initial_prior is None else (self.initial_prior.mean, self.initial_prior.cov)
         return Attempt(result, memory, self.initial_prior, before, [self.current.record_id],
-                       self.own_estimates(result, before, result), conflict=True)
+                       *self.own_estimates(result, before, result), conflict=True)
 
 
 def update(building: Building, names: list[str], settings: MonitorSettings, posterior: Posterior | None,
@@ -1113,12 +1189,14 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                               or record_id, "fault": f.kind}
                   for _, f in screen.faults if (0, f.channel) in screen.dropped}
     new.channels = sorted(case.current.measured)
+    if attempt.joint is not None and record_id in new.block:
+        new.block_own[record_id] = attempt.joint
     new.profiles = _kept_profiles(work.profiles if work is not None else {}, attempt.memory.found, fitted)
     return Update(result, prior, new, alarms, *shares(new.cov), fitted, conflict=attempt.conflict,
                   variability={n: math.sqrt(t) for n, t in new.variability.items()},
                   predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
                   sensor_alerts=sensors, restarted=restarted, profile=report, predictions=predictions,
-                  covariates=dict(case.covariates))
+                  covariates=dict(case.covariates), block_test=case.tested)
 
 
 def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True,

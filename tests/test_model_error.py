@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,10 +17,13 @@ from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, i
 from hysid.departures import measured
 from hysid.problem import PAPER_PARAMETERS, Prior
 from hysid.sequential import (
+    BLOCK_P,
     LAG,
+    LEARN,
     Monitor,
     MonitorSettings,
     Posterior,
+    block_consistency,
     deflated,
     estimate_variability,
     spd,
@@ -164,6 +168,54 @@ def test_deflation_is_the_kalman_update_with_the_variability_added():
     assert same[0][0] == m1 and same[1][0, 0] == pytest.approx(P1, rel=1e-15)
 
 
+def test_the_block_test_is_chi_square_for_records_that_share_one_parameter_set_and_finds_those_that_do_not():
+    """Three records' own estimates of overlapping parameter sets (correlated, of scales 1e5 and 0.1), combined by
+    generalized least squares as a stacked fit of a linear model does: the block's Q is chi-square with the records'
+    parameters less the block's (its rejections at 5 % and at BLOCK_P within binomial bounds); with one record's
+    estimates moved by a record-to-record variability of 3 of its std the test finds it, and with that variability
+    given to it the test holds again."""
+    rng = np.random.default_rng(41)
+    names = ["k[1]", "k[2]", "alpha[1]"]
+    scale = np.array([2e5, 2e5, 0.2])
+    truth = scale.copy()
+    sets = [[0, 1], [0, 1, 2], [1, 2]]  # a weak record, a strong one, another strong one
+    covs = []
+    for idx in sets:
+        a = rng.standard_normal((len(idx), len(idx)))
+        corr = a @ a.T + len(idx) * np.eye(len(idx))
+        s = np.sqrt(np.diag(corr))
+        covs.append(corr / np.outer(s, s) * np.outer(0.01 * scale[idx], 0.01 * scale[idx]))
+    dof, none = sum(map(len, sets)) - 3, np.zeros(3)
+
+    def block(shift: float = 0.0, scatter: np.ndarray = none, told: np.ndarray = none) -> dict:
+        own, info, vec = {}, np.zeros((3, 3)), np.zeros(3)
+        for r, (idx, c) in enumerate(zip(sets, covs)):
+            y = rng.multivariate_normal(truth[idx], c + np.diag(scatter[idx]))
+            if r == 0:
+                y = y + shift * np.sqrt(np.diag(c))
+            own[f"r{r}"] = {"names": [names[j] for j in idx], "mean": y.tolist(), "cov": c.tolist()}
+            w = np.linalg.inv(c + np.diag(told[idx]))
+            info[np.ix_(idx, idx)] += w
+            vec[idx] += w @ y
+        mean = np.linalg.solve(info, vec)  # the records' GLS combination
+        return block_consistency(own, names, mean, told)
+
+    draws = [block() for _ in range(1000)]
+    assert all(d["dof"] == dof for d in draws)
+    q = np.array([d["chi2"] for d in draws])
+    assert abs(q.mean() - dof) < 4 * np.sqrt(2 * dof / q.size), q.mean()
+    for level in (0.05, BLOCK_P):
+        rejected = sum(d["p"] < level for d in draws)
+        assert rejected <= level * q.size + 4 * np.sqrt(level * q.size) + 1, (level, rejected)
+    assert sum(d["p"] < 0.05 for d in draws) >= 0.05 * q.size - 4 * np.sqrt(0.05 * q.size)
+    assert not any(d["passed"] for d in (block(shift=30.0) for _ in range(20)))
+    T = (0.03 * scale) ** 2  # the records scatter 3 x their std about the common value
+    assert sum(block(scatter=T)["p"] < BLOCK_P for _ in range(100)) >= 50
+    assert sum(block(scatter=T, told=T)["p"] < BLOCK_P for _ in range(200)) <= 3
+    assert block_consistency({"r0": {"names": names[:2], "mean": [1.0, 2.0], "cov": np.eye(2).tolist()}}, names,
+                             np.zeros(3), np.zeros(3)) is None  # one record: nothing to test
+
+
 def test_variability_is_learnt_from_the_records_in_control_only():
     """The pooled estimate recovers a known tau^2 (T_j = tau^2 c_j) from synthetic evidence; it is zero where every
     record was white; a step in the latest LAG records (a change) does not enter it."""
@@ -231,3 +283,37 @@ def test_a_monitor_under_model_error_folds_every_record_learns_the_variability_a
     assert any(ups[-1].variability.get(f"k[{i}]", 0) > 0 for i in range(1, 6)), ups[-1].variability
     post = Posterior.from_dict(monitor.posterior.to_dict())
     assert post.variability == monitor.posterior.variability and post.evidence == monitor.posterior.evidence
+
+
+def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_once_the_variability_is_learnt():
+    """Unmodelled damping (2 % in mode 1): a strong record (0.5 g: the isolator yields) and a weak one (0.05 g), each
+    fitted alone from the initial prior, disagree on the stiffnesses beyond their std. Stacked, one parameter set
+    splits the difference and the block's fit is far from the strong record's own (the block test's p below 1e-6,
+    reported). While the variability is not learnt the records may only vary, and the block stays; once every
+    parameter the weak record determines has LEARN records of evidence (here given: the strong record's own estimate
+    LEARN times, no variability), the block ends there and the weak record is fitted alone against the strong one's
+    posterior. The posterior keeps the block's own estimates through its JSON."""
+    rng = np.random.default_rng(3)
+    weak, strong = (kanai_tajimi(4.0, 0.02, rng, pga_g=g, name=n) for g, n in ((0.05, "weak"), (0.5, "strong")))
+    truth = Building.paper()
+    data = {"s0": measured("damping", truth, strong, seed=0, noise=0.05),
+            "w1": measured("damping", truth, weak, seed=1, noise=0.05)}
+    ups = {}
+    for learnt in (False, True):
+        monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings())
+        first = monitor.add("s0", strong, data["s0"])
+        assert first.folded and first.block_test is None and list(monitor.posterior.block_own) == ["s0"]
+        assert Posterior.from_dict(monitor.posterior.to_dict()).block_own == monitor.posterior.block_own
+        if learnt:
+            rows = monitor.posterior.evidence
+            monitor.posterior.evidence = {n: [replace(r[-1], record=f"e{i}") for i in range(LEARN)] + r
+                                          for n, r in rows.items()}
+        ups[learnt] = monitor.add("w1", weak, data["w1"])
+        assert ups[learnt].folded and ups[learnt].result.status == Status.BEST_FIT
+    for up in ups.values():
+        test = up.block_test
+        assert test is not None and test["records"] == ["s0", "w1"] and not test["passed"] and test["p"] < 1e-6, test
+    assert ups[False].fitted == ["s0", "w1"]
+    assert ups[True].fitted == ["w1"]
+    post = ups[True].posterior  # its block: this record, or none where an alarm made it the base
+    assert list(post.block_own) == post.block and post.block in ([], ["w1"])
