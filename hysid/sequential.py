@@ -74,11 +74,14 @@ LEARN = LAG + 3
 #: a record whose own estimate of a parameter lies further than this from the posterior's prediction (in
 #: predictive std, over the parameters it determines) is not fitted with its block: a change is suspected
 CONSISTENT_Z = 8.0
-#: a block's records whose own estimates disagree with the block's fit beyond their variances and the record-to-record
+#: a block's records whose own estimates disagree with one another beyond their variances and the record-to-record
 #: variability at this p-value (block_consistency) do not share one parameter set: under model error, records of
 #: different amplitude stacked in one fit trade the parameters only some of them inform (a weak record's k against a
 #: strong one's Bouc-Wen values): once the variability is learnt, the record is fitted alone against the posterior
 BLOCK_P = 1e-3
+#: a direction of a record's own estimate (its correlation matrix's eigenvalue relative to the largest) below this
+#: carries no weight in block_consistency and counts no dof
+RANK_FLOOR = 1e-8
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
 #: white records' own estimates of a watched parameter that disagree beyond their variances at this p-value (Cochran's
@@ -679,9 +682,9 @@ class Update:
     # and std, and its innovation (a N(0, 1) score)
     predictions: dict[str, dict] = field(default_factory=dict)
     covariates: dict[str, float] = field(default_factory=dict)  # the record's: computed from its input, and the box's
-    # the block's records' own estimates against the block's stacked fit (block_consistency: records, chi2, dof, p,
-    # passed); where it failed once the record's parameters were learnt, the block ended and the record was fitted
-    # alone. None: not tested (a white record, a block of one, or a record that failed with its block otherwise)
+    # the block's records' own estimates against one another (block_consistency: records, chi2, dof, p, passed); where
+    # it failed once the record's parameters were learnt, the block ended and the record was fitted alone. None: not
+    # tested (a white record, a block of one, or a record that failed with its block otherwise)
     block_test: dict | None = None
 
 
@@ -839,39 +842,60 @@ def joint_own(names: Sequence[str], fit: IdentificationResult, keep: Sequence[in
             "cov": fit.covariance[np.ix_(j, j)].tolist()}
 
 
-def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], mean: np.ndarray,
-                      variability: np.ndarray) -> dict | None:
-    """The chi-square test of a block's records' own estimates against the block's fit: whether they share one
-    parameter set.
-
-    Q = sum_j d_j' (C_j + T_j)^-1 d_j, d_j the record's own estimate (joint, of the parameters it determines: `own`,
-    record -> {"names", "mean", "cov"}) less the fit's values `mean` (in the order of `names`), C_j its covariance,
-    T_j the record-to-record variability (`variability`, diagonal); its dof the records' parameters less the
-    parameters the block holds (the multivariate Cochran Q). Where the fit is the records' generalized least squares
-    combination (a stacked fit of a model linear in its parameters, no prior) Q is chi-square (tested); the fit's
-    prior and the model's nonlinearity make it a little larger: BLOCK_P is strict. A marginal may rightly lie
-    outside every record's own interval (the records' correlations place it there); a joint inconsistency may not.
-    None: fewer than two records, or no dof."""
-    from scipy import stats  # a monitor that never tests a block does not import scipy.stats
-
-    q, count, shared = 0.0, 0, set()
-    for e in own.values():
-        idx = [names.index(n) for n in e["names"]]
+def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.ndarray) -> tuple[float, int]:
+    """Q and dof of records' own estimates (joint_own's rows) about their generalized least squares combination, each
+    weighted by the inverse of its covariance plus the variability: sum_j d_j' (C_j + T_j)^-1 d_j, dof the rows'
+    ranks less the combination's. Ranks at a relative eigenvalue floor of RANK_FLOOR of each row's correlation
+    matrix (a stiffness's variance is 1e12 times a Bouc-Wen exponent's, and a record's determined parameters can be
+    nearly collinear): a direction below it carries no weight and counts no dof."""
+    n = len(names)
+    info, vec, parts, count = np.zeros((n, n)), np.zeros(n), [], 0
+    for e in rows:
+        idx = [names.index(x) for x in e["names"]]
         if not idx:
             continue
-        d = np.asarray(e["mean"], float) - mean[idx]
+        y = np.asarray(e["mean"], float)
         v = np.asarray(e["cov"], float) + np.diag(variability[idx])
         s = np.sqrt(np.diag(v))
-        # scaled to correlations (a stiffness's variance is 1e12 times a Bouc-Wen exponent's): a pseudo-inverse, as
-        # a record's determined parameters can be nearly collinear
-        q += float((d / s) @ np.linalg.pinv(v / np.outer(s, s), rcond=1e-10, hermitian=True) @ (d / s))
-        count += len(idx)
-        shared |= set(e["names"])
-    dof = count - len(shared)
-    if len(own) < 2 or dof < 1:
+        w, u = np.linalg.eigh(v / np.outer(s, s))
+        keep = w > RANK_FLOOR * w.max()
+        weight = (u[:, keep] / w[keep]) @ u[:, keep].T / np.outer(s, s)
+        info[np.ix_(idx, idx)] += weight
+        vec[idx] += weight @ y
+        parts.append((idx, y, weight))
+        count += int(keep.sum())
+    held = np.flatnonzero(np.diag(info) > 0)
+    d = np.sqrt(np.diag(info)[held])
+    w, u = np.linalg.eigh(info[np.ix_(held, held)] / np.outer(d, d))
+    keep = w > RANK_FLOOR * w.max() if w.size else np.zeros(0, bool)
+    mu = np.zeros(n)
+    mu[held] = ((u[:, keep] / w[keep]) @ u[:, keep].T @ (vec[held] / d)) / d
+    q = sum(float((y - mu[idx]) @ weight @ (y - mu[idx])) for idx, y, weight in parts)
+    return q, count - int(keep.sum())
+
+
+def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray) -> dict | None:
+    """The chi-square test of a block's records' own estimates: whether they share one parameter set.
+
+    `own`: record -> its own estimate, jointly, of the parameters it determines ({"names", "mean", "cov"}: joint_own);
+    Q = sum_j d_j' (C_j + T_j)^-1 d_j about the records' generalized least squares combination, T_j the
+    record-to-record variability (`variability`, diagonal, in the order of `names`), its dof the records' parameters
+    less the block's (the multivariate Cochran Q; chi-square for Gaussian estimates, tested). About the combination,
+    not the block's fit: the fit's prior pulls its values, and Q about them would be nearer chi-square with the
+    records' parameters as its dof. A block that fails it ends, at whichever record it fails: two earlier records that
+    disagree make a stacked fit of a trade, and the next record is fitted alone whether or not it agrees. A marginal
+    may rightly lie outside every record's own interval (the records' correlations place it there); a joint
+    inconsistency may not. None: fewer than two records, no dof, or no finite Q."""
+    from scipy import stats  # a monitor that never tests a block does not import scipy.stats
+
+    rows = {r: e for r, e in own.items() if e["names"]}
+    if len(rows) < 2:
+        return None
+    q, dof = _homogeneity(list(rows.values()), names, variability)
+    if dof < 1 or not math.isfinite(q):
         return None
     p = float(stats.chi2.sf(q, dof))
-    return {"records": list(own), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
+    return {"records": list(rows), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
 
 
 def _white_regime(posterior: Posterior | None) -> bool:
@@ -1013,13 +1037,12 @@ class _Case:
         return Attempt(result, memory, self.prior, before, pending + [self.current.record_id], own, joint)
 
     def block_test(self, a: Attempt) -> dict | None:
-        """The block's records' own estimates against the block's fit (block_consistency): the earlier records' as
-        they were folded, the record's from its attempt."""
+        """The block's records' own estimates against one another (block_consistency): the earlier records' as they
+        were folded, the record's from its attempt."""
         if self.work is None or a.joint is None or not self.work.block_own:
             return None
         own = {r: e for r, e in self.work.block_own.items() if r in a.fitted}
-        return block_consistency({**own, self.current.record_id: a.joint}, self.names, a.result.values,
-                                 self.variability)
+        return block_consistency({**own, self.current.record_id: a.joint}, self.names, self.variability)
 
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,
@@ -1035,7 +1058,7 @@ class _Case:
         # may only vary (T = 0 is not yet measured), and a record alone reads model error less often than stacked (2 s
         # records of a coupled building then learnt no variability at all, and alarmed on three stiffnesses at once)
         self.tested = self.block_test(a)
-        return self.tested is not None and not self.tested["passed"] and self.learnt(a.own)
+        return self.tested is not None and not self.tested["passed"] and bool(a.own) and self.learnt(a.own)
 
     def end_block(self) -> None:
         """The block ends at the latest estimate: the record is fitted on its own, so that its innovation shows what

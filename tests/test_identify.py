@@ -254,12 +254,14 @@ def test_cli_identify_bad_input(tmp_path, record, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
-def test_a_start_a_fifth_of_two_stiffnesses_off_reaches_the_global_minimum():
+@pytest.mark.parametrize("scale", ["prior std", "start"])
+def test_a_start_a_fifth_of_two_stiffnesses_off_reaches_the_global_minimum(scale, monkeypatch):
     """The Bayesian Monte Carlo's seed 46 at 5 % noise (bench/monte_carlo.py's draws): a start 0.16 and 0.18 of the
-    true k[2] and k[5], with the prior centred there. Scaled by their start's values, those two ended with k[5] on its
-    bound of zero and a restart agreeing with it (the restarts looked on, past that agreement, to the global minimum);
-    scaled by the prior's std, where it is the larger, the first start reaches the fit that the start at the truth
-    reaches (an independent run), residual white, with no restart."""
+    true k[2] and k[5], with the prior centred there. Scaled by the prior's std, where it is the larger (Problem's
+    rule), the first start reaches the fit that the start at the truth reaches (an independent run), residual white,
+    with no restart. Scaled by the start's values (the rule before it, put back here to hold the restarts' rule), the
+    first start ends with k[5] on its bound of zero, residual far from white, and the first restart agrees with it:
+    that agreement on a story without stiffness is not a best fit, and a later restart reaches the global minimum."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
@@ -270,6 +272,11 @@ def test_a_start_a_fifth_of_two_stiffnesses_off_reaches_the_global_minimum():
     from hysid.result import Status
     from hysid.sensitivity import ResponseModel
 
+    if scale == "start":
+        def by_start(problem: Problem) -> None:
+            x0 = problem.initial_values()
+            problem.scale = np.where(x0 != 0, np.abs(x0), 1.0)
+        monkeypatch.setattr(Problem, "__post_init__", by_start)
     truth, record, names = Building.paper(), el_centro(4.0), PAPER_PARAMETERS
     with Simulator(5, outputs=CHANNELS) as sim:
         r = sim.run(truth, record)
@@ -288,7 +295,8 @@ def test_a_start_a_fifth_of_two_stiffnesses_off_reaches_the_global_minimum():
     with ResponseModel(template, workers=2) as model:
         res = identify(problem, Options(workers=2), model)
         check = identify(problem, Options(workers=2), model, start=true)
-    assert res.status == Status.CONVERGED and res.restarts == 0, (res.status, res.reason)
+    assert res.status == Status.CONVERGED and (res.restarts == 0 if scale == "prior std" else res.restarts >= 2), \
+        (res.status, res.restarts, res.reason)
     assert res.cost == pytest.approx(check.cost, abs=0.01)
     assert np.all(np.abs(res.values[:5] / true[:5] - 1) < 0.01), res.values[:5] / true[:5]
 

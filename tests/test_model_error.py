@@ -169,11 +169,11 @@ def test_deflation_is_the_kalman_update_with_the_variability_added():
 
 
 def test_the_block_test_is_chi_square_for_records_that_share_one_parameter_set_and_finds_those_that_do_not():
-    """Three records' own estimates of overlapping parameter sets (correlated, of scales 1e5 and 0.1), combined by
-    generalized least squares as a stacked fit of a linear model does: the block's Q is chi-square with the records'
-    parameters less the block's (its rejections at 5 % and at BLOCK_P within binomial bounds); with one record's
-    estimates moved by a record-to-record variability of 3 of its std the test finds it, and with that variability
-    given to it the test holds again."""
+    """Three records' own estimates of overlapping parameter sets (correlated, of scales 1e5 and 0.1): about their
+    generalized least squares combination the block's Q is chi-square with the records' parameters less the
+    block's (its rejections at 5 % and at BLOCK_P within binomial bounds); with one record's estimates moved by a
+    record-to-record variability of 3 of its std the test finds it, and with that variability given to it the test
+    holds again; collinear rows weigh and count their one direction."""
     rng = np.random.default_rng(41)
     names = ["k[1]", "k[2]", "alpha[1]"]
     scale = np.array([2e5, 2e5, 0.2])
@@ -187,20 +187,16 @@ def test_the_block_test_is_chi_square_for_records_that_share_one_parameter_set_a
         covs.append(corr / np.outer(s, s) * np.outer(0.01 * scale[idx], 0.01 * scale[idx]))
     dof, none = sum(map(len, sets)) - 3, np.zeros(3)
 
-    def block(shift: float = 0.0, scatter: np.ndarray = none, told: np.ndarray = none) -> dict:
-        own, info, vec = {}, np.zeros((3, 3)), np.zeros(3)
+    def rows(shift: float = 0.0, scatter: np.ndarray = none) -> dict:
+        own = {}
         for r, (idx, c) in enumerate(zip(sets, covs)):
             y = rng.multivariate_normal(truth[idx], c + np.diag(scatter[idx]))
             if r == 0:
                 y = y + shift * np.sqrt(np.diag(c))
             own[f"r{r}"] = {"names": [names[j] for j in idx], "mean": y.tolist(), "cov": c.tolist()}
-            w = np.linalg.inv(c + np.diag(told[idx]))
-            info[np.ix_(idx, idx)] += w
-            vec[idx] += w @ y
-        mean = np.linalg.solve(info, vec)  # the records' GLS combination
-        return block_consistency(own, names, mean, told)
+        return own
 
-    draws = [block() for _ in range(1000)]
+    draws = [block_consistency(rows(), names, none) for _ in range(1000)]
     assert all(d["dof"] == dof for d in draws)
     q = np.array([d["chi2"] for d in draws])
     assert abs(q.mean() - dof) < 4 * np.sqrt(2 * dof / q.size), q.mean()
@@ -208,12 +204,16 @@ def test_the_block_test_is_chi_square_for_records_that_share_one_parameter_set_a
         rejected = sum(d["p"] < level for d in draws)
         assert rejected <= level * q.size + 4 * np.sqrt(level * q.size) + 1, (level, rejected)
     assert sum(d["p"] < 0.05 for d in draws) >= 0.05 * q.size - 4 * np.sqrt(0.05 * q.size)
-    assert not any(d["passed"] for d in (block(shift=30.0) for _ in range(20)))
+    assert not any(block_consistency(rows(shift=30.0), names, none)["passed"] for _ in range(20))
     T = (0.03 * scale) ** 2  # the records scatter 3 x their std about the common value
-    assert sum(block(scatter=T)["p"] < BLOCK_P for _ in range(100)) >= 50
-    assert sum(block(scatter=T, told=T)["p"] < BLOCK_P for _ in range(200)) <= 3
-    assert block_consistency({"r0": {"names": names[:2], "mean": [1.0, 2.0], "cov": np.eye(2).tolist()}}, names,
-                             np.zeros(3), np.zeros(3)) is None  # one record: nothing to test
+    assert sum(block_consistency(rows(scatter=T), names, none)["p"] < BLOCK_P for _ in range(100)) >= 50
+    assert sum(block_consistency(rows(scatter=T), names, T)["p"] < BLOCK_P for _ in range(200)) <= 3
+    one = {"r0": {"names": names[:2], "mean": [1.0, 2.0], "cov": np.eye(2).tolist()}}
+    assert block_consistency(one, names, none) is None  # one record: nothing to test
+    twin = {"r0": {"names": names[:2], "mean": [1.0, 2.0], "cov": [[1.0, 1.0], [1.0, 1.0 + 1e-12]]},
+            "r1": {"names": names[:2], "mean": [1.0, 2.0 + 1e-4], "cov": [[1.0, 1.0], [1.0, 1.0 + 1e-12]]}}
+    found = block_consistency(twin, names, none)  # collinear rows: one direction each, weighted, one dof
+    assert found["dof"] == 1 and found["passed"], found
 
 
 def test_variability_is_learnt_from_the_records_in_control_only():
@@ -313,7 +313,7 @@ def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_
     for up in ups.values():
         test = up.block_test
         assert test is not None and test["records"] == ["s0", "w1"] and not test["passed"] and test["p"] < 1e-6, test
-    assert ups[False].fitted == ["s0", "w1"]
+    assert ups[False].fitted == ["s0", "w1"] and list(ups[False].posterior.block_own) == ["s0", "w1"]
     assert ups[True].fitted == ["w1"]
     post = ups[True].posterior  # its block: this record, or none where an alarm made it the base
     assert list(post.block_own) == post.block and post.block in ([], ["w1"])
