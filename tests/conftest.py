@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import time
@@ -65,6 +66,25 @@ def pytest_sessionfinish(session, exitstatus):
         session.config.get_terminal_writer().line(f"\nprocesses left behind by the tests (now killed):\n{lines}",
                                                   red=True)
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+@pytest.fixture(autouse=True)
+def _alone_when_soaking(request):
+    """Under pytest-xdist's workers, a `soak` test (a service's memory and latency under its own load) runs while no
+    other test does: it holds a lock file in the session's FMU cache (shared by the workers) exclusively, every other
+    test holds it shared. Beside another worker's fits its service's memory grew 55 MB through a run that stays
+    within 40 MB alone."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    folder = Path(os.environ["HYSID_CACHE"])
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "pytest-soak.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX if request.node.get_closest_marker("soak") else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 #: the markers of tests that need infrastructure .ci/run installs: in CI such a test may not skip
