@@ -78,8 +78,8 @@ class Estimate:
     predictions: dict[str, dict] = field(default_factory=dict)
     covariates: dict[str, float] = field(default_factory=dict)
     restarted: str | None = None  # why the change test started afresh at this record
-    # the block's records' own estimates against its stacked fit (hysid.sequential.Update.block_test); where it
-    # failed once the variability was learnt, the record was fitted alone
+    # the block's records' own estimates against one another (hysid.sequential.Update.block_test); where it failed
+    # once the variability was learnt, the record was fitted alone
     block_test: dict[str, Any] | None = None
     modal: dict[str, Any] | None = None  # the record's linear modal estimate (hysid.modal.ModalEstimate.to_dict)
     start: dict[str, Any] | None = None  # where the model came from when it was drawn from the records (hysid.start)

@@ -842,12 +842,22 @@ def joint_own(names: Sequence[str], fit: IdentificationResult, keep: Sequence[in
             "cov": fit.covariance[np.ix_(j, j)].tolist()}
 
 
+def _scaled_pinv(a: np.ndarray) -> tuple[np.ndarray, int]:
+    """The pseudo-inverse of a symmetric positive semi-definite matrix, taken in correlation (a stiffness's variance is
+    1e12 times a Bouc-Wen exponent's), directions below RANK_FLOOR of its largest eigenvalue dropped, and its rank."""
+    if a.size == 0:
+        return a, 0
+    s = np.sqrt(np.diag(a))
+    w, u = np.linalg.eigh(a / np.outer(s, s))
+    keep = w > RANK_FLOOR * w.max()
+    return (u[:, keep] / w[keep]) @ u[:, keep].T / np.outer(s, s), int(keep.sum())
+
+
 def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.ndarray) -> tuple[float, int]:
     """Q and dof of records' own estimates (joint_own's rows) about their generalized least squares combination, each
     weighted by the inverse of its covariance plus the variability: sum_j d_j' (C_j + T_j)^-1 d_j, dof the rows'
-    ranks less the combination's. Ranks at a relative eigenvalue floor of RANK_FLOOR of each row's correlation
-    matrix (a stiffness's variance is 1e12 times a Bouc-Wen exponent's, and a record's determined parameters can be
-    nearly collinear): a direction below it carries no weight and counts no dof."""
+    ranks less the combination's (_scaled_pinv: a record's determined parameters can be nearly collinear, and a
+    direction below its floor carries no weight and counts no dof)."""
     n = len(names)
     info, vec, parts, count = np.zeros((n, n)), np.zeros(n), [], 0
     for e in rows:
@@ -855,23 +865,17 @@ def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.
         if not idx:
             continue
         y = np.asarray(e["mean"], float)
-        v = np.asarray(e["cov"], float) + np.diag(variability[idx])
-        s = np.sqrt(np.diag(v))
-        w, u = np.linalg.eigh(v / np.outer(s, s))
-        keep = w > RANK_FLOOR * w.max()
-        weight = (u[:, keep] / w[keep]) @ u[:, keep].T / np.outer(s, s)
+        weight, rank = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(variability[idx]))
         info[np.ix_(idx, idx)] += weight
         vec[idx] += weight @ y
         parts.append((idx, y, weight))
-        count += int(keep.sum())
+        count += rank
     held = np.flatnonzero(np.diag(info) > 0)
-    d = np.sqrt(np.diag(info)[held])
-    w, u = np.linalg.eigh(info[np.ix_(held, held)] / np.outer(d, d))
-    keep = w > RANK_FLOOR * w.max() if w.size else np.zeros(0, bool)
+    inverse, rank = _scaled_pinv(info[np.ix_(held, held)])
     mu = np.zeros(n)
-    mu[held] = ((u[:, keep] / w[keep]) @ u[:, keep].T @ (vec[held] / d)) / d
+    mu[held] = inverse @ vec[held]
     q = sum(float((y - mu[idx]) @ weight @ (y - mu[idx])) for idx, y, weight in parts)
-    return q, count - int(keep.sum())
+    return q, count - rank
 
 
 def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray) -> dict | None:
@@ -1041,8 +1045,9 @@ class _Case:
         were folded, the record's from its attempt."""
         if self.work is None or a.joint is None or not self.work.block_own:
             return None
-        own = {r: e for r, e in self.work.block_own.items() if r in a.fitted}
-        return block_consistency({**own, self.current.record_id: a.joint}, self.names, self.variability)
+        # block_own holds the block's records only (fold keeps those pending, end_block clears it)
+        return block_consistency({**self.work.block_own, self.current.record_id: a.joint}, self.names,
+                                 self.variability)
 
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,

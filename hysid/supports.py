@@ -22,6 +22,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from hysid.building import Masses
+from hysid.covariates import dersimonian_laird
 from hysid.leastsq import least_squares
 from hysid.records import GroundMotion, RecordError
 from hysid.start import MAX_EVALUATIONS, linear_response, linear_start
@@ -72,10 +73,9 @@ class SupportWeights:
         if len(self.own) < 2 or len(self.own_std) != len(self.own):
             return False
         w, sd = np.array(self.own), np.maximum(np.array(self.own_std), 1e-12)
-        precision = 1.0 / sd ** 2
-        centre = np.sum(precision * w, axis=0) / np.sum(precision, axis=0)
-        q = np.sum(precision * (w - centre) ** 2, axis=0)
-        return bool(np.any(q > chi2.ppf(1 - HETEROGENEITY_P, len(self.own) - 1)))
+        k = len(self.own)
+        q = [dersimonian_laird(w[:, s], sd[:, s] ** 2)[0] + (k - 1) for s in range(w.shape[1])]
+        return bool(np.any(np.array(q) > chi2.ppf(1 - HETEROGENEITY_P, k - 1)))
 
     def to_dict(self) -> dict:
         """JSON-ready."""
