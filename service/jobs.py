@@ -14,7 +14,7 @@ from hysid.estimate import Estimate
 from hysid.modal import ModalError, accelerations, identify_modes
 from hysid.sequential import MonitorSettings, Observation, Posterior, update
 from hysid.simulator import Simulator
-from hysid.start import data_prior, fitted_parameters, identify_from_data
+from hysid.start import data_prior, identify_from_data
 from hysid_service.payloads import Config, Record
 
 #: FMUs kept loaded per (levels, channels); the least recently used beyond this many is closed
@@ -114,8 +114,8 @@ def structure_model(config: Config, posterior: Posterior | None, observation: Ob
     """The config's building and parameters; with masses alone the model the structure's first record chose (kept in
     its posterior), or, with no posterior yet, the one the library's fit from the masses alone chooses on this record
     (hysid.start.identify_from_data: the hysteretic start where it converges and explains more, else the linear),
-    the parameters a fit from such a start identifies (hysid.start.fitted_parameters) and the prior it allows
-    (hysid.start.data_prior)."""
+    the parameters that fit identified (hysid.start.fitted_parameters of its start: its bounds name them) and the prior
+    it allows (hysid.start.data_prior)."""
     if not config.from_records:
         return StructureModel(config.building, config.identify, config.settings)
     modal = None
@@ -136,7 +136,10 @@ def structure_model(config: Config, posterior: Posterior | None, observation: Ob
         start = dict({k: v for k, v in result.start.items() if k != "modal"}, record=observation.record_id,
                      building=building.to_dict(),
                      bounds={n: [v if math.isfinite(v) else None for v in b] for n, b in bounds.items()})
-    names = fitted_parameters(building)
+    # the parameters the start's fit identified (its bounds name each), not those its values would choose: a hysteretic
+    # fit that ends with alpha at 1 leaves a story that reads as linear, whose Bouc-Wen bounds then named parameters
+    # that were not identified, and every record of the structure failed (Painter Street's 1992 main shock)
+    names = list(bounds)  # the problem's bounds, one per identified parameter, in its order
     # the start fits the whole record already: no warm-up fits on its first seconds (hysid.start.identify_from_data)
     settings = replace(config.settings, prior=data_prior(names), bounds=dict(bounds),
                        options=replace(config.settings.options, continuation=0.0))

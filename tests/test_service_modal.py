@@ -234,6 +234,31 @@ def test_a_yielding_structure_of_masses_alone_gets_its_isolator_from_its_first_r
     assert list(second.parameters) == list(est.parameters) and second.records_folded == 2
 
 
+def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_folds_its_records(tmp_path):
+    """Painter Street's 1992 main shock (the bent's three supports averaged, the deck), masses alone: the data start's
+    hysteretic fit ends with alpha at its bound 1, a story that reads as linear. Its records are still folded, with the
+    parameters that fit identified (it failed before: the model's bounds named alpha, beta and gamma, which the
+    linear-looking story's parameters left out; the later records are fitted with the same model and parameters)."""
+    from pathlib import Path
+
+    from hysid.measurements import load_measured
+    from hysid_service.jobs import Job, run_identification
+    from hysid_service.payloads import parse_config, parse_record
+    from hysid_service.schema import Limits
+    data = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
+    station = tmp_path / "station.toml"
+    station.write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
+    cfg = parse_config({"building": {"m": [1.0]}, "measured": ["a[1]"]}, Limits())
+    rec, meas = load_measured(data / "1992-04-25_petrolia", station)
+    n = int(round(20.0 / rec.dt))  # its first 20 s: the strong motion
+    payload = record_from_arrays("main", rec.dt, rec.ag[:n], {c: v[:n] for c, v in meas.items()})
+    first = run_identification(Job("ps", cfg, parse_record(payload, cfg, Limits()), None, [], None))
+    assert first.error is None and first.estimate.folded, first.error
+    est = first.estimate
+    assert est.start["building"]["alpha"] == [1.0] and "alpha[1]" in est.parameters, est.parameters
+    assert first.posterior["start"]["bounds"].keys() == est.parameters.keys()  # what every later record is fitted with
+
+
 def test_a_job_takes_the_modal_estimate_published_and_does_not_make_it_again(monkeypatch):
     """The modal worker's result, kept by the publisher, goes with the record's job: the estimate's `modal` is the
     one published, and the worker does not compute it a second time (it was a third of the service's CPU)."""
