@@ -13,8 +13,11 @@ B. `--monitor` records of the unchanged structure folded with the service's defa
    posterior with the record-to-record variability estimated from the records before, records 8 on).
 C. The same with k[2] losing `--loss` (3 %) from record 11 on: the record of the first k[2] alarm.
 
+With --loss-seeds N, C alone over N more sequences (records and noise drawn from seeds 1..N, 14 records each): per
+seed the first k[2] alarm and any other alarm, and how many seeds alarm by record 14.
+
 usage: python bench/model_error.py [--cases damping,coupling,...] [--records 12] [--monitor 20] [--json out.json]
-                                   [--noise-model ar|white] [--single-only]
+                                   [--noise-model ar|white] [--single-only] [--loss-seeds N]
 """
 
 from __future__ import annotations
@@ -70,16 +73,16 @@ def single_fits(case: str, n: int, noise_model: str) -> dict:
             "scatter_over_std": (ks.std(axis=0, ddof=1) / stds.mean(axis=0)).tolist(), "summary": summaries[0]}
 
 
-def monitored(case: str, n: int, loss: float) -> dict:
+def monitored(case: str, n: int, loss: float, seed: int = 200, noise_seed: int = 2000) -> dict:
     truth = Building.paper()
     monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings(options=Options(workers=2)))
     folded, alarms, errors, runs, predicted, first = 0, [], [], 0, [], None
-    for j, rec in enumerate(records(n, 200), 1):
+    for j, rec in enumerate(records(n, seed), 1):
         b = truth.with_values({"k[2]": truth.k[1] * (1 - loss)}) if loss and j >= 11 else truth
         if j >= 8 and monitor.posterior is not None:
             pred = monitor.posterior.predictive_std()
             predicted.append([pred[k] for k in KS])
-        up = monitor.add(f"r{j}", rec, data(case, b, rec, 2000 + j))
+        up = monitor.add(f"r{j}", rec, data(case, b, rec, noise_seed + j))
         folded += up.folded
         runs += up.result.simulations if up.result is not None else 0
         if up.error and up.result is None:
@@ -92,6 +95,26 @@ def monitored(case: str, n: int, loss: float) -> dict:
             "predicted_std": np.mean(predicted, axis=0).tolist() if predicted else None}
 
 
+def loss_seeds(cases: list[str], n: int, loss: float, json_path: str | None) -> int:
+    """C over seeds 1..n: the first k[2] alarm of each, the other alarms, and the share alarmed by record 14."""
+    out = {}
+    for case in cases:
+        rows = []
+        for seed in range(1, n + 1):
+            c = monitored(case, 14, loss, seed, 1000 * seed)
+            other = [a for a in c["alarms"] if not (a[1] == "k[2]" and a[0] >= 11)]
+            rows.append({"seed": seed, "first_alarm": c["first_alarm"], "other_alarms": other})
+            print(f"{case} seed {seed}: first k[2] alarm {c['first_alarm']}, other alarms {other or 'none'}",
+                  flush=True)
+        found = sum(r["first_alarm"] is not None for r in rows)
+        print(f"{case}: the {loss:.0%} loss alarmed by record 14 in {found} of {n} seeds, "
+              f"{sum(len(r['other_alarms']) for r in rows)} other alarms", flush=True)
+        out[case] = rows
+    if json_path:
+        Path(json_path).write_text(json.dumps(out, indent=1))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
@@ -101,7 +124,10 @@ def main() -> int:
     ap.add_argument("--noise-model", default="ar")
     ap.add_argument("--json")
     ap.add_argument("--single-only", action="store_true", help="the single fits (A) alone: what --noise-model changes")
+    ap.add_argument("--loss-seeds", type=int, default=0, help="C alone over this many more seeds (14 records each)")
     args = ap.parse_args()
+    if args.loss_seeds:
+        return loss_seeds(args.cases.split(","), args.loss_seeds, args.loss, args.json)
     print(f"# model error bench, {platform.node()} ({platform.processor() or platform.machine()}), python "
           f"{platform.python_version()}; {args.records} single fits, {args.monitor} monitored records, loss "
           f"{args.loss:.0%} of k[2] from record 11", flush=True)

@@ -82,6 +82,10 @@ BLOCK_P = 1e-3
 #: a direction of a record's own estimate (its correlation matrix's eigenvalue relative to the largest) below this
 #: carries no weight in block_consistency and counts no dof
 RANK_FLOOR = 1e-8
+#: a parameter whose data share in a record's fit alone is at most this, the record does not inform (hysid.sequential.
+#: jeffrey: a weak record's 0.00 of the isolator's Bouc-Wen parameters; a strong record's fit moves beta 11 prior std
+#: at a share of 0.05, which the 0.5 of a determined parameter would leave out)
+INFORMS = 0.01
 #: eigenvalues of a covariance's correlation matrix are kept at or above this (it stays positive definite)
 SPD_FLOOR = 1e-10
 #: white records' own estimates of a watched parameter that disagree beyond their variances at this p-value (Cochran's
@@ -278,6 +282,46 @@ def deflated(result_mean: np.ndarray, result_cov: np.ndarray, prior: Prior, vari
     d0 = np.sqrt(np.diag(result_cov))
     corr = result_cov / np.outer(d0, d0)
     return mean, spd(corr * np.outer(std, std))
+
+
+def jeffrey(before_mean: np.ndarray, before_cov: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+            informed: Sequence[int], bounds: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior when a record informs only the parameters `informed` (indices): their joint marginal from the
+    fit (`mean`, `cov`), the others following it through the posterior before the record (Jeffrey's rule: the
+    conditional of the rest given the informed ones stays the one before).
+
+    Under model error a stacked fit's parameters that a record does not inform still move: its misfit is traded
+    against them (a weak record's against the isolator's Bouc-Wen parameters, which only a strong one informs: gamma
+    1.7 std). What the record says of them is what the correlations carry of its informed parameters' change, and no
+    more. Where that step would
+    take one of the rest out of `bounds` (lower, upper), it goes 0.9 of the way to its bound (a damper's lower bound 0
+    is exclusive)."""
+    n = before_mean.size
+    d = np.asarray(informed, int)
+    u = np.setdiff1d(np.arange(n), d)
+    if u.size == 0:
+        return mean, cov
+    new_mean, new_cov = before_mean.copy(), np.zeros((n, n))
+    q = cov[np.ix_(d, d)]
+    if d.size:
+        s = np.sqrt(np.diag(before_cov)[d])
+        # the regression of the rest on the informed, solved in correlation (stiffnesses and exponents differ 1e12)
+        gain = np.linalg.solve(before_cov[np.ix_(d, d)] / np.outer(s, s), before_cov[np.ix_(d, u)] / s[:, None]).T / s
+        new_mean[d] = mean[d]
+        step = gain @ (mean[d] - before_mean[d])
+        if bounds is not None:
+            room = np.where(step < 0, bounds[0][u] - before_mean[u], bounds[1][u] - before_mean[u])
+            over = np.abs(step) > np.abs(room)
+            step = np.where(over, 0.9 * room, step)
+        new_mean[u] = before_mean[u] + step
+        new_cov[np.ix_(d, d)] = q
+        new_cov[np.ix_(u, d)] = gain @ q
+        new_cov[np.ix_(d, u)] = (gain @ q).T
+        new_cov[np.ix_(u, u)] = before_cov[np.ix_(u, u)] - gain @ before_cov[np.ix_(d, u)] + gain @ q @ gain.T
+    else:
+        new_cov = before_cov.copy()
+    return new_mean, spd((new_cov + new_cov.T) / 2)
 
 
 # ---------------------------------------------------------------------------------------------- posterior
@@ -902,6 +946,15 @@ def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variabil
     return {"records": list(rows), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
 
 
+def explained_by_record(result: IdentificationResult) -> dict[int, float]:
+    """The share of each record's signal a fit explains (its channels' mean; below 0: its prediction is further from
+    the record than no response at all)."""
+    shares: dict[int, list[float]] = {}
+    for c in result.model_error.channels if result.model_error is not None else []:
+        shares.setdefault(c.record, []).append(c.explained)
+    return {k: float(np.mean(v)) for k, v in shares.items()}
+
+
 def _white_regime(posterior: Posterior | None) -> bool:
     """Whether every record so far was described to its noise (white residuals): a record that is not then
     suspects a change (the model described the structure until now); else model error is the rule. Coloured
@@ -926,6 +979,8 @@ class Attempt:
     fitted: list[str]
     own: dict[str, tuple[float, float]]
     joint: dict | None = None  # the record's own estimate jointly (joint_own), where it comes from a fit of it alone
+    # the parameters that fit of it alone informs at all (data share above INFORMS), where there is one: jeffrey's
+    informs: list[str] | None = None
     conflict: bool = False
 
 
@@ -984,8 +1039,11 @@ class _Case:
                               self.settings.bounds, _noise_of(self.settings.noise, obs), prior=prior)
 
     def accepted(self, res: IdentificationResult) -> bool:
-        """Whether a fit explains the record: converged, and to its noise while the structure's records were."""
-        return res.converged and res.fit_test.passed if self.white else res.converged
+        """Whether a fit explains the record: converged, to its noise while the structure's records were, and more of
+        each of its records than no response at all (a fit worse than that is no fit of it, whatever its status)."""
+        if not res.converged or min(explained_by_record(res).values(), default=1.0) < 0.0:
+            return False
+        return res.fit_test.passed if self.white else True
 
     def fit(self, p: Problem, o: Options, block_fit: bool = False) -> tuple[IdentificationResult, Memory]:
         """The fit of `p` with its profiles started from the structure's latest ones (the block's stacked fit may
@@ -1003,21 +1061,22 @@ class _Case:
 
     def own_estimates(self, res: IdentificationResult, before: tuple[np.ndarray, np.ndarray] | None,
                       alone_fit: IdentificationResult | None = None
-                      ) -> tuple[dict[str, tuple[float, float]], dict | None]:
+                      ) -> tuple[dict[str, tuple[float, float]], dict | None, list[str] | None]:
         """The record's own estimate and variance of each parameter: the fit divided by the one before it (`before`)
         where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`, or
         one started at the fit's estimate: a few iterations), of the parameters it determines, with their joint
-        estimate (joint_own; None where the record is white)."""
+        estimate (joint_own) and the parameters it informs at all (both None where the record is white)."""
         if not res.converged:
-            return {}, None
+            return {}, None, None
         if res.status == Status.CONVERGED or self.initial_prior is None:
-            return ({} if before is None else record_evidence_by_name(self.names, before, res)), None
+            return ({} if before is None else record_evidence_by_name(self.names, before, res)), None, None
         if alone_fit is None:
             quick = replace(self.opts, continuation=0.0, restarts=0, profile=())
             alone_fit = identify(self.problem(self.initial_prior, stacked=False), quick, self.model, start=res.values)
         keep = [j for j, d in enumerate(alone_fit.data_share) if d >= 0.5]
         return ({self.names[j]: (float(alone_fit.values[j]), float(alone_fit.std[j]) ** 2) for j in keep},
-                joint_own(self.names, alone_fit, keep))
+                joint_own(self.names, alone_fit, keep),
+                [n for n, d in zip(self.names, alone_fit.data_share) if d > INFORMS])
 
     def local(self) -> Options:
         """The options of a fit against the posterior: with one, the fit starts where the earlier records put the
@@ -1037,8 +1096,8 @@ class _Case:
         before = None if self.prior is None else (w.fit_mean, w.fit_cov) if pending and w.fit_mean is not None \
             else (w.mean, w.cov) if pending else (self.prior.mean, self.prior.cov)
         result, memory = self.fit(self.problem(self.prior), self.local(), block_fit=True)
-        own, joint = self.own_estimates(result, before, result if self.work is None else None)
-        return Attempt(result, memory, self.prior, before, pending + [self.current.record_id], own, joint)
+        return Attempt(result, memory, self.prior, before, pending + [self.current.record_id],
+                       *self.own_estimates(result, before, result if self.work is None else None))
 
     def block_test(self, a: Attempt) -> dict | None:
         """The block's records' own estimates against one another (block_consistency): the earlier records' as they
@@ -1051,18 +1110,20 @@ class _Case:
 
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,
-        its residual is not; under model error, the fit did not converge or its own estimates lie far from the
-        prediction."""
+        its residual is not; under model error, the fit is not accepted (it did not converge, or it explains less than
+        nothing of one of the block's records: Painter Street's 2016 and 2022 events, -56 % of 2022's deck, Q 6563 on
+        5 dof), its own estimates lie far from the prediction, or the block test fails once the variability is
+        learnt."""
         if self.work is None:
             return False
         if self.white:
             return not a.result.fit_test.passed
-        if not a.result.converged or (self.learnt(a.own) and not _consistent(a.own, self.work, self.variability)):
-            return True
         # tested and reported always; acted on once the variability it reads is learnt: before, records that disagree
         # may only vary (T = 0 is not yet measured), and a record alone reads model error less often than stacked (2 s
         # records of a coupled building then learnt no variability at all, and alarmed on three stiffnesses at once)
         self.tested = self.block_test(a)
+        if not self.accepted(a.result) or (self.learnt(a.own) and not _consistent(a.own, self.work, self.variability)):
+            return True
         return self.tested is not None and not self.tested["passed"] and bool(a.own) and self.learnt(a.own)
 
     def end_block(self) -> None:
@@ -1198,6 +1259,11 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
             if result.status != Status.CONVERGED or across:
                 learning = [n for n in names if n.split("[")[0] in settings.monitor and
                             len(work.evidence.get(n, [])) < LEARN]
+        if attempt.informs is not None and not attempt.conflict:
+            # the record moves what it informs; the rest follows through the posterior's correlations (jeffrey)
+            limits = case.problem(prior).bounds
+            mean, cov = jeffrey(against.mean, against.cov, mean, cov, [names.index(n) for n in attempt.informs],
+                                (np.array([limits[n][0] for n in names]), np.array([limits[n][1] for n in names])))
         if white_record:
             # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior), with the guard
             # against what the record's covariates say of them: what fold tests, published as the innovation

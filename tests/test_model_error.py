@@ -7,6 +7,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,9 @@ from scipy import signal
 from test_prior import LinearModel
 
 from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, identify
+from hysid.building import Masses
 from hysid.departures import measured
+from hysid.measurements import load_measured
 from hysid.problem import PAPER_PARAMETERS, Prior
 from hysid.sequential import (
     BLOCK_P,
@@ -22,12 +25,17 @@ from hysid.sequential import (
     LEARN,
     Monitor,
     MonitorSettings,
+    Observation,
     Posterior,
     block_consistency,
     deflated,
     estimate_variability,
+    explained_by_record,
+    jeffrey,
     spd,
+    update,
 )
+from hysid.start import data_prior, fitted_parameters, identify_from_data
 from hysid.synthetic import kanai_tajimi
 
 CHANNELS = [f"a[{i}]" for i in range(1, 6)]
@@ -317,3 +325,96 @@ def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_
     assert ups[True].fitted == ["w1"]
     post = ups[True].posterior  # its block: this record, or none where an alarm made it the base
     assert list(post.block_own) == post.block and post.block in ([], ["w1"])
+    # what the weak record does not inform (its fit alone: a data share of 0.00 in the isolator's alpha, beta, gamma) is
+    # not pulled by it: its stacked fit trades the weak record's misfit against them too; they follow the parameters it
+    # informs through the posterior's correlations alone (jeffrey), exactly
+    before, after = first.posterior.prior(MonitorSettings().forgetting), ups[False].posterior
+    u = [before.names.index(n) for n in ("alpha[1]", "beta[1]", "gamma[1]")]
+    d = [j for j in range(len(before.names)) if j not in u]
+    gain = before.cov[np.ix_(u, d)] @ np.linalg.inv(before.cov[np.ix_(d, d)])
+    expected = before.mean[u] + gain @ (after.mean[d] - before.mean[d])
+    std = np.sqrt(np.diag(before.cov))[u]
+    assert np.allclose(after.mean[u], expected, rtol=0, atol=1e-6 * std.min()), (after.mean[u], expected)
+    assert np.all(np.abs(after.mean[u] - before.mean[u]) < 1.5 * std), (after.mean[u] - before.mean[u]) / std
+
+
+def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_variability_is_learnt(tmp_path):
+    """Painter Street's 2016 and 2022 events from the masses alone (the bent's three supports averaged as the ground,
+    the deck the response): stacked, one parameter set explains less than nothing of 2022's deck (its prediction is
+    further from the record than no response at all), and the block test fails (p below 1e-3). With no evidence of the
+    variability yet, the block ends there all the same, and 2022 alone against the 2016 posterior explains more than
+    none of its record."""
+    data = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
+    station = tmp_path / "station.toml"
+    station.write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
+    events = ["2016-12-05_petrolia", "2022-12-20_ferndale"]
+    pairs = [load_measured(data / e, station) for e in events]
+    base = MonitorSettings()
+    result, problem = identify_from_data(Masses(np.array([1.0])), [pairs[0][0]], [pairs[0][1]], base.fit_options(),
+                                         None, None)
+    building = problem.building_with(result.values)
+    names = fitted_parameters(building)
+    settings = replace(base, prior=data_prior(names), bounds=dict(problem.bounds),
+                       options=replace(base.options, continuation=0.0))
+    first = update(building, names, settings, None, Observation(events[0], *pairs[0]))
+    assert first.folded and first.posterior.block == [events[0]]
+    # the stacked fit, by hand: what the block's one parameter set makes of each record
+    post = first.posterior
+    prior = post.base_prior(settings.forgetting, settings.initial_prior(building, names), 2)
+    stacked = identify(Problem.create(building.with_values(dict(zip(names, post.mean))), [p[0] for p in pairs],
+                                      [p[1] for p in pairs], names, settings.bounds, prior=prior),
+                       replace(settings.fit_options(), screen=False, restarts=0, continuation=0.0))
+    assert explained_by_record(stacked)[1] < 0.0, explained_by_record(stacked)
+    up = update(building, names, settings, post, Observation(events[1], *pairs[1]), [Observation(events[0], *pairs[0])])
+    assert all(len(up.posterior.evidence.get(n, [])) < LEARN for n in names)  # nothing learnt yet
+    assert up.block_test is not None and not up.block_test["passed"] and up.block_test["p"] < BLOCK_P, up.block_test
+    assert up.folded and up.fitted == [events[1]], up.fitted
+    assert explained_by_record(up.result)[0] > 0.0, explained_by_record(up.result)
+    # and a fit that explains less than nothing of its record is no fit of it, whatever its status: the record is not
+    # folded as agreeing with the posterior (fitted alone against it, it is fitted afresh; where that fails too, not
+    # folded). Painter Street's 2022 event after 2014 and 2016: alone against their narrow posterior it explained -20 %
+    from hysid.sequential import _Case
+    case = _Case.of(building, names, settings, up.posterior, Observation(events[1], *pairs[1]),
+                    [Observation(r, *pairs[events.index(r)]) for r in up.posterior.block])
+    worse = replace(up.result, model_error=replace(up.result.model_error, channels=[
+        replace(c, explained=-0.2) for c in up.result.model_error.channels]))
+    assert case.accepted(up.result) and not case.accepted(worse)
+
+
+def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on_it():
+    """Jeffrey's rule in closed form, checked through the precision matrix (an independent route to the conditional):
+    the result's marginal of the determined parameters is the fit's, and the rest given them is distributed as
+    before (the same conditional covariance, the inverse of the precision's block, and the same regression)."""
+    rng = np.random.default_rng(5)
+    n, d = 6, [0, 2, 3]
+    u = [1, 4, 5]
+    scale = np.array([2e5, 0.3, 150.0, 1e4, 2.0, 0.01])  # a stiffness's variance 1e12 times an exponent's
+    a = rng.normal(size=(n, n))
+    before_cov = (a @ a.T + n * np.eye(n)) * np.outer(scale, scale) / n
+    b = rng.normal(size=(n, n))
+    cov = (b @ b.T + n * np.eye(n)) * np.outer(scale, scale) / (4 * n)
+    before_mean, mean = rng.normal(size=n) * scale, rng.normal(size=n) * scale
+    m, c = jeffrey(before_mean, before_cov, mean, cov, d)
+    assert np.allclose(m[d], mean[d]) and np.allclose(c[np.ix_(d, d)], cov[np.ix_(d, d)])
+    for given in (before_cov, c):  # the conditional of the rest from the precision matrix
+        precision = np.linalg.inv(given)
+        if given is before_cov:
+            cond_cov = np.linalg.inv(precision[np.ix_(u, u)])
+            regression = -cond_cov @ precision[np.ix_(u, d)]
+        else:
+            assert np.allclose(np.linalg.inv(precision[np.ix_(u, u)]), cond_cov, rtol=1e-8, atol=0)
+            assert np.allclose(-np.linalg.inv(precision[np.ix_(u, u)]) @ precision[np.ix_(u, d)], regression,
+                               rtol=1e-8, atol=1e-12)
+    # the rest's mean: its conditional mean before, at the fit's determined values
+    assert np.allclose(m[u], before_mean[u] + regression @ (mean[d] - before_mean[d]))
+    # everything determined: the fit; nothing determined: the posterior before
+    assert np.allclose(jeffrey(before_mean, before_cov, mean, cov, range(n))[0], mean)
+    m0, c0 = jeffrey(before_mean, before_cov, mean, cov, [])
+    assert np.allclose(m0, before_mean) and np.allclose(c0, before_cov)
+    # a step of the rest that would cross its bound goes 0.9 of the way to it
+    lower, upper = before_mean - np.abs(scale), before_mean + np.abs(scale)
+    step = m[u] - before_mean[u]
+    lower[u] = before_mean[u] - np.abs(step) * np.where(step < 0, 0.5, 2.0)
+    upper[u] = before_mean[u] + np.abs(step) * np.where(step > 0, 0.5, 2.0)
+    mb, _ = jeffrey(before_mean, before_cov, mean, cov, d, (lower, upper))
+    assert np.allclose(mb[u] - before_mean[u], 0.45 * step) and np.allclose(mb[d], mean[d])
