@@ -127,6 +127,10 @@ SIGN_CORRELATION = -0.5
 #: the clock's search range [s] (and at most half the record), least lag [samples], least correlation at
 #: the lag, and the largest share of lag 0's misfit (1 - r^2) the lag may leave
 CLOCK_SEARCH, CLOCK_MIN_LAG, CLOCK_CORRELATION, CLOCK_MISFIT = 5.0, 2, 0.7, 0.25
+#: a clock shared by every channel is the record's, whatever its size, where the delay makes the prediction this
+#: exact on every channel (a change of the structure moves its modes' phases unequally and leaves a misfit that no
+#: one delay removes: against a start 30 % off, 0.85-0.94 at the best lag; against the model itself, 0.999)
+CLOCK_EXACT = 0.98
 #: swapped by shape: corr with another channel's prediction above SWAP_CORRELATION (SWAP_PAIR_CORRELATION when
 #: both of a pair do) and SWAP_MARGIN above its own
 SWAP_CORRELATION, SWAP_PAIR_CORRELATION, SWAP_MARGIN = 0.9, 0.7, 0.2
@@ -144,10 +148,14 @@ class Fault:
     detail: str  # one sentence for an engineer, with the number
     value: float  # the factor, the lag in s, the fraction clipped, the count of spikes or missing samples, ...
     other: str | None = None  # for "swapped": the channel it matches
+    match: float | None = None  # for "clock": the correlation with the prediction at the lag (1: a pure delay)
 
     def to_dict(self) -> dict:
-        """JSON-ready."""
-        return asdict(self)
+        """JSON-ready (`match` only where it applies: a clock)."""
+        out = asdict(self)
+        if out["match"] is None:
+            del out["match"]
+        return out
 
 
 def channel_order(name: str) -> list:
@@ -584,7 +592,7 @@ def describe(name: str, f: ChannelFit, dt: float, all_units: bool, all_clock: bo
         cause = ("every channel is shifted alike: the record's clock (the input's timing) is off" if all_clock
                  else "this channel's clock or its digitizer's trigger is off")
         return Fault(name, "clock", f"{name} runs {abs(f.lag):.3f} s {side} the model{flip} (corr {abs(f.r_lag):.3f} "
-                     f"there against {f.r:.2f} at lag 0): {cause}", f.lag)
+                     f"there against {f.r:.2f} at lag 0): {cause}", f.lag, match=abs(f.r_lag))
     if f.r < SIGN_CORRELATION:
         return Fault(name, "sign", f"{name} is reversed: corr {f.r:.2f} with the model, gain {f.gain:.3g}: the sensor "
                      "mounted the other way or its polarity wired reversed", f.gain)

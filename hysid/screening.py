@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hysid.faults import Fault, comparison_faults, signal_faults
+from hysid.faults import CLOCK_EXACT, Fault, comparison_faults, shared, signal_faults
 from hysid.problem import Experiment, Problem
 from hysid.records import GroundMotion
 
@@ -147,9 +147,12 @@ def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str)
         clocks = [f for r, f in found if r == k and f.kind == "clock"]
         if len(e.channels) > 1 and len(clocks) == len(e.channels):
             lag = float(np.median([f.value for f in clocks]))
-            side = "behind" if lag > 0 else "ahead of"
-            return k, (f"{_where(problem, k)}every channel runs {abs(lag):.3g} s {side} {against}: the record's clock "
-                       "(its input's timing against the channels') is off")
+            side, ground = ("behind", "early") if lag > 0 else ("ahead of", "late")
+            # one input against several channels: the input's clock is the one that differs (or the floors' box)
+            return k, (f"{_where(problem, k)}every channel runs {abs(lag):.2g} s {side} {against}: the record's clock "
+                       f"is off, most likely the ground channel ag's, {abs(lag):.2g} s {ground} against every floor (a "
+                       "clock or trigger offset of its data box, or of the floors' box if they share one): align ag "
+                       "and send the record again")
     return None
 
 
@@ -244,8 +247,9 @@ def first_period(problem: Problem) -> float:
 def _sensor_like(problem: Problem, found: list[tuple[int, Fault]]) -> list[tuple[int, Fault]]:
     """The comparison faults that a change of the structure cannot make: units, sign and exchanged channels always;
     a gain only where fewer than half the channels show one (a softer story changes every channel's amplitude); a
-    clock on a minority of channels, or on all of them by more than half the first period (a record's clock: a
-    change of the structure moves the phase by less). The rest is the structure's, for the fit to find."""
+    clock on a minority of channels, or on all of them by more than half the first period or by one delay that
+    makes the prediction exact on every channel (faults.CLOCK_EXACT): a record's clock (a change of the structure
+    moves the phase by less, and unequally across its modes). The rest is the structure's, for the fit to find."""
     period = first_period(problem)
     out = []
     for k, e in enumerate(problem.experiments):
@@ -253,7 +257,9 @@ def _sensor_like(problem: Problem, found: list[tuple[int, Fault]]) -> list[tuple
         n = len(e.channels)
         gains = [f for f in mine if f.kind == "gain"]
         clocks = [f for f in mine if f.kind == "clock"]
-        shared_clock = n > 1 and len(clocks) == n and min(abs(f.value) for f in clocks) > period / 2
+        shared_clock = n > 1 and len(clocks) == n and (
+            min(abs(f.value) for f in clocks) > period / 2 or
+            (all((f.match or 0.0) >= CLOCK_EXACT for f in clocks) and shared([f.value for f in clocks], e.record.dt)))
         for f in mine:
             if f.kind == "gain" and len(gains) > (n - 1) // 2:
                 continue

@@ -142,6 +142,38 @@ def test_the_ground_half_a_period_late_is_one_cause_reversed_and_late():
     assert "4 reversed, 1 off by 0.52" in r.reason and "record's clock" in r.reason, r.reason
 
 
+def test_a_monitored_structures_record_whose_ground_is_late_names_the_ground_channels_clock():
+    """Against a monitored structure's prediction (its posterior: the model describes it), the ground 0.06 s and 0.2 s
+    late (3 and 10 samples, well under half the first period of 1.04 s) moves every floor by one delay that makes the
+    prediction exact (corr 0.998-0.999 there): the record is not folded, and the reason names ag's clock and its
+    lag. A change of the structure is no clock: the isolator 30 % softer, or every story 20 % softer, is folded as a
+    change (fitted afresh), its floors' phases moved unequally."""
+    import copy
+
+    from hysid.departures import measured
+    from hysid.problem import PAPER_PARAMETERS
+    from hysid.records import GroundMotion
+    from hysid.sequential import Monitor, MonitorSettings
+    from hysid.synthetic import kanai_tajimi
+    rng = np.random.default_rng(4)
+    truth = Building.paper()
+    monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings())
+    for j in range(3):
+        rec = kanai_tajimi(4.0, 0.02, rng)
+        assert monitor.add(f"r{j}", rec, measured("white-noise", truth, rec, seed=j)).folded
+    rec = kanai_tajimi(4.0, 0.02, rng)
+    data = measured("white-noise", truth, rec, seed=10)
+    for lag in (0.06, 0.2):
+        k = int(round(lag / rec.dt))
+        up = copy.deepcopy(monitor).add("late", GroundMotion(np.r_[np.zeros(k), rec.ag[:-k]], rec.dt), data)
+        assert not up.folded and "ground channel ag's" in up.error and f"{lag:.3g} s late" in up.error, up.error
+    p = truth.parameters()
+    for change in ({"k[1]": 0.7}, {f"k[{i}]": 0.8 for i in range(1, 6)}):
+        changed = truth.with_values({n: p[n] * f for n, f in change.items()})
+        up = copy.deepcopy(monitor).add("changed", rec, measured("white-noise", changed, rec, seed=11))
+        assert up.folded and up.conflict and up.error is None, up.error
+
+
 def test_noise_that_one_channel_passes_by_chance_is_refused_by_the_shifted_input():
     """The paper's building, 4 s, every floor replaced by white noise: at the screening's hint level one channel of
     five passes a relation test by chance, so the data are fitted; the fit explains nothing beyond the ground's
