@@ -556,11 +556,20 @@ def comparison_faults(measured: Mapping[str, np.ndarray], predicted: Mapping[str
     unit = [fits[n].unit for n in rest]
     all_units = len(ms) >= 2 and len(rest) == len(ms) and None not in unit and len(set(unit)) == 1
     clocked = {n for n in rest if clock_fault(fits[n], dt)}
+    # every channel's peak at one lag of two samples or more, the correlation there above CLOCK_CORRELATION: one cause
+    # for all of them (the record's clock, or a structure unlike the model), whether or not the shift removes enough
+    # of each channel's misfit to flag it; a channel flagged alone would be taken for its own sensor's clock. A
+    # channel that reads reversed stays so: every channel reversed or late is the record's one cause already
+    # (hysid.screening.reversed_record: a lag of half a period looks like a reversal)
+    if len(ms) >= 2 and len(rest) == len(ms) and clocked and shared([fits[n].lag for n in ms], dt) and \
+            all(abs(fits[n].lag) >= CLOCK_MIN_LAG * dt and abs(fits[n].r_lag) > CLOCK_CORRELATION for n in ms):
+        clocked |= {n for n in ms if fits[n].r >= SIGN_CORRELATION}
     all_clock = len(ms) >= 2 and clocked == set(ms) and shared([fits[n].lag for n in ms], dt)
     all_gain = len(ms) >= 2 and all(gain_fault(fits[n]) for n in rest) and len(rest) == len(ms)
     for name in rest:
         f = fits[name]
-        faults += [fault for fault in [describe(name, f, dt, all_units, all_clock, all_gain)] if fault]
+        faults += [fault for fault in [describe(name, f, dt, all_units, all_clock, all_gain, name in clocked)]
+                   if fault]
     return sorted(faults, key=sort_key)
 
 
@@ -576,8 +585,10 @@ def gain_fault(f: ChannelFit) -> bool:
     return f.unit is None and f.r > GAIN_CORRELATION and not GAIN_RANGE[0] <= f.ratio <= GAIN_RANGE[1]
 
 
-def describe(name: str, f: ChannelFit, dt: float, all_units: bool, all_clock: bool, all_gain: bool) -> Fault | None:
-    """The most specific comparison fault of one channel, if any (units, clock, sign, gain)."""
+def describe(name: str, f: ChannelFit, dt: float, all_units: bool, all_clock: bool, all_gain: bool,
+             clocked: bool | None = None) -> Fault | None:
+    """The most specific comparison fault of one channel, if any (units, clock, sign, gain); `clocked`: whether it
+    reads as a clock (default clock_fault's: comparison_faults also flags every channel of one shared lag)."""
     if f.unit is not None:
         have, want = UNIT_FACTORS[f.unit]
         flip = ", and its polarity reversed" if f.r < 0 else ""
@@ -586,7 +597,7 @@ def describe(name: str, f: ChannelFit, dt: float, all_units: bool, all_clock: bo
         value = f.ratio if unit_factor(f.ratio) == f.unit else f.gain
         return Fault(name, "units", f"{name} reads {ratio_text(f.unit)} the model (amplitude ratio {f.ratio:.4g}, "
                      f"gain {f.gain:.4g}){flip}: {cause}", value)
-    if clock_fault(f, dt):
+    if clock_fault(f, dt) if clocked is None else clocked:
         side = "behind" if f.lag > 0 else "ahead of"
         flip = ", reversed," if f.r_lag < 0 else ""
         cause = ("every channel is shifted alike: the record's clock (the input's timing) is off" if all_clock

@@ -212,7 +212,7 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
         for k, e in enumerate(problem.experiments):
             found += [(k, f) for f in comparison_faults(e.measured, predicted[k], e.record.dt, e.record.ag)
                       if f.kind in compare and not any(r == k and g.channel == f.channel for r, g in faults)]
-    found = _sensor_like(problem, found)
+    compared, found = found, _sensor_like(problem, found)
     faults += found
     # units or a clock shared by every channel say why, over no relation found (a late record has none)
     clock = shared_clock(problem, found, "the model")
@@ -230,7 +230,8 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
             if e.channels and all((k, c) in dropped for c in e.channels):
                 refused = f"{_where(problem, k)}no channel is left to fit: " + "; ".join(
                     f.detail for r, f in faults if r == k)
-    notes = []
+    notes = [why for why in (_unresolved_clock(problem, compared, found, k) for k in range(len(problem.experiments)))
+             if why]
     if any(len(e.channels) - sum(1 for r, _ in dropped if r == k) == 1 for k, e in enumerate(problem.experiments)):
         notes.append("one response channel: no other channel to check it against (a gain cannot be told from "
                      "damping, a sign or a clock only from the model)")
@@ -267,6 +268,22 @@ def _sensor_like(problem: Problem, found: list[tuple[int, Fault]]) -> list[tuple
                 continue
             out.append((k, f))
     return out
+
+
+def _unresolved_clock(problem: Problem, compared: list[tuple[int, Fault]], kept: list[tuple[int, Fault]], k: int
+                      ) -> str | None:
+    """Where every channel of record `k` runs at one lag from the start's prediction that _sensor_like leaves to the
+    fit (below half the first period, the prediction not exact there), what it may be: the structure unlike the start,
+    or the ground channel's clock; None elsewhere."""
+    e = problem.experiments[k]
+    clocks = [f for r, f in compared if r == k and f.kind == "clock"]
+    if len(e.channels) < 2 or len(clocks) != len(e.channels) or any(r == k and f.kind == "clock" for r, f in kept):
+        return None
+    lag = float(np.median([f.value for f in clocks]))
+    side, stiffer, ground = ("behind", "softer", "early") if lag > 0 else ("ahead of", "stiffer", "late")
+    return (f"{_where(problem, k)}every channel runs {abs(lag):.2g} s {side} the start's prediction: the structure "
+            f"{stiffer} than the start, or the ground channel ag {abs(lag):.2g} s {ground} against every floor (its "
+            "data box's clock); where the fit does not explain the record, check ag's clock")
 
 
 def predicted_channels(problem: Problem, values: np.ndarray, model: ResponseModel) -> list[dict[str, np.ndarray]]:

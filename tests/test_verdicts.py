@@ -142,6 +142,28 @@ def test_the_ground_half_a_period_late_is_one_cause_reversed_and_late():
     assert "4 reversed, 1 off by 0.52" in r.reason and "record's clock" in r.reason, r.reason
 
 
+def test_the_ground_a_tenth_of_a_second_late_against_a_start_30_percent_off_blames_no_floor():
+    """Against an engineer's start 30 % off, the ground 0.1 s late (a tenth of the first period) moves every floor by
+    about one lag, which a stiffer structure could too: no floor is blamed for its own clock and left out (two of five
+    were, as sensor faults), and the data checks say what the lag may be, the ground channel's clock among it; the fit
+    is not called converged."""
+    from hysid import GroundMotion
+    from hysid.demo import initial_guess
+    truth, record = Building.paper(5), el_centro(10.0)
+    with Simulator(5) as sim:
+        response = sim.run(truth, record)
+    lag = int(round(0.1 / record.dt))
+    late = GroundMotion(np.r_[np.zeros(lag), record.ag[:-lag]], record.dt)
+    rng = np.random.default_rng(0)
+    data = {f"a[{i}]": response[f"a[{i}]"] + 0.05 * np.std(response[f"a[{i}]"]) * rng.standard_normal(late.ag.size)
+            for i in range(1, 6)}
+    start = initial_guess(truth, np.random.default_rng(1))
+    r = identify(Problem.create(start, late, data, default_parameters(start), prior=0.3), Options(workers=2))
+    assert not r.screening.dropped and not [f for _, f in r.screening.faults if f.kind == "clock"], r.screening.faults
+    assert any("ground channel ag" in n and "late" in n for n in r.screening.notes), r.screening.notes
+    assert r.status != Status.CONVERGED, r.status
+
+
 def test_a_monitored_structures_record_whose_ground_is_late_names_the_ground_channels_clock():
     """Against a monitored structure's prediction (its posterior: the model describes it), the ground 0.06 s and 0.2 s
     late (3 and 10 samples, well under half the first period of 1.04 s) moves every floor by one delay that makes the
