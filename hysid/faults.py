@@ -128,8 +128,9 @@ SIGN_CORRELATION = -0.5
 #: the lag, and the largest share of lag 0's misfit (1 - r^2) the lag may leave
 CLOCK_SEARCH, CLOCK_MIN_LAG, CLOCK_CORRELATION, CLOCK_MISFIT = 5.0, 2, 0.7, 0.25
 #: a clock shared by every channel is the record's, whatever its size, where the delay makes the prediction this
-#: exact on every channel (a change of the structure moves its modes' phases unequally and leaves a misfit that no
-#: one delay removes: against a start 30 % off, 0.85-0.94 at the best lag; against the model itself, 0.999)
+#: exact on every channel and the lag is the same in either half of the record (against a start 30 % off, 0.85-0.94
+#: at the best lag; against the model itself, 0.999; an isolated building's isolator 6-12 % off reaches 0.98-0.99 at
+#: one lag, which drifts through the record: a frequency unlike the model's, not a delay)
 CLOCK_EXACT = 0.98
 #: swapped by shape: corr with another channel's prediction above SWAP_CORRELATION (SWAP_PAIR_CORRELATION when
 #: both of a pair do) and SWAP_MARGIN above its own
@@ -148,7 +149,9 @@ class Fault:
     detail: str  # one sentence for an engineer, with the number
     value: float  # the factor, the lag in s, the fraction clipped, the count of spikes or missing samples, ...
     other: str | None = None  # for "swapped": the channel it matches
-    match: float | None = None  # for "clock": the correlation with the prediction at the lag (1: a pure delay)
+    # for "clock": the correlation with the prediction at the lag (1: a pure delay), where the lag is the same in either
+    # half of the record (None where it drifts: a frequency unlike the model's, not a clock)
+    match: float | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready (`match` only where it applies: a clock)."""
@@ -455,6 +458,7 @@ class ChannelFit:
     lag: float  # [s] of the peak of |cross-correlation|, positive: measured late
     r_lag: float  # correlation at that lag
     unit: float | None  # the unit factor the amplitude matches, if any
+    steady: bool = False  # the lag the same, within a sample, in either half of the record (a delay, not a drift)
 
 
 def channel_fit(m: np.ndarray, p: np.ndarray, dt: float) -> ChannelFit:
@@ -463,10 +467,14 @@ def channel_fit(m: np.ndarray, p: np.ndarray, dt: float) -> ChannelFit:
     r = correlation(m, p)
     ratio = math.copysign(math.sqrt(float(m @ m) / float(p @ p)), r)
     lag, r_lag = clock_lag(m, p, dt)
+    # a clock delays the whole record alike; a frequency unlike the model's shifts the phase more as the record goes on
+    half = m.size // 2
+    steady = half >= 8 and all(abs(clock_lag(m[part], p[part], dt)[0] - lag) <= dt
+                               for part in (slice(0, half), slice(half, None)))
     # the least-squares gain is right under sensor noise, the ratio under a model's phase error (which shrinks
     # the gain by the correlation): either one near a unit factor names the units
     unit = (unit_factor(ratio) or unit_factor(g)) if abs(r) >= UNIT_CORRELATION else None
-    return ChannelFit(g, ratio, r, lag, r_lag, unit)
+    return ChannelFit(g, ratio, r, lag, r_lag, unit, steady)
 
 
 def misfit(m: np.ndarray, p: np.ndarray) -> float:
@@ -603,7 +611,7 @@ def describe(name: str, f: ChannelFit, dt: float, all_units: bool, all_clock: bo
         cause = ("every channel is shifted alike: the record's clock (the input's timing) is off" if all_clock
                  else "this channel's clock or its digitizer's trigger is off")
         return Fault(name, "clock", f"{name} runs {abs(f.lag):.3f} s {side} the model{flip} (corr {abs(f.r_lag):.3f} "
-                     f"there against {f.r:.2f} at lag 0): {cause}", f.lag, match=abs(f.r_lag))
+                     f"there against {f.r:.2f} at lag 0): {cause}", f.lag, match=abs(f.r_lag) if f.steady else None)
     if f.r < SIGN_CORRELATION:
         return Fault(name, "sign", f"{name} is reversed: corr {f.r:.2f} with the model, gain {f.gain:.3g}: the sensor "
                      "mounted the other way or its polarity wired reversed", f.gain)

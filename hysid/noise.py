@@ -146,10 +146,11 @@ class ChannelResidual:
     ar_order: int
     rho1: float
     noise_order: int  # the AR order of the noise model the fit used (0: white)
+    signal: float = 0.0  # the channel's sum of squares (what `explained` is a share of): to pool a record's channels
 
     def to_dict(self) -> dict:
-        """JSON-ready."""
-        return dict(self.__dict__)
+        """JSON-ready (the pooling weight left out)."""
+        return {k: v for k, v in self.__dict__.items() if k != "signal"}
 
 
 def describe(e: np.ndarray, data: np.ndarray, dt: float, record: int, channel: str,
@@ -158,5 +159,5 @@ def describe(e: np.ndarray, data: np.ndarray, dt: float, record: int, channel: s
     ss = float(data @ data)
     rho = autocorrelation(e, 1)[1] if e.size > 1 else 0.0
     return ChannelResidual(record, channel, 1.0 - float(e @ e) / ss if ss > 0 else 0.0, correlation_time(e, dt),
-                           dominant_frequency(e, dt), select_order(e), float(rho), noise_order)
+                           dominant_frequency(e, dt), select_order(e), float(rho), noise_order, ss)
 

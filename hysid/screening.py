@@ -149,8 +149,9 @@ def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str)
             lag = float(np.median([f.value for f in clocks]))
             side, ground = ("behind", "early") if lag > 0 else ("ahead of", "late")
             # one input against several channels: the input's clock is the one that differs (or the floors' box)
-            return k, (f"{_where(problem, k)}every channel runs {abs(lag):.2g} s {side} {against}: the record's clock "
-                       f"is off, most likely the ground channel ag's, {abs(lag):.2g} s {ground} against every floor (a "
+            late = f"{abs(lag):.3g} s ({abs(lag) / e.record.dt:.0f} samples)"
+            return k, (f"{_where(problem, k)}every channel runs {late} {side} {against}: the record's clock "
+                       f"is off, most likely the ground channel ag's, {abs(lag):.3g} s {ground} against every floor (a "
                        "clock or trigger offset of its data box, or of the floors' box if they share one): align ag "
                        "and send the record again")
     return None
@@ -272,17 +273,18 @@ def _sensor_like(problem: Problem, found: list[tuple[int, Fault]]) -> list[tuple
 
 def _unresolved_clock(problem: Problem, compared: list[tuple[int, Fault]], kept: list[tuple[int, Fault]], k: int
                       ) -> str | None:
-    """Where every channel of record `k` runs at one lag from the start's prediction that _sensor_like leaves to the
-    fit (below half the first period, the prediction not exact there), what it may be: the structure unlike the start,
-    or the ground channel's clock; None elsewhere."""
+    """Where every channel of record `k` runs at one lag from the model's prediction (the start's, or a monitored
+    structure's posterior's) that _sensor_like leaves to the fit (below half the first period, the prediction not
+    exact there, or the lag drifting), what it may be: the structure unlike the model, or the ground channel's clock;
+    None elsewhere."""
     e = problem.experiments[k]
     clocks = [f for r, f in compared if r == k and f.kind == "clock"]
     if len(e.channels) < 2 or len(clocks) != len(e.channels) or any(r == k and f.kind == "clock" for r, f in kept):
         return None
     lag = float(np.median([f.value for f in clocks]))
     side, stiffer, ground = ("behind", "softer", "early") if lag > 0 else ("ahead of", "stiffer", "late")
-    return (f"{_where(problem, k)}every channel runs {abs(lag):.2g} s {side} the start's prediction: the structure "
-            f"{stiffer} than the start, or the ground channel ag {abs(lag):.2g} s {ground} against every floor (its "
+    return (f"{_where(problem, k)}every channel runs {abs(lag):.3g} s {side} the model's prediction: the structure "
+            f"{stiffer} than the model, or the ground channel ag {abs(lag):.3g} s {ground} against every floor (its "
             "data box's clock); where the fit does not explain the record, check ag's clock")
 
 

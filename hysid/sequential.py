@@ -947,12 +947,16 @@ def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variabil
 
 
 def explained_by_record(result: IdentificationResult) -> dict[int, float]:
-    """The share of each record's signal a fit explains (its channels' mean; below 0: its prediction is further from
-    the record than no response at all)."""
-    shares: dict[int, list[float]] = {}
+    """The share of each record's signal a fit explains, its channels pooled (1 - sum of the residuals' squares over
+    the data's; below 0: its prediction is further from the record than no response at all; channels without their
+    sum of squares, from a result made before it was kept, count equally)."""
+    residual: dict[int, float] = {}
+    signal: dict[int, float] = {}
     for c in result.model_error.channels if result.model_error is not None else []:
-        shares.setdefault(c.record, []).append(c.explained)
-    return {k: float(np.mean(v)) for k, v in shares.items()}
+        w = c.signal if c.signal > 0 else 1.0
+        residual[c.record] = residual.get(c.record, 0.0) + (1.0 - c.explained) * w
+        signal[c.record] = signal.get(c.record, 0.0) + w
+    return {k: 1.0 - residual[k] / signal[k] for k in residual}
 
 
 def _white_regime(posterior: Posterior | None) -> bool:
@@ -1117,7 +1121,7 @@ class _Case:
         if self.work is None:
             return False
         if self.white:
-            return not a.result.fit_test.passed
+            return not a.result.fit_test.passed or min(explained_by_record(a.result).values(), default=1.0) < 0.0
         # tested and reported always; acted on once the variability it reads is learnt: before, records that disagree
         # may only vary (T = 0 is not yet measured), and a record alone reads model error less often than stacked (2 s
         # records of a coupled building then learnt no variability at all, and alarmed on three stiffnesses at once)
@@ -1231,7 +1235,8 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
     if not (case.accepted(result) if work is not None else result.converged):
         # no parameter set explains this record: it is reported, and the posterior stays as it was
         return Update(result, prior, posterior, [], *shares(result.covariance), fitted, folded=False,
-                      error=f"not folded: {result.reason}", screening=screen.to_dict(), sensor_alerts=sensors,
+                      error=f"not folded: {_why_not(result, fitted)}", screening=screen.to_dict(),
+                      sensor_alerts=sensors,
                       profile=report)
     mean, cov, learning, shifts, predictions = result.values, spd(result.covariance), [], None, {}
     if work is not None:
@@ -1291,6 +1296,17 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                   predictive_std=new.predictive_std(), learning=learning, screening=screen.to_dict(),
                   sensor_alerts=sensors, restarted=restarted, profile=report, predictions=predictions,
                   covariates=dict(case.covariates), block_test=case.tested)
+
+
+def _why_not(result: IdentificationResult, fitted: Sequence[str]) -> str:
+    """Why a fit was not accepted: the record it explains less than nothing of, where it converged; else its reason."""
+    worse = {k: v for k, v in explained_by_record(result).items() if v < 0.0}
+    if not result.converged or not worse:
+        return result.reason
+    k = min(worse, key=worse.get)
+    name = fitted[k] if k < len(fitted) else f"record {k + 1}"
+    return (f"the fit explains less than nothing of {name} ({100 * worse[k]:.0f} %: its prediction is further from the "
+            f"record than no response at all), whatever its status ({result.status.name.lower()})")
 
 
 def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True,

@@ -373,12 +373,21 @@ def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_var
     # and a fit that explains less than nothing of its record is no fit of it, whatever its status: the record is not
     # folded as agreeing with the posterior (fitted alone against it, it is fitted afresh; where that fails too, not
     # folded). Painter Street's 2022 event after 2014 and 2016: alone against their narrow posterior it explained -20 %
-    from hysid.sequential import _Case
+    from hysid.sequential import _Case, _why_not
     case = _Case.of(building, names, settings, up.posterior, Observation(events[1], *pairs[1]),
                     [Observation(r, *pairs[events.index(r)]) for r in up.posterior.block])
     worse = replace(up.result, model_error=replace(up.result.model_error, channels=[
         replace(c, explained=-0.2) for c in up.result.model_error.channels]))
     assert case.accepted(up.result) and not case.accepted(worse)
+    assert "explains less than nothing of 2022-12-20_ferndale (-20 %" in _why_not(worse, [events[1]])
+    # the record's channels pooled by their sums of squares: a weak channel far off beside a strong one well fitted is
+    # a fit of the record (pooled 85 %), a strong channel off is not (pooled -49 %)
+    c = up.result.model_error.channels[0]
+    for shares, ok in (((0.9, -4.0), True), ((-0.5, 0.9), False)):
+        channels = [replace(c, channel=f"a[{i + 1}]", explained=e, signal=w)
+                    for i, (e, w) in enumerate(zip(shares, (1.0, 0.01)))]
+        mixed = replace(up.result, model_error=replace(up.result.model_error, channels=channels))
+        assert case.accepted(mixed) is ok, (shares, explained_by_record(mixed))
 
 
 def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on_it():

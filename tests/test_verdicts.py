@@ -164,6 +164,34 @@ def test_the_ground_a_tenth_of_a_second_late_against_a_start_30_percent_off_blam
     assert r.status != Status.CONVERGED, r.status
 
 
+def test_an_isolated_buildings_isolator_change_is_no_clock():
+    """A building whose first mode dominates (the paper's, its upper stories 10 times stiffer and its isolator at 0.3):
+    its isolator 6-12 % softer or 10 % stiffer, against the unchanged model, delays every floor by one lag at a
+    correlation of 0.98-0.99 there, as a late ground would; but the lag drifts through the record (a frequency unlike
+    the model's), where a clock's does not: no record is refused and no channel is left out. These six records were
+    refused as ag's clock before the two halves were compared (12 of 80: five sizes, eight records, 1 and 2 %
+    noise)."""
+    from hysid import screening
+    from hysid.problem import PAPER_PARAMETERS
+    from hysid.sensitivity import ResponseModel
+    from hysid.synthetic import kanai_tajimi
+    iso = Building.paper()
+    iso.k[1:] *= 10
+    iso.k[0] *= 0.3
+    opts = Options(workers=1)
+    with Simulator(5) as sim:
+        for factor, seed in ((0.88, 5), (0.9, 4), (0.9, 5), (0.94, 5), (1.1, 4), (1.1, 5)):
+            rec = kanai_tajimi(4.0, 0.02, np.random.default_rng(seed))
+            y = sim.run(iso.with_values({"k[1]": iso.k[0] * factor}), rec)
+            noise = np.random.default_rng(100 + seed)
+            data = {c: y[c] + 0.02 * np.std(y[c]) * noise.standard_normal(rec.ag.size) for c in
+                    (f"a[{i}]" for i in range(1, 6))}
+            p = Problem.create(iso, rec, data, PAPER_PARAMETERS, prior=0.1)
+            with ResponseModel.for_options(p, opts, sim) as model:
+                s = screening.before(p, opts, model, screening.COMPARISON_DROPS)
+            assert s.refused is None and not s.dropped, (factor, seed, s.refused, s.dropped)
+
+
 def test_a_monitored_structures_record_whose_ground_is_late_names_the_ground_channels_clock():
     """Against a monitored structure's prediction (its posterior: the model describes it), the ground 0.06 s and 0.2 s
     late (3 and 10 samples, well under half the first period of 1.04 s) moves every floor by one delay that makes the
@@ -188,7 +216,8 @@ def test_a_monitored_structures_record_whose_ground_is_late_names_the_ground_cha
     for lag in (0.06, 0.2):
         k = int(round(lag / rec.dt))
         up = copy.deepcopy(monitor).add("late", GroundMotion(np.r_[np.zeros(k), rec.ag[:-k]], rec.dt), data)
-        assert not up.folded and "ground channel ag's" in up.error and f"{lag:.3g} s late" in up.error, up.error
+        assert not up.folded and "ground channel ag's" in up.error and f"({k} samples) ahead" in up.error, up.error
+        assert " s late against every floor" in up.error, up.error
     p = truth.parameters()
     for change in ({"k[1]": 0.7}, {f"k[{i}]": 0.8 for i in range(1, 6)}):
         changed = truth.with_values({n: p[n] * f for n, f in change.items()})
