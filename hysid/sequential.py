@@ -1115,7 +1115,7 @@ class _Case:
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,
         its residual is not; under model error, the fit is not accepted (it did not converge, or it explains less than
-        nothing of one of the block's records: Painter Street's 2016 and 2022 events, -56 % of 2022's deck, Q 6563 on
+        nothing of one of the block's records: Painter Street's 2016 and 2022 events, -68 % of 2022's deck, Q 3812 on
         5 dof), its own estimates lie far from the prediction, or the block test fails once the variability is
         learnt."""
         if self.work is None:

@@ -342,8 +342,8 @@ def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_var
     """Painter Street's 2016 and 2022 events from the masses alone (the bent's three supports averaged as the ground,
     the deck the response): stacked, one parameter set explains less than nothing of 2022's deck (its prediction is
     further from the record than no response at all), and the block test fails (p below 1e-3). With no evidence of the
-    variability yet, the block ends there all the same, and 2022 alone against the 2016 posterior explains more than
-    none of its record."""
+    variability yet, the block ends there all the same, and 2022 is fitted on its own (alone against the 2016
+    posterior its fit stalls at -7 %; afresh it explains 84 %, a conflict): more than none of its record."""
     data = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
     station = tmp_path / "station.toml"
     station.write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
