@@ -1069,7 +1069,8 @@ class _Case:
         """The record's own estimate and variance of each parameter: the fit divided by the one before it (`before`)
         where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`, or
         one started at the fit's estimate: a few iterations), of the parameters it determines, with their joint
-        estimate (joint_own) and the parameters it informs at all (both None where the record is white)."""
+        estimate (joint_own) and the parameters it informs at all (both None where the record is white; all three
+        empty where that fit alone did not converge)."""
         if not res.converged:
             return {}, None, None
         if res.status == Status.CONVERGED or self.initial_prior is None:
@@ -1077,6 +1078,10 @@ class _Case:
         if alone_fit is None:
             quick = replace(self.opts, continuation=0.0, restarts=0, profile=())
             alone_fit = identify(self.problem(self.initial_prior, stacked=False), quick, self.model, start=res.values)
+        if not alone_fit.converged:
+            # a fit alone that stopped short (the iteration limit, stuck) estimates nothing of the record's own: no
+            # evidence of the variability, no row of the block test, and the stacked fit's values stand for it
+            return {}, None, None
         keep = [j for j, d in enumerate(alone_fit.data_share) if d >= 0.5]
         return ({self.names[j]: (float(alone_fit.values[j]), float(alone_fit.std[j]) ** 2) for j in keep},
                 joint_own(self.names, alone_fit, keep),

@@ -19,6 +19,7 @@ from hysid.building import Masses
 from hysid.departures import measured
 from hysid.measurements import load_measured
 from hysid.problem import PAPER_PARAMETERS, Prior
+from hysid.result import Stop
 from hysid.sequential import (
     BLOCK_P,
     LAG,
@@ -388,6 +389,34 @@ def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_var
                     for i, (e, w) in enumerate(zip(shares, (1.0, 0.01)))]
         mixed = replace(up.result, model_error=replace(up.result.model_error, channels=channels))
         assert case.accepted(mixed) is ok, (shares, explained_by_record(mixed))
+
+
+def test_a_record_whose_fit_alone_stops_short_gives_no_evidence_and_moves_the_posterior_by_its_stacked_fit(monkeypatch):
+    """Under model error a record's own estimate is its fit alone against the initial prior, a few iterations from the
+    stacked fit. Where that fit stops short (here made to: the iteration limit), its data shares and values say nothing
+    of the record: the record adds no evidence of the variability and no row to the block test, and the stacked fit's
+    values stand for every parameter (no Jeffrey step)."""
+    from hysid import sequential
+    from hysid.result import Termination
+    from hysid.sequential import Monitor
+    rng = np.random.default_rng(3)
+    weak, strong = (kanai_tajimi(4.0, 0.02, rng, pga_g=g, name=n) for g, n in ((0.05, "weak"), (0.5, "strong")))
+    truth = Building.paper()
+    monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings())
+    monitor.add("s0", strong, measured("damping", truth, strong, seed=0, noise=0.05))
+    real = sequential.identify
+
+    def short(problem, options=None, model=None, start=None):
+        res = real(problem, options, model, start)
+        if start is None:
+            return res
+        return replace(res, status=Status.ITERATION_LIMIT, termination=Termination(Stop.ITERATION_LIMIT, {}))
+    monkeypatch.setattr(sequential, "identify", short)
+    up = monitor.add("w1", weak, measured("damping", truth, weak, seed=1, noise=0.05))
+    assert up.folded and up.fitted == ["s0", "w1"] and up.block_test is None
+    assert not any(r.record == "w1" for rows in up.posterior.evidence.values() for r in rows)
+    assert "w1" not in up.posterior.block_own
+    assert np.allclose(up.posterior.mean, up.result.values)  # no variability learnt yet: the stacked fit itself
 
 
 def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on_it():
