@@ -140,13 +140,19 @@ def _where(problem: Problem, k: int) -> str:
     return f"record {k + 1}: " if len(problem.experiments) > 1 else ""
 
 
+def _every_channel_clock(problem: Problem, found: list[tuple[int, Fault]], k: int) -> float | None:
+    """The median lag [s] where every channel (2 or more) of record `k` shows a clock in `found`; None elsewhere."""
+    clocks = [f.value for r, f in found if r == k and f.kind == "clock"]
+    n = len(problem.experiments[k].channels)
+    return float(np.median(clocks)) if n > 1 and len(clocks) == n else None
+
+
 def shared_clock(problem: Problem, found: list[tuple[int, Fault]], against: str) -> tuple[int, str] | None:
     """The first record every channel of which shows a clock against `against` (the model, the fit), and why its
     data are refused: the record's clock, with its lag; None where no record's channels all do."""
     for k, e in enumerate(problem.experiments):
-        clocks = [f for r, f in found if r == k and f.kind == "clock"]
-        if len(e.channels) > 1 and len(clocks) == len(e.channels):
-            lag = float(np.median([f.value for f in clocks]))
+        lag = _every_channel_clock(problem, found, k)
+        if lag is not None:
             side, ground = ("behind", "early") if lag > 0 else ("ahead of", "late")
             # one input against several channels: the input's clock is the one that differs (or the floors' box)
             late = f"{abs(lag):.3g} s ({abs(lag) / e.record.dt:.0f} samples)"
@@ -277,11 +283,9 @@ def _unresolved_clock(problem: Problem, compared: list[tuple[int, Fault]], kept:
     structure's posterior's) that _sensor_like leaves to the fit (below half the first period, the prediction not
     exact there, or the lag drifting), what it may be: the structure unlike the model, or the ground channel's clock;
     None elsewhere."""
-    e = problem.experiments[k]
-    clocks = [f for r, f in compared if r == k and f.kind == "clock"]
-    if len(e.channels) < 2 or len(clocks) != len(e.channels) or any(r == k and f.kind == "clock" for r, f in kept):
+    lag = _every_channel_clock(problem, compared, k)
+    if lag is None or any(r == k and f.kind == "clock" for r, f in kept):
         return None
-    lag = float(np.median([f.value for f in clocks]))
     side, stiffer, ground = ("behind", "softer", "early") if lag > 0 else ("ahead of", "stiffer", "late")
     return (f"{_where(problem, k)}every channel runs {abs(lag):.3g} s {side} the model's prediction: the structure "
             f"{stiffer} than the model, or the ground channel ag {abs(lag):.3g} s {ground} against every floor (its "

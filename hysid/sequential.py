@@ -294,9 +294,8 @@ def jeffrey(before_mean: np.ndarray, before_cov: np.ndarray, mean: np.ndarray, c
     Under model error a stacked fit's parameters that a record does not inform still move: its misfit is traded
     against them (a weak record's against the isolator's Bouc-Wen parameters, which only a strong one informs: gamma
     1.7 std). What the record says of them is what the correlations carry of its informed parameters' change, and no
-    more. Where that step would
-    take one of the rest out of `bounds` (lower, upper), it goes 0.9 of the way to its bound (a damper's lower bound 0
-    is exclusive)."""
+    more. Where that step would take one of the rest out of `bounds` (lower, upper), it goes 0.9 of the way to its
+    bound (a damper's lower bound 0 is exclusive)."""
     n = before_mean.size
     d = np.asarray(informed, int)
     u = np.setdiff1d(np.arange(n), d)
@@ -959,6 +958,11 @@ def explained_by_record(result: IdentificationResult) -> dict[int, float]:
     return {k: 1.0 - residual[k] / signal[k] for k in residual}
 
 
+def explains_nothing(result: IdentificationResult) -> bool:
+    """Whether a fit explains less than nothing of one of its records (explained_by_record below 0)."""
+    return min(explained_by_record(result).values(), default=1.0) < 0.0
+
+
 def _white_regime(posterior: Posterior | None) -> bool:
     """Whether every record so far was described to its noise (white residuals): a record that is not then
     suspects a change (the model described the structure until now); else model error is the rule. Coloured
@@ -1045,7 +1049,7 @@ class _Case:
     def accepted(self, res: IdentificationResult) -> bool:
         """Whether a fit explains the record: converged, to its noise while the structure's records were, and more of
         each of its records than no response at all (a fit worse than that is no fit of it, whatever its status)."""
-        if not res.converged or min(explained_by_record(res).values(), default=1.0) < 0.0:
+        if not res.converged or explains_nothing(res):
             return False
         return res.fit_test.passed if self.white else True
 
@@ -1126,7 +1130,7 @@ class _Case:
         if self.work is None:
             return False
         if self.white:
-            return not a.result.fit_test.passed or min(explained_by_record(a.result).values(), default=1.0) < 0.0
+            return not a.result.fit_test.passed or explains_nothing(a.result)
         # tested and reported always; acted on once the variability it reads is learnt: before, records that disagree
         # may only vary (T = 0 is not yet measured), and a record alone reads model error less often than stacked (2 s
         # records of a coupled building then learnt no variability at all, and alarmed on three stiffnesses at once)
@@ -1271,9 +1275,9 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                             len(work.evidence.get(n, [])) < LEARN]
         if attempt.informs is not None and not attempt.conflict:
             # the record moves what it informs; the rest follows through the posterior's correlations (jeffrey)
-            limits = case.problem(prior).bounds
+            lower, upper = np.array(result.bounds, float).T  # the fit's, in the order of names
             mean, cov = jeffrey(against.mean, against.cov, mean, cov, [names.index(n) for n in attempt.informs],
-                                (np.array([limits[n][0] for n in names]), np.array([limits[n][1] for n in names])))
+                                (lower, upper))
         if white_record:
             # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior), with the guard
             # against what the record's covariates say of them: what fold tests, published as the innovation
