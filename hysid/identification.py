@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -29,7 +30,7 @@ __all__ = ["IdentificationResult", "Iteration", "Options", "Status", "identify",
 
 
 def identify(problem: Problem, options: Options | None = None, model: ResponseModel | None = None,
-             start: np.ndarray | None = None) -> IdentificationResult:
+             start: np.ndarray | None = None, null: Callable[[], dict | None] | None = None) -> IdentificationResult:
     """Identify problem.identify from the measured records by iterated damped least squares.
 
     The estimate is the MAP: it minimizes |W (measured - computed)|^2 + |R (theta - theta0)|^2 with
@@ -68,7 +69,9 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     left out and named, data that the input cannot have produced get Status.INCONSISTENT with what was found,
     and the result's `screening` says it all. `start` overrides the initial values (the prior stays centred
     where the problem says); `model` lends its FMU instances and threads (the fit runs on a view of it for
-    this problem).
+    this problem). `null`, where given, is asked for another model's shifted-input null test of the same data
+    (hysid.start: the linear story's) when this fit's skill calls for one: one that passed stands for it (the data
+    are the input's response, whichever model says so); otherwise this fit's own runs.
     """
     opts = options or Options()
     if not opts.screen:
@@ -97,7 +100,11 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             # first whether the input explains the data at all: noise for a response, or another event's, fits a
             # shifted input as well, and is refused as such rather than sent to look for a better start. A fit worse
             # than no response at all is a poor start's, and says nothing of the data: it is sent to start elsewhere
-            screen = _null(fit, result, screen, inner, model)
+            borrowed = null() if null is not None else None
+            # another model's null that these data passed says they are the input's response; one they failed is not
+            # taken for this model's: its own decides a refusal
+            screen = replace(screen, null=borrowed) if borrowed is not None and borrowed["passed"] else \
+                _null(fit, result, screen, inner, model)
         # the shifted-input null, where it ran and the input beat it, says the data are this input's response: the
         # relation tests' hints do not overrule it
         unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 and \

@@ -550,24 +550,34 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
 
     t0 = time.perf_counter()
     start = data_start(masses, records, measured)
-    candidates = ([("hysteretic", start.hysteretic)] if start.hysteretic is not None else []) + \
-        [("linear", start.linear)]
-    tried, best, best_key, best_problem, won = [], None, None, None, None
-    for label, building in candidates:
-        names = fitted_parameters(building)
-        chosen = data_prior(names) if prior is None else prior
-        problem = Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds),
-                                 noise, prior=chosen)
-        # the start is a fit of the whole records already (the closed form's): no warm-up fits on their first seconds,
-        # which are for starts far off; and the linear model's global search was the closed form's (grid or modes,
-        # then least squares), so that its FMU fit needs no restarts to tell a local minimum from model error
-        opts = replace(options or Options(), continuation=0.0)
-        if label == "linear":
-            opts = replace(opts, restarts=0)
-        result = identify(problem, opts)
+    fitted: dict = {}
+
+    def candidate(label: str) -> tuple:
+        """The fit from one start, once: (result, problem)."""
+        if label not in fitted:
+            building = start.hysteretic if label == "hysteretic" else start.linear
+            names = fitted_parameters(building)
+            chosen = data_prior(names) if prior is None else prior
+            problem = Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds),
+                                     noise, prior=chosen)
+            # the start is a fit of the whole records already (the closed form's): no warm-up fits on their first
+            # seconds, which are for starts far off; and the linear model's global search was the closed form's (grid
+            # or modes, then least squares), so that its FMU fit needs no restarts to tell a local minimum from model
+            # error
+            opts = replace(options or Options(), continuation=0.0)
+            if label == "linear":
+                opts = replace(opts, restarts=0)
+            # whether the records are the input's response at all is a question of the data: the linear story's
+            # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
+            # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
+            null = (lambda: getattr(candidate("linear")[0].screening, "null", None)) if label == "hysteretic" else None
+            fitted[label] = (identify(problem, opts, null=null), problem)
+        return fitted[label]
+    order = (["hysteretic"] if start.hysteretic is not None else []) + ["linear"]
+    best, best_key, best_problem, won = None, None, None, None
+    for label in order:
+        result, problem = candidate(label)
         explained = result.model_error.explained
-        tried.append({"start": label, "status": result.status.name.lower(), "explained": explained,
-                      "simulations": result.simulations, "parameters": result.parameters})
         # a fit stands when it converged and no stiffness or damping collapsed; a Bouc-Wen value flagged uncertain is
         # reported as such but does not make the better fit a worse one
         lost = [n for n in result.collapsed if n.split("[")[0] in ("k", "c")]
@@ -577,6 +587,10 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         # the hysteretic fit stands when it converged and explains at least what the linear closed form does
         if key[0] and explained >= start.explained - 0.02:
             break
+    # every fit made, in the order they ended (the linear one may have been made for its null alone, inside the
+    # hysteretic one)
+    tried = [{"start": label, "status": r.status.name.lower(), "explained": r.model_error.explained,
+              "simulations": r.simulations, "parameters": r.parameters} for label, (r, _) in fitted.items()]
     info = dict(start.to_dict(), won=won, tried=tried)
     return replace(best, start=info, simulations=sum(t["simulations"] for t in tried),
                    wall_time=time.perf_counter() - t0), best_problem

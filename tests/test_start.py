@@ -243,3 +243,27 @@ def test_the_knee_gives_back_the_secant_law_of_an_elastoplastic_story():
     h = start.hysteretic
     assert h.k[0] == pytest.approx(w0 * w0, rel=1e-6) and h.alpha[0] == pytest.approx(alpha, rel=1e-6)
     assert (1.0 / (h.beta[0] + h.gamma[0])) ** (1 / h.n[0]) == pytest.approx(y, rel=1e-6)  # the yield of its z
+
+
+def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes():
+    """Painter Street's second 1992 aftershock from the deck's mass alone (30 s from the first arrival, the bent's base
+    as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
+    story's null (its fit is made for it) stands for it: the same test, its share explained the linear fit's; the
+    hysteretic fit still wins. Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
+    from pathlib import Path
+
+    from hysid.strongmotion import read_event
+    chans = read_event(Path(__file__).parent / "data" / "cesmd" / "CE89324" / "1992-04-26_petrolia_aftershock2")
+    n = min(chans[3].accel.size, chans[7].accel.size)
+    dt, ag, deck = chans[3].dt, chans[3].accel_si[:n], chans[7].accel_si[:n]
+    i0 = max(0, int(np.argmax(np.abs(ag) > 0.05 * np.max(np.abs(ag)))) - int(round(1.0 / dt)))
+    i1 = i0 + int(round(30.0 / dt)) + 1
+    result, _ = identify_from_data(Masses(np.array([1.0])), [GroundMotion(ag[i0:i1].copy(), dt, "aftershock 2")],
+                                   [{"a[1]": deck[i0:i1].copy()}], Options(workers=2))
+    tried = {t["start"]: t for t in result.start["tried"]}
+    assert result.start["won"] == "hysteretic" and set(tried) == {"linear", "hysteretic"}, result.start["tried"]
+    null = result.screening.null
+    assert null is not None and null["passed"], null
+    assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)
+    assert abs(null["explained"] - result.model_error.explained) > 0.01  # the hysteretic fit explains more
+    assert result.simulations == sum(t["simulations"] for t in tried.values())

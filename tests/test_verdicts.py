@@ -236,9 +236,16 @@ def test_noise_that_one_channel_passes_by_chance_is_refused_by_the_shifted_input
     rng = np.random.default_rng(0)
     fake = {f"a[{i}]": np.std(response[f"a[{i}]"]) * rng.standard_normal(record.ag.size) for i in range(1, 6)}
     start = initial_guess(truth, np.random.default_rng(2))
-    r = identify(Problem.create(start, record, fake, default_parameters(start), prior=0.3), Options(workers=2))
+    problem = Problem.create(start, record, fake, default_parameters(start), prior=0.3)
+    r = identify(problem, Options(workers=2))
     assert r.screening.coherence[0]["consistent"], r.screening.coherence  # the path: some channel passed
     assert r.status == Status.INCONSISTENT and "shifted by half the record" in r.reason, r.reason
+    # another model's null that these data failed (hysid.start's linear story's) is not taken for this fit's: its own
+    # runs and refuses them the same way
+    asked = []
+    failed = dict(r.screening.null, passed=False, explained=0.0)
+    again = identify(problem, Options(workers=2), null=lambda: asked.append(1) or failed)
+    assert asked == [1] and again.status == Status.INCONSISTENT and again.reason == r.reason, again.reason
 
 
 def test_noise_that_the_model_cannot_follow_is_refused_naming_the_unrelated_channels(clean):
