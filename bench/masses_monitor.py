@@ -3,7 +3,9 @@ the masses alone (the building file `m = [1.0]`), as the service does for a stru
 supports averaged as the ground (channels 3, 17, 20), the deck (channel 7) the response, each event whole. The model
 is the data start's on the first event (hysid.start.identify_from_data), with its parameters, bounds and prior; each
 later event is folded with it. Per event: folded, status, the records its fit stacks, the share of each explained
-(its channels pooled), the block test, whether it was a conflict (fitted afresh), the alarms, k[1] after it, CPU s.
+(its channels pooled), the block test (and where the block stayed stacked, its values and the records' random-effects
+combination against them: hysid.sequential.block_posterior), whether it was a conflict (fitted afresh), the alarms,
+k[1] after it, CPU s.
 
 usage: python bench/masses_monitor.py [--json out.json]
 """
@@ -66,6 +68,10 @@ def main() -> int:
         rows.append(row)
         test = "-" if not up.block_test else (f"Q {up.block_test['chi2']:.4g} on {up.block_test['dof']} dof, "
                                               f"p {up.block_test['p']:.2g}")
+        shown = (up.block_test or {}).get("variability_shown")
+        if shown:  # the block stayed stacked: its values against the records with the variability they show
+            test += (f"; stacked against them p {shown['stacked']['p']:.2g}" +
+                     (f", the combination's p {shown['posterior']['p']:.2g}" if "posterior" in shown else ""))
         print(f"{event:34s} folded {up.folded!s:5s} {row['status']:>14s}  fitted {', '.join(up.fitted)}; explained "
               + ", ".join(f"{100 * v:.1f} %" for v in row["explained"].values())
               + f"; block test {test}; conflict {up.conflict}; alarms {row['alarms'] or '-'}; k[1] {row['k1']:.1f}; "

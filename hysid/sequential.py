@@ -945,6 +945,97 @@ def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variabil
     return {"records": list(rows), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
 
 
+def block_chi2(own: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray, mean: np.ndarray) -> float:
+    """The chi-square of a block's records' own estimates (joint_own's rows) against parameter values `mean`, each
+    weighted by the inverse of its covariance plus the variability (as in _homogeneity, about given values)."""
+    q = 0.0
+    for e in own.values():
+        idx = [names.index(x) for x in e["names"]]
+        if idx:
+            weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(variability[idx]))
+            d = np.asarray(e["mean"], float) - mean[idx]
+            q += float(d @ weight @ d)
+    return q
+
+
+def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Prior | None,
+                    stacked: np.ndarray | None = None) -> dict | None:
+    """Where a block's records do not share one parameter set before the variability is learnt: the variability they
+    show, and their random-effects combination with the block's prior.
+
+    T_j = s t_j, t_j parameter j's DerSimonian-Laird estimate from the records that determine it (their median own
+    variance where none shows any), s solving Q(T) = dof (the Paule-Mandel moment estimator, Paule & Mandel 1982,
+    multivariate in the scale alone): rough from two to four records, but the block's own, and used for its posterior
+    alone (the monitor still learns the variability from its evidence as before). The stacked fit of such records
+    (`stacked`, its values) may lie outside their joint spread even with T: records of different amplitude trade the
+    parameters only some of them inform (a weak record after a strong one, p 1.6e-6 with T). Returns `variability`
+    (T as std per parameter), `dof`, the stacked values' chi-square against the records with T (`stacked`: `chi2`,
+    `p`, `passed` at BLOCK_P), and where they fail it (or no `stacked` is given) `mean` and `cov` of the combination
+    (in the order of `names`; meaningful on `held`, the parameters the records determine) and T as a vector. None where
+    the records agree (Q at or below its dof), or fewer than two determine
+    anything."""
+    from scipy import optimize, stats
+
+    rows = [e for e in own.values() if e["names"]]
+    if len(rows) < 2:
+        return None
+    n = len(names)
+    # what each parameter's own records say of its variability (DerSimonian-Laird on their marginals); a parameter
+    # that one record alone determines shows none, and gets none: its variance would only let it trade
+    typical, shown = np.zeros(n), np.zeros(n)
+    for j, name in enumerate(names):
+        pairs = [(float(e["mean"][i]), float(np.asarray(e["cov"], float)[i, i]))
+                 for e in rows for i, x in enumerate(e["names"]) if x == name]
+        if len(pairs) >= 2:
+            values, variances = map(np.array, zip(*pairs))
+            q, f = _heterogeneity(values, variances)
+            typical[j], shown[j] = float(np.median(variances)), max(0.0, q / f) if f > 0 else 0.0
+    if shown.any():
+        typical = shown
+    q0, dof = _homogeneity(rows, names, np.zeros(n))
+    if dof < 1 or not math.isfinite(q0) or q0 <= dof:
+        return None
+
+    def excess(log_s: float) -> float:
+        return _homogeneity(rows, names, math.exp(log_s) * typical)[0] - dof
+    hi = 0.0
+    while excess(hi) > 0 and hi < 200.0:
+        hi += 5.0
+    lo = hi - 5.0
+    while excess(lo) < 0 and lo > -200.0:
+        lo -= 5.0
+    T = math.exp(optimize.brentq(excess, lo, hi, xtol=1e-6)) * typical
+    info, vec = np.zeros((n, n)), np.zeros(n)
+    for e in rows:
+        idx = [names.index(x) for x in e["names"]]
+        weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(T[idx]))
+        info[np.ix_(idx, idx)] += weight
+        vec[idx] += weight @ np.asarray(e["mean"], float)
+    held = np.flatnonzero(np.diag(info) > 0)
+    out: dict = {"variability": {names[j]: math.sqrt(T[j]) for j in held}, "dof": dof}
+    if stacked is not None:
+        q = block_chi2(own, names, T, np.asarray(stacked, float))
+        p = float(stats.chi2.sf(q, dof))
+        out["stacked"] = {"chi2": q, "p": p, "passed": p >= BLOCK_P}
+        if p >= BLOCK_P:
+            return out
+    if prior is not None:
+        # the block's prior on what the records determine (its marginal there; a parameter without one adds nothing)
+        order = [prior.names.index(names[j]) for j in held]
+        pc, pm = prior.cov[np.ix_(order, order)], prior.mean[order]
+        finite = np.isfinite(np.diag(pc))
+        if finite.any():
+            f = held[finite]
+            w0, _ = _scaled_pinv(pc[np.ix_(finite, finite)])
+            info[np.ix_(f, f)] += w0
+            vec[f] += w0 @ pm[finite]
+    inverse, _ = _scaled_pinv(info[np.ix_(held, held)])
+    mean, cov = np.zeros(n), np.zeros((n, n))
+    mean[held] = inverse @ vec[held]
+    cov[np.ix_(held, held)] = inverse
+    return dict(out, mean=mean, cov=cov, held=held.tolist(), T=T)
+
+
 def explained_by_record(result: IdentificationResult) -> dict[int, float]:
     """The share of each record's signal a fit explains, its channels pooled (1 - sum of the residuals' squares over
     the data's; below 0: its prediction is further from the record than no response at all; channels without their
@@ -1287,6 +1378,28 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
             for n, u in shifts.items():
                 if n in predictions:
                     predictions[n]["innovation"] = u
+    tested = case.tested
+    if tested is not None and not tested["passed"] and len(fitted) > 1 and attempt.joint is not None:
+        # the block stayed stacked though its records disagree (the variability is not learnt yet): where its values lie
+        # outside the records' joint spread even with the variability they show, what the records determine is their
+        # random-effects combination with the block's prior, and the rest follows by Jeffrey's rule
+        combined = block_posterior({**work.block_own, record_id: attempt.joint}, names, prior, mean)
+        if combined is not None:
+            shown = {k: combined[k] for k in ("variability", "dof", "stacked")}
+            if "mean" in combined:  # the stacked values lie outside the records' joint spread: the combination
+                lower, upper = np.array(result.bounds, float).T
+                held = combined["held"]
+                # within the bounds too (n's lower bound 1: a combination at 0.992 is no building): a value beyond one
+                # goes 0.9 of the way to it from the stacked value, as jeffrey moves the rest
+                target = combined["mean"].copy()
+                step, room = target[held] - mean[held], np.where(target[held] < mean[held],
+                                                                 lower[held] - mean[held], upper[held] - mean[held])
+                target[held] = mean[held] + np.where(np.abs(step) > np.abs(room), 0.9 * room, step)
+                mean, cov = jeffrey(mean, cov, target, combined["cov"], held, (lower, upper))
+                from scipy import stats
+                q = block_chi2({**work.block_own, record_id: attempt.joint}, names, combined["T"], mean)
+                shown["posterior"] = {"chi2": q, "p": float(stats.chi2.sf(q, combined["dof"]))}
+            case.tested = dict(tested, variability_shown=shown)
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)
     if work is None:  # the first record's own estimates

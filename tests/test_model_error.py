@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import signal
+from scipy import signal, stats
 from test_prior import LinearModel
 
 from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, identify
@@ -29,6 +29,7 @@ from hysid.sequential import (
     Observation,
     Posterior,
     block_consistency,
+    block_posterior,
     deflated,
     estimate_variability,
     explained_by_record,
@@ -225,6 +226,45 @@ def test_the_block_test_is_chi_square_for_records_that_share_one_parameter_set_a
     assert found["dof"] == 1 and found["passed"], found
 
 
+def test_a_block_whose_records_disagree_is_combined_with_the_variability_it_shows():
+    """Three records' own estimates that scatter 4 of their std about a common value: block_posterior's variability
+    solves the moment equation (the block test's Q about the combination equals its dof with it), a parameter that
+    one record alone determines gets none, and the mean and covariance are the closed form's (the block's prior plus
+    each record's inverse covariance with that variability, inverted here by numpy); records that agree give None."""
+    rng = np.random.default_rng(8)
+    names = ["k[1]", "k[2]", "alpha[1]"]
+    truth, std = np.array([2e5, 2.4e5, 0.2]), np.array([2e3, 2e3, 0.01])
+    sets, own = [[0, 1], [0, 1, 2], [0, 1]], {}
+    for r, idx in enumerate(sets):
+        c = np.diag(std[idx] ** 2) * (1 + 0.3 * r)
+        y = truth[idx] + np.where(np.array(idx) < 2, 4.0 * std[idx] * rng.standard_normal(len(idx)), 0.0)
+        own[f"r{r}"] = {"names": [names[j] for j in idx], "mean": y.tolist(), "cov": c.tolist()}
+    prior = Prior(names, np.array([2.1e5, 2.3e5, 0.3]), np.diag([2e4 ** 2, 2e4 ** 2, np.inf]))
+    found = block_posterior(own, names, prior)
+    assert found is not None and found["held"] == [0, 1, 2]
+    T = np.array([found["variability"][n] ** 2 for n in names])
+    assert T[0] > 0 and T[1] > 0 and T[2] == 0.0  # alpha: one record, no variability shown
+    tested = block_consistency(own, names, T)
+    assert tested["chi2"] == pytest.approx(tested["dof"], rel=1e-4)
+    info, vec = np.zeros((3, 3)), np.zeros(3)
+    for e in own.values():
+        idx = [names.index(x) for x in e["names"]]
+        w = np.linalg.inv(np.array(e["cov"]) + np.diag(T[idx]))
+        info[np.ix_(idx, idx)] += w
+        vec[idx] += w @ np.array(e["mean"])
+    info[:2, :2] += np.linalg.inv(prior.cov[:2, :2])
+    vec[:2] += np.linalg.inv(prior.cov[:2, :2]) @ prior.mean[:2]
+    cov = np.linalg.inv(info)
+    assert np.allclose(found["mean"], cov @ vec, rtol=1e-8) and np.allclose(found["cov"], cov, rtol=1e-6)
+    # the stacked values tested against the records with that variability: the combination itself passes (nothing
+    # replaced), values 10 of its std off do not
+    assert "mean" not in block_posterior(own, names, prior, found["mean"]) and \
+        block_posterior(own, names, prior, found["mean"])["stacked"]["passed"]
+    assert "mean" in block_posterior(own, names, prior, found["mean"] + 10 * np.sqrt(np.diag(found["cov"])))
+    agree = {r: dict(e, mean=truth[[names.index(x) for x in e["names"]]].tolist()) for r, e in own.items()}
+    assert block_posterior(agree, names, prior) is None
+
+
 def test_variability_is_learnt_from_the_records_in_control_only():
     """The pooled estimate recovers a known tau^2 (T_j = tau^2 c_j) from synthetic evidence; it is zero where every
     record was white; a step in the latest LAG records (a change) does not enter it."""
@@ -326,17 +366,43 @@ def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_
     assert ups[True].fitted == ["w1"]
     post = ups[True].posterior  # its block: this record, or none where an alarm made it the base
     assert list(post.block_own) == post.block and post.block in ([], ["w1"])
+    # stacked while the variability is not learnt, the block's posterior is the records' random-effects combination
+    # (block_posterior): jointly consistent with their own estimates, where the stacked fit is not, both read with the
+    # variability the block shows (the chi-square computed here from the records' rows, independently of the code's)
+    stacked, after, shown = ups[False].result, ups[False].posterior, ups[False].block_test["variability_shown"]
+    T = {n: v ** 2 for n, v in shown["variability"].items()}
+    assert not shown["stacked"]["passed"] and "posterior" in shown, shown
+    lower, upper = np.array(stacked.bounds, float).T  # n at its bound 1 in both records: the combination stays there
+    assert np.all(after.mean >= lower) and np.all(after.mean <= upper), (after.mean, lower, upper)
+
+    def chi2(m: np.ndarray) -> float:
+        q = 0.0
+        for e in after.block_own.values():
+            idx = [after.names.index(x) for x in e["names"]]
+            d = np.array(e["mean"]) - m[idx]
+            q += d @ np.linalg.pinv(np.array(e["cov"]) + np.diag([T.get(x, 0.0) for x in e["names"]])) @ d
+        return q
+    dof = shown["dof"]
+    assert chi2(after.mean) == pytest.approx(shown["posterior"]["chi2"], rel=1e-6)
+    assert stats.chi2.sf(chi2(after.mean), dof) > 0.01
+    assert stats.chi2.sf(chi2(stacked.values), dof) < BLOCK_P, chi2(stacked.values)
+    for name in ("k[1]", "k[3]", "k[4]"):  # the stiffnesses the two records disagree on: the posterior between them
+        j, own = after.names.index(name), [e["mean"][e["names"].index(name)] for e in after.block_own.values()]
+        assert min(own) < after.mean[j] < max(own), (name, own, after.mean[j])
     # what the weak record does not inform (its fit alone: a data share of 0.00 in the isolator's alpha, beta, gamma) is
-    # not pulled by it: its stacked fit trades the weak record's misfit against them too; they follow the parameters it
-    # informs through the posterior's correlations alone (jeffrey), exactly
-    before, after = first.posterior.prior(MonitorSettings().forgetting), ups[False].posterior
+    # not pulled by it: its stacked fit trades the weak record's misfit against them too (gamma 1.7 std); in the
+    # combination they move by what the strong record's correlations carry
+    before = first.posterior.prior(MonitorSettings().forgetting)
     u = [before.names.index(n) for n in ("alpha[1]", "beta[1]", "gamma[1]")]
+    std = np.sqrt(np.diag(before.cov))[u]
+    assert np.all(np.abs(after.mean[u] - before.mean[u]) < 1.0 * std), (after.mean[u] - before.mean[u]) / std
+    # fitted alone (the variability learnt), they follow the parameters it informs through the posterior's
+    # correlations alone (jeffrey), exactly
+    after = ups[True].posterior
     d = [j for j in range(len(before.names)) if j not in u]
     gain = before.cov[np.ix_(u, d)] @ np.linalg.inv(before.cov[np.ix_(d, d)])
     expected = before.mean[u] + gain @ (after.mean[d] - before.mean[d])
-    std = np.sqrt(np.diag(before.cov))[u]
     assert np.allclose(after.mean[u], expected, rtol=0, atol=1e-6 * std.min()), (after.mean[u], expected)
-    assert np.all(np.abs(after.mean[u] - before.mean[u]) < 1.5 * std), (after.mean[u] - before.mean[u]) / std
 
 
 def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_variability_is_learnt(tmp_path):
