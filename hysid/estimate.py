@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from hysid.result import credible_interval
 
 if TYPE_CHECKING:
@@ -104,9 +106,10 @@ class Estimate:
                             (["prior-dominated"] if n in up.prior_dominated else [])
                             for n, flags in fit["flags"].items()}
         post = up.posterior
-        if up.variability and post is not None:
-            # the records disagree beyond their noise (model error): the structure's values are the posterior's
-            # of mu, wider than this record's fit, which stays as fit_parameters and fit_std
+        if post is not None and (up.variability or not np.array_equal(post.mean, up.result.values)):
+            # the structure's values are the posterior's of mu where it is not this record's fit (the records disagree
+            # beyond their noise; under model error a record moves only what it informs, and a block whose records
+            # disagree is their combination): the fit stays as fit_parameters and fit_std
             summary["fit_parameters"], summary["fit_std"] = summary["parameters"], summary["std"]
             std = [math.sqrt(v) for v in post.cov.diagonal()]
             summary["parameters"] = dict(zip(post.names, map(float, post.mean)))

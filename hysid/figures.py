@@ -3,6 +3,7 @@ history: estimates record by record (or in time), the change test's statistic, e
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -10,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no screen is assumed
 import matplotlib.dates as mdates  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hysid.building import Building  # noqa: E402
@@ -150,6 +152,14 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
 
 #: parameter kinds, grouped as an engineer reads them
 KINDS = {"stiffness": ("k",), "damping": ("c",), "Bouc-Wen": ("alpha", "beta", "gamma", "n", "A"), "mass": ("m",)}
+#: each parameter kind's unit (FMU variables: fmu/config.h), shown in its panel's title
+UNITS = {"k": "N/m", "c": "N s/m", "alpha": "-", "beta": "m^-n", "gamma": "m^-n", "n": "-", "A": "-", "m": "kg"}
+
+
+def _titled(name: str) -> str:
+    """A parameter's panel title: its name and unit."""
+    unit = UNITS.get(name.split("[")[0])
+    return f"{name} [{unit}]" if unit else name
 
 
 def _as_dict(estimate) -> dict:
@@ -223,7 +233,7 @@ def plot_sequence(x, estimates: list, path: str | Path, truth: dict[str, float] 
         for a in alerts or []:
             if a["parameter"] == name:
                 _mark_alert(ax, _time_axis([a["x"]], dates)[0], a)
-        ax.set_title(name, fontsize=9)
+        ax.set_title(_titled(name), fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
         if weak.any():
@@ -239,6 +249,9 @@ def _label_axes(fig, axes, firsts, xlabel: str, dates: bool) -> None:
         if label:
             ax.set_ylabel(label, fontsize=9)
     fig.supxlabel(xlabel, fontsize=9)
+    if not dates:  # records are counted: no tick between two of them
+        for ax in axes:
+            ax.xaxis.set_major_locator(mticker.MaxNLocator(integer=True))
     if dates:
         for ax in axes:
             locator = mdates.AutoDateLocator(minticks=2, maxticks=4)
@@ -357,7 +370,7 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
     if not names:
         raise ValueError("no estimate carries a prediction of a story stiffness (field predictions)")
     columns = min(len(names), MAX_COLUMNS)
-    fig, axes = plt.subplots(2, columns, figsize=(2.6 * columns, 4.6), squeeze=False)
+    fig, axes = plt.subplots(2, columns, figsize=(max(2.6 * columns, 5.0), 4.6), squeeze=False)
     pga = np.array([np.exp((e.get("covariates") or {}).get("log_pga", np.nan)) / 9.80665 for e in estimates],
                    float)
     for c, name in enumerate(names[:columns]):
@@ -371,7 +384,12 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
         top.errorbar(pga[have], own[have], yerr=own_std[have], fmt="o", color="C0", ms=3, lw=0.8,
                      label="record's own +- 1 std")
         if np.isfinite(pga[have]).any():
+            # log in the amplitude, labelled in plain numbers at 1, 2 and 5 (matplotlib's labels of the minor ticks
+            # of less than a decade or two overlap in a panel this narrow)
             top.set_xscale("log")
+            top.xaxis.set_major_locator(mticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+            top.xaxis.set_major_formatter(mticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            top.xaxis.set_minor_formatter(mticker.NullFormatter())
         top.set_title(name, fontsize=9)
         top.set_xlabel("peak ground acceleration [g]", fontsize=8)
         bottom.plot(x[have], u[have], "o-", color="C0", ms=3, lw=0.8)
@@ -384,5 +402,7 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
     axes[1, 0].set_ylabel("innovation [std]", fontsize=9)
     axes[0, 0].legend(fontsize=6, loc="best")
     _label_axes(fig, axes[1, :columns], [], xlabel, dates)  # the innovations' row: the record's time or number
-    fig.suptitle(title or "each record's own stiffness against its prediction, and the innovation")
+    # wrapped to the figure's width: one or two stories' panels are narrower than a title
+    fig.suptitle(textwrap.fill(title or "each record's own stiffness against its prediction, and the innovation",
+                               int(12 * fig.get_figwidth())), fontsize=10)
     return _save(fig, path)

@@ -17,6 +17,7 @@ from test_prior import LinearModel
 from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, identify
 from hysid.building import Masses
 from hysid.departures import measured
+from hysid.estimate import Estimate
 from hysid.measurements import load_measured
 from hysid.problem import PAPER_PARAMETERS, Prior
 from hysid.result import Stop
@@ -386,6 +387,10 @@ def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_
     assert chi2(after.mean) == pytest.approx(shown["posterior"]["chi2"], rel=1e-6)
     assert stats.chi2.sf(chi2(after.mean), dof) > 0.01
     assert stats.chi2.sf(chi2(stacked.values), dof) < BLOCK_P, chi2(stacked.values)
+    # the estimate a client gets holds the posterior, the fit beside it
+    est = Estimate.from_update(ups[False])
+    assert est.parameters == dict(zip(after.names, map(float, after.mean)))
+    assert est.fit_parameters == dict(zip(stacked.names, map(float, stacked.values)))
     for name in ("k[1]", "k[3]", "k[4]"):  # the stiffnesses the two records disagree on: the posterior between them
         j, own = after.names.index(name), [e["mean"][e["names"].index(name)] for e in after.block_own.values()]
         assert min(own) < after.mean[j] < max(own), (name, own, after.mean[j])
