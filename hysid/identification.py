@@ -70,8 +70,8 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     and the result's `screening` says it all. `start` overrides the initial values (the prior stays centred
     where the problem says); `model` lends its FMU instances and threads (the fit runs on a view of it for
     this problem). `null`, where given, is asked for another model's shifted-input null test of the same data
-    (hysid.start: the linear story's) when this fit's skill calls for one: one that passed stands for it (the data
-    are the input's response, whichever model says so); otherwise this fit's own runs.
+    (hysid.start: the linear story's) when this fit's skill calls for one: one that passes stands for it (the data
+    are the input's response, whichever model says so); otherwise this fit's own runs; each at half the level.
     """
     opts = options or Options()
     if not opts.screen:
@@ -100,11 +100,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             # first whether the input explains the data at all: noise for a response, or another event's, fits a
             # shifted input as well, and is refused as such rather than sent to look for a better start. A fit worse
             # than no response at all is a poor start's, and says nothing of the data: it is sent to start elsewhere
-            borrowed = null() if null is not None else None
-            # another model's null that these data passed says they are the input's response; one they failed is not
-            # taken for this model's: its own decides a refusal
-            screen = replace(screen, null=borrowed) if borrowed is not None and borrowed["passed"] else \
-                _null(fit, result, screen, inner, model)
+            screen = _borrowed_or_own_null(fit, result, screen, inner, model, null)
         # the shifted-input null, where it ran and the input beat it, says the data are this input's response: the
         # relation tests' hints do not overrule it
         unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 and \
@@ -169,6 +165,24 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
         refit = _fit(reduced, opts, model, result.values)
     return refit, reduced, replace(screen, faults=screen.faults + confirmed,
                                    dropped=list(dict.fromkeys(screen.dropped + sorted(keep))))
+
+
+def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
+                          model: ResponseModel, null: Callable[[], dict | None] | None) -> screening.Screening:
+    """The shifted-input null of a fit whose skill is low: another model's of the same data (`null`) where it passes,
+    else the fit's own. Two tests that may each let data through are each held to half the level, so that data
+    unrelated to the input pass either at most at screen_alpha."""
+    if null is None:
+        return _null(fit, result, screen, opts, model)
+    half = replace(opts, screen_alpha=opts.screen_alpha / 2)
+    borrowed = null()
+    if borrowed is not None:
+        limit = float(chi2_dist.ppf(1 - half.screen_alpha, borrowed["dof"]))
+        if borrowed["statistic"] > limit:
+            # another model's null that these data passed says they are the input's response (a question of the data)
+            return replace(screen, null=dict(borrowed, threshold=limit, passed=True, level=half.screen_alpha))
+    # one they failed is not taken for this model's: its own decides a refusal
+    return _null(fit, result, screen, half, model)
 
 
 def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,

@@ -336,7 +336,7 @@ def null_test(result: IdentificationResult, null: IdentificationResult, p: int, 
     from scipy.stats import chi2
     lr = 2.0 * (null.cost - result.cost)
     limit = float(chi2.ppf(1 - alpha, p))
-    return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit),
+    return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit), "dof": int(p),
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 
 

@@ -545,8 +545,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem."""
     from hysid.identification import identify
     from hysid.options import Options
-    from hysid.problem import Problem
+    from hysid.problem import Problem, ProblemError
     from hysid.result import CONVERGED_STATUSES
+    from hysid.simulator import SimulationError
 
     t0 = time.perf_counter()
     start = data_start(masses, records, measured)
@@ -570,9 +571,17 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # whether the records are the input's response at all is a question of the data: the linear story's
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
             # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
-            null = (lambda: getattr(candidate("linear")[0].screening, "null", None)) if label == "hysteretic" else None
+            null = linear_null if label == "hysteretic" else None
             fitted[label] = (identify(problem, opts, null=null), problem)
         return fitted[label]
+    def linear_null() -> dict | None:
+        """The linear story's shifted-input null of these records, labelled as such (None: it has none, or its fit
+        failed: then the hysteretic fit runs its own)."""
+        try:
+            test = getattr(candidate("linear")[0].screening, "null", None)
+        except (SimulationError, ProblemError):
+            return None
+        return None if test is None else dict(test, model="linear")
     order = (["hysteretic"] if start.hysteretic is not None else []) + ["linear"]
     best, best_key, best_problem, won = None, None, None, None
     for label in order:

@@ -263,7 +263,7 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes()
     tried = {t["start"]: t for t in result.start["tried"]}
     assert result.start["won"] == "hysteretic" and set(tried) == {"linear", "hysteretic"}, result.start["tried"]
     null = result.screening.null
-    assert null is not None and null["passed"], null
+    assert null is not None and null["passed"] and null["model"] == "linear" and null["level"] == 0.5e-3, null
     assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)
     assert abs(null["explained"] - result.model_error.explained) > 0.01  # the hysteretic fit explains more
     assert result.simulations == sum(t["simulations"] for t in tried.values())

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from hysid import Building, Options, Problem, Simulator, Status, el_centro, identify
 from hysid.cli import exit_code, main
@@ -241,11 +242,13 @@ def test_noise_that_one_channel_passes_by_chance_is_refused_by_the_shifted_input
     assert r.screening.coherence[0]["consistent"], r.screening.coherence  # the path: some channel passed
     assert r.status == Status.INCONSISTENT and "shifted by half the record" in r.reason, r.reason
     # another model's null that these data failed (hysid.start's linear story's) is not taken for this fit's: its own
-    # runs and refuses them the same way
+    # runs, at half the level (either test may let data through), and refuses them the same way
     asked = []
     failed = dict(r.screening.null, passed=False, explained=0.0)
     again = identify(problem, Options(workers=2), null=lambda: asked.append(1) or failed)
-    assert asked == [1] and again.status == Status.INCONSISTENT and again.reason == r.reason, again.reason
+    assert asked == [1] and again.status == Status.INCONSISTENT and "shifted by half the record" in again.reason
+    assert again.screening.null["statistic"] == pytest.approx(r.screening.null["statistic"], rel=1e-9)
+    assert again.screening.null["threshold"] == pytest.approx(chi2.ppf(1 - 0.5e-3, r.screening.null["dof"]))
 
 
 def test_noise_that_the_model_cannot_follow_is_refused_naming_the_unrelated_channels(clean):
