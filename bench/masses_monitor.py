@@ -69,9 +69,10 @@ def main() -> int:
         test = "-" if not up.block_test else (f"Q {up.block_test['chi2']:.4g} on {up.block_test['dof']} dof, "
                                               f"p {up.block_test['p']:.2g}")
         shown = (up.block_test or {}).get("variability_shown")
-        if shown:  # the block stayed stacked: its values against the records with the variability they show
-            test += (f"; stacked against them p {shown['stacked']['p']:.2g}" +
-                     (f", the combination's p {shown['posterior']['p']:.2g}" if "posterior" in shown else ""))
+        if shown:  # the block stayed stacked: its values against the records' combination, with the variability shown
+            st = shown["stacked"]
+            test += (f"; stacked values' distance {st['distance']:.3g} on {st['dof']} dof, p {st['p']:.2g}" +
+                     (f", the posterior's {shown['posterior']['distance']:.3g}" if "posterior" in shown else ""))
         print(f"{event:34s} folded {up.folded!s:5s} {row['status']:>14s}  fitted {', '.join(up.fitted)}; explained "
               + ", ".join(f"{100 * v:.1f} %" for v in row["explained"].values())
               + f"; block test {test}; conflict {up.conflict}; alarms {row['alarms'] or '-'}; k[1] {row['k1']:.1f}; "

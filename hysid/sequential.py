@@ -945,82 +945,47 @@ def block_consistency(own: Mapping[str, Mapping], names: Sequence[str], variabil
     return {"records": list(rows), "chi2": q, "dof": dof, "p": p, "passed": p >= BLOCK_P}
 
 
-def block_chi2(own: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray, mean: np.ndarray) -> float:
-    """The chi-square of a block's records' own estimates (joint_own's rows) against parameter values `mean`, each
-    weighted by the inverse of its covariance plus the variability (as in _homogeneity, about given values)."""
-    q = 0.0
-    for e in own.values():
-        idx = [names.index(x) for x in e["names"]]
-        if idx:
-            weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(variability[idx]))
-            d = np.asarray(e["mean"], float) - mean[idx]
-            q += float(d @ weight @ d)
-    return q
+def _likelihoods(own: Mapping[str, Mapping], initial: Prior | None) -> dict[str, dict]:
+    """The records' own estimates with the initial prior's information taken out (each is a fit of its record alone
+    against it, which a combination with the block's prior would otherwise count once per record): precision less
+    the prior's marginal precision on the row's parameters, directions it leaves without information (in correlation,
+    below RANK_FLOOR of the largest) kept at that floor, so that they weigh next to nothing."""
+    out = {}
+    for r, e in own.items():
+        if not e["names"]:
+            continue
+        y, c = np.asarray(e["mean"], float), np.asarray(e["cov"], float)
+        if initial is not None:
+            order = [initial.names.index(x) for x in e["names"]]
+            pc, finite = initial.cov[np.ix_(order, order)], np.isfinite(np.diag(initial.cov)[order])
+            if finite.any():
+                w, _ = _scaled_pinv(c)
+                w0 = np.zeros_like(w)
+                w0[np.ix_(finite, finite)] = np.linalg.inv(pc[np.ix_(finite, finite)])
+                s = np.sqrt(np.diag(c))
+                lam, u = np.linalg.eigh((w - w0) * np.outer(s, s))  # in correlation: scales 1e12 apart
+                lam = np.maximum(lam, RANK_FLOOR * max(float(lam.max()), 1e-300))
+                c = (u / lam) @ u.T * np.outer(s, s)
+                y = c @ (w @ y - w0 @ initial.mean[order])
+        out[r] = {"names": list(e["names"]), "mean": y.tolist(), "cov": ((c + c.T) / 2).tolist()}
+    return out
 
 
-def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Prior | None,
-                    stacked: np.ndarray | None = None) -> dict | None:
-    """Where a block's records do not share one parameter set before the variability is learnt: the variability they
-    show, and their random-effects combination with the block's prior.
-
-    T_j = s t_j, t_j parameter j's DerSimonian-Laird estimate from the records that determine it (their median own
-    variance where none shows any), s solving Q(T) = dof (the Paule-Mandel moment estimator, Paule & Mandel 1982,
-    multivariate in the scale alone): rough from two to four records, but the block's own, and used for its posterior
-    alone (the monitor still learns the variability from its evidence as before). The stacked fit of such records
-    (`stacked`, its values) may lie outside their joint spread even with T: records of different amplitude trade the
-    parameters only some of them inform (a weak record after a strong one, p 1.6e-6 with T). Returns `variability`
-    (T as std per parameter), `dof`, the stacked values' chi-square against the records with T (`stacked`: `chi2`,
-    `p`, `passed` at BLOCK_P), and where they fail it (or no `stacked` is given) `mean` and `cov` of the combination
-    (in the order of `names`; meaningful on `held`, the parameters the records determine) and T as a vector. None where
-    the records agree (Q at or below its dof), or fewer than two determine
-    anything."""
-    from scipy import optimize, stats
-
-    rows = [e for e in own.values() if e["names"]]
-    if len(rows) < 2:
-        return None
+def _combination(rows: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray,
+                 prior: Prior | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The generalized least squares combination of rows (joint_own's form) each with its covariance plus the
+    variability, with `prior` where given (its marginal on the parameters the rows determine: one without prior
+    information adds nothing): mean and covariance (meaningful on `held`, the parameters the rows determine), and
+    held."""
     n = len(names)
-    # what each parameter's own records say of its variability (DerSimonian-Laird on their marginals); a parameter
-    # that one record alone determines shows none, and gets none: its variance would only let it trade
-    typical, shown = np.zeros(n), np.zeros(n)
-    for j, name in enumerate(names):
-        pairs = [(float(e["mean"][i]), float(np.asarray(e["cov"], float)[i, i]))
-                 for e in rows for i, x in enumerate(e["names"]) if x == name]
-        if len(pairs) >= 2:
-            values, variances = map(np.array, zip(*pairs))
-            q, f = _heterogeneity(values, variances)
-            typical[j], shown[j] = float(np.median(variances)), max(0.0, q / f) if f > 0 else 0.0
-    if shown.any():
-        typical = shown
-    q0, dof = _homogeneity(rows, names, np.zeros(n))
-    if dof < 1 or not math.isfinite(q0) or q0 <= dof:
-        return None
-
-    def excess(log_s: float) -> float:
-        return _homogeneity(rows, names, math.exp(log_s) * typical)[0] - dof
-    hi = 0.0
-    while excess(hi) > 0 and hi < 200.0:
-        hi += 5.0
-    lo = hi - 5.0
-    while excess(lo) < 0 and lo > -200.0:
-        lo -= 5.0
-    T = math.exp(optimize.brentq(excess, lo, hi, xtol=1e-6)) * typical
     info, vec = np.zeros((n, n)), np.zeros(n)
-    for e in rows:
+    for e in rows.values():
         idx = [names.index(x) for x in e["names"]]
-        weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(T[idx]))
+        weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(variability[idx]))
         info[np.ix_(idx, idx)] += weight
         vec[idx] += weight @ np.asarray(e["mean"], float)
     held = np.flatnonzero(np.diag(info) > 0)
-    out: dict = {"variability": {names[j]: math.sqrt(T[j]) for j in held}, "dof": dof}
-    if stacked is not None:
-        q = block_chi2(own, names, T, np.asarray(stacked, float))
-        p = float(stats.chi2.sf(q, dof))
-        out["stacked"] = {"chi2": q, "p": p, "passed": p >= BLOCK_P}
-        if p >= BLOCK_P:
-            return out
-    if prior is not None:
-        # the block's prior on what the records determine (its marginal there; a parameter without one adds nothing)
+    if prior is not None and held.size:
         order = [prior.names.index(names[j]) for j in held]
         pc, pm = prior.cov[np.ix_(order, order)], prior.mean[order]
         finite = np.isfinite(np.diag(pc))
@@ -1029,11 +994,92 @@ def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Pri
             w0, _ = _scaled_pinv(pc[np.ix_(finite, finite)])
             info[np.ix_(f, f)] += w0
             vec[f] += w0 @ pm[finite]
-    inverse, _ = _scaled_pinv(info[np.ix_(held, held)])
     mean, cov = np.zeros(n), np.zeros((n, n))
-    mean[held] = inverse @ vec[held]
-    cov[np.ix_(held, held)] = inverse
-    return dict(out, mean=mean, cov=cov, held=held.tolist(), T=T)
+    if held.size:
+        inverse, _ = _scaled_pinv(info[np.ix_(held, held)])
+        mean[held] = inverse @ vec[held]
+        cov[np.ix_(held, held)] = inverse
+    return mean, cov, held
+
+
+def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Prior | None,
+                    stacked: np.ndarray | None = None, initial: Prior | None = None) -> dict | None:
+    """Where a block's records do not share one parameter set before the variability is learnt: the variability they
+    show, whether the stacked fit's values lie within their joint spread, and their random-effects combination with
+    the block's prior.
+
+    The records' own estimates are fits of each alone against the `initial` prior: its information is taken out of
+    each first (_likelihoods), so that the block's `prior` counts once. T_j = s t_j, t_j parameter j's
+    DerSimonian-Laird estimate from the records that determine it (else their median own variance, for the
+    parameters that two records determine), s solving Q(T) = dof about the combination (the Paule-Mandel moment
+    estimator, Paule & Mandel 1982, multivariate in the scale alone): rough from two to four records, but the
+    block's own, and used for its posterior alone (the monitor still learns the variability from its evidence as
+    before). The stacked fit's values (`stacked`) beyond the 1 - BLOCK_P region of the records' own combination
+    (combination_distance: in the directions the records inform) lie outside their joint spread (records of
+    different amplitude stacked trade the parameters only some of them inform); the combination with the block's
+    prior is then the records' random-effects posterior of mu. Returns `variability` (T as std per parameter), `dof`
+    (of Q), `stacked` (`distance`, `dof`, `p`, `passed`), and where the stacked values fail (or none are given)
+    `mean` and `cov` of the combination with the prior (in the order of `names`; meaningful on `held`, the
+    parameters the records determine), `held`, and `spread` for combination_distance. None where the
+    records agree (Q at or below its dof), fewer than two determine anything, or no scale makes Q its dof."""
+    from scipy import optimize, stats
+
+    rows = _likelihoods(own, initial)
+    if len(rows) < 2:
+        return None
+    n = len(names)
+    q0, dof = _homogeneity(list(rows.values()), names, np.zeros(n))
+    if dof < 1 or not math.isfinite(q0) or q0 <= dof:
+        return None
+    shown, median = np.zeros(n), np.zeros(n)
+    for j, name in enumerate(names):
+        pairs = [(float(e["mean"][i]), float(np.asarray(e["cov"], float)[i, i]))
+                 for e in rows.values() for i, x in enumerate(e["names"]) if x == name]
+        if len(pairs) >= 2:
+            values, variances = map(np.array, zip(*pairs))
+            q, f = _heterogeneity(values, variances)
+            shown[j], median[j] = max(0.0, q / f) if f > 0 else 0.0, float(np.median(variances))
+
+    def excess(log_s: float, base: np.ndarray) -> float:
+        return _homogeneity(list(rows.values()), names, math.exp(log_s) * base)[0] - dof
+    T = None
+    # what the records show of each parameter first; where the disagreement lies among parameters that show none
+    # (their Q falls short of its dof at any scale), the median own variances of those two or more records determine
+    for base in ([shown] if shown.any() else []) + [median]:
+        if not base.any() or excess(100.0, base) > 0:
+            continue
+        lo = 0.0
+        while excess(lo, base) < 0 and lo > -200.0:
+            lo -= 5.0
+        T = math.exp(optimize.brentq(excess, lo, 100.0, args=(base,), xtol=1e-6)) * base
+        break
+    if T is None:
+        return None
+    # the combination with the block's prior, as the stacked fit has it too, measured in the records' own information
+    # (the covariance of their combination without it): directions no record informs, which the stacked fit's prior
+    # and whole data may set, weigh nothing
+    mean, cov, held = _combination(rows, names, T, prior)
+    spread = _combination(rows, names, T)[1]
+    out: dict = {"variability": {names[j]: math.sqrt(T[j]) for j in held}, "dof": dof}
+    if stacked is not None:
+        d, rank = combination_distance(mean, spread, held, np.asarray(stacked, float))
+        p = float(stats.chi2.sf(d, rank))
+        out["stacked"] = {"distance": d, "dof": rank, "p": p, "passed": p >= BLOCK_P}
+        if p >= BLOCK_P:
+            return out
+    return dict(out, mean=mean, cov=cov, held=held.tolist(), spread=spread)
+
+
+def combination_distance(mean: np.ndarray, cov: np.ndarray, held: Sequence[int], values: np.ndarray
+                         ) -> tuple[float, int]:
+    """The squared Mahalanobis distance of `values` from a block's combination (block_posterior's `mean`) in the
+    records' own information (`spread`, the covariance of their combination without the prior) over the parameters
+    it holds, and its rank: chi-square on that rank for the records' common value where the prior is weak beside
+    them (beyond its 1 - BLOCK_P region values lie outside the records' joint spread)."""
+    h = np.asarray(held, int)
+    weight, rank = _scaled_pinv(cov[np.ix_(h, h)])
+    d = values[h] - mean[h]
+    return float(d @ weight @ d), rank
 
 
 def explained_by_record(result: IdentificationResult) -> dict[int, float]:
@@ -1383,7 +1429,8 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # the block stayed stacked though its records disagree (the variability is not learnt yet): where its values lie
         # outside the records' joint spread even with the variability they show, what the records determine is their
         # random-effects combination with the block's prior, and the rest follows by Jeffrey's rule
-        combined = block_posterior({**work.block_own, record_id: attempt.joint}, names, prior, mean)
+        combined = block_posterior({**work.block_own, record_id: attempt.joint}, names, prior, mean,
+                                   case.initial_prior)
         if combined is not None:
             shown = {k: combined[k] for k in ("variability", "dof", "stacked")}
             if "mean" in combined:  # the stacked values lie outside the records' joint spread: the combination
@@ -1396,9 +1443,9 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                                                                  lower[held] - mean[held], upper[held] - mean[held])
                 target[held] = mean[held] + np.where(np.abs(step) > np.abs(room), 0.9 * room, step)
                 mean, cov = jeffrey(mean, cov, target, combined["cov"], held, (lower, upper))
-                from scipy import stats
-                q = block_chi2({**work.block_own, record_id: attempt.joint}, names, combined["T"], mean)
-                shown["posterior"] = {"chi2": q, "p": float(stats.chi2.sf(q, combined["dof"]))}
+                cov = spd(cov)  # jeffrey returns the combination's own where it holds every parameter
+                d, _ = combination_distance(combined["mean"], combined["spread"], held, mean)
+                shown["posterior"] = {"distance": d}  # nonzero where a bound held a value back
             case.tested = dict(tested, variability_shown=shown)
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)

@@ -4,6 +4,7 @@ records per departure, 20 monitored, a 3 % loss) is bench/model_error.py, record
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import signal, stats
+from scipy import signal
 from test_prior import LinearModel
 
 from hysid import Building, GroundMotion, Options, Problem, Simulator, Status, identify
@@ -264,6 +265,22 @@ def test_a_block_whose_records_disagree_is_combined_with_the_variability_it_show
     assert "mean" in block_posterior(own, names, prior, found["mean"] + 10 * np.sqrt(np.diag(found["cov"])))
     agree = {r: dict(e, mean=truth[[names.index(x) for x in e["names"]]].tolist()) for r, e in own.items()}
     assert block_posterior(agree, names, prior) is None
+    # own estimates that are fits against an initial prior carry it: taken out of each, it counts once (one parameter,
+    # prior variance 1 and three records of variance 1/2 each: their likelihoods have variance 1)
+    one = ["k[1]"]
+    p1 = Prior(one, np.zeros(1), np.eye(1))
+    rows = {f"r{i}": {"names": one, "mean": [0.5 * y], "cov": [[0.5]]} for i, y in enumerate((-3.0, 0.0, 4.0))}
+    found = block_posterior(rows, one, p1, initial=p1)
+    t = found["variability"]["k[1]"] ** 2
+    w = 1.0 / (1.0 + t)
+    assert found["cov"][0, 0] == pytest.approx(1.0 / (1.0 + 3 * w), rel=1e-9)
+    assert found["mean"][0] == pytest.approx(w * 1.0 / (1.0 + 3 * w), rel=1e-9)  # (-3 + 0 + 4) w / (1 + 3 w)
+    # records that disagree only where no parameter shows it on its own (their two stiffnesses correlated): a scale of
+    # the median own variances, not a failure to bracket the root
+    c = [[1.0, 0.99], [0.99, 1.0]]
+    pair = {"a": {"names": names[:2], "mean": [1.0, -1.0], "cov": c}, "b": {"names": names[:2], "mean": [-1.0, 1.0],
+                                                                         "cov": c}}
+    assert block_posterior(pair, names, None) is not None
 
 
 def test_variability_is_learnt_from_the_records_in_control_only():
@@ -367,47 +384,57 @@ def test_a_weak_and_a_strong_record_that_share_no_parameter_set_are_not_stacked_
     assert ups[True].fitted == ["w1"]
     post = ups[True].posterior  # its block: this record, or none where an alarm made it the base
     assert list(post.block_own) == post.block and post.block in ([], ["w1"])
-    # stacked while the variability is not learnt, the block's posterior is the records' random-effects combination
-    # (block_posterior): jointly consistent with their own estimates, where the stacked fit is not, both read with the
-    # variability the block shows (the chi-square computed here from the records' rows, independently of the code's)
-    stacked, after, shown = ups[False].result, ups[False].posterior, ups[False].block_test["variability_shown"]
-    T = {n: v ** 2 for n, v in shown["variability"].items()}
-    assert not shown["stacked"]["passed"] and "posterior" in shown, shown
-    lower, upper = np.array(stacked.bounds, float).T  # n at its bound 1 in both records: the combination stays there
-    assert np.all(after.mean >= lower) and np.all(after.mean <= upper), (after.mean, lower, upper)
-
-    def chi2(m: np.ndarray) -> float:
-        q = 0.0
-        for e in after.block_own.values():
-            idx = [after.names.index(x) for x in e["names"]]
-            d = np.array(e["mean"]) - m[idx]
-            q += d @ np.linalg.pinv(np.array(e["cov"]) + np.diag([T.get(x, 0.0) for x in e["names"]])) @ d
-        return q
-    dof = shown["dof"]
-    assert chi2(after.mean) == pytest.approx(shown["posterior"]["chi2"], rel=1e-6)
-    assert stats.chi2.sf(chi2(after.mean), dof) > 0.01
-    assert stats.chi2.sf(chi2(stacked.values), dof) < BLOCK_P, chi2(stacked.values)
-    # the estimate a client gets holds the posterior, the fit beside it
-    est = Estimate.from_update(ups[False])
-    assert est.parameters == dict(zip(after.names, map(float, after.mean)))
-    assert est.fit_parameters == dict(zip(stacked.names, map(float, stacked.values)))
-    for name in ("k[1]", "k[3]", "k[4]"):  # the stiffnesses the two records disagree on: the posterior between them
-        j, own = after.names.index(name), [e["mean"][e["names"].index(name)] for e in after.block_own.values()]
-        assert min(own) < after.mean[j] < max(own), (name, own, after.mean[j])
+    # stacked while the variability is not learnt, the block's values are tested against the records' combination with
+    # the variability they show (block_posterior): here their disagreement is that variability, the stacked values lie
+    # within their joint spread, and the posterior is the stacked fit's as Jeffrey's rule leaves it
+    shown = ups[False].block_test["variability_shown"]
+    assert shown["stacked"]["passed"] and "posterior" not in shown, shown
     # what the weak record does not inform (its fit alone: a data share of 0.00 in the isolator's alpha, beta, gamma) is
-    # not pulled by it: its stacked fit trades the weak record's misfit against them too (gamma 1.7 std); in the
-    # combination they move by what the strong record's correlations carry
+    # not pulled by it: its stacked fit trades the weak record's misfit against them too; they follow the parameters it
+    # informs through the posterior's correlations alone (jeffrey), exactly, stacked or fitted alone
     before = first.posterior.prior(MonitorSettings().forgetting)
     u = [before.names.index(n) for n in ("alpha[1]", "beta[1]", "gamma[1]")]
-    std = np.sqrt(np.diag(before.cov))[u]
-    assert np.all(np.abs(after.mean[u] - before.mean[u]) < 1.0 * std), (after.mean[u] - before.mean[u]) / std
-    # fitted alone (the variability learnt), they follow the parameters it informs through the posterior's
-    # correlations alone (jeffrey), exactly
-    after = ups[True].posterior
     d = [j for j in range(len(before.names)) if j not in u]
     gain = before.cov[np.ix_(u, d)] @ np.linalg.inv(before.cov[np.ix_(d, d)])
-    expected = before.mean[u] + gain @ (after.mean[d] - before.mean[d])
-    assert np.allclose(after.mean[u], expected, rtol=0, atol=1e-6 * std.min()), (after.mean[u], expected)
+    std = np.sqrt(np.diag(before.cov))[u]
+    for after in (ups[False].posterior, ups[True].posterior):
+        expected = before.mean[u] + gain @ (after.mean[d] - before.mean[d])
+        assert np.allclose(after.mean[u], expected, rtol=0, atol=1e-6 * std.min()), (after.mean[u], expected)
+        assert np.all(np.abs(after.mean[u] - before.mean[u]) < 1.5 * std), (after.mean[u] - before.mean[u]) / std
+    # the estimate a client gets holds that posterior, the stacked fit beside it
+    est = Estimate.from_update(ups[False])
+    assert est.parameters == dict(zip(ups[False].posterior.names, map(float, ups[False].posterior.mean)))
+    assert est.fit_parameters == dict(zip(ups[False].result.names, map(float, ups[False].result.values)))
+
+
+def test_a_block_whose_stacked_values_lie_outside_its_records_spread_takes_their_combination():
+    """The weak-after-strong block of the test above with the strong record's own estimate of the stiffnesses moved
+    by 12 of its std (as a record whose own fit read them so would give): the stacked fit of the two records' data
+    now lies outside the records' joint spread with the variability they show, and the block's posterior is their
+    random-effects combination: each stiffness between the two records' own estimates, every value within the
+    fit's bounds, far nearer the combination than the stacked values, and published as the estimate's values."""
+    rng = np.random.default_rng(3)
+    weak, strong = (kanai_tajimi(4.0, 0.02, rng, pga_g=g, name=n) for g, n in ((0.05, "weak"), (0.5, "strong")))
+    truth = Building.paper()
+    monitor = Monitor(truth, PAPER_PARAMETERS, MonitorSettings())
+    monitor.add("s0", strong, measured("damping", truth, strong, seed=0, noise=0.05))
+    row = monitor.posterior.block_own["s0"]
+    c = np.array(row["cov"])
+    moved = [v + 12.0 * math.sqrt(c[i, i]) if x.startswith("k[") else v
+             for i, (x, v) in enumerate(zip(row["names"], row["mean"]))]
+    monitor.posterior.block_own["s0"] = dict(row, mean=moved)
+    up = monitor.add("w1", weak, measured("damping", truth, weak, seed=1, noise=0.05))
+    shown = up.block_test["variability_shown"]
+    assert not shown["stacked"]["passed"] and "posterior" in shown, shown
+    assert shown["posterior"]["distance"] < 1e-6 * shown["stacked"]["distance"], shown  # no bound held it back
+    post, fit = up.posterior, up.result
+    lower, upper = np.array(fit.bounds, float).T
+    assert np.all(post.mean >= lower) and np.all(post.mean <= upper)
+    for name in ("k[1]", "k[2]", "k[3]", "k[4]", "k[5]"):
+        j, own = post.names.index(name), [e["mean"][e["names"].index(name)] for e in post.block_own.values()]
+        assert min(own) < post.mean[j] < max(own), (name, own, post.mean[j])
+    assert np.all(np.linalg.eigvalsh(post.cov / np.sqrt(np.outer(np.diag(post.cov), np.diag(post.cov)))) > 0)
+    assert Estimate.from_update(up).parameters == dict(zip(post.names, map(float, post.mean)))
 
 
 def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_variability_is_learnt(tmp_path):
