@@ -284,6 +284,13 @@ def deflated(result_mean: np.ndarray, result_cov: np.ndarray, prior: Prior, vari
     return mean, spd(corr * np.outer(std, std))
 
 
+def bounded_step(start: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """A step from values within bounds, each component that would cross its bound taken 0.9 of the way to it (a
+    damper's lower bound 0 and a stiffness's are exclusive; n's lower bound 1 is no building below it)."""
+    room = np.where(step < 0, lower - start, upper - start)
+    return np.where(np.abs(step) > np.abs(room), 0.9 * room, step)
+
+
 def jeffrey(before_mean: np.ndarray, before_cov: np.ndarray, mean: np.ndarray, cov: np.ndarray,
             informed: Sequence[int], bounds: tuple[np.ndarray, np.ndarray] | None = None
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -310,9 +317,7 @@ def jeffrey(before_mean: np.ndarray, before_cov: np.ndarray, mean: np.ndarray, c
         new_mean[d] = mean[d]
         step = gain @ (mean[d] - before_mean[d])
         if bounds is not None:
-            room = np.where(step < 0, bounds[0][u] - before_mean[u], bounds[1][u] - before_mean[u])
-            over = np.abs(step) > np.abs(room)
-            step = np.where(over, 0.9 * room, step)
+            step = bounded_step(before_mean[u], step, bounds[0][u], bounds[1][u])
         new_mean[u] = before_mean[u] + step
         new_cov[np.ix_(d, d)] = q
         new_cov[np.ix_(u, d)] = gain @ q
@@ -1439,14 +1444,18 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                 # within the bounds too (n's lower bound 1: a combination at 0.992 is no building): a value beyond one
                 # goes 0.9 of the way to it from the stacked value, as jeffrey moves the rest
                 target = combined["mean"].copy()
-                step, room = target[held] - mean[held], np.where(target[held] < mean[held],
-                                                                 lower[held] - mean[held], upper[held] - mean[held])
-                target[held] = mean[held] + np.where(np.abs(step) > np.abs(room), 0.9 * room, step)
+                target[held] = mean[held] + bounded_step(mean[held], target[held] - mean[held], lower[held],
+                                                         upper[held])
                 mean, cov = jeffrey(mean, cov, target, combined["cov"], held, (lower, upper))
                 cov = spd(cov)  # jeffrey returns the combination's own where it holds every parameter
                 d, _ = combination_distance(combined["mean"], combined["spread"], held, mean)
                 shown["posterior"] = {"distance": d}  # nonzero where a bound held a value back
             case.tested = dict(tested, variability_shown=shown)
+    # whatever formed it, a posterior is a building the next record starts from: one value beyond a bound (n below 1)
+    # made every later record of a sequence fail to fold; from the fit's values, a step past one goes 0.9 of the way
+    if len(result.bounds) == len(names):
+        lower, upper = np.array(result.bounds, float).T
+        mean = result.values + bounded_step(result.values, mean - result.values, lower, upper)
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)
     if work is None:  # the first record's own estimates

@@ -32,6 +32,7 @@ from hysid.sequential import (
     Posterior,
     block_consistency,
     block_posterior,
+    bounded_step,
     deflated,
     estimate_variability,
     explained_by_record,
@@ -281,6 +282,16 @@ def test_a_block_whose_records_disagree_is_combined_with_the_variability_it_show
     pair = {"a": {"names": names[:2], "mean": [1.0, -1.0], "cov": c}, "b": {"names": names[:2], "mean": [-1.0, 1.0],
                                                                          "cov": c}}
     assert block_posterior(pair, names, None) is not None
+
+
+def test_a_step_past_a_bound_goes_nine_tenths_of_the_way():
+    """bounded_step, which every posterior passes through before it is folded (a combination once put n at 0.992,
+    below its bound 1, and every later record failed to fold): inside, the step stands; past a bound, 0.9 of the
+    room; an infinite side never binds."""
+    start, lower, upper = np.array([1.2, 100.0, 0.5]), np.array([1.0, 0.0, 0.0]), np.array([np.inf, np.inf, 1.0])
+    step = np.array([-0.5, 50.0, 0.7])
+    assert np.allclose(bounded_step(start, step, lower, upper), [-0.18, 50.0, 0.45])
+    assert np.allclose(bounded_step(start, -step, lower, upper), [0.5, -50.0, -0.45])
 
 
 def test_variability_is_learnt_from_the_records_in_control_only():
