@@ -177,7 +177,7 @@ def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: sc
     half = replace(opts, screen_alpha=opts.screen_alpha / 2)
     borrowed = null()
     if borrowed is not None:
-        limit = float(chi2_dist.ppf(1 - half.screen_alpha, borrowed["dof"]))
+        limit = screening.null_threshold(borrowed["dof"], half.screen_alpha)
         if borrowed["statistic"] > limit:
             # another model's null that these data passed says they are the input's response (a question of the data)
             return replace(screen, null=dict(borrowed, threshold=limit, passed=True, level=half.screen_alpha))

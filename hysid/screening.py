@@ -331,11 +331,16 @@ def shifted(problem: Problem) -> Problem:
     return replace(problem, experiments=out)
 
 
+def null_threshold(p: int, alpha: float) -> float:
+    """The 2 log likelihood ratio a fit of p parameters must exceed over its shifted-input null at level alpha."""
+    from scipy.stats import chi2
+    return float(chi2.ppf(1 - alpha, p))
+
+
 def null_test(result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
     """The fit against the same fit with the input shifted: 2 (objective_null - objective) against chi-square_p."""
-    from scipy.stats import chi2
     lr = 2.0 * (null.cost - result.cost)
-    limit = float(chi2.ppf(1 - alpha, p))
+    limit = null_threshold(p, alpha)
     return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit), "dof": int(p),
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 

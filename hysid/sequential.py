@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -901,11 +901,11 @@ def _scaled_pinv(a: np.ndarray) -> tuple[np.ndarray, int]:
     return (u[:, keep] / w[keep]) @ u[:, keep].T / np.outer(s, s), int(keep.sum())
 
 
-def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.ndarray) -> tuple[float, int]:
-    """Q and dof of records' own estimates (joint_own's rows) about their generalized least squares combination, each
-    weighted by the inverse of its covariance plus the variability: sum_j d_j' (C_j + T_j)^-1 d_j, dof the rows'
-    ranks less the combination's (_scaled_pinv: a record's determined parameters can be nearly collinear, and a
-    direction below its floor carries no weight and counts no dof)."""
+def _information(rows: Iterable[Mapping], names: Sequence[str], variability: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, list, int]:
+    """What records' own estimates (joint_own's rows) say together, each weighted by the inverse of its covariance
+    plus the variability (_scaled_pinv: a direction below its floor carries no weight and counts no rank): the summed
+    information and information-weighted means, each row's (indices, mean, weight), and the rows' ranks summed."""
     n = len(names)
     info, vec, parts, count = np.zeros((n, n)), np.zeros(n), [], 0
     for e in rows:
@@ -918,9 +918,18 @@ def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.
         vec[idx] += weight @ y
         parts.append((idx, y, weight))
         count += rank
+    return info, vec, parts, count
+
+
+def _homogeneity(rows: Sequence[Mapping], names: Sequence[str], variability: np.ndarray) -> tuple[float, int]:
+    """Q and dof of records' own estimates (joint_own's rows) about their generalized least squares combination, each
+    weighted by the inverse of its covariance plus the variability: sum_j d_j' (C_j + T_j)^-1 d_j, dof the rows'
+    ranks less the combination's (_scaled_pinv: a record's determined parameters can be nearly collinear, and a
+    direction below its floor carries no weight and counts no dof)."""
+    info, vec, parts, count = _information(rows, names, variability)
     held = np.flatnonzero(np.diag(info) > 0)
     inverse, rank = _scaled_pinv(info[np.ix_(held, held)])
-    mu = np.zeros(n)
+    mu = np.zeros(len(names))
     mu[held] = inverse @ vec[held]
     q = sum(float((y - mu[idx]) @ weight @ (y - mu[idx])) for idx, y, weight in parts)
     return q, count - rank
@@ -977,20 +986,19 @@ def _likelihoods(own: Mapping[str, Mapping], initial: Prior | None) -> dict[str,
 
 
 def _combination(rows: Mapping[str, Mapping], names: Sequence[str], variability: np.ndarray,
-                 prior: Prior | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 prior: Prior | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The generalized least squares combination of rows (joint_own's form) each with its covariance plus the
     variability, with `prior` where given (its marginal on the parameters the rows determine: one without prior
-    information adds nothing): mean and covariance (meaningful on `held`, the parameters the rows determine), and
-    held."""
+    information adds nothing): mean and covariance (meaningful on `held`, the parameters the rows determine), held,
+    and the covariance of the rows' combination without the prior (their own information's inverse)."""
     n = len(names)
-    info, vec = np.zeros((n, n)), np.zeros(n)
-    for e in rows.values():
-        idx = [names.index(x) for x in e["names"]]
-        weight, _ = _scaled_pinv(np.asarray(e["cov"], float) + np.diag(variability[idx]))
-        info[np.ix_(idx, idx)] += weight
-        vec[idx] += weight @ np.asarray(e["mean"], float)
+    info, vec, _, _ = _information(rows.values(), names, variability)
     held = np.flatnonzero(np.diag(info) > 0)
-    if prior is not None and held.size:
+    mean, cov, spread = np.zeros(n), np.zeros((n, n)), np.zeros((n, n))
+    if not held.size:
+        return mean, cov, held, spread
+    spread[np.ix_(held, held)] = _scaled_pinv(info[np.ix_(held, held)])[0]
+    if prior is not None:
         order = [prior.names.index(names[j]) for j in held]
         pc, pm = prior.cov[np.ix_(order, order)], prior.mean[order]
         finite = np.isfinite(np.diag(pc))
@@ -999,12 +1007,10 @@ def _combination(rows: Mapping[str, Mapping], names: Sequence[str], variability:
             w0, _ = _scaled_pinv(pc[np.ix_(finite, finite)])
             info[np.ix_(f, f)] += w0
             vec[f] += w0 @ pm[finite]
-    mean, cov = np.zeros(n), np.zeros((n, n))
-    if held.size:
-        inverse, _ = _scaled_pinv(info[np.ix_(held, held)])
-        mean[held] = inverse @ vec[held]
-        cov[np.ix_(held, held)] = inverse
-    return mean, cov, held
+    inverse, _ = _scaled_pinv(info[np.ix_(held, held)])
+    mean[held] = inverse @ vec[held]
+    cov[np.ix_(held, held)] = inverse
+    return mean, cov, held, spread
 
 
 def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Prior | None,
@@ -1063,8 +1069,7 @@ def block_posterior(own: Mapping[str, Mapping], names: Sequence[str], prior: Pri
     # the combination with the block's prior, as the stacked fit has it too, measured in the records' own information
     # (the covariance of their combination without it): directions no record informs, which the stacked fit's prior
     # and whole data may set, weigh nothing
-    mean, cov, held = _combination(rows, names, T, prior)
-    spread = _combination(rows, names, T)[1]
+    mean, cov, held, spread = _combination(rows, names, T, prior)
     out: dict = {"variability": {names[j]: math.sqrt(T[j]) for j in held}, "dof": dof}
     if stacked is not None:
         d, rank = combination_distance(mean, spread, held, np.asarray(stacked, float))
@@ -1390,6 +1395,7 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                       sensor_alerts=sensors,
                       profile=report)
     mean, cov, learning, shifts, predictions = result.values, spd(result.covariance), [], None, {}
+    lower, upper = np.array(result.bounds, float).T  # the fit's bounds, in the order of names
     if work is not None:
         # model error, or white records that disagree beyond their noise: each record's own estimates are tested
         # against their prediction (what the covariates and the record-to-record variability do not explain)
@@ -1417,7 +1423,6 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
                             len(work.evidence.get(n, [])) < LEARN]
         if attempt.informs is not None and not attempt.conflict:
             # the record moves what it informs; the rest follows through the posterior's correlations (jeffrey)
-            lower, upper = np.array(result.bounds, float).T  # the fit's, in the order of names
             mean, cov = jeffrey(against.mean, against.cov, mean, cov, [names.index(n) for n in attempt.informs],
                                 (lower, upper))
         if white_record:
@@ -1439,7 +1444,6 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         if combined is not None:
             shown = {k: combined[k] for k in ("variability", "dof", "stacked")}
             if "mean" in combined:  # the stacked values lie outside the records' joint spread: the combination
-                lower, upper = np.array(result.bounds, float).T
                 held = combined["held"]
                 # within the bounds too (n's lower bound 1: a combination at 0.992 is no building): a value beyond one
                 # goes 0.9 of the way to it from the stacked value, as jeffrey moves the rest
@@ -1453,9 +1457,7 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
             case.tested = dict(tested, variability_shown=shown)
     # whatever formed it, a posterior is a building the next record starts from: one value beyond a bound (n below 1)
     # made every later record of a sequence fail to fold; from the fit's values, a step past one goes 0.9 of the way
-    if len(result.bounds) == len(names):
-        lower, upper = np.array(result.bounds, float).T
-        mean = result.values + bounded_step(result.values, mean - result.values, lower, upper)
+    mean = result.values + bounded_step(result.values, mean - result.values, lower, upper)
     new, alarms = fold(work, FoldStep(record_id, result, against, mean, cov, attempt.conflict, learning, shifts),
                        settings)
     if work is None:  # the first record's own estimates

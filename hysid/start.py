@@ -574,6 +574,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             null = linear_null if label == "hysteretic" else None
             fitted[label] = (identify(problem, opts, null=null), problem)
         return fitted[label]
+
     def linear_null() -> dict | None:
         """The linear story's shifted-input null of these records, labelled as such (None: it has none, or its fit
         failed: then the hysteretic fit runs its own)."""
