@@ -30,7 +30,8 @@ __all__ = ["IdentificationResult", "Iteration", "Options", "Status", "identify",
 
 
 def identify(problem: Problem, options: Options | None = None, model: ResponseModel | None = None,
-             start: np.ndarray | None = None, null: Callable[[], dict | None] | None = None) -> IdentificationResult:
+             start: np.ndarray | None = None, null: Callable[[], dict | None] | None = None,
+             null_start: Callable[[Problem], np.ndarray | None] | None = None) -> IdentificationResult:
     """Identify problem.identify from the measured records by iterated damped least squares.
 
     The estimate is the MAP: it minimizes |W (measured - computed)|^2 + |R (theta - theta0)|^2 with
@@ -72,6 +73,9 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     this problem). `null`, where given, is asked for another model's shifted-input null test of the same data
     (hysid.start: the linear story's) when this fit's skill calls for one: one that passes stands for it (the data
     are the input's response, whichever model says so); otherwise this fit's own runs; each at half the level.
+    `null_start`, where given, makes the own null's start from its shifted problem, as `start` was made for this
+    one (hysid.start: the closed form's global search on the shifted input), so that the null is searched as well
+    as the fit.
     """
     opts = options or Options()
     if not opts.screen:
@@ -95,12 +99,13 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
             result, fit, screen = _diagnosed(problem, fit, result, screen, inner, model)
         skill = screening.pooled_skill(fit, result)
         explained = result.model_error.explained
-        if screen.refused is None and result.converged and skill < screening.SKILL_NULL and \
-                (skill >= 0 or explained >= 0):
+        if screen.refused is None and (result.converged or result.status == Status.LOCAL_MINIMUM) and \
+                skill < screening.SKILL_NULL and (skill >= 0 or explained >= -screening.NO_RESPONSE):
             # first whether the input explains the data at all: noise for a response, or another event's, fits a
-            # shifted input as well, and is refused as such rather than sent to look for a better start. A fit worse
+            # shifted input as well, and is refused as such rather than sent to look for a better start (a local
+            # minimum too: starts that disagree on a fit of noise are no reason to start elsewhere). A fit worse
             # than no response at all is a poor start's, and says nothing of the data: it is sent to start elsewhere
-            screen = _borrowed_or_own_null(fit, result, screen, inner, model, null)
+            screen = _borrowed_or_own_null(fit, result, screen, inner, model, null, null_start)
         # the shifted-input null, where it ran and the input beat it, says the data are this input's response: the
         # relation tests' hints do not overrule it
         unrelated = screening.unrelated_majority(fit, screen) if result.converged and skill < 0 and \
@@ -168,12 +173,13 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
 
 
 def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
-                          model: ResponseModel, null: Callable[[], dict | None] | None) -> screening.Screening:
+                          model: ResponseModel, null: Callable[[], dict | None] | None,
+                          null_start: Callable[[Problem], np.ndarray | None] | None = None) -> screening.Screening:
     """The shifted-input null of a fit whose skill is low: another model's of the same data (`null`) where it passes,
     else the fit's own. Two tests that may each let data through are each held to half the level, so that data
     unrelated to the input pass either at most at screen_alpha."""
     if null is None:
-        return _null(fit, result, screen, opts, model)
+        return _null(fit, result, screen, opts, model, null_start)
     half = replace(opts, screen_alpha=opts.screen_alpha / 2)
     borrowed = null()
     if borrowed is not None:
@@ -181,22 +187,55 @@ def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: sc
         if borrowed["statistic"] > limit:
             # another model's null that these data passed says they are the input's response (a question of the data)
             return replace(screen, null=dict(borrowed, threshold=limit, passed=True, level=half.screen_alpha))
+        # one they failed is not taken for this model's, unless it bounds it: the other model is nested in this one
+        # (the Bouc-Wen story within its yield is the linear one), so this model's best shifted fit's data cost is at
+        # most the other's shifted fit's, and this test's ratio is at most the other's plus twice the data cost this
+        # fit gained over the other's fit. Below the threshold in this
+        # fit's fewest effective samples, this model's null fails too (a phase-randomised deck record's hysteretic
+        # null on the shifted input crawled for 228 s to say so)
+        bound = (borrowed["likelihood_ratio"] + 2.0 * (borrowed["data_cost"] - screening.data_cost(fit, result))) / \
+            screening.least_overlap(fit, result)
+        limit = screening.null_threshold(len(fit.identify), half.screen_alpha)
+        if bound <= limit:
+            return replace(screen, null=dict(borrowed, bound=bound, threshold=limit, passed=False,
+                                             level=half.screen_alpha), refused=(
+                f"the input explains the data no better than the same input shifted by half the record, by the "
+                f"{borrowed.get('model', 'nested')} model's null: its 2 log likelihood ratio "
+                f"{borrowed['statistic']:.3g} in the records' effective samples, and this fit's at most {bound:.3g}, "
+                f"below {limit:.3g}; the fit explains {100 * result.model_error.explained:.2g} % of the signal: the "
+                "channels are not this structure's response to this input"))
     # one they failed is not taken for this model's: its own decides a refusal
-    return _null(fit, result, screen, half, model)
+    return _null(fit, result, screen, half, model, null_start, other_failed=borrowed is not None)
 
 
 def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
-          model: ResponseModel) -> screening.Screening:
+          model: ResponseModel, null_start: Callable[[Problem], np.ndarray | None] | None = None,
+          other_failed: bool = False) -> screening.Screening:
     """For a fit whose skill is low, the same fit with the input shifted by half the record: an input that explains
-    the data no better than the shifted one is refused (data inconsistent with it)."""
-    # the same search as the fit's (its restarts too): a null fitted with less effort would lose by that alone
-    null = _fit(screening.shifted(fit), replace(opts, profile=()), model, None)
-    test = screening.null_test(result, null, len(fit.identify), opts.screen_alpha)
+    the data no better than the shifted one is refused (data inconsistent with it). A local minimum (starts that
+    disagree) that explains no more is not enough to refuse the data alone, since a better minimum may exist: it
+    says so beside its status, unless another model's null failed on the same data too (`other_failed`)."""
+    # the same search as the fit's (its restarts too, and its start made the same way where it was made from the
+    # data): a null fitted with less effort would lose by that alone
+    shifted = screening.shifted(fit)
+    null = _fit(shifted, replace(opts, profile=()), model, None if null_start is None else null_start(shifted))
+    test = screening.null_test(fit, result, null, len(fit.identify), opts.screen_alpha)
     if test["passed"]:
         return replace(screen, null=test)
+    if result.status == Status.LOCAL_MINIMUM and not other_failed:
+        # Ferndale's 2022 deck from the transfer function's start: 7.3 % explained, 11.3 against 22.5, and the fit
+        # from its masses explains 32 % (71 against 13.8)
+        return replace(screen, null=test, notes=screen.notes + [
+            f"the fit explains no more than the same input shifted by half the record would by chance (2 log "
+            f"likelihood ratio {test['statistic']:.3g} in the records' effective samples, below "
+            f"{test['threshold']:.3g}; the fit explains {100 * test['explained']:.2g} % of the signal): the starts "
+            "disagree, and a better minimum may exist; or the channels are not this structure's response to this "
+            "input (noise, another event's record)"])
     return replace(screen, null=test, refused=(
         f"the input explains the data no better than the same input shifted by half the record (2 log likelihood "
-        f"ratio {test['statistic']:.3g}, below {test['threshold']:.3g}; the fit explains "
+        f"ratio {test['statistic']:.3g} in the records' effective samples, below {test['threshold']:.3g}; "
+        f"{test['likelihood_ratio']:.3g} over every sample, whose autocorrelation makes {test['overlap']:.3g} of "
+        f"them one; the fit explains "
         f"{100 * test['explained']:.2g} % of the signal, the shifted one {100 * test['explained_null']:.2g} %): the "
         "channels are not this structure's response to this input"))
 

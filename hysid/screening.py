@@ -48,6 +48,10 @@ OUTLIER = 4.0
 HINT = 0.01
 #: the skill below which the fit is tested against the shifted-input null (a fit that explains more is no chance)
 SKILL_NULL = 0.5
+#: a fit that explains less than nothing by at most this share is at the model's limit of no response (a story so
+#: flexible that its floor stands still): it says the data are not the input's response, as one that explains a
+#: little does, and is tested against the shifted-input null; one that explains less is a poor start's
+NO_RESPONSE = 0.01
 
 
 @dataclass(frozen=True)
@@ -337,12 +341,66 @@ def null_threshold(p: int, alpha: float) -> float:
     return float(chi2.ppf(1 - alpha, p))
 
 
-def null_test(result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
-    """The fit against the same fit with the input shifted: 2 (objective_null - objective) against chi-square_p."""
-    lr = 2.0 * (null.cost - result.cost)
+def autocorrelation_overlap(x: np.ndarray, e: np.ndarray, lags: int | None = None) -> float:
+    """Bartlett's factor 1 + 2 sum_k rho_x(k) rho_e(k) (lags 1 to a quarter of the record): how much more a chance
+    fit of a series like `x` to one like `e` explains than between white series (Bartlett 1935; the effective
+    degrees of freedom of Bretherton et al. 1999), at least 1. Narrowband series, a deck ringing at its frequency
+    for a second, hold a few hundred independent samples in 6000."""
+    n = x.size
+    lags = n // 4 if lags is None else lags
+
+    def rho(v: np.ndarray) -> np.ndarray:
+        v = v - v.mean()
+        f = np.fft.rfft(v, 2 * n)
+        r = np.fft.irfft(f * np.conj(f), 2 * n)[:lags + 1]
+        return r / r[0] if r[0] > 0 else np.zeros(lags + 1)
+    return max(1.0, float(1.0 + 2.0 * np.dot(rho(x)[1:], rho(e)[1:]))) if lags >= 1 else 1.0
+
+
+def data_cost(problem: Problem, result: IdentificationResult) -> float:
+    """The data's part of a fit's objective: its cost less the prior's quadratic form at its values (half the squared
+    Mahalanobis distance from the prior's mean over the parameters it informs)."""
+    prior = problem.prior
+    finite = np.zeros(0, bool) if prior is None else np.isfinite(np.diag(prior.cov))
+    if not finite.any():
+        return float(result.cost)
+    d = (np.asarray(result.values, float) - prior.mean)[finite]
+    return float(result.cost) - 0.5 * float(d @ np.linalg.solve(prior.cov[np.ix_(finite, finite)], d))
+
+
+def null_test(fit: Problem, result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
+    """The fit against the same fit with the input shifted: 2 log likelihood ratio (the objectives' data parts,
+    data_cost) against chi-square_p, in the records' effective samples: divided by the channels'
+    autocorrelation_overlap of the fit's response with its residual (weighted by each channel's share of the
+    difference), which is 1 where the residual is white and large where the data are a narrowband signal that no
+    input drives (a phase-randomised deck record: 2 log LR 40.6 on 6000 samples, the factor 3.6)."""
+    # the data's part of the objectives alone: whether the data are the input's response is no question for the
+    # prior (a fit that went 11 prior std from it to explain 12 % of Ferndale's deck is still told by its data)
+    data, data_null = data_cost(fit, result), data_cost(fit, null)
+    lr = 2.0 * (data_null - data)
+    gains, factors = [], []
+    for k, e in enumerate(fit.experiments):
+        sigma = result.noise_estimate[k] if k < len(result.noise_estimate) else {}
+        for j, c in enumerate(e.channels):
+            y = np.asarray(e.measured[c], float)
+            own, shifted = y - result.fitted[k][:, j], y - null.fitted[k][:, j]
+            var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
+            gains.append(max(0.0, float(shifted @ shifted - own @ own) / var))
+            factors.append(autocorrelation_overlap(result.fitted[k][:, j], own))
+    factor = float(np.dot(gains, factors) / sum(gains)) if sum(gains) > 0 else 1.0
     limit = null_threshold(p, alpha)
-    return {"statistic": float(lr), "threshold": limit, "passed": bool(lr > limit), "dof": int(p),
+    statistic = lr / factor
+    return {"statistic": float(statistic), "threshold": limit, "passed": bool(statistic > limit), "dof": int(p),
+            "likelihood_ratio": float(lr), "overlap": factor, "data_cost": data,
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
+
+
+def least_overlap(fit: Problem, result: IdentificationResult) -> float:
+    """The smallest of the channels' autocorrelation_overlap of the fit's response with its residual: null_test's
+    factor is a weighted mean of these, so a likelihood ratio divided by this one is at least its statistic."""
+    return min((autocorrelation_overlap(result.fitted[k][:, j], np.asarray(e.measured[c], float) -
+                                        result.fitted[k][:, j])
+                for k, e in enumerate(fit.experiments) for j, c in enumerate(e.channels)), default=1.0)
 
 
 def fitted_channels(fit: Problem, result: IdentificationResult) -> list[dict[str, np.ndarray]]:

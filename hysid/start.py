@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,7 +30,7 @@ from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
 from hysid.leastsq import least_squares
 from hysid.modal import ModalEstimate, identify_modes, mode_responses
-from hysid.problem import Prior
+from hysid.problem import Prior, Problem
 from hysid.records import GroundMotion
 from hysid.station import OUTPUT_NAME, output_level
 
@@ -537,6 +537,16 @@ def data_bounds(building: Building, bounds: dict | None = None) -> dict[str, tup
     return given
 
 
+def shifted_linear_start(masses: Masses, measured: Sequence[dict[str, np.ndarray]]) -> Callable[[Problem], np.ndarray]:
+    """The linear start of records whose input is shifted (the shifted-input null's, identify's `null_start`): the
+    closed form's global search made for that input, as the fit's was for its own. Without restarts, a null started
+    where the real input's fit is loses by its start alone (a phase-randomised deck record passed on it)."""
+    def start(shifted: Problem) -> np.ndarray:
+        values = linear_start(masses, [e.record for e in shifted.experiments], list(measured)).linear.parameters()
+        return np.array([values[n] for n in shifted.identify])
+    return start
+
+
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
@@ -545,13 +555,14 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem."""
     from hysid.identification import identify
     from hysid.options import Options
-    from hysid.problem import Problem, ProblemError
+    from hysid.problem import ProblemError
     from hysid.result import CONVERGED_STATUSES
     from hysid.simulator import SimulationError
 
     t0 = time.perf_counter()
     start = data_start(masses, records, measured)
     fitted: dict = {}
+    null_start = shifted_linear_start(masses, measured)
 
     def candidate(label: str) -> tuple:
         """The fit from one start, once: (result, problem)."""
@@ -572,7 +583,8 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
             # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
             null = linear_null if label == "hysteretic" else None
-            fitted[label] = (identify(problem, opts, null=null), problem)
+            fitted[label] = (identify(problem, opts, null=null, null_start=null_start if label == "linear" else None),
+                             problem)
         return fitted[label]
 
     def linear_null() -> dict | None:

@@ -302,3 +302,103 @@ def test_the_command_line_says_the_verdict_on_stderr_with_its_exit_code(clean, t
                  "--no-progress"]) == 4
     said = capsys.readouterr()
     assert "hysid: error:" in said.err and json.loads(out.read_text())["status_name"] == "inconsistent"
+
+
+def test_the_autocorrelation_overlap_is_bartletts_closed_form():
+    """Two independent AR(1) series, coefficients a and b: a chance fit of one to the other explains
+    (1 + ab) / (1 - ab) times what it would between white series (Bartlett 1935); white against anything: 1."""
+    from scipy.signal import lfilter
+
+    from hysid.screening import autocorrelation_overlap
+    rng = np.random.default_rng(7)
+    n = 400_000
+    x = lfilter([1.0], [1.0, -0.9], rng.standard_normal(n))
+    e = lfilter([1.0], [1.0, -0.8], rng.standard_normal(n))
+    assert autocorrelation_overlap(x, e, lags=400) == pytest.approx((1 + 0.72) / (1 - 0.72), rel=0.05)
+    assert autocorrelation_overlap(x, rng.standard_normal(n), lags=400) == pytest.approx(1.0, abs=0.05)
+
+
+def _deck_window(event: str):
+    """A Painter Street event as a new user poses it: 30 s from 1 s before the first arrival, the bent's base
+    (channel 3) as the ground, the deck (channel 7) as a[1], m/s2."""
+    from pathlib import Path
+
+    from hysid import GroundMotion
+    from hysid.strongmotion import read_event
+    chans = read_event(Path(__file__).parent / "data" / "cesmd" / "CE89324" / event)
+    n = min(chans[3].accel.size, chans[7].accel.size)
+    dt, ag, deck = chans[3].dt, chans[3].accel_si[:n], chans[7].accel_si[:n]
+    i0 = max(0, int(np.argmax(np.abs(ag) > 0.05 * np.max(np.abs(ag)))) - int(round(1.0 / dt)))
+    i1 = min(n, i0 + int(round(30.0 / dt)) + 1)
+    return GroundMotion(ag[i0:i1].copy(), dt, event), {"a[1]": deck[i0:i1].copy()}
+
+
+def _phase_randomised_deck(seed: int):
+    """Painter Street's second 1992 aftershock with the deck's record replaced by one of its spectrum and random
+    phases: no response to this input, the deck's colour."""
+    record, data = _deck_window("1992-04-26_petrolia_aftershock2")
+    spectrum = np.fft.rfft(data["a[1]"])
+    phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, spectrum.size)
+    phase[0] = phase[-1] = 0.0
+    return record, {"a[1]": np.fft.irfft(np.abs(spectrum) * np.exp(1j * phase), data["a[1]"].size)}
+
+
+@pytest.mark.parametrize("seed", [0, 23])
+def test_a_phase_randomised_deck_record_is_refused_not_sent_to_start_elsewhere(seed):
+    """From the deck's mass alone, two phase-randomised copies whose fits end at the model's limit of no response
+    (explaining 0 and -0.03 %) with starts that disagree: they are tested against the shifted input and refused
+    (they ended local_minimum, 'start elsewhere', before: 6 of 25 such copies did)."""
+    from hysid.building import Masses
+    from hysid.start import identify_from_data
+    record, data = _phase_randomised_deck(seed)
+    result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
+    assert result.status == Status.INCONSISTENT, (result.status, result.reason)
+    assert "shifted by half the record" in result.reason
+
+
+def test_the_linear_storys_null_counts_a_narrowband_records_effective_samples():
+    """A phase-randomised deck copy (seed 3) that the linear story's fit explains 2.4 % of, against its shifted input
+    fitted from the closed form's own start for that input: 2 log LR about 40 over 6000 samples, which passed; over
+    the deck's effective samples (the autocorrelation overlap about 3.6) it is below the half level's threshold, and
+    the linear fit is refused (its null no longer stands for the hysteretic fit's)."""
+    from dataclasses import replace as with_
+
+    from hysid.building import Masses
+    from hysid.problem import Problem
+    from hysid.start import data_prior, data_start, fitted_parameters, shifted_linear_start
+    record, data = _phase_randomised_deck(3)
+    masses = Masses(np.array([1.0]))
+    linear = data_start(masses, [record], [data]).linear
+    names = fitted_parameters(linear)
+    problem = Problem.create(linear, [record], [data], names, prior=data_prior(names))
+    opts = Options(workers=2, continuation=0.0, restarts=0)
+    result = identify(problem, with_(opts, screen_alpha=opts.screen_alpha / 2),
+                      null_start=shifted_linear_start(masses, [data]))
+    null = result.screening.null
+    assert result.status == Status.INCONSISTENT and null is not None and not null["passed"], result.reason
+    assert null["likelihood_ratio"] > null["threshold"] and null["overlap"] > 2.0, null
+    assert null["statistic"] == pytest.approx(null["likelihood_ratio"] / null["overlap"], rel=1e-12)
+
+
+def test_a_local_minimum_that_explains_no_more_than_chance_says_both_causes_and_keeps_its_status():
+    """Ferndale's 2022 deck record from the transfer function's peak (the Bouc-Wen story, prior 30 %): starts that
+    disagree, 7.3 % explained, and a shifted-input null that it does not beat in the deck's effective samples. The
+    record is the deck's response (from the masses alone the fit explains 32 %), so one local minimum does not refuse
+    it: it stays local_minimum, and the note says either a better minimum exists or the data are not the response."""
+    import math
+
+    record, data = _deck_window("2022-12-20_ferndale")
+    dt = record.dt
+    from scipy import signal
+    f, pxy = signal.csd(record.ag, data["a[1]"], fs=1 / dt, nperseg=512)
+    _, pxx = signal.welch(record.ag, fs=1 / dt, nperseg=512)
+    band = (f >= 1.5) & (f <= 8.0)
+    w = 2 * math.pi * float(f[band][np.argmax(np.abs(pxy[band]) / pxx[band])])
+    # bench/real_records.py's START at the peak's frequency, 5 % damping
+    start = Building(m=[1.0], k=[w * w], c=[0.1 * w], alpha=[0.5], beta=[50.0], gamma=[50.0], n=[1.5], A=[1.0])
+    result = identify(Problem.create(start, record, data, default_parameters(start), prior=0.3), Options(workers=2))
+    null = result.screening.null
+    assert result.status == Status.LOCAL_MINIMUM, (result.status, result.reason)
+    assert null is not None and not null["passed"] and null["overlap"] > 5, null
+    assert any("a better minimum may exist" in n and "not this structure's response" in n
+               for n in result.screening.notes), result.screening.notes
