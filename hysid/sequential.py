@@ -1264,9 +1264,11 @@ class _Case:
         were folded, the record's from its attempt."""
         if self.work is None or a.joint is None or not self.work.block_own:
             return None
-        # block_own holds the block's records only (fold keeps those pending, end_block clears it)
-        return block_consistency({**self.work.block_own, self.current.record_id: a.joint}, self.names,
-                                 self.variability)
+        # block_own holds the block's records only (fold keeps those pending, end_block clears it); each is a fit of
+        # its record alone against the initial prior, which pulls every one toward its mean: taken out first
+        # (_likelihoods), as block_posterior does, or records that disagree would read as agreeing
+        return block_consistency(_likelihoods({**self.work.block_own, self.current.record_id: a.joint},
+                                              self.initial_prior), self.names, self.variability)
 
     def block_suspect(self, a: Attempt) -> bool:
         """Whether the record and its block do not share one parameter set: while the structure's records were white,

@@ -284,6 +284,24 @@ def test_a_block_whose_records_disagree_is_combined_with_the_variability_it_show
     assert block_posterior(pair, names, None) is not None
 
 
+def test_the_block_test_reads_the_records_likelihoods_not_their_fits_against_the_initial_prior():
+    """Two records whose likelihoods of one stiffness disagree (-2.5 and 2.5, variance 1: Q 12.5 on 1 dof, p 4e-4),
+    each fitted alone against an initial prior of variance 1/4 at 0: their own estimates (-0.5 and 0.5, variance 1/5)
+    are pulled together by it (Q 2.5, passing). The block test takes the prior out of each first (_likelihoods, as
+    the update's block test does) and finds the likelihoods' Q exactly."""
+    from hysid.sequential import _likelihoods
+    one = ["k[1]"]
+    prior = Prior(one, np.zeros(1), np.eye(1) / 4)
+    likelihoods = {r: {"names": one, "mean": [y], "cov": [[1.0]]} for r, y in (("a", -2.5), ("b", 2.5))}
+    fits = {r: {"names": one, "mean": [y / 5], "cov": [[0.2]]} for r, y in (("a", -2.5), ("b", 2.5))}
+    none = np.zeros(1)
+    assert block_consistency(fits, one, none)["chi2"] == pytest.approx(2.5, rel=1e-9)
+    assert block_consistency(fits, one, none)["passed"]
+    found = block_consistency(_likelihoods(fits, prior), one, none)
+    assert found["chi2"] == pytest.approx(12.5, rel=1e-9) and found["dof"] == 1 and not found["passed"]
+    assert found["chi2"] == pytest.approx(block_consistency(likelihoods, one, none)["chi2"], rel=1e-9)
+
+
 def test_a_step_past_a_bound_goes_nine_tenths_of_the_way():
     """bounded_step, which every posterior passes through before it is folded (a combination once put n at 0.992,
     below its bound 1, and every later record failed to fold): inside, the step stands; past a bound, 0.9 of the
