@@ -187,25 +187,49 @@ def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: sc
         if borrowed["statistic"] > limit:
             # another model's null that these data passed says they are the input's response (a question of the data)
             return replace(screen, null=dict(borrowed, threshold=limit, passed=True, level=half.screen_alpha))
-        # one they failed is not taken for this model's, unless it bounds it: the other model is nested in this one
-        # (the Bouc-Wen story within its yield is the linear one), so this model's best shifted fit's data cost is at
-        # most the other's shifted fit's, and this test's ratio is at most the other's plus twice the data cost this
-        # fit gained over the other's fit. Below the threshold in this
-        # fit's fewest effective samples, this model's null fails too (a phase-randomised deck record's hysteretic
-        # null on the shifted input crawled for 228 s to say so)
-        bound = (borrowed["likelihood_ratio"] + 2.0 * (borrowed["data_cost"] - screening.data_cost(fit, result))) / \
-            screening.least_overlap(fit, result)
+        # one they failed is not taken for this model's, unless it bounds it (_nested_bound): below the threshold,
+        # this model's own null fails too (a phase-randomised deck record's hysteretic null on the shifted input
+        # crawled for 228 s to say so)
+        bound = _nested_bound(fit, result, borrowed)
         limit = screening.null_threshold(len(fit.identify), half.screen_alpha)
-        if bound <= limit:
+        if bound is not None and bound <= limit:
             return replace(screen, null=dict(borrowed, bound=bound, threshold=limit, passed=False,
                                              level=half.screen_alpha), refused=(
                 f"the input explains the data no better than the same input shifted by half the record, by the "
                 f"{borrowed.get('model', 'nested')} model's null: its 2 log likelihood ratio "
                 f"{borrowed['statistic']:.3g} in the records' effective samples, and this fit's at most {bound:.3g}, "
-                f"below {limit:.3g}; the fit explains {100 * result.model_error.explained:.2g} % of the signal: the "
-                "channels are not this structure's response to this input"))
+                f"below {limit:.3g}; the fit explains {100 * result.model_error.explained:.2g} % of the signal: "
+                "no more than chance makes of data like these, and the channels are not shown to be this structure's "
+                "response to this input (noise, another event's record, or a response this model cannot describe)"))
     # one they failed is not taken for this model's: its own decides a refusal
     return _null(fit, result, screen, half, model, null_start, other_failed=borrowed is not None)
+
+
+def _nested_bound(fit: Problem, result: IdentificationResult, other: dict) -> float | None:
+    """A bound on this fit's shifted-input null statistic from another model's null of the same channels (`other`,
+    null_test's dict) where that model is nested in this one: every Bouc-Wen story at alpha 1 is linear (the rest of
+    its values then act on nothing), so this model's best shifted fit costs at most the other's shifted fit there,
+    data and prior (its prior's part at that point, the slack), and its data cost is at most that. The ratio is then
+    at most the other's plus twice the data cost this fit gained over the other's fit, plus twice the slack, and in
+    effective samples at most that over this fit's least overlap. None where the channels differ, or the point is
+    outside this fit's bounds (an alpha bounded below 1: not nested)."""
+    if other.get("channels") != [list(e.channels) for e in fit.experiments] or "null_values" not in other:
+        return None
+    prior = fit.prior
+    point = np.array(result.values, float)
+    for i, name in enumerate(fit.identify):
+        if name in other["null_values"]:
+            point[i] = other["null_values"][name]
+        elif name.startswith("alpha["):
+            point[i] = 1.0
+        elif prior is not None and math.isfinite(prior.cov[i, i]):
+            point[i] = prior.mean[i]
+        lo, hi = fit.bounds[name]
+        if not lo <= point[i] <= hi:
+            return None
+    slack = screening.prior_part(fit, point)
+    return (other["likelihood_ratio"] + 2.0 * (other["data_cost"] - screening.data_cost(fit, result)) + 2.0 * slack) / \
+        screening.least_overlap(fit, result)
 
 
 def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
@@ -213,8 +237,9 @@ def _null(fit: Problem, result: IdentificationResult, screen: screening.Screenin
           other_failed: bool = False) -> screening.Screening:
     """For a fit whose skill is low, the same fit with the input shifted by half the record: an input that explains
     the data no better than the shifted one is refused (data inconsistent with it). A local minimum (starts that
-    disagree) that explains no more is not enough to refuse the data alone, since a better minimum may exist: it
-    says so beside its status, unless another model's null failed on the same data too (`other_failed`)."""
+    disagree), or a fit at the limit of no response, that explains no more is not enough to refuse the data alone,
+    since a better minimum may exist: it says so beside its status, unless another model's null failed on the same
+    data too (`other_failed`)."""
     # the same search as the fit's (its restarts too, and its start made the same way where it was made from the
     # data): a null fitted with less effort would lose by that alone
     shifted = screening.shifted(fit)
@@ -222,7 +247,7 @@ def _null(fit: Problem, result: IdentificationResult, screen: screening.Screenin
     test = screening.null_test(fit, result, null, len(fit.identify), opts.screen_alpha)
     if test["passed"]:
         return replace(screen, null=test)
-    if result.status == Status.LOCAL_MINIMUM and not other_failed:
+    if (result.status == Status.LOCAL_MINIMUM or result.model_error.explained < 0) and not other_failed:
         # Ferndale's 2022 deck from the transfer function's start: 7.3 % explained, 11.3 against 22.5, and the fit
         # from its masses explains 32 % (71 against 13.8)
         return replace(screen, null=test, notes=screen.notes + [
@@ -237,7 +262,8 @@ def _null(fit: Problem, result: IdentificationResult, screen: screening.Screenin
         f"{test['likelihood_ratio']:.3g} over every sample, whose autocorrelation makes {test['overlap']:.3g} of "
         f"them one; the fit explains "
         f"{100 * test['explained']:.2g} % of the signal, the shifted one {100 * test['explained_null']:.2g} %): the "
-        "channels are not this structure's response to this input"))
+        "fit is no more than chance makes of data like these, and the channels are not shown to be this structure's "
+        "response to this input (noise, another event's record, or a response this model cannot describe)"))
 
 
 def _fit(problem: Problem, opts: Options, model: ResponseModel | None, start: np.ndarray | None

@@ -357,15 +357,20 @@ def autocorrelation_overlap(x: np.ndarray, e: np.ndarray, lags: int | None = Non
     return max(1.0, float(1.0 + 2.0 * np.dot(rho(x)[1:], rho(e)[1:]))) if lags >= 1 else 1.0
 
 
-def data_cost(problem: Problem, result: IdentificationResult) -> float:
-    """The data's part of a fit's objective: its cost less the prior's quadratic form at its values (half the squared
-    Mahalanobis distance from the prior's mean over the parameters it informs)."""
+def prior_part(problem: Problem, values: np.ndarray) -> float:
+    """The prior's quadratic form in the objective at `values`: half the squared Mahalanobis distance from the prior's
+    mean over the parameters it informs (0 without a prior)."""
     prior = problem.prior
     finite = np.zeros(0, bool) if prior is None else np.isfinite(np.diag(prior.cov))
     if not finite.any():
-        return float(result.cost)
-    d = (np.asarray(result.values, float) - prior.mean)[finite]
-    return float(result.cost) - 0.5 * float(d @ np.linalg.solve(prior.cov[np.ix_(finite, finite)], d))
+        return 0.0
+    d = (np.asarray(values, float) - prior.mean)[finite]
+    return 0.5 * float(d @ np.linalg.solve(prior.cov[np.ix_(finite, finite)], d))
+
+
+def data_cost(problem: Problem, result: IdentificationResult) -> float:
+    """The data's part of a fit's objective: its cost less the prior's part at its values."""
+    return float(result.cost) - prior_part(problem, result.values)
 
 
 def null_test(fit: Problem, result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
@@ -392,6 +397,9 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
     statistic = lr / factor
     return {"statistic": float(statistic), "threshold": limit, "passed": bool(statistic > limit), "dof": int(p),
             "likelihood_ratio": float(lr), "overlap": factor, "data_cost": data,
+            # what a nested model's test may be bounded by: the channels fitted and the null's values
+            "channels": [list(e.channels) for e in fit.experiments],
+            "null_values": dict(zip(fit.identify, map(float, null.values))),
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 
 

@@ -537,12 +537,14 @@ def data_bounds(building: Building, bounds: dict | None = None) -> dict[str, tup
     return given
 
 
-def shifted_linear_start(masses: Masses, measured: Sequence[dict[str, np.ndarray]]) -> Callable[[Problem], np.ndarray]:
+def shifted_linear_start(masses: Masses) -> Callable[[Problem], np.ndarray]:
     """The linear start of records whose input is shifted (the shifted-input null's, identify's `null_start`): the
     closed form's global search made for that input, as the fit's was for its own. Without restarts, a null started
     where the real input's fit is loses by its start alone (a phase-randomised deck record passed on it)."""
     def start(shifted: Problem) -> np.ndarray:
-        values = linear_start(masses, [e.record for e in shifted.experiments], list(measured)).linear.parameters()
+        # the channels the fit kept (a faulty one left out is left out of the null's start too)
+        kept = [{c: e.measured[c] for c in e.channels} for e in shifted.experiments]
+        values = linear_start(masses, [e.record for e in shifted.experiments], kept).linear.parameters()
         return np.array([values[n] for n in shifted.identify])
     return start
 
@@ -562,7 +564,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     t0 = time.perf_counter()
     start = data_start(masses, records, measured)
     fitted: dict = {}
-    null_start = shifted_linear_start(masses, measured)
+    null_start = shifted_linear_start(masses)
 
     def candidate(label: str) -> tuple:
         """The fit from one start, once: (result, problem)."""

@@ -373,7 +373,7 @@ def test_the_linear_storys_null_counts_a_narrowband_records_effective_samples():
     problem = Problem.create(linear, [record], [data], names, prior=data_prior(names))
     opts = Options(workers=2, continuation=0.0, restarts=0)
     result = identify(problem, with_(opts, screen_alpha=opts.screen_alpha / 2),
-                      null_start=shifted_linear_start(masses, [data]))
+                      null_start=shifted_linear_start(masses))
     null = result.screening.null
     assert result.status == Status.INCONSISTENT and null is not None and not null["passed"], result.reason
     assert null["likelihood_ratio"] > null["threshold"] and null["overlap"] > 2.0, null
@@ -402,3 +402,23 @@ def test_a_local_minimum_that_explains_no_more_than_chance_says_both_causes_and_
     assert null is not None and not null["passed"] and null["overlap"] > 5, null
     assert any("a better minimum may exist" in n and "not this structure's response" in n
                for n in result.screening.notes), result.screening.notes
+
+
+def test_a_nested_models_null_bounds_this_one_only_on_the_same_channels_and_within_the_bounds():
+    """_nested_bound (the linear story's failed null standing for the hysteretic fit's own): None where the other
+    fit had other channels (a channel one model's checks left out), or where alpha is bounded below 1 (no longer
+    nested)."""
+    from types import SimpleNamespace
+
+    from hysid.identification import _nested_bound
+    from hysid.problem import Problem
+    record, data = _deck_window("1992-04-26_petrolia_aftershock2")
+    b = Building(m=[1.0], k=[400.0], c=[2.0], alpha=[0.5], beta=[50.0], gamma=[50.0], n=[2.0])
+    names = ["k[1]", "c[1]", "alpha[1]", "beta[1]", "gamma[1]"]
+    other = {"channels": [["a[2]"]], "null_values": {"k[1]": 300.0, "c[1]": 1.0}, "likelihood_ratio": 1.0,
+             "data_cost": 0.0}
+    fit = Problem.create(b, [record], [data], names)
+    assert _nested_bound(fit, SimpleNamespace(values=fit.initial_values()), other) is None
+    bounded = Problem.create(b, [record], [data], names, bounds={"alpha[1]": (0.0, 0.8)})
+    same = dict(other, channels=[["a[1]"]])
+    assert _nested_bound(bounded, SimpleNamespace(values=bounded.initial_values()), same) is None
