@@ -63,6 +63,7 @@ class Estimate:
     provenance: dict[str, Any] = field(default_factory=dict)  # data hash, versions, settings, prior
     record_ids: list[str] = field(default_factory=list)  # the records the fit used: the block's, the new one last
     folded: bool = True  # False: no parameter set explained the record; the posterior was left as it was
+    not_folded: str | None = None  # why not (Update.error): the fit's status alone is no verdict on the record then
     conflict: bool = False  # the record disagreed with the posterior and was fitted afresh
     records_folded: int = 0
     first_record: str | None = None
@@ -117,6 +118,7 @@ class Estimate:
             summary["interval"] = {n: list(credible_interval(float(m), s, b)) for n, m, s, b in
                                    zip(post.names, post.mean, std, up.result.bounds)}
         return cls(**summary, record_ids=up.fitted, folded=up.folded, conflict=up.conflict,
+                   not_folded=None if up.folded else up.error,
                    records_folded=len(post.records) if post else 0, first_record=post.records[0] if post else None,
                    alerts=[a.to_dict() for a in up.alarms] + list(up.sensor_alerts), restarted=up.restarted,
                    block_test=up.block_test,

@@ -163,6 +163,8 @@ def _show(kind: str, payload: dict) -> None:
         print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
               f"({payload.get('records_folded', 1)} records folded in): converged={payload.get('converged')}",
               flush=True)
+        if payload.get("not_folded"):  # the record was not folded: the values are the posterior's before it
+            print(f"  the record was {payload['not_folded']}", flush=True)
         for n, v in payload.get("parameters", {}).items():
             sd = std.get(n)
             note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""

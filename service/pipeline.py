@@ -236,7 +236,7 @@ class Pipeline:
         # one line per record, so that an operator watching the log sees the service work
         log.info("%s/%s: estimate %d, %s, %d FMU runs, %.2f s%s", s, rid, eid, est.status_name or
                  ("converged" if est.converged else "not converged"), est.simulations, est.wall_time,
-                 f", {len(alerts)} alert(s)" if alerts else "")
+                 (f", {len(alerts)} alert(s)" if alerts else "") + (f", {est.not_folded}" if est.not_folded else ""))
         self.modal.settle(s, rid)  # the record's modal estimate, in the making, goes out first
         return [self.publish(est.committed(s, eid, created), alerts)]
 

@@ -354,7 +354,10 @@ def test_a_record_whose_fit_fails_is_reported_and_the_monitor_goes_on(monkeypatc
             if j == 2:
                 assert not up.folded and "injected fault" in up.error and monitor.posterior is before
             else:
-                assert up.folded and up.error is None
+                assert up.folded and up.error is None and Estimate.from_update(up).not_folded is None
+                # a record whose fit stands but is not folded: the published estimate says why beside its status
+                why = "not folded: the fit explains less than nothing of r9 (-49 %)"
+                assert Estimate.from_update(replace(up, folded=False, error=why)).not_folded == why
     assert monitor.posterior.records == ["r1", "r3", "r4"]
     assert np.linalg.eigvalsh(monitor.posterior.cov).min() > 0
 

@@ -171,6 +171,15 @@ def test_show_prints_a_sensor_alert_and_a_recovery(capsys):
     assert swapped.startswith("sensor alert b1 record r15: a[1] swapped (with a[3]): ")
 
 
+def test_show_says_why_a_record_was_not_folded(capsys):
+    """An estimate of a record that was not folded says so under its first line (its status is the fit's alone)."""
+    why = "not folded: the fit explains less than nothing of r3 (-49 %), whatever its status (best_fit)"
+    service_cli._show("estimate", {"id": 4, "record_ids": ["r3"], "records_folded": 2, "converged": True,
+                                   "parameters": {"k[1]": 1.0}, "std": {"k[1]": 0.1}, "not_folded": why})
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == f"  the record was {why}"
+
+
 def test_watch_shows_each_alert_of_an_estimate_once(monkeypatch, capsys):
     """Two sensor alerts and a change alert of one estimate are all shown; each that comes twice, once (keyed by
     the estimate's id and the parameter alone, the second sensor alert would be dropped and estimate 5 shown)."""
