@@ -26,6 +26,10 @@ from hysid.residuals import analyse, lag_count
 from hysid.result import FitTest, IdentificationResult, Iteration, ModelError, Status, Stop
 from hysid.sensitivity import ResponseModel
 
+#: what a failed shifted-input null shows of the data, and its likely causes (the refusal's last words)
+NOT_SHOWN = ("the channels are not shown to be this structure's response to this input (noise, another event's record, "
+             "or a response this model cannot describe)")
+
 __all__ = ["IdentificationResult", "Iteration", "Options", "Status", "identify", "multistart"]
 
 
@@ -199,8 +203,7 @@ def _borrowed_or_own_null(fit: Problem, result: IdentificationResult, screen: sc
                 f"{borrowed.get('model', 'nested')} model's null: its 2 log likelihood ratio "
                 f"{borrowed['statistic']:.3g} in the records' effective samples, and this fit's at most {bound:.3g}, "
                 f"below {limit:.3g}; the fit explains {100 * result.model_error.explained:.2g} % of the signal: "
-                "no more than chance makes of data like these, and the channels are not shown to be this structure's "
-                "response to this input (noise, another event's record, or a response this model cannot describe)"))
+                f"no more than chance makes of data like these, and {NOT_SHOWN}"))
     # one they failed is not taken for this model's: its own decides a refusal
     return _null(fit, result, screen, half, model, null_start, other_failed=borrowed is not None)
 
@@ -229,7 +232,7 @@ def _nested_bound(fit: Problem, result: IdentificationResult, other: dict) -> fl
             return None
     slack = screening.prior_part(fit, point)
     return (other["likelihood_ratio"] + 2.0 * (other["data_cost"] - screening.data_cost(fit, result)) + 2.0 * slack) / \
-        screening.least_overlap(fit, result)
+        min(screening.channel_overlaps(fit, result), default=1.0)
 
 
 def _null(fit: Problem, result: IdentificationResult, screen: screening.Screening, opts: Options,
@@ -262,8 +265,7 @@ def _null(fit: Problem, result: IdentificationResult, screen: screening.Screenin
         f"{test['likelihood_ratio']:.3g} over every sample, whose autocorrelation makes {test['overlap']:.3g} of "
         f"them one; the fit explains "
         f"{100 * test['explained']:.2g} % of the signal, the shifted one {100 * test['explained_null']:.2g} %): the "
-        "fit is no more than chance makes of data like these, and the channels are not shown to be this structure's "
-        "response to this input (noise, another event's record, or a response this model cannot describe)"))
+        f"fit is no more than chance makes of data like these, and {NOT_SHOWN}"))
 
 
 def _fit(problem: Problem, opts: Options, model: ResponseModel | None, start: np.ndarray | None

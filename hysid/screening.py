@@ -361,11 +361,10 @@ def prior_part(problem: Problem, values: np.ndarray) -> float:
     """The prior's quadratic form in the objective at `values`: half the squared Mahalanobis distance from the prior's
     mean over the parameters it informs (0 without a prior)."""
     prior = problem.prior
-    finite = np.zeros(0, bool) if prior is None else np.isfinite(np.diag(prior.cov))
-    if not finite.any():
+    if prior is None:
         return 0.0
-    d = (np.asarray(values, float) - prior.mean)[finite]
-    return 0.5 * float(d @ np.linalg.solve(prior.cov[np.ix_(finite, finite)], d))
+    d = np.asarray(values, float) - prior.mean
+    return 0.5 * float(d @ prior.precision(np.ones(d.size)) @ d)
 
 
 def data_cost(problem: Problem, result: IdentificationResult) -> float:
@@ -383,7 +382,7 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
     # prior (a fit that went 11 prior std from it to explain 12 % of Ferndale's deck is still told by its data)
     data, data_null = data_cost(fit, result), data_cost(fit, null)
     lr = 2.0 * (data_null - data)
-    gains, factors = [], []
+    gains = []
     for k, e in enumerate(fit.experiments):
         sigma = result.noise_estimate[k] if k < len(result.noise_estimate) else {}
         for j, c in enumerate(e.channels):
@@ -391,8 +390,7 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
             own, shifted = y - result.fitted[k][:, j], y - null.fitted[k][:, j]
             var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
             gains.append(max(0.0, float(shifted @ shifted - own @ own) / var))
-            factors.append(autocorrelation_overlap(result.fitted[k][:, j], own))
-    factor = float(np.dot(gains, factors) / sum(gains)) if sum(gains) > 0 else 1.0
+    factor = float(np.dot(gains, channel_overlaps(fit, result)) / sum(gains)) if sum(gains) > 0 else 1.0
     limit = null_threshold(p, alpha)
     statistic = lr / factor
     return {"statistic": float(statistic), "threshold": limit, "passed": bool(statistic > limit), "dof": int(p),
@@ -403,12 +401,12 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 
 
-def least_overlap(fit: Problem, result: IdentificationResult) -> float:
-    """The smallest of the channels' autocorrelation_overlap of the fit's response with its residual: null_test's
-    factor is a weighted mean of these, so a likelihood ratio divided by this one is at least its statistic."""
-    return min((autocorrelation_overlap(result.fitted[k][:, j], np.asarray(e.measured[c], float) -
-                                        result.fitted[k][:, j])
-                for k, e in enumerate(fit.experiments) for j, c in enumerate(e.channels)), default=1.0)
+def channel_overlaps(fit: Problem, result: IdentificationResult) -> list[float]:
+    """Each channel's autocorrelation_overlap of the fit's response with its residual, record by record in the
+    channels' order: null_test's factor is their mean weighted by each channel's share of the difference, so a
+    likelihood ratio divided by the smallest is at least the statistic."""
+    return [autocorrelation_overlap(result.fitted[k][:, j], np.asarray(e.measured[c], float) - result.fitted[k][:, j])
+            for k, e in enumerate(fit.experiments) for j, c in enumerate(e.channels)]
 
 
 def fitted_channels(fit: Problem, result: IdentificationResult) -> list[dict[str, np.ndarray]]:

@@ -250,16 +250,12 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes()
     as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
     story's null (its fit is made for it) stands for it: the same test, its share explained the linear fit's; the
     hysteretic fit still wins. Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
+    import sys
     from pathlib import Path
-
-    from hysid.strongmotion import read_event
-    chans = read_event(Path(__file__).parent / "data" / "cesmd" / "CE89324" / "1992-04-26_petrolia_aftershock2")
-    n = min(chans[3].accel.size, chans[7].accel.size)
-    dt, ag, deck = chans[3].dt, chans[3].accel_si[:n], chans[7].accel_si[:n]
-    i0 = max(0, int(np.argmax(np.abs(ag) > 0.05 * np.max(np.abs(ag)))) - int(round(1.0 / dt)))
-    i1 = i0 + int(round(30.0 / dt)) + 1
-    result, _ = identify_from_data(Masses(np.array([1.0])), [GroundMotion(ag[i0:i1].copy(), dt, "aftershock 2")],
-                                   [{"a[1]": deck[i0:i1].copy()}], Options(workers=2))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from data_start import DATA, first_arrival_window  # the window bench/data_start.py poses
+    record, data, _ = first_arrival_window(DATA / "1992-04-26_petrolia_aftershock2")
+    result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
     tried = {t["start"]: t for t in result.start["tried"]}
     assert result.start["won"] == "hysteretic" and set(tried) == {"linear", "hysteretic"}, result.start["tried"]
     null = result.screening.null

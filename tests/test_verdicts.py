@@ -319,28 +319,22 @@ def test_the_autocorrelation_overlap_is_bartletts_closed_form():
 
 
 def _deck_window(event: str):
-    """A Painter Street event as a new user poses it: 30 s from 1 s before the first arrival, the bent's base
-    (channel 3) as the ground, the deck (channel 7) as a[1], m/s2."""
+    """A Painter Street event as bench/data_start.py poses it (30 s from 1 s before the first arrival, the bent's
+    base as the ground, the deck as a[1]): its record and data."""
+    import sys
     from pathlib import Path
-
-    from hysid import GroundMotion
-    from hysid.strongmotion import read_event
-    chans = read_event(Path(__file__).parent / "data" / "cesmd" / "CE89324" / event)
-    n = min(chans[3].accel.size, chans[7].accel.size)
-    dt, ag, deck = chans[3].dt, chans[3].accel_si[:n], chans[7].accel_si[:n]
-    i0 = max(0, int(np.argmax(np.abs(ag) > 0.05 * np.max(np.abs(ag)))) - int(round(1.0 / dt)))
-    i1 = min(n, i0 + int(round(30.0 / dt)) + 1)
-    return GroundMotion(ag[i0:i1].copy(), dt, event), {"a[1]": deck[i0:i1].copy()}
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from data_start import DATA, first_arrival_window
+    record, data, _ = first_arrival_window(DATA / event)
+    return record, data
 
 
 def _phase_randomised_deck(seed: int):
     """Painter Street's second 1992 aftershock with the deck's record replaced by one of its spectrum and random
-    phases: no response to this input, the deck's colour."""
-    record, data = _deck_window("1992-04-26_petrolia_aftershock2")
-    spectrum = np.fft.rfft(data["a[1]"])
-    phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, spectrum.size)
-    phase[0] = phase[-1] = 0.0
-    return record, {"a[1]": np.fft.irfft(np.abs(spectrum) * np.exp(1j * phase), data["a[1]"].size)}
+    phases (bench/unrelated_records.py's): no response to this input, the deck's colour."""
+    record, data = _deck_window("1992-04-26_petrolia_aftershock2")  # puts bench/ on the path
+    from unrelated_records import phase_randomised
+    return record, {"a[1]": phase_randomised(data["a[1]"], seed)}
 
 
 @pytest.mark.parametrize("seed", [0, 23])
@@ -387,15 +381,10 @@ def test_a_local_minimum_that_explains_no_more_than_chance_says_both_causes_and_
     it: it stays local_minimum, and the note says either a better minimum exists or the data are not the response."""
     import math
 
-    record, data = _deck_window("2022-12-20_ferndale")
-    dt = record.dt
-    from scipy import signal
-    f, pxy = signal.csd(record.ag, data["a[1]"], fs=1 / dt, nperseg=512)
-    _, pxx = signal.welch(record.ag, fs=1 / dt, nperseg=512)
-    band = (f >= 1.5) & (f <= 8.0)
-    w = 2 * math.pi * float(f[band][np.argmax(np.abs(pxy[band]) / pxx[band])])
-    # bench/real_records.py's START at the peak's frequency, 5 % damping
-    start = Building(m=[1.0], k=[w * w], c=[0.1 * w], alpha=[0.5], beta=[50.0], gamma=[50.0], n=[1.5], A=[1.0])
+    record, data = _deck_window("2022-12-20_ferndale")  # puts bench/ on the path
+    from real_records import START, transfer_peak
+    w = 2 * math.pi * transfer_peak(record, data)
+    start = START.with_values({"k[1]": w * w, "c[1]": 2 * 0.05 * w})  # bench/data_start.py's "transfer" start
     result = identify(Problem.create(start, record, data, default_parameters(start), prior=0.3), Options(workers=2))
     null = result.screening.null
     assert result.status == Status.LOCAL_MINIMUM, (result.status, result.reason)
