@@ -14,6 +14,7 @@ from hysid.options import Options
 from hysid.problem import Problem
 from hysid.regularization import SVDProblem, choose_lambda
 from hysid.result import Iteration, Stop, Termination
+from hysid.screening import autocorrelation_overlap
 from hysid.sensitivity import ResponseModel, stack
 from hysid.simulator import SimulationError
 
@@ -166,8 +167,10 @@ class Fit:
                 break
             self.ensure_sensitivities(state)
             chi2_gain = 2 * gauss_newton_decrease(state.J, pt.r, pt.theta, self.lo, self.hi)
-            if chi2_gain < opts.chi2_tol:
-                termination = Termination(Stop.PREDICTED, {"chi2_tol": opts.chi2_tol})
+            # the tolerances are in white samples: a residual that is not white holds fewer (overlap >= 1)
+            overlap = self.sample_overlap(state) if opts.effective_samples else 1.0
+            if chi2_gain < opts.chi2_tol * overlap:
+                termination = Termination(Stop.PREDICTED, {"chi2_tol": opts.chi2_tol, "overlap": overlap})
                 break
             step = self.damped_step(state)
             if opts.adapt_lambda:
@@ -194,7 +197,7 @@ class Fit:
             if target is not None and target.reached(new):
                 termination = Termination(Stop.AGREES, {"delta": new.objective - target.objective})
                 break
-            stop = stopped(history, moved, step.retries, opts)
+            stop = stopped(history, moved, step.retries, opts, overlap)
             if stop is not None:
                 termination = stop
                 break
@@ -227,6 +230,24 @@ class Fit:
             warm = Fit.for_problem(sub, loose, self.model).iterate(theta, warmup=True)
             theta = np.clip(warm.point.theta * sub.scale / problem.scale, self.lo, self.hi)  # via the values
         return self.solve(theta, target)
+
+    def sample_overlap(self, state: State) -> float:
+        """How many of the residual's samples make one independent one for the gain the Gauss-Newton step promises:
+        each channel's Bartlett factor (screening.autocorrelation_overlap) of that step's change of its response
+        with its residual, weighted by its share of the change; 1 for a white residual. The stopping tolerances
+        are chi-square gains that chance gives between white samples; a residual that is not white (a deck ringing
+        at its frequency, which the model does not describe) makes a chance gain that many times larger, and a fit
+        crawling along a valley by such gains has converged as far as the data tell (Rio Dell 2014: 0.01-0.1 per
+        iteration over 50, the Bouc-Wen beta and gamma on their way to +-1e8)."""
+        pt, objective = state.point, self.objective
+        n_data = pt.r.size - objective.R.shape[0]
+        change = gauss_newton_change(state.J, pt.r, pt.theta, self.lo, self.hi)[:n_data]
+        shares = np.array([float(change[idx] @ change[idx]) for idx in objective.rows])
+        if not shares.sum() > 0:
+            return 1.0
+        factors = [autocorrelation_overlap(change[idx], pt.r[idx]) if w > 0 else 1.0
+                   for idx, w in zip(objective.rows, shares)]
+        return float(np.dot(shares, factors) / shares.sum())
 
     # ------------------------------------------------------------------------------------------ one step
     def stationary(self, state: State) -> Termination:
@@ -316,16 +337,18 @@ class Fit:
         return d + 0.5 * a, True
 
 
-def stopped(history: list[Iteration], moved: float, retries: int, opts: Options) -> Termination | None:
-    """Whether an accepted step ends the iteration (its Termination), or None to go on."""
+def stopped(history: list[Iteration], moved: float, retries: int, opts: Options,
+            overlap: float = 1.0) -> Termination | None:
+    """Whether an accepted step ends the iteration (its Termination), or None to go on; `overlap`: the residual's
+    samples per independent one (Fit.sample_overlap), by which a fall in chi-square is that much less telling."""
     window = history[-opts.stall_window:]
     if len(window) == opts.stall_window and all(h.step > 0 for h in window):
-        fallen = 2 * (window[0].cost - window[-1].new_cost)
+        fallen = 2 * (window[0].cost - window[-1].new_cost) / overlap
         # steps that needed a raised lambda count only when every one of them did: a crawl along a kink of
         # the objective (n at its bound 1, where |z|^(n-1) is not differentiable) promises a decrease that
         # no step delivers; undamped steps that no longer lower it have converged
         if fallen < opts.stall_chi2 and (all(h.retries == 0 for h in window) or all(h.retries for h in window)):
-            return Termination(Stop.STALL, {"fallen": fallen, "window": opts.stall_window})
+            return Termination(Stop.STALL, {"fallen": fallen, "window": opts.stall_window, "overlap": overlap})
     if retries:
         return None  # a step shortened by raising lambda says nothing about convergence
     if moved <= opts.xtol:
@@ -341,16 +364,27 @@ def outward(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, v: np.ndarray) ->
     return ((theta <= lo) & (v < 0)) | ((theta >= hi) & (v > 0))
 
 
-def gauss_newton_decrease(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """Decrease the undamped linear model promises: the part of r in the range of the free columns."""
-    g = J.T @ r
-    free = ~outward(theta, lo, hi, g)
+def _free_range(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the range of the columns free to move (none held at a bound by the descent)."""
+    free = ~outward(theta, lo, hi, J.T @ r)
     if not free.any():
-        return 0.0
+        return np.zeros((J.shape[0], 0))
     U, s, _ = np.linalg.svd(J[:, free], full_matrices=False)
     keep = s > s[0] * 1e-12 if s.size else s > 0
-    beta = U[:, keep].T @ r
+    return U[:, keep]
+
+
+def gauss_newton_decrease(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Decrease the undamped linear model promises: the part of r in the range of the free columns."""
+    beta = _free_range(J, r, theta, lo, hi).T @ r
     return 0.5 * float(beta @ beta)
+
+
+def gauss_newton_change(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                        ) -> np.ndarray:
+    """The change of the weighted rows the undamped linear model promises: r's projection on that range."""
+    U = _free_range(J, r, theta, lo, hi)
+    return U @ (U.T @ r)
 
 
 def windows(problem: Problem, opts: Options) -> list[float]:

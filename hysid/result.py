@@ -62,9 +62,11 @@ class Stop(Enum):
     """Why the optimizer stopped (its message takes the numbers of `Termination.detail`)."""
 
     ITERATION_LIMIT = "iteration limit ({max_iterations}) reached"
-    PREDICTED = "predicted chi-square decrease below chi2_tol ({chi2_tol:g})"
+    PREDICTED = ("predicted chi-square decrease below chi2_tol ({chi2_tol:g}) per independent sample (the residual's "
+                 "samples per one: {overlap:.2g})")
     XTOL = "step below xtol ({xtol:g})"
-    STALL = "chi-square fell by {fallen:.2g} over the last {window} steps: no further progress"
+    STALL = ("chi-square fell by {fallen:.2g} per independent sample (the residual's samples per one: {overlap:.2g}) "
+             "over the last {window} steps: no further progress")
     FTOL = "chi-square decrease below ftol ({ftol:g})"
     STATIONARY = "no step lowers the objective at a stationary point (gradient measure {grad:.1e})"
     ROUND_OFF = "no step lowers the objective: residual at round-off ({relative:.1e} of the data)"
