@@ -97,8 +97,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
             rule, value = "fixed", float(rule)
         except ValueError:
             raise ProblemError(f"--lambda must be lcurve, gcv or a number, not {args.lambda_rule!r}") from None
+    iterations = Options.max_iterations if args.max_iterations is None else args.max_iterations
     opts = Options(lambda_rule=rule, lambda_value=value, differences=args.differences,
-                   max_iterations=args.max_iterations, workers=args.workers or default_workers(),
+                   max_iterations=iterations, workers=args.workers or default_workers(),
                    progress=not args.no_progress, restarts=args.restarts, input=args.input,
                    noise_model=args.noise_model)
     if isinstance(building, Masses):
@@ -112,7 +113,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                "in a building file with every array (the prior is centred on them), or --prior none")
         print("the start from the records: modal identification, the linear closed form, then the FMU fits")
         result, problem = identify_from_data(building, records, measured, opts, parse_bounds(args.bounds),
-                                             parse_noise(args.noise), None if args.prior is None else "none")
+                                             parse_noise(args.noise), None if args.prior is None else "none",
+                                             args.max_iterations)
         for line in start_lines(result.start):
             print(f"  {line}")
         prior_text = "none (maximum likelihood)" if problem.prior is None else "the data start's (" + ", ".join(
@@ -454,7 +456,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--sensitivities", "--differences", dest="differences", choices=list(DIFFERENCES),
                    default="exact", help="exact (integrated by the FMU with the state; default), or finite "
                                          "differences: forward, central, auto (forward, then central near the end)")
-    i.add_argument("--max-iterations", type=int, default=50)
+    i.add_argument("--max-iterations", type=int,
+                   help="the fits' iteration limit (default 50; 100 for a building given by its masses alone)")
     i.add_argument("--workers", type=int, help="FMU threads for the sensitivities (default: the cores)")
     i.add_argument("--starts", type=int, default=1, help="random initial guesses (multi-start)")
     i.add_argument("--spread", type=float, default=0.3, help="relative spread of the random starts")

@@ -51,6 +51,11 @@ MAX_EVALUATIONS = 25
 BETA_FLOOR = 0.1
 #: the exponent of the hysteretic start (the paper's): the yield displacement then fixes beta = gamma
 START_N = 2.0
+#: the iteration limit of the fits from the records' start (unless the caller gives one): a generic Bouc-Wen story
+#: (alpha 0.5, the yield at a third of the peak drift) is further from its fit than a user's design values are
+#: (Ferndale 2022 at Painter Street: 56 iterations to a fit explaining 55 %, where the limit of 50 left the linear
+#: fit's 32 %)
+DATA_ITERATIONS = 100
 #: modal superposition where the state matrix's eigenvectors are conditioned better than this; else the exact
 #: first-order-hold discretization (a story at critical damping has a repeated eigenvalue and no eigenvector basis)
 MODAL_CONDITION = 1e8
@@ -550,11 +555,13 @@ def shifted_linear_start(masses: Masses) -> Callable[[Problem], np.ndarray]:
 
 
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
-                       options=None, bounds: dict | None = None, noise=None, prior=None):  # -> (result, Problem)
+                       options=None, bounds: dict | None = None, noise=None, prior=None,
+                       iterations: int | None = None):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
     start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
     be), the hysteretic fit where the frequency moves, the linear fit where it does not or where the hysteretic one
-    fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem."""
+    fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem.
+    The fits' iteration limit is `iterations`, else the larger of the options' and DATA_ITERATIONS."""
     from hysid.identification import identify
     from hysid.options import Options
     from hysid.problem import ProblemError
@@ -578,7 +585,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # seconds, which are for starts far off; and the linear model's global search was the closed form's (grid
             # or modes, then least squares), so that its FMU fit needs no restarts to tell a local minimum from model
             # error
-            opts = replace(options or Options(), continuation=0.0)
+            base = options or Options()
+            limit = max(base.max_iterations, DATA_ITERATIONS) if iterations is None else iterations
+            opts = replace(base, continuation=0.0, max_iterations=limit)
             if label == "linear":
                 opts = replace(opts, restarts=0)
             # whether the records are the input's response at all is a question of the data: the linear story's
