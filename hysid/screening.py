@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.fft import next_fast_len
 
 from hysid.faults import CLOCK_EXACT, Fault, comparison_faults, shared, signal_faults
 from hysid.problem import Experiment, Problem
@@ -349,10 +350,12 @@ def autocorrelation_overlap(x: np.ndarray, e: np.ndarray, lags: int | None = Non
     n = x.size
     lags = n // 4 if lags is None else lags
 
+    size = next_fast_len(2 * n, real=True)  # zero padding past 2n - 1: no wrap-around; 2 x 6001 is slow
+
     def rho(v: np.ndarray) -> np.ndarray:
         v = v - v.mean()
-        f = np.fft.rfft(v, 2 * n)
-        r = np.fft.irfft(f * np.conj(f), 2 * n)[:lags + 1]
+        f = np.fft.rfft(v, size)
+        r = np.fft.irfft(f * np.conj(f), size)[:lags + 1]
         return r / r[0] if r[0] > 0 else np.zeros(lags + 1)
     return max(1.0, float(1.0 + 2.0 * np.dot(rho(x)[1:], rho(e)[1:]))) if lags >= 1 else 1.0
 
@@ -372,6 +375,26 @@ def data_cost(problem: Problem, result: IdentificationResult) -> float:
     return float(result.cost) - prior_part(problem, result.values)
 
 
+def effective_ratio(problem: Problem, result: IdentificationResult, other_problem: Problem,
+                    other: IdentificationResult) -> tuple[float, float]:
+    """How much better `result` (a fit of `problem`) explains the records than `other` (a fit of the same records'
+    channels, posed by `other_problem` with its own prior or input): 2 log likelihood ratio of the objectives' data
+    parts (data_cost), and the factor by which the records' samples outnumber their independent ones for it (the
+    channels' autocorrelation_overlap of `result`'s response with its residual, weighted by each channel's share of
+    the difference)."""
+    lr = 2.0 * (data_cost(other_problem, other) - data_cost(problem, result))
+    gains = []
+    for k, e in enumerate(problem.experiments):
+        sigma = result.noise_estimate[k] if k < len(result.noise_estimate) else {}
+        for j, c in enumerate(e.channels):
+            y = np.asarray(e.measured[c], float)
+            own, theirs = y - result.fitted[k][:, j], y - other.fitted[k][:, j]
+            var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
+            gains.append(max(0.0, float(theirs @ theirs - own @ own) / var))
+    factor = float(np.dot(gains, channel_overlaps(problem, result)) / sum(gains)) if sum(gains) > 0 else 1.0
+    return float(lr), factor
+
+
 def null_test(fit: Problem, result: IdentificationResult, null: IdentificationResult, p: int, alpha: float) -> dict:
     """The fit against the same fit with the input shifted: 2 log likelihood ratio (the objectives' data parts,
     data_cost) against chi-square_p, in the records' effective samples: divided by the channels'
@@ -380,21 +403,11 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
     input drives (a phase-randomised deck record: 2 log LR 40.6 on 6000 samples, the factor 3.6)."""
     # the data's part of the objectives alone: whether the data are the input's response is no question for the
     # prior (a fit that went 11 prior std from it to explain 12 % of Ferndale's deck is still told by its data)
-    data, data_null = data_cost(fit, result), data_cost(fit, null)
-    lr = 2.0 * (data_null - data)
-    gains = []
-    for k, e in enumerate(fit.experiments):
-        sigma = result.noise_estimate[k] if k < len(result.noise_estimate) else {}
-        for j, c in enumerate(e.channels):
-            y = np.asarray(e.measured[c], float)
-            own, shifted = y - result.fitted[k][:, j], y - null.fitted[k][:, j]
-            var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
-            gains.append(max(0.0, float(shifted @ shifted - own @ own) / var))
-    factor = float(np.dot(gains, channel_overlaps(fit, result)) / sum(gains)) if sum(gains) > 0 else 1.0
+    lr, factor = effective_ratio(fit, result, fit, null)
     limit = null_threshold(p, alpha)
     statistic = lr / factor
     return {"statistic": float(statistic), "threshold": limit, "passed": bool(statistic > limit), "dof": int(p),
-            "likelihood_ratio": float(lr), "overlap": factor, "data_cost": data,
+            "likelihood_ratio": float(lr), "overlap": factor, "data_cost": data_cost(fit, result),
             # what a nested model's test may be bounded by: the channels fitted and the null's values
             "channels": [list(e.channels) for e in fit.experiments],
             "null_values": dict(zip(fit.identify, map(float, null.values))),

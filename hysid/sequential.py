@@ -1136,6 +1136,8 @@ class Attempt:
     joint: dict | None = None  # the record's own estimate jointly (joint_own), where it comes from a fit of it alone
     # the parameters that fit of it alone informs at all (data share above INFORMS), where there is one: jeffrey's
     informs: list[str] | None = None
+    # the fit of the record alone against the initial prior that gave `own`, where one did (None: white, or none)
+    alone: IdentificationResult | None = None
     conflict: bool = False
 
 
@@ -1216,27 +1218,28 @@ class _Case:
 
     def own_estimates(self, res: IdentificationResult, before: tuple[np.ndarray, np.ndarray] | None,
                       alone_fit: IdentificationResult | None = None
-                      ) -> tuple[dict[str, tuple[float, float]], dict | None, list[str] | None]:
+                      ) -> tuple[dict[str, tuple[float, float]], dict | None, list[str] | None,
+                                 IdentificationResult | None]:
         """The record's own estimate and variance of each parameter: the fit divided by the one before it (`before`)
         where the record is white; else from a fit of the record alone against the initial prior (`alone_fit`, or
         one started at the fit's estimate: a few iterations), of the parameters it determines, with their joint
-        estimate (joint_own) and the parameters it informs at all (both None where the record is white; all three
-        empty where that fit alone did not converge)."""
+        estimate (joint_own), the parameters it informs at all (both None where the record is white; all three
+        empty where that fit alone did not converge) and that fit (None where the record is white)."""
         if not res.converged:
-            return {}, None, None
+            return {}, None, None, None
         if res.status == Status.CONVERGED or self.initial_prior is None:
-            return ({} if before is None else record_evidence_by_name(self.names, before, res)), None, None
+            return ({} if before is None else record_evidence_by_name(self.names, before, res)), None, None, None
         if alone_fit is None:
             quick = replace(self.opts, continuation=0.0, restarts=0, profile=())
             alone_fit = identify(self.problem(self.initial_prior, stacked=False), quick, self.model, start=res.values)
         if not alone_fit.converged:
             # a fit alone that stopped short (the iteration limit, stuck) estimates nothing of the record's own: no
             # evidence of the variability, no row of the block test, and the stacked fit's values stand for it
-            return {}, None, None
+            return {}, None, None, None
         keep = [j for j, d in enumerate(alone_fit.data_share) if d >= 0.5]
         return ({self.names[j]: (float(alone_fit.values[j]), float(alone_fit.std[j]) ** 2) for j in keep},
                 joint_own(self.names, alone_fit, keep),
-                [n for n, d in zip(self.names, alone_fit.data_share) if d > INFORMS])
+                [n for n, d in zip(self.names, alone_fit.data_share) if d > INFORMS], alone_fit)
 
     def local(self) -> Options:
         """The options of a fit against the posterior: with one, the fit starts where the earlier records put the
@@ -1307,7 +1310,22 @@ class _Case:
         part way and the other parameters bend to fit the rest; its own estimates far from the prediction send it to
         the afresh fit, which attributes."""
         return not self.accepted(a.result) or ((self.white or learnt) and
-                                               not _consistent(a.own, self.work, self.variability))
+                                               not _consistent(a.own, self.work, self.variability)) or \
+            self.data_conflict(a)
+
+    def data_conflict(self, a: Attempt) -> bool:
+        """Whether the record's data reject the fit against the posterior (alone_attempt) for its own fit against the
+        initial prior: 2 log likelihood ratio of the two fits' data parts, in the record's effective samples
+        (screening.effective_ratio), beyond chi-square on the parameters' number at CONSISTENT_Z's level. This needs
+        no learnt variability: it asks whether any prior so narrow can hold this record, not how far the record may
+        stray (Ferndale 2022 at Painter Street: held at k[1] 813 by the posterior of 2016's 802, the deck explained
+        77 % against its own fit's 86 % at 459)."""
+        if a.alone is None or a.alone is a.result or self.initial_prior is None:
+            return False
+        from scipy.stats import chi2, norm
+        lr, factor = screening.effective_ratio(self.problem(self.initial_prior, stacked=False), a.alone,
+                                               self.problem(self.against, stacked=False), a.result)
+        return lr / factor > float(chi2.isf(2 * norm.sf(CONSISTENT_Z), len(self.names)))
 
     def afresh_attempt(self) -> Attempt:
         """The record alone from the initial prior, with continuation and restarts: where it fits, a change."""

@@ -469,14 +469,13 @@ def test_a_block_whose_stacked_values_lie_outside_its_records_spread_takes_their
     assert Estimate.from_update(up).parameters == dict(zip(post.names, map(float, post.mean)))
 
 
-def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_variability_is_learnt(tmp_path):
-    """Painter Street's 2016 and 2022 events from the masses alone (the bent's three supports averaged as the ground,
-    the deck the response): stacked, one parameter set explains less than nothing of 2022's deck (its prediction is
-    further from the record than no response at all), and the block test fails (p below 1e-3). With no evidence of the
-    variability yet, the block ends there all the same, and 2022 is fitted on its own (alone against the 2016
-    posterior its fit stalls at -7 %; afresh it explains 84 %, a conflict): more than none of its record."""
+@pytest.fixture(scope="module")
+def painter_2016(tmp_path_factory) -> tuple:
+    """Painter Street's 2016 and 2022 events from the masses alone as the service poses them (the bent's three supports
+    averaged as the ground, the deck the response, the model the data start's on 2016), and 2016's update: building,
+    names, settings, events, their (record, measured) pairs, that update."""
     data = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
-    station = tmp_path / "station.toml"
+    station = tmp_path_factory.mktemp("painter") / "station.toml"
     station.write_text('[channels]\nag = [3, 17, 20]\n"a[1]" = 7\n')
     events = ["2016-12-05_petrolia", "2022-12-20_ferndale"]
     pairs = [load_measured(data / e, station) for e in events]
@@ -487,7 +486,18 @@ def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_var
     names = fitted_parameters(building)
     settings = replace(base, prior=data_prior(names), bounds=dict(problem.bounds),
                        options=replace(base.options, continuation=0.0))
-    first = update(building, names, settings, None, Observation(events[0], *pairs[0]))
+    return building, names, settings, events, pairs, update(building, names, settings, None,
+                                                             Observation(events[0], *pairs[0]))
+
+
+def test_a_block_that_explains_less_than_nothing_of_a_record_ends_before_the_variability_is_learnt(painter_2016):
+    """Painter Street's 2016 and 2022 events from the masses alone (the bent's three supports averaged as the ground,
+    the deck the response): stacked, one parameter set explains less than nothing of 2022's deck (its prediction is
+    further from the record than no response at all), and the block test fails (p below 1e-3). With no evidence of the
+    variability yet, the block ends there all the same, and 2022 is fitted on its own (alone against the 2016
+    posterior its fit is held near 2016's stiffness; afresh it explains 84 %, a conflict): more than none of its
+    record."""
+    building, names, settings, events, pairs, first = painter_2016
     assert first.folded and first.posterior.block == [events[0]]
     # the stacked fit, by hand: what the block's one parameter set makes of each record
     post = first.posterior
@@ -586,3 +596,17 @@ def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on
     upper[u] = before_mean[u] + np.abs(step) * np.where(step > 0, 0.5, 2.0)
     mb, _ = jeffrey(before_mean, before_cov, mean, cov, d, (lower, upper))
     assert np.allclose(mb[u] - before_mean[u], 0.45 * step) and np.allclose(mb[d], mean[d])
+
+
+def test_a_record_its_posterior_cannot_hold_is_a_conflict_before_any_variability_is_learnt(painter_2016):
+    """Painter Street from the masses alone, 2016 then 2022 (the deck softened from 4.5 to 3.3 Hz): alone against
+    2016's posterior the 2022 fit is held near 2016's k[1] and explains 30 % of its deck (measured with
+    _Case.data_conflict off: k[1] 845 against 2016's 798), its own fit from the initial prior 84 %; the data's
+    likelihood ratio of the two, in the deck's effective samples, is far past chi-square's at CONSISTENT_Z, so the
+    record is a conflict fitted afresh."""
+    building, names, settings, events, pairs, before = painter_2016
+    k_before = before.posterior.mean[names.index("k[1]")]
+    up = update(building, names, settings, before.posterior, Observation(events[1], *pairs[1]),
+                [Observation(events[0], *pairs[0])] if before.posterior.block else [])
+    k_after, share = up.posterior.mean[names.index("k[1]")], explained_by_record(up.result)[0]
+    assert up.folded and up.conflict and share > 0.8 and k_after < 0.6 * k_before, (up.conflict, share, k_after)
