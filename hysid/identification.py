@@ -328,8 +328,11 @@ def _search(fit: Fit, theta: np.ndarray) -> _Found:
     # noise independent of the input needs none: no other start explains noise)
     while test.verdict == "model error" and not confirmed and restarts < opts.restarts:
         restarts += 1
+        # agreement in the residual's independent samples, as the stopping rules count them: a coloured residual's
+        # chance differences in the objective are that many times larger, and its parameters' std sqrt of it
+        overlap = fit.sample_overlap(best.state) if opts.effective_samples else 1.0
         target = Target(best.point.objective, best.point.theta, np.sqrt(np.diag(gauss.covariance)) / problem.scale,
-                        opts.agree_cost, opts.agree_std)
+                        opts.agree_cost * overlap, opts.agree_std * math.sqrt(overlap))
         again = fit.continued(fit.draw_start(rng), target)
         if again.termination.stop == Stop.AGREES:
             # a second start reached the best fit: it is the best the model gives, unless a story's stiffness

@@ -241,13 +241,18 @@ class Fit:
         iteration over 50, the Bouc-Wen beta and gamma on their way to +-1e8)."""
         pt, objective = state.point, self.objective
         n_data = pt.r.size - objective.R.shape[0]
-        change = gauss_newton_change(state.J, pt.r, pt.theta, self.lo, self.hi)[:n_data]
-        shares = np.array([float(change[idx] @ change[idx]) for idx in objective.rows])
-        if not shares.sum() > 0:
-            return 1.0
-        factors = [autocorrelation_overlap(change[idx], pt.r[idx]) if w > 0 else 1.0
+        full = gauss_newton_change(state.J, pt.r, pt.theta, self.lo, self.hi)
+        change = full[:n_data]
+        # the residual the step leaves: the part it is about to fit has the change's own autocorrelation, and would
+        # make a white residual far from its minimum read as coloured
+        rest = pt.r[:n_data] - change
+        shares = [float(change[idx] @ change[idx]) for idx in objective.rows]
+        factors = [autocorrelation_overlap(change[idx], rest[idx]) if w > 0 else 1.0
                    for idx, w in zip(objective.rows, shares)]
-        return float(np.dot(shares, factors) / shares.sum())
+        # the prior's rows are no samples of a series: their share of the change counts once each
+        prior = float(full[n_data:] @ full[n_data:])
+        total = sum(shares) + prior
+        return float((np.dot(shares, factors) + prior) / total) if total > 0 else 1.0
 
     # ------------------------------------------------------------------------------------------ one step
     def stationary(self, state: State) -> Termination:

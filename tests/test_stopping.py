@@ -35,7 +35,8 @@ def test_the_sample_overlap_is_bartletts_factor_weighted_by_each_channels_share_
     """Two channels, one column each, and a prior row: a white residual against an AR(1) response (factor 1), and an
     AR(1) residual (b = 0.8) against an AR(1) response (a = 0.9): (1 + ab) / (1 - ab) = 6.14 (Bartlett 1935). The
     loop's factor is their mean weighted by each channel's share of the Gauss-Newton step's change of the response,
-    the prior's rows left out."""
+    the prior's row counted as one sample (factor 1); the residual is the one the step leaves (the part of each channel
+    it fits is its column's colour, not the residual's)."""
     rng = np.random.default_rng(11)
     n = 200_000
     x1, x2 = (lfilter([1.0], [1.0, -0.9], rng.standard_normal(n)) for _ in range(2))
@@ -50,8 +51,8 @@ def test_the_sample_overlap_is_bartletts_factor_weighted_by_each_channels_share_
                           lo=np.full(2, -np.inf), hi=np.full(2, np.inf))
     state = State(SimpleNamespace(r=r, theta=np.zeros(2)), J=J, current=True)
     change = J @ np.linalg.lstsq(J, r, rcond=None)[0]
-    w = np.array([change[:n] @ change[:n], change[n:2 * n] @ change[n:2 * n]])
-    expected = (w[0] * 1.0 + w[1] * 1.72 / 0.28) / w.sum()
+    w = np.array([change[:n] @ change[:n], change[n:2 * n] @ change[n:2 * n], change[2 * n] ** 2])
+    expected = (w[0] * 1.0 + w[1] * 1.72 / 0.28 + w[2]) / w.sum()  # the prior's row counts once
     assert Fit.sample_overlap(fit, state) == pytest.approx(expected, rel=0.05)
     assert 1.0 < expected < 6.0  # both channels count
 
@@ -81,3 +82,17 @@ def test_a_fit_crawling_along_a_valley_of_a_coloured_residual_stops_where_chance
     _, white = hysteretic(Options(workers=2, effective_samples=False))
     assert tried["simulations"] < 0.8 * white["simulations"], (tried["simulations"], white["simulations"])
     assert tried["explained"] == pytest.approx(white["explained"], abs=0.005)  # what it gave up is chance
+
+
+def test_a_white_residual_far_from_its_minimum_reads_white():
+    """A ringing column (AR(2) near the unit circle) and a residual of white noise plus a large multiple of it: the step
+    would fit that multiple; what it leaves is white, so the factor is 1 (against the whole residual it read 4.0)."""
+    rng = np.random.default_rng(5)
+    n = 6000
+    x = lfilter([1.0], [1.0, -1.9, 0.95], rng.standard_normal(n))
+    x /= np.std(x)
+    r = rng.standard_normal(n) + 0.4 * x  # a chi-square gain of about 1000 on offer
+    fit = SimpleNamespace(objective=SimpleNamespace(R=np.zeros((0, 1)), rows=[np.arange(n)]),
+                          lo=np.full(1, -np.inf), hi=np.full(1, np.inf))
+    state = State(SimpleNamespace(r=r, theta=np.zeros(1)), J=x[:, None], current=True)
+    assert Fit.sample_overlap(fit, state) < 1.5
