@@ -1309,17 +1309,20 @@ class _Case:
         """Whether the record alone is still not explained: alone against a narrow posterior, a large change is taken
         part way and the other parameters bend to fit the rest; its own estimates far from the prediction send it to
         the afresh fit, which attributes."""
+        # once learnt, the record's own estimates are read against the variability (_consistent); before, whether the
+        # posterior can hold the record at all (data_conflict)
         return not self.accepted(a.result) or ((self.white or learnt) and
                                                not _consistent(a.own, self.work, self.variability)) or \
-            self.data_conflict(a)
+            (not learnt and self.data_conflict(a))
 
     def data_conflict(self, a: Attempt) -> bool:
         """Whether the record's data reject the fit against the posterior (alone_attempt) for its own fit against the
         initial prior: 2 log likelihood ratio of the two fits' data parts, in the record's effective samples
-        (screening.effective_ratio), beyond chi-square on the parameters' number at CONSISTENT_Z's level. This needs
-        no learnt variability: it asks whether any prior so narrow can hold this record, not how far the record may
-        stray (Ferndale 2022 at Painter Street: held at k[1] 813 by the posterior of 2016's 802, the deck explained
-        77 % against its own fit's 86 % at 459)."""
+        (screening.effective_ratio), beyond chi-square on the parameters' number at CONSISTENT_Z's level. It stands
+        in for the consistency test while the variability is not learnt (alone_suspect): it asks whether a posterior
+        that narrow can hold this record at all, not how far a record may stray (Painter Street's 2022 deck after
+        2016's posterior from the masses alone: held at k[1] 845 against 2016's 798 it explains 30 %, its own fit
+        84 %)."""
         if a.alone is None or a.alone is a.result or self.initial_prior is None:
             return False
         from scipy.stats import chi2, norm

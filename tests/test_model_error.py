@@ -598,15 +598,20 @@ def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on
     assert np.allclose(mb[u] - before_mean[u], 0.45 * step) and np.allclose(mb[d], mean[d])
 
 
-def test_a_record_its_posterior_cannot_hold_is_a_conflict_before_any_variability_is_learnt(painter_2016):
+def test_a_record_its_posterior_cannot_hold_is_a_conflict_before_any_variability_is_learnt(painter_2016, monkeypatch):
     """Painter Street from the masses alone, 2016 then 2022 (the deck softened from 4.5 to 3.3 Hz): alone against
     2016's posterior the 2022 fit is held near 2016's k[1] and explains 30 % of its deck (measured with
     _Case.data_conflict off: k[1] 845 against 2016's 798), its own fit from the initial prior 84 %; the data's
     likelihood ratio of the two, in the deck's effective samples, is far past chi-square's at CONSISTENT_Z, so the
     record is a conflict fitted afresh."""
+    from hysid.sequential import _Case
     building, names, settings, events, pairs, before = painter_2016
+    said = []
+    rule = _Case.data_conflict
+    monkeypatch.setattr(_Case, "data_conflict", lambda self, a: said.append(rule(self, a)) or said[-1])
     k_before = before.posterior.mean[names.index("k[1]")]
     up = update(building, names, settings, before.posterior, Observation(events[1], *pairs[1]),
                 [Observation(events[0], *pairs[0])] if before.posterior.block else [])
     k_after, share = up.posterior.mean[names.index("k[1]")], explained_by_record(up.result)[0]
+    assert said == [True]  # the rule sent it afresh, nothing else did
     assert up.folded and up.conflict and share > 0.8 and k_after < 0.6 * k_before, (up.conflict, share, k_after)
