@@ -561,7 +561,8 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
     be), the hysteretic fit where the frequency moves, the linear fit where it does not or where the hysteretic one
     fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem.
-    The fits' iteration limit is `iterations`, else the larger of the options' and DATA_ITERATIONS."""
+    The fits' iteration limit is `iterations`, else the options' where they set another than the default, else
+    DATA_ITERATIONS."""
     from hysid.identification import identify
     from hysid.options import Options
     from hysid.problem import ProblemError
@@ -586,7 +587,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # or modes, then least squares), so that its FMU fit needs no restarts to tell a local minimum from model
             # error
             base = options or Options()
-            limit = max(base.max_iterations, DATA_ITERATIONS) if iterations is None else iterations
+            # the caller's limit where given (here, or in options other than the default's)
+            limit = iterations if iterations is not None else \
+                DATA_ITERATIONS if base.max_iterations == Options.max_iterations else base.max_iterations
             opts = replace(base, continuation=0.0, max_iterations=limit)
             if label == "linear":
                 opts = replace(opts, restarts=0)

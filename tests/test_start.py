@@ -263,3 +263,26 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes()
     assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)
     assert abs(null["explained"] - result.model_error.explained) > 0.01  # the hysteretic fit explains more
     assert result.simulations == sum(t["simulations"] for t in tried.values())
+
+
+def test_the_fits_from_the_masses_alone_take_the_callers_iteration_limit_else_twice_the_default(fmu_linear, record,
+                                                                                              monkeypatch):
+    """identify_from_data's fits run to DATA_ITERATIONS (100) unless the caller says otherwise: `iterations`, or
+    options with another limit than the default 50 (a service config's); the CLI passes --max-iterations when given."""
+    import hysid.identification
+    from hysid.start import DATA_ITERATIONS, identify_from_data
+
+    class Asked(Exception):
+        pass
+
+    def asked(problem, opts, *args, **kwargs):
+        raise Asked(opts.max_iterations)
+    monkeypatch.setattr(hysid.identification, "identify", asked)
+    building, data = fmu_linear
+    masses = Masses(building.m)
+    for options, iterations, expected in [(None, None, DATA_ITERATIONS), (Options(max_iterations=30), None, 30),
+                                          (Options(), 70, 70), (Options(max_iterations=30), 80, 80)]:
+        with pytest.raises(Asked) as said:
+            identify_from_data(masses, [record], [data], options, iterations=iterations)
+        assert said.value.args == (expected,)
+    assert DATA_ITERATIONS == 2 * Options.max_iterations
