@@ -167,9 +167,12 @@ class Fit:
                 break
             self.ensure_sensitivities(state)
             chi2_gain = 2 * gauss_newton_decrease(state.J, pt.r, pt.theta, self.lo, self.hi)
-            # the tolerances are in white samples: a residual that is not white holds fewer (overlap >= 1)
-            overlap = self.sample_overlap(state) if opts.effective_samples else 1.0
-            if chi2_gain < opts.chi2_tol * overlap:
+            # the stall's tolerance is in white samples: a residual that is not white holds fewer (overlap >= 1). The
+            # predicted gain's is not scaled: in a curved valley (Painter Street's Bouc-Wen fits) the linear model
+            # promises less than the steps then deliver, and scaled it stopped fits 1-1.4 % of the signal short; a
+            # warm-up's is no question of chance but of a basin reached, as loose as it is on purpose
+            overlap = self.sample_overlap(state) if opts.effective_samples and not warmup else 1.0
+            if chi2_gain < opts.chi2_tol:
                 termination = Termination(Stop.PREDICTED, {"chi2_tol": opts.chi2_tol, "overlap": overlap})
                 break
             step = self.damped_step(state)

@@ -24,8 +24,9 @@ class Options:
     changes no scaled parameter by more than `xtol`, or lowers it by less than `ftol`; or when no step
     lowers it (lambda raised `max_retries` times) and either the residual is orthogonal to every
     sensitivity column within `gtol` (max_j |J_j . r| / (|J_j| |r|), MINPACK's measure) or its RMS is
-    below `floor` times the data's (noise-free data fitted to round-off). With `effective_samples` the first
-    two count in the residual's independent samples (a residual that is not white holds fewer: Fit.sample_overlap).
+    below `floor` times the data's (noise-free data fitted to round-off). With `effective_samples` the stall's
+    tolerance, and the restarts' agreement, count in the residual's independent samples (a residual that is not white
+    holds fewer: Fit.sample_overlap).
 
     A fit whose residual is more than white noise (the residual test) is either a local minimum or the
     best fit of a model that does not describe the data exactly. Restarts from draws of the prior tell
@@ -49,7 +50,7 @@ class Options:
     floor: float = 1e-9  # a residual this small relative to the data is the model's round-off
     stall_window: int = 5  # ... or when the last this many steps together lowered it by less than
     stall_chi2: float = 0.05  # this
-    effective_samples: bool = True  # both tolerances in the residual's independent samples (Fit.sample_overlap)
+    effective_samples: bool = True  # the stall and the agreement in the residual's independent samples
     max_retries: int = 16  # lambda x 4 per retry
     adapt_lambda: bool = True  # damp less than the rule where the gain ratio allows (see identify)
     max_step: float = 1.0  # largest change of a scaled parameter in one iteration, relative to max(|theta|, 1)

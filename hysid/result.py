@@ -62,8 +62,8 @@ class Stop(Enum):
     """Why the optimizer stopped (its message takes the numbers of `Termination.detail`)."""
 
     ITERATION_LIMIT = "iteration limit ({max_iterations}) reached"
-    PREDICTED = ("predicted chi-square decrease below chi2_tol ({chi2_tol:g}) per independent sample (the residual's "
-                 "samples per one: {overlap:.2g})")
+    PREDICTED = ("predicted chi-square decrease below chi2_tol ({chi2_tol:g}; the residual's samples per independent "
+                 "one: {overlap:.2g})")
     XTOL = "step below xtol ({xtol:g})"
     STALL = ("chi-square fell by {fallen:.2g} per independent sample (the residual's samples per one: {overlap:.2g}) "
              "over the last {window} steps: no further progress")
