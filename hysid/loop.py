@@ -166,12 +166,13 @@ class Fit:
                 termination = Termination(Stop.WARMUP_EXACT)
                 break
             self.ensure_sensitivities(state)
-            chi2_gain = 2 * gauss_newton_decrease(state.J, pt.r, pt.theta, self.lo, self.hi)
+            decrease, change = gauss_newton(state.J, pt.r, pt.theta, self.lo, self.hi)
+            chi2_gain = 2 * decrease
             # the stall's tolerance is in white samples: a residual that is not white holds fewer (overlap >= 1). The
             # predicted gain's is not scaled: in a curved valley (Painter Street's Bouc-Wen fits) the linear model
             # promises less than the steps then deliver, and scaled it stopped fits 1-1.4 % of the signal short; a
             # warm-up's is no question of chance but of a basin reached, as loose as it is on purpose
-            overlap = self.sample_overlap(state) if opts.effective_samples and not warmup else 1.0
+            overlap = self.sample_overlap(state, change) if opts.effective_samples and not warmup else 1.0
             if chi2_gain < opts.chi2_tol:
                 termination = Termination(Stop.PREDICTED, {"chi2_tol": opts.chi2_tol, "overlap": overlap})
                 break
@@ -234,17 +235,19 @@ class Fit:
             theta = np.clip(warm.point.theta * sub.scale / problem.scale, self.lo, self.hi)  # via the values
         return self.solve(theta, target)
 
-    def sample_overlap(self, state: State) -> float:
+    def sample_overlap(self, state: State, full: np.ndarray | None = None) -> float:
         """How many of the residual's samples make one independent one for the gain the Gauss-Newton step promises:
         each channel's Bartlett factor (screening.autocorrelation_overlap) of that step's change of its response
         with its residual, weighted by its share of the change; 1 for a white residual. The stopping tolerances
         are chi-square gains that chance gives between white samples; a residual that is not white (a deck ringing
         at its frequency, which the model does not describe) makes a chance gain that many times larger, and a fit
         crawling along a valley by such gains has converged as far as the data tell (Rio Dell 2014: 0.01-0.1 per
-        iteration over 50, the Bouc-Wen beta and gamma on their way to +-1e8)."""
+        iteration over 50, the Bouc-Wen beta and gamma on their way to +-1e8). `full`: that change of every row, where
+        the caller has it (gauss_newton)."""
         pt, objective = state.point, self.objective
         n_data = pt.r.size - objective.R.shape[0]
-        full = gauss_newton_change(state.J, pt.r, pt.theta, self.lo, self.hi)
+        if full is None:
+            full = gauss_newton(state.J, pt.r, pt.theta, self.lo, self.hi)[1]
         change = full[:n_data]
         # the residual the step leaves: the part it is about to fit has the change's own autocorrelation, and would
         # make a white residual far from its minimum read as coloured
@@ -372,27 +375,17 @@ def outward(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, v: np.ndarray) ->
     return ((theta <= lo) & (v < 0)) | ((theta >= hi) & (v > 0))
 
 
-def _free_range(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """An orthonormal basis of the range of the columns free to move (none held at a bound by the descent)."""
+def gauss_newton(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                 ) -> tuple[float, np.ndarray]:
+    """What the undamped linear model promises: the decrease (the part of r in the range of the columns free to move,
+    none held at a bound by the descent) and the change of the weighted rows (r's projection on that range)."""
     free = ~outward(theta, lo, hi, J.T @ r)
     if not free.any():
-        return np.zeros((J.shape[0], 0))
+        return 0.0, np.zeros_like(r)
     U, s, _ = np.linalg.svd(J[:, free], full_matrices=False)
     keep = s > s[0] * 1e-12 if s.size else s > 0
-    return U[:, keep]
-
-
-def gauss_newton_decrease(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """Decrease the undamped linear model promises: the part of r in the range of the free columns."""
-    beta = _free_range(J, r, theta, lo, hi).T @ r
-    return 0.5 * float(beta @ beta)
-
-
-def gauss_newton_change(J: np.ndarray, r: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray
-                        ) -> np.ndarray:
-    """The change of the weighted rows the undamped linear model promises: r's projection on that range."""
-    U = _free_range(J, r, theta, lo, hi)
-    return U @ (U.T @ r)
+    beta = U[:, keep].T @ r
+    return 0.5 * float(beta @ beta), U[:, keep] @ beta
 
 
 def windows(problem: Problem, opts: Options) -> list[float]:
