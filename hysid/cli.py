@@ -149,6 +149,12 @@ def start_lines(start: dict) -> list[str]:
     for t in start.get("tried", []):
         lines.append(f"from the {t['start']} start: {t['status']}, explains {100 * t['explained']:.1f} %, "
                      f"{t['simulations']} FMU runs")
+    test = start.get("hysteresis")
+    if test:
+        lines.append(f"the hysteresis against the linear fit: {test['statistic']:.1f} (2 log LR "
+                     f"{test['likelihood_ratio']:.1f} over {test['overlap']:.1f} samples per independent one) "
+                     f"{'beyond' if test['passed'] else 'within'} chance's {test['threshold']:.1f}"
+                     f"{'' if test['passed'] else ': its gain is what three more parameters buy'}")
     if "won" in start:
         lines.append(f"the {start['won']} start won")
     return lines

@@ -124,12 +124,25 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
                 f"{skill:.2f}): they are not this ground motion's response (noise, dead sensors, or another event's "
                 "record)"))
         if screen.refused is None and result.converged and skill < 0:
-            # worse than the floors following the ground, which a stiff enough structure does: not the best fit
-            screen = replace(screen, notes=screen.notes + [
-                f"the fit explains less than the rigid-body prediction (skill {skill:.2f}: the ground's motion, at "
-                "its best gain, explains more): a better fit exists, start elsewhere; or the floors follow more "
-                "than this input (a structure driven at several supports)"])
-            result = replace(result, status=Status.LOCAL_MINIMUM)
+            stiff, gains = screening.stiff_limit(fit, result)
+            far = max(gains, key=lambda c: abs(math.log(abs(gains[c]))) if gains[c] else math.inf)
+            if stiff < 0:
+                # worse than the floors moving with the ground, which a stiff enough structure does: not the best fit
+                screen = replace(screen, notes=screen.notes + [
+                    f"the fit explains less than the rigid-body prediction (skill {skill:.2f}; {stiff:.2f} over the "
+                    "better of no response and the floors moving with the ground, which a flexible or a stiff enough "
+                    "structure gives): a better fit exists, start elsewhere"])
+                result = replace(result, status=Status.LOCAL_MINIMUM)
+            else:
+                # the ground at its best gain explains more, but no structure driven at its base follows its ground
+                # at a gain other than 1 at rest: the model's limit, not the start's (Rio Dell 2014's deck follows
+                # the bent's base at 2.8 times its motion: 59 % against the model's best 37 %)
+                screen = replace(screen, notes=screen.notes + [
+                    f"the fit explains less than the ground's motion at its best gain (skill {skill:.2f}: {far} "
+                    f"follows it at {gains[far]:.2f} times), but more than this model's limits, no response and the "
+                    f"floors moving with the ground ({stiff:.2f} over them): no fit of this model gives that gain; the "
+                    "floors follow more than this input (a structure driven at several supports), or a channel's gain "
+                    "or the ground channel is wrong"])
         if screen.refused is not None:
             return refuse(screen)
         screen = replace(screen, skill=screening.skills(fit, result))

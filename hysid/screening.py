@@ -440,6 +440,25 @@ def pooled_skill(fit: Problem, result: IdentificationResult) -> float:
     return 1.0 - sum(ssr for ssr, _ in pairs) / den if den > 0 else 0.0
 
 
+def stiff_limit(fit: Problem, result: IdentificationResult) -> tuple[float, dict[str, float]]:
+    """The fit's skill over this model's own limits, pooled over every channel: the better of no response (a story so
+    flexible that its floor stands still) and every floor moving with the ground (gain 1: what a stiff enough
+    structure driven at its base gives); and each channel's best gain on the ground (b in skill's rigid-body
+    prediction). Below 0, a fit of the model at one of its limits explains more; above it while the skill is below 0,
+    the records follow the ground at a gain that no base-driven structure at rest shows."""
+    ssr = base = 0.0
+    gains: dict[str, float] = {}
+    for k, (e, f) in enumerate(zip(fit.experiments, fitted_channels(fit, result))):
+        ag = np.asarray(e.record.ag, float)
+        gg = float(ag @ ag)
+        for c, m in e.measured.items():
+            m = np.asarray(m, float)
+            ssr += float((m - f[c]) @ (m - f[c]))
+            base += min(float(m @ m), float((m - ag) @ (m - ag)))
+            gains[f"record {k + 1} {c}" if len(fit.experiments) > 1 else c] = float(m @ ag) / gg if gg > 0 else 0.0
+    return (1.0 - ssr / base if base > 0 else 0.0), gains
+
+
 def refused_result(problem: Problem, screen: Screening, simulations: int, wall_time: float) -> IdentificationResult:
     """The result of data refused before (or instead of) a fit: the start's values with the prior's std, status
     INCONSISTENT, the reason."""

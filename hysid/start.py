@@ -56,6 +56,11 @@ START_N = 2.0
 #: (Ferndale 2022 at Painter Street: 56 iterations to a fit explaining 55 %, where the limit of 50 left the linear
 #: fit's 32 %)
 DATA_ITERATIONS = 100
+#: the Bouc-Wen story wins over the linear one where its fit explains more at this level: 2 log likelihood ratio of
+#: the two fits' data parts, in the records' effective samples (screening.effective_ratio), beyond chi-square on its
+#: parameters' excess (alpha, beta, gamma); else its gain is what any three more parameters buy on a coloured residual
+#: (Rio Dell 2014: 0.4 % of the deck for beta 1e8 and gamma -1.8e8)
+HYSTERESIS_ALPHA = 0.01
 #: modal superposition where the state matrix's eigenvectors are conditioned better than this; else the exact
 #: first-order-hold discretization (a story at critical damping has a repeated eigenvalue and no eigenvector basis)
 MODAL_CONDITION = 1e8
@@ -554,6 +559,19 @@ def shifted_linear_start(masses: Masses) -> Callable[[Problem], np.ndarray]:
     return start
 
 
+def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear) -> dict:
+    """Whether the Bouc-Wen fit (`result` of `problem`) explains the records better than the linear one (`linear` of
+    `linear_problem`) by more than its extra parameters buy by chance: 2 log likelihood ratio of their data parts over
+    the records' effective samples (screening.effective_ratio) against chi-square on the parameters' excess at
+    HYSTERESIS_ALPHA."""
+    from hysid import screening
+    lr, factor = screening.effective_ratio(problem, result, linear_problem, linear)
+    extra = max(len(problem.identify) - len(linear_problem.identify), 1)
+    limit = screening.null_threshold(extra, HYSTERESIS_ALPHA)
+    return {"statistic": lr / factor, "likelihood_ratio": lr, "overlap": factor, "dof": extra, "threshold": limit,
+            "passed": bool(lr / factor > limit)}
+
+
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None,
                        iterations: int | None = None):  # -> (result, Problem)
@@ -623,10 +641,23 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         # the hysteretic fit stands when it converged and explains at least what the linear closed form does
         if key[0] and explained >= start.explained - 0.02:
             break
+    hysteresis = None
+    if won == "hysteretic":
+        # the hysteresis must earn its parameters against the linear story's fit (made for its null already where
+        # the records are weak; else a few iterations from the closed form's)
+        try:
+            linear, linear_problem = candidate("linear")
+        except (SimulationError, ProblemError):
+            linear = None
+        if linear is not None and linear.status in CONVERGED_STATUSES and \
+                not [n for n in linear.collapsed if n.split("[")[0] in ("k", "c")]:
+            hysteresis = hysteresis_test(best_problem, best, linear_problem, linear)
+            if not hysteresis["passed"]:
+                best, best_problem, won = linear, linear_problem, "linear"
     # every fit made, in the order they ended (the linear one may have been made for its null alone, inside the
     # hysteretic one)
     tried = [{"start": label, "status": r.status.name.lower(), "explained": r.model_error.explained,
               "simulations": r.simulations, "parameters": r.parameters} for label, (r, _) in fitted.items()]
-    info = dict(start.to_dict(), won=won, tried=tried)
+    info = dict(start.to_dict(), won=won, tried=tried, hysteresis=hysteresis)
     return replace(best, start=info, simulations=sum(t["simulations"] for t in tried),
                    wall_time=time.perf_counter() - t0), best_problem

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from hysid import Building, GroundMotion, Options, el_centro
 from hysid.building import BuildingError, Masses, read_building_file
@@ -245,11 +246,14 @@ def test_the_knee_gives_back_the_secant_law_of_an_elastoplastic_story():
     assert (1.0 / (h.beta[0] + h.gamma[0])) ** (1 / h.n[0]) == pytest.approx(y, rel=1e-6)  # the yield of its z
 
 
-def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes():
+def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fit_wins_what_hysteresis_does_not_earn():
     """Painter Street's second 1992 aftershock from the deck's mass alone (30 s from the first arrival, the bent's base
     as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
     story's null (its fit is made for it) stands for it: the same test, its share explained the linear fit's; the
-    hysteretic fit still wins. Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
+    hysteretic fit stands (best fit). Its 2 points more of the deck (47.6 % against 45.5 %) are what three more
+    parameters buy on the deck's coloured residual (2 log LR 57 over 5.8 samples per independent one: 9.8, below
+    chi-square_3's 11.3 at 1 %), so the linear fit wins: a weak event, which docs/real-records.md reads as linear too.
+    Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
@@ -257,11 +261,18 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_where_it_passes()
     record, data, _ = first_arrival_window(DATA / "1992-04-26_petrolia_aftershock2")
     result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
     tried = {t["start"]: t for t in result.start["tried"]}
-    assert result.start["won"] == "hysteretic" and set(tried) == {"linear", "hysteretic"}, result.start["tried"]
+    assert set(tried) == {"linear", "hysteretic"} and tried["hysteretic"]["status"] == "best_fit", tried
+    test = result.start["hysteresis"]
+    assert result.start["won"] == "linear" and not test["passed"], test
+    assert test["threshold"] == pytest.approx(chi2.isf(0.01, 3)) and test["dof"] == 3
+    assert test["statistic"] == pytest.approx(test["likelihood_ratio"] / test["overlap"])
+    from hysid.cli import start_lines
+    assert any("within chance's 11.3" in line for line in start_lines(result.start)), start_lines(result.start)
+    assert tried["hysteretic"]["explained"] > tried["linear"]["explained"] == result.model_error.explained
     null = result.screening.null
-    assert null is not None and null["passed"] and null["model"] == "linear" and null["level"] == 0.5e-3, null
-    assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)
-    assert abs(null["explained"] - result.model_error.explained) > 0.01  # the hysteretic fit explains more
+    assert null is not None and null["passed"] and null["threshold"] == pytest.approx(chi2.isf(1e-3, 2)), null
+    assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)  # the linear fit's own
+    assert tried["hysteretic"]["explained"] - null["explained"] > 0.01  # the hysteretic fit explains more
     assert result.simulations == sum(t["simulations"] for t in tried.values())
 
 

@@ -61,8 +61,9 @@ def test_a_fit_crawling_along_a_valley_of_a_coloured_residual_stops_where_chance
     """Rio Dell 2014 at Painter Street from the deck's mass alone: the Bouc-Wen fit crawls (beta and gamma towards
     +-1e8, 0.01-0.1 of chi-square per iteration, lambda raised three times in each; it hit the limit of 50 iterations).
     Counted in the deck residual's independent samples it stalls after about 33, with what it gave up within chance
-    (the share explained to 0.5 %) at under 80 % of the FMU runs; the fit is a local minimum either way (it explains
-    less than the bent's motion at its best gain)."""
+    (the share explained to 0.5 %) at under 80 % of the FMU runs. Its fit is the best this model gives (it explains
+    less than the bent's motion at its best gain, 2.8, but more than the model's own limits: tests/test_verdicts.py),
+    and what it gains over the linear fit is chance, so the linear fit wins."""
     import sys
     from pathlib import Path
 
@@ -78,7 +79,8 @@ def test_a_fit_crawling_along_a_valley_of_a_coloured_residual_stops_where_chance
         return result, next(t for t in result.start["tried"] if t["start"] == "hysteretic")
 
     counted, tried = hysteretic(Options(workers=2))
-    assert tried["status"] == "local_minimum" and counted.status == Status.LOCAL_MINIMUM, tried
+    assert tried["status"] == "best_fit" and counted.status == Status.BEST_FIT, tried
+    assert counted.start["won"] == "linear" and not counted.start["hysteresis"]["passed"], counted.start["hysteresis"]
     _, white = hysteretic(Options(workers=2, effective_samples=False))
     assert tried["simulations"] < 0.8 * white["simulations"], (tried["simulations"], white["simulations"])
     assert tried["explained"] == pytest.approx(white["explained"], abs=0.005)  # what it gave up is chance

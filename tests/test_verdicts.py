@@ -411,3 +411,30 @@ def test_a_nested_models_null_bounds_this_one_only_on_the_same_channels_and_with
     bounded = Problem.create(b, [record], [data], names, bounds={"alpha[1]": (0.0, 0.8)})
     same = dict(other, channels=[["a[1]"]])
     assert _nested_bound(bounded, SimpleNamespace(values=bounded.initial_values()), same) is None
+
+
+def test_a_deck_that_follows_its_ground_at_a_gain_no_base_driven_structure_shows_is_the_models_best_fit():
+    """Rio Dell 2014 at Painter Street from the deck's mass alone: the deck follows the bent's base at 2.79 times its
+    motion (59 % of it; at gain 1, 35 %). No fit of this model gives that gain: the linear story's closed form
+    (hysid.start.linear_response, not the FMU) explains at most 38 % over a grid of first frequencies 0.5-20 Hz and
+    damping 2-40 %. So the fit, which explains more than the model's limits (no response, the floors moving with
+    the ground), is its best fit, not a local minimum ("start elsewhere"), and its note names the channel's gain and
+    the likely causes (several supports, a gain or the ground channel wrong)."""
+    from hysid.building import Masses
+    from hysid.start import _weighted_residual, identify_from_data, uniform
+    record, data = _deck_window("2014-10-19_riodell")
+    m, ag = data["a[1]"], record.ag
+    gain = float(m @ ag / (ag @ ag))
+    assert gain == pytest.approx(2.79, abs=0.01)
+    stiff = 1 - float((m - ag) @ (m - ag)) / float(m @ m)
+    best_gain = 1 - (float(m @ m) - float(m @ ag) ** 2 / float(ag @ ag)) / float(m @ m)
+    residual, total = _weighted_residual(np.array([1.0]), [record], [data])
+    grid = max(1 - float(r @ r) / total for r in (residual(*uniform(np.array([1.0]), f, z))
+                                                 for f in np.geomspace(0.5, 20, 25) for z in (0.02, 0.1, 0.2, 0.4)))
+    assert stiff < grid < 0.38 < best_gain
+    result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
+    assert result.status == Status.BEST_FIT, result.reason
+    assert stiff < result.model_error.explained < best_gain
+    assert result.model_error.explained == pytest.approx(grid, abs=0.01)  # the model's best, as the closed form's
+    note = next(n for n in result.screening.notes if "best gain" in n)
+    assert f"a[1] follows it at {gain:.2f} times" in note and "several supports" in note, note
