@@ -47,7 +47,7 @@ def main() -> int:
     base = MonitorSettings()
     t0 = time.process_time()
     result, problem = identify_from_data(Masses(np.array([1.0])), [pairs[0][0]], [pairs[0][1]], base.fit_options(),
-                                         None, None)
+                                         None, None, keep_hysteresis=True)  # as the service
     print(f"data start on {events[0]}: {result.start['won']}, {time.process_time() - t0:.1f} CPU s", flush=True)
     building = problem.building_with(result.values)
     names = list(problem.bounds)  # as the service: the parameters that fit identified

@@ -33,9 +33,15 @@ NOT_SHOWN = ("the channels are not shown to be this structure's response to this
 __all__ = ["IdentificationResult", "Iteration", "Options", "Status", "identify", "multistart"]
 
 
+#: a fit explains what the caller's global search of the linear story did (identify's `linear_search`) within this
+#: share of the records (the FMU's fit refines the closed form's least squares in other weights)
+SEARCHED = 0.005
+
+
 def identify(problem: Problem, options: Options | None = None, model: ResponseModel | None = None,
              start: np.ndarray | None = None, null: Callable[[], dict | None] | None = None,
-             null_start: Callable[[Problem], np.ndarray | None] | None = None) -> IdentificationResult:
+             null_start: Callable[[Problem], np.ndarray | None] | None = None,
+             linear_search: float | None = None) -> IdentificationResult:
     """Identify problem.identify from the measured records by iterated damped least squares.
 
     The estimate is the MAP: it minimizes |W (measured - computed)|^2 + |R (theta - theta0)|^2 with
@@ -79,7 +85,9 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     are the input's response, whichever model says so); otherwise this fit's own runs; each at half the level.
     `null_start`, where given, makes the own null's start from its shifted problem, as `start` was made for this
     one (hysid.start: the closed form's global search on the shifted input), so that the null is searched as well
-    as the fit.
+    as the fit. `linear_search`, where given, is the share of the records that the caller's global search of the
+    linear story explained (hysid.start: the closed form's): a fit that explains less than the ground's motion at its
+    best gain but at least that is not sent to start elsewhere.
     """
     opts = options or Options()
     if not opts.screen:
@@ -124,25 +132,25 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
                 f"{skill:.2f}): they are not this ground motion's response (noise, dead sensors, or another event's "
                 "record)"))
         if screen.refused is None and result.converged and skill < 0:
-            stiff, gains = screening.stiff_limit(fit, result)
-            far = max(gains, key=lambda c: abs(math.log(abs(gains[c]))) if gains[c] else math.inf)
-            if stiff < 0:
-                # worse than the floors moving with the ground, which a stiff enough structure does: not the best fit
+            channel, gain = screening.rigid_channel(fit, result)
+            if linear_search is not None and explained >= linear_search - SEARCHED and \
+                    (screen.null is None or screen.null["passed"]):
+                # the caller's global search of the linear story (the data start's closed form: grid or modes, then
+                # least squares) explains no more: no start of it finds that gain, and the fit stands as it ended
+                # (where the input was shown to explain the records: a fit of noise is no fit to stand)
                 screen = replace(screen, notes=screen.notes + [
-                    f"the fit explains less than the rigid-body prediction (skill {skill:.2f}; {stiff:.2f} over the "
-                    "better of no response and the floors moving with the ground, which a flexible or a stiff enough "
-                    "structure gives): a better fit exists, start elsewhere"])
-                result = replace(result, status=Status.LOCAL_MINIMUM)
+                    f"the fit explains less than the ground's motion at its best gain (skill {skill:.2f}: {channel} "
+                    f"follows it at {gain:.2f} times), and as much as the linear story's global search in closed form "
+                    f"({100 * linear_search:.1f} %): the floors follow more than this input (a structure driven at "
+                    "several supports), or a channel's gain or the ground channel is wrong"])
             else:
-                # the ground at its best gain explains more, but no structure driven at its base follows its ground
-                # at a gain other than 1 at rest: the model's limit, not the start's (Rio Dell 2014's deck follows
-                # the bent's base at 2.8 times its motion: 59 % against the model's best 37 %)
+                # worse than the floors following the ground, which a stiff enough structure does: not the best fit
                 screen = replace(screen, notes=screen.notes + [
-                    f"the fit explains less than the ground's motion at its best gain (skill {skill:.2f}: {far} "
-                    f"follows it at {gains[far]:.2f} times), but more than this model's limits, no response and the "
-                    f"floors moving with the ground ({stiff:.2f} over them): no fit of this model gives that gain; the "
-                    "floors follow more than this input (a structure driven at several supports), or a channel's gain "
-                    "or the ground channel is wrong"])
+                    f"the fit explains less than the rigid-body prediction (skill {skill:.2f}: the ground's motion, at "
+                    f"its best gain, explains more; {channel} follows it at {gain:.2f} times): a better fit may "
+                    "exist, start elsewhere; or the floors follow more than this input (a structure driven at several "
+                    "supports)"])
+                result = replace(result, status=Status.LOCAL_MINIMUM)
         if screen.refused is not None:
             return refuse(screen)
         screen = replace(screen, skill=screening.skills(fit, result))

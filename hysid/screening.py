@@ -376,12 +376,13 @@ def data_cost(problem: Problem, result: IdentificationResult) -> float:
 
 
 def effective_ratio(problem: Problem, result: IdentificationResult, other_problem: Problem,
-                    other: IdentificationResult) -> tuple[float, float]:
+                    other: IdentificationResult, difference: bool = False) -> tuple[float, float]:
     """How much better `result` (a fit of `problem`) explains the records than `other` (a fit of the same records'
     channels, posed by `other_problem` with its own prior or input): 2 log likelihood ratio of the objectives' data
     parts (data_cost), and the factor by which the records' samples outnumber their independent ones for it (the
     channels' autocorrelation_overlap of `result`'s response with its residual, weighted by each channel's share of
-    the difference)."""
+    the difference; with `difference`, of what `result` adds to `other`'s response: the direction its extra
+    parameters fit, where `other` is a nested model's fit of the same data)."""
     lr = 2.0 * (data_cost(other_problem, other) - data_cost(problem, result))
     gains = []
     for k, e in enumerate(problem.experiments):
@@ -391,7 +392,11 @@ def effective_ratio(problem: Problem, result: IdentificationResult, other_proble
             own, theirs = y - result.fitted[k][:, j], y - other.fitted[k][:, j]
             var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
             gains.append(max(0.0, float(theirs @ theirs - own @ own) / var))
-    factor = float(np.dot(gains, channel_overlaps(problem, result)) / sum(gains)) if sum(gains) > 0 else 1.0
+    overlaps = channel_overlaps(problem, result) if not difference else [
+        autocorrelation_overlap(result.fitted[k][:, j] - other.fitted[k][:, j],
+                                np.asarray(e.measured[c], float) - result.fitted[k][:, j])
+        for k, e in enumerate(problem.experiments) for j, c in enumerate(e.channels)]
+    factor = float(np.dot(gains, overlaps) / sum(gains)) if sum(gains) > 0 else 1.0
     return float(lr), factor
 
 
@@ -440,23 +445,20 @@ def pooled_skill(fit: Problem, result: IdentificationResult) -> float:
     return 1.0 - sum(ssr for ssr, _ in pairs) / den if den > 0 else 0.0
 
 
-def stiff_limit(fit: Problem, result: IdentificationResult) -> tuple[float, dict[str, float]]:
-    """The fit's skill over this model's own limits, pooled over every channel: the better of no response (a story so
-    flexible that its floor stands still) and every floor moving with the ground (gain 1: what a stiff enough
-    structure driven at its base gives); and each channel's best gain on the ground (b in skill's rigid-body
-    prediction). Below 0, a fit of the model at one of its limits explains more; above it while the skill is below 0,
-    the records follow the ground at a gain that no base-driven structure at rest shows."""
-    ssr = base = 0.0
-    gains: dict[str, float] = {}
+def rigid_channel(fit: Problem, result: IdentificationResult) -> tuple[str, float]:
+    """The channel where the ground's motion at its best gain beats the fit by most (skill's rigid-body prediction),
+    named with its record where there are several, and that gain."""
+    best, found = -math.inf, ("", 0.0)
     for k, (e, f) in enumerate(zip(fit.experiments, fitted_channels(fit, result))):
         ag = np.asarray(e.record.ag, float)
         gg = float(ag @ ag)
-        for c, m in e.measured.items():
-            m = np.asarray(m, float)
-            ssr += float((m - f[c]) @ (m - f[c]))
-            base += min(float(m @ m), float((m - ag) @ (m - ag)))
-            gains[f"record {k + 1} {c}" if len(fit.experiments) > 1 else c] = float(m @ ag) / gg if gg > 0 else 0.0
-    return (1.0 - ssr / base if base > 0 else 0.0), gains
+        for c, (ssr, _) in _misfits(e.measured, f, ag).items():
+            m = np.asarray(e.measured[c], float)
+            rigid = float(m @ m) - (float(m @ ag) ** 2 / gg if gg > 0 else 0.0)
+            if ssr - rigid > best:
+                name = f"record {k + 1} {c}" if len(fit.experiments) > 1 else c
+                best, found = ssr - rigid, (name, float(m @ ag) / gg if gg > 0 else 0.0)
+    return found
 
 
 def refused_result(problem: Problem, screen: Screening, simulations: int, wall_time: float) -> IdentificationResult:

@@ -61,6 +61,9 @@ DATA_ITERATIONS = 100
 #: parameters' excess (alpha, beta, gamma); else its gain is what any three more parameters buy on a coloured residual
 #: (Rio Dell 2014: 0.4 % of the deck for beta 1e8 and gamma -1.8e8)
 HYSTERESIS_ALPHA = 0.01
+#: the hysteresis test is made against the linear closed form's response, without the linear FMU fit, where it passes
+#: by this many times its threshold (the paper's building from the masses: the linear fit cost 90 FMU runs more)
+CLOSED_FORM_MARGIN = 10.0
 #: modal superposition where the state matrix's eigenvectors are conditioned better than this; else the exact
 #: first-order-hold discretization (a story at critical damping has a repeated eigenvalue and no eigenvector basis)
 MODAL_CONDITION = 1e8
@@ -559,28 +562,70 @@ def shifted_linear_start(masses: Masses) -> Callable[[Problem], np.ndarray]:
     return start
 
 
-def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear) -> dict:
+def _fitted_problem(problem: Problem, result) -> Problem:
+    """The problem on the channels its fit kept (the result's screening leaves the faulty ones out)."""
+    from hysid import screening
+    dropped = list(result.screening.dropped) if result.screening is not None else []
+    return screening.without(problem, dropped)
+
+
+def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear) -> dict | None:
     """Whether the Bouc-Wen fit (`result` of `problem`) explains the records better than the linear one (`linear` of
     `linear_problem`) by more than its extra parameters buy by chance: 2 log likelihood ratio of their data parts over
-    the records' effective samples (screening.effective_ratio) against chi-square on the parameters' excess at
-    HYSTERESIS_ALPHA."""
+    the records' effective samples (screening.effective_ratio, of the difference of the two fits' responses) against
+    chi-square on the parameters' excess at HYSTERESIS_ALPHA. None where the two fits kept different channels (no
+    likelihood ratio between them)."""
     from hysid import screening
-    lr, factor = screening.effective_ratio(problem, result, linear_problem, linear)
+    fit, other = _fitted_problem(problem, result), _fitted_problem(linear_problem, linear)
+    if [e.channels for e in fit.experiments] != [e.channels for e in other.experiments]:
+        return None
+    # the effective samples of the direction the three parameters add (the Bouc-Wen response less the linear one)
+    # against the residual: counted by the fit's whole response instead, linear records with the deck's coloured noise
+    # passed in 4.6 % of 281 copies at the nominal 1 % (an independent review's calibration; bench/hysteresis_level.py)
+    lr, factor = screening.effective_ratio(fit, result, other, linear, difference=True)
     extra = max(len(problem.identify) - len(linear_problem.identify), 1)
     limit = screening.null_threshold(extra, HYSTERESIS_ALPHA)
     return {"statistic": lr / factor, "likelihood_ratio": lr, "overlap": factor, "dof": extra, "threshold": limit,
-            "passed": bool(lr / factor > limit)}
+            "passed": bool(lr / factor > limit), "against": "linear fit"}
+
+
+def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Problem, linear: Building, opts
+                                ) -> dict | None:
+    """hysteresis_test against the linear closed form's response (linear_response at the linear start, no FMU run),
+    passed only where the statistic exceeds CLOSED_FORM_MARGIN times the threshold: the linear model's FMU fit
+    differs from its closed-form least squares only in the channels' weights, and cannot close a gap that wide; None
+    where the margin is not reached (the linear fit decides) or the fit left channels out."""
+    from types import SimpleNamespace
+
+    from hysid.objective import Objective
+    fit = _fitted_problem(problem, result)
+    if [e.channels for e in fit.experiments] != [e.channels for e in linear_problem.experiments]:
+        return None
+    values = linear.parameters()
+    theta = np.array([values[n] for n in linear_problem.identify])
+    y = [linear_response(linear.m, linear.k, linear.c, e.record)[:, _levels_of(e.channels)]
+         for e in linear_problem.experiments]
+    point = Objective(linear_problem, opts).point(theta / linear_problem.scale, y)
+    # the closed form's "fit": what effective_ratio reads of one (its objective, values and computed channels)
+    closed = SimpleNamespace(cost=point.objective, values=theta, fitted=y, screening=None)
+    test = hysteresis_test(problem, result, linear_problem, closed)
+    if test is None or not test["statistic"] > CLOSED_FORM_MARGIN * test["threshold"]:
+        return None
+    return dict(test, against="linear closed form")
 
 
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None,
-                       iterations: int | None = None):  # -> (result, Problem)
+                       iterations: int | None = None, keep_hysteresis: bool = False):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
     start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
     be), the hysteretic fit where the frequency moves, the linear fit where it does not or where the hysteretic one
     fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem.
     The fits' iteration limit is `iterations`, else the options' where they set another than the default, else
-    DATA_ITERATIONS."""
+    DATA_ITERATIONS. A hysteretic fit that stands must earn its parameters against the linear fit (hysteresis_test,
+    reported in the result's `start`), unless `keep_hysteresis`: a monitor's model, drawn from its first record and
+    fixed for the records after it, keeps the Bouc-Wen story (the linear one is its alpha = 1), since a later, stronger
+    record may need what this one does not show."""
     from hysid.identification import identify
     from hysid.options import Options
     from hysid.problem import ProblemError
@@ -592,14 +637,18 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     fitted: dict = {}
     null_start = shifted_linear_start(masses)
 
+    def posed(label: str) -> Problem:
+        """The problem of one start: its parameters, bounds and prior."""
+        building = start.hysteretic if label == "hysteretic" else start.linear
+        names = fitted_parameters(building)
+        chosen = data_prior(names) if prior is None else prior
+        return Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds), noise,
+                              prior=chosen)
+
     def candidate(label: str) -> tuple:
         """The fit from one start, once: (result, problem)."""
         if label not in fitted:
-            building = start.hysteretic if label == "hysteretic" else start.linear
-            names = fitted_parameters(building)
-            chosen = data_prior(names) if prior is None else prior
-            problem = Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds),
-                                     noise, prior=chosen)
+            problem = posed(label)
             # the start is a fit of the whole records already (the closed form's): no warm-up fits on their first
             # seconds, which are for starts far off; and the linear model's global search was the closed form's (grid
             # or modes, then least squares), so that its FMU fit needs no restarts to tell a local minimum from model
@@ -615,8 +664,11 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
             # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
             null = linear_null if label == "hysteretic" else None
-            fitted[label] = (identify(problem, opts, null=null, null_start=null_start if label == "linear" else None),
-                             problem)
+            # the closed form's search is the linear story's global one: a fit that explains as much is not sent to
+            # start elsewhere for explaining less than the ground at its best gain (Rio Dell 2014: the deck follows
+            # the bent's base at 2.79 times its motion, which no start of this model gives)
+            fitted[label] = (identify(problem, opts, null=null, null_start=null_start if label == "linear" else None,
+                                      linear_search=start.explained), problem)
         return fitted[label]
 
     def linear_null() -> dict | None:
@@ -642,18 +694,22 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         if key[0] and explained >= start.explained - 0.02:
             break
     hysteresis = None
-    if won == "hysteretic":
-        # the hysteresis must earn its parameters against the linear story's fit (made for its null already where
-        # the records are weak; else a few iterations from the closed form's)
-        try:
-            linear, linear_problem = candidate("linear")
-        except (SimulationError, ProblemError):
-            linear = None
-        if linear is not None and linear.status in CONVERGED_STATUSES and \
-                not [n for n in linear.collapsed if n.split("[")[0] in ("k", "c")]:
-            hysteresis = hysteresis_test(best_problem, best, linear_problem, linear)
-            if not hysteresis["passed"]:
-                best, best_problem, won = linear, linear_problem, "linear"
+    if won == "hysteretic" and best_key[0]:
+        # the hysteresis must earn its parameters against the linear story: its closed form where the gap is wide,
+        # else its FMU fit (made for its null already where the records are weak; else from the closed form's values)
+        hysteresis = "linear" not in fitted and closed_form_hysteresis_test(
+            best_problem, best, posed("linear"), start.linear, options or Options())
+        if not hysteresis:
+            try:
+                linear, linear_problem = candidate("linear")
+            except (SimulationError, ProblemError):
+                linear = None
+            if linear is not None and linear.status in CONVERGED_STATUSES and \
+                    not [n for n in linear.collapsed if n.split("[")[0] in ("k", "c")]:
+                hysteresis = hysteresis_test(best_problem, best, linear_problem, linear)
+                if hysteresis is not None and not hysteresis["passed"] and not keep_hysteresis:
+                    best, best_problem, won = linear, linear_problem, "linear"
+        hysteresis = dict(hysteresis, kept=keep_hysteresis) if hysteresis else None
     # every fit made, in the order they ended (the linear one may have been made for its null alone, inside the
     # hysteretic one)
     tried = [{"start": label, "status": r.status.name.lower(), "explained": r.model_error.explained,

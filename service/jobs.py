@@ -113,7 +113,9 @@ def structure_model(config: Config, posterior: Posterior | None, observation: Ob
                     max_steps: int | None = None) -> StructureModel:
     """The config's building and parameters; with masses alone the model the structure's first record chose (kept in
     its posterior), or, with no posterior yet, the one the library's fit from the masses alone chooses on this record
-    (hysid.start.identify_from_data: the hysteretic start where it converges and explains more, else the linear),
+    (hysid.start.identify_from_data: the hysteretic start where it converges and explains more, else the linear; a
+    Bouc-Wen story that stands is kept even where this record does not show it beyond chance, since the model is
+    fixed for the structure's later, perhaps stronger, records),
     the parameters that fit identified (hysid.start.fitted_parameters of its start: its bounds name them) and the prior
     it allows (hysid.start.data_prior)."""
     if not config.from_records:
@@ -129,7 +131,7 @@ def structure_model(config: Config, posterior: Posterior | None, observation: Ob
         # fit (it then converges at once): the service has no model choice of its own
         opts = replace(config.settings.fit_options(), max_steps=max_steps)
         result, problem = identify_from_data(config.building, [observation.record], [observation.measured], opts,
-                                             config.bounds, config.noise or None)
+                                             config.bounds, config.noise or None, keep_hysteresis=True)
         building = problem.building_with(result.values)
         bounds = problem.bounds  # the data start's (beta's floor is a share of the start's, not of the fit's)
         modal = result.start["modal"][0]  # the estimate's own `modal`: not repeated in its start

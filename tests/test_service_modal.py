@@ -236,10 +236,11 @@ def test_a_yielding_structure_of_masses_alone_gets_its_isolator_from_its_first_r
 
 def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_folds_its_records(tmp_path):
     """Painter Street's 1992 main shock (the bent's three supports averaged, the deck), masses alone: the data start's
-    hysteretic fit ends with alpha at its bound 1, a story that is linear, and explains what the linear fit does (2 log
-    LR 0.001): the linear fit wins (hysid.start.hysteresis_test). Its records are still folded, with the parameters
-    that fit identified (it failed before: the model's bounds named alpha, beta and gamma, which the linear-looking
-    story's parameters left out; the later records are fitted with the same model and parameters)."""
+    hysteretic fit ends with alpha at its bound 1, a story that reads as linear. Its records are still folded, with the
+    parameters that fit identified (it failed before: the model's bounds named alpha, beta and gamma, which the
+    linear-looking story's parameters left out; the later records are fitted with the same model and parameters).
+    That story explains no more than the linear fit (hysid.start.hysteresis_test, 2 log LR 0.001), where a single
+    identification would take the linear fit; the service keeps it for the structure's later, stronger records."""
     from pathlib import Path
 
     from hysid.measurements import load_measured
@@ -256,10 +257,9 @@ def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_fold
     first = run_identification(Job("ps", cfg, parse_record(payload, cfg, Limits()), None, [], None))
     assert first.error is None and first.estimate.folded, first.error
     est = first.estimate
-    tried = {t["start"]: t for t in est.start["tried"]}
-    assert tried["hysteretic"]["parameters"]["alpha[1]"] == pytest.approx(1.0), tried
-    assert est.start["won"] == "linear" and not est.start["hysteresis"]["passed"], est.start["hysteresis"]
-    assert set(est.parameters) == {"k[1]", "c[1]"}, est.parameters
+    assert est.start["building"]["alpha"] == [1.0] and "alpha[1]" in est.parameters, est.parameters
+    test = est.start["hysteresis"]
+    assert est.start["won"] == "hysteretic" and test["kept"] and not test["passed"], test
     assert first.posterior["start"]["bounds"].keys() == est.parameters.keys()  # what every later record is fitted with
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from hysid import Building, GroundMotion, Options, el_centro
+from hysid import Building, GroundMotion, Options, Problem, el_centro
 from hysid.building import BuildingError, Masses, read_building_file
 from hysid.cli import main
 from hysid.departures import damping_matrix, natural_frequencies
@@ -179,6 +179,35 @@ def test_the_yielding_paper_case_from_its_masses_alone():
     assert result.simulations < 800
 
 
+def test_the_hysteresis_earned_by_a_wide_margin_is_tested_against_the_linear_closed_form_without_its_fit():
+    """The paper's building with the yielding isolator at 5 % noise from its masses alone: the Bouc-Wen fit beats the
+    linear closed form's response by far more than CLOSED_FORM_MARGIN times the threshold, so the linear FMU fit is
+    not made (it cost 90 FMU runs). That fit, made here, explains the records better than the closed form (its
+    objective's data part is the lower: the ratio against it is the smaller) and still loses beyond the threshold:
+    the closed form decided as the fit would have."""
+    from hysid import identify
+    from hysid.problem import add_noise
+    from hysid.start import data_bounds, data_prior, fitted_parameters, hysteresis_test
+    truth = Building.yielding(5)
+    record = el_centro(4.0)
+    channels = [f"a[{i}]" for i in range(1, 6)]
+    with Simulator(5, outputs=channels) as sim:
+        response = sim.run(truth, record)
+    measured = add_noise({c: response[c].copy() for c in channels}, 0.05, np.random.default_rng(1))
+    result, problem = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
+    test = result.start["hysteresis"]
+    assert result.start["won"] == "hysteretic" and [t["start"] for t in result.start["tried"]] == ["hysteretic"]
+    assert test["against"] == "linear closed form" and test["passed"] and not test["kept"], test
+    assert test["statistic"] > 10 * test["threshold"]
+    linear = Building.from_dict(result.start["linear"])
+    names = fitted_parameters(linear)
+    linear_problem = Problem.create(linear, record, measured, names, data_bounds(linear), prior=data_prior(names))
+    fit = identify(linear_problem, Options(workers=2, restarts=0, continuation=0.0, max_iterations=100))
+    against_fit = hysteresis_test(problem, result, linear_problem, fit)
+    assert test["threshold"] < against_fit["statistic"] < test["statistic"], (against_fit, test)
+    assert against_fit["likelihood_ratio"] < test["likelihood_ratio"]
+
+
 def test_the_command_line_from_masses_alone(tmp_path, capsys):
     w = 2 * np.pi * 3.0
     truth = Building(m=[1.0], k=[w * w], c=[2 * 0.05 * w], alpha=[1.0], beta=[0.0], gamma=[0.0], n=[2.0])
@@ -251,8 +280,9 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
     story's null (its fit is made for it) stands for it: the same test, its share explained the linear fit's; the
     hysteretic fit stands (best fit). Its 2 points more of the deck (47.6 % against 45.5 %) are what three more
-    parameters buy on the deck's coloured residual (2 log LR 57 over 5.8 samples per independent one: 9.8, below
-    chi-square_3's 11.3 at 1 %), so the linear fit wins: a weak event, which docs/real-records.md reads as linear too.
+    parameters buy on the deck's coloured residual (2 log LR 57 over 11.3 samples per independent one, those of the
+    direction they add: 5.1, below chi-square_3's 11.3 at 1 %), so the linear fit wins: a weak event, which
+    docs/real-records.md reads as linear too.
     Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
     import sys
     from pathlib import Path

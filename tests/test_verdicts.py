@@ -413,13 +413,13 @@ def test_a_nested_models_null_bounds_this_one_only_on_the_same_channels_and_with
     assert _nested_bound(bounded, SimpleNamespace(values=bounded.initial_values()), same) is None
 
 
-def test_a_deck_that_follows_its_ground_at_a_gain_no_base_driven_structure_shows_is_the_models_best_fit():
-    """Rio Dell 2014 at Painter Street from the deck's mass alone: the deck follows the bent's base at 2.79 times its
-    motion (59 % of it; at gain 1, 35 %). No fit of this model gives that gain: the linear story's closed form
-    (hysid.start.linear_response, not the FMU) explains at most 38 % over a grid of first frequencies 0.5-20 Hz and
-    damping 2-40 %. So the fit, which explains more than the model's limits (no response, the floors moving with
-    the ground), is its best fit, not a local minimum ("start elsewhere"), and its note names the channel's gain and
-    the likely causes (several supports, a gain or the ground channel wrong)."""
+def test_a_deck_that_follows_its_ground_at_a_gain_no_start_of_the_model_gives_is_its_best_fit():
+    """Rio Dell 2014 at Painter Street: the deck follows the bent's base at 2.79 times its motion (59 % of it; at gain
+    1, 35 %). The linear story's closed form (hysid.start.linear_response, not the FMU) explains at most 38 % over a
+    grid of first frequencies 0.5-20 Hz and damping 2-40 %. From the masses alone, the closed form's global search is
+    the data start's, so its fits, which explain as much, are best fits, not local minima ("start elsewhere"), and the
+    note names the channel's gain and the likely causes (several supports, a gain or the ground channel wrong). The
+    same linear fit from a building file has no such search behind it: a local minimum, the gain named."""
     from hysid.building import Masses
     from hysid.start import _weighted_residual, identify_from_data, uniform
     record, data = _deck_window("2014-10-19_riodell")
@@ -434,7 +434,12 @@ def test_a_deck_that_follows_its_ground_at_a_gain_no_base_driven_structure_shows
     assert stiff < grid < 0.38 < best_gain
     result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
     assert result.status == Status.BEST_FIT, result.reason
-    assert stiff < result.model_error.explained < best_gain
     assert result.model_error.explained == pytest.approx(grid, abs=0.01)  # the model's best, as the closed form's
     note = next(n for n in result.screening.notes if "best gain" in n)
     assert f"a[1] follows it at {gain:.2f} times" in note and "several supports" in note, note
+    assert "global search in closed form" in note, note
+    building = Building.from_dict(result.start["linear"])
+    alone = identify(Problem.create(building, record, data, ["k[1]", "c[1]"], prior=0.3), Options(workers=2))
+    assert alone.status == Status.LOCAL_MINIMUM, alone.reason
+    note = next(n for n in alone.screening.notes if "best gain" in n)
+    assert f"a[1] follows it at {gain:.2f} times" in note and "start elsewhere" in note, note
