@@ -84,6 +84,14 @@ class ModalPublisher:
         with self._lock:
             self._lock.wait_for(lambda: self._making != (structure, record_id), timeout)
 
+    def made(self, structure: str, record_id: str, modal: dict) -> None:
+        """A record's modal estimate that its identification job made (the publisher had not reached it: under load
+        its low-priority worker falls behind): published from here when its turn comes, not made a second time."""
+        with self._lock:
+            self._found.setdefault((structure, record_id), (modal, None))
+            while len(self._found) > FOUND_KEPT:
+                self._found.popitem(last=False)
+
     def known(self, structure: str, record_id: str) -> tuple[dict | None, str | None] | None:
         """The record's modal estimate and the reason there is none, as published, or None when it was not made here
         (dropped from a full queue, still queued, failed, or made by another instance)."""
@@ -123,16 +131,20 @@ class ModalPublisher:
                 structure, record, queued = item
                 with self._lock:
                     self._making = (structure, record.record_id)
+                    done = self._found.get((structure, record.record_id))
                 try:
-                    if worker is None and not self.compute:
-                        worker = WorkerProcess(WORKER)
-                    elif worker is not None and not worker.alive():  # ended by a crash or its budget: replaced
-                        worker.kill()
-                        worker, ready = WorkerProcess(WORKER), False
-                    # its imports at full priority, its work then at low priority
-                    ready = ready or (worker is not None and worker.wait_ready(0, NICENESS))
-                    found = worker.run(ModalJob(record), BUDGET, self._stop) if ready else \
-                        (self.compute or record_modal)(record)
+                    if done is not None:  # its job made it already (made): published from here, not made again
+                        found = done
+                    else:
+                        if worker is None and not self.compute:
+                            worker = WorkerProcess(WORKER)
+                        elif worker is not None and not worker.alive():  # ended by a crash or its budget: replaced
+                            worker.kill()
+                            worker, ready = WorkerProcess(WORKER), False
+                        # its imports at full priority, its work then at low priority
+                        ready = ready or (worker is not None and worker.wait_ready(0, NICENESS))
+                        found = worker.run(ModalJob(record), BUDGET, self._stop) if ready else \
+                            (self.compute or record_modal)(record)
                 except Exception as exc:  # a worker that dies or overruns (JobFailed), or a bug: the thread goes on
                     log.warning("modal estimate of %s/%s failed: %s", structure, record.record_id, exc)
                     found = exc

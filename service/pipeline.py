@@ -237,6 +237,10 @@ class Pipeline:
         log.info("%s/%s: estimate %d, %s, %d FMU runs, %.2f s%s", s, rid, eid, est.status_name or
                  ("converged" if est.converged else "not converged"), est.simulations, est.wall_time,
                  (f", {len(alerts)} alert(s)" if alerts else "") + (f", {est.not_folded}" if est.not_folded else ""))
+        if est.modal is not None:
+            # the job made the record's modal estimate where the modal worker had not (it falls behind under load):
+            # that worker publishes this one when it comes to the record, instead of making it a second time
+            self.modal.made(s, rid, est.modal)
         self.modal.settle(s, rid)  # the record's modal estimate, in the making, goes out first
         return [self.publish(est.committed(s, eid, created), alerts)]
 

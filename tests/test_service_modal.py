@@ -263,6 +263,35 @@ def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_fold
     assert first.posterior["start"]["bounds"].keys() == est.parameters.keys()  # what every later record is fitted with
 
 
+def test_a_modal_estimate_its_job_made_first_is_published_and_not_made_again():
+    """Under load the low-priority modal worker falls behind the identification, whose job then makes the record's
+    modal estimate itself (it was made twice per record: a third of the service's CPU): the publisher takes the job's
+    (ModalPublisher.made) when it comes to the record, and makes it only for the records it has none of."""
+    from hysid_service import jobs
+    from hysid_service.modal import ModalPublisher
+    from hysid_service.payloads import parse_config, parse_record
+    from hysid_service.schema import Limits
+    cfg = parse_config({"building": TRUTH.to_dict(), "identify": LINEAR, "measured": CHANNELS}, Limits())
+    one, two = (parse_record(record(r, seed=k), cfg, Limits()) for k, r in ((7, "m1"), (8, "m2")))
+    made, _ = jobs.record_modal(one)
+    calls: list[str] = []
+
+    def compute(rec):
+        calls.append(rec.record_id)
+        return jobs.record_modal(rec)
+    published: list[dict] = []
+    modal = ModalPublisher(lambda k, p: published.append(p), size=4, compute=compute)
+    modal.made("s", "m1", made)  # the job's, before the publisher reached the record
+    modal.submit("s", one)
+    modal.submit("s", two)
+    modal.start()
+    wait_for(lambda: len(published) == 2, timeout=10, every=0.05)
+    modal.close()
+    assert calls == ["m2"], calls
+    assert [p["record_id"] for p in published] == ["m1", "m2"] and published[0]["modal"] == made
+    assert modal.status()["published"] == 2
+
+
 def test_a_job_takes_the_modal_estimate_published_and_does_not_make_it_again(monkeypatch):
     """The modal worker's result, kept by the publisher, goes with the record's job: the estimate's `modal` is the
     one published, and the worker does not compute it a second time (it was a third of the service's CPU)."""
