@@ -151,10 +151,13 @@ def start_lines(start: dict) -> list[str]:
                      f"{t['simulations']} FMU runs")
     test = start.get("hysteresis")
     if test:
-        lines.append(f"the hysteresis against the linear fit: {test['statistic']:.1f} (2 log LR "
+        verdict = "beyond" if test["passed"] else "within"
+        chance = "" if test["passed"] else f": its gain is what {test['dof']} more parameters buy by chance"
+        kept = "; the Bouc-Wen story is kept for the records after this one" if test.get("kept") else ""
+        against = test.get("against", "linear fit")
+        lines.append(f"the hysteresis against the {against}: {test['statistic']:.1f} (2 log LR "
                      f"{test['likelihood_ratio']:.1f} over {test['overlap']:.1f} samples per independent one) "
-                     f"{'beyond' if test['passed'] else 'within'} chance's {test['threshold']:.1f}"
-                     f"{'' if test['passed'] else ': its gain is what three more parameters buy'}")
+                     f"{verdict} chance's {test['threshold']:.1f}{chance}{kept}")
     if "won" in start:
         lines.append(f"the {start['won']} start won")
     return lines
