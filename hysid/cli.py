@@ -117,9 +117,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                              args.max_iterations)
         for line in start_lines(result.start):
             print(f"  {line}")
-        prior_text = "none (maximum likelihood)" if problem.prior is None else "the data start's (" + ", ".join(
+        informed = [] if problem.prior is None else [
             f"{n} {m:g} +- {sd:g}" for n, m, sd in zip(problem.prior.names, problem.prior.mean, problem.prior.std)
-            if np.isfinite(sd)) + "; none on the others)"
+            if np.isfinite(sd)]
+        prior_text = "none (maximum likelihood)" if problem.prior is None else \
+            f"the data start's ({', '.join(informed)}; none on the others)" if informed else \
+            f"the data start's (none on {', '.join(problem.prior.names)})"
     else:
         names = [n.strip() for n in args.identify.split(",") if n.strip()] if args.identify else \
             default_parameters(building)

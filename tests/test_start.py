@@ -228,7 +228,8 @@ def test_the_command_line_from_masses_alone(tmp_path, capsys):
     found = json.loads(out.read_text())
     assert found["start"]["source"] == "data" and found["start"]["won"] == "linear"
     assert found["parameters"]["k[1]"] == pytest.approx(w * w, rel=0.01)
-    assert "the linear start won" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "the linear start won" in printed and "prior: the data start's (none on k[1], c[1])" in printed, printed
     # a prior centred on the records' own start is refused, naming why
     assert main(["identify", "--building", str(tmp_path / "mass.toml"), "--measured", str(csv), "--prior", "0.3",
                  "--out", str(out)]) == 2
