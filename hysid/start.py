@@ -57,12 +57,12 @@ START_N = 2.0
 #: fit's 32 %)
 DATA_ITERATIONS = 100
 #: the Bouc-Wen story wins over the linear one where its fit explains more at this level: 2 log likelihood ratio of
-#: the two fits' data parts, in the records' effective samples (screening.effective_ratio), beyond chi-square on its
-#: parameters' excess (alpha, beta, gamma); else its gain is what any three more parameters buy on a coloured residual
-#: (Rio Dell 2014: 0.4 % of the deck for beta 1e8 and gamma -1.8e8)
+#: the two fits' data parts, in the effective samples of the direction the Bouc-Wen story adds (hysteresis_test),
+#: beyond chi-square on its parameters' excess (alpha, beta, gamma); else its gain is what any three more parameters
+#: buy on a coloured residual (Rio Dell 2014: 0.4 % of the deck for beta 1e8 and gamma -1.8e8)
 HYSTERESIS_ALPHA = 0.01
 #: the hysteresis test is made against the linear closed form's response, without the linear FMU fit, where it passes
-#: by this many times its threshold (the paper's building from the masses: the linear fit cost 90 FMU runs more)
+#: by this many times its threshold (the paper's building from the masses: the linear fit cost 89-105 FMU runs more)
 CLOSED_FORM_MARGIN = 10.0
 #: modal superposition where the state matrix's eigenvectors are conditioned better than this; else the exact
 #: first-order-hold discretization (a story at critical damping has a repeated eigenvalue and no eigenvector basis)
@@ -593,8 +593,8 @@ def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Proble
                                 ) -> dict | None:
     """hysteresis_test against the linear closed form's response (linear_response at the linear start, no FMU run),
     passed only where the statistic exceeds CLOSED_FORM_MARGIN times the threshold: the linear model's FMU fit
-    differs from its closed-form least squares only in the channels' weights, and cannot close a gap that wide; None
-    where the margin is not reached (the linear fit decides) or the fit left channels out."""
+    differs from its closed-form least squares only in the channels' weights (on the paper's building it narrowed the
+    gap by 0.1-0.5 %); None where the margin is not reached (the linear fit decides) or the fit left channels out."""
     from types import SimpleNamespace
 
     from hysid.objective import Objective
