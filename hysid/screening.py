@@ -103,17 +103,20 @@ def without(problem: Problem, dropped: list[tuple[int, str]]) -> Problem:
     return replace(problem, experiments=out)
 
 
+def _rigid_body(m: np.ndarray, ag: np.ndarray) -> tuple[float, float]:
+    """The rigid-body prediction of a channel: |m - b ag|^2 and b, the best gain on the ground's motion."""
+    gg, mg = float(ag @ ag), float(m @ ag)
+    return float(m @ m) - (mg ** 2 / gg if gg > 0 else 0.0), mg / gg if gg > 0 else 0.0
+
+
 def _misfits(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray
              ) -> dict[str, tuple[float, float]]:
     """Per channel |m - fit|^2 and the better of the two baselines, |m|^2 (no response) and |m - b ag|^2 (the
     rigid-body prediction, b the best gain)."""
     out = {}
-    gg = float(ag @ ag)
     for c, m in measured.items():
         e = m - fitted[c]
-        mm = float(m @ m)
-        rigid = mm - (float(m @ ag) ** 2 / gg if gg > 0 else 0.0)
-        out[c] = (float(e @ e), min(mm, rigid))
+        out[c] = (float(e @ e), min(float(m @ m), _rigid_body(m, ag)[0]))
     return out
 
 
@@ -392,10 +395,7 @@ def effective_ratio(problem: Problem, result: IdentificationResult, other_proble
             own, theirs = y - result.fitted[k][:, j], y - other.fitted[k][:, j]
             var = float(sigma.get(c, 0.0)) ** 2 or float(np.mean(own ** 2)) or 1.0
             gains.append(max(0.0, float(theirs @ theirs - own @ own) / var))
-    overlaps = channel_overlaps(problem, result) if not difference else [
-        autocorrelation_overlap(result.fitted[k][:, j] - other.fitted[k][:, j],
-                                np.asarray(e.measured[c], float) - result.fitted[k][:, j])
-        for k, e in enumerate(problem.experiments) for j, c in enumerate(e.channels)]
+    overlaps = channel_overlaps(problem, result, other if difference else None)
     factor = float(np.dot(gains, overlaps) / sum(gains)) if sum(gains) > 0 else 1.0
     return float(lr), factor
 
@@ -419,11 +419,14 @@ def null_test(fit: Problem, result: IdentificationResult, null: IdentificationRe
             "explained": result.model_error.explained, "explained_null": null.model_error.explained}
 
 
-def channel_overlaps(fit: Problem, result: IdentificationResult) -> list[float]:
-    """Each channel's autocorrelation_overlap of the fit's response with its residual, record by record in the
-    channels' order: null_test's factor is their mean weighted by each channel's share of the difference, so a
-    likelihood ratio divided by the smallest is at least the statistic."""
-    return [autocorrelation_overlap(result.fitted[k][:, j], np.asarray(e.measured[c], float) - result.fitted[k][:, j])
+def channel_overlaps(fit: Problem, result: IdentificationResult, other: IdentificationResult | None = None
+                     ) -> list[float]:
+    """Each channel's autocorrelation_overlap of the fit's response (less `other`'s, where given: what the fit adds
+    to a nested model's) with its residual, record by record in the channels' order: null_test's factor is their
+    mean weighted by each channel's share of the difference, so a likelihood ratio divided by the smallest is at
+    least the statistic."""
+    return [autocorrelation_overlap(result.fitted[k][:, j] - (other.fitted[k][:, j] if other is not None else 0.0),
+                                    np.asarray(e.measured[c], float) - result.fitted[k][:, j])
             for k, e in enumerate(fit.experiments) for j, c in enumerate(e.channels)]
 
 
@@ -451,13 +454,10 @@ def rigid_channel(fit: Problem, result: IdentificationResult) -> tuple[str, floa
     best, found = -math.inf, ("", 0.0)
     for k, (e, f) in enumerate(zip(fit.experiments, fitted_channels(fit, result))):
         ag = np.asarray(e.record.ag, float)
-        gg = float(ag @ ag)
         for c, (ssr, _) in _misfits(e.measured, f, ag).items():
-            m = np.asarray(e.measured[c], float)
-            rigid = float(m @ m) - (float(m @ ag) ** 2 / gg if gg > 0 else 0.0)
+            rigid, gain = _rigid_body(np.asarray(e.measured[c], float), ag)
             if ssr - rigid > best:
-                name = f"record {k + 1} {c}" if len(fit.experiments) > 1 else c
-                best, found = ssr - rigid, (name, float(m @ ag) / gg if gg > 0 else 0.0)
+                best, found = ssr - rigid, (f"record {k + 1} {c}" if len(fit.experiments) > 1 else c, gain)
     return found
 
 

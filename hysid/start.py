@@ -598,9 +598,6 @@ def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Proble
     from types import SimpleNamespace
 
     from hysid.objective import Objective
-    fit = _fitted_problem(problem, result)
-    if [e.channels for e in fit.experiments] != [e.channels for e in linear_problem.experiments]:
-        return None
     values = linear.parameters()
     theta = np.array([values[n] for n in linear_problem.identify])
     y = [linear_response(linear.m, linear.k, linear.c, e.record)[:, _levels_of(e.channels)]
@@ -697,9 +694,10 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     if won == "hysteretic" and best_key[0]:
         # the hysteresis must earn its parameters against the linear story: its closed form where the gap is wide,
         # else its FMU fit (made for its null already where the records are weak; else from the closed form's values)
-        hysteresis = "linear" not in fitted and closed_form_hysteresis_test(
-            best_problem, best, posed("linear"), start.linear, options or Options())
-        if not hysteresis:
+        if "linear" not in fitted:
+            hysteresis = closed_form_hysteresis_test(best_problem, best, posed("linear"), start.linear,
+                                                     options or Options())
+        if hysteresis is None:
             try:
                 linear, linear_problem = candidate("linear")
             except (SimulationError, ProblemError):
