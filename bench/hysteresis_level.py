@@ -26,22 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from data_start import DATA, first_arrival_window  # noqa: E402
+from unrelated_records import phase_randomised  # noqa: E402
 
 from hysid import GroundMotion, Options  # noqa: E402
 from hysid.building import Masses  # noqa: E402
 from hysid.start import HYSTERESIS_ALPHA, identify_from_data  # noqa: E402
 
 EVENT = "1992-04-26_petrolia_aftershock2"
-
-
-def phase_randomised(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A series with the spectrum of `x` and random phases."""
-    f = np.fft.rfft(x)
-    phase = np.exp(1j * rng.uniform(0.0, 2.0 * np.pi, f.size))
-    phase[0] = 1.0
-    if x.size % 2 == 0:
-        phase[-1] = 1.0
-    return np.fft.irfft(np.abs(f) * phase, x.size)
 
 
 def main() -> None:
@@ -61,10 +52,9 @@ def main() -> None:
     residual = data["a[1]"] - response
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}; {EVENT}: "
           f"linear fit explains {100 * linear['explained']:.1f} %, k[1] {fit.parameters['k[1]']:.4g}", flush=True)
-    rng = np.random.default_rng(args.seed)
     rows, t0 = [], time.perf_counter()
     for i in range(args.copies):
-        y = response + phase_randomised(residual, rng)
+        y = response + phase_randomised(residual, args.seed * 100_000 + i)
         t = time.process_time()
         res, _ = identify_from_data(Masses(np.array([1.0])), [GroundMotion(record.ag, record.dt, f"copy {i}")],
                                     [{"a[1]": y}], opts)

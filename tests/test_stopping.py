@@ -62,7 +62,8 @@ def test_a_fit_crawling_along_a_valley_of_a_coloured_residual_stops_where_chance
     +-1e8, 0.01-0.1 of chi-square per iteration, lambda raised three times in each; it hit the limit of 50 iterations).
     Counted in the deck residual's independent samples it stalls after about 33, with what it gave up within chance
     (the share explained to 0.5 %) at under 80 % of the FMU runs. Its fit is the best this model gives (it explains
-    less than the bent's motion at its best gain, 2.8, but more than the model's own limits: tests/test_verdicts.py),
+    less than the bent's motion at its best gain, 2.8, but as much as the linear story's closed-form global search:
+    tests/test_verdicts.py),
     and what it gains over the linear fit is chance, so the linear fit wins."""
     import sys
     from pathlib import Path
