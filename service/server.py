@@ -36,7 +36,7 @@ class Service:
 
     def __init__(self, db: str | Path, conf: zenoh.Config, workers: int = 1, queue_size: int = 64,
                  limits: Limits | None = None, gap_timeout: float = 10.0, lease: float = LEASE):
-        self.store = open_store(db)
+        self.store = open_store(db, lease)
         self.limits = limits or Limits()
         self.conf = conf
         self.instance = uuid.uuid4().hex[:12]

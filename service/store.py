@@ -535,12 +535,13 @@ def statements(sql: str) -> list[str]:
     return [s for s in parts if s]
 
 
-def open_store(url: str | Path) -> Store:
+def open_store(url: str | Path, lease: float = LEASE) -> Store:
     """The store at `url`: postgresql://... (or postgres://...) for a shared PostgreSQL database, else a
-    SQLite file (created with its folder), or ":memory:"."""
+    SQLite file (created with its folder), or ":memory:". On PostgreSQL a transaction idle for `lease` s
+    is ended by the server, so a stopped instance's locks last no longer than its leases."""
     text = str(url)
     if text.startswith(("postgresql://", "postgres://")):
         from hysid_service.db_postgres import PostgresBackend
-        return Store(PostgresBackend(text))
+        return Store(PostgresBackend(text, idle=lease))
     from hysid_service.db_sqlite import SqliteBackend
     return Store(SqliteBackend(text))

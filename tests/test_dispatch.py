@@ -124,6 +124,45 @@ def test_estimates_a_dead_instance_left_unpublished_are_published_by_the_next_cl
     assert store.claim("other", 30, 3) is None  # marked published: no one publishes it again
 
 
+
+@pytest.mark.postgres
+def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_than_its_lease(postgres_server):
+    """A stopped instance (SIGSTOP) keeps the row locks of the transaction it was in, and claims skip a
+    locked structure: the server ends a transaction idle for the lease, and another instance takes it."""
+    lease = 1.0
+    url = postgres_server.database()
+    stopped, other = open_store(url, lease), open_store(url, lease)
+    try:
+        stopped.put_config("a", CONFIG)
+        stopped.ingest("a", _record("r"))
+        assert stopped.claim("stopped", lease, 3).record_id == "r"
+        resume, outcome = threading.Event(), []
+
+        def stopped_in_its_heartbeat() -> None:
+            try:
+                with stopped.db.transaction(durable=False) as tx:
+                    tx.execute("UPDATE structures SET lease_expires = lease_expires WHERE name = ?", ("a",))
+                    resume.wait(30)  # stopped between two statements of the transaction
+                    tx.execute("SELECT 1")
+                outcome.append("committed")
+            except StoreError as exc:
+                outcome.append(str(exc))
+        t = threading.Thread(target=stopped_in_its_heartbeat)
+        t.start()
+        start, claim = time.monotonic(), None
+        while claim is None and time.monotonic() - start < 15:
+            time.sleep(0.1)
+            claim = other.claim("other", 30, 3)
+        taken = time.monotonic() - start
+        resume.set()
+        t.join(10)
+        assert claim is not None and claim.record_id == "r", "the stopped instance's lock kept the structure"
+        assert taken < 4 * lease, taken
+        assert outcome and outcome[0] != "committed" and "nothing was stored" in outcome[0], outcome
+    finally:
+        stopped.close()
+        other.close()
+
 @pytest.mark.parametrize("instances", [2])
 def test_concurrent_instances_fold_every_record_exactly_once_in_arrival_order(store_url, instances):
     """Two stores on one database (two instances), two workers each, claiming and committing as fast as

@@ -55,11 +55,13 @@ def _held_by(store: Store, instance: str) -> tuple[str, str] | None:
     return None
 
 
-def _signal_during_a_job(store: Store, inst: Instance, sig: int) -> tuple[str, str]:
-    """Stop the instance while it folds a record (checked once it is stopped: a job that ended just before the
-    signal does not count), then send `sig`; the (structure, record) it held."""
+def _signal_during_a_job(store: Store, inst: Instance, sig: int, avoid: tuple[str, str] | None = None
+                         ) -> tuple[str, str]:
+    """Stop the instance while it folds a record other than `avoid` (checked once it is stopped: a job that
+    ended just before the signal does not count), then send `sig`; the (structure, record) it held."""
     while True:
-        held = wait_for(lambda: _held_by(store, inst.instance), timeout=60, every=0.02)
+        held = wait_for(lambda: (h := _held_by(store, inst.instance)) not in (None, avoid) and h, timeout=60,
+                        every=0.02)
         os.kill(inst.proc.pid, signal.SIGSTOP)
         time.sleep(0.3)  # a commit already on its way lands meanwhile
         if _held_by(store, inst.instance) == held:
@@ -126,12 +128,16 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
             killed, paused = instances[0], instances[1]
             store = open_store(url)  # the test's own view of the leases, closed before the database restarts
             try:
-                _signal_during_a_job(store, killed, signal.SIGKILL)
-                s_paused, r_paused = _signal_during_a_job(store, paused, signal.SIGSTOP)
+                # each on its own record: a record abandoned twice would have its last attempt (max_attempts = 3)
+                # left to the one instance still running, with no slack for a lease it loses on a loaded machine
+                dead = _signal_during_a_job(store, killed, signal.SIGKILL)
+                s_paused, r_paused = _signal_during_a_job(store, paused, signal.SIGSTOP, avoid=dead)
             finally:
                 store.close()
             # past its lease, another instance takes the structure and folds the record meanwhile
-            wait_for(lambda: _record_status(box, s_paused, r_paused) == "identified", timeout=90, every=0.3)
+            wait_for(lambda: _record_status(box, s_paused, r_paused) == "identified", timeout=90, every=0.3,
+                     describe=lambda: f"{s_paused}/{r_paused} is {_record_status(box, s_paused, r_paused)}; "
+                                      + "; ".join(f"{i.instance}: {i.log()[-3000:]}" for i in instances[2:]))
             os.kill(paused.proc.pid, signal.SIGCONT)
             # it learns that its claim is gone, and commits nothing
             wait_for(lambda: any(m in paused.log() for m in ("lease of", "no longer the structure's")),
