@@ -188,6 +188,24 @@ def test_failure_names_the_sample(sim, record):
         sim.run(runaway, record)
 
 
+def test_a_bouc_wen_law_that_runs_away_is_refused_where_it_does():
+    """beta = 0 (the identification's bound) with gamma > 0: z unloading from beyond (A / gamma)^(1/n) grows as
+    |z|^n, to infinity in finite time (a fit of 1 s late data went there, verdicts bench B). The error control
+    then holds the step below what the time's resolution can add; the run is refused there as running away,
+    naming the story, instead of after maxSteps = 1e7 steps of no progress (15 s a run). beta = 1e-3 leaves z a
+    margin, and the same run goes through."""
+    from hysid.synthetic import kanai_tajimi
+    b = Building(m=[900.0, 700.0, 600.0, 450.0], k=[4.505e4, 1.772e5, 5.522e5, 1.385e5],
+                 c=[76.8, 106.1, 214.4, 124.2], alpha=[0.1316, 1, 1, 1], beta=[0.0, 0.5, 0.5, 0.5],
+                 gamma=[3888.0, 0.5, 0.5, 0.5], n=[1.459, 1.7, 1.7, 1.7])
+    record = kanai_tajimi(6.0, 0.01, np.random.default_rng(2000), pga_g=0.3)
+    with Simulator(4) as s:
+        with pytest.raises(SimulationError, match=r"the response runs away at t = [0-9.]+ s.*z\[1\] = [-+]?[0-9.]+e\+"):
+            s.run(b, record)
+        b.beta[0] = 1e-3
+        assert np.all(np.isfinite(s.run(b, record)["a[1]"]))
+
+
 def test_continuous_multisine_at_750_hz():
     """A one-story n = 1 Bouc-Wen system (32 Hz, yielding at 0.1 mm) under a continuous multisine
     (40 tones, 5-40 Hz) sampled at 750 Hz: the cubic reconstruction reproduces the response to the
