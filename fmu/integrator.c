@@ -492,18 +492,20 @@ void integrator_start(ModelInstance *comp) {
     model_fix_columns(comp);
 }
 
-/* the refusal of a step the error control holds below the time's resolution (Hairer's DOP853 test, "step size
- * too small": 0.1 h <= uround |t|): at t + h == t it makes no progress, and the work limit would say so only after
- * maxSteps steps, seconds later. The solution runs away there, as z does in a Bouc-Wen law with beta < gamma
- * when it unloads from beyond (A / (gamma - beta))^(1/n), where z' grows as |z|^n (a blow-up in finite time) */
+/* the refusal of a step that falls below what this integrator's time can resolve: Hairer's DOP853 test ("step
+ * size too small", 0.1 h <= uround |x|) on the time within the communication step, tau <= h, which the steps
+ * add to. There a step makes no progress, and the work limit would say so only after maxSteps steps, seconds
+ * later. The solution runs away: z of a Bouc-Wen law with beta < gamma unloading from beyond
+ * (A / (gamma - beta))^(1/n), or with beta + gamma < 0 loading, grows as |z|^n, to infinity in finite time for
+ * n > 1 (beta = 0 with gamma > 0 gets beyond on round-off: loading saturates exactly there) */
 static Status runs_away(ModelInstance *comp, double t, double h, const double *s) {
     int j, worst = 0;
     for (j = 1; j < NLEVELS; j++)
         if (fabs(s[2 * NLEVELS + j]) > fabs(s[2 * NLEVELS + worst])) worst = j;
     model_log(comp, StatusError, LOG_STATUS_ERROR,
-              "doStep: the response runs away at t = %.9g s: the error control holds the step at %g s, below what the "
-              "time's resolution can add (the largest hysteretic variable is z[%d] = %g; a Bouc-Wen law whose z grows "
-              "without bound, beta < gamma, does this)",
+              "doStep: the response runs away at t = %.9g s: the step falls to %g s, below what the time can resolve "
+              "(the largest hysteretic variable is z[%d] = %g; a Bouc-Wen law whose z grows without bound does this: "
+              "beta < gamma unloading, or beta + gamma < 0)",
               t, h, worst + 1, s[2 * NLEVELS + worst]);
     return StatusError;
 }
@@ -566,7 +568,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
         if (steps >= p->maxSteps) return out_of_steps(comp, currentTime + tau, nominal, stable, proposal);
         /* past MAX_CUTS cuts in a row (indicators that touch zero together) the step goes on as smooth */
         step = take_step(&w, s, k, tau, h, nominal, justCrossed, cuts < MAX_CUTS, scale, trial, kTrial);
-        if (0.1 * step.nominal <= DBL_EPSILON * fabs(currentTime + tau))
+        if (0.1 * step.nominal <= DBL_EPSILON * h)
             return runs_away(comp, currentTime + tau, step.nominal, s);
         if (cols->n > 0) sensitivity_step(comp, &w, cols, justCrossed, cuts < MAX_CUTS, comp->sensStep);
         proposal = next_proposal(proposal * step.nominal / nominal, step.nominal, step.taken, step.error);

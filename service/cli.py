@@ -21,6 +21,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
               "number of instances on one PostgreSQL database (--db postgresql://...) to share the work (README, "
               "Deployment)", file=sys.stderr)
         return 2
+    if not 0 < args.lease < float("inf"):
+        print(f"hysid: error: --lease {args.lease:g}: a claim's lease must be a finite number of seconds > 0",
+              file=sys.stderr)
+        return 2
     limits = Limits(**{f.name: getattr(args, f.name) for f in fields(Limits)})
     try:
         return serve(args.db, args.listen, args.zenoh_config, args.workers, args.queue, limits, args.gap_timeout,

@@ -29,7 +29,7 @@ def copy_store(source: str, target: str) -> dict[str, int]:
         raise ValueError("source and target are the same store")
     src = open_store(source)
     try:
-        dst = open_store(target)
+        dst = open_store(target, lease=None)  # one transaction that reads the source between its statements
         try:
             held = dst.structures()
             if held:

@@ -535,10 +535,11 @@ def statements(sql: str) -> list[str]:
     return [s for s in parts if s]
 
 
-def open_store(url: str | Path, lease: float = LEASE) -> Store:
+def open_store(url: str | Path, lease: float | None = LEASE) -> Store:
     """The store at `url`: postgresql://... (or postgres://...) for a shared PostgreSQL database, else a
     SQLite file (created with its folder), or ":memory:". On PostgreSQL a transaction idle for `lease` s
-    is ended by the server, so a stopped instance's locks last no longer than its leases."""
+    is ended by the server, so a stopped instance's locks last no longer than its leases (None: no bound,
+    for a migration's copy, which reads its source between its statements)."""
     text = str(url)
     if text.startswith(("postgresql://", "postgres://")):
         from hysid_service.db_postgres import PostgresBackend

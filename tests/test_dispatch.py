@@ -130,9 +130,12 @@ def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_
     """A stopped instance (SIGSTOP) keeps the row locks of the transaction it was in, and claims skip a
     locked structure: the server ends a transaction idle for the lease, and another instance takes it."""
     lease = 1.0
-    url = postgres_server.database()
+    # the URL's own session options stay beside the bound (a connection keyword would replace them)
+    url = postgres_server.database() + "?options=-c%20statement_timeout%3D12345"
     stopped, other = open_store(url, lease), open_store(url, lease)
     try:
+        assert stopped.db.read("SELECT current_setting('statement_timeout'), "
+                               "current_setting('idle_in_transaction_session_timeout')") == [("12345ms", "1s")]
         stopped.put_config("a", CONFIG)
         stopped.ingest("a", _record("r"))
         assert stopped.claim("stopped", lease, 3).record_id == "r"

@@ -455,6 +455,15 @@ def test_structures_option_is_gone_and_says_why(tmp_path):
     assert not (tmp_path / "x.db").exists()
 
 
+@pytest.mark.parametrize("lease", ["0", "-1", "inf"])
+def test_a_lease_that_is_no_duration_is_refused_naming_it(tmp_path, lease):
+    """A claim's lease (and the store's bound on an idle transaction, which is the lease) must be seconds > 0."""
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", "serve", "--db", str(tmp_path / "x.db"), "--lease",
+                          lease], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and f"--lease {float(lease):g}: a claim's lease must be" in out.stderr, out.stderr
+    assert not (tmp_path / "x.db").exists()
+
+
 def test_a_query_outside_the_key_space_is_refused_at_once_naming_the_key_space():
     out = subprocess.run([sys.executable, "-m", "hysid.cli", "query", "b1", "--connect",
                           f"tcp/127.0.0.1:{free_port()}", "--timeout", "30"],

@@ -189,20 +189,24 @@ def test_failure_names_the_sample(sim, record):
 
 
 def test_a_bouc_wen_law_that_runs_away_is_refused_where_it_does():
-    """beta = 0 (the identification's bound) with gamma > 0: z unloading from beyond (A / gamma)^(1/n) grows as
-    |z|^n, to infinity in finite time (a fit of 1 s late data went there, verdicts bench B). The error control
-    then holds the step below what the time's resolution can add; the run is refused there as running away,
-    naming the story, instead of after maxSteps = 1e7 steps of no progress (15 s a run). beta = 1e-3 leaves z a
-    margin, and the same run goes through."""
+    """beta = -gamma / 2: loading saturates z at (2A / gamma)^(1/n), beyond the (2A / (3 gamma))^(1/n) past which z
+    unloading grows as |z|^n, to infinity in finite time (beta = 0, the identification's bound, gets there on
+    round-off: a fit of 1 s late data did, bench/verdicts.py's B). The step then falls below what the time can
+    resolve; the run is refused there, naming the story, instead of after maxSteps = 1e7 steps of no progress (11-20
+    s a run). Started at its fourth sample, as a record at any time may be: the same. beta = gamma, the paper's,
+    holds z bounded, and the same run goes through."""
     from hysid.synthetic import kanai_tajimi
-    b = Building(m=[900.0, 700.0, 600.0, 450.0], k=[4.505e4, 1.772e5, 5.522e5, 1.385e5],
-                 c=[76.8, 106.1, 214.4, 124.2], alpha=[0.1316, 1, 1, 1], beta=[0.0, 0.5, 0.5, 0.5],
-                 gamma=[3888.0, 0.5, 0.5, 0.5], n=[1.459, 1.7, 1.7, 1.7])
+    b = Building(m=[900.0, 700.0, 600.0, 450.0], k=[4.5e4, 1.8e5, 5.5e5, 1.4e5], c=[77.0, 106.0, 214.0, 124.0],
+                 alpha=[0.13, 1, 1, 1], beta=[-1944.0, 0.5, 0.5, 0.5], gamma=[3888.0, 0.5, 0.5, 0.5],
+                 n=[1.46, 2, 2, 2])
     record = kanai_tajimi(6.0, 0.01, np.random.default_rng(2000), pga_g=0.3)
+    late = GroundMotion(record.ag[3:], record.dt, t0=1e9)
     with Simulator(4) as s:
-        with pytest.raises(SimulationError, match=r"the response runs away at t = [0-9.]+ s.*z\[1\] = [-+]?[0-9.]+e\+"):
-            s.run(b, record)
-        b.beta[0] = 1e-3
+        for rec in (record, late):
+            with pytest.raises(SimulationError, match=r"the response runs away at t = [0-9.e+]+ s.*z\[1\] = "
+                                                      r"[-+]?[0-9.]+e\+"):
+                s.run(b, rec)
+        b.beta[0] = b.gamma[0]
         assert np.all(np.isfinite(s.run(b, record)["a[1]"]))
 
 
