@@ -149,9 +149,11 @@ def start_lines(start: dict) -> list[str]:
                          f"{100 * mode['damping_std']:.2g}")
     lines.append(f"linear start ({start['method']}): explains {100 * start['explained']:.1f} %")
     lines += start.get("notes", [])
+    # the sharp start is the Bouc-Wen law at n = 1 drawn from the first Bouc-Wen fit (hysid.start.SHARP_N)
+    named = {"sharp": "sharp (Bouc-Wen at n = 1, from the first fit's yield)"}
     for t in start.get("tried", []):
-        lines.append(f"from the {t['start']} start: {t['status']}, explains {100 * t['explained']:.1f} %, "
-                     f"{t['simulations']} FMU runs")
+        lines.append(f"from the {named.get(t['start'], t['start'])} start: {t['status']}, explains "
+                     f"{100 * t['explained']:.1f} %, {t['simulations']} FMU runs")
     test = start.get("hysteresis")
     if test:
         verdict = "beyond" if test["passed"] else "within"

@@ -51,6 +51,11 @@ MAX_EVALUATIONS = 25
 BETA_FLOOR = 0.1
 #: the exponent of the hysteretic start (the paper's): the yield displacement then fixes beta = gamma
 START_N = 2.0
+#: the exponent of the second Bouc-Wen candidate (the law's bound, DATA_PRIOR's sharp end), tried from the first
+#: fit at its yield displacement and shape where that fit ran into the beta floor
+SHARP_N = 1.0
+#: the second candidate's lower bound of beta, as a share of its start's beta (None: data_bounds')
+SHARP_BETA_FLOOR: float | None = 0.0
 #: the iteration limit of the fits from the records' start (unless the caller gives one): a generic Bouc-Wen story
 #: (alpha 0.5, the yield at a third of the peak drift) is further from its fit than a user's design values are
 #: (Ferndale 2022 at Painter Street: 56 iterations to a fit explaining 55 %, where the limit of 50 left the linear
@@ -504,6 +509,25 @@ def _with_isolator(b: Building, alpha: float, y: float) -> Building:
     return out
 
 
+def sharper(b: Building, values: dict) -> Building | None:
+    """The second Bouc-Wen candidate: b with the first fit's `values` and story 1's exponent SHARP_N, at the same
+    yield displacement (A / (beta + gamma))^(1/n) and the same share beta / (beta + gamma); None where the fit's law
+    has no yield (beta + gamma <= 0) or is not finite."""
+    out = b.with_values({k: v for k, v in values.items() if k in b.parameters()})
+    bg, n0, a = float(out.beta[0] + out.gamma[0]), float(out.n[0]), float(out.A[0])
+    if not (np.isfinite(bg) and bg > 0 and a > 0):
+        return None
+    share = float(out.beta[0]) / bg
+    y = (a / bg) ** (1.0 / n0)
+    total = a / y ** SHARP_N
+    out.beta[0], out.gamma[0], out.n[0] = share * total, (1 - share) * total, SHARP_N
+    try:
+        out.validate()
+    except Exception:
+        return None
+    return out
+
+
 def replace_k(b: Building, k: np.ndarray) -> Building:
     """A copy of b with the stiffnesses k."""
     out = b.copy()
@@ -616,8 +640,10 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
                        iterations: int | None = None, keep_hysteresis: bool = False):  # -> (result, Problem)
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
     start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
-    be), the hysteretic fit where the frequency moves, the linear fit where it does not or where the hysteretic one
-    fails to explain more; the result (whose `start` says which won and what was tried) and the winner's problem.
+    be), the hysteretic fit where the frequency moves (and, where it ran into its beta floor, a sharper law from its
+    yield: SHARP_N, beta down to SHARP_BETA_FLOOR, kept where it explains more), the linear fit where it does not or
+    where the hysteretic one fails to explain more; the result (whose `start` says which won and what was tried) and
+    the winner's problem.
     The fits' iteration limit is `iterations`, else the options' where they set another than the default, else
     DATA_ITERATIONS. A hysteretic fit that stands must earn its parameters against the linear fit (hysteresis_test,
     reported in the result's `start`), unless `keep_hysteresis`: a monitor's model, drawn from its first record and
@@ -634,13 +660,19 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     fitted: dict = {}
     null_start = shifted_linear_start(masses)
 
+    starts = {"hysteretic": start.hysteretic, "linear": start.linear}  # and "sharp" where it is tried
+
     def posed(label: str) -> Problem:
         """The problem of one start: its parameters, bounds and prior."""
-        building = start.hysteretic if label == "hysteretic" else start.linear
+        building = starts[label]
         names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
-        return Problem.create(building, list(records), list(measured), names, data_bounds(building, bounds), noise,
-                              prior=chosen)
+        limits = data_bounds(building, bounds)
+        if label == "sharp" and SHARP_BETA_FLOOR is not None:
+            for i in building.nonlinear_stories():
+                if f"beta[{i + 1}]" not in (bounds or {}):
+                    limits[f"beta[{i + 1}]"] = (SHARP_BETA_FLOOR * float(building.beta[i]), math.inf)
+        return Problem.create(building, list(records), list(measured), names, limits, noise, prior=chosen)
 
     def candidate(label: str) -> tuple:
         """The fit from one start, once: (result, problem)."""
@@ -660,7 +692,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             # whether the records are the input's response at all is a question of the data: the linear story's
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
             # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
-            null = linear_null if label == "hysteretic" else None
+            null = linear_null if label in ("hysteretic", "sharp") else None
             # the closed form's search is the linear story's global one: a fit that explains as much is not sent to
             # start elsewhere for explaining less than the ground at its best gain (Rio Dell 2014: the deck follows
             # the bent's base at 2.79 times its motion, which no start of this model gives)
@@ -676,9 +708,22 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         except (SimulationError, ProblemError):
             return None
         return None if test is None else dict(test, model="linear")
-    order = (["hysteretic"] if start.hysteretic is not None else []) + ["linear"]
+    order = (["hysteretic", "sharp"] if start.hysteretic is not None else []) + ["linear"]
     best, best_key, best_problem, won = None, None, None, None
     for label in order:
+        # a hysteretic fit stands when it converged and explains at least what the linear closed form does
+        if label == "linear" and best is not None and best_key[0] and best_key[1] >= start.explained - 0.02:
+            break
+        if label == "sharp":
+            # the first Bouc-Wen fit ran into its beta floor: the data ask for a sharper unloading than the law at
+            # START_N gives within its margin; the law at SHARP_N from that fit's yield, kept only where it explains
+            # more
+            first, first_problem = fitted["hysteretic"]
+            lo = first_problem.bounds.get("beta[1]", (0.0, math.inf))[0]
+            b = sharper(first_problem.building, first.parameters) if np.all(np.isfinite(first.values)) else None
+            if b is None or not (lo > 0 and first.parameters.get("beta[1]", math.inf) <= lo * (1 + 1e-6)):
+                continue
+            starts["sharp"] = b
         result, problem = candidate(label)
         explained = result.model_error.explained
         # a fit stands when it converged and no stiffness or damping collapsed; a Bouc-Wen value flagged uncertain is
@@ -687,11 +732,8 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         key = (result.status in CONVERGED_STATUSES and not lost, explained)
         if best is None or key > best_key:
             best, best_key, best_problem, won = result, key, problem, label
-        # the hysteretic fit stands when it converged and explains at least what the linear closed form does
-        if key[0] and explained >= start.explained - 0.02:
-            break
     hysteresis = None
-    if won == "hysteretic" and best_key[0]:
+    if won in ("hysteretic", "sharp") and best_key[0]:
         # the hysteresis must earn its parameters against the linear story: its closed form where the gap is wide,
         # else its FMU fit (made for its null already where the records are weak; else from the closed form's values)
         if "linear" not in fitted:

@@ -295,8 +295,10 @@ def test_job_over_its_budget_is_cancelled_while_other_structures_are_served(tmp_
             t0 = time.monotonic()
             for s in ("fa", "fb"):
                 c.send(s, records[s])
+            def account() -> str:
+                return "; ".join(f"{s}: {c.request(f'hysid/{s}/status')}" for s in ("slow", "fa", "fb"))
             for s in ("fa", "fb"):  # served while the long job runs
-                wait_for(lambda s=s: estimates(c, s), timeout=60, every=0.05)
+                wait_for(lambda s=s: estimates(c, s), timeout=60, every=0.05, describe=account)
             took = time.monotonic() - t0
             status = c.request("hysid/slow/status")
             assert status["running"] == "long", (took, status)

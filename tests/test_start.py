@@ -280,10 +280,10 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     """Painter Street's second 1992 aftershock from the deck's mass alone (30 s from the first arrival, the bent's base
     as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
     story's null (its fit is made for it) stands for it: the same test, its share explained the linear fit's; the
-    hysteretic fit stands (best fit). Its 2 points more of the deck (47.6 % against 45.5 %) are what three more
-    parameters buy on the deck's coloured residual (2 log LR 57 over 11.3 samples per independent one, those of the
-    direction they add: 5.1, below chi-square_3's 11.3 at 1 %), so the linear fit wins: a weak event, which
-    docs/real-records.md reads as linear too.
+    hysteretic fit stands (best fit), and ends with beta on its floor, so the sharp law (n = 1) is tried from it. Its 3
+    points more of the deck (48.4 % against 45.5 %) are what three more parameters buy on the deck's coloured residual
+    (2 log LR 81 over 12.5 samples per independent one, those of the direction they add: 6.5, below chi-square_3's
+    11.3 at 1 %), so the linear fit wins: a weak event, which docs/real-records.md reads as linear too.
     Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
     import sys
     from pathlib import Path
@@ -292,7 +292,7 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     record, data, _ = first_arrival_window(DATA / "1992-04-26_petrolia_aftershock2")
     result, _ = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
     tried = {t["start"]: t for t in result.start["tried"]}
-    assert set(tried) == {"linear", "hysteretic"} and tried["hysteretic"]["status"] == "best_fit", tried
+    assert set(tried) == {"linear", "hysteretic", "sharp"} and tried["hysteretic"]["status"] == "best_fit", tried
     test = result.start["hysteresis"]
     assert result.start["won"] == "linear" and not test["passed"], test
     assert test["threshold"] == pytest.approx(chi2.isf(0.01, 3)) and test["dof"] == 3
@@ -305,6 +305,26 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     assert null["explained"] == pytest.approx(tried["linear"]["explained"], abs=1e-12)  # the linear fit's own
     assert tried["hysteretic"]["explained"] - null["explained"] > 0.01  # the hysteretic fit explains more
     assert result.simulations == sum(t["simulations"] for t in tried.values())
+
+
+def test_the_main_shock_from_the_masses_alone_explains_what_a_fit_that_identifies_n_does():
+    """Painter Street's 1992 main shock from the deck's mass alone (bench/data_start.py's window): the Bouc-Wen fit at
+    n = 2 ends with beta on its floor at 66.3 %; the sharp law from its yield (n = 1, beta down to 0) explains more,
+    at least the 71.3 % that docs/real-records.md's procedure reaches by identifying n (at its bound 1, beta 0), and
+    earns its parameters against the linear fit."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from data_start import DATA, first_arrival_window
+
+    from hysid.start import SHARP_N
+    record, data, _ = first_arrival_window(DATA / "1992-04-25_petrolia")
+    result, problem = identify_from_data(Masses(np.array([1.0])), [record], [data], Options(workers=2))
+    tried = {t["start"]: t for t in result.start["tried"]}
+    assert result.start["won"] == "sharp" and result.status.name == "BEST_FIT", result.start
+    assert tried["sharp"]["explained"] > tried["hysteretic"]["explained"] + 0.03, tried
+    assert result.model_error.explained >= 0.713 and problem.building.n[0] == SHARP_N
+    assert result.start["hysteresis"]["passed"], result.start["hysteresis"]
 
 
 def test_the_fits_from_the_masses_alone_take_the_callers_iteration_limit_else_twice_the_default(fmu_linear, record,
