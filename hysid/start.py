@@ -593,12 +593,13 @@ def _fitted_problem(problem: Problem, result) -> Problem:
     return screening.without(problem, dropped)
 
 
-def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear) -> dict | None:
+def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear, candidates: int = 1) -> dict | None:
     """Whether the Bouc-Wen fit (`result` of `problem`) explains the records better than the linear one (`linear` of
     `linear_problem`) by more than its extra parameters buy by chance: 2 log likelihood ratio of their data parts over
     the records' effective samples (screening.effective_ratio, of the difference of the two fits' responses) against
-    chi-square on the parameters' excess at HYSTERESIS_ALPHA. None where the two fits kept different channels (no
-    likelihood ratio between them)."""
+    chi-square on the parameters' excess at HYSTERESIS_ALPHA / `candidates` (the Bouc-Wen fits it was the best of:
+    Bonferroni's bound on choosing the better). None where the two fits kept different channels (no likelihood ratio
+    between them)."""
     from hysid import screening
     fit, other = _fitted_problem(problem, result), _fitted_problem(linear_problem, linear)
     if [e.channels for e in fit.experiments] != [e.channels for e in other.experiments]:
@@ -608,13 +609,13 @@ def hysteresis_test(problem: Problem, result, linear_problem: Problem, linear) -
     # passed in 4.6 % of 281 copies at the nominal 1 % (an independent review's calibration; bench/hysteresis_level.py)
     lr, factor = screening.effective_ratio(fit, result, other, linear, difference=True)
     extra = max(len(problem.identify) - len(linear_problem.identify), 1)
-    limit = screening.null_threshold(extra, HYSTERESIS_ALPHA)
+    limit = screening.null_threshold(extra, HYSTERESIS_ALPHA / max(candidates, 1))
     return {"statistic": lr / factor, "likelihood_ratio": lr, "overlap": factor, "dof": extra, "threshold": limit,
             "passed": bool(lr / factor > limit), "against": "linear fit"}
 
 
-def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Problem, linear: Building, opts
-                                ) -> dict | None:
+def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Problem, linear: Building, opts,
+                                candidates: int = 1) -> dict | None:
     """hysteresis_test against the linear closed form's response (linear_response at the linear start, no FMU run),
     passed only where the statistic exceeds CLOSED_FORM_MARGIN times the threshold: the linear model's FMU fit
     differs from its closed-form least squares only in the channels' weights (on the paper's building it narrowed the
@@ -629,7 +630,7 @@ def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Proble
     point = Objective(linear_problem, opts).point(theta / linear_problem.scale, y)
     # the closed form's "fit": what effective_ratio reads of one (its objective, values and computed channels)
     closed = SimpleNamespace(cost=point.objective, values=theta, fitted=y, screening=None)
-    test = hysteresis_test(problem, result, linear_problem, closed)
+    test = hysteresis_test(problem, result, linear_problem, closed, candidates)
     if test is None or not test["statistic"] > CLOSED_FORM_MARGIN * test["threshold"]:
         return None
     return dict(test, against="linear closed form")
@@ -735,10 +736,13 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     hysteresis = None
     if won in ("hysteretic", "sharp") and best_key[0]:
         # the hysteresis must earn its parameters against the linear story: its closed form where the gap is wide,
-        # else its FMU fit (made for its null already where the records are weak; else from the closed form's values)
+        # else its FMU fit (made for its null already where the records are weak; else from the closed form's values);
+        # the best of two Bouc-Wen laws is tested at half the level (one more pass in 120 linear copies without:
+        # bench/hysteresis_level.py)
+        laws = sum(label in fitted for label in ("hysteretic", "sharp"))
         if "linear" not in fitted:
             hysteresis = closed_form_hysteresis_test(best_problem, best, posed("linear"), start.linear,
-                                                     options or Options())
+                                                     options or Options(), laws)
         if hysteresis is None:
             try:
                 linear, linear_problem = candidate("linear")
@@ -746,7 +750,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
                 linear = None
             if linear is not None and linear.status in CONVERGED_STATUSES and \
                     not [n for n in linear.collapsed if n.split("[")[0] in ("k", "c")]:
-                hysteresis = hysteresis_test(best_problem, best, linear_problem, linear)
+                hysteresis = hysteresis_test(best_problem, best, linear_problem, linear, laws)
                 if hysteresis is not None and not hysteresis["passed"] and not keep_hysteresis:
                     best, best_problem, won = linear, linear_problem, "linear"
         hysteresis = dict(hysteresis, kept=keep_hysteresis) if hysteresis else None

@@ -283,7 +283,8 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     hysteretic fit stands (best fit), and ends with beta on its floor, so the sharp law (n = 1) is tried from it. Its 3
     points more of the deck (48.4 % against 45.5 %) are what three more parameters buy on the deck's coloured residual
     (2 log LR 81 over 12.5 samples per independent one, those of the direction they add: 6.5, below chi-square_3's
-    11.3 at 1 %), so the linear fit wins: a weak event, which docs/real-records.md reads as linear too.
+    12.8 at 0.5 %, half the level for the better of two laws), so the linear fit wins: a weak event, which
+    docs/real-records.md reads as linear too.
     Noise in place of the data keeps its own null and is refused (tests/test_verdicts.py)."""
     import sys
     from pathlib import Path
@@ -295,10 +296,10 @@ def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fi
     assert set(tried) == {"linear", "hysteretic", "sharp"} and tried["hysteretic"]["status"] == "best_fit", tried
     test = result.start["hysteresis"]
     assert result.start["won"] == "linear" and not test["passed"], test
-    assert test["threshold"] == pytest.approx(chi2.isf(0.01, 3)) and test["dof"] == 3
+    assert test["threshold"] == pytest.approx(chi2.isf(0.01 / 2, 3)) and test["dof"] == 3  # two laws fitted
     assert test["statistic"] == pytest.approx(test["likelihood_ratio"] / test["overlap"])
     from hysid.cli import start_lines
-    assert any("within chance's 11.3" in line for line in start_lines(result.start)), start_lines(result.start)
+    assert any("within chance's 12.8" in line for line in start_lines(result.start)), start_lines(result.start)
     assert tried["hysteretic"]["explained"] > tried["linear"]["explained"] == result.model_error.explained
     null = result.screening.null
     assert null is not None and null["passed"] and null["threshold"] == pytest.approx(chi2.isf(1e-3, 2)), null
