@@ -76,6 +76,12 @@ class Backend:
         """The rows of one query, outside any transaction."""
         raise NotImplementedError
 
+    def end_stalled(self, seconds: float) -> int:
+        """End other sessions stalled mid-query for `seconds` by a client that stopped (the server waits on them, and
+        their row locks keep every other instance from the rows); how many. SQLite has none to end: one process owns
+        its store."""
+        return 0
+
     def next_id_sql(self, table: str) -> str:
         """SQL that makes the next id of `table` follow its largest (after rows were copied with their ids);
         SQLite's AUTOINCREMENT does so by itself."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -56,6 +57,7 @@ class PostgresBackend(Backend):
             raise ValueError(f"the idle-in-transaction bound must be > 0 s, not {idle}")
         self.url = url
         self._idle_ms = None if idle is None else max(1, round(idle * 1000))
+        self._next_reap = 0.0
         try:
             psycopg.connect(url, connect_timeout=int(timeout)).close()  # a clear error now, not in the pool's log
         except psycopg.Error as exc:
@@ -112,6 +114,31 @@ class PostgresBackend(Backend):
         except (psycopg.Error, PoolTimeout) as exc:
             self._lost(exc)
             raise StoreError(f"storage could not be read ({first_line(exc)})") from None
+
+    def end_stalled(self, seconds: float) -> int:
+        """The sessions of this database whose client stopped inside a pipeline for `seconds` (the server, between a
+        pipeline's statements and its sync, waits on the client: state active, ClientRead, which neither the idle
+        bound nor statement_timeout ends; an ingest batch holds its structures' rows there), ended at most once a
+        third of `seconds`: a stopped instance's locks outlast its lease no longer. Their clients' transactions fail
+        and are retried; nothing they stored is lost (nothing was committed)."""
+        now = time.monotonic()
+        if now < self._next_reap:
+            return 0
+        self._next_reap = now + seconds / 3
+        try:
+            with self._pool.connection() as conn:
+                rows = conn.execute(
+                    "SELECT pid, pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = current_database() "
+                    "AND pid <> pg_backend_pid() AND state = 'active' AND wait_event = 'ClientRead' AND "
+                    "state_change < clock_timestamp() - make_interval(secs => %s)", (float(seconds),)).fetchall()
+                conn.commit()
+        except (psycopg.Error, PoolTimeout) as exc:
+            self._lost(exc)
+            return 0
+        for pid, _ in rows:
+            log.warning("ended PostgreSQL session %d: its client stopped inside a pipeline for over %g s, holding its "
+                        "rows (a stopped instance)", pid, seconds)
+        return len(rows)
 
     def next_id_sql(self, table: str) -> str:
         return (f"SELECT setval(pg_get_serial_sequence('{table}', 'id'), COALESCE((SELECT MAX(id) FROM {table}), 0) "

@@ -340,6 +340,7 @@ class Store:
         their lease) the record is failed here with that reason, and the claim has no record."""
         now, skip = self.db.now, self.db.skip_locked
         free = FREE.format(now=now)
+        self.db.end_stalled(lease)  # a stopped instance's rows locked mid-pipeline would be skipped for ever
         # not durable: a claim lost in a crash of the database server may see its epoch issued again, and
         # the folded sequence still fences the second of two commits; a commit flushes the claim before it
         with self.db.transaction(durable=False) as tx:

@@ -126,9 +126,12 @@ def test_estimates_a_dead_instance_left_unpublished_are_published_by_the_next_cl
 
 
 @pytest.mark.postgres
-def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_than_its_lease(postgres_server):
+@pytest.mark.parametrize("where", ["between statements", "inside a pipeline"])
+def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_than_its_lease(postgres_server, where):
     """A stopped instance (SIGSTOP) keeps the row locks of the transaction it was in, and claims skip a
-    locked structure: the server ends a transaction idle for the lease, and another instance takes it."""
+    locked structure: the server ends a transaction idle for the lease, and another instance takes it. Stopped
+    inside a pipeline (before its sync, as an ingest batch may be), the server waits on the client instead, which
+    no timeout ends: the next claim ends that session (Backend.end_stalled)."""
     lease = 1.0
     # the URL's own session options stay beside the bound (a connection keyword would replace them)
     url = postgres_server.database() + "?options=-c%20statement_timeout%3D12345"
@@ -144,8 +147,13 @@ def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_
         def stopped_in_its_heartbeat() -> None:
             try:
                 with stopped.db.transaction(durable=False) as tx:
-                    tx.execute("UPDATE structures SET lease_expires = lease_expires WHERE name = ?", ("a",))
-                    resume.wait(30)  # stopped between two statements of the transaction
+                    if where == "inside a pipeline":
+                        with tx.cursor.connection.pipeline():
+                            tx.execute("UPDATE structures SET lease_expires = lease_expires WHERE name = ?", ("a",))
+                            resume.wait(30)  # stopped before the pipeline's sync
+                    else:
+                        tx.execute("UPDATE structures SET lease_expires = lease_expires WHERE name = ?", ("a",))
+                        resume.wait(30)  # stopped between two statements of the transaction
                     tx.execute("SELECT 1")
                 outcome.append("committed")
             except StoreError as exc:
@@ -155,7 +163,7 @@ def test_an_instance_stopped_inside_a_transaction_keeps_its_structure_no_longer_
         start, claim = time.monotonic(), None
         while claim is None and time.monotonic() - start < 15:
             time.sleep(0.1)
-            claim = other.claim("other", 30, 3)
+            claim = other.claim("other", lease, 3)
         taken = time.monotonic() - start
         resume.set()
         t.join(10)

@@ -601,9 +601,11 @@ def test_jeffrey_takes_the_determined_marginal_and_keeps_the_rest_conditional_on
 def test_a_record_its_posterior_cannot_hold_is_a_conflict_before_any_variability_is_learnt(painter_2016, monkeypatch):
     """Painter Street from the masses alone, 2016 then 2022 (the deck softened from 4.5 to 3.3 Hz): alone against
     2016's posterior the 2022 fit is held near 2016's k[1] and explains 30 % of its deck (measured with
-    _Case.data_conflict off: k[1] 845 against 2016's 798), its own fit from the initial prior 84 %; the data's
-    likelihood ratio of the two, in the deck's effective samples, is far past chi-square's at CONSISTENT_Z, so the
-    record is a conflict fitted afresh."""
+    _Case.data_conflict off, before the sharp law: k[1] 845 against 2016's 798), its own fit from the initial prior
+    84 %; the data's likelihood ratio of the two, in the deck's effective samples, is far past chi-square's at
+    CONSISTENT_Z, so the record is a conflict fitted afresh. Afresh, k[1] falls by over 30 % (2016's 844 to 532 per
+    kg: the initial stiffness of the n = 1 law that the data start draws from 2016's record; held, it would stay near
+    844)."""
     from hysid.sequential import _Case
     building, names, settings, events, pairs, before = painter_2016
     said = []
@@ -614,4 +616,4 @@ def test_a_record_its_posterior_cannot_hold_is_a_conflict_before_any_variability
                 [Observation(events[0], *pairs[0])] if before.posterior.block else [])
     k_after, share = up.posterior.mean[names.index("k[1]")], explained_by_record(up.result)[0]
     assert said == [True]  # the rule sent it afresh, nothing else did
-    assert up.folded and up.conflict and share > 0.8 and k_after < 0.6 * k_before, (up.conflict, share, k_after)
+    assert up.folded and up.conflict and share > 0.8 and k_after < 0.7 * k_before, (up.conflict, share, k_after)

@@ -81,6 +81,16 @@ def _settled(box: Client, s: str) -> dict | None:
     return counts if sum(counts.get(k, 0) for k in ("identified", "failed", "gap")) == RECORDS else None
 
 
+def _sessions(url: str) -> str:
+    """The database's sessions as the server sees them: state, what each waits on and who blocks it, its query."""
+    import psycopg
+    with psycopg.connect(url, autocommit=True, connect_timeout=5) as conn:
+        rows = conn.execute("SELECT pid, state, wait_event_type, wait_event, pg_blocking_pids(pid), "
+                            "now() - xact_start, left(query, 120) FROM pg_stat_activity WHERE datname = "
+                            "current_database() AND pid <> pg_backend_pid()").fetchall()
+    return " | ".join(str(r) for r in rows)
+
+
 def _request(box: Client, key: str, timeout: float = 60.0) -> dict:
     """A query answered by whichever instance the router picks, asked again while none answers."""
     end = time.monotonic() + timeout
@@ -137,7 +147,8 @@ def test_three_instances_survive_a_kill_a_pause_past_the_lease_and_a_database_re
             # past its lease, another instance takes the structure and folds the record meanwhile
             wait_for(lambda: _record_status(box, s_paused, r_paused) == "identified", timeout=90, every=0.3,
                      describe=lambda: f"{s_paused}/{r_paused} is {_record_status(box, s_paused, r_paused)}; "
-                                      + "; ".join(f"{i.instance}: {i.log()[-3000:]}" for i in instances[2:]))
+                                      + "; ".join(f"{i.instance}: {i.log()[-3000:]}" for i in instances[2:])
+                                      + "; sessions: " + _sessions(url))
             os.kill(paused.proc.pid, signal.SIGCONT)
             # it learns that its claim is gone, and commits nothing
             wait_for(lambda: any(m in paused.log() for m in ("lease of", "no longer the structure's")),
