@@ -54,8 +54,8 @@ START_N = 2.0
 #: the exponent of the second Bouc-Wen candidate (the law's bound, DATA_PRIOR's sharp end), tried from the first
 #: fit at its yield displacement and shape where that fit ran into the beta floor
 SHARP_N = 1.0
-#: the second candidate's lower bound of beta, as a share of its start's beta (None: data_bounds')
-SHARP_BETA_FLOOR: float | None = 0.0
+#: the second candidate's lower bound of beta, as a share of its start's beta (BETA_FLOOR's for the first)
+SHARP_BETA_FLOOR = 0.0
 #: the iteration limit of the fits from the records' start (unless the caller gives one): a generic Bouc-Wen story
 #: (alpha 0.5, the yield at a third of the peak drift) is further from its fit than a user's design values are
 #: (Ferndale 2022 at Painter Street: 56 iterations to a fit explaining 55 %, where the limit of 50 left the linear
@@ -562,15 +562,16 @@ def fitted_parameters(building: Building) -> list[str]:
     return [n for n in default_parameters(building) if not n.startswith("n[")]
 
 
-def data_bounds(building: Building, bounds: dict | None = None) -> dict[str, tuple[float, float]]:
+def data_bounds(building: Building, bounds: dict | None = None, beta_floor: float = BETA_FLOOR
+                ) -> dict[str, tuple[float, float]]:
     """The bounds of a fit from the data start: the user's, of the parameters it identifies, and beta at least
-    BETA_FLOOR of its start where the user gives none (beta = 0 leaves the Bouc-Wen law no margin against an
+    `beta_floor` of its start where the user gives none (beta = 0 leaves the Bouc-Wen law no margin against an
     overshoot past its saturation: the unloading branch runs away, and the FMU's step control stalled there on two
-    Painter Street events)."""
+    Painter Street events; the sharp candidate's floor is SHARP_BETA_FLOOR)."""
     names = fitted_parameters(building)
     given = {n: b for n, b in (bounds or {}).items() if n in names}
     for i in building.nonlinear_stories():
-        given.setdefault(f"beta[{i + 1}]", (BETA_FLOOR * float(building.beta[i]), math.inf))
+        given.setdefault(f"beta[{i + 1}]", (beta_floor * float(building.beta[i]), math.inf))
     return given
 
 
@@ -642,9 +643,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     """Identify a building given by its masses alone: the start from the records (data_start), the prior that such a
     start allows (data_prior, unless `prior` is given: then centred on the start, as a user's design values would
     be), the hysteretic fit where the frequency moves (and, where it ran into its beta floor, a sharper law from its
-    yield: SHARP_N, beta down to SHARP_BETA_FLOOR, kept where it explains more), the linear fit where it does not or
-    where the hysteretic one fails to explain more; the result (whose `start` says which won and what was tried) and
-    the winner's problem.
+    yield: SHARP_N, beta down to SHARP_BETA_FLOOR of its start, kept where it explains more), the linear fit where it
+    does not or where the hysteretic one fails to explain more; the result (whose `start` says which won and what was
+    tried) and the winner's problem.
     The fits' iteration limit is `iterations`, else the options' where they set another than the default, else
     DATA_ITERATIONS. A hysteretic fit that stands must earn its parameters against the linear fit (hysteresis_test,
     reported in the result's `start`), unless `keep_hysteresis`: a monitor's model, drawn from its first record and
@@ -668,11 +669,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         building = starts[label]
         names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
-        limits = data_bounds(building, bounds)
-        if label == "sharp" and SHARP_BETA_FLOOR is not None:
-            for i in building.nonlinear_stories():
-                if f"beta[{i + 1}]" not in (bounds or {}):
-                    limits[f"beta[{i + 1}]"] = (SHARP_BETA_FLOOR * float(building.beta[i]), math.inf)
+        limits = data_bounds(building, bounds, SHARP_BETA_FLOOR if label == "sharp" else BETA_FLOOR)
         return Problem.create(building, list(records), list(measured), names, limits, noise, prior=chosen)
 
     def candidate(label: str) -> tuple:

@@ -51,8 +51,8 @@ class PostgresBackend(Backend):
         """`idle`: seconds a transaction may wait between its statements before the server ends it (None: no bound).
         A stopped (SIGSTOP) or hung instance keeps the row locks of a transaction it was in, and the others' claims
         skip a locked structure: without this bound, past its lease as long as it stays stopped. The server arms
-        the bound only where it waits for the client's next query: a stop inside a pipeline's statements (an
-        ingest batch's writes, before its sync) is not covered."""
+        the bound only where it waits for the client's next query; a stop inside a pipeline's statements (an
+        ingest batch, before its sync) is ended by end_stalled instead."""
         if idle is not None and not idle > 0:
             raise ValueError(f"the idle-in-transaction bound must be > 0 s, not {idle}")
         self.url = url
