@@ -45,6 +45,7 @@ def sensitivity_name(output: str, column: int) -> str:
     return f"d{array}dp[{index},{column}]"
 
 
+@cache  # read on every sensitivity run's bookkeeping: config.h is the installed FMU's and does not change
 def config_number(name: str) -> float:
     """The number #defined as `name` in config.h (DEFAULT_HMAX, NOMINAL_X, ...)."""
     match = re.search(rf"^#define\s+{name}\s+([0-9.eE+-]+)", config_h().read_text(), flags=re.M)

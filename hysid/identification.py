@@ -10,9 +10,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
-from threadpoolctl import threadpool_limits
 
 from hysid import screening
+from hysid.blas import single_threaded_blas
 from hysid.faults import comparison_faults
 from hysid.laplace import Laplace, laplace, sandwich
 from hysid.loop import Fit, Solution, Target
@@ -300,7 +300,7 @@ def _fit(problem: Problem, opts: Options, model: ResponseModel | None, start: np
     try:
         # the matrices are small (samples x parameters): threaded BLAS gains nothing here, and its
         # idle threads spin on the cores the FMU threads need
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_threaded_blas():
             x0 = problem.initial_values() if start is None else np.asarray(start, float)
             fit = Fit.for_problem(problem, opts, model)
             found = _search(fit, np.clip(x0 / problem.scale, fit.lo, fit.hi))

@@ -80,8 +80,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 from scipy.linalg import solve_triangular
-from threadpoolctl import threadpool_limits
 
+from hysid.blas import single_threaded_blas
 from hysid.leastsq import least_squares
 
 #: stable between consecutive orders: relative frequency change below this
@@ -735,7 +735,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     tolerance = _check_tolerance(tolerance)
     # the matrices are small (a few hundred columns): threaded BLAS gains nothing on them, and on a loaded
     # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with single_threaded_blas():
         setup = _setup(ag, outputs, dt, fmax)
         modes, stable, orders, s = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,
                                              max_modes, max_damping, BLOCK_ROWS, 1.0, tolerance)
@@ -771,7 +771,7 @@ def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     first mode; default step half a window); windows without a stable mode are left out."""
     max_modes = _check_options(max_modes, max_damping)
     tolerance = _check_tolerance(tolerance)
-    with threadpool_limits(limits=1, user_api="blas"):   # as in identify_modes
+    with single_threaded_blas():   # as in identify_modes
         setup = _setup(ag, outputs, dt, fmax)
         # the whole record's first mode: the default window's length and the mode the windows follow
         modes, _, _, _ = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,

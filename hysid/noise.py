@@ -105,11 +105,18 @@ def ar_spectrum(phi: np.ndarray, sigma: float, f: np.ndarray, dt: float) -> np.n
     return 2.0 * sigma ** 2 * dt / np.abs(h) ** 2
 
 
+#: autocorrelations up to this many lags are summed directly, more through the FFT
+DIRECT_LAGS = 4
+
+
 def autocorrelation(e: np.ndarray, lags: int) -> np.ndarray:
     """Sample autocorrelation of e at lags 0..lags (biased estimator, as in the Ljung-Box test)."""
     e = e - e.mean()
     n = e.size
-    acov = np.fft.irfft(np.abs(np.fft.rfft(e, 2 * n)) ** 2, 2 * n)[:lags + 1]
+    if lags <= DIRECT_LAGS:  # a few dot products cost less than two FFTs of 2n (the tests' lag one, per channel)
+        acov = np.array([float(e[k:] @ e[:max(n - k, 0)]) for k in range(lags + 1)])  # (0 past the end)
+    else:
+        acov = np.fft.irfft(np.abs(np.fft.rfft(e, 2 * n)) ** 2, 2 * n)[:lags + 1]
     if not acov[0] > 0:
         return np.concatenate([[1.0], np.zeros(lags)])
     return acov / acov[0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import sys
 from dataclasses import asdict
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -39,21 +39,24 @@ def fmu_version() -> str:
     return h.hexdigest()[:16]
 
 
+@cache
+def package_version(name: str) -> str | None:
+    """The installed version of a distribution (None where it is not installed): read once per process."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
 def provenance(problem: Problem, opts: Options) -> dict:
     """The result's provenance: data hash, versions (hysid, the FMU's sources, fmpy, numpy, Python), the settings,
     the prior, the start and the bounds."""
-    from importlib.metadata import PackageNotFoundError, version
-
     from hysid import __version__
 
-    def pkg(name: str) -> str | None:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(opts).items()}
     return {"data_sha256": data_hash(problem), "hysid": __version__, "fmu_sources_sha256": fmu_version(),
-            "fmpy": pkg("fmpy"), "numpy": np.__version__, "python": sys.version.split()[0],
+            "fmpy": package_version("fmpy"), "numpy": np.__version__, "python": sys.version.split()[0],
             "options": settings, "prior": None if problem.prior is None else problem.prior.to_dict(),
             "start": {n: float(v) for n, v in zip(problem.identify, problem.initial_values())},
             "bounds": {n: [float(v) if np.isfinite(v) else None for v in b] for n, b in problem.bounds.items()},

@@ -154,8 +154,8 @@ def envelope_test(residual: dict[str, np.ndarray], measured: dict[str, np.ndarra
         size = n // windows
         if size < 2:
             continue
-        s = np.array([np.mean(e[i * size:(i + 1) * size] ** 2) for i in range(windows)])
-        q = np.array([np.mean(m[i * size:(i + 1) * size] ** 2) for i in range(windows)])
+        s = np.mean(e[:windows * size].reshape(windows, size) ** 2, axis=1)
+        q = np.mean(m[:windows * size].reshape(windows, size) ** 2, axis=1)
         r, p = correlation_test(np.log(s + 1e-300), np.log(q + 1e-300))
         zs.append(_norm_isf(max(p / 2, 1e-300)) * (1.0 if r > 0 else -1.0))
         if r > best_r:

@@ -1,0 +1,22 @@
+"""BLAS held to one thread around hysid's small matrices (samples x parameters, a few hundred columns at most):
+threaded BLAS gains nothing on them, and its idle threads spin on the cores the FMU threads need."""
+
+from __future__ import annotations
+
+from contextlib import AbstractContextManager
+from functools import cache
+
+from threadpoolctl import ThreadpoolController
+
+
+@cache
+def _controller() -> ThreadpoolController:
+    # one scan of the loaded libraries per process: threadpool_limits scans them on every call (3 ms, once per
+    # fit: 2 % of a monitored record's CPU). scipy's own OpenBLAS is loaded first, so that the scan finds it
+    import scipy.linalg  # noqa: F401
+    return ThreadpoolController()
+
+
+def single_threaded_blas() -> AbstractContextManager:
+    """A context in which every BLAS that numpy and scipy load runs on one thread."""
+    return _controller().limit(limits=1, user_api="blas")
