@@ -7,9 +7,11 @@ monitored with the paper's linear model of them (14 parameters, hysid.sequential
 5 % white noise; Kanai-Tajimi records of 4 s whose peak ground acceleration is drawn log-uniform in 0.05-0.5 g.
 For each seed, three sequences of `--records` records: no change (false alarms), k[3] losing `--loss` from record
 11 on (the record of its first alarm), and the same loss arriving with the sequence's strongest record. Each
-sequence is monitored three ways: today's monitor (no covariates), the default (covariates in the prediction where
-the records' residuals show model error or white records disagree beyond their noise), and the default with the
-amplitude guard (MonitorSettings.amplitude_guard: white records' shifts read against what their amplitude may say).
+sequence is monitored three ways: without covariates (`covariates=False`), with covariates but without the amplitude
+guard (covariates in the prediction where the records' residuals show model error or white records disagree beyond
+their noise; white records tested by the stacked fits' Kalman shifts: the default before the guard), and the default
+(MonitorSettings.amplitude_guard: each white record's own estimates against the regression of the records before it
+on their amplitude).
 
 Per variant: false alarms per record, the losses alerted by record 14, the coverage of the 95 % predictive interval
 of each record's own estimate of the watched stiffnesses (records 8 on, before any loss) with its Wilson interval,
@@ -45,8 +47,8 @@ WATCHED = [f"k[{i}]" for i in range(1, 6)]
 CHANGED = "k[3]"
 SCENARIOS = ("none", "loss", "loss-strongest")
 #: name -> MonitorSettings' covariates and amplitude_guard
-VARIANTS = {"today's monitor": (False, False), "covariates (default)": (True, False),
-            "covariates and amplitude guard": (True, True)}
+VARIANTS = {"without covariates": (False, False), "covariates, no amplitude guard": (True, False),
+            "the default (covariates and amplitude guard)": (True, True)}
 
 
 def truth(softening: float) -> Building:

@@ -41,7 +41,7 @@ from hysid.sensitivity import ResponseModel
 from hysid.simulator import Simulator
 
 if TYPE_CHECKING:
-    from hysid.covariates import Regression
+    from hysid.covariates import Prediction, Regression
     from hysid.profile import Memory
 
 
@@ -93,6 +93,9 @@ SPD_FLOOR = 1e-10
 #: record to its noise but no one parameter set fits them all (a stiffness that moves with the shaking)
 HETEROGENEITY_P = 1e-4
 HETEROGENEITY_RECORDS = 6
+#: the amplitude guard tests a parameter once the regression of its records on their amplitude leaves this many degrees
+#: of freedom (a t of fewer has no finite variance: a prediction from two records of four parameters' worth)
+PREDICTION_DOF = 1.0
 #: the covariates computed from every record's input (hysid.covariates.input_covariates): a data box may not send them
 INPUT_COVARIATES = ("log_pga", "log_sa")
 #: the prior std of a parameter's slope on an input-side covariate (the log of an amplitude): this share of the
@@ -138,9 +141,9 @@ class MonitorSettings:
     levels) as in Problem.create; `monitor`: the parameter kinds whose losses are watched; `variability`:
     estimate the record-to-record variability where the model does not describe the data; `covariates`: regress
     the records' own estimates on their covariates where the evidence asks for it (theta_j = mu + B x_j + eta_j);
-    `amplitude_guard`: while every record is white, read each record's shift against what its covariates may say
-    (covariate_effect: a record of another amplitude is not taken for a change while the dependence on amplitude is
-    not known; it costs the change test power on data the model describes: docs/method.md);
+    `amplitude_guard`: test each white record's own estimates against the regression of the records before it on
+    their amplitude (amplitude_predictions: a strong record's softer stiffness is not taken for a loss while the
+    records do not know the slope; off: the stacked fits' Kalman shifts against mu, as before: docs/method.md);
     `options`: the rest of the identification's options (its noise_model and input are these settings').
     """
 
@@ -155,7 +158,7 @@ class MonitorSettings:
     monitor: tuple[str, ...] = ("k",)
     variability: bool = True
     covariates: bool = True
-    amplitude_guard: bool = False
+    amplitude_guard: bool = True
     options: Options = field(default_factory=Options)
 
     def __post_init__(self) -> None:
@@ -801,9 +804,8 @@ def covariate_regression(rows: Sequence[EvidenceRow], x: Mapping[str, float], sc
 @dataclass(frozen=True)
 class CovariateEffect:
     """What a record's covariates say of a parameter beside mu's posterior: the shift (the selected covariates' slopes
-    times the record's distance from the records' centre), its variance (the selected slopes' covariance, and each
-    covariate not selected with its slope's spread under its prior and the records: not shown to matter, nor shown
-    not to), and the regression selected (None: none)."""
+    times the record's distance from the records' centre), its variance (the selected slopes' covariance), and the
+    regression selected (None: none)."""
 
     shift: float = 0.0
     variance: float = 0.0
@@ -811,46 +813,21 @@ class CovariateEffect:
 
 
 def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], x: Mapping[str, float],
-                     scale: float, hedge: bool = True) -> CovariateEffect:
+                     scale: float) -> CovariateEffect:
     """The effect of the record's covariates `x` on a parameter of size `scale`, against its records so far (`every`,
-    whose covariates' mean is the centre mu's posterior stands at) and learnt from its in-control ones (`rows`);
-    without `hedge`, the selected regression's alone (the covariates not selected add nothing)."""
-    from hysid.covariates import fit
+    whose covariates' mean is the centre mu's posterior stands at), by the regression selected from its in-control
+    ones (`rows`; covariate_regression); none where none is selected."""
     names = [c for c in x if every and all(c in r.covariates for r in every)]
     if not names:
         return CovariateEffect()
+    reg = covariate_regression(rows, {c: x[c] for c in names}, scale)
+    if reg is None:
+        return CovariateEffect()
     # mu's posterior weighs the records by their precision: so does the centre the record's distance is taken from
     weights = 1.0 / np.array([r.variance for r in every])
-    dx = {c: float(x[c]) - float(np.average([r.covariates[c] for r in every], weights=weights)) for c in names}
-    reg = covariate_regression(rows, {c: x[c] for c in names}, scale)
-    shift = variance = 0.0
-    if reg is not None:
-        g = np.array([dx[c] for c in reg.names])
-        shift = float(reg.coefficients[1:] @ g)
-        variance = float(g @ reg.covariance[1:, 1:] @ g)
-    if not hedge:
-        return CovariateEffect(shift, variance, reg)
-    # the covariates not selected, together: their slopes' covariance under their priors and the in-control records
-    # (log PGA and log Sa measure nearly one amplitude: their slopes' joint posterior does not count it twice)
-    prior = {c: slope_prior(c, every, scale) for c in names if reg is None or c not in reg.names}
-    prior = {c: p for c, p in prior.items() if p is not None}
-    rest = list(prior)
-    column = {c: np.array([r.covariates[c] for r in rows]) for c in rest}
-    learnt = [c for c in rest if rows and np.ptp(column[c]) > 0]
-    unknown = [c for c in rest if c not in learnt and dx[c] != 0.0]
-    if learnt and len(rows) >= len(learnt) + 2:
-        g = np.array([dx[c] for c in learnt])
-        try:
-            slopes = fit(*_values(rows), np.column_stack([column[c] for c in learnt]),
-                         np.array([prior[c] for c in learnt]), learnt).covariance[1:, 1:]
-            variance += float(g @ slopes @ g)
-        except ValueError:
-            unknown += learnt
-    else:
-        unknown += learnt
-    if unknown:  # before the records can say: the prior of the one amplitude that moves most
-        variance += max((prior[c] * dx[c]) ** 2 for c in unknown)
-    return CovariateEffect(shift, variance, reg)
+    g = np.array([float(x[c]) - float(np.average([r.covariates[c] for r in every], weights=weights))
+                  for c in reg.names])
+    return CovariateEffect(float(reg.coefficients[1:] @ g), float(g @ reg.covariance[1:, 1:] @ g), reg)
 
 
 def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
@@ -1423,12 +1400,17 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # model error, or white records that disagree beyond their noise: each record's own estimates are tested
         # against their prediction (what the covariates and the record-to-record variability do not explain)
         across = work.heterogeneous is not None
-        white_record = result.status == Status.CONVERGED and not across
-        # the guard acts while every record so far was white (the white regime's Kalman shifts)
-        guard = settings.covariates and settings.amplitude_guard and case.white
-        # a white record without the guard is tested as without covariates: its prediction is published so
-        predictions, regressions, effects = _predictions(case, own, with_covariates=settings.covariates and
-                                                         (guard or not white_record), hedge=guard)
+        # the amplitude guard: a white record's own estimates, as the fit's shift of mu's posterior implies them (the
+        # Kalman innovation's own reading), against the regression of the records before it on their amplitude
+        guarded = settings.covariates and settings.amplitude_guard and result.status == Status.CONVERGED
+        white_record = result.status == Status.CONVERGED and not across and not guarded
+        if guarded:
+            if not attempt.conflict:  # (a conflict's own estimate is its fit afresh, which is no update of mu's)
+                own = record_evidence_by_name(names, (against.mean, against.cov), result)
+            predictions, regressions = amplitude_predictions(case, own)
+        else:
+            # a white record is tested as without covariates: its prediction is published so
+            predictions, regressions = _predictions(case, own, with_covariates=settings.covariates and not white_record)
         if not white_record:
             shifts = {n: p["innovation"] for n, p in predictions.items()}
         work.regressions = regressions
@@ -1449,11 +1431,9 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
             mean, cov = jeffrey(against.mean, against.cov, mean, cov, [names.index(n) for n in attempt.informs],
                                 (lower, upper))
         if white_record:
-            # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior), with the guard
-            # against what the record's covariates say of them: what fold tests, published as the innovation
+            # the fit's own shifts of mu's posterior (a conflict's: its difference from the posterior): what fold
+            # tests, published as the innovation
             shifts = fit_shifts(against, mean, cov, names, work.variability_vector(), attempt.conflict)
-            if guard:
-                shifts = _white_shifts(case, mean, cov, shifts, effects, attempt.conflict)
             for n, u in shifts.items():
                 if n in predictions:
                     predictions[n]["innovation"] = u
@@ -1512,31 +1492,27 @@ def _why_not(result: IdentificationResult, fitted: Sequence[str]) -> str:
             f"record than no response at all), whatever its status ({result.status.name.lower()})")
 
 
-def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True,
-                 hedge: bool = False) -> tuple[dict[str, dict], dict[str, dict], dict[str, CovariateEffect]]:
-    """Each parameter's prediction of the record's own estimate before it, the regressions they rest on, and the
-    covariates' effects (covariate_effect) that moved them.
+def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covariates: bool = True
+                 ) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Each parameter's prediction of the record's own estimate before it, and the regressions they rest on.
 
-    mu's posterior before the record shifted by the record's covariates (covariate_effect: the selected regression's;
-    with the amplitude guard also the spread of the slopes not selected), with the variance of that shift, the
-    record-to-record variability that the covariates do not explain (the regression's tau^2 where one was selected,
-    else T) and the record's own variance; where a regression was selected, a t with its Knapp-Hartung dof (the
-    innovation its normal score), else a normal. Without `with_covariates`, as without
-    covariates; with `hedge` (the amplitude guard) the slopes not selected add their spread. Parameters whose prior
-    is infinite have none."""
+    mu's posterior before the record shifted by the record's covariates (covariate_effect: the selected regression's),
+    with the variance of that shift, the record-to-record variability that the covariates do not explain (the
+    regression's tau^2 where one was selected, else T) and the record's own variance; where a regression was selected,
+    a t with its Knapp-Hartung dof (the innovation its normal score), else a normal. Without `with_covariates`, as
+    without covariates. Parameters whose prior is infinite have none."""
     from hysid.covariates import Prediction
     work, against, names, x = case.work, case.against, case.names, case.covariates
-    # the evidence the regression learns from: that of the variability, or with the guard (white records) the
-    # in-control records of every kind
-    used = in_control(work.evidence, work.cusum, every=work.heterogeneous is not None or hedge)
-    out, regressions, effects = {}, {}, {}
+    # the evidence the regression learns from: that of the variability
+    used = in_control(work.evidence, work.cusum, every=work.heterogeneous is not None)
+    out, regressions = {}, {}
     for n, (value, var) in own.items():
         j = names.index(n)
         if not math.isfinite(against.cov[j, j]):
             continue
         mean = float(against.mean[j])
-        effect = effects[n] = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean), hedge=hedge) \
-            if with_covariates else CovariateEffect()
+        effect = covariate_effect(work.evidence.get(n, []), used.get(n, []), x, abs(mean)) if with_covariates \
+            else CovariateEffect()
         reg = effect.regression
         spread = reg.tau2 if reg is not None else work.variability.get(n, 0.0)
         std = math.sqrt(against.cov[j, j] + effect.variance + spread + var)
@@ -1549,33 +1525,61 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covar
                   "own": float(value), "own_std": math.sqrt(var)}
         if reg is not None:
             regressions[n] = reg.to_dict()
-    return out, regressions, effects
+    return out, regressions
 
 
-def _white_shifts(case: _Case, mean: np.ndarray, cov: np.ndarray, shifts: Mapping[str, float],
-                  effects: Mapping[str, CovariateEffect], conflict: bool = False) -> dict[str, float]:
-    """The white regime's innovations with the record's covariates taken in: the fit's shift of each watched parameter
-    against its prior (`shifts`, fit_shifts), u = delta / sqrt(P0 - P1), read as the record's own estimate's distance
-    from mu, y - m0 = delta P0 / (P0 - P1) with variance P0^2 / (P0 - P1), from which the covariates' shift is taken
-    and to whose variance theirs is added (`effects`, as _predictions made them): a record of another amplitude than
-    the records before is not taken for a change while the dependence on amplitude is not known. A `conflict` (a
-    record fitted afresh) is read by its difference from the posterior, likewise."""
-    work, against, names = case.work, case.against, case.names
-    out = dict(shifts)
-    for n in out:
-        effect = effects.get(n)
-        if n.split("[")[0] not in case.settings.monitor or effect is None or (effect.shift == 0.0 and
-                                                                               effect.variance == 0.0):
+def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRow], x: Mapping[str, float],
+                         variance: float, mu: float, mu_variance: float) -> tuple[Prediction, Regression | None]:
+    """The amplitude guard's prediction of one parameter's own estimate (of `variance`) at a record of covariates `x`,
+    and the regression it rests on: the random-effects regression (hysid.covariates.fit) of the parameter's in-control
+    records `rows` on their input-side covariates (log PGA, log Sa: the amplitude), each slope with its prior N(0,
+    SLOPE_PRIOR_LOG x the parameter) whatever the evidence says, so that a structure without the dependence learns a
+    slope near zero; a t of Knapp-Hartung's dof. Where the records cannot carry that regression yet (it would leave
+    less than PREDICTION_DOF), mu's posterior (`mu`, `mu_variance`) with the slope prior's spread at the record's
+    distance from the parameter's records (`every`, weighted by their precision as mu's posterior weighs them; the
+    covariate that moves most), a normal (dof inf): the Kalman innovation's own reading, widened by what the
+    amplitude may do."""
+    from hysid.covariates import Prediction, fit
+    names = [c for c in INPUT_COVARIATES if c in x and every and all(c in r.covariates for r in every)]
+    if rows and names:
+        values, variances = _values(rows)
+        scale = abs(float(np.average(values, weights=1 / variances)))
+        try:
+            reg = fit(values, variances, np.array([[r.covariates[c] for c in names] for r in rows]),
+                      np.array([slope_prior(c, rows, scale) for c in names]), names)
+        except ValueError:  # records the regression cannot use (one swamping the others): the prior's reading
+            reg = None
+        if reg is not None and reg.dof >= PREDICTION_DOF:
+            return reg.predict({c: x[c] for c in names}, variance), reg
+    spread = 0.0
+    if names:
+        weights = 1.0 / np.array([r.variance for r in every])
+        spread = max((SLOPE_PRIOR_LOG * abs(mu) * (float(x[c]) - float(np.average(
+            [r.covariates[c] for r in every], weights=weights)))) ** 2 for c in names)
+    return Prediction(mu, math.sqrt(mu_variance + spread), math.sqrt(mu_variance + spread + variance), math.inf), None
+
+
+def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -> tuple[dict[str, dict], dict]:
+    """The amplitude guard's prediction of a white record's own estimate of each watched parameter (amplitude_prediction
+    from its in-control records before it: since its last alarm and before an open CUSUM run, the latest included),
+    with its innovation (the prediction's normal score), and the regressions they rest on."""
+    work, against, x = case.work, case.against, case.covariates
+    used = in_control(work.evidence, work.cusum, lag=0, every=True)
+    out, regressions = {}, {}
+    for n, (value, var) in own.items():
+        j = case.names.index(n)
+        if n.split("[")[0] not in case.settings.monitor or not math.isfinite(against.cov[j, j]):
             continue
-        j = names.index(n)
-        if conflict:  # two estimates from separate information: their difference's variance is the sum of theirs
-            var = float(against.cov[j, j] + cov[j, j]) + work.variability.get(n, 0.0)
-            out[n] = (float(mean[j] - against.mean[j]) - effect.shift) / math.sqrt(var + effect.variance)
-            continue
-        p0, gain = float(against.cov[j, j]), float(against.cov[j, j] - cov[j, j])
-        distance = float(mean[j] - against.mean[j]) * p0 / gain
-        out[n] = (distance - effect.shift) / math.sqrt(p0 ** 2 / gain + effect.variance)
-    return out
+        every = [EvidenceRow.of(r) for r in work.evidence.get(n, [])]
+        p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]), float(against.cov[j, j]))
+        out[n] = {"value": p.mean, "std": p.predictive_std, "dof": p.dof if reg is not None else None,
+                  "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
+                  "slopes": reg.slopes if reg is not None else {}, "records": len(used.get(n, [])),
+                  "innovation": p.normal_score(value) if reg is not None else (value - p.mean) / p.predictive_std,
+                  "own": float(value), "own_std": math.sqrt(var)}
+        if reg is not None:
+            regressions[n] = reg.to_dict()
+    return out, regressions
 
 
 def _kept_profiles(remembered: Mapping[str, dict], found: Mapping[str, dict], fitted: list[str]) -> dict[str, dict]:

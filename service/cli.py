@@ -424,9 +424,9 @@ def add_commands(sub) -> None:
     cf.add_argument("--input", choices=["cubic", "linear"], help="ag between samples (default cubic)")
     cf.add_argument("--noise-model", dest="noise_model", choices=["white", "ar"],
                     help="noise of channels whose level is not given (default ar)")
-    cf.add_argument("--amplitude-guard", dest="amplitude_guard", action="store_true", default=None,
-                    help="while every record is white, read a record's shift against what its amplitude may say "
-                         "(docs/method.md)")
+    cf.add_argument("--amplitude-guard", dest="amplitude_guard", action=argparse.BooleanOptionalAction, default=None,
+                    help="test a white record's own estimates against the regression of the records before it on "
+                         "their amplitude (default on; --no-amplitude-guard: the stacked fits' shifts, docs/method.md)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))
 

@@ -52,7 +52,7 @@ class Config:
     block: int = BLOCK
     input: str = "cubic"
     noise_model: str = DEFAULT_NOISE_MODEL
-    amplitude_guard: bool = False
+    amplitude_guard: bool = True
 
     @property
     def from_records(self) -> bool:
@@ -119,7 +119,7 @@ def parse_config(data, limits: Limits) -> Config:
                  data.get("lambda", "lcurve"), None if masses else data.get("prior", DEFAULT_PRIOR),
                  float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
                  int(data.get("block", BLOCK)), data.get("input", "cubic"),
-                 data.get("noise_model", DEFAULT_NOISE_MODEL), bool(data.get("amplitude_guard", False)))
+                 data.get("noise_model", DEFAULT_NOISE_MODEL), bool(data.get("amplitude_guard", True)))
     dummy = GroundMotion(np.zeros(3), 0.01)
     try:
         for name in cfg.measured:

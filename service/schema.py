@@ -96,8 +96,9 @@ JSON_SCHEMA = {
                                         "anyOf": [{"type": "number", "exclusiveMinimum": 0},
                                                   {"type": "string", "minLength": 1, "maxLength": 64}]}}]},
                 "amplitude_guard": {"type": "boolean",
-                                    "description": "while every record is white, read a record's shift against "
-                                                   "what its amplitude may say (default false: docs/method.md)"},
+                                    "description": "test a white record's own estimates against the regression "
+                                                   "of the records before it on their amplitude (default true: "
+                                                   "docs/method.md)"},
                 "forgetting": {"type": "number", "minimum": 0, "maximum": 1,
                                "description": "relative std of a random walk per record of every parameter, so "
                                               "that real change can be followed (default 0.001)"},

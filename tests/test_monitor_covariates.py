@@ -12,13 +12,12 @@ import pytest
 
 from hysid import Building, GroundMotion
 from hysid.sequential import (
-    SLOPE_PRIOR,
     SLOPE_PRIOR_LOG,
-    CovariateEffect,
     CusumState,
     EvidenceRow,
     Observation,
     Posterior,
+    amplitude_prediction,
     covariate_effect,
     covariate_regression,
     in_control,
@@ -89,43 +88,62 @@ def test_a_record_carries_its_input_covariates_and_its_box_s():
     assert x["temperature"] == 4.0
 
 
-def test_the_covariate_effect_is_the_slopes_posterior_at_the_record_s_distance_from_the_records():
-    """Not selected, a covariate still carries its slope's spread: before three records its prior's (SLOPE_PRIOR_LOG
-    of the parameter per unit of log amplitude) at the record's distance from the records' mean; then the ridge
-    posterior's, q (X^T W X + diag(0, 1/s0^2))^-1 with Knapp-Hartung's q, computed here from its definition; nothing
-    for a covariate that neither the records nor the record move."""
+def test_the_amplitude_guard_predicts_by_the_ridge_regression_on_the_amplitude_computed_from_its_definition():
+    """A record's prediction from 12 records: the line of the weighted least squares with the slope's prior N(0,
+    (SLOPE_PRIOR_LOG x 240 kN/m)^2) as a ridge, its variance Knapp-Hartung's q (X^T W X + R)^-1 at the record plus tau^2
+    and the record's own; the t of dof k - tr((X^T W X + R)^-1 X^T W X); log PGA alone carried by these rows."""
     rng = np.random.default_rng(8)
-    evidence = rows(rng, 0.0, k=12)
-    x = {"log_pga": 1.5, "temperature": 10.0}
-    scale = 240e3
-    early = covariate_effect(evidence[:2], evidence[:2], x, scale)
-    dx = 1.5 - np.mean([r.covariates["log_pga"] for r in evidence[:2]])
-    temps = [r.covariates["temperature"] for r in evidence[:2]]
-    dt = 10.0 - np.mean(temps)
-    assert early.regression is None and early.shift == 0.0
-    # the one that moves most: log PGA at its prior, or the temperature at SLOPE_PRIOR per std of the records'
-    assert early.variance == pytest.approx(max((SLOPE_PRIOR_LOG * scale * dx) ** 2,
-                                               (SLOPE_PRIOR * scale / np.std(temps) * dt) ** 2))
-    only_pga = [EvidenceRow(r.record, r.value, r.variance, r.white, r.free, {"log_pga": r.covariates["log_pga"]})
-                for r in evidence]
-    effect = covariate_effect(only_pga, only_pga, {"log_pga": 1.5}, scale)
-    assert effect.regression is None
-    xs = np.array([r.covariates["log_pga"] for r in only_pga])
-    y, v = np.array([r.value for r in only_pga]), np.array([r.variance for r in only_pga])
-    from hysid.covariates import fit
-    tau2 = fit(y, v, xs[:, None], SLOPE_PRIOR_LOG * scale, ["log_pga"]).tau2
-    w = 1 / (v + tau2)
+    evidence = [replace(r, covariates={"log_pga": r.covariates["log_pga"]}) for r in rows(rng, -12e3, k=12)]
+    x, var = {"log_pga": 1.5}, 400.0 ** 2
+    p, reg = amplitude_prediction(evidence, evidence, x, var, 240e3, 100.0 ** 2)
+    assert reg is not None and reg.names == ("log_pga",)
+    xs = np.array([r.covariates["log_pga"] for r in evidence])
+    y, v = np.array([r.value for r in evidence]), np.array([r.variance for r in evidence])
+    w = 1 / (v + reg.tau2)
     X = np.column_stack([np.ones_like(xs), xs - xs.mean()])
-    ridge = np.diag([0.0, 1 / (SLOPE_PRIOR_LOG * scale) ** 2])
-    A = X.T @ (w[:, None] * X) + ridge
+    scale = abs(float(np.average(y, weights=1 / v)))
+    A = X.T @ (w[:, None] * X) + np.diag([0.0, 1 / (SLOPE_PRIOR_LOG * scale) ** 2])
     b = np.linalg.solve(A, X.T @ (w * y))
-    r = y - X @ b
     dof = len(y) - np.trace(np.linalg.solve(A, X.T @ (w[:, None] * X)))
-    q = max(1.0, float(np.sum(w * r ** 2) / dof))
-    expected = q * np.linalg.inv(A)[1, 1] * (1.5 - xs.mean()) ** 2
-    assert effect.variance == pytest.approx(expected, rel=0.05), (effect.variance, expected)
-    still = [EvidenceRow(r.record, r.value, r.variance, r.white, r.free, {"log_pga": 1.0}) for r in evidence]
-    assert covariate_effect(still, still, {"log_pga": 1.0}, scale) == CovariateEffect()
+    q = max(1.0, float(np.sum(w * (y - X @ b) ** 2) / dof))
+    g = np.array([1.0, 1.5 - xs.mean()])
+    assert p.mean == pytest.approx(float(g @ b), rel=1e-9)
+    assert p.predictive_std ** 2 == pytest.approx(q * g @ np.linalg.inv(A) @ g + reg.tau2 + var, rel=1e-6)
+    assert p.dof == pytest.approx(dof, rel=1e-9)
+
+
+def test_before_the_records_can_carry_a_regression_the_guard_reads_mu_widened_by_the_slope_prior():
+    """Two records leave the regression no degree of freedom: the prediction is mu's posterior, its variance widened
+    by the slope prior's spread at the record's distance from the records (their precision-weighted mean of the
+    covariate that moves most), a normal; a record at the records' own amplitude is read as the Kalman innovation."""
+    two = [EvidenceRow("a", 240e3, 300.0 ** 2, True, True, {"log_pga": -1.0, "log_sa": 0.0}),
+           EvidenceRow("b", 239e3, 600.0 ** 2, True, True, {"log_pga": -2.0, "log_sa": 0.5})]
+    mu, mu_var, var = 239.8e3, 250.0 ** 2, 500.0 ** 2
+    p, reg = amplitude_prediction(two, two, {"log_pga": 0.5, "log_sa": 1.0}, var, mu, mu_var)
+    assert reg is None and p.mean == mu and math.isinf(p.dof)
+    w = np.array([1 / 300.0 ** 2, 1 / 600.0 ** 2])
+    d_pga, d_sa = 0.5 - np.average([-1.0, -2.0], weights=w), 1.0 - np.average([0.0, 0.5], weights=w)
+    spread = (SLOPE_PRIOR_LOG * mu * max(abs(d_pga), abs(d_sa))) ** 2
+    assert p.predictive_std ** 2 == pytest.approx(mu_var + spread + var, rel=1e-12)
+    centre = {"log_pga": float(np.average([-1.0, -2.0], weights=w)), "log_sa": float(np.average([0.0, 0.5], weights=w))}
+    p0, _ = amplitude_prediction(two, two, centre, var, mu, mu_var)
+    assert p0.predictive_std ** 2 == pytest.approx(mu_var + var, rel=1e-12)
+
+
+def test_the_guard_takes_a_strong_record_s_softer_stiffness_for_amplitude_and_a_loss_at_a_seen_amplitude_for_one():
+    """Records whose stiffness falls 5 % per e-fold of PGA (tau 300 N/m, own std 400 N/m): a record at the strongest
+    amplitude seen, on the line, is within chance (|u| < 2) though 6 % below the records' mean stiffness; a record 3 %
+    below the line at an amplitude the records span is a loss (u < -4)."""
+    rng = np.random.default_rng(5)
+    evidence = [replace(r, covariates={"log_pga": r.covariates["log_pga"]}) for r in rows(rng, -12e3, k=12)]
+    xs = np.array([r.covariates["log_pga"] for r in evidence])
+    top, middle = float(xs.max()), float(np.median(xs))
+    mean = float(np.mean([r.value for r in evidence]))
+    line = 240e3 - 12e3 * (np.array([top, middle]) - xs.mean())
+    strong, _ = amplitude_prediction(evidence, evidence, {"log_pga": top}, 400.0 ** 2, mean, 150.0 ** 2)
+    assert abs(strong.normal_score(line[0])) < 2.0
+    loss, _ = amplitude_prediction(evidence, evidence, {"log_pga": middle}, 400.0 ** 2, mean, 150.0 ** 2)
+    assert loss.normal_score(0.97 * line[1]) < -4.0
 
 
 def test_evidence_that_one_record_swamps_is_still_folded():
