@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -61,16 +62,38 @@ def lag_count(samples: int, dt: float, decay_time: float | None) -> int:
     return int(max(min(wanted, int(MAX_LAG_SHARE * samples), MAX_LAGS), min(MIN_LAGS, max(samples // 4, 1))))
 
 
+def _fft_size(n: int) -> int:
+    """The FFT length of a correlation of n samples: a power of two past 2n - 1 (no wrap-around)."""
+    return 1 << int(math.ceil(math.log2(2 * n)))
+
+
+@dataclass(frozen=True)
+class Centred:
+    """A series less its mean: its length, std and zero-padded spectrum, computed once for all its correlations."""
+
+    n: int
+    sd: float
+    spectrum: np.ndarray
+
+
+def centred(x: np.ndarray) -> Centred:
+    """The series' length, std and spectrum (of length _fft_size), after removing its mean."""
+    n = x.size
+    x = x - x.mean()
+    return Centred(n, math.sqrt(float(x @ x) / n), np.fft.rfft(x, _fft_size(n)))
+
+
+def correlate(w: Centred, v: Centred, lags: int) -> np.ndarray:
+    """cross_correlation from the two series' spectra (of the same length)."""
+    if not (w.sd > 0 and v.sd > 0):
+        return np.zeros(lags + 1)
+    c = np.fft.irfft(w.spectrum * np.conj(v.spectrum), _fft_size(w.n))[:lags + 1]
+    return c / (w.n * w.sd * v.sd)
+
+
 def cross_correlation(w: np.ndarray, v: np.ndarray, lags: int) -> np.ndarray:
     """r_wv(k) = sum_t w(t) v(t - k) / (N sd_w sd_v) for k = 0..lags: the residual against the input's past."""
-    n = w.size
-    w, v = w - w.mean(), v - v.mean()
-    sw, sv = math.sqrt(float(w @ w) / n), math.sqrt(float(v @ v) / n)
-    if not (sw > 0 and sv > 0):
-        return np.zeros(lags + 1)
-    size = 1 << int(math.ceil(math.log2(2 * n)))
-    c = np.fft.irfft(np.fft.rfft(w, size) * np.conj(np.fft.rfft(v, size)), size)[:lags + 1]
-    return c / (n * sw * sv)
+    return correlate(centred(w), centred(v), lags)
 
 
 def _chi2_sf(x: float, dof: int) -> float:
@@ -90,14 +113,17 @@ def _norm_isf(p: float) -> float:
 def independence_statistic(w: np.ndarray, v: np.ndarray, lags: int, coloured: str = "v") -> float:
     """Ljung's N r^T R^-1 r of r_wv(0..lags), R the Toeplitz autocorrelation of the coloured one of the two
     (`coloured` "v" or "w"): chi-square(lags + 1) when the other is white and the two are independent."""
+    return _ljung(cross_correlation(w, v, lags), autocorrelation(v if coloured == "v" else w, lags), w.size)
+
+
+def _ljung(r: np.ndarray, rho: np.ndarray, n: int) -> float:
+    """N r^T R^-1 r, R the Toeplitz matrix of the autocorrelation rho (r^T r where R is singular)."""
     from scipy.linalg import solve_toeplitz
-    r = cross_correlation(w, v, lags)
-    rho = autocorrelation(v if coloured == "v" else w, lags)
     try:
         q = float(r @ solve_toeplitz(rho, r))
     except np.linalg.LinAlgError:
         q = float(r @ r)
-    return w.size * max(q, 0.0)
+    return n * max(q, 0.0)
 
 
 def correlation_test(m: np.ndarray, p: np.ndarray) -> tuple[float, float]:
@@ -166,19 +192,28 @@ def envelope_test(residual: dict[str, np.ndarray], measured: dict[str, np.ndarra
     return EnvelopeTest(record, windows, z, _norm_sf(z), best, float(best_r))
 
 
-def fir_share(e: np.ndarray, u: np.ndarray, taps: int = FIR_TAPS) -> float:
-    """The share of e's variance that an FIR of `taps` from u explains, less the share chance gives (taps / N)."""
-    n = e.size
+def fir_design(u: np.ndarray, taps: int = FIR_TAPS) -> tuple[np.ndarray, np.ndarray]:
+    """fir_share's regressors, u at lags 0..taps - 1 (at most a quarter of the samples), and their Gram matrix."""
+    n = u.size
     if n <= 4 * taps:
         taps = max(1, n // 4)
     X = np.column_stack([u[taps - 1:], lag_matrix(u, taps - 1)]) if taps > 1 else u[:, None]
+    return X, X.T @ X
+
+
+def fir_share(e: np.ndarray, u: np.ndarray, taps: int = FIR_TAPS,
+              design: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """The share of e's variance that an FIR of `taps` from u (of e's length) explains, less the share chance gives
+    (taps / N); `design` fir_design(u, taps) where it is at hand (one per record for all its channels)."""
+    X, gram = fir_design(u, taps) if design is None else design
+    taps = X.shape[1]
     y = e[taps - 1:]
     ss = float(y @ y)
     if not ss > 0:
         return 0.0
     # the normal equations: a few taps against thousands of samples, well conditioned for a broadband input
     try:
-        coef = np.linalg.solve(X.T @ X, X.T @ y)
+        coef = np.linalg.solve(gram, X.T @ y)
     except np.linalg.LinAlgError:
         return 0.0
     resid = y - X @ coef
@@ -255,12 +290,12 @@ def common_test(whitened: dict[str, np.ndarray], lags: int, record: int) -> Comm
     if len(names) < 2:
         return None
     n = min(w.size for w in whitened.values())
-    ws = {c: whitened[c][-n:] for c in names}
+    ws = {c: centred(whitened[c][-n:]) for c in names}  # each channel's spectrum once, for all its pairs
     lags = max(1, min(lags, n // 4))
     q, dof, worst, pair = 0.0, 0, -1.0, (names[0], names[1])
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            r = np.concatenate([cross_correlation(ws[a], ws[b], lags), cross_correlation(ws[b], ws[a], lags)[1:]])
+            r = np.concatenate([correlate(ws[a], ws[b], lags), correlate(ws[b], ws[a], lags)[1:]])
             q += n * float(r @ r)
             dof += 2 * lags + 1
             peak = float(np.max(np.abs(r)))
@@ -323,13 +358,45 @@ def channel_tests(e: np.ndarray, u: np.ndarray, lags: int, record: int, channel:
                   phi: np.ndarray | None = None) -> ChannelTests:
     """The four tests of one channel's residual e against its input u (phi: the AR noise model to prewhiten with;
     None fits one by BIC)."""
-    return _channel(e, u, lags, record, channel, phi)[0]
+    return _channel(e, record_input(u), lags, record, channel, phi)[0]
 
 
-def _channel(e: np.ndarray, u: np.ndarray, lags: int, record: int, channel: str, phi: np.ndarray | None,
-             phi_u: np.ndarray | None = None, phi_u2: np.ndarray | None = None) -> tuple[ChannelTests, np.ndarray]:
+@dataclass(frozen=True)
+class RecordInput:
+    """What the tests take from a record's input u, the same for each of its channels: u; u and u^2 less its mean,
+    each one's own AR filter and the series it whitens (the input side of the tests of dependence); the FIR's
+    regressors."""
+
+    u: np.ndarray
+    phi_u: np.ndarray
+    phi_u2: np.ndarray
+    vu: Centred
+    v2: Centred
+    fir: tuple[np.ndarray, np.ndarray]
+
+
+def record_input(u: np.ndarray) -> RecordInput:
+    """The record's input side of the tests (computed once per distinct input: see _record_input)."""
+    u = np.ascontiguousarray(u, dtype=float)
+    return _record_input(u.tobytes(), u.size)
+
+
+@lru_cache(maxsize=16)
+def _record_input(key: bytes, n: int) -> RecordInput:
+    # keyed by the samples themselves: a monitored structure's stacked fits analyse the same records again at each new
+    # record, and their inputs' filters do not change (16 records of 6000 samples hold about 16 MB)
+    u = np.frombuffer(key, dtype=float, count=n)
+    u2 = (u - u.mean()) ** 2
+    u2 = u2 - u2.mean()
+    phi_u, phi_u2 = fit_noise_model(u), fit_noise_model(u2)
+    return RecordInput(u, phi_u, phi_u2, centred(whiten_ar(u, phi_u)), centred(whiten_ar(u2, phi_u2)),
+                       fir_design(u))
+
+
+def _channel(e: np.ndarray, inp: RecordInput, lags: int, record: int, channel: str, phi: np.ndarray | None
+             ) -> tuple[ChannelTests, np.ndarray]:
     e = np.asarray(e, float)
-    u = np.asarray(u, float)
+    u = inp.u
     n = e.size
     lags = max(1, min(lags, n // 4))
     if phi is None:
@@ -339,17 +406,12 @@ def _channel(e: np.ndarray, u: np.ndarray, lags: int, record: int, channel: str,
     # the tests of dependence on the input prewhiten by the input's own AR filter (Box & Jenkins): the residual's
     # filter would annihilate a narrow-band misfit (a record the model misses by a story's stiffness rings in one
     # mode, which its AR model predicts from its own past), the input's keeps it as the impulse response it is
-    phi_u = fit_noise_model(u) if phi_u is None else phi_u
-    vu, wu = whiten_ar(u, phi_u), whiten_ar(e, phi_u)
-    u2 = (u - u.mean()) ** 2
-    u2 = u2 - u2.mean()
-    phi_u2 = fit_noise_model(u2) if phi_u2 is None else phi_u2
-    v2, w2 = whiten_ar(u2, phi_u2), whiten_ar(e, phi_u2)
+    wu, w2 = whiten_ar(e, inp.phi_u), whiten_ar(e, inp.phi_u2)
     m = w.size
     rho1 = autocorrelation(e, 1)[1] if e.size > 2 else 0.0
     q_white = float(e.size * rho1 * rho1)
-    q_lin = independence_statistic(wu, vu, lags, coloured="w")
-    q_even = independence_statistic(w2, v2, lags, coloured="w")
+    q_lin = _ljung(correlate(centred(wu), inp.vu, lags), autocorrelation(wu, lags), wu.size)
+    q_even = _ljung(correlate(centred(w2), inp.v2, lags), autocorrelation(w2, lags), w2.size)
     # w(t) against w(t-1-k) v(t-1-k): white when w is white and independent of v (Billings & Voon's phi_e(eu))
     z = w[:-1] * v[:-1]
     rz = cross_correlation(w[1:], z, lags - 1)
@@ -357,7 +419,7 @@ def _channel(e: np.ndarray, u: np.ndarray, lags: int, record: int, channel: str,
     stats = (q_white, q_lin, q_even, q_prod)
     dof = (1, lags + 1, lags + 1, lags)
     p = tuple(_chi2_sf(s, d) for s, d in zip(stats, dof))
-    return ChannelTests(record, channel, lags, stats, dof, p, fir_share=fir_share(e, u),
+    return ChannelTests(record, channel, lags, stats, dof, p, fir_share=fir_share(e, u, design=inp.fir),
                         ar_order=int(p_order)), w
 
 
@@ -366,14 +428,12 @@ def analyse(residuals: Sequence[tuple], lags: Sequence[int], level: float,
     """The residual analysis of a fit: `residuals` as (record, channel, residual, input[, measured]) per channel,
     `lags` per channel; Holm across every channel's four tests and every record's tests across channels (the
     channels against one another; with the measured signals, the envelope) at `level`."""
-    tests, whitened, filters, raw, signal = [], {}, {}, {}, {}
+    tests, whitened, inputs, raw, signal = [], {}, {}, {}, {}
     for i, (item, k) in enumerate(zip(residuals, lags)):
         r, c, e, u = item[:4]
-        if r not in filters:  # one record, one input: its prewhitening filters once
-            u = np.asarray(u, float)
-            u2 = (u - u.mean()) ** 2
-            filters[r] = (fit_noise_model(u), fit_noise_model(u2 - u2.mean()))
-        t, w = _channel(e, u, k, r, c, None if phi is None else phi[i], *filters[r])
+        if r not in inputs:  # one record, one input: its filters and whitened series once for all its channels
+            inputs[r] = record_input(u)
+        t, w = _channel(e, inputs[r], k, r, c, None if phi is None else phi[i])
         tests.append(t)
         whitened.setdefault(r, {})[c] = w
         if len(item) > 4:
