@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -73,6 +74,21 @@ def colour(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def select_order(e: np.ndarray, max_order: int = MAX_ORDER) -> int:
     """The AR order of a residual by BIC, every order compared on the same samples (t >= max_order)."""
+    if e.dtype != np.float64:
+        return _select_order(e, max_order)
+    e = np.ascontiguousarray(e)
+    return _remembered_order(e.tobytes(), e.size, max_order)
+
+
+@lru_cache(maxsize=64)
+def _remembered_order(key: bytes, n: int, max_order: int) -> int:
+    # keyed by the samples: a fit's residual is ordered by the residual analysis's noise model (or the fit's) and
+    # again by describe, per channel
+    return _select_order(np.frombuffer(key, dtype=np.float64, count=n), max_order)
+
+
+def _select_order(e: np.ndarray, max_order: int) -> int:
+    """select_order's BIC, computed."""
     n = e.size
     top = int(min(max_order, max(0, n // 10)))
     target = e[top:]
@@ -134,9 +150,39 @@ def correlation_time(e: np.ndarray, dt: float) -> float:
 
 def dominant_frequency(e: np.ndarray, dt: float) -> float:
     """The frequency [Hz] where the residual's power spectral density (Welch) peaks."""
+    nperseg = min(256, e.size)
+    if e.size >= 2 and e.dtype == np.float64:
+        f, pxx = _welch(e, 1.0 / dt, nperseg)
+        top = pxx[1:]
+        k = int(np.argmax(top))
+        # scipy's welch is the definition: this one is its spectrum to round-off and a positive factor (a call of it
+        # costs 0.1-0.2 ms, mostly its set-up, on a record of 201 samples), which can rank only a near tie otherwise
+        second = np.partition(top, -2)[-2] if top.size > 1 else -math.inf
+        if np.isfinite(top[k]) and top[k] - second > 1e-9 * top[k]:
+            return float(f[k + 1])
     from scipy.signal import welch
-    f, pxx = welch(e, fs=1.0 / dt, nperseg=min(256, e.size))
+    f, pxx = welch(e, fs=1.0 / dt, nperseg=nperseg)
     return float(f[int(np.argmax(pxx[1:])) + 1]) if f.size > 1 else 0.0
+
+
+def _welch(e: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """scipy.signal.welch's frequencies and spectrum up to a positive factor (its defaults: periodic Hann segments
+    overlapping by half, each less its mean, averaged), for at least 2 samples and as many bins as it has."""
+    from scipy import fft
+    hop = nperseg - nperseg // 2
+    count = (e.size - nperseg // 2) // hop  # scipy's segments: those that fit in the record
+    segments = np.lib.stride_tricks.sliding_window_view(e, nperseg)[::hop][:count]
+    power = np.abs(fft.rfft(_hann(nperseg) * (segments - segments.mean(axis=1, keepdims=True)), axis=1)) ** 2
+    pxx = power.mean(axis=0)
+    pxx[1:-1 if nperseg % 2 == 0 else None] *= 2  # a one-sided density: every bin but 0 and Nyquist twice
+    return fft.rfftfreq(nperseg, 1 / fs), pxx
+
+
+@lru_cache(maxsize=8)
+def _hann(n: int) -> np.ndarray:
+    """The periodic Hann window of n samples (welch's default)."""
+    from scipy.signal import get_window
+    return get_window("hann", n)
 
 
 @dataclass
