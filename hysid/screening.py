@@ -353,14 +353,17 @@ def autocorrelation_overlap(x: np.ndarray, e: np.ndarray, lags: int | None = Non
     n = x.size
     lags = n // 4 if lags is None else lags
 
+    if lags < 1:
+        return 1.0
     size = next_fast_len(2 * n, real=True)  # zero padding past 2n - 1: no wrap-around; 2 x 6001 is slow
-
-    def rho(v: np.ndarray) -> np.ndarray:
-        v = v - v.mean()
-        f = np.fft.rfft(v, size)
-        r = np.fft.irfft(f * np.conj(f), size)[:lags + 1]
-        return r / r[0] if r[0] > 0 else np.zeros(lags + 1)
-    return max(1.0, float(1.0 + 2.0 * np.dot(rho(x)[1:], rho(e)[1:]))) if lags >= 1 else 1.0
+    # both series' autocorrelations as the rows of one transform (a call per channel and step of a fit: the two
+    # series' transforms cost mostly their calls)
+    v = np.stack([x, e])
+    v = v - v.mean(axis=1, keepdims=True)
+    f = np.fft.rfft(v, size, axis=1)
+    r = np.fft.irfft(f * np.conj(f), size, axis=1)[:, :lags + 1]
+    rho = [row / row[0] if row[0] > 0 else np.zeros(lags + 1) for row in r]
+    return max(1.0, float(1.0 + 2.0 * np.dot(rho[0][1:], rho[1][1:])))
 
 
 def prior_part(problem: Problem, values: np.ndarray) -> float:
