@@ -403,10 +403,13 @@ def correlation(a: np.ndarray, b: np.ndarray) -> float:
 
 def lag_correlation(m: np.ndarray, p: np.ndarray, max_lag: int) -> tuple[np.ndarray, np.ndarray]:
     """Lags k (m[i + k] against p[i]) and the correlation over each lag's overlap, for |k| <= max_lag."""
-    from scipy.signal import correlate, correlation_lags
+    from scipy import fft
     n = m.size
-    full = correlate(m, p, mode="full", method="fft")
-    lags = correlation_lags(n, n, mode="full")
+    # scipy.signal.correlate(m, p, "full", method="fft") as it computes it (fftconvolve of m with p reversed: rfft at
+    # next_fast_len(2n - 1), the product, irfft), without the dispatch that was two thirds of its cost on 201 samples
+    size = fft.next_fast_len(2 * n - 1, real=True)
+    full = fft.irfft(fft.rfft(m, size) * fft.rfft(p[::-1], size), size)[:2 * n - 1]
+    lags = np.arange(1 - n, n)  # scipy.signal.correlation_lags(n, n, "full")
     keep = np.abs(lags) <= max_lag
     lags, full = lags[keep], full[keep]
     cm = np.concatenate([[0.0], np.cumsum(m * m)])
