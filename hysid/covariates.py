@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import linalg, signal, special
@@ -57,6 +58,15 @@ def sdof_displacement(ag: np.ndarray, dt: float, period: float, damping: float =
     dt, period, damping = _positive(dt, "dt"), _positive(period, "period"), float(damping)
     if not (math.isfinite(damping) and 0.0 <= damping < 1.0):
         raise ValueError(f"damping must be in [0, 1) (a ratio of critical), got {damping!r}")
+    num0, num1, den = _oscillator(dt, period, damping)
+    ahead = np.append(ag[1:], 0.0)  # the last sample's value ahead reaches no output sample
+    return signal.lfilter(num0, den, ag) + signal.lfilter(num1, den, ahead)
+
+
+@lru_cache(maxsize=32)
+def _oscillator(dt: float, period: float, damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sdof_displacement's two filters, of ag and of ag one sample ahead, and their denominator (once per dt, period
+    and damping: a monitored structure's records share them, and expm of the 4 x 4 step costs 0.6 ms)."""
     w = 2.0 * math.pi / period
     # u'' + 2 zeta w u' + w^2 u = -ag with ag(t) = ag_n + s (t - t_n), s the sample's slope: the augmented
     # state [u, u', ag, s] is linear and time invariant, so one matrix exponential gives the exact step
@@ -70,8 +80,7 @@ def sdof_displacement(ag: np.ndarray, dt: float, period: float, damping: float =
     c = np.array([[1.0, 0.0]])
     num0, den = signal.ss2tf(phi, b0[:, None], c, np.zeros((1, 1)))
     num1, _ = signal.ss2tf(phi, b1[:, None], c, np.zeros((1, 1)))
-    ahead = np.append(ag[1:], 0.0)  # the last sample's value ahead reaches no output sample
-    return signal.lfilter(num0[0], den, ag) + signal.lfilter(num1[0], den, ahead)
+    return num0[0], num1[0], den
 
 
 def input_covariates(ag: np.ndarray, dt: float, period: float, damping: float = 0.05) -> dict[str, float]:
