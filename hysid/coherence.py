@@ -56,15 +56,22 @@ def _tapers(n: int, nw: float, k: int) -> np.ndarray:
 def multitaper_coherence(u: np.ndarray, y: np.ndarray, dt: float, nw: float = NW, k: int | None = None
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies [Hz] and the multitaper magnitude-squared coherence of u and y (K = 2 nw - 1 DPSS tapers)."""
-    n = u.size
     k = int(2 * nw - 1) if k is None else k
-    tapers = _tapers(n, nw, k)  # (k, n), orthonormal
-    u = u - u.mean()
-    y = y - y.mean()
-    U = np.fft.rfft(tapers * u, axis=1)
-    Y = np.fft.rfft(tapers * y, axis=1)
-    suu = np.sum(np.abs(U) ** 2, axis=0)
-    syy = np.sum(np.abs(Y) ** 2, axis=0)
+    return _coherence(tapered(u, nw, k), tapered(y, nw, k), u.size, dt)
+
+
+def tapered(x: np.ndarray, nw: float = NW, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The eigenspectra of x less its mean (K DPSS tapers, K = 2 nw - 1 by default) and their power summed over the
+    tapers: the input's once per record, for all its channels."""
+    k = int(2 * nw - 1) if k is None else k
+    spectra = np.fft.rfft(_tapers(x.size, nw, k) * (x - x.mean()), axis=1)  # the tapers (k, n), orthonormal
+    return spectra, np.sum(np.abs(spectra) ** 2, axis=0)
+
+
+def _coherence(u: tuple[np.ndarray, np.ndarray], y: tuple[np.ndarray, np.ndarray], n: int, dt: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """multitaper_coherence from the two series' eigenspectra (`tapered`) of n samples."""
+    (U, suu), (Y, syy) = u, y
     suy = np.sum(U * np.conj(Y), axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where((suu > 0) & (syy > 0), np.abs(suy) ** 2 / (suu * syy), 0.0)
@@ -188,9 +195,18 @@ def _bands(f: np.ndarray, above: np.ndarray) -> list[tuple[float, float]]:
 ARX_OUTPUT, ARX_INPUT = 8, 8
 
 
-def arx_test(y: np.ndarray, u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_INPUT) -> float:
+def arx_inputs(u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_INPUT) -> np.ndarray:
+    """arx_test's input regressors: u at lags 0..nb from sample max(na, nb) on."""
+    from hysid.noise import lag_matrix
+    m = max(na, nb)
+    return np.column_stack([u[m:], lag_matrix(u, m)[:, :nb]])
+
+
+def arx_test(y: np.ndarray, u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_INPUT,
+             regressors: np.ndarray | None = None) -> float:
     """The p-value of the input's terms of an ARX model of y (na output lags, u at lags 0..nb) against the AR
-    model of the same output lags: N log(SSR_AR / SSR_ARX) is chi-square(nb + 1) when y is independent of u."""
+    model of the same output lags: N log(SSR_AR / SSR_ARX) is chi-square(nb + 1) when y is independent of u
+    (`regressors`: arx_inputs(u, na, nb), where a record's channels share them)."""
     from scipy.special import chdtrc
 
     from hysid.noise import lag_matrix
@@ -199,7 +215,7 @@ def arx_test(y: np.ndarray, u: np.ndarray, na: int = ARX_OUTPUT, nb: int = ARX_I
         return 1.0
     target = y[m:]
     a = lag_matrix(y, m)[:, :na]
-    b = np.column_stack([u[m:], lag_matrix(u, m)[:, :nb]])
+    b = arx_inputs(u, na, nb) if regressors is None else regressors
 
     def ssr(x: np.ndarray) -> float:
         coef, *_ = np.linalg.lstsq(x, target, rcond=None)
@@ -222,10 +238,13 @@ def input_coherence(ag: np.ndarray, measured: Mapping[str, np.ndarray], dt: floa
     lo = max(lo, 1.0 / (n * dt))
     threshold = coherence_threshold(n, dt, (lo, hi), level)
     u = np.asarray(ag, float)
+    # the input's side of each channel's tests, once for the record
+    spectra = tapered(u)
+    regressors = arx_inputs(u) if u.size >= 4 * (ARX_OUTPUT + ARX_INPUT + 1) else None
     out = []
     for c, y in measured.items():
         y = np.asarray(y, float)
-        f, coh = multitaper_coherence(u, y, dt)
+        f, coh = _coherence(spectra, tapered(y), n, dt)
         inside = (f >= lo) & (f <= hi)
         fi, ci = f[inside], coh[inside]
         j = int(np.argmax(ci)) if ci.size else 0
@@ -234,7 +253,8 @@ def input_coherence(ag: np.ndarray, measured: Mapping[str, np.ndarray], dt: floa
             c in predicted else (0.0, 1.0)
         peak = float(ci[j]) if ci.size else 0.0
         out.append(ChannelCoherence(c, peak, float(fi[j]) if ci.size else 0.0, _bands(fi, ci > threshold),
-                                    arx_test(y, u), coherence_p(peak, n, dt, (lo, hi)), p_model, r, level))
+                                    arx_test(y, u, regressors=regressors), coherence_p(peak, n, dt, (lo, hi)),
+                                    p_model, r, level))
     return CoherenceCheck(out, threshold, (float(lo), float(hi)), level, n * dt, 1.0 / dt)
 
 
