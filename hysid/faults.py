@@ -263,8 +263,13 @@ def neighbour_median(x: np.ndarray, half: int) -> np.ndarray:
     """The median of each sample's `half` neighbours on either side, the sample itself left out (ends mirrored)."""
     pad = np.pad(x, half, mode="reflect")
     n = x.size
-    around = np.stack([pad[half + k:half + k + n] for k in range(-half, half + 1) if k])
-    return np.median(around, axis=0)
+    around = [pad[half + k:half + k + n] for k in range(-half, half + 1) if k]
+    if half == 2:
+        # the median of four, the mean of the middle two: the larger of the pairs' minima and the smaller of their
+        # maxima are those two (np.median's partition and mean, sample by sample, at a quarter of its cost)
+        a, b, c, d = around
+        return (np.maximum(np.minimum(a, b), np.minimum(c, d)) + np.minimum(np.maximum(a, b), np.maximum(c, d))) / 2
+    return np.median(np.stack(around), axis=0)
 
 
 def spike_fault(name: str, x: np.ndarray, dt: float, filled: np.ndarray) -> Fault | None:
