@@ -54,6 +54,20 @@ def stable(phi: np.ndarray) -> bool:
 
 def fit_noise_model(e: np.ndarray, max_order: int = MAX_ORDER) -> np.ndarray:
     """The AR coefficients of a residual: the order by BIC, lowered until the model is stationary."""
+    if e.dtype != np.float64:
+        return _fit_noise_model(e, max_order)
+    e = np.ascontiguousarray(e)
+    return _remembered_model(e.tobytes(), e.size, max_order).copy()  # a copy: the caller's to change
+
+
+@lru_cache(maxsize=64)
+def _remembered_model(key: bytes, n: int, max_order: int) -> np.ndarray:
+    # keyed by the samples: a fit's residual gets the fit's noise model and the residual analysis's, the same one
+    return _fit_noise_model(np.frombuffer(key, dtype=np.float64, count=n), max_order)
+
+
+def _fit_noise_model(e: np.ndarray, max_order: int) -> np.ndarray:
+    """fit_noise_model's fit, computed."""
     p = select_order(e, max_order)
     phi = ar_fit(e, p)
     while not stable(phi):
