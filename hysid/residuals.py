@@ -381,10 +381,11 @@ def record_input(u: np.ndarray) -> RecordInput:
     return _record_input(u.tobytes(), u.size)
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=8)
 def _record_input(key: bytes, n: int) -> RecordInput:
     # keyed by the samples themselves: a monitored structure's stacked fits analyse the same records again at each new
-    # record, and their inputs' filters do not change (16 records of 6000 samples hold about 16 MB)
+    # record (blocks of up to 4 in the 20-record sequences), and their inputs' filters do not change; 8 records of
+    # 6000 samples hold about 10 MB, mostly the FIR's regressors
     u = np.frombuffer(key, dtype=float, count=n)
     u2 = (u - u.mean()) ** 2
     u2 = u2 - u2.mean()
