@@ -263,8 +263,13 @@ def neighbour_median(x: np.ndarray, half: int) -> np.ndarray:
     """The median of each sample's `half` neighbours on either side, the sample itself left out (ends mirrored)."""
     pad = np.pad(x, half, mode="reflect")
     n = x.size
-    around = np.stack([pad[half + k:half + k + n] for k in range(-half, half + 1) if k])
-    return np.median(around, axis=0)
+    around = [pad[half + k:half + k + n] for k in range(-half, half + 1) if k]
+    if half == 2:
+        # the median of four, the mean of the middle two: the larger of the pairs' minima and the smaller of their
+        # maxima are those two (np.median's partition and mean, sample by sample, at a quarter of its cost)
+        a, b, c, d = around
+        return (np.maximum(np.minimum(a, b), np.minimum(c, d)) + np.minimum(np.maximum(a, b), np.maximum(c, d))) / 2
+    return np.median(np.stack(around), axis=0)
 
 
 def spike_fault(name: str, x: np.ndarray, dt: float, filled: np.ndarray) -> Fault | None:
@@ -403,10 +408,13 @@ def correlation(a: np.ndarray, b: np.ndarray) -> float:
 
 def lag_correlation(m: np.ndarray, p: np.ndarray, max_lag: int) -> tuple[np.ndarray, np.ndarray]:
     """Lags k (m[i + k] against p[i]) and the correlation over each lag's overlap, for |k| <= max_lag."""
-    from scipy.signal import correlate, correlation_lags
+    from scipy import fft
     n = m.size
-    full = correlate(m, p, mode="full", method="fft")
-    lags = correlation_lags(n, n, mode="full")
+    # scipy.signal.correlate(m, p, "full", method="fft") as it computes it (fftconvolve of m with p reversed: rfft at
+    # next_fast_len(2n - 1), the product, irfft), without the dispatch that was two thirds of its cost on 201 samples
+    size = fft.next_fast_len(2 * n - 1, real=True)
+    full = fft.irfft(fft.rfft(m, size) * fft.rfft(p[::-1], size), size)[:2 * n - 1]
+    lags = np.arange(1 - n, n)  # scipy.signal.correlation_lags(n, n, "full")
     keep = np.abs(lags) <= max_lag
     lags, full = lags[keep], full[keep]
     cm = np.concatenate([[0.0], np.cumsum(m * m)])
