@@ -20,3 +20,10 @@ def _controller() -> ThreadpoolController:
 def single_threaded_blas() -> AbstractContextManager:
     """A context in which every BLAS that numpy and scipy load runs on one thread."""
     return _controller().limit(limits=1, user_api="blas")
+
+
+def hold_single_threaded_blas() -> None:
+    """BLAS on one thread for the rest of the process: a worker whose every matrix is small (an identification
+    worker). A BLAS call outside single_threaded_blas wakes threaded BLAS's threads, which then spin: scipy's expm of
+    a 4 x 4 matrix was followed by 100 ms of the process's CPU time in the 200 ms after it (hysid.covariates)."""
+    _controller().limit(limits=1, user_api="blas")

@@ -44,6 +44,8 @@ def main(argv: list[str], identifies: bool = True) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the service, which ends its workers
     if identifies:
         import hysid.identification  # noqa: F401  (sequential imports it at the first fit: a worker is ready warm)
+    from hysid.blas import hold_single_threaded_blas
+    hold_single_threaded_blas()  # its fits and modal estimates are small matrices, one record at a time
     from hysid_service.jobs import JobResult, run_job  # after the watch: imports take a second
     jobs, results = Connection(job_fd, writable=False), Connection(result_fd, readable=False)
     results.send(READY)
