@@ -141,7 +141,7 @@ class MonitorSettings:
     levels) as in Problem.create; `monitor`: the parameter kinds whose losses are watched; `variability`:
     estimate the record-to-record variability where the model does not describe the data; `covariates`: regress
     the records' own estimates on their covariates where the evidence asks for it (theta_j = mu + B x_j + eta_j);
-    `amplitude_guard`: test each white record's own estimates against the regression of the records before it on
+    `amplitude_guard`: test each record's own estimates against the regression of the records before it on
     their amplitude (amplitude_predictions: a strong record's softer stiffness is not taken for a loss while the
     records do not know the slope; off: the stacked fits' Kalman shifts against mu, as before: docs/method.md);
     `options`: the rest of the identification's options (its noise_model and input are these settings').
@@ -1400,12 +1400,15 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         # model error, or white records that disagree beyond their noise: each record's own estimates are tested
         # against their prediction (what the covariates and the record-to-record variability do not explain)
         across = work.heterogeneous is not None
-        # the amplitude guard: a white record's own estimates, as the fit's shift of mu's posterior implies them (the
-        # Kalman innovation's own reading), against the regression of the records before it on their amplitude
-        guarded = settings.covariates and settings.amplitude_guard and result.status == Status.CONVERGED
+        # the amplitude guard: every record's own estimates against the regression of the records before it on their
+        # amplitude (amplitude_predictions), a strong record's softer stories not taken for a loss
+        guarded = settings.covariates and settings.amplitude_guard
         white_record = result.status == Status.CONVERGED and not across and not guarded
         if guarded:
-            if not attempt.conflict:  # (a conflict's own estimate is its fit afresh, which is no update of mu's)
+            # a white record's own estimate read from the fit's shift of mu's posterior (the Kalman innovation's own
+            # reading); a conflict's (its fit afresh, no update of mu's) and a record's under model error (its fit
+            # alone: own_estimates) as the attempt made them
+            if not attempt.conflict and result.status == Status.CONVERGED:
                 own = record_evidence_by_name(names, (against.mean, against.cov), result)
             predictions, regressions = amplitude_predictions(case, own)
         else:
@@ -1560,7 +1563,7 @@ def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRo
 
 
 def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -> tuple[dict[str, dict], dict]:
-    """The amplitude guard's prediction of a white record's own estimate of each watched parameter (amplitude_prediction
+    """The amplitude guard's prediction of a record's own estimate of each watched parameter (amplitude_prediction
     from its in-control records before it: since its last alarm and before an open CUSUM run, the latest included),
     with its innovation (the prediction's normal score), and the regressions they rest on."""
     work, against, x = case.work, case.against, case.covariates
@@ -1571,7 +1574,8 @@ def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -
         if n.split("[")[0] not in case.settings.monitor or not math.isfinite(against.cov[j, j]):
             continue
         every = [EvidenceRow.of(r) for r in work.evidence.get(n, [])]
-        p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]), float(against.cov[j, j]))
+        p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]),
+                                      float(against.cov[j, j]) + work.variability.get(n, 0.0))
         out[n] = {"value": p.mean, "std": p.predictive_std, "dof": p.dof if reg is not None else None,
                   "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
                   "slopes": reg.slopes if reg is not None else {}, "records": len(used.get(n, [])),

@@ -425,7 +425,7 @@ def add_commands(sub) -> None:
     cf.add_argument("--noise-model", dest="noise_model", choices=["white", "ar"],
                     help="noise of channels whose level is not given (default ar)")
     cf.add_argument("--amplitude-guard", dest="amplitude_guard", action=argparse.BooleanOptionalAction, default=None,
-                    help="test a white record's own estimates against the regression of the records before it on "
+                    help="test each record's own estimates against the regression of the records before it on "
                          "their amplitude (default on; --no-amplitude-guard: the stacked fits' shifts, docs/method.md)")
     zenoh_args(cf)
     cf.set_defaults(func=_client_command(cmd_configure))

@@ -96,7 +96,7 @@ JSON_SCHEMA = {
                                         "anyOf": [{"type": "number", "exclusiveMinimum": 0},
                                                   {"type": "string", "minLength": 1, "maxLength": 64}]}}]},
                 "amplitude_guard": {"type": "boolean",
-                                    "description": "test a white record's own estimates against the regression "
+                                    "description": "test each record's own estimates against the regression "
                                                    "of the records before it on their amplitude (default true: "
                                                    "docs/method.md)"},
                 "forgetting": {"type": "number", "minimum": 0, "maximum": 1,

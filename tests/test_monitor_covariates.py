@@ -146,6 +146,34 @@ def test_the_guard_takes_a_strong_record_s_softer_stiffness_for_amplitude_and_a_
     assert loss.normal_score(0.97 * line[1]) < -4.0
 
 
+def test_a_strong_record_of_a_structure_that_softens_with_its_drift_is_no_loss_with_the_guard():
+    """bench/amplitude.py's structure (stories 2-5 soften with their drift: Bouc-Wen n = 1, alpha 0.5, beta = gamma =
+    2 /m) monitored with the paper's linear model, its seed 0's first 7 records (0.05-0.41 g): by the stacked fits'
+    Kalman shifts the 0.41 g record after weaker ones raises k[2] and k[4] (innovations -6.9 and -5.2); with the
+    amplitude guard no record alarms, and that record's innovations stay within chance."""
+    from hysid.departures import measured
+    from hysid.problem import PAPER_PARAMETERS
+    from hysid.sequential import Monitor, MonitorSettings
+    from hysid.synthetic import kanai_tajimi
+    b = Building.paper()
+    alpha, beta, gamma, n = b.alpha.copy(), b.beta.copy(), b.gamma.copy(), b.n.copy()
+    alpha[1:], beta[1:], gamma[1:], n[1:] = 0.5, 2.0, 2.0, 1.0
+    soft = replace(b, alpha=alpha, beta=beta, gamma=gamma, n=n)
+    rng = np.random.default_rng(0)
+    pgas = np.exp(rng.uniform(math.log(0.05), math.log(0.5), 20))[:7]
+    records = [kanai_tajimi(4.0, 0.02, rng, pga_g=float(p), name=f"r{i}") for i, p in enumerate(pgas, 1)]
+    data = [measured("white-noise", soft, r, seed=i, noise=0.05) for i, r in enumerate(records, 1)]
+    alarms = {}
+    for guard in (False, True):
+        monitor = Monitor(b, list(PAPER_PARAMETERS), MonitorSettings(amplitude_guard=guard))
+        ups = [monitor.add(f"r{i}", r, d) for i, (r, d) in enumerate(zip(records, data), 1)]
+        alarms[guard] = [(f"r{i}", a.parameter) for i, u in enumerate(ups, 1) for a in u.alarms]
+        strong = ups[5].predictions
+    assert alarms[False] == [("r6", "k[2]"), ("r6", "k[4]")], alarms
+    assert alarms[True] == [], alarms
+    assert max(abs(strong[k]["innovation"]) for k in ("k[2]", "k[4]")) < 3.0, strong
+
+
 def test_evidence_that_one_record_swamps_is_still_folded():
     """One record's variance 1e-30 of the others' (a parameter the data box's record pins to round-off): the
     selection's moment start has no spread to use, and the prediction falls back to the random-effects one rather than
