@@ -10,8 +10,8 @@ For each seed, three sequences of `--records` records: no change (false alarms),
 sequence is monitored three ways: without covariates (`covariates=False`), with covariates but without the amplitude
 guard (covariates in the prediction where the records' residuals show model error or white records disagree beyond
 their noise; white records tested by the stacked fits' Kalman shifts: the default before the guard), and the default
-(MonitorSettings.amplitude_guard: each white record's own estimates against the regression of the records before it
-on their amplitude).
+(MonitorSettings.amplitude_guard: each record's own estimates against the regression of the records before it on
+their amplitude).
 
 Per variant: false alarms per record, the losses alerted by record 14, the coverage of the 95 % predictive interval
 of each record's own estimate of the watched stiffnesses (records 8 on, before any loss) with its Wilson interval,

@@ -93,8 +93,9 @@ SPD_FLOOR = 1e-10
 #: record to its noise but no one parameter set fits them all (a stiffness that moves with the shaking)
 HETEROGENEITY_P = 1e-4
 HETEROGENEITY_RECORDS = 6
-#: the amplitude guard tests a parameter once the regression of its records on their amplitude leaves this many degrees
-#: of freedom (a t of fewer has no finite variance: a prediction from two records of four parameters' worth)
+#: the amplitude guard tests a parameter by the regression of its records on their amplitude once it leaves this many
+#: degrees of freedom (three records give about one; a t of fewer has no finite mean, and of at most 2 no finite
+#: variance: the published std is then the t's scale, its interval the t's); before, by mu widened by the slope prior
 PREDICTION_DOF = 1.0
 #: the covariates computed from every record's input (hysid.covariates.input_covariates): a data box may not send them
 INPUT_COVARIATES = ("log_pga", "log_sa")
@@ -830,6 +831,24 @@ def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], 
     return CovariateEffect(float(reg.coefficients[1:] @ g), float(g @ reg.covariance[1:, 1:] @ g), reg)
 
 
+def exchange_prior(fit: tuple[np.ndarray, np.ndarray], old: Prior, new: Prior) -> tuple[np.ndarray, np.ndarray] | None:
+    """A Gaussian fit made with prior `old`, as it would be with prior `new` (information form: the old prior's
+    information out, the new one's in); None where it cannot be formed (a prior without a finite variance, a result
+    that is not positive definite)."""
+    covs = (fit[1], old.cov, new.cov)
+    if not all(np.all(np.isfinite(c)) for c in covs):
+        return None
+    try:
+        info = [np.linalg.inv(c) for c in covs]
+        cov = np.linalg.inv(info[0] - info[1] + info[2])
+    except np.linalg.LinAlgError:
+        return None
+    cov = (cov + cov.T) / 2
+    if not np.all(np.linalg.eigvalsh(cov) > 0):
+        return None
+    return cov @ (info[0] @ fit[0] - info[1] @ old.mean + info[2] @ new.mean), cov
+
+
 def record_evidence_by_name(names: list[str], before: tuple[np.ndarray, np.ndarray],
                             result: IdentificationResult) -> dict[str, tuple[float, float]]:
     """The record's own estimate and variance of each parameter it informs (see record_evidence), by name."""
@@ -1239,6 +1258,15 @@ class _Case:
         return Attempt(result, memory, self.prior, before, pending + [self.current.record_id],
                        *self.own_estimates(result, before, result if self.work is None else None))
 
+    def information_before(self, a: Attempt) -> tuple[np.ndarray, np.ndarray] | None:
+        """What the attempt's fit knew before the record: its prior and the other records it stacks (the block's
+        previous fit, whose prior held one record less of the forgetting, with that prior exchanged for the fit's
+        own), so that the fit divided by it is the record's own estimate; None where it cannot be formed."""
+        if a.before is None or a.prior is None or len(a.fitted) == 1 or self.work is None:
+            return a.before
+        earlier = self.work.base_prior(self.settings.forgetting, self.initial_prior, len(a.fitted) - 1)
+        return exchange_prior(a.before, earlier, a.prior)
+
     def block_test(self, a: Attempt) -> dict | None:
         """The block's records' own estimates against one another (block_consistency): the earlier records' as they
         were folded, the record's from its attempt."""
@@ -1405,11 +1433,15 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         guarded = settings.covariates and settings.amplitude_guard
         white_record = result.status == Status.CONVERGED and not across and not guarded
         if guarded:
-            # a white record's own estimate read from the fit's shift of mu's posterior (the Kalman innovation's own
-            # reading); a conflict's (its fit afresh, no update of mu's) and a record's under model error (its fit
-            # alone: own_estimates) as the attempt made them
+            # a white record's own estimate as its fit's information says; a conflict's (its fit afresh) and a record's
+            # under model error (its fit alone: own_estimates) as the attempt made them
             if not attempt.conflict and result.status == Status.CONVERGED:
-                own = record_evidence_by_name(names, (against.mean, against.cov), result)
+                # the fit divided by what it knew before the record: its prior and the block's other records (mu's
+                # posterior inflated is not that: its forgetting comes after their data, and T deflates it); a
+                # parameter the record does not narrow against that (or where it cannot be formed): the attempt's
+                before = case.information_before(attempt)
+                if before is not None:
+                    own = {**own, **record_evidence_by_name(names, before, result)}
             predictions, regressions = amplitude_predictions(case, own)
         else:
             # a white record is tested as without covariates: its prediction is published so

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hysid import Building, GroundMotion
+from hysid.problem import Prior
 from hysid.sequential import (
     SLOPE_PRIOR_LOG,
     CusumState,
@@ -20,8 +21,10 @@ from hysid.sequential import (
     amplitude_prediction,
     covariate_effect,
     covariate_regression,
+    exchange_prior,
     in_control,
     record_covariates,
+    record_evidence,
 )
 
 
@@ -144,6 +147,39 @@ def test_the_guard_takes_a_strong_record_s_softer_stiffness_for_amplitude_and_a_
     assert abs(strong.normal_score(line[0])) < 2.0
     loss, _ = amplitude_prediction(evidence, evidence, {"log_pga": middle}, 400.0 ** 2, mean, 150.0 ** 2)
     assert loss.normal_score(0.97 * line[1]) < -4.0
+
+
+def test_a_stacked_record_s_own_estimate_is_the_fit_divided_by_its_prior_and_the_other_records():
+    """Linear Gaussian records of two parameters: record 1's fit under the prior inflated for one record of forgetting,
+    its prior exchanged for the block's (inflated for two: exchange_prior), is record 1's fit under the block's prior,
+    computed directly; the block fit of records 1 and 2 divided by it is record 2's own estimate. mu's posterior
+    inflated after record 1, the reading before, takes record 2's own variance low (the forgetting added after record
+    1's data, not before)."""
+    rng = np.random.default_rng(2)
+    names = ["k[1]", "k[2]"]
+    m0, p0 = np.array([200e3, 240e3]), np.diag([3000.0, 4000.0]) ** 2
+    walk = np.diag([800.0, 960.0]) ** 2  # one record's forgetting
+    g = [rng.normal(size=(6, 2)) for _ in range(2)]
+    r = 500.0 ** 2
+    y = [gi @ np.array([201e3, 238e3]) + 500.0 * rng.normal(size=6) for gi in g]
+
+    def posterior(prior_mean, prior_cov, k):  # records 0..k-1 on the prior
+        info, eta = np.linalg.inv(prior_cov), np.linalg.inv(prior_cov) @ prior_mean
+        for gi, yi in zip(g[:k], y[:k]):
+            info, eta = info + gi.T @ gi / r, eta + gi.T @ yi / r
+        cov = np.linalg.inv(info)
+        return cov @ eta, cov
+    first = posterior(m0, p0 + walk, 1)
+    block = posterior(m0, p0 + 2 * walk, 2)
+    before = exchange_prior(first, Prior(names, m0, p0 + walk), Prior(names, m0, p0 + 2 * walk))
+    direct = posterior(m0, p0 + 2 * walk, 1)
+    assert before is not None
+    np.testing.assert_allclose(before[0], direct[0], rtol=1e-9)
+    np.testing.assert_allclose(before[1], direct[1], rtol=1e-7)
+    own = record_evidence(before[0], before[1], block[0], block[1])
+    inflated = record_evidence(first[0], first[1] + walk, block[0], block[1])
+    assert own and all(inflated[j][1] < 0.9 * own[j][1] for j in own), (own, inflated)
+    assert exchange_prior(first, Prior(names, m0, np.diag([np.inf, 1.0])), Prior(names, m0, p0)) is None
 
 
 def test_a_strong_record_of_a_structure_that_softens_with_its_drift_is_no_loss_with_the_guard():
