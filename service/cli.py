@@ -177,8 +177,11 @@ def _show(kind: str, payload: dict) -> None:
         predictions = {n: p for n, p in (payload.get("predictions") or {}).items() if n.startswith("k[")}
         if predictions:
             # the record's own stiffness against the prediction made before it: the innovation the change test read
+            # (a t's prediction, of few records: +- its scale, and the innovation as the normal score the CUSUM reads)
             print("  the record's own k against its prediction: " + ", ".join(
-                f"{n} {p['own']:.6g} vs {p['value']:.6g} +- {p['std']:.3g} ({p['innovation']:+.2f} std)"
+                f"{n} {p['own']:.6g} vs {p['value']:.6g} +- {p['std']:.3g} " + (
+                    f"({p['innovation']:+.2f} std)" if p.get("dof") is None else
+                    f"(t of {p['dof']:.3g} dof: score {p['innovation']:+.2f})")
                 for n, p in predictions.items()), flush=True)
         if payload.get("restarted"):
             print(f"  the change test started afresh: {payload['restarted']}", flush=True)
