@@ -15,10 +15,14 @@ on prediction-error correlation in Bayesian model updating); a white residual gi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, wraps
+from typing import TypeVar
 
 import numpy as np
+
+T = TypeVar("T")
 
 NOISE_MODELS = ("white", "ar")
 #: the noise model of the CLI, the demo and the service (chosen by measurement: docs/performance.md)
@@ -52,20 +56,31 @@ def stable(phi: np.ndarray) -> bool:
     return phi.size == 0 or bool(np.all(np.abs(np.roots(np.concatenate([[1.0], -phi]))) < 1.0))
 
 
+def by_samples(maxsize: int) -> Callable[[Callable[..., T]], Callable[..., T]]:
+    """fn(x, *args) remembered for the last `maxsize` float64 series x by their samples (a series of another dtype is
+    computed each time): the same residual or record input reaches the fit, the residual analysis and the summaries,
+    and a monitored structure's stacked fits analyse the same records again at each new record."""
+    def decorate(fn: Callable[..., T]) -> Callable[..., T]:
+        @lru_cache(maxsize=maxsize)
+        def remembered(key: bytes, n: int, *args):
+            return fn(np.frombuffer(key, dtype=np.float64, count=n), *args)
+
+        @wraps(fn)
+        def call(x: np.ndarray, *args):
+            if x.dtype != np.float64:
+                return fn(x, *args)
+            x = np.ascontiguousarray(x)
+            return remembered(x.tobytes(), x.size, *args)
+        return call
+    return decorate
+
+
 def fit_noise_model(e: np.ndarray, max_order: int = MAX_ORDER) -> np.ndarray:
     """The AR coefficients of a residual: the order by BIC, lowered until the model is stationary."""
-    if e.dtype != np.float64:
-        return _fit_noise_model(e, max_order)
-    e = np.ascontiguousarray(e)
-    return _remembered_model(e.tobytes(), e.size, max_order).copy()  # a copy: the caller's to change
+    return _fit_noise_model(e, max_order).copy()  # a copy: the caller's to change
 
 
-@lru_cache(maxsize=64)
-def _remembered_model(key: bytes, n: int, max_order: int) -> np.ndarray:
-    # keyed by the samples: a fit's residual gets the fit's noise model and the residual analysis's, the same one
-    return _fit_noise_model(np.frombuffer(key, dtype=np.float64, count=n), max_order)
-
-
+@by_samples(64)
 def _fit_noise_model(e: np.ndarray, max_order: int) -> np.ndarray:
     """fit_noise_model's fit, computed."""
     p = select_order(e, max_order)
@@ -88,19 +103,10 @@ def colour(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def select_order(e: np.ndarray, max_order: int = MAX_ORDER) -> int:
     """The AR order of a residual by BIC, every order compared on the same samples (t >= max_order)."""
-    if e.dtype != np.float64:
-        return _select_order(e, max_order)
-    e = np.ascontiguousarray(e)
-    return _remembered_order(e.tobytes(), e.size, max_order)
+    return _select_order(e, max_order)
 
 
-@lru_cache(maxsize=64)
-def _remembered_order(key: bytes, n: int, max_order: int) -> int:
-    # keyed by the samples: a fit's residual is ordered by the residual analysis's noise model (or the fit's) and
-    # again by describe, per channel
-    return _select_order(np.frombuffer(key, dtype=np.float64, count=n), max_order)
-
-
+@by_samples(64)  # a fit's residual is ordered by its noise model and again by describe, per channel
 def _select_order(e: np.ndarray, max_order: int) -> int:
     """select_order's BIC, computed."""
     n = e.size

@@ -41,11 +41,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 
 import numpy as np
 
-from hysid.noise import autocorrelation, fit_noise_model, lag_matrix, whiten_ar
+from hysid.noise import autocorrelation, by_samples, fit_noise_model, lag_matrix, whiten_ar
 
 #: the tests of one channel, in the order of ChannelTests.p
 TESTS = ("whiteness", "independence", "even", "product")
@@ -377,16 +376,14 @@ class RecordInput:
 
 def record_input(u: np.ndarray) -> RecordInput:
     """The record's input side of the tests (computed once per distinct input: see _record_input)."""
-    u = np.ascontiguousarray(u, dtype=float)
-    return _record_input(u.tobytes(), u.size)
+    return _record_input(np.asarray(u, dtype=float))
 
 
-@lru_cache(maxsize=8)
-def _record_input(key: bytes, n: int) -> RecordInput:
-    # keyed by the samples themselves: a monitored structure's stacked fits analyse the same records again at each new
-    # record (blocks of up to 4 in the 20-record sequences), and their inputs' filters do not change; 8 records of
-    # 6000 samples hold about 10 MB, mostly the FIR's regressors
-    u = np.frombuffer(key, dtype=float, count=n)
+# a monitored structure's stacked fits analyse the same records again at each new record (blocks of up to 4 in the
+# 20-record sequences), and their inputs' filters do not change; 8 records of 6000 samples hold about 10 MB, mostly
+# the FIR's regressors
+@by_samples(8)
+def _record_input(u: np.ndarray) -> RecordInput:
     u2 = (u - u.mean()) ** 2
     u2 = u2 - u2.mean()
     phi_u, phi_u2 = fit_noise_model(u), fit_noise_model(u2)

@@ -824,11 +824,14 @@ def covariate_effect(every: Sequence[EvidenceRow], rows: Sequence[EvidenceRow], 
     reg = covariate_regression(rows, {c: x[c] for c in names}, scale)
     if reg is None:
         return CovariateEffect()
-    # mu's posterior weighs the records by their precision: so does the centre the record's distance is taken from
-    weights = 1.0 / np.array([r.variance for r in every])
-    g = np.array([float(x[c]) - float(np.average([r.covariates[c] for r in every], weights=weights))
-                  for c in reg.names])
+    g = np.array([float(x[c]) - _centre(every, c) for c in reg.names])
     return CovariateEffect(float(reg.coefficients[1:] @ g), float(g @ reg.covariance[1:, 1:] @ g), reg)
+
+
+def _centre(every: Sequence[EvidenceRow], name: str) -> float:
+    """The records' mean of covariate `name`, weighted by their precision as mu's posterior weighs them: the centre a
+    record's distance in that covariate is taken from."""
+    return float(np.average([r.covariates[name] for r in every], weights=1.0 / np.array([r.variance for r in every])))
 
 
 def exchange_prior(fit: tuple[np.ndarray, np.ndarray], old: Prior, new: Prior) -> tuple[np.ndarray, np.ndarray] | None:
@@ -1553,14 +1556,21 @@ def _predictions(case: _Case, own: Mapping[str, tuple[float, float]], with_covar
         std = math.sqrt(against.cov[j, j] + effect.variance + spread + var)
         p = Prediction(mean + effect.shift, math.sqrt(against.cov[j, j] + effect.variance), std,
                        reg.dof if reg is not None else math.inf)
-        out[n] = {"value": p.mean, "std": std, "dof": p.dof if reg is not None else None,
-                  "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
-                  "slopes": reg.slopes if reg is not None else {}, "records": len(used.get(n, [])),
-                  "innovation": p.normal_score(value) if reg is not None else (value - p.mean) / std,
-                  "own": float(value), "own_std": math.sqrt(var)}
+        out[n] = _published(p, reg, x, len(used.get(n, [])), value, var)
         if reg is not None:
             regressions[n] = reg.to_dict()
     return out, regressions
+
+
+def _published(p: Prediction, reg: Regression | None, x: Mapping[str, float], records: int, value: float,
+               variance: float) -> dict:
+    """A record's prediction as the estimate publishes it, beside its own estimate (`value`, `variance`) and its
+    innovation: the t's normal score where a regression stands, else the normal's."""
+    return {"value": p.mean, "std": p.predictive_std, "dof": p.dof if reg is not None else None,
+            "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
+            "slopes": reg.slopes if reg is not None else {}, "records": records,
+            "innovation": p.normal_score(value) if reg is not None else (value - p.mean) / p.predictive_std,
+            "own": float(value), "own_std": math.sqrt(variance)}
 
 
 def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRow], x: Mapping[str, float],
@@ -1586,11 +1596,7 @@ def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRo
             reg = None
         if reg is not None and reg.dof >= PREDICTION_DOF:
             return reg.predict({c: x[c] for c in names}, variance), reg
-    spread = 0.0
-    if names:
-        weights = 1.0 / np.array([r.variance for r in every])
-        spread = max((SLOPE_PRIOR_LOG * abs(mu) * (float(x[c]) - float(np.average(
-            [r.covariates[c] for r in every], weights=weights)))) ** 2 for c in names)
+    spread = max(((SLOPE_PRIOR_LOG * abs(mu) * (float(x[c]) - _centre(every, c))) ** 2 for c in names), default=0.0)
     return Prediction(mu, math.sqrt(mu_variance + spread), math.sqrt(mu_variance + spread + variance), math.inf), None
 
 
@@ -1608,11 +1614,7 @@ def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -
         every = [EvidenceRow.of(r) for r in work.evidence.get(n, [])]
         p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]),
                                       float(against.cov[j, j]) + work.variability.get(n, 0.0))
-        out[n] = {"value": p.mean, "std": p.predictive_std, "dof": p.dof if reg is not None else None,
-                  "covariates": {c: x[c] for c in (reg.names if reg is not None else ())},
-                  "slopes": reg.slopes if reg is not None else {}, "records": len(used.get(n, [])),
-                  "innovation": p.normal_score(value) if reg is not None else (value - p.mean) / p.predictive_std,
-                  "own": float(value), "own_std": math.sqrt(var)}
+        out[n] = _published(p, reg, x, len(used.get(n, [])), value, var)
         if reg is not None:
             regressions[n] = reg.to_dict()
     return out, regressions
