@@ -119,8 +119,10 @@ class PostgresBackend(Backend):
         """The sessions of this database whose client stopped inside a pipeline for `seconds` (the server, between a
         pipeline's statements and its sync, waits on the client: state active, ClientRead, which neither the idle
         bound nor statement_timeout ends; an ingest batch holds its structures' rows there), ended at most once a
-        third of `seconds`: a stopped instance's locks outlast its lease no longer. Their clients' transactions fail
-        and are retried; nothing they stored is lost (nothing was committed)."""
+        third of `seconds`: a stopped instance's locks outlast its lease no longer. Also a session idle inside a
+        transaction for `seconds`, which the server's own idle bound should have ended: CI saw one so for 90 s after an
+        ingest batch's NOTIFY, its structure's row locked, with a lease of a few seconds (cause not traced). Their
+        clients' transactions fail and are retried; nothing they stored is lost (nothing was committed)."""
         now = time.monotonic()
         if now < self._next_reap:
             return 0
@@ -129,15 +131,16 @@ class PostgresBackend(Backend):
             with self._pool.connection() as conn:
                 rows = conn.execute(
                     "SELECT pid, pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = current_database() "
-                    "AND pid <> pg_backend_pid() AND state = 'active' AND wait_event = 'ClientRead' AND "
+                    "AND pid <> pg_backend_pid() AND (state = 'active' AND wait_event = 'ClientRead' OR "
+                    "state = 'idle in transaction') AND "
                     "state_change < clock_timestamp() - make_interval(secs => %s)", (float(seconds),)).fetchall()
                 conn.commit()
         except (psycopg.Error, PoolTimeout) as exc:
             self._lost(exc)
             return 0
         for pid, _ in rows:
-            log.warning("ended PostgreSQL session %d: its client stopped inside a pipeline for over %g s, holding its "
-                        "rows (a stopped instance)", pid, seconds)
+            log.warning("ended PostgreSQL session %d: its client stopped inside a transaction for over %g s, holding "
+                        "its rows (a stopped instance)", pid, seconds)
         return len(rows)
 
     def next_id_sql(self, table: str) -> str:
