@@ -13,7 +13,8 @@ their noise; white records tested by the stacked fits' Kalman shifts: the defaul
 (MonitorSettings.amplitude_guard: each record's own estimates against the regression of the records before it on
 their amplitude).
 
-Per variant: false alarms per record, the losses alerted by record 14, the coverage of the 95 % predictive interval
+Per variant: false alarms per record (in the unchanged sequences, and every alarm on a story that has not changed in
+all three), the losses alerted by record 14, the coverage of the 95 % predictive interval
 of each record's own estimate of the watched stiffnesses (records 8 on, before any loss) with its Wilson interval,
 and the mean interval score (Gneiting & Raftery 2007: width + 2/0.05 x the miss; lower is better).
 
@@ -33,11 +34,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hysid import Building  # noqa: E402
+from hysid.covariates import published_interval  # noqa: E402
 from hysid.departures import measured  # noqa: E402
 from hysid.problem import PAPER_PARAMETERS  # noqa: E402
 from hysid.sequential import Monitor, MonitorSettings  # noqa: E402
@@ -112,7 +113,12 @@ def summary(results: list[dict], variant: str) -> dict:
     null = [r for r in mine if r["scenario"] == "none"]
     false = sum(len(row["alarms"]) for r in null for row in r["rows"])
     checked = sum(len(r["rows"]) for r in null)
-    out = {"false_alarms": false, "records": checked}
+    # every alarm on a story that has not changed: in the unchanged sequences, and in the others before the loss or
+    # on another story than the one that lost stiffness
+    wrong = sum(a != CHANGED or r["scenario"] == "none" or int(row["record"][1:]) < 11
+                for r in mine for row in r["rows"] for a in row["alarms"])
+    out = {"false_alarms": false, "records": checked, "false_alarms_all": wrong,
+           "records_all": sum(len(r["rows"]) for r in mine)}
     for scenario in ("loss", "loss-strongest"):
         runs = [r for r in mine if r["scenario"] == scenario]
         first = []
@@ -134,8 +140,7 @@ def summary(results: list[dict], variant: str) -> dict:
                 p = row["predictions"].get(name)
                 if p is None:
                     continue
-                q = stats.t.ppf(0.975, p["dof"]) if p["dof"] else 1.959964
-                lo, hi, y = p["value"] - q * p["std"], p["value"] + q * p["std"], p["own"]
+                (lo, hi), y = published_interval(p), p["own"]
                 hits += lo <= y <= hi
                 n += 1
                 scores.append((hi - lo) + 2 / 0.05 * (max(0.0, lo - y) + max(0.0, y - hi)))
@@ -168,8 +173,9 @@ def main() -> None:
     out = {name: summary(results, name) for name in VARIANTS}
     for name, s in out.items():
         lo, hi = s["coverage_interval"]
-        print(f"{name}: false alarms {s['false_alarms']} in {s['records']} records; 3 % loss of {CHANGED} by record "
-              f"14: {s['loss']['by_14']}/{s['loss']['runs']} (first {s['loss']['first']}), with the strongest "
+        print(f"{name}: false alarms {s['false_alarms']} in {s['records']} records of the unchanged sequences, "
+              f"{s['false_alarms_all']} on unchanged stories in all {s['records_all']}; 3 % loss of {CHANGED} by "
+              f"record 14: {s['loss']['by_14']}/{s['loss']['runs']} (first {s['loss']['first']}), with the strongest "
               f"record {s['loss-strongest']['by_14']}/{s['loss-strongest']['runs']} "
               f"(first {s['loss-strongest']['first']}); 95 % predictive coverage {s['coverage']:.3f} "
               f"[{lo:.3f}, {hi:.3f}] of {s['predictions']}; interval score {s['interval_score']:.4g} N/m; "

@@ -15,7 +15,9 @@ frequency where the girder-to-ground transfer function (Welch, H1) peaks between
 Then the events (with the mean ground input) are folded in time order through hysid.sequential.Monitor with
 the service's defaults, from the first event's start: for each event the monitor's 95 % predictive interval
 of k (its posterior before the event, the record-to-record variability learnt from the events before, the
-event's own variance) against the event's own fit.
+event's own variance) against the event's own fit; beside it the amplitude guard's published prediction of the
+event's own k (the estimate's `predictions`, a t on the events before it, docs/method.md), each scored by its log
+predictive density of the event's own fit, its coverage and its mean 95 % width.
 
 Last (with --service DIR), the same events go through a real service in time order (`hysid serve` on a
 temporary SQLite database, the events sent as a data box would, 20 s each) and `hysid report` writes the
@@ -42,12 +44,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
+from scipy import signal, stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from hysid import Building, GroundMotion, Options, Problem, identify  # noqa: E402
+from hysid.covariates import published_interval  # noqa: E402
 from hysid.records import G  # noqa: E402
 from hysid.sequential import Monitor, MonitorSettings  # noqa: E402
 from hysid.strongmotion import read_event  # noqa: E402
@@ -137,9 +140,36 @@ def monitored(events: list[tuple], own_k: list[float]) -> list[dict]:
             half = 1.959964 * pred["k[1]"]
             row.update(k_fit=k_own, k_predicted=float(post.mean[j]), k_half_width=half,
                        inside=bool(abs(k_own - post.mean[j]) <= half), learning=up.learning,
-                       variability=up.variability.get("k[1]", 0.0))
+                       variability=up.variability.get("k[1]", 0.0),
+                       k_log_density=float(stats.norm.logpdf(k_own, post.mean[j], pred["k[1]"])))
+        guard = up.predictions.get("k[1]")
+        if guard is not None:  # the amplitude guard's prediction of the event's own k, published before it folds
+            lo, hi = published_interval(guard)
+            law = stats.norm(guard["value"], guard["std"]) if guard["dof"] is None else \
+                stats.t(guard["dof"], guard["value"], guard["std"])
+            row["guard"] = {"value": guard["value"], "std": guard["std"], "dof": guard["dof"],
+                            "half_width": (hi - lo) / 2,
+                            "own": guard["own"], "inside": bool(lo <= k_own <= hi),
+                            "log_density": float(law.logpdf(k_own)), "own_inside": bool(lo <= guard["own"] <= hi),
+                            "covariates": sorted(guard["covariates"])}
         rows.append(row)
     return rows
+
+
+def scored(rows: list[dict]) -> dict[str, dict]:
+    """The events' log predictive density of their own k, coverage and mean 95 % width, for the posterior's
+    predictive (a normal about the posterior mean) and for the amplitude guard's prediction (a t), on the events
+    where both predict."""
+    both = [r for r in rows if "inside" in r and "guard" in r]
+    out = {}
+    for label, get in (("posterior", lambda r: (r["k_log_density"], r["inside"], r["k_half_width"])),
+                       ("guard", lambda r: (r["guard"]["log_density"], r["guard"]["inside"],
+                                            r["guard"]["half_width"]))):
+        got = [get(r) for r in both]
+        out[label] = {"events": len(got), "log_density": float(sum(g[0] for g in got)),
+                      "inside": int(sum(g[1] for g in got)), "mean_width": float(np.mean([2 * g[2] for g in got]))
+                      if got else math.nan}
+    return out
 
 
 def leave_one_out(events: list[tuple], fits: list[dict]) -> dict:
@@ -262,6 +292,18 @@ def main() -> int:
         rows = [r for r in out["monitor"] if "inside" in r and test(r["pga_g"])]
         if rows:
             print(f"  {label}: {sum(r['inside'] for r in rows)} of {len(rows)} events inside the predictive interval")
+    print("the amplitude guard's published prediction of each event's own k (the estimate's predictions.k[1]):")
+    for row in out["monitor"]:
+        g = row.get("guard")
+        if g is not None:
+            dof = "normal" if g["dof"] is None else f"t of {g['dof']:.3g} dof"
+            print(f"  {row['event']:34s} k fit {row['k_fit']:.4g} (the monitor's own reading {g['own']:.4g}), "
+                  f"predicted {g['value']:.4g} +- {g['half_width']:.3g} ({dof}, covariates "
+                  f"{', '.join(g['covariates']) or 'none'}): {'inside' if g['inside'] else 'OUTSIDE'}")
+    out["scores"] = scored(out["monitor"])
+    for label, sc in out["scores"].items():
+        print(f"  {label:9s}: log predictive density {sc['log_density']:.2f} over {sc['events']} events, "
+              f"{sc['inside']} of {sc['events']} inside, mean 95 % width {sc['mean_width']:.4g} N/m per kg")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     if args.service:

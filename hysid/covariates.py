@@ -12,6 +12,8 @@ period; or what a data box sends, such as a temperature) and c their mean over t
 - a, b by weighted least squares with weights 1 / (v_j + tau^2), with an optional Gaussian prior N(0, s^2)
   on each slope (never on the intercept) as a ridge: with few records, or no dependence, the slopes stay
   near 0 and a is the monitor's weighted mean.
+- a known factor per record (`tau_scale`) makes the spread heteroscedastic, eta_j ~ N(0, tau^2 s_j): the moment
+  equation and the likelihood take it, and a prediction takes the new record's factor.
 - their covariance is Knapp & Hartung's (2003), scaled by q = max(1, sum w_j r_j^2 / dof), and intervals
   take t quantiles with dof = k - p - 1 (k records, p covariates; k minus the effective number of
   coefficients under a slope prior).
@@ -152,7 +154,7 @@ class Regression:
     centre: np.ndarray  # the covariates' mean over the records: the intercept is the mean there
     coefficients: np.ndarray  # intercept, then one slope per name (the parameter's units per covariate unit)
     covariance: np.ndarray  # of the coefficients, Knapp-Hartung scaled
-    tau2: float  # the variance of a record's parameter about the regression, beyond its estimate's own
+    tau2: float  # the variance of a record's parameter about the regression, beyond its estimate's own (x tau_scale)
     dof: float  # of the t intervals: k - p - 1, or k less the effective coefficients under a slope prior
     records: int
     scale: float  # Knapp & Hartung's q (>= 1) that `covariance` carries
@@ -180,9 +182,10 @@ class Regression:
         return -2.0 * self.log_likelihood + 2.0 * (len(self.names) + 2)
 
     def predict(self, x: Mapping[str, float] | np.ndarray | Sequence[float] | None = None,
-                variance: float = 0.0) -> Prediction:
+                variance: float = 0.0, tau_scale: float = 1.0) -> Prediction:
         """The prediction at covariates x (by name, extra names ignored; or in `names` order) of a record's
-        parameter, or with `variance` > 0 of that record's own estimate of it (its own variance v)."""
+        parameter, or with `variance` > 0 of that record's own estimate of it (its own variance v); `tau_scale`:
+        the record's factor of tau^2, where the fit was given the records' (fit's tau_scale)."""
         p = len(self.names)
         if isinstance(x, Mapping):
             missing = [n for n in self.names if n not in x]
@@ -198,10 +201,12 @@ class Regression:
         v = float(variance)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"the record's own variance must be >= 0 and finite, got {variance!r}")
+        if not (math.isfinite(tau_scale) and tau_scale > 0):
+            raise ValueError(f"the record's factor of tau^2 must be > 0 and finite, got {tau_scale!r}")
         g = np.concatenate([[1.0], xv - self.centre])
         var_mean = float(g @ self.covariance @ g)
         return Prediction(float(g @ self.coefficients), math.sqrt(var_mean),
-                          math.sqrt(var_mean + self.tau2 + v), self.dof)
+                          math.sqrt(var_mean + self.tau2 * tau_scale + v), self.dof)
 
     def to_dict(self) -> dict:
         """JSON-ready (plain floats, lists and None; no NaN or inf)."""
@@ -219,6 +224,14 @@ class Regression:
                    tuple(None if s is None else float(s) for s in data["slope_prior_std"]))
 
 
+def published_interval(prediction: Mapping, level: float = 0.95) -> tuple[float, float]:
+    """The central predictive interval at `level` of a prediction as an estimate publishes it (value, std and dof:
+    a t of that many degrees of freedom, a normal where dof is None)."""
+    dof = prediction.get("dof")
+    return Prediction(float(prediction["value"]), math.nan, float(prediction["std"]),
+                      math.inf if dof is None else float(dof)).interval(level)
+
+
 def _frozen(a) -> np.ndarray:
     out = np.array(a, dtype=float)
     out.flags.writeable = False
@@ -227,16 +240,19 @@ def _frozen(a) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------- fit
 def fit(values: np.ndarray, variances: np.ndarray, covariates: np.ndarray | None = None,
-        slope_prior_std: np.ndarray | float | None = None, names: Sequence[str] | None = None) -> Regression:
+        slope_prior_std: np.ndarray | float | None = None, names: Sequence[str] | None = None,
+        tau_scale: np.ndarray | None = None) -> Regression:
     """The random-effects meta-regression of estimates `values` (known `variances`) on `covariates` (k x p,
     centred here on their mean; named by `names`, else x0, x1, ...), with a N(0, s^2) prior on each slope
-    (`slope_prior_std`: one std for all or one per covariate; None, or inf: none).
+    (`slope_prior_std`: one std for all or one per covariate; None, or inf: none); `tau_scale`, one known factor
+    per record, makes the records' spread heteroscedastic: record j's random effect N(0, tau^2 s_j) (None: s_j = 1).
 
     tau^2 is a method-of-moments estimate, not REML: closed form (no iteration), and with p = 0 exactly the
     monitor's DerSimonian-Laird estimate. With the tau^2 = 0 weights w0 = 1 / v, the data rows' residual
     statistic Q = sum w0 r^2 of the (ridge) fit has E Q = (k - edf0) + tau^2 sum_ij v_i P_ij^2, P = W0 (I - H),
     H the hat matrix, edf0 its trace (exact where the slopes follow their prior): without a prior that is
-    (k - p - 1) + tau^2 tr(W - W X (X^T W X)^-1 X^T W), so tau^2 = max(0, (Q - (k - edf0)) / sum v P^2).
+    (k - p - 1) + tau^2 tr(W - W X (X^T W X)^-1 X^T W), so tau^2 = max(0, (Q - (k - edf0)) / sum v P^2)
+    (sum_ij v_i P_ij^2 s_j with the records' factors s)).
     The covariance is Knapp-Hartung's, q (X^T W X + prior)^-1 with q = max(1, sum w r^2 / dof), dof = k - edf
     (k - p - 1 without a prior): truncated at 1 so that the interval is never narrower than the model's own,
     which the untruncated q makes it wherever the records scatter less than expected by chance (Knapp &
@@ -245,6 +261,7 @@ def fit(values: np.ndarray, variances: np.ndarray, covariates: np.ndarray | None
     y, v = _evidence(values, variances)
     k = y.size
     x = _covariates(covariates, k)
+    spread = _tau_scale(tau_scale, k)
     p = x.shape[1]
     names = tuple(f"x{i}" for i in range(p)) if names is None else tuple(str(n) for n in names)
     if len(names) != p or len(set(names)) != p:
@@ -262,11 +279,11 @@ def fit(values: np.ndarray, variances: np.ndarray, covariates: np.ndarray | None
     hat = _hat(design, w0, ridge)
     r0 = y - hat @ y
     proj = w0[:, None] * (np.eye(k) - hat)  # W0 (I - H): symmetric
-    factor = float(np.sum(v[:, None] * proj ** 2))
+    factor = float(np.sum(v[:, None] * proj ** 2 * spread[None, :]))
     excess = float(np.sum(w0 * r0 ** 2)) - (k - float(np.trace(hat)))
     tau2 = max(0.0, excess / factor) if factor > 0 else 0.0
 
-    w = 1.0 / (v + tau2)
+    w = 1.0 / (v + tau2 * spread)
     inverse = np.linalg.inv((design.T * w) @ design + np.diag(ridge))
     coef = inverse @ (design.T @ (w * y))
     # the hat matrix's trace, tr((X^T W X + R)^-1 X^T W X) = p + 1 - tr((X^T W X + R)^-1 R): no k x k matrix
@@ -276,7 +293,7 @@ def fit(values: np.ndarray, variances: np.ndarray, covariates: np.ndarray | None
     residual = y - design @ coef
     scale = max(1.0, float(np.sum(w * residual ** 2)) / dof)
     return Regression(names, _frozen(centre), _frozen(coef), _frozen(scale * (inverse + inverse.T) / 2), tau2,
-                      dof, k, scale, _profile_loglik(y, v, design, tau2 * dof / k)[0], prior)
+                      dof, k, scale, _profile_loglik(y, v, design, tau2 * dof / k, spread)[0], prior)
 
 
 def _hat(design: np.ndarray, w: np.ndarray, ridge: np.ndarray) -> np.ndarray:
@@ -299,15 +316,18 @@ def _check_design(design: np.ndarray, ridge: np.ndarray, names: tuple[str, ...])
         raise ValueError(f"covariates {[names[i - 1] for i in free]} are collinear (and have no slope prior)")
 
 
-def _profile_loglik(y: np.ndarray, v: np.ndarray, design: np.ndarray, start: float = 0.0) -> tuple[float, float]:
+def _profile_loglik(y: np.ndarray, v: np.ndarray, design: np.ndarray, start: float = 0.0,
+                    spread: np.ndarray | None = None) -> tuple[float, float]:
     """The random-effects model's log-likelihood maximised over tau^2 >= 0 and the coefficients (no prior),
     and that tau^2: Newton's method on tau^2 (Fisher scoring where the curvature is not negative) with step
-    halving, from `start`: three or four steps from a start near it."""
+    halving, from `start`: three or four steps from a start near it. `spread`: each record's factor of tau^2."""
     k = y.size
     constant = k * math.log(2 * math.pi)
+    s = np.ones(k) if spread is None else spread
 
     def evaluate(t: float) -> tuple[float, float, float]:
-        w = 1.0 / (v + t)
+        w = 1.0 / (v + t * s)
+        u = s * w  # each record's derivative of its variance in tau^2, over that variance
         xw = design.T * w
         normal = xw @ design
         try:
@@ -320,10 +340,10 @@ def _profile_loglik(y: np.ndarray, v: np.ndarray, design: np.ndarray, start: flo
         value = -0.5 * (constant - float(np.log(w).sum()) + float(wr2.sum()))
         # the derivatives in tau^2 of the likelihood with the coefficients at their optimum (the envelope
         # theorem for the first; the second adds how the optimum moves with tau^2)
-        fisher = 0.5 * float(w @ w)
-        score = 0.5 * float(w @ wr2) - 0.5 * float(w.sum())
-        g = xw @ (w * r)
-        curvature = fisher - float(w @ (w * wr2)) + float(g @ inverse @ g)
+        fisher = 0.5 * float(u @ u)
+        score = 0.5 * float(u @ wr2) - 0.5 * float(u.sum())
+        g = xw @ (u * r)
+        curvature = fisher - float(u @ (u * wr2)) + float(g @ inverse @ g)
         return value, score, curvature if curvature < 0 else -fisher
 
     t = max(0.0, float(start))
@@ -367,6 +387,19 @@ def _evidence(values: np.ndarray, variances: np.ndarray) -> tuple[np.ndarray, np
         raise ValueError(f"variances at rows {np.flatnonzero(~(np.isfinite(v) & (v > 0))).tolist()} are not "
                          "positive and finite")
     return y, v
+
+
+def _tau_scale(tau_scale: np.ndarray | None, k: int) -> np.ndarray:
+    """The records' factors of tau^2 as an array, checked: k positive finite numbers (None: all 1)."""
+    if tau_scale is None:
+        return np.ones(k)
+    s = np.asarray(tau_scale, dtype=float)
+    if s.shape != (k,):
+        raise ValueError(f"tau_scale has shape {s.shape}, not one factor for each of the {k} records")
+    bad = np.flatnonzero(~(np.isfinite(s) & (s > 0)))
+    if bad.size:
+        raise ValueError(f"tau_scale at rows {bad.tolist()} is not a positive finite number")
+    return s
 
 
 def _covariates(covariates: np.ndarray | None, k: int) -> np.ndarray:

@@ -15,6 +15,7 @@ import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hysid.building import Building  # noqa: E402
+from hysid.covariates import published_interval  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
 
 #: resolution of every figure: enough to read a 6-point label, small enough to embed several in a page
@@ -357,9 +358,10 @@ def plot_modal(x, estimates: list[dict], path: str | Path, xlabel: str = "record
 def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "record", title: str = "",
                      dates: bool = False) -> Path:
     """Each watched stiffness record by record: above, the record's own estimate against its peak ground
-    acceleration beside the prediction made before it (bars: +- 2 predictive std, given the record's covariates:
-    the regression band sampled at the records; the first MAX_COLUMNS stories); below, the innovation (the record's
-    own estimate against its prediction, a N(0, 1) score) against the record's time or number, with +-2 marked.
+    acceleration beside the prediction made before it (bars: its 95 % predictive interval, a t of the regression's
+    dof where one stands, given the record's covariates: the regression band sampled at the records; the first
+    MAX_COLUMNS stories); below, the innovation (the record's own estimate against its prediction, a N(0, 1) score)
+    against the record's time or number, with +-2 marked.
 
     `estimates` are dicts with `predictions` (hysid.sequential.Update.predictions) and `covariates` (log_pga: ln of
     the peak ground acceleration in m/s2), as the service's estimates. ValueError when none carries a prediction.
@@ -379,8 +381,11 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
         value, std, own, own_std, u = (np.array([r[k] if r is not None else np.nan for r in rows], float)
                                        for k in ("value", "std", "own", "own_std", "innovation"))
         top, bottom = axes[0, c], axes[1, c]
-        top.errorbar(pga[have], value[have], yerr=2 * std[have], fmt="_", color="C7", capsize=2, lw=1,
-                     label="prediction +- 2 std")
+        # the 95 % interval as the change test read it: a t of the regression's dof where one stands (a few
+        # records' t is far wider than +- 2 std), else a normal
+        lo, hi = (np.array(v, float) for v in zip(*[published_interval(r) for r in rows if r is not None]))
+        top.errorbar(pga[have], value[have], yerr=[value[have] - lo, hi - value[have]], fmt="_", color="C7",
+                     capsize=2, lw=1, label="prediction, 95 % interval")
         top.errorbar(pga[have], own[have], yerr=own_std[have], fmt="o", color="C0", ms=3, lw=0.8,
                      label="record's own +- 1 std")
         if np.isfinite(pga[have]).any():
@@ -399,7 +404,7 @@ def plot_predictions(x, estimates: list[dict], path: str | Path, xlabel: str = "
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("story stiffness k [N/m]", fontsize=9)
-    axes[1, 0].set_ylabel("innovation [std]", fontsize=9)
+    axes[1, 0].set_ylabel("innovation [normal score]", fontsize=9)
     axes[0, 0].legend(fontsize=6, loc="best")
     _label_axes(fig, axes[1, :columns], [], xlabel, dates)  # the innovations' row: the record's time or number
     # wrapped to the figure's width: one or two stories' panels are narrower than a title

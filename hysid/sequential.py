@@ -107,6 +107,13 @@ SLOPE_PRIOR_LOG = 0.1
 #: on a covariate the data box sends (on the box's own scale): this share of the parameter's value per std of the
 #: covariate over the records
 SLOPE_PRIOR = 0.1
+#: the amplitude guard's record-to-record variance about its regression grows as PGA to this power (relative to the
+#: records' geometric mean): a structure's softening differs between records of one amplitude (their frequency
+#: content, their duration) in proportion to its size, which grows with the amplitude. 1 lies between a constant
+#: spread (0) and one proportional to the amplitude (2); on bench/amplitude.py's structure, whose records' own
+#: stiffnesses scatter about 3 times as much at 0.3-0.5 g as at 0.05-0.1 g, 0, 1, 1.5 and 2 gave 7, 4, 3 and 3 false
+#: alarms in 600 records, on Painter Street's five predicted events widths of 953, 793 and (2) 756 with 5, 5, 4 inside
+TAU_PGA_POWER = 1.0
 
 
 def siegmund_arl(kappa: float, h: float, shift: float = 0.0) -> float:
@@ -866,6 +873,10 @@ def _add_evidence(posterior: Posterior, own: dict[str, tuple[float, float]], rec
     white = result.status == Status.CONVERGED
     free = result.status in (Status.CONVERGED, Status.COLOURED_NOISE)
     for name, (value, var) in own.items():
+        if not (math.isfinite(value) and math.isfinite(var) and var > 0):
+            # no fit knows a parameter exactly: a zero variance (a parameter at its bound, a singular covariance)
+            # would swamp every weighted mean of the evidence, and a NaN spoil them
+            continue
         rows = posterior.evidence.setdefault(name, [])
         rows.append(EvidenceRow(record_id, float(value), float(var), white, free, dict(covariates or {})))
         del rows[:-EVIDENCE]
@@ -1573,30 +1584,47 @@ def _published(p: Prediction, reg: Regression | None, x: Mapping[str, float], re
             "own": float(value), "own_std": math.sqrt(variance)}
 
 
+def amplitude_spread(rows: Sequence[EvidenceRow], x: Mapping[str, float]) -> tuple[np.ndarray | None, float]:
+    """The factors of the record-to-record variance of `rows` and of a record of covariates `x` (PGA^TAU_PGA_POWER,
+    relative to the rows' geometric mean PGA); (None, 1) where the record or a row has no PGA."""
+    if not rows or "log_pga" not in x or not all("log_pga" in r.covariates for r in rows):
+        return None, 1.0
+    log_pga = np.array([r.covariates["log_pga"] for r in rows])
+    centre = float(log_pga.mean())
+    return np.exp(TAU_PGA_POWER * (log_pga - centre)), math.exp(TAU_PGA_POWER * (float(x["log_pga"]) - centre))
+
+
 def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRow], x: Mapping[str, float],
-                         variance: float, mu: float, mu_variance: float) -> tuple[Prediction, Regression | None]:
+                         variance: float, mu: float, mu_variance: float, variability: float = 0.0
+                         ) -> tuple[Prediction, Regression | None]:
     """The amplitude guard's prediction of one parameter's own estimate (of `variance`) at a record of covariates `x`,
     and the regression it rests on: the random-effects regression (hysid.covariates.fit) of the parameter's in-control
     records `rows` on their input-side covariates (log PGA, log Sa: the amplitude), each slope with its prior N(0,
     SLOPE_PRIOR_LOG x the parameter) whatever the evidence says, so that a structure without the dependence learns a
-    slope near zero; a t of Knapp-Hartung's dof. Where the records cannot carry that regression yet (it would leave
-    less than PREDICTION_DOF), mu's posterior (`mu`, `mu_variance`) with the slope prior's spread at the record's
-    distance from the parameter's records (`every`, weighted by their precision as mu's posterior weighs them; the
-    covariate that moves most), a normal (dof inf): the Kalman innovation's own reading, widened by what the
-    amplitude may do."""
+    slope near zero; a t of Knapp-Hartung's dof; the records' spread about it grows with their PGA (amplitude_spread).
+    Where the records cannot carry that regression yet (it would leave less than PREDICTION_DOF), mu's posterior
+    (`mu`, `mu_variance`) and the record-to-record variability (`variability`, at the record's PGA) with the slope
+    prior's spread at the record's distance from the parameter's records (`every`, weighted by their precision as mu's
+    posterior weighs them; the covariate that moves most), a normal (dof inf): the Kalman innovation's own reading,
+    widened by what the amplitude may do."""
     from hysid.covariates import Prediction, fit
-    names = [c for c in INPUT_COVARIATES if c in x and every and all(c in r.covariates for r in every)]
+    # a covariate the record carries and some record before it did; records without one (stored before it was
+    # measured) are left out of the regression and of the centre, rather than the covariate from every record after
+    names = [c for c in INPUT_COVARIATES if c in x and any(c in r.covariates for r in every)]
+    rows, every = ([r for r in group if all(c in r.covariates for c in names)] for group in (rows, every))
     if rows and names:
         values, variances = _values(rows)
         scale = abs(float(np.average(values, weights=1 / variances)))
+        factors, at = amplitude_spread(rows, x)
         try:
             reg = fit(values, variances, np.array([[r.covariates[c] for c in names] for r in rows]),
-                      np.array([slope_prior(c, rows, scale) for c in names]), names)
+                      np.array([slope_prior(c, rows, scale) for c in names]), names, tau_scale=factors)
         except ValueError:  # records the regression cannot use (one swamping the others): the prior's reading
             reg = None
         if reg is not None and reg.dof >= PREDICTION_DOF:
-            return reg.predict({c: x[c] for c in names}, variance), reg
+            return reg.predict({c: x[c] for c in names}, variance, at), reg
     spread = max(((SLOPE_PRIOR_LOG * abs(mu) * (float(x[c]) - _centre(every, c))) ** 2 for c in names), default=0.0)
+    spread += variability * amplitude_spread(every, x)[1]
     return Prediction(mu, math.sqrt(mu_variance + spread), math.sqrt(mu_variance + spread + variance), math.inf), None
 
 
@@ -1612,8 +1640,8 @@ def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -
         if n.split("[")[0] not in case.settings.monitor or not math.isfinite(against.cov[j, j]):
             continue
         every = [EvidenceRow.of(r) for r in work.evidence.get(n, [])]
-        p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]),
-                                      float(against.cov[j, j]) + work.variability.get(n, 0.0))
+        p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]), float(against.cov[j, j]),
+                                      work.variability.get(n, 0.0))
         out[n] = _published(p, reg, x, len(used.get(n, [])), value, var)
         if reg is not None:
             regressions[n] = reg.to_dict()

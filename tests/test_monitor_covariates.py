@@ -14,6 +14,7 @@ from hysid import Building, GroundMotion
 from hysid.problem import Prior
 from hysid.sequential import (
     SLOPE_PRIOR_LOG,
+    TAU_PGA_POWER,
     CusumState,
     EvidenceRow,
     Observation,
@@ -94,7 +95,9 @@ def test_a_record_carries_its_input_covariates_and_its_box_s():
 def test_the_amplitude_guard_predicts_by_the_ridge_regression_on_the_amplitude_computed_from_its_definition():
     """A record's prediction from 12 records: the line of the weighted least squares with the slope's prior N(0,
     (SLOPE_PRIOR_LOG x 240 kN/m)^2) as a ridge, its variance Knapp-Hartung's q (X^T W X + R)^-1 at the record plus tau^2
-    and the record's own; the t of dof k - tr((X^T W X + R)^-1 X^T W X); log PGA alone carried by these rows."""
+    and the record's own; the t of dof k - tr((X^T W X + R)^-1 X^T W X); log PGA alone carried by these rows. The
+    records' spread tau^2 s_j grows with their PGA: s_j = (PGA_j / their geometric mean)^TAU_PGA_POWER, W = 1 / (v +
+    tau^2 s)."""
     rng = np.random.default_rng(8)
     evidence = [replace(r, covariates={"log_pga": r.covariates["log_pga"]}) for r in rows(rng, -12e3, k=12)]
     x, var = {"log_pga": 1.5}, 400.0 ** 2
@@ -102,7 +105,8 @@ def test_the_amplitude_guard_predicts_by_the_ridge_regression_on_the_amplitude_c
     assert reg is not None and reg.names == ("log_pga",)
     xs = np.array([r.covariates["log_pga"] for r in evidence])
     y, v = np.array([r.value for r in evidence]), np.array([r.variance for r in evidence])
-    w = 1 / (v + reg.tau2)
+    spread = np.exp(TAU_PGA_POWER * (xs - xs.mean()))
+    w = 1 / (v + reg.tau2 * spread)
     X = np.column_stack([np.ones_like(xs), xs - xs.mean()])
     scale = abs(float(np.average(y, weights=1 / v)))
     A = X.T @ (w[:, None] * X) + np.diag([0.0, 1 / (SLOPE_PRIOR_LOG * scale) ** 2])
@@ -111,7 +115,9 @@ def test_the_amplitude_guard_predicts_by_the_ridge_regression_on_the_amplitude_c
     q = max(1.0, float(np.sum(w * (y - X @ b) ** 2) / dof))
     g = np.array([1.0, 1.5 - xs.mean()])
     assert p.mean == pytest.approx(float(g @ b), rel=1e-9)
-    assert p.predictive_std ** 2 == pytest.approx(q * g @ np.linalg.inv(A) @ g + reg.tau2 + var, rel=1e-6)
+    at = math.exp(TAU_PGA_POWER * (1.5 - xs.mean()))
+    assert reg.tau2 > 0 and at > 1.5
+    assert p.predictive_std ** 2 == pytest.approx(q * g @ np.linalg.inv(A) @ g + reg.tau2 * at + var, rel=1e-6)
     assert p.dof == pytest.approx(dof, rel=1e-9)
 
 
@@ -131,6 +137,11 @@ def test_before_the_records_can_carry_a_regression_the_guard_reads_mu_widened_by
     centre = {"log_pga": float(np.average([-1.0, -2.0], weights=w)), "log_sa": float(np.average([0.0, 0.5], weights=w))}
     p0, _ = amplitude_prediction(two, two, centre, var, mu, mu_var)
     assert p0.predictive_std ** 2 == pytest.approx(mu_var + var, rel=1e-12)
+    # the record-to-record variability T at the record's PGA: T (PGA / the records' geometric mean)^TAU_PGA_POWER
+    T = 400.0 ** 2
+    pt, _ = amplitude_prediction(two, two, {"log_pga": 0.5, "log_sa": 1.0}, var, mu, mu_var, T)
+    assert pt.predictive_std ** 2 == pytest.approx(mu_var + spread + T * math.exp(TAU_PGA_POWER * 2.0) + var,
+                                                   rel=1e-12)
 
 
 def test_the_guard_takes_a_strong_record_s_softer_stiffness_for_amplitude_and_a_loss_at_a_seen_amplitude_for_one():
@@ -208,6 +219,37 @@ def test_a_strong_record_of_a_structure_that_softens_with_its_drift_is_no_loss_w
     assert alarms[False] == [("r6", "k[2]"), ("r6", "k[4]")], alarms
     assert alarms[True] == [], alarms
     assert max(abs(strong[k]["innovation"]) for k in ("k[2]", "k[4]")) < 3.0, strong
+
+
+def test_records_stored_without_a_covariate_leave_the_regression_to_the_records_with_it():
+    """Records stored before the amplitude was measured (no covariates) are left out of the guard's regression: the
+    prediction is the one of the records that carry it, not a regression turned off for every record after."""
+    rng = np.random.default_rng(8)
+    measured = [replace(r, covariates={"log_pga": r.covariates["log_pga"]}) for r in rows(rng, -12e3, k=12)]
+    old = [EvidenceRow(f"old{i}", 250e3, 400.0 ** 2, True, True, {}) for i in range(5)]
+    x, var = {"log_pga": 1.5}, 400.0 ** 2
+    alone, reg_alone = amplitude_prediction(measured, measured, x, var, 240e3, 100.0 ** 2)
+    mixed, reg = amplitude_prediction(old + measured, old + measured, x, var, 240e3, 100.0 ** 2)
+    assert reg is not None and reg.names == ("log_pga",) and reg.records == 12
+    assert (mixed.mean, mixed.predictive_std, mixed.dof) == (alone.mean, alone.predictive_std, alone.dof)
+    # none of the records before carries it: mu's posterior, as without covariates
+    p, none = amplitude_prediction(old, old, x, var, 240e3, 100.0 ** 2)
+    assert none is None and p.mean == 240e3 and p.predictive_std ** 2 == pytest.approx(100.0 ** 2 + var)
+
+
+def test_an_estimate_without_a_positive_finite_variance_is_no_evidence():
+    """A record's own estimate of variance 0 (a parameter at its bound) or NaN would swamp or spoil every weighted
+    mean of the evidence: it is not added; the record's other parameters are."""
+    from hysid.identification import Status
+    from hysid.sequential import _add_evidence
+
+    class Fit:
+        status = Status.CONVERGED
+
+    post = Posterior(["k[1]", "k[2]", "k[3]"], np.zeros(3), np.eye(3))
+    _add_evidence(post, {"k[1]": (1.0, 0.0), "k[2]": (2.0, 0.5), "k[3]": (math.nan, 1.0)}, "r1", Fit(),
+                  {"log_pga": 0.1})
+    assert set(post.evidence) == {"k[2]"} and post.evidence["k[2]"][0].variance == 0.5
 
 
 def test_evidence_that_one_record_swamps_is_still_folded():
