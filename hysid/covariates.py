@@ -160,6 +160,7 @@ class Regression:
     scale: float  # Knapp & Hartung's q (>= 1) that `covariance` carries
     log_likelihood: float  # maximised over tau^2 and the coefficients, without the slope prior: what BIC compares
     slope_prior_std: tuple[float | None, ...]  # one per slope; None: no prior
+    spread: Mapping | None = None  # what the records' factors of tau^2 were (the caller's description); None: all 1
 
     @property
     def intercept(self) -> float:
@@ -213,7 +214,8 @@ class Regression:
         return {"names": list(self.names), "centre": self.centre.tolist(),
                 "coefficients": self.coefficients.tolist(), "covariance": self.covariance.tolist(),
                 "tau2": self.tau2, "dof": self.dof, "records": self.records, "scale": self.scale,
-                "log_likelihood": self.log_likelihood, "slope_prior_std": list(self.slope_prior_std)}
+                "log_likelihood": self.log_likelihood, "slope_prior_std": list(self.slope_prior_std),
+                "spread": None if self.spread is None else dict(self.spread)}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Regression:
@@ -221,7 +223,7 @@ class Regression:
         return cls(tuple(data["names"]), _frozen(data["centre"]), _frozen(data["coefficients"]),
                    _frozen(data["covariance"]), float(data["tau2"]), float(data["dof"]), int(data["records"]),
                    float(data["scale"]), float(data["log_likelihood"]),
-                   tuple(None if s is None else float(s) for s in data["slope_prior_std"]))
+                   tuple(None if s is None else float(s) for s in data["slope_prior_std"]), data.get("spread"))
 
 
 def published_interval(prediction: Mapping, level: float = 0.95) -> tuple[float, float]:

@@ -1584,14 +1584,27 @@ def _published(p: Prediction, reg: Regression | None, x: Mapping[str, float], re
             "own": float(value), "own_std": math.sqrt(variance)}
 
 
-def amplitude_spread(rows: Sequence[EvidenceRow], x: Mapping[str, float]) -> tuple[np.ndarray | None, float]:
+def amplitude_spread(rows: Sequence[EvidenceRow], x: Mapping[str, float]
+                     ) -> tuple[np.ndarray | None, float, float | None]:
     """The factors of the record-to-record variance of `rows` and of a record of covariates `x` (PGA^TAU_PGA_POWER,
-    relative to the rows' geometric mean PGA); (None, 1) where the record or a row has no PGA."""
+    relative to the rows' geometric mean PGA), and that mean's log; (None, 1, None) where the record or a row has no
+    PGA."""
     if not rows or "log_pga" not in x or not all("log_pga" in r.covariates for r in rows):
-        return None, 1.0
+        return None, 1.0, None
     log_pga = np.array([r.covariates["log_pga"] for r in rows])
     centre = float(log_pga.mean())
-    return np.exp(TAU_PGA_POWER * (log_pga - centre)), math.exp(TAU_PGA_POWER * (float(x["log_pga"]) - centre))
+    return (np.exp(TAU_PGA_POWER * (log_pga - centre)), math.exp(TAU_PGA_POWER * (float(x["log_pga"]) - centre)),
+            centre)
+
+
+def _carried(every: Sequence[EvidenceRow], x: Mapping[str, float]) -> list[str]:
+    """The input-side covariates the guard regresses on: those the record carries that some record before it carries
+    together (records stored before a covariate was measured have none), else the first that one of them carries."""
+    wanted = [c for c in INPUT_COVARIATES if c in x]
+    for names in (wanted, *([c] for c in wanted)):
+        if names and any(all(c in r.covariates for c in names) for r in every):
+            return names
+    return []
 
 
 def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRow], x: Mapping[str, float],
@@ -1608,23 +1621,28 @@ def amplitude_prediction(rows: Sequence[EvidenceRow], every: Sequence[EvidenceRo
     posterior weighs them; the covariate that moves most), a normal (dof inf): the Kalman innovation's own reading,
     widened by what the amplitude may do."""
     from hysid.covariates import Prediction, fit
-    # a covariate the record carries and some record before it did; records without one (stored before it was
-    # measured) are left out of the regression and of the centre, rather than the covariate from every record after
-    names = [c for c in INPUT_COVARIATES if c in x and any(c in r.covariates for r in every)]
+    # records without a covariate (stored before it was measured) are left out of the regression and of the centre,
+    # rather than the covariate from every record after
+    names = _carried(every, x)
     rows, every = ([r for r in group if all(c in r.covariates for c in names)] for group in (rows, every))
     if rows and names:
         values, variances = _values(rows)
         scale = abs(float(np.average(values, weights=1 / variances)))
-        factors, at = amplitude_spread(rows, x)
+        factors, at, centre = amplitude_spread(rows, x)
         try:
             reg = fit(values, variances, np.array([[r.covariates[c] for c in names] for r in rows]),
                       np.array([slope_prior(c, rows, scale) for c in names]), names, tau_scale=factors)
         except ValueError:  # records the regression cannot use (one swamping the others): the prior's reading
             reg = None
+        if reg is not None and centre is not None:
+            # tau2 is the spread at the records' geometric mean PGA: the stored regression says so, and how it grows
+            reg = replace(reg, spread={"covariate": "log_pga", "centre": centre, "power": TAU_PGA_POWER})
         if reg is not None and reg.dof >= PREDICTION_DOF:
             return reg.predict({c: x[c] for c in names}, variance, at), reg
     spread = max(((SLOPE_PRIOR_LOG * abs(mu) * (float(x[c]) - _centre(every, c))) ** 2 for c in names), default=0.0)
-    spread += variability * amplitude_spread(every, x)[1]
+    # T is a constant-spread estimate over the records: it stands for their mean factor, and the record gets its own
+    factors, at, _ = amplitude_spread(every, x)
+    spread += variability * (at / float(np.mean(factors)) if factors is not None else 1.0)
     return Prediction(mu, math.sqrt(mu_variance + spread), math.sqrt(mu_variance + spread + variance), math.inf), None
 
 

@@ -162,6 +162,20 @@ def test_a_spread_growing_with_a_records_factor_is_the_likelihood_s_and_the_mome
 
 
 # ---------------------------------------------------------------------------------------------- simulation
+def test_the_moment_estimate_of_a_spread_with_factors_is_unbiased_under_a_slope_prior():
+    """Records of fixed covariates, variances and factors s_j (e^-1.2 to e^1.2), their slope drawn from its prior and
+    each random effect N(0, tau^2 s_j): over 3000 replicates the estimate of tau^2 = 4 averages 4 (it is truncated at
+    0 in 0.2 % of them; measured 4.03 +- 0.05). With the factor on the wrong index of the moment equation, or none,
+    it would not (the constant model's estimates average 6.3, the spread at the factors' mean)."""
+    rng = np.random.default_rng(31)
+    k, tau2, prior, replicates = 12, 4.0, 1.5, 3000
+    v, x, s = rng.uniform(0.5, 2.0, k), rng.uniform(-1.0, 1.0, k), np.exp(rng.uniform(-1.2, 1.2, k))
+    estimates = np.array([cv.fit(2.0 + rng.normal(0.0, prior) * x + rng.normal(0.0, np.sqrt(tau2 * s))
+                                 + rng.normal(0.0, np.sqrt(v)), v, x, prior, tau_scale=s).tau2
+                          for _ in range(replicates)])
+    assert abs(estimates.mean() - tau2) < 4 * estimates.std() / math.sqrt(replicates)
+
+
 def test_predictive_interval_covers_at_95_where_the_spread_grows_with_a_records_factor():
     """Records whose random effect's variance is tau^2 s_j, s_j = e^x_j (2.7 times as large at the top of the
     covariate's range as at its middle, as PGA's ratio at 0.5 g to the geometric mean of 0.05-0.5 g is 3.2): given

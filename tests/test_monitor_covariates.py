@@ -137,11 +137,13 @@ def test_before_the_records_can_carry_a_regression_the_guard_reads_mu_widened_by
     centre = {"log_pga": float(np.average([-1.0, -2.0], weights=w)), "log_sa": float(np.average([0.0, 0.5], weights=w))}
     p0, _ = amplitude_prediction(two, two, centre, var, mu, mu_var)
     assert p0.predictive_std ** 2 == pytest.approx(mu_var + var, rel=1e-12)
-    # the record-to-record variability T at the record's PGA: T (PGA / the records' geometric mean)^TAU_PGA_POWER
+    # the record-to-record variability T at the record's PGA: T, a constant-spread estimate, stands for the records'
+    # mean factor (PGA / their geometric mean)^TAU_PGA_POWER, and the record takes its own factor against that mean
     T = 400.0 ** 2
     pt, _ = amplitude_prediction(two, two, {"log_pga": 0.5, "log_sa": 1.0}, var, mu, mu_var, T)
-    assert pt.predictive_std ** 2 == pytest.approx(mu_var + spread + T * math.exp(TAU_PGA_POWER * 2.0) + var,
-                                                   rel=1e-12)
+    mean_factor = (math.exp(TAU_PGA_POWER * 0.5) + math.exp(-TAU_PGA_POWER * 0.5)) / 2  # ln PGA -1 and -2 about -1.5
+    assert pt.predictive_std ** 2 == pytest.approx(mu_var + spread + T * math.exp(TAU_PGA_POWER * 2.0) / mean_factor
+                                                   + var, rel=1e-12)
 
 
 def test_the_guard_takes_a_strong_record_s_softer_stiffness_for_amplitude_and_a_loss_at_a_seen_amplitude_for_one():
@@ -232,9 +234,25 @@ def test_records_stored_without_a_covariate_leave_the_regression_to_the_records_
     mixed, reg = amplitude_prediction(old + measured, old + measured, x, var, 240e3, 100.0 ** 2)
     assert reg is not None and reg.names == ("log_pga",) and reg.records == 12
     assert (mixed.mean, mixed.predictive_std, mixed.dof) == (alone.mean, alone.predictive_std, alone.dof)
+    assert reg.spread == {"covariate": "log_pga", "centre": pytest.approx(float(np.mean(
+        [r.covariates["log_pga"] for r in measured]))), "power": TAU_PGA_POWER}
     # none of the records before carries it: mu's posterior, as without covariates
     p, none = amplitude_prediction(old, old, x, var, 240e3, 100.0 ** 2)
     assert none is None and p.mean == 240e3 and p.predictive_std ** 2 == pytest.approx(100.0 ** 2 + var)
+    # two that carry it among many that do not, one of them in control: the fallback, its centre and spread from the
+    # two (every record of the parameter, as mu's posterior and T rest on them) alone
+    few = measured[:2]
+    p2, reg2 = amplitude_prediction(old + few[:1], old + few, x, var, 240e3, 100.0 ** 2, 300.0 ** 2)
+    ls = [r.covariates["log_pga"] for r in few]
+    w = np.array([1 / r.variance for r in few])
+    shift = (SLOPE_PRIOR_LOG * 240e3 * (1.5 - np.average(ls, weights=w))) ** 2
+    factors = np.exp(TAU_PGA_POWER * (np.array(ls) - np.mean(ls)))
+    T_at = 300.0 ** 2 * math.exp(TAU_PGA_POWER * (1.5 - np.mean(ls))) / factors.mean()
+    assert reg2 is None and p2.predictive_std ** 2 == pytest.approx(100.0 ** 2 + shift + T_at + var, rel=1e-12)
+    # rows that carry one covariate each (no row both): the first that a row carries, no failure
+    split = [replace(r, covariates={"log_sa": 0.1 * i}) for i, r in enumerate(measured[:6])] + measured[6:]
+    p3, reg3 = amplitude_prediction(split, split, {"log_pga": 1.5, "log_sa": 0.2}, var, 240e3, 100.0 ** 2)
+    assert reg3 is not None and reg3.names == ("log_pga",) and reg3.records == 6 and math.isfinite(p3.mean)
 
 
 def test_an_estimate_without_a_positive_finite_variance_is_no_evidence():
