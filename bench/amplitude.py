@@ -18,7 +18,8 @@ all three), the losses alerted by record 14, the coverage of the 95 % predictive
 of each record's own estimate of the watched stiffnesses (records 8 on, before any loss) with its Wilson interval,
 and the mean interval score (Gneiting & Raftery 2007: width + 2/0.05 x the miss; lower is better).
 
-usage: python bench/amplitude.py [--seeds 5] [--records 20] [--loss 0.03] [--softening 2] [--json out.json]
+usage: python bench/amplitude.py [--seeds 5] [--first-seed 1] [--records 20] [--loss 0.03] [--softening 2]
+    [--json out.json]
 """
 
 from __future__ import annotations
@@ -156,6 +157,7 @@ def summary(results: list[dict], variant: str) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=1, help="the first seed (later ones: held out)")
     ap.add_argument("--records", type=int, default=20)
     ap.add_argument("--loss", type=float, default=0.03)
     ap.add_argument("--softening", type=float, default=2.0)
@@ -163,7 +165,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
     args = ap.parse_args()
-    jobs = [(seed, args.records, sc, args.loss, args.softening, cov) for seed in range(1, args.seeds + 1)
+    jobs = [(seed, args.records, sc, args.loss, args.softening, cov)
+            for seed in range(args.first_seed, args.first_seed + args.seeds)
             for sc in args.scenarios.split(",") for cov in VARIANTS]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
