@@ -161,6 +161,24 @@ def test_a_spread_growing_with_a_records_factor_is_the_likelihood_s_and_the_mome
         cv.fit(y, v, x, tau_scale=np.ones(3))
 
 
+@pytest.mark.parametrize("c", [1.0, 0.01, 37.0])
+def test_factors_are_relative_a_common_one_rescales_tau2_and_changes_no_prediction(c):
+    """The factors fix tau^2's unit only: all of them times c give tau^2 / c, the same coefficients, covariance,
+    dof and likelihood, and the same prediction at a record of factor c s; factors of 1 are no factors."""
+    rng = np.random.default_rng(16)
+    v, x, s = rng.uniform(0.5, 2.0, 15), rng.uniform(-1, 1, 15), np.exp(rng.uniform(-1.0, 1.0, 15))
+    y = 2.0 - x + rng.normal(0.0, np.sqrt(1.5 * s)) + rng.normal(0.0, np.sqrt(v))
+    base, scaled = cv.fit(y, v, x, 2.0, tau_scale=s), cv.fit(y, v, x, 2.0, tau_scale=c * s)
+    assert base.tau2 > 0 and scaled.tau2 == pytest.approx(base.tau2 / c, rel=1e-9)
+    for a, b in ((base.coefficients, scaled.coefficients), (base.covariance, scaled.covariance)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    assert (scaled.dof, scaled.log_likelihood) == (pytest.approx(base.dof), pytest.approx(base.log_likelihood))
+    assert scaled.predict([0.7], 0.8, c * 2.5).predictive_std == pytest.approx(
+        base.predict([0.7], 0.8, 2.5).predictive_std, rel=1e-9)
+    plain, ones = cv.fit(y, v, x, 2.0), cv.fit(y, v, x, 2.0, tau_scale=np.ones(15))
+    assert (plain.tau2, plain.log_likelihood) == (ones.tau2, ones.log_likelihood)
+
+
 # ---------------------------------------------------------------------------------------------- simulation
 def test_the_moment_estimate_of_a_spread_with_factors_is_unbiased_under_a_slope_prior():
     """Records of fixed covariates, variances and factors s_j (e^-1.2 to e^1.2), their slope drawn from its prior and
