@@ -1657,7 +1657,7 @@ def amplitude_predictions(case: _Case, own: Mapping[str, tuple[float, float]]) -
         j = case.names.index(n)
         if n.split("[")[0] not in case.settings.monitor or not math.isfinite(against.cov[j, j]):
             continue
-        every = [EvidenceRow.of(r) for r in work.evidence.get(n, [])]
+        every = work.evidence.get(n, [])
         p, reg = amplitude_prediction(used.get(n, []), every, x, var, float(against.mean[j]), float(against.cov[j, j]),
                                       work.variability.get(n, 0.0))
         out[n] = _published(p, reg, x, len(used.get(n, [])), value, var)
