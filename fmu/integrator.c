@@ -8,9 +8,11 @@
  * at a kink) moves the proposal only in proportion to the share of it taken, so that a step that
  * shrinks to nothing changes nothing; a step whose error passes the tolerance is taken again
  * shorter by a factor that is exactly 1 at the tolerance (no accept/reject jump); and no step is
- * longer than explicit stepping keeps stable under the stiffness of the hysteretic law. Every
- * choice is the same for every parameter set (no method for n = 1 alone, say), so that the step
- * sequence, too, moves continuously with the parameters. */
+ * longer than explicit stepping keeps stable under the stiffness of the hysteretic law that is left
+ * once a yielding z near its saturation is taken in the coordinates of its linear part (rk_step:
+ * its rate lam, up to (beta + gamma) |d'|, taken exactly, in a share that moves smoothly with the
+ * state). Every choice is the same for every parameter set (no method for n = 1 alone, say), so
+ * that the step sequence, too, moves continuously with the parameters. */
 #include "integrator.h"
 
 #include <float.h>
@@ -98,6 +100,11 @@ typedef struct {
     double rough; /* how far from smooth the step's start is: z of a story with n not an integer at 0 */
     StageRecord *record; /* where each step keeps its stages for the sensitivities; NULL when none are asked */
     double *pz;          /* where the right-hand side writes |z|^(n-1) (NULL: nowhere) */
+    /* set at the start of each step: the stories whose z the step takes in exponential coordinates (story[e],
+     * the rate lam[e] < 0 of its linear part taken exactly; exponential_part) */
+    int nExp;
+    int story[NLEVELS];
+    double lam[NLEVELS];
 } Stepper;
 
 /* the drift of story i in state s */
@@ -108,14 +115,28 @@ static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
 }
 
 /* One step of the pair from s at tau to tauEnd (k: the rates at the start): the new state to out, the
- * rates there to kOut, the estimate of its error to err. */
+ * rates there to kOut, the estimate of its error to err.
+ *
+ * The z of a story in w->story is taken in the coordinates of its linear part z' = f0 + lam (z - z0) +
+ * N: z(t) = z0 + t phi1(lam t) f0 + exp(lam t) u(t), u' = exp(-lam t) N, u(0) = 0 (Hochbruck & Ostermann,
+ * Acta Numerica 19, 2010: a Lawson transformation about the step's start, the constant rate f0 taken
+ * exactly by phi1 as in exponential Rosenbrock methods). The pair integrates u: the change of coordinates
+ * is exact for every lam, and at lam = 0 the step is DOP853's on z itself (its rows of A sum to C), so the
+ * choice of lam moves the solution only within the tolerance. On a yielding branch z relaxes to its
+ * saturation at the rate lam, up to (beta + gamma) |d'| for n = 1; in u that rate is gone, and what is left
+ * is how the Jacobian moves over the step. */
 static void rk_step(Stepper *w, const double *s, const double *k, double tau, double tauEnd, double *out,
                     double *kOut, double *err) {
     double stage[STAGES][NX], sum[NX];
+    double ku[STAGES + 1][NLEVELS], grow[NLEVELS]; /* u's rates at the stages; exp(lam c h) - 1 at the last */
     const double h = tauEnd - tau;
     StageRecord *r = w->record;
     int i, j, m, e;
     memcpy(stage[0], k, sizeof(stage[0]));
+    for (e = 0; e < w->nExp; e++) {
+        ku[0][e] = 0.0; /* N = 0 at the start */
+        grow[e] = 0.0;
+    }
     if (r) {
         /* the stages of this step, for the sensitivities if it is the one taken; stage 0's |z|^(n-1) is
          * not known here (model_linearize forms it) */
@@ -126,17 +147,32 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
     }
     for (i = 1; i <= STAGES; i++) {
         const double *a = i < STAGES ? A[i] : B; /* the last combination is the new state */
+        const double c = i < STAGES ? C[i] : 1.0;
         for (j = 0; j < NX; j++) sum[j] = a[0] * stage[0][j];
         for (m = 1; m < i; m++)
             if (a[m] != 0.0) /* DOP853's are often zero */
                 for (j = 0; j < NX; j++) sum[j] += a[m] * stage[m][j];
         for (j = 0; j < NX; j++) out[j] = s[j] + h * sum[j];
+        for (e = 0; e < w->nExp; e++) {
+            const int z = 2 * NLEVELS + w->story[e];
+            const double lam = w->lam[e];
+            double u = 0.0;
+            for (m = 1; m < i; m++)
+                if (a[m] != 0.0) u += a[m] * ku[m][e];
+            grow[e] = expm1(lam * c * h);
+            out[z] = s[z] + grow[e] / lam * k[z] + (1.0 + grow[e]) * h * u;
+        }
         w->pz = r && i < STAGES ? r->pz[i] : NULL;
         /* the stages at the end are at tauEnd itself: the input there is the one the next step starts with */
         if (i < STAGES)
             rhs_at(w, out, C[i] == 1.0 ? tauEnd : tau + C[i] * h, stage[i]);
         else
             rhs_at(w, out, tauEnd, kOut);
+        for (e = 0; e < w->nExp; e++) {
+            const int z = 2 * NLEVELS + w->story[e];
+            const double rate = i < STAGES ? stage[i][z] : kOut[z];
+            ku[i][e] = (rate - k[z] - w->lam[e] * (out[z] - s[z])) / (1.0 + grow[e]);
+        }
         if (r && i < STAGES) {
             memcpy(r->arg[i], out, sizeof(r->arg[i]));
             memcpy(r->rate[i], stage[i], sizeof(r->rate[i]));
@@ -145,11 +181,18 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
     w->pz = NULL;
     for (e = 0; e < ESTIMATES; e++) {
         const double *E_ = e == 0 ? E : E3;
+        int x;
         for (j = 0; j < NX; j++) sum[j] = E_[0] * stage[0][j];
         for (m = 1; m < STAGES; m++)
             if (E_[m] != 0.0)
                 for (j = 0; j < NX; j++) sum[j] += E_[m] * stage[m][j];
         for (j = 0; j < NX; j++) err[e * NX + j] = h * (sum[j] + E_[STAGES] * kOut[j]);
+        /* an exponential z's error is u's, carried to the step's end */
+        for (x = 0; x < w->nExp; x++) {
+            double u = E_[STAGES] * ku[STAGES][x];
+            for (m = 1; m < STAGES; m++) u += E_[m] * ku[m][x];
+            err[e * NX + 2 * NLEVELS + w->story[x]] = (1.0 + grow[x]) * h * u;
+        }
     }
 }
 
@@ -303,8 +346,10 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
     const StageRecord *r = &comp->record;
     const double h = r->h;
     const int crossedStory = justCrossed >= 0 ? w->d.kinked[justCrossed / 2] : -1, size = NX * cols->n;
-    double side[2 * NLEVELS], *sum = comp->tangentSum;
-    int i, j, m, q;
+    double side[2 * NLEVELS], *sum = comp->tangentSum, growth[NLEVELS];
+    const int n = cols->n;
+    int i, j, m, q, e, c;
+    for (e = 0; e < w->nExp; e++) growth[e] = 0.0;
     for (i = 0; i < STAGES; i++) {
         const double *s = r->arg[i], *k = r->rate[i];
         for (j = 0, m = 0; j < NLEVELS; j++) {
@@ -338,16 +383,61 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
         for (q = 0; q < size; q++) sum[q] = weight[0] * t[0][q];
         for (m = 1; m < terms; m++)
             for (q = 0; q < size; q++) sum[q] += weight[m] * t[m][q];
-        if (i < STAGES) {
+        if (i < STAGES)
             for (q = 0; q < size; q++) sum[q] += S[q]; /* the stage's argument */
+        else
+            for (q = 0; q < size; q++) sum[q] = S[q] + sum[q];
+        /* an exponential z (rk_step): its argument from u's tangents, lam and the step held as the step's length is */
+        for (e = 0; e < w->nExp; e++) {
+            const int row = (2 * NLEVELS + w->story[e]) * n;
+            const double lam = w->lam[e], grow = expm1(lam * (i < STAGES ? C[i] : 1.0) * h);
+            const double *t0 = comp->tangentStage[0] + row, *S0 = S + row;
+            growth[e] = grow;
+            for (c = 0; c < n; c++) {
+                double u = 0.0;
+                for (m = 1; m < i; m++)
+                    if (a[m] != 0.0) u += a[m] * comp->tangentExp[m][e * n + c];
+                sum[row + c] = S0[c] + grow / lam * t0[c] + (1.0 + grow) * h * u;
+            }
+        }
+        if (i < STAGES) {
             model_tangents(w->p, &w->d, &comp->lin[i], cols, sum, comp->tangentStage[i], NULL, comp->tangentScratch);
+            for (e = 0; e < w->nExp; e++) {
+                const int row = (2 * NLEVELS + w->story[e]) * n;
+                const double *ti = comp->tangentStage[i] + row, *t0 = comp->tangentStage[0] + row;
+                for (c = 0; c < n; c++)
+                    comp->tangentExp[i][e * n + c] =
+                        (ti[c] - t0[c] - w->lam[e] * (sum[row + c] - S[row + c])) / (1.0 + growth[e]);
+            }
         } else {
-            for (q = 0; q < size; q++) S[q] += sum[q];
+            memcpy(S, sum, sizeof(double) * (size_t)size);
         }
     }
 }
 
 /* ---- the step control ---- */
+
+/* The share of a story's stiff rate that the step takes exactly (rk_step's lam), against |lam| h: none
+ * while explicit stepping is stable and accurate far below its bound (the step is then DOP853's itself), all
+ * of it from EXPONENTIAL_FULL on, a smooth step between, so that the step moves continuously with the state */
+#define EXPONENTIAL_NONE 0.25
+#define EXPONENTIAL_FULL 1.0
+#define EXPONENTIAL_MOST 30.0
+static double exponential_share(double hLambda) {
+    const double t = (hLambda - EXPONENTIAL_NONE) / (EXPONENTIAL_FULL - EXPONENTIAL_NONE);
+    return t <= 0.0 ? 0.0 : t >= 1.0 ? 1.0 : t * t * (3.0 - 2.0 * t);
+}
+
+/* The share by how far z is from its saturation (off: the distance relative to z): all of it near, none while z
+ * moves across its range. Away from the saturation, z's transient (for n = 1, exp(lam t) over the step) is the
+ * forcing of the sensitivities' equations, which the error control does not watch: in exponential coordinates it
+ * grows as exp(|lam| t) there; explicit stepping, held to the law's stiffness, resolves it. */
+#define SATURATED_ALL 1e-3
+#define SATURATED_NONE 1e-2
+static double saturated_share(double off) {
+    const double t = (SATURATED_NONE - off) / (SATURATED_NONE - SATURATED_ALL);
+    return t <= 0.0 ? 0.0 : t >= 1.0 ? 1.0 : t * t * (3.0 - 2.0 * t);
+}
 
 /* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1; longest: the
  * step the control would take) and returns the longest step that explicit stepping keeps stable:
@@ -360,6 +450,7 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
     for (j = 0; j < 2 * NLEVELS; j++) w->controlled[j] = 1.0;
     w->nControlled = 2 * NLEVELS;
     w->rough = 0.0;
+    w->nExp = 0;
     if (justCrossed >= 0 && justCrossed % 2 == 1) {
         /* |z|^n is not analytic at z = 0 unless n is an integer: the further n is from one, the more
          * the step from z = 0 is held to the 5th-order estimate (error_norm); 0 at integers, smoothly */
@@ -376,9 +467,34 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
         /* |z|^(n-1) taken where z gets to over the step: at z = 0 it is 0 for any n > 1 but 1 at n = 1,
          * and the step (so the response) is to stay continuous in n */
         const double reach = az + fabs(dd * (p->A[i] - c * pz * az)) * longest;
-        const double rate = p->n[i] * fabs(c * dd) *
-                            (w->d.exponent[i] == 2 ? reach : w->d.exponent[i] == 1 ? 1.0 : pow(reach, p->n[i] - 1.0));
-        if (rate > lambda) lambda = rate;
+        const double pzReach =
+            w->d.exponent[i] == 2 ? reach : w->d.exponent[i] == 1 ? 1.0 : pow(reach, p->n[i] - 1.0);
+        const double rate = p->n[i] * fabs(c * dd) * pzReach;
+        /* d z' / d z there: -n (beta |d'| + gamma d' sigma) |z|^(n-1) */
+        const double jacobian = -p->n[i] * c * dd * sz * pzReach;
+        /* how far z is from where its linear part would take it, relative to z: the Newton step z'/(dz'/dz) */
+        const double off = fabs(k[2 * NLEVELS + i]) / (-jacobian * az);
+        /* a story whose hysteresis moves no force (alpha = 1) has its z unwatched: there only its stability counts */
+        const double share = jacobian < 0.0 && az > 0.0
+                                 ? exponential_share(-jacobian * longest) * (kinked ? saturated_share(off) : 1.0)
+                                 : 0.0;
+        double stiff = rate;
+        if (share > 0.0) {
+            /* the step's |lam| h is held to EXPONENTIAL_MOST: the stages of DOP853 are not in time order, and a
+             * stage before another in time takes it times exp(|lam| h dc), with round-off (the rate left is
+             * then -jacobian - |lam|, which holds the step to that; the two meet where h = span) */
+            const double span = (EXPONENTIAL_MOST + STABLE_H_LAMBDA) / -jacobian;
+            const double lam = share * jacobian * smaller(1.0, EXPONENTIAL_MOST / (-jacobian * smaller(longest, span)));
+            /* in the exponential coordinates (rk_step) the stiffness left is how far d z' / d z moves from lam
+             * over the step: with z towards its reach and with the drift rate, at its acceleration */
+            const double moves = p->n[i] * fabs(c) * (fabs(dd) * fabs(pzReach - pz) +
+                                                      pzReach * fabs(drift(k + NLEVELS, i)) * longest);
+            w->story[w->nExp] = i;
+            w->lam[w->nExp++] = lam;
+            if (kinked && share > w->rough) w->rough = share;
+            stiff = rate + lam + share * moves;
+        }
+        if (stiff > lambda) lambda = stiff;
         w->controlled[2 * NLEVELS + i] = kinked; /* a z whose hysteresis acts: watched */
         w->nControlled += kinked;
         if (kinked) m++;
@@ -482,6 +598,23 @@ static Step take_step(Stepper *w, const double *s, const double *k, double tau, 
     }
 }
 
+/* A story at alpha = 1 whose column in alpha is asked for: its z moves no force, but the column is k (d - z) there,
+ * so its z is integrated as a yielding story's is (watched by the error control, its kinks located). The steps,
+ * and with them the response, then differ from a run without that column by the order of the tolerance. */
+static void watch_alpha_columns(const Parameters *p, const Columns *cols, Derived *d) {
+    int c, m;
+    for (c = 0; c < cols->n; c++) {
+        const int l = cols->level[c];
+        if (cols->array[c] != P_ALPHA || d->hystK[l] != 0.0 || (p->beta[l] == 0.0 && p->gamma[l] == 0.0)) continue;
+        for (m = 0; m < d->nKinked && d->kinked[m] < l; m++) {
+        }
+        if (m < d->nKinked && d->kinked[m] == l) continue;
+        memmove(d->kinked + m + 1, d->kinked + m, sizeof(int) * (size_t)(d->nKinked - m));
+        d->kinked[m] = l;
+        d->nKinked++;
+    }
+}
+
 void integrator_start(ModelInstance *comp) {
     int j;
     comp->st.stepProposal = smaller(FIRST_STEP, comp->st.p.hmax);
@@ -549,6 +682,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     w.p = p;
     w.a = st->ag;
     model_derive(p, &w.d);
+    if (cols->n > 0) watch_alpha_columns(p, cols, &w.d);
     w.damping = 0.0;
     for (j = 0; j < NLEVELS; j++) {
         /* Gershgorin on M^-1 C: row j holds 2 (c_j + c_j+1) / m_j */
@@ -559,6 +693,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     memcpy(scale, st->scale, sizeof(scale));
     w.record = cols->n > 0 ? &comp->record : NULL;
     w.pz = NULL;
+    w.nExp = 0;
     if (cols->n > 0) model_gather(st, cols, comp->sensStep);
     rhs_at(&w, s, 0.0, k);
     for (;;) {

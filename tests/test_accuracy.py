@@ -107,16 +107,40 @@ def test_error_follows_the_tolerance(sim, record):
     assert steps == sorted(steps) and steps[0] < steps[-1], steps
 
 
-def test_steps_follow_the_response(sim, record):
-    """Larger steps where the response is smooth: the paper's nearly linear building takes about one
-    internal step per 0.02 s sample; the hard-yielding n = 1.5 isolator, whose law's stiffness holds
-    the step, more than twice as many."""
+def _all_n1(record):
+    """Building.yielding() with every n = 1: the isolator yields at 0.1 mm (beta = gamma = 5000 m^-1)."""
+    b = Building.yielding()
+    b.n[:] = 1.0
+    return b, record
+
+
+def _explicit_steps(b: Building, record) -> float:
+    """The internal steps that explicit stepping's stability alone needs along the reference solution: the
+    integral of the law's stiffness |d z' / d z| = n |beta s sigma + gamma| |d'| |z|^(n-1) (its largest story)
+    over DOP853's stable h lambda (5.5, fmu/integrator.c), read at the record's samples."""
+    p = as_params(b)
+    ref = reference_response(p, record.ag, record.dt, rtol=1e-12, atol=1e-15, kinks=True)
+    rate = np.diff(np.c_[np.zeros(len(ref["v"])), ref["v"]], axis=1)
+    z = ref["z"]
+    stiffness = p["n"] * np.abs(p["beta"] * np.sign(rate) * np.sign(z) + p["gamma"]) * np.abs(rate) \
+        * np.abs(z) ** (p["n"] - 1)
+    return float(np.trapezoid(stiffness.max(axis=1), dx=record.dt) / 5.5)
+
+
+def test_the_laws_stiffness_does_not_hold_the_step(sim, record):
+    """The stiffness of a yielding Bouc-Wen law no longer holds the step: its z is taken in the coordinates of
+    its linear part where it runs near its saturation (rk_step), and on the isolator with every n = 1 the steps
+    are fewer than explicit stepping's stability alone needs (480 against 671; 878 before), within 1e-6; the
+    paper's nearly linear building takes about one internal step per 0.02 s sample."""
     sim.run(Building.paper(), record)
     smooth = sim.internal_steps
-    sim.run(*_hard_yielding(record))
-    yielding = sim.internal_steps
     assert record.ag.size - 1 <= smooth < 1.5 * (record.ag.size - 1), smooth
-    assert yielding > 2 * smooth, (smooth, yielding)
+    b, motion = _all_n1(record)
+    r = sim.run(b, motion)
+    steps = sim.internal_steps
+    ref = reference_response(as_params(b), motion.ag, motion.dt, rtol=1e-12, atol=1e-15, kinks=True)
+    assert max(relative_rms(r[f"a[{i + 1}]"], ref["a"][:, i]) for i in range(5)) <= 1e-6
+    assert steps < _explicit_steps(b, motion), (steps, _explicit_steps(b, motion))
 
 
 def test_response_is_smooth_in_n_at_1(sim, record):
