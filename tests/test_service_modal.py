@@ -234,17 +234,28 @@ def test_a_yielding_structure_of_masses_alone_gets_its_isolator_from_its_first_r
     assert list(second.parameters) == list(est.parameters) and second.records_folded == 2
 
 
-def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_folds_its_records(tmp_path):
-    """Painter Street's 1992 main shock (the bent's three supports averaged, the deck), masses alone: the data start's
-    hysteretic fit ends with alpha at its bound 1, a story that reads as linear. Its records are still folded, with the
-    parameters that fit identified (it failed before: the model's bounds named alpha, beta and gamma, which the
-    linear-looking story's parameters left out; the later records are fitted with the same model and parameters).
-    That story explains no more than the linear fit (hysid.start.hysteresis_test, 2 log LR 0.001), where a single
-    identification would take the linear fit; the service keeps it for the structure's later, stronger records."""
+def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_folds_its_records(tmp_path, monkeypatch):
+    """Painter Street's 1992 main shock (the bent's three supports averaged, the deck), masses alone, the data start's
+    hysteretic fit held at alpha = 1 as it returns (a story that reads as linear; the fit itself ended there while the
+    FMU's column in alpha at alpha = 1 took an unwatched z, and now explains 89.0 % against the linear fit's 88.1 %).
+    Its records are still folded, with the parameters that fit identified (it failed before: the model's bounds named
+    alpha, beta and gamma, which the linear-looking story's parameters left out; the later records are fitted with the
+    same model and parameters). The service keeps a Bouc-Wen story that stands for the structure's later, stronger
+    records even where this record does not show it beyond chance."""
     from pathlib import Path
 
+    import hysid_service.jobs as jobs
     from hysid.measurements import load_measured
     from hysid_service.jobs import Job, run_identification
+
+    fitted = jobs.identify_from_data
+
+    def linear_story(*args, **kwargs):
+        result, problem = fitted(*args, **kwargs)
+        result.values[problem.identify.index("alpha[1]")] = 1.0
+        return result, problem
+
+    monkeypatch.setattr(jobs, "identify_from_data", linear_story)
     from hysid_service.payloads import parse_config, parse_record
     from hysid_service.schema import Limits
     data = Path(__file__).resolve().parent / "data" / "cesmd" / "CE89324"
@@ -258,8 +269,7 @@ def test_a_structure_of_masses_alone_whose_first_fit_turns_its_story_linear_fold
     assert first.error is None and first.estimate.folded, first.error
     est = first.estimate
     assert est.start["building"]["alpha"] == [1.0] and "alpha[1]" in est.parameters, est.parameters
-    test = est.start["hysteresis"]
-    assert est.start["won"] == "hysteretic" and test["kept"] and not test["passed"], test
+    assert est.start["won"] == "hysteretic" and est.start["hysteresis"]["kept"], est.start
     assert first.posterior["start"]["bounds"].keys() == est.parameters.keys()  # what every later record is fitted with
 
 
