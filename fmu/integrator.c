@@ -417,27 +417,30 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
 
 /* ---- the step control ---- */
 
-/* The share of a story's stiff rate that the step takes exactly (rk_step's lam), against |lam| h: none
- * while explicit stepping is stable and accurate far below its bound (the step is then DOP853's itself), all
- * of it from EXPONENTIAL_FULL on, a smooth step between, so that the step moves continuously with the state */
-#define EXPONENTIAL_NONE 0.25
-#define EXPONENTIAL_FULL 1.0
-#define EXPONENTIAL_MOST 30.0
-static double exponential_share(double hLambda) {
-    const double t = (hLambda - EXPONENTIAL_NONE) / (EXPONENTIAL_FULL - EXPONENTIAL_NONE);
+/* 0 at x = none, 1 at x = all, a smooth step between (either way round): the shares below move continuously with
+ * the state, so that the step does */
+static double ramp(double x, double none, double all) {
+    const double t = (x - none) / (all - none);
     return t <= 0.0 ? 0.0 : t >= 1.0 ? 1.0 : t * t * (3.0 - 2.0 * t);
 }
 
-/* The share by how far z is from its saturation (off: the distance relative to z): all of it near, none while z
- * moves across its range. Away from the saturation, z's transient (for n = 1, exp(lam t) over the step) is the
- * forcing of the sensitivities' equations, which the error control does not watch: in exponential coordinates it
- * grows as exp(|lam| t) there; explicit stepping, held to the law's stiffness, resolves it. */
-#define SATURATED_ALL 1e-3
+/* The share of a yielding story's rate lam that a step takes exactly (rk_step), the product of two:
+ * - by |lam| h: none while explicit stepping is stable with room (the step is then DOP853's on z itself), all of it
+ *   from EXPONENTIAL_FULL on, below its bound 5.5; |lam| h itself is held to EXPONENTIAL_MOST;
+ * - by how far z is from its saturation (relative to z): all of it near, none while z moves across its range. Away
+ *   from the saturation z's own transient (for n = 1, exp(lam t) over the step) is the forcing of the sensitivities'
+ *   equations, which the error control does not watch: in exponential coordinates it grows as exp(|lam| t); explicit
+ *   stepping, held to the law's stiffness, resolves it.
+ * Where it acts with |lam| h beyond ROUGH_NONE the error is DOP853's 5th-order estimate (all of it from ROUGH_ALL):
+ * the 8th-order correction assumes a smoothness that u, whose rate carries exp(-lam t), lacks at |lam| h >> 1 (6 times
+ * the tolerance on the hard-yielding n = 1.5 isolator with it). */
+#define EXPONENTIAL_NONE 3.0
+#define EXPONENTIAL_FULL 5.0
+#define EXPONENTIAL_MOST 30.0
 #define SATURATED_NONE 1e-2
-static double saturated_share(double off) {
-    const double t = (SATURATED_NONE - off) / (SATURATED_NONE - SATURATED_ALL);
-    return t <= 0.0 ? 0.0 : t >= 1.0 ? 1.0 : t * t * (3.0 - 2.0 * t);
-}
+#define SATURATED_ALL 1e-3
+#define ROUGH_NONE 5.0
+#define ROUGH_ALL 10.0
 
 /* Sets up the step from s (rates k; justCrossed: the kink indicator the step starts on, or -1; longest: the
  * step the control would take) and returns the longest step that explicit stepping keeps stable:
@@ -476,7 +479,8 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
         const double off = fabs(k[2 * NLEVELS + i]) / (-jacobian * az);
         /* a story whose hysteresis moves no force (alpha = 1) has its z unwatched: there only its stability counts */
         const double share = jacobian < 0.0 && az > 0.0
-                                 ? exponential_share(-jacobian * longest) * (kinked ? saturated_share(off) : 1.0)
+                                 ? ramp(-jacobian * longest, EXPONENTIAL_NONE, EXPONENTIAL_FULL) *
+                                       (kinked ? ramp(off, SATURATED_NONE, SATURATED_ALL) : 1.0)
                                  : 0.0;
         double stiff = rate;
         if (share > 0.0) {
@@ -491,7 +495,10 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
                                                       pzReach * fabs(drift(k + NLEVELS, i)) * longest);
             w->story[w->nExp] = i;
             w->lam[w->nExp++] = lam;
-            if (kinked && share > w->rough) w->rough = share;
+            if (kinked) {
+                const double rough = share * ramp(-jacobian * longest, ROUGH_NONE, ROUGH_ALL);
+                if (rough > w->rough) w->rough = rough;
+            }
             stiff = rate + lam + share * moves;
         }
         if (stiff > lambda) lambda = stiff;

@@ -130,7 +130,7 @@ def _explicit_steps(b: Building, record) -> float:
 def test_the_laws_stiffness_does_not_hold_the_step(sim, record):
     """The stiffness of a yielding Bouc-Wen law no longer holds the step: its z is taken in the coordinates of
     its linear part where it runs near its saturation (rk_step), and on the isolator with every n = 1 the steps
-    are fewer than explicit stepping's stability alone needs (480 against 671; 878 before), within 1e-6; the
+    are fewer than explicit stepping's stability alone needs (437 against 671; 878 before), within 1e-6; the
     paper's nearly linear building takes about one internal step per 0.02 s sample."""
     sim.run(Building.paper(), record)
     smooth = sim.internal_steps
