@@ -421,8 +421,10 @@ def hysteretic_start(start: DataStart, records: Sequence[GroundMotion], measured
     spread = float(np.hypot(np.median(fstd[weak]), fstd[strong][np.argmin(freq[strong])]))
     drop = 1.0 - f_strong / f_weak
     if drop < FREQUENCY_DROP or f_weak - f_strong < 3 * spread:
+        # a frequency higher in the strong windows (a negative drop) is no softening either: said as what it is
+        change = f"a drop of {100 * drop:.1f} %" if drop >= 0 else f"a rise of {-100 * drop:.1f} %"
         still = (f"the first frequency does not move with the amplitude in the windows ({f_weak:.3g} Hz weak, "
-                 f"{f_strong:.3g} Hz strong, a drop of {100 * drop:.1f} %)")
+                 f"{f_strong:.3g} Hz strong, {change})")
         if start.explained >= LINEAR_ENOUGH:
             return replace(start, notes=start.notes + [still + ": a linear start"])
         # a window's equivalent-linear frequency averages its cycles: an isolator that yields in a few peaks moves it

@@ -276,6 +276,21 @@ def test_the_knee_gives_back_the_secant_law_of_an_elastoplastic_story():
     assert (1.0 / (h.beta[0] + h.gamma[0])) ** (1 / h.n[0]) == pytest.approx(y, rel=1e-6)  # the yield of its z
 
 
+def test_a_frequency_that_rises_with_the_amplitude_is_said_to_rise():
+    """Windows whose frequency is higher where the shaking is stronger (Painter Street's 1992 main shock: 3.4 Hz weak,
+    5.46 Hz strong) are no softening: the note says the frequency rises by that share (it read "a drop of -60.4 %")."""
+    from hysid.modal import ModalEstimate, WindowMode
+    from hysid.start import LINEAR_ENOUGH, DataStart, hysteretic_start
+    w0 = 2 * np.pi * 2.0
+    linear = Building(m=[1.0], k=[w0 * w0], c=[2 * 0.03 * w0], alpha=[1.0], beta=[0.0], gamma=[0.0], n=[2.0])
+    windows = [WindowMode(2.0 * j, 2.0 * j + 4.0, f, 0.03, 0.001, 0.5 + j, 0.01 * (j + 1))
+               for j, f in enumerate([2.0, 2.0, 2.0, 3.0, 3.0, 3.0])]
+    modal = ModalEstimate([], ["a[1]"], 0, "", [], windows, 0.0, window=4.0)
+    start = hysteretic_start(DataStart(linear, None, "frequency response", LINEAR_ENOUGH, [], [], [modal]), [],
+                             [{"a[1]": None}])
+    assert "(2 Hz weak, 3 Hz strong, a rise of 50.0 %): a linear start" in " ".join(start.notes), start.notes
+
+
 def test_the_linear_storys_null_stands_for_the_hysteretic_fits_and_the_linear_fit_wins_what_hysteresis_does_not_earn():
     """Painter Street's second 1992 aftershock from the deck's mass alone (30 s from the first arrival, the bent's base
     as the ground): the hysteretic fit explains too little to pass without the shifted-input null, and the linear
