@@ -101,10 +101,11 @@ typedef struct {
     StageRecord *record; /* where each step keeps its stages for the sensitivities; NULL when none are asked */
     double *pz;          /* where the right-hand side writes |z|^(n-1) (NULL: nowhere) */
     /* set at the start of each step: the stories whose z the step takes in exponential coordinates (story[e],
-     * the rate lam[e] < 0 of its linear part taken exactly; exponential_part) */
+     * the rate lam[e] < 0 of its linear part taken exactly; step_start chooses them) */
     int nExp;
     int story[NLEVELS];
     double lam[NLEVELS];
+    double (*ku)[NLEVELS]; /* rk_step's scratch for u's rates (the instance's: NLEVELS may be 999) */
 } Stepper;
 
 /* the drift of story i in state s */
@@ -128,7 +129,7 @@ static void rhs_at(Stepper *w, const double *s, double tau, double *ds) {
 static void rk_step(Stepper *w, const double *s, const double *k, double tau, double tauEnd, double *out,
                     double *kOut, double *err) {
     double stage[STAGES][NX], sum[NX];
-    double ku[STAGES + 1][NLEVELS], grow[NLEVELS]; /* u's rates at the stages; exp(lam c h) - 1 at the last */
+    double (*ku)[NLEVELS] = w->ku, grow[NLEVELS]; /* u's rates at the stages; exp(lam c h) - 1 at the last */
     const double h = tauEnd - tau;
     StageRecord *r = w->record;
     int i, j, m, e;
@@ -168,10 +169,10 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
             rhs_at(w, out, C[i] == 1.0 ? tauEnd : tau + C[i] * h, stage[i]);
         else
             rhs_at(w, out, tauEnd, kOut);
-        for (e = 0; e < w->nExp; e++) {
+        /* (not at the new state: both error estimates weigh its rate by 0, E[STAGES] = E3[STAGES] = 0) */
+        for (e = 0; i < STAGES && e < w->nExp; e++) {
             const int z = 2 * NLEVELS + w->story[e];
-            const double rate = i < STAGES ? stage[i][z] : kOut[z];
-            ku[i][e] = (rate - k[z] - w->lam[e] * (out[z] - s[z])) / (1.0 + grow[e]);
+            ku[i][e] = (stage[i][z] - k[z] - w->lam[e] * (out[z] - s[z])) / (1.0 + grow[e]);
         }
         if (r && i < STAGES) {
             memcpy(r->arg[i], out, sizeof(r->arg[i]));
@@ -189,7 +190,7 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
         for (j = 0; j < NX; j++) err[e * NX + j] = h * (sum[j] + E_[STAGES] * kOut[j]);
         /* an exponential z's error is u's, carried to the step's end */
         for (x = 0; x < w->nExp; x++) {
-            double u = E_[STAGES] * ku[STAGES][x];
+            double u = 0.0;
             for (m = 1; m < STAGES; m++) u += E_[m] * ku[m][x];
             err[e * NX + 2 * NLEVELS + w->story[x]] = (1.0 + grow[x]) * h * u;
         }
@@ -475,13 +476,15 @@ static double step_start(Stepper *w, const double *s, const double *k, int justC
         const double rate = p->n[i] * fabs(c * dd) * pzReach;
         /* d z' / d z there: -n (beta |d'| + gamma d' sigma) |z|^(n-1) */
         const double jacobian = -p->n[i] * c * dd * sz * pzReach;
-        /* how far z is from where its linear part would take it, relative to z: the Newton step z'/(dz'/dz) */
-        const double off = fabs(k[2 * NLEVELS + i]) / (-jacobian * az);
-        /* a story whose hysteresis moves no force (alpha = 1) has its z unwatched: there only its stability counts */
-        const double share = jacobian < 0.0 && az > 0.0
-                                 ? ramp(-jacobian * longest, EXPONENTIAL_NONE, EXPONENTIAL_FULL) *
-                                       (kinked ? ramp(off, SATURATED_NONE, SATURATED_ALL) : 1.0)
-                                 : 0.0;
+        /* by |lam| h of the step proposed (before the stability bound cuts it); a story whose hysteresis moves no
+         * force (alpha = 1) has its z unwatched: there only its stability counts */
+        double share = jacobian < 0.0 ? ramp(-jacobian * longest, EXPONENTIAL_NONE, EXPONENTIAL_FULL) : 0.0;
+        if (kinked && share > 0.0) {
+            /* by how far z is from where its linear part would take it, relative to z: the Newton step z'/(dz'/dz)
+             * (none at z = 0, where that distance is all of z) */
+            share = az > 0.0 ? share * ramp(fabs(k[2 * NLEVELS + i]) / (-jacobian * az), SATURATED_NONE, SATURATED_ALL)
+                             : 0.0;
+        }
         double stiff = rate;
         if (share > 0.0) {
             /* the step's |lam| h is held to EXPONENTIAL_MOST: the stages of DOP853 are not in time order, and a
@@ -701,6 +704,7 @@ Status integrator_do_step(ModelInstance *comp, double currentTime, double h) {
     w.record = cols->n > 0 ? &comp->record : NULL;
     w.pz = NULL;
     w.nExp = 0;
+    w.ku = comp->expRates;
     if (cols->n > 0) model_gather(st, cols, comp->sensStep);
     rhs_at(&w, s, 0.0, k);
     for (;;) {

@@ -121,7 +121,8 @@ typedef struct ModelInstance {
     double sensStep[NX * NSENS];
     double tangentStage[RECORDED_STAGES][NX * NSENS];
     double tangentSum[NX * NSENS];
-    /* the tangents of an exponential z's u at each stage (integrator.c's rk_step): [stage][e n + column] */
+    /* the rates of an exponential z's u at each stage (integrator.c's rk_step) and their tangents: [stage][e n + column] */
+    double expRates[RECORDED_STAGES][NLEVELS];
     double tangentExp[RECORDED_STAGES][NLEVELS * NSENS];
     double tangentScratch[NLEVELS * NSENS];
     /* the outputs' sensitivities at the cached state: d a[i] of column c at [i n + c], d fs[i] at
