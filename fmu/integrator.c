@@ -162,6 +162,7 @@ static void rk_step(Stepper *w, const double *s, const double *k, double tau, do
                 if (a[m] != 0.0) u += a[m] * ku[m][e];
             grow[e] = expm1(lam * c * h);
             out[z] = s[z] + grow[e] / lam * k[z] + (1.0 + grow[e]) * h * u;
+            if (r) r->grow[i][e] = grow[e]; /* the sensitivities take the same coordinates */
         }
         w->pz = r && i < STAGES ? r->pz[i] : NULL;
         /* the stages at the end are at tauEnd itself: the input there is the one the next step starts with */
@@ -347,10 +348,9 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
     const StageRecord *r = &comp->record;
     const double h = r->h;
     const int crossedStory = justCrossed >= 0 ? w->d.kinked[justCrossed / 2] : -1, size = NX * cols->n;
-    double side[2 * NLEVELS], *sum = comp->tangentSum, growth[NLEVELS];
+    double side[2 * NLEVELS], *sum = comp->tangentSum;
     const int n = cols->n;
     int i, j, m, q, e, c;
-    for (e = 0; e < w->nExp; e++) growth[e] = 0.0;
     for (i = 0; i < STAGES; i++) {
         const double *s = r->arg[i], *k = r->rate[i];
         for (j = 0, m = 0; j < NLEVELS; j++) {
@@ -391,9 +391,8 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
         /* an exponential z (rk_step): its argument from u's tangents, lam and the step held as the step's length is */
         for (e = 0; e < w->nExp; e++) {
             const int row = (2 * NLEVELS + w->story[e]) * n;
-            const double lam = w->lam[e], grow = expm1(lam * (i < STAGES ? C[i] : 1.0) * h);
+            const double lam = w->lam[e], grow = r->grow[i][e];
             const double *t0 = comp->tangentStage[0] + row, *S0 = S + row;
-            growth[e] = grow;
             for (c = 0; c < n; c++) {
                 double u = 0.0;
                 for (m = 1; m < i; m++)
@@ -408,7 +407,7 @@ static void sensitivity_step(ModelInstance *comp, Stepper *w, const Columns *col
                 const double *ti = comp->tangentStage[i] + row, *t0 = comp->tangentStage[0] + row;
                 for (c = 0; c < n; c++)
                     comp->tangentExp[i][e * n + c] =
-                        (ti[c] - t0[c] - w->lam[e] * (sum[row + c] - S[row + c])) / (1.0 + growth[e]);
+                        (ti[c] - t0[c] - w->lam[e] * (sum[row + c] - S[row + c])) / (1.0 + r->grow[i][e]);
             }
         } else {
             memcpy(S, sum, sizeof(double) * (size_t)size);
@@ -616,8 +615,8 @@ static void watch_alpha_columns(const Parameters *p, const Columns *cols, Derive
     for (c = 0; c < cols->n; c++) {
         const int l = cols->level[c];
         if (cols->array[c] != P_ALPHA || d->hystK[l] != 0.0 || (p->beta[l] == 0.0 && p->gamma[l] == 0.0)) continue;
-        for (m = 0; m < d->nKinked && d->kinked[m] < l; m++) {
-        }
+        m = 0;
+        while (m < d->nKinked && d->kinked[m] < l) m++; /* its place in the sorted list */
         if (m < d->nKinked && d->kinked[m] == l) continue;
         memmove(d->kinked + m + 1, d->kinked + m, sizeof(int) * (size_t)(d->nKinked - m));
         d->kinked[m] = l;

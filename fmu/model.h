@@ -80,6 +80,8 @@ typedef struct {
     double arg[RECORDED_STAGES][NX];
     double rate[RECORDED_STAGES][NX];
     double pz[RECORDED_STAGES][NLEVELS];
+    /* exp(lam c h) - 1 of each exponential z at stages 1 .. 11 and at the new state (integrator.c's rk_step) */
+    double grow[RECORDED_STAGES + 1][NLEVELS];
     double tau, h; /* the step's start within the communication step, and its length */
 } StageRecord;
 
