@@ -3,8 +3,10 @@ threaded BLAS gains nothing on them, and its idle threads spin on the cores the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import AbstractContextManager
-from functools import cache
+from functools import cache, wraps
+from typing import TypeVar
 
 from threadpoolctl import ThreadpoolController
 
@@ -20,6 +22,18 @@ def _controller() -> ThreadpoolController:
 def single_threaded_blas() -> AbstractContextManager:
     """A context in which every BLAS that numpy and scipy load runs on one thread."""
     return _controller().limit(limits=1, user_api="blas")
+
+
+T = TypeVar("T")
+
+
+def single_threaded(fn: Callable[..., T]) -> Callable[..., T]:
+    """fn run in single_threaded_blas (the controller is made at the first call, not at import)."""
+    @wraps(fn)
+    def call(*args, **kwargs) -> T:
+        with single_threaded_blas():
+            return fn(*args, **kwargs)
+    return call
 
 
 def hold_single_threaded_blas() -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from scipy import optimize
 from scipy.linalg import expm
 
+from hysid.blas import single_threaded
 from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
 from hysid.leastsq import least_squares
@@ -639,6 +640,10 @@ def closed_form_hysteresis_test(problem: Problem, result, linear_problem: Proble
     return dict(test, against="linear closed form")
 
 
+# the start's matrices are small too (samples x levels): one BLAS thread, as in identify, whose threads would otherwise
+# wake for the closed form's fit and spin through the FMU fits after it (the 8-level building's start took 6.2 CPU s,
+# 3.1-3.6 s with one thread, the same result to 1e-10)
+@single_threaded
 def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
                        options=None, bounds: dict | None = None, noise=None, prior=None,
                        iterations: int | None = None, keep_hysteresis: bool = False):  # -> (result, Problem)
@@ -653,18 +658,6 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     reported in the result's `start`), unless `keep_hysteresis`: a monitor's model, drawn from its first record and
     fixed for the records after it, keeps the Bouc-Wen story (the linear one is its alpha = 1), since a later, stronger
     record may need what this one does not show."""
-    from hysid.blas import single_threaded_blas
-    # the start's matrices are small too (samples x levels): one BLAS thread, as in identify, whose threads would
-    # otherwise wake for the closed form's fit and spin through the FMU fits after it (the 8-level building's start
-    # took 6.2 CPU s, 3.1-3.6 s with one thread, the same result to 1e-10)
-    with single_threaded_blas():
-        return _identify_from_data(masses, records, measured, options, bounds, noise, prior, iterations,
-                                   keep_hysteresis)
-
-
-def _identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
-                        options, bounds: dict | None, noise, prior, iterations: int | None, keep_hysteresis: bool):
-    """identify_from_data's work, BLAS held to one thread around it."""
     from hysid.identification import identify
     from hysid.options import Options
     from hysid.problem import ProblemError
