@@ -17,7 +17,7 @@ from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.options import DIFFERENCES
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
-from hysid.result import Status
+from hysid.result import Status, plural, status_label
 from hysid.station import print_note
 
 __all__ = ["main", "parser"]
@@ -184,9 +184,11 @@ def _report_identified(args: argparse.Namespace, result, problem, records: list,
     out["building"] = problem.building_with(result.values).to_dict()
     out["start"] = result.start or {"source": "building file", "file": args.building}
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(f"status {result.status.name.lower()} after {result.iterations} iterations, {result.simulations} "
-          f"simulations, {result.wall_time:.2f} s; {len(records)} record(s), prior: {prior_text}, noise model: "
-          f"{args.noise_model}")
+    # the status as the exit code reads it: a converged fit with parameters not to be taken as found is a fit to check
+    taken = f", but {', '.join(result.collapsed)} not to be taken as found" if result.collapsed else ""
+    print(f"status {status_label(result.status.name)}{taken}, after {result.iterations} iterations, "
+          f"{result.simulations} simulations, {result.wall_time:.2f} s; {plural(len(records), 'record')}, prior: "
+          f"{prior_text}, noise model: {args.noise_model}")
     for line in channel_table(result, [e.channels for e in problem.experiments]):
         print(f"  {line}")
     flags = result.flags
@@ -294,7 +296,8 @@ def cmd_modal(args: argparse.Namespace) -> int:
         if not channels:
             raise RecordError(f"{spec}: no absolute acceleration channel a[i] to identify modes from")
         est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)
-        print(f"{spec}: {len(est.modes)} mode(s), model order {est.order} ({est.rule}), {est.wall_time:.3f} s")
+        print(f"{spec}: {plural(len(est.modes), 'mode')} between {est.fmin:.3g} and {est.fmax:.3g} Hz, model order "
+              f"{est.order} ({est.rule}), {est.wall_time:.3f} s")
         for line in est.summary():
             print(f"  {line}")
         if est.refined:
@@ -388,7 +391,7 @@ def cmd_fmu_build(args: argparse.Namespace) -> int:
         kind = "source FMU"
     else:
         kind = f"FMU (sources and binaries for {', '.join(fmu_platforms(path))})"
-    print(f"wrote {path}: {kind}, FMI {args.fmi}.0, {building.levels} levels")
+    print(f"wrote {path}: {kind}, FMI {args.fmi}.0, {plural(building.levels, 'level')}")
     return 0
 
 
@@ -551,8 +554,9 @@ def main(argv: list[str] | None = None) -> int:
 def _input_errors() -> tuple[type[Exception], ...]:
     """The errors of bad input, said in one line with exit code 2 (imported when one is raised)."""
     from hysid.fmubuild import FMUBuildError
+    from hysid.modal import ModalError
     from hysid.simulator import SimulationError
-    return BuildingError, RecordError, ProblemError, FMUBuildError, SimulationError, OSError
+    return BuildingError, RecordError, ProblemError, FMUBuildError, ModalError, SimulationError, OSError
 
 
 if __name__ == "__main__":

@@ -213,6 +213,7 @@ class ModalEstimate:
     notes: list[str] = field(default_factory=list)
     refined: bool = False     # the modes' values from the output-error fit of the whole record (else the orders' mean)
     explained: float = math.nan  # the share of the record below fmax (channels weighted alike) the modes found explain
+    fmin: float = math.nan    # [Hz] the band's lower end: a mode completes MIN_CYCLES cycles in the record
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -222,7 +223,7 @@ class ModalEstimate:
                 "rule": self.rule, "orders": list(self.orders), "windows": [w.to_dict() for w in self.windows],
                 "wall_time": self.wall_time, "fmax": clean(self.fmax), "decimation": self.decimation,
                 "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes),
-                "refined": self.refined, "explained": clean(self.explained)}
+                "refined": self.refined, "explained": clean(self.explained), "fmin": clean(self.fmin)}
 
     def summary(self) -> list[str]:
         """One printable line per mode."""
@@ -492,10 +493,11 @@ def _choose_order(stable: list[list[int]], orders: list[int]) -> tuple[int, str]
     count = {n: sum(n in s for s in stable) for n in orders}
     every = [n for n in orders if count[n] == len(stable)]
     if every:
-        return every[0], f"the lowest order at which all {len(stable)} modes are stable"
+        return every[0], ("the lowest order at which the mode is stable" if len(stable) == 1 else
+                          f"the lowest order at which all {len(stable)} modes are stable")
     most = max(count.values())
     n = next(n for n in orders if count[n] == most)
-    return n, f"no order holds all {len(stable)} modes stable; the lowest order with the most ({most})"
+    return n, f"no order holds all {len(stable)} modes stable; the lowest order with the most ({most})"  # >= 2 modes
 
 
 def _identify(u: np.ndarray, y: np.ndarray, dt: float, scale: np.ndarray, channels: list[str], fmax: float,
@@ -752,6 +754,14 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         if not modes:
             notes.append("no mode is stable in enough orders: the record may not excite the structure above its "
                          "noise, or the input-output relation is not that of a linear structure under this input")
+        duration = dt * (setup.ag.size - 1)
+        fmin = MIN_CYCLES / duration
+        if not (explained >= REFINE_EXPLAINED):
+            # what the modes leave may be a mode below the band, which a short record cannot hold (an isolation
+            # layer's 1 Hz in 4 s: the next mode up was then read as the first)
+            notes.append(f"no mode below {fmin:.3g} Hz was sought (a mode must complete {MIN_CYCLES} cycles in the "
+                         f"record's {duration:.3g} s): a lower one, such as an isolation layer's, needs a longer "
+                         "record")
         found, length = [], math.nan
         if windows:
             first = modes[0] if modes else None
@@ -761,7 +771,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             if not found:
                 notes.append(f"no window of {length:g} s held a stable first mode")
     return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
-                         setup.q, s, float(length), notes, refined, explained)
+                         setup.q, s, float(length), notes, refined, explained, fmin)
 
 
 def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,

@@ -22,6 +22,10 @@ PAPER_PARAMETERS = [f"k[{i}]" for i in range(1, 6)] + [f"c[{i}]" for i in range(
 #: the prior of the CLI, the demo and the service: each identified parameter's design value known to
 #: within a relative standard deviation of 30 % (see the README, "Prior information")
 DEFAULT_PRIOR = 0.3
+#: the fewest samples a record is identified from: with fewer the data checks cannot tell a response from noise, and
+#: called the paper's own response at 50 samples per second (31 samples, 0.6 s) unrelated to its input, where 51 (1 s)
+#: converged; the residual analysis and the AR noise model's orders need as many
+MIN_SAMPLES = 64
 
 
 class ProblemError(ValueError):
@@ -248,6 +252,10 @@ class Problem:
         for i, rec in enumerate(records):
             if not isinstance(rec, GroundMotion):
                 raise ProblemError(f"record {i + 1} must be a GroundMotion")
+            if rec.ag.size < MIN_SAMPLES:
+                raise ProblemError(f"record {i + 1} ({rec.name}) has {rec.ag.size} samples ({rec.duration:g} s); "
+                                   f"a record is identified from at least {MIN_SAMPLES} samples "
+                                   f"({(MIN_SAMPLES - 1) * rec.dt:g} s at its step)")
         many = len(records) > 1
         measured_list = [measured] if isinstance(measured, Mapping) else list(measured)
         if len(measured_list) != len(records):

@@ -53,6 +53,20 @@ STATUS_MESSAGES = {
     Status.INCONSISTENT: "the data cannot be this structure's response to this input",
 }
 CONVERGED_STATUSES = (Status.CONVERGED, Status.COLOURED_NOISE, Status.BEST_FIT)
+#: each status as a reader takes it, in a line: whether it converged, and to what
+STATUS_LABELS = {Status.CONVERGED: "converged", Status.COLOURED_NOISE: "converged (coloured noise)",
+                 Status.BEST_FIT: "best fit (model error: its std is conditional on the model)",
+                 Status.LOCAL_MINIMUM: "not converged (a local minimum is suspected)",
+                 Status.ITERATION_LIMIT: "not converged (the iteration limit)",
+                 Status.STUCK: "not converged (stuck)", Status.INCONSISTENT: "inconsistent data (no fit)"}
+
+
+def status_label(name: str | None, converged: bool | None = None) -> str:
+    """A status by its name (Status.name, any case) as a reader takes it (STATUS_LABELS); an estimate stored before
+    statuses had names is read by its `converged` flag."""
+    if name is not None and name.upper() in Status.__members__:
+        return STATUS_LABELS[Status[name.upper()]]
+    return "converged" if converged else "not converged"
 #: the command line's exit code of each status (docs/usage.md); 2 is bad input
 EXIT_CODES = {Status.CONVERGED: 0, Status.COLOURED_NOISE: 0, Status.BEST_FIT: 3, Status.INCONSISTENT: 4,
               Status.LOCAL_MINIMUM: 1, Status.ITERATION_LIMIT: 1, Status.STUCK: 1}
@@ -149,8 +163,9 @@ class ModelError:
         if self.describes_data:
             return "the residual is white and independent of the input: the model describes the data to the noise"
         span = [c.explained for c in self.channels]
-        share = (f"it explains {percent(min(span))}-{percent(max(span))} % of the signal per channel; "
-                 if span else "")
+        lo, hi = (percent(min(span)), percent(max(span))) if span else ("", "")
+        share = "" if not span else f"it explains {lo} % of the signal; " if len(span) == 1 else \
+            f"it explains {lo}-{hi} % of the signal per channel; "
         if self.verdict == "coloured noise":
             return f"{share}{self.analysis}"
         worst = min(self.channels, key=lambda c: c.explained) if self.channels else None
@@ -183,6 +198,11 @@ def percent(share: float) -> str:
         return "100"
     digits = max(1, math.ceil(-math.log10(1 - share)) - 1)
     return f"{100 * share:.{digits}f}"
+
+
+def plural(n: int, word: str) -> str:
+    """A count and its noun, the noun in the plural but for one: "1 record", "3 records"."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 @dataclass

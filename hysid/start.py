@@ -31,7 +31,7 @@ from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
 from hysid.leastsq import least_squares
 from hysid.modal import ModalEstimate, identify_modes, mode_responses
-from hysid.problem import Prior, Problem
+from hysid.problem import Prior, Problem, ProblemError
 from hysid.records import GroundMotion
 from hysid.station import OUTPUT_NAME, output_level
 
@@ -252,8 +252,8 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
     n = m.size
     for meas in measured:
         if not meas or any(not OUTPUT_NAME.match(c) for c in meas):
-            raise ValueError("a start from the records needs measured absolute accelerations a[i] only, got "
-                             f"{sorted(meas)}")
+            raise ProblemError("a start from the records (a building file of masses alone) needs measured absolute "
+                               f"accelerations a[i] only, got {sorted(meas)}")
     modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt) for r, meas in
                                                    zip(records, measured)]
     notes: list[str] = [f"record {k + 1}: {note}" if len(modal) > 1 else note for k, est in enumerate(modal)
@@ -660,7 +660,6 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     record may need what this one does not show."""
     from hysid.identification import identify
     from hysid.options import Options
-    from hysid.problem import ProblemError
     from hysid.result import CONVERGED_STATUSES
     from hysid.simulator import SimulationError
 

@@ -163,9 +163,11 @@ def _show(kind: str, payload: dict) -> None:
     """Print one estimate (value +- std per parameter, flags, why the change test started afresh), a record's modes,
     or an alert (a stiffness change, a sensor fault or a sensor's recovery)."""
     if kind == "estimate":
+        from hysid.result import plural, status_label
         std, flags = payload.get("std", {}), payload.get("flags", {})
         print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
-              f"({payload.get('records_folded', 1)} records folded in): converged={payload.get('converged')}",
+              f"({plural(payload.get('records_folded', 1), 'record')} folded in): "
+              f"{status_label(payload.get('status_name'), payload.get('converged'))}",
               flush=True)
         if payload.get("not_folded"):  # the record was not folded: the values are the posterior's before it
             print(f"  the record was {payload['not_folded']}", flush=True)
@@ -193,8 +195,9 @@ def _show(kind: str, payload: dict) -> None:
         modal = payload.get("modal") or {}
         modes = ", ".join(f"{m['frequency']:.3g} Hz ({100 * m['damping']:.2g} %)" for m in modal.get("modes", []))
         why = payload.get("reason") or "; ".join(modal.get("notes", [])) or "no stable mode"
+        band = f" above {modal['fmin']:.3g} Hz" if modes and modal.get("fmin") else ""
         print(f"modes of record {payload.get('record_id', '?')} ({payload.get('delay', 0):.2f} s after it was "
-              f"stored): {modes or why}", flush=True)
+              f"stored){band}: {modes or why}", flush=True)
         return
     alert = payload.get("kind") or "change"
     where = f"{payload.get('structure', '?')} record {payload.get('record', '?')}"

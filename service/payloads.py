@@ -13,7 +13,7 @@ import numpy as np
 from hysid.building import OUTPUT_ARRAYS, Building, BuildingError, Masses, parse_name
 from hysid.noise import DEFAULT_NOISE_MODEL
 from hysid.options import Options
-from hysid.problem import DEFAULT_PRIOR, Prior, Problem, ProblemError, parse_prior
+from hysid.problem import DEFAULT_PRIOR, MIN_SAMPLES, Prior, Problem, ProblemError, parse_prior
 from hysid.records import GroundMotion, RecordError
 from hysid.sequential import BLOCK, MonitorSettings
 from hysid_service.schema import SCHEMA_VERSION, Limits, SchemaError, check_covariates, limit_error, validate
@@ -120,7 +120,7 @@ def parse_config(data, limits: Limits) -> Config:
                  float(data.get("forgetting", FORGETTING)), float(data.get("alert_rate", ALERT_RATE)),
                  int(data.get("block", BLOCK)), data.get("input", "cubic"),
                  data.get("noise_model", DEFAULT_NOISE_MODEL), bool(data.get("amplitude_guard", True)))
-    dummy = GroundMotion(np.zeros(3), 0.01)
+    dummy = GroundMotion(np.zeros(MIN_SAMPLES), 0.01)  # a record of the fewest samples a fit takes
     try:
         for name in cfg.measured:
             parse_name(name, building.levels, OUTPUT_ARRAYS)
@@ -128,8 +128,8 @@ def parse_config(data, limits: Limits) -> Config:
             _check_from_records(data, cfg)
         # the channels and noise levels (and for a full building the names, bounds and prior) as an identification
         # checks them; with masses alone the parameters are chosen at the first record
-        Problem.create(stand_in, dummy, {c: np.ones(3) for c in cfg.measured}, ["k[1]"] if masses else cfg.identify,
-                       None if masses else cfg.bounds, cfg.noise or None, prior=None if masses else cfg.prior)
+        Problem.create(stand_in, dummy, {c: np.ones(MIN_SAMPLES) for c in cfg.measured},
+                       ["k[1]"] if masses else cfg.identify, None if masses else cfg.bounds, cfg.noise or None, prior=None if masses else cfg.prior)
     except (BuildingError, ProblemError) as exc:
         raise SchemaError(f"config: {exc}") from None
     return cfg
@@ -226,6 +226,8 @@ def parse_record(data, config: Config, limits: Limits, validated: bool = False) 
     if len(data["channels"]) > limits.max_channels:
         raise limit_error(f"record {rid}: {len(data['channels'])} channels", "max_channels", limits.max_channels)
     ag = _finite(data["ag"], f"record {rid}: ag", limits)
+    if ag.size < MIN_SAMPLES:  # refused now, not stored and then failed by its fit
+        raise SchemaError(f"record {rid}: {ag.size} samples; a record is identified from at least {MIN_SAMPLES}")
     duration = (ag.size - 1) * dt
     if duration > limits.max_duration:
         raise limit_error(f"record {rid}: {duration:g} s of record ({ag.size} samples every {dt:g} s)",

@@ -233,7 +233,7 @@ def write_figures(snap: Snapshot, out: Path, by: str, sims: Simulators) -> tuple
     if any(e.modal is not None for e in snap.estimates):
         xr, rlabel = record_x(snap, by)
         paths["modal"] = plot_modal(xr, payloads, out / "modal.png", xlabel=rlabel, dates=dates,
-                                    title=f"{snap.structure}: each record's first modal frequency beside the "
+                                    title=f"{snap.structure}: each record's lowest stable modal frequency beside the "
                                           "story stiffnesses")
     if any(e.cusum for e in snap.estimates):
         paths["cusum"] = plot_cusum(x, payloads, out / "cusum.png", alerts=alerts, xlabel=xlabel, dates=dates,

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hysid.building import PARAMETER_UNITS
+from hysid.result import plural, status_label
 
 if TYPE_CHECKING:
     from hysid.estimate import Estimate
@@ -138,7 +139,9 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
     fit_test = (f"; fit test: {_e(test.get('test', ''))} {_num(test.get('statistic'), '.3g')} against "
                 f"{_num(test.get('threshold'), '.3g')}, {'passed' if test.get('passed') else 'failed'}; the fit "
                 f"explains {_num(test.get('explained'), '.3f')} of the signal" if test else "")
-    converged = "converged" if est.converged else "<b>not converged</b>"
+    label = _e(status_label(getattr(est, "status_name", None), est.converged))
+    converged = label if getattr(est, "status_name", None) in ("converged", "coloured_noise") or \
+        (getattr(est, "status_name", None) is None and est.converged) else f"<b>{label}</b>"
     restarted = getattr(est, "restarted", None)
     restarted = f"; the change test started afresh at this record: {_e(restarted)}" if restarted else ""
     # masses alone: the model (its parameters, the start of its fits) was drawn from a record
@@ -147,7 +150,7 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
     return ["<h2>Latest estimate</h2>",
             f'<p id="latest-meta">estimate {_e(est.id)}, {utc(est.created)} UTC, after record '
             f'{_e(est.record_ids[-1])} (records fitted together: {_e(", ".join(est.record_ids))}; '
-            f'{_e(est.records_folded)} records folded in); {converged} ({_e(est.reason or "")})'
+            f'{_e(plural(est.records_folded, "record"))} folded in); {converged} ({_e(est.reason or "")})'
             f"{fit_test}{restarted}{drawn}</p>",
             _table("latest", ["parameter", "unit", "value", "std", "95 % interval", "prior std", "data share",
                               "record-to-record std", "flags"], latest_rows(est), {2, 3, 4, 5, 6, 7}),
@@ -181,10 +184,11 @@ def _modal(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
            "accelerations, published on hysid/&lt;s&gt;/modal before the record's fit): its lowest stable mode (bars: "
            "the spread across model orders; a grey x: no mode stable in enough orders, or no modal estimate), beside "
            "each story stiffness's estimate +- 2 std. A structure that softens shows both falling; a strong "
-           "record's linear frequency is its secant one, below the weak records'. A mode that the stability rule "
-           "rejects (a strongly yielding isolator's, whose equivalent damping and frequency move with the "
-           "amplitude) is not shown: the lowest stable one may be the structure's second.</p>",
-           _img("modal", paths["modal"], "each record's first modal frequency beside the story stiffnesses")]
+           "record's linear frequency is its secant one, below the weak records'. A mode is sought where it completes "
+           "5 cycles in the record (above 1.25 Hz in a 4 s record) and shown where the stability rule keeps it "
+           "(a strongly yielding isolator's equivalent damping and frequency move with the amplitude): the lowest "
+           "stable one may be the structure's second, an isolation layer's first mode needing a longer record.</p>",
+           _img("modal", paths["modal"], "each record's lowest stable modal frequency beside the story stiffnesses")]
     est = snap.estimates[-1]
     modal, rid = est.modal, _e(est.record_ids[-1])
     if modal is None:

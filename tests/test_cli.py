@@ -55,3 +55,38 @@ def test_bad_input_gets_a_clear_error(args, message, capsys, tmp_path, monkeypat
 def test_console_script_runs():
     out = subprocess.run([sys.executable, "-m", "hysid.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "simulate" in out.stdout
+
+
+@pytest.fixture(scope="module")
+def response_csv(tmp_path_factory):
+    """The paper's building under 4 s of El Centro, its five floors' accelerations (noise-free), as a CSV."""
+    d = tmp_path_factory.mktemp("csv")
+    rec = el_centro(4.0)
+    with Simulator(5, outputs=[f"a[{i}]" for i in range(1, 6)]) as sim:
+        r = sim.run(Building.paper(), rec)
+    cols = {"t": rec.t, "ag": rec.ag, **{c: r[c] for c in r.names}}
+    (d / "ok.csv").write_text(",".join(cols) + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
+                                                            for row in zip(*cols.values())) + "\n")
+    (d / "zero_ag.csv").write_text(",".join(cols) + "\n" + "\n".join(
+        ",".join(repr(float(v)) for v in (row[0], 0.0, *row[2:])) for row in zip(*cols.values())) + "\n")
+    rows = zip(rec.t, rec.ag, r["a[1]"])
+    (d / "force.csv").write_text("t,ag,a[1],fs[1]\n" + "\n".join(f"{float(t)!r},{float(a)!r},{float(y)!r},{float(y)!r}"
+                                                               for t, a, y in rows) + "\n")
+    (d / "mass.toml").write_text("m = [500.0, 500.0, 500.0, 500.0, 500.0]\n")
+    return d
+
+
+@pytest.mark.parametrize("args, message", [
+    # a window too short for the data checks to tell a response from noise: refused, not called inconsistent
+    (["identify", "--measured", "{d}/ok.csv", "--window", "0:0.4"], "at least 64 samples"),
+    (["modal", "--measured", "{d}/ok.csv", "--window", "0:2"], "too short a record"),
+    (["modal", "--measured", "{d}/zero_ag.csv"], "ag is constant"),
+    (["identify", "--building", "{d}/mass.toml", "--measured", "{d}/force.csv"], "absolute accelerations a[i] only"),
+])
+def test_records_a_fit_cannot_use_are_refused_in_a_line(args, message, response_csv, capsys, tmp_path, monkeypatch):
+    """Records that no identification can use are bad input (exit 2, one line naming why), not a traceback (a
+    reviewer's short windows and constant ground record) and not a verdict on the data."""
+    monkeypatch.chdir(tmp_path)
+    assert main([a.format(d=response_csv) for a in args] + (["--no-progress"] if args[0] == "identify" else [])) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hysid: error: ") and message in err and "Traceback" not in err

@@ -253,3 +253,16 @@ def test_fmu_entry_points_under_sanitizers(tmp_path):
     assert run.returncode == 0, run.stderr
     assert "passed" in run.stdout and int(run.stdout.split()[1]) > 100
     assert "runtime error" not in run.stderr and "Sanitizer" not in run.stderr
+
+
+def test_a_record_too_short_to_fit_is_refused_at_ingest_with_its_minimum():
+    """A record no fit can use is refused when it arrives, with the fewest samples named (a reviewer's 3 samples were
+    stored, then failed by the fit with scipy's "Kmax must be greater than 0")."""
+    from hysid.problem import MIN_SAMPLES
+    cfg = parse_config(CONFIG, Limits())
+    short = {"record_id": "r1", "dt": 0.02, "ag": [0.1, 0.2, 0.1], "channels": {c: [0.0, 0.1, 0.0] for c in CHANNELS}}
+    with pytest.raises(SchemaError, match=f"r1: 3 samples; a record is identified from at least {MIN_SAMPLES}"):
+        parse_record(short, cfg, Limits())
+    n = MIN_SAMPLES
+    enough = dict(short, ag=[0.1] * n, channels={c: [0.0] * n for c in CHANNELS})
+    assert parse_record(enough, cfg, Limits()).ag.size == n

@@ -121,7 +121,7 @@ def test_identify_exits_three_for_a_best_fit_and_says_the_model_falls_short(coup
     # a best fit has an exit code of its own (3: a script tells it from a converged fit), 0 with --accept; the
     # verdict on stderr
     assert out.returncode == 3, out.stderr
-    assert "status best_fit" in out.stdout and "hysid: warning: best fit" in out.stderr
+    assert "status best fit (model error" in out.stdout and "hysid: warning: best fit" in out.stderr
     assert "the model does not describe the data fully" in out.stderr
     again = subprocess.run([sys.executable, "-m", "hysid.cli", "identify", "--measured", str(path), "--no-progress",
                             "--workers", "2", "--out", str(tmp_path / "r.json"), "--accept"], capture_output=True,

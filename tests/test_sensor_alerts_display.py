@@ -198,3 +198,13 @@ def test_watch_shows_each_alert_of_an_estimate_once(monkeypatch, capsys):
     assert heads[3] == f"sensor alert b1 record r4: a[3] dead (left out of the fit): {DETAIL}"
     assert heads[4].startswith("ALERT k[2]: 240000 [236000, 244000] -> 168000") and len(heads) == 5, out
     assert f"  the change test started afresh: {RESTARTED}" in out
+
+
+def test_the_latest_estimate_names_a_best_fit_for_what_it_is(tmp_path):
+    """A best fit is converged but under model error (its std conditional on the model): the page says so in words,
+    not "converged" (a reviewer's Painter Street best fit read as converged)."""
+    snap = snapshot([])
+    snap.estimates[-1] = Estimate.from_json(dict(snap.estimates[-1].to_json(), status_name="best_fit", status=2))
+    meta = page_of(snap, tmp_path).texts["latest-meta"]
+    assert "best fit (model error: its std is conditional on the model)" in meta and "); converged" not in meta
+    assert "3 records folded in" in meta

@@ -168,10 +168,10 @@ def test_watch_shows_the_latest_once_when_it_also_arrives_by_the_subscription(mo
     assert service_cli.cmd_watch(args) == 0
     out, err = capsys.readouterr()
     heads = [line for line in out.splitlines() if not line.startswith("  ")]
-    assert heads[0] == "estimate 3 after record r3 (3 records folded in): converged=True"
+    assert heads[0] == "estimate 3 after record r3 (3 records folded in): converged"
     # a record's modes are shown as they come, before its estimate, and do not count toward --count
     assert heads[1] == "modes of record r4 (0.14 s after it was stored): 2.88 Hz (2.1 %)"
-    assert heads[2] == "estimate 4 after record r4 (4 records folded in): converged=True"
+    assert heads[2] == "estimate 4 after record r4 (4 records folded in): converged"
     assert heads[3].startswith("ALERT k[2]: 1 [0.9, 1.1] -> 0.5 [0.4, 0.6] (-50.00 %), CUSUM 9.00 > 5.00")
     assert heads[4].startswith("estimate 5 after record r5") and len(heads) == 5, out
     assert "waiting for the next estimate of b1 (latest: estimate 3 of record r3; no record pending) ..." in err
@@ -193,3 +193,12 @@ def test_a_service_error_in_watch_exits_2_with_one_line(monkeypatch, capsys):
     run = service_cli._client_command(service_cli.cmd_watch)
     assert run(argparse.Namespace(structure="b1", count=1)) == 2
     assert capsys.readouterr().err == "hysid: error: no reply on hysid/b1/status from fake within 10 s\n"
+
+
+def test_watch_names_the_status_of_a_best_fit_not_converged(capsys):
+    """A best fit (model error) is a converged fit whose std is conditional on the model: watch says which, not
+    converged=True (a reviewer read a Painter Street best fit as converged)."""
+    service_cli._show("estimate", dict(estimate(6, "e1"), records_folded=1, status_name="best_fit"))
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head == "estimate 6 after record e1 (1 record folded in): best fit (model error: its std is conditional " \
+                   "on the model)"
