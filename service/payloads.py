@@ -129,7 +129,8 @@ def parse_config(data, limits: Limits) -> Config:
         # the channels and noise levels (and for a full building the names, bounds and prior) as an identification
         # checks them; with masses alone the parameters are chosen at the first record
         Problem.create(stand_in, dummy, {c: np.ones(MIN_SAMPLES) for c in cfg.measured},
-                       ["k[1]"] if masses else cfg.identify, None if masses else cfg.bounds, cfg.noise or None, prior=None if masses else cfg.prior)
+                       ["k[1]"] if masses else cfg.identify, None if masses else cfg.bounds, cfg.noise or None,
+                       prior=None if masses else cfg.prior)
     except (BuildingError, ProblemError) as exc:
         raise SchemaError(f"config: {exc}") from None
     return cfg
