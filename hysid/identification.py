@@ -166,7 +166,7 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
                ) -> tuple[IdentificationResult, Problem, screening.Screening]:
     """A fit whose residual depends on the input, checked channel by channel: suspects (polarity, exchange, gain,
     clock) left out and the rest refitted, each confirmed against that refit's prediction of it."""
-    found = screening.suspects(problem, fit, result)
+    found = screening.suspects(problem, fit, result, screen.coherence)
     # a suspect's record index is the fit's, which is the problem's (the same records)
     clock = screening.shared_clock(fit, found, "the fit")
     if clock is not None:
@@ -184,6 +184,11 @@ def _diagnosed(problem: Problem, fit: Problem, result: IdentificationResult, scr
     confirmed = []
     for k, f in found:
         e = problem.experiments[k]
+        if f.kind == "incoherent":  # still nothing of it explained by the fit of the others
+            still = screening.skill({f.channel: e.measured[f.channel]}, {f.channel: predicted[k][f.channel]},
+                                    e.record.ag)[f.channel] <= screening.NO_SKILL
+            confirmed += [(k, f)] if still else []
+            continue
         again = comparison_faults({f.channel: e.measured[f.channel]}, {f.channel: predicted[k][f.channel]},
                                   e.record.dt) if f.kind != "swapped" else [f]
         confirmed += [(k, g) for g in again if g.kind in screening.COMPARISON_DROPS]

@@ -39,7 +39,10 @@ if TYPE_CHECKING:
 #: faults found on the samples alone that leave a channel out of the fit
 SIGNAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap", "offset", "drift")
 #: faults of a channel against the fit that leave it out of the refit
-COMPARISON_DROPS = ("units", "sign", "swapped", "gain", "clock")
+COMPARISON_DROPS = ("units", "sign", "swapped", "gain", "clock", "incoherent")
+#: a fit's skill on a channel (skill) at most this explains nothing of it: another event's floor explained 0.4 % beyond
+#: the ground's motion where the other floors were explained 99.7 %
+NO_SKILL = 0.05
 #: a channel whose unexplained share is this many times the others' median (plus 0.01) is checked against the fit
 OUTLIER = 4.0
 #: the level of the tests before the fit: data are refused then only where no test of any channel hints at a relation
@@ -130,8 +133,9 @@ def _coherence(problem: Problem, level: float, predicted: list[dict[str, np.ndar
                ) -> tuple[list[dict], str | None]:
     """The relation of input and channels in every record (hysid.coherence): per record its summary, and why the
     data are refused where no channel of a record is related to its input. A single channel related by no test
-    while others are is only reported (hysid.coherence's `incoherent`): a top floor of a yielding building can be,
-    and a channel left out for it would be a channel lost."""
+    while others are is only reported here (hysid.coherence's `incoherent`): a top floor of a yielding building can
+    be, and a channel left out for it would be a channel lost; after the fit, one that it explains nothing of either
+    is left out (incoherent_channels)."""
     from hysid.coherence import input_coherence
     checks, refused = [], None
     for k, e in enumerate(problem.experiments):
@@ -227,6 +231,7 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
         for k, e in enumerate(problem.experiments):
             found += [(k, f) for f in comparison_faults(e.measured, predicted[k], e.record.dt, e.record.ag)
                       if f.kind in compare and not any(r == k and g.channel == f.channel for r, g in faults)]
+    found = [(k, _unrelated_instead(f, coherence[k].get("channels", {}))) for k, f in found]
     compared, found = found, _sensor_like(problem, found)
     faults += found
     # units or a clock shared by every channel say why, over no relation found (a late record has none)
@@ -252,6 +257,22 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
                      "damping, a sign or a clock only from the model)")
     return Screening(faults, dropped, coherence, refused=refused, notes=notes,
                      simulations=model.simulations - runs_before)
+
+
+def _unrelated_instead(f: Fault, related: dict[str, dict]) -> Fault:
+    """A reversed or scaled channel (sign, gain) that no test relates to the input while another channel is: no
+    response instead (incoherent). A reversed or scaled sensor's channel is still coherent with the input (the
+    coherence does not see a sign or a gain); a channel that is not was read reversed by chance (another event's
+    response correlates -0.62 with the model's prediction: a reviewer's)."""
+    if f.kind not in ("sign", "gain") or related.get(f.channel, {}).get("related", True):
+        return f
+    others = [c for c, v in related.items() if c != f.channel and v.get("related", False)]
+    if not others:
+        return f
+    return Fault(f.channel, "incoherent", f"{f.channel} is no response to this ground motion: no test relates it to "
+                 f"the input while {', '.join(others)} are (it reads {f.detail.split(': ', 1)[1].split(':')[0]}, "
+                 "which a reversed or scaled sensor's response, still coherent with its input, would not): noise in "
+                 "its place, another event's record, or a dead sensor at its noise floor", f.value)
 
 
 def first_period(problem: Problem) -> float:
@@ -317,15 +338,46 @@ def outlier_channel(result: IdentificationResult) -> bool:
     return False
 
 
-def suspects(problem: Problem, fit: Problem, result: IdentificationResult) -> list[tuple[int, Fault]]:
-    """Channels of the fit that disagree with it the way a sensor fault does (sign, exchange, gain, clock)."""
+def suspects(problem: Problem, fit: Problem, result: IdentificationResult, coherence: list[dict] | None = None
+             ) -> list[tuple[int, Fault]]:
+    """Channels of the fit that disagree with it the way a sensor fault does (sign, exchange, gain, clock), and with
+    the relation tests before the fit (`coherence`, Screening.coherence) those that are no response (incoherent)."""
     out = []
     for k, (e, y) in enumerate(zip(fit.experiments, result.fitted)):
         if len(e.channels) < 2:
             continue  # a single channel has nothing to be told apart from: the model's error or the sensor's
         pred = {c: y[:, j] for j, c in enumerate(e.channels)}
-        out += [(k, f) for f in comparison_faults(e.measured, pred, e.record.dt, e.record.ag)
-                if f.kind in COMPARISON_DROPS]
+        related = (coherence[k].get("channels", {}) if coherence is not None and k < len(coherence) else {})
+        found = [_unrelated_instead(f, related) for f in comparison_faults(e.measured, pred, e.record.dt, e.record.ag)
+                 if f.kind in COMPARISON_DROPS]
+        out += [(k, f) for f in found + incoherent_channels(e.measured, pred, e.record.ag, related,
+                                                            {f.channel for f in found})]
+    return out
+
+
+def incoherent_channels(measured: dict[str, np.ndarray], fitted: dict[str, np.ndarray], ag: np.ndarray,
+                        related: dict[str, dict], taken: set[str] = frozenset()) -> list[Fault]:
+    """The channels that are no response to this ground motion: related to the input by no test before the fit
+    (hysid.coherence), and explained by nothing of a fit (skill at most NO_SKILL: hardly better than no response or the
+    ground's motion at its best gain) that explains the record's other channels, at least one of them related.
+    Both are asked: a top floor of a yielding building can fail the relation tests, but the fit explains it; a fit
+    that explains nothing of a channel may be the model's error, but not on a channel the input does not move
+    (white noise in its place, another event's record, a dead sensor at its noise floor: a reviewer's three, each
+    called converged with the channel unnamed)."""
+    sk = skill(measured, fitted, ag)
+    out = []
+    for c in measured:
+        if c in taken or related.get(c, {}).get("related", True) or sk[c] > NO_SKILL:
+            continue
+        others = [o for o in measured if o != c and o not in taken]
+        if not others or not all(sk[o] > NO_SKILL for o in others) or \
+                not any(related.get(o, {}).get("related", False) for o in others):
+            continue
+        share = 1.0 - float(np.sum((measured[c] - fitted[c]) ** 2)) / max(float(measured[c] @ measured[c]), 1e-300)
+        out.append(Fault(c, "incoherent", f"{c} is no response to this ground motion: no test relates it to the input "
+                         f"while {', '.join(o for o in others if related.get(o, {}).get('related', False))} are, and "
+                         f"the fit explains nothing of it (skill {sk[c]:.2f}, {100 * share:.0f} % of its signal): "
+                         "noise in its place, another event's record, or a dead sensor at its noise floor", sk[c]))
     return out
 
 

@@ -90,6 +90,31 @@ def test_a_flipped_channel_is_named_left_out_and_the_rest_fitted(clean):
     assert r.converged and k_within(r, truth)
 
 
+@pytest.mark.parametrize("what", ["white noise", "another event", "noise floor"])
+def test_a_channel_that_is_no_response_is_named_left_out_and_the_rest_fitted(what, clean):
+    """One floor's channel replaced by what no ground motion made of it: white noise of its RMS, the same floor's
+    response to another event (the building under El Centro's seconds 4-8 for 0-4), or a dead sensor's noise floor
+    (a hundredth of its RMS): named incoherent on that channel, left out, and the rest fitted to the truth (a
+    reviewer's three, each called converged, the channel unnamed)."""
+    truth, record, data = clean
+    m = noisy(data, 8)
+    rms = float(np.sqrt(np.mean(m["a[2]"] ** 2)))
+    rng = np.random.default_rng(9)
+    if what == "white noise":
+        m["a[2]"] = rms * rng.standard_normal(m["a[2]"].size)
+    elif what == "noise floor":
+        m["a[2]"] = 0.01 * rms * rng.standard_normal(m["a[2]"].size)
+    else:
+        later = el_centro(8.0)
+        other = type(record)(later.ag[200:], later.dt, "El Centro 4-8 s")
+        with Simulator(3, outputs=CHANNELS) as sim:
+            m["a[2]"] = sim.run(truth, other)["a[2]"]
+    r = fit(truth, record, m)
+    assert [(f.kind, f.channel) for _, f in r.screening.faults] == [("incoherent", "a[2]")], r.screening.faults
+    assert r.screening.dropped == [(0, "a[2]")] and r.channels == [["a[1]", "a[3]"]]
+    assert r.converged and k_within(r, truth)
+
+
 def test_a_half_gain_channel_is_found_against_the_fit_without_it(clean):
     truth, record, data = clean
     m = noisy(data, 5)
