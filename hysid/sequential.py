@@ -1386,11 +1386,15 @@ def update(building: Building, names: list[str], settings: MonitorSettings, post
         checked = case.problem(case.against, stacked=False)
         screen = screening.before(checked, case.opts, model.view(checked),
                                   screening.COMPARISON_DROPS if work is not None else screening.AGAINST_START)
-        sensors = _sensor_alerts(observation.record_id, screen, work)
         if screen.refused is not None:
+            # the record's one cause (every channel in cm/s2, its clock, no channel left) is its refusal: no channel's
+            # sensor alert, and the channels' state stays with the posterior (alerts for a refused record's five
+            # channels were never followed by their recovery, the posterior not folding it: a report kept five faulty
+            # channels)
             refused = screening.refused_result(checked, screen, screen.simulations, 0.0)
             return Update(refused, case.against, posterior, [], {}, [], [observation.record_id], folded=False,
-                          error=f"not folded: {refused.reason}", screening=screen.to_dict(), sensor_alerts=sensors)
+                          error=f"not folded: {refused.reason}", screening=screen.to_dict(), sensor_alerts=[])
+        sensors = _sensor_alerts(observation.record_id, screen, work)
         if screen.dropped:
             case.current = _without(observation, [c for _, c in screen.dropped])
         restarted = None
@@ -1431,11 +1435,11 @@ def _folded(case: _Case, posterior: Posterior | None, attempt: Attempt, screen: 
         return dict(zip(names, map(float, share))), [n for n, s in zip(names, share) if s < case.opts.prior_dominated]
     report = _profile_report(result, attempt.memory.found, case.opts, fitted)
     if not (case.accepted(result) if work is not None else result.converged):
-        # no parameter set explains this record: it is reported, and the posterior stays as it was
+        # no parameter set explains this record: it is reported (its screening names its channels' faults), and the
+        # posterior stays as it was, its channels' state with it: their alerts come with a record that is folded
         return Update(result, prior, posterior, [], *shares(result.covariance), fitted, folded=False,
                       error=f"not folded: {_why_not(result, fitted)}", screening=screen.to_dict(),
-                      sensor_alerts=sensors,
-                      profile=report)
+                      sensor_alerts=[], profile=report)
     mean, cov, learning, shifts, predictions = result.values, spd(result.covariance), [], None, {}
     lower, upper = np.array(result.bounds, float).T  # the fit's bounds, in the order of names
     if work is not None:

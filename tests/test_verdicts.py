@@ -468,3 +468,22 @@ def test_a_deck_that_follows_its_ground_at_a_gain_no_start_of_the_model_gives_is
     assert alone.status == Status.LOCAL_MINIMUM, alone.reason
     note = next(n for n in alone.screening.notes if "best gain" in n)
     assert f"a[1] follows it at {gain:.2f} times" in note and "start elsewhere" in note, note
+
+
+def test_a_refused_record_raises_no_sensor_alert_and_a_folded_one_raises_and_clears_them(clean):
+    """The channels' state follows the folded records: a record refused for one cause (every channel in cm/s2) is
+    not three faulty sensors (a reviewer's report kept five faulty channels after good records, their alerts never
+    cleared); a dead channel in a folded record is alerted, and cleared by the next record that fits it."""
+    from hysid.sequential import Monitor
+    truth, record, data = clean
+    monitor = Monitor(truth, default_parameters(truth))
+    assert monitor.add("r1", record, noisy(data, 11)).folded
+    cms = monitor.add("r2", record, {c: 100 * v for c, v in noisy(data, 12).items()})
+    assert not cms.folded and "100" in cms.error and cms.sensor_alerts == []
+    dead = noisy(data, 13)
+    dead["a[1]"] = np.full(dead["a[1]"].size, 0.02)
+    up = monitor.add("r3", record, dead)
+    assert up.folded and [(a["kind"], a["channel"], a["fault"]) for a in up.sensor_alerts] == \
+        [("sensor", "a[1]", "dead")]
+    up = monitor.add("r4", record, noisy(data, 14))
+    assert up.folded and [(a["kind"], a["channel"]) for a in up.sensor_alerts] == [("sensor-recovered", "a[1]")]
