@@ -57,8 +57,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     building = load_building(args.building)
     record = load_record(args.record, args.units, args.station, print_note)
-    if args.duration:
-        record = record.truncated(args.duration)
+    # El Centro's first 4 s by default (the paper's record); a record of the user's whole unless --duration says
+    duration = args.duration if args.duration is not None else 4.0 if args.record == "elcentro" else None
+    if duration:
+        record = record.truncated(duration)
     # --tolerance and --max-steps where the parser offers them; else the FMU's defaults
     tolerance, max_steps = getattr(args, "tolerance", None), getattr(args, "max_steps", None)
     with Simulator(building.levels, args.fmi, input=args.input) as sim:
@@ -89,6 +91,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from hysid.sensitivity import default_workers
 
     building = read_building_file(args.building) if args.building else load_building(None)
+    if getattr(args, "truth", None):  # read now: a bad file is refused before the fit, not after it
+        try:
+            load_building(args.truth)
+        except BuildingError as exc:
+            raise BuildingError(f"--truth {args.truth}: {exc}") from None
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     records, measured = [r for r, _ in pairs], [m for _, m in pairs]
     rule, value = args.lambda_rule, None
@@ -428,7 +435,8 @@ def parser() -> argparse.ArgumentParser:
                                                         "file, or an event folder of V2 files (with --station)")
     s.add_argument("--station", help="station file (TOML) that names the ground channel of an event folder")
     s.add_argument("--units", choices=["g", "m/s2"], help="units of a CSV record (default m/s2)")
-    s.add_argument("--duration", type=float, default=4.0, help="seconds of the record to use (default 4)")
+    s.add_argument("--duration", type=float, help="seconds of the record to use (default: El Centro's first 4, a "
+                                                  "record file's whole)")
     s.add_argument("--out", default="response.csv", help="CSV file t,ag,<outputs> (default response.csv)")
     s.add_argument("--figures", help="folder for accelerations.png and hysteresis.png")
     s.add_argument("--fmi", type=int, choices=[2, 3], default=2, help="FMI version of the FMU to run")

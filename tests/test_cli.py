@@ -90,3 +90,23 @@ def test_records_a_fit_cannot_use_are_refused_in_a_line(args, message, response_
     assert main([a.format(d=response_csv) for a in args] + (["--no-progress"] if args[0] == "identify" else [])) == 2
     err = capsys.readouterr().err
     assert err.startswith("hysid: error: ") and message in err and "Traceback" not in err
+
+
+def test_simulate_takes_a_record_files_whole_length(response_csv, tmp_path, capsys):
+    """A record file is simulated whole unless --duration says otherwise (a reviewer's 60 s event came out as 4 s);
+    El Centro, the default record, keeps its first 4 s."""
+    csv = tmp_path / "ag.csv"
+    rec = el_centro(8.0)
+    csv.write_text("t,ag\n" + "\n".join(f"{float(t)!r},{float(a)!r}" for t, a in zip(rec.t, rec.ag)) + "\n")
+    assert main(["simulate", "--record", str(csv), "--out", str(tmp_path / "r.csv")]) == 0
+    assert np.loadtxt(tmp_path / "r.csv", delimiter=",", skiprows=1).shape[0] == rec.ag.size
+    assert main(["simulate", "--out", str(tmp_path / "e.csv")]) == 0
+    assert np.loadtxt(tmp_path / "e.csv", delimiter=",", skiprows=1).shape[0] == 201
+
+
+def test_a_bad_truth_file_is_refused_before_the_fit(response_csv, tmp_path, capsys):
+    (tmp_path / "truth.toml").write_text("m = [1.0]\nk = [1.0]\n")
+    assert main(["identify", "--measured", str(response_csv / "ok.csv"), "--truth", str(tmp_path / "truth.toml"),
+                 "--out", str(tmp_path / "result.json"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--truth {tmp_path / 'truth.toml'}" in err and not (tmp_path / "result.json").exists()
