@@ -17,6 +17,23 @@ PARAMETER_ARRAYS = ("m", "k", "c", "alpha", "beta", "gamma", "n", "A")
 #: units of the parameter arrays (beta and gamma are in m^-n, which depends on n)
 PARAMETER_UNITS = {"m": "kg", "k": "N/m", "c": "N.s/m", "alpha": "1", "beta": "m^-n", "gamma": "m^-n",
                    "n": "1", "A": "1"}
+
+
+def parameter_unit(name: str, per_kg: bool = False) -> str:
+    """The unit of a parameter by FMU name (k[1]: N/m); `per_kg`: of a structure identified per unit mass (every mass
+    1: accelerations fix k/m and c/m, not the mass), k and c per kg of their level's mass ("-" for a ratio)."""
+    unit = PARAMETER_UNITS.get(name.split("[")[0], "")
+    if unit == "1":  # a ratio or an exponent: shown as a dash, as tables do
+        return "-"
+    return f"{unit} per kg" if per_kg and name.split("[")[0] in ("k", "c") else unit
+
+
+def per_unit_mass(m) -> bool:
+    """Whether masses `m` are the unit masses of a structure identified per unit mass (all 1)."""
+    m = np.asarray(m, float)
+    return bool(m.size and np.all(m == 1.0))
+
+
 PARAMETER_DESCRIPTIONS = {
     "m": "mass of level i",
     "k": "initial stiffness of story i",

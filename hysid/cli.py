@@ -12,7 +12,7 @@ import numpy as np
 
 # only what the parser needs at the top: a data box's `hysid send`, `query` or `watch` then starts in a fraction
 # of the time `import hysid.identification` takes (scipy.stats, fmpy); each command imports what it runs
-from hysid.building import BuildingError, load_building
+from hysid.building import BuildingError, load_building, parameter_unit, per_unit_mass
 from hysid.noise import DEFAULT_NOISE_MODEL, NOISE_MODELS
 from hysid.options import DIFFERENCES
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
@@ -200,9 +200,10 @@ def _report_identified(args: argparse.Namespace, result, problem, records: list,
         print(f"  {line}")
     flags = result.flags
     if result.status != Status.INCONSISTENT:
+        per_kg = per_unit_mass(building.m)
         for j, (n, v, e) in enumerate(zip(result.names, result.values, result.std)):
             share = f"data share {result.data_share[j]:4.2f}" if problem.prior is not None else ""
-            print(f"  {n:10s} {v:14.6g} +- {e:<10.3g} {share}  {', '.join(flags[n])}")
+            print(f"  {n:10s} {v:14.6g} +- {e:<10.3g} {parameter_unit(n, per_kg):13s} {share}  {', '.join(flags[n])}")
     code = exit_code(result, args.accept)
     verdict(result, code)
     print(f"wrote {args.out}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hysid.building import Building
+from hysid.building import Building, parameter_unit
 from hysid.identification import IdentificationResult, Options, identify
 from hysid.problem import DEFAULT_PRIOR, PAPER_PARAMETERS, Problem, add_noise, parse_prior
 from hysid.records import el_centro
@@ -38,9 +38,9 @@ def table(result: IdentificationResult, truth: Building, noise: float, paper_cas
     """The paper's table form: true, identified, error, with the posterior std, the data share, the flags
     and the paper's figure."""
     tv = truth.parameters()
-    lines = [f"  {'parameter':10s} {'true':>10s} {'identified':>11s} {'error %':>9s} {'std %':>8s} {'data':>6s}  "
-             f"{'paper %':>8s}  flags",
-             "  " + "-" * 78]
+    lines = [f"  {'parameter':10s} {'unit':6s} {'true':>10s} {'identified':>11s} {'error %':>9s} {'std %':>8s} "
+             f"{'data':>6s}  {'paper %':>8s}  flags",
+             "  " + "-" * 85]
     flags = result.flags
     for j, (name, value, std) in enumerate(zip(result.names, result.values, result.std)):
         true = tv[name]
@@ -49,8 +49,8 @@ def table(result: IdentificationResult, truth: Building, noise: float, paper_cas
         paper = PAPER_REPORTED.get(name.split("[")[0], "")
         if paper_case and noise == 0.05 and name in PAPER_5PCT:
             paper = f"{(PAPER_5PCT[name] - true) / true * 100:+.1f}"
-        lines.append(f"  {name:10s} {true:10.5g} {value:11.6g} {err:+9.3f} {rel:8.3g} {result.data_share[j]:6.2f}  "
-                     f"{paper:>8s}  {', '.join(flags[name])}")
+        lines.append(f"  {name:10s} {parameter_unit(name):6s} {true:10.5g} {value:11.6g} {err:+9.3f} {rel:8.3g} "
+                     f"{result.data_share[j]:6.2f}  {paper:>8s}  {', '.join(flags[name])}")
     return "\n".join(lines)
 
 

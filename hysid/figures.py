@@ -153,13 +153,10 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
 
 #: parameter kinds, grouped as an engineer reads them
 KINDS = {"stiffness": ("k",), "damping": ("c",), "Bouc-Wen": ("alpha", "beta", "gamma", "n", "A"), "mass": ("m",)}
-#: each parameter kind's unit (FMU variables: fmu/config.h), shown in its panel's title
-UNITS = {"k": "N/m", "c": "N s/m", "alpha": "-", "beta": "m^-n", "gamma": "m^-n", "n": "-", "A": "-", "m": "kg"}
-
-
 def _titled(name: str) -> str:
-    """A parameter's panel title: its name and unit."""
-    unit = UNITS.get(name.split("[")[0])
+    """A parameter's panel title: its name and unit (hysid.building.parameter_unit)."""
+    from hysid.building import parameter_unit
+    unit = parameter_unit(name)
     return f"{name} [{unit}]" if unit else name
 
 

@@ -163,6 +163,7 @@ def _show(kind: str, payload: dict) -> None:
     """Print one estimate (value +- std per parameter, flags, why the change test started afresh), a record's modes,
     or an alert (a stiffness change, a sensor fault or a sensor's recovery)."""
     if kind == "estimate":
+        from hysid.building import parameter_unit, per_unit_mass
         from hysid.result import plural, status_label
         std, flags = payload.get("std", {}), payload.get("flags", {})
         print(f"estimate {payload.get('id')} after record {payload.get('record_ids', ['?'])[-1]} "
@@ -171,11 +172,12 @@ def _show(kind: str, payload: dict) -> None:
               flush=True)
         if payload.get("not_folded"):  # the record was not folded: the values are the posterior's before it
             print(f"  the record was {payload['not_folded']}", flush=True)
+        per_kg = per_unit_mass(((payload.get("start") or {}).get("building") or {}).get("m", []))
         for n, v in payload.get("parameters", {}).items():
-            sd = std.get(n)
+            sd, unit = std.get(n), parameter_unit(n, per_kg)
             note = f"  [{', '.join(flags[n])}]" if flags.get(n) else ""
-            print(f"  {n:10s} {v:12.6g} +- {sd:.3g}{note}" if sd is not None else f"  {n:10s} {v:12.6g}{note}",
-                  flush=True)
+            print(f"  {n:10s} {v:12.6g} +- {sd:<9.3g} {unit}{note}" if sd is not None else
+                  f"  {n:10s} {v:12.6g} {unit}{note}", flush=True)
         predictions = {n: p for n, p in (payload.get("predictions") or {}).items() if n.startswith("k[")}
         if predictions:
             # the record's own stiffness against the prediction made before it: the innovation the change test read

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hysid.building import PARAMETER_UNITS
+from hysid.building import parameter_unit, per_unit_mass
 from hysid.result import plural, status_label
 
 if TYPE_CHECKING:
@@ -95,10 +95,11 @@ def latest_rows(est: Estimate) -> list[list[str]]:
     """The latest estimate's table: parameter, unit, value, std, 95 % interval, prior std, data share, the
     record-to-record std, flags."""
     rows = []
+    per_kg = per_unit_mass(((est.start or {}).get("building") or {}).get("m", []))
     for n, v in est.parameters.items():
         lo, hi = (est.interval or {}).get(n) or (None, None)
         flags = (est.flags or {}).get(n) or []
-        rows.append([_e(n), _e(PARAMETER_UNITS.get(n.split("[")[0], "")), _num(v, ".6g"),
+        rows.append([_e(n), _e(parameter_unit(n, per_kg)), _num(v, ".6g"),
                      _num(est.std.get(n), ".3g"), f"[{_num(lo, '.6g')}, {_num(hi, '.6g')}]",
                      _num((est.prior_std or {}).get(n), ".3g"),
                      _num((est.data_share or {}).get(n), ".2f"),
