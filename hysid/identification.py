@@ -19,7 +19,7 @@ from hysid.loop import Fit, Solution, Target
 from hysid.noise import describe, fit_noise_model
 from hysid.objective import Objective, Point
 from hysid.options import Options
-from hysid.problem import Problem
+from hysid.problem import Problem, check_length
 from hysid.profile import profile
 from hysid.provenance import provenance
 from hysid.residuals import analyse, lag_count
@@ -92,6 +92,7 @@ def identify(problem: Problem, options: Options | None = None, model: ResponseMo
     opts = options or Options()
     if not opts.screen:
         return replace(_fit(problem, opts, model, start), provenance=provenance(problem, opts))
+    check_length(problem)
     t_start = time.perf_counter()
     own_model = model is None
     model = ResponseModel.for_options(problem, opts) if own_model else model.view(problem)

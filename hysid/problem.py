@@ -22,10 +22,21 @@ PAPER_PARAMETERS = [f"k[{i}]" for i in range(1, 6)] + [f"c[{i}]" for i in range(
 #: the prior of the CLI, the demo and the service: each identified parameter's design value known to
 #: within a relative standard deviation of 30 % (see the README, "Prior information")
 DEFAULT_PRIOR = 0.3
-#: the fewest samples a record is identified from: with fewer the data checks cannot tell a response from noise, and
-#: called the paper's own response at 50 samples per second (31 samples, 0.6 s) unrelated to its input, where 51 (1 s)
-#: converged; the residual analysis and the AR noise model's orders need as many
+#: the fewest samples of a record that the data checks take (hysid.identification.identify with Options.screen): with
+#: fewer they cannot tell a response from noise, and called the paper's own response at 50 samples per second (31
+#: samples, 0.6 s) unrelated to its input, where 51 (1 s) converged; the residual analysis and the AR noise model's
+#: orders need as many
 MIN_SAMPLES = 64
+
+
+def check_length(problem: Problem) -> None:
+    """ProblemError naming the first record shorter than MIN_SAMPLES (the data checks' fewest)."""
+    for i, e in enumerate(problem.experiments):
+        rec = e.record
+        if rec.ag.size < MIN_SAMPLES:
+            raise ProblemError(f"record {i + 1} ({rec.name}) has {rec.ag.size} samples ({rec.duration:g} s); a "
+                               f"record is identified from at least {MIN_SAMPLES} samples ({(MIN_SAMPLES - 1) * rec.dt:g}"
+                               " s at its step): the data checks cannot tell a response from noise in fewer")
 
 
 class ProblemError(ValueError):
@@ -252,10 +263,6 @@ class Problem:
         for i, rec in enumerate(records):
             if not isinstance(rec, GroundMotion):
                 raise ProblemError(f"record {i + 1} must be a GroundMotion")
-            if rec.ag.size < MIN_SAMPLES:
-                raise ProblemError(f"record {i + 1} ({rec.name}) has {rec.ag.size} samples ({rec.duration:g} s); "
-                                   f"a record is identified from at least {MIN_SAMPLES} samples "
-                                   f"({(MIN_SAMPLES - 1) * rec.dt:g} s at its step)")
         many = len(records) > 1
         measured_list = [measured] if isinstance(measured, Mapping) else list(measured)
         if len(measured_list) != len(records):
@@ -378,8 +385,7 @@ def _experiment(record: GroundMotion, measured: Mapping[str, np.ndarray], noise:
             check_samples(arr, f"measured channel {name!r}{where}")
         except RecordError as exc:
             raise ProblemError(str(exc)) from None
-        if not np.any(arr != 0):
-            raise ProblemError(f"measured channel {name!r}{where} is identically zero")
+        # a channel of zeros is kept: the data checks call it dead and leave it out, as a constant one (hysid.screening)
         clean[name] = arr
     sigma: dict[str, float | None] = {}
     for name in clean:

@@ -132,6 +132,9 @@ def test_a_dead_channel_is_left_out_and_a_late_clock_refused_with_its_lag(clean)
     m["a[1]"] = np.full(m["a[1]"].size, 0.02)
     r = fit(truth, record, m)
     assert faults_of(r)["a[1]"][0].kind == "dead" and (0, "a[1]") in r.screening.dropped and r.converged
+    m["a[1]"] = np.zeros(m["a[1]"].size)  # all zeros, as a constant: dead and left out (it stopped the whole fit)
+    r = fit(truth, record, m)
+    assert faults_of(r)["a[1]"][0].kind == "dead" and (0, "a[1]") in r.screening.dropped and r.converged
     lag = int(round(1.0 / record.dt))
     late = noisy({c: np.concatenate([np.zeros(lag), v[:-lag]]) for c, v in data.items()}, 7)
     r = fit(truth, record, late)
