@@ -34,9 +34,10 @@ def check_length(problem: Problem) -> None:
     for i, e in enumerate(problem.experiments):
         rec = e.record
         if rec.ag.size < MIN_SAMPLES:
+            least = (MIN_SAMPLES - 1) * rec.dt
             raise ProblemError(f"record {i + 1} ({rec.name}) has {rec.ag.size} samples ({rec.duration:g} s); a "
-                               f"record is identified from at least {MIN_SAMPLES} samples ({(MIN_SAMPLES - 1) * rec.dt:g}"
-                               " s at its step): the data checks cannot tell a response from noise in fewer")
+                               f"record is identified from at least {MIN_SAMPLES} samples ({least:g} s at its step): "
+                               "the data checks cannot tell a response from noise in fewer")
 
 
 class ProblemError(ValueError):
