@@ -111,7 +111,9 @@ class Termination:
 @dataclass(frozen=True)
 class FitTest:
     """Is the residual what the noise explains? The test, its statistic against the threshold, and the share
-    of the data the fit explains; the chi-square of the channels with a given noise level when there are any."""
+    of the data the fit explains; the chi-square of the channels with a given noise level when there are any. For the
+    residual analysis `passed` is its tests' verdict (Holm over the channels' tests); its statistic, the channels'
+    whiteness statistics summed against that sum's chi-square quantile, is a summary that does not decide."""
 
     test: str
     statistic: float

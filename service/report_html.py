@@ -137,9 +137,13 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
         return ["<p>No estimate yet" + (" in this window" if snap.since or snap.until else "") + ".</p>"]
     est = snap.estimates[-1]
     test = est.fit_test or {}
-    fit_test = (f"; fit test: {_e(test.get('test', ''))} {_num(test.get('statistic'), '.3g')} against "
-                f"{_num(test.get('threshold'), '.3g')}, {'passed' if test.get('passed') else 'failed'}; the fit "
-                f"explains {_num(test.get('explained'), '.3f')} of the signal" if test else "")
+    # the residual analysis is decided by its tests (Holm over the channels), not by its summed statistic against that
+    # sum's quantile, which can read "20.6 against 20.5, passed": its verdict in words; a single test's numbers
+    outcome = 'passed' if test.get('passed') else 'failed'
+    against = f"{_e(test['verdict'])}, {outcome}" if test.get("verdict") else \
+        f"{_num(test.get('statistic'), '.3g')} against {_num(test.get('threshold'), '.3g')}, {outcome}"
+    fit_test = (f"; fit test: {_e(test.get('test', ''))}: {against}; the fit explains "
+                f"{_num(test.get('explained'), '.3f')} of the signal" if test else "")
     label = _e(status_label(getattr(est, "status_name", None), est.converged))
     converged = label if getattr(est, "status_name", None) in ("converged", "coloured_noise") or \
         (getattr(est, "status_name", None) is None and est.converged) else f"<b>{label}</b>"
