@@ -68,8 +68,16 @@ def _client_command(command):
 def cmd_configure(args: argparse.Namespace) -> int:
     from hysid.building import Masses, load_building, read_building_file
     from hysid.problem import default_parameters, parse_bounds, parse_noise
-    # a building file of the masses alone: the service draws the model from the structure's first record
-    building = read_building_file(args.building) if args.building else load_building(None)
+    # a building file of the masses alone: the service draws the model from the structure's first record; without
+    # one, the paper's building as a designer's guess (the demo's, each value up to 30 % off), so that the records
+    # `hysid send` simulates of the paper's building are identified, not handed their answer as the prior's centre
+    if args.building:
+        building = read_building_file(args.building)
+    else:
+        import numpy as np
+
+        from hysid.demo import initial_guess
+        building = initial_guess(load_building(None), np.random.default_rng(0))
     masses = isinstance(building, Masses)
     measured = [c.strip() for c in args.measured.split(",")] if args.measured else \
         [f"a[{i + 1}]" for i in range(building.levels)]
@@ -417,8 +425,9 @@ def add_commands(sub) -> None:
 
     cf = sub.add_parser("configure", help="register or update a structure with the service")
     cf.add_argument("structure")
-    cf.add_argument("--building", help="building TOML (initial guesses; default the paper's; m = [...] alone: the "
-                                       "model is drawn from the first record)")
+    cf.add_argument("--building", help="building TOML (initial guesses; default the paper's with each value up to "
+                                       "30 %% off, the demo's guesses; m = [...] alone: the model is drawn from the "
+                                       "first record)")
     cf.add_argument("--identify", help="parameters by FMU name (default: every k and c, and the Bouc-Wen "
                                        "parameters of the nonlinear stories)")
     cf.add_argument("--measured", help="measured channels (default a[1..N])")
