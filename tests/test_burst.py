@@ -22,7 +22,7 @@ CONFIG = {"building": Building.paper().to_dict(), "identify": ["k[1]"], "measure
 
 
 def _record(rid: str, value: float = 0.3, channel: str = "a[1]") -> dict:
-    return {"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2], "channels": {channel: [value, 0.4]}}
+    return {"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2] * 32, "channels": {channel: [value, 0.4] * 32}}
 
 
 @pytest.fixture
@@ -68,7 +68,7 @@ def test_a_batch_gives_each_record_its_outcome_and_stores_each_once(store):
     assert out[6] == ("stale", 0) and out[7] == ("stored", 4)
     assert [r["record_id"] for r in store.records("a")] == ["r1", "r2"]  # in the batch's order, each once
     assert [r["record_id"] for r in store.records("b")] == ["r1", "r3"]
-    assert store.record("a", "r2")["channels"]["a[1]"] == [0.3, 0.4] and store.backlog() == 4
+    assert store.record("a", "r2")["channels"]["a[1]"] == [0.3, 0.4] * 32 and store.backlog() == 4
     # alone again: a duplicate, and the queue bound counts what the batch stored before it
     assert store.ingest_batch([Ingest("a", _record("r1")), Ingest("a", _record("r4")), Ingest("b", _record("r5"))],
                               max_backlog=5) == [("duplicate", 4), ("stored", 5), ("full", 5)]

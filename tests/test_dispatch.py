@@ -29,7 +29,7 @@ CONFIG = {"building": Building.paper().to_dict(), "identify": ["k[1]"], "measure
 
 
 def _record(rid: str, value: float = 0.3) -> dict:
-    return {"record_id": rid, "dt": 0.02, "ag": [0.1, 0.2], "channels": {"a[1]": [value, 0.4]}}
+    return {"record_id": rid, "dt": 0.02, "ag": [0.1, 0.2] * 32, "channels": {"a[1]": [value, 0.4] * 32}}
 
 
 @pytest.fixture
@@ -233,8 +233,9 @@ def test_concurrent_instances_fold_every_record_exactly_once_in_arrival_order(st
 
 
 def _chunks(rid: str, n: int = 3, value: float = 0.1) -> list[bytes]:
-    return [json.dumps({"record_id": rid, "index": i, "count": n, "dt": 0.02, "ag": [value, 0.2],
-                        "channels": {"a[1]": [0.3, 0.4]}}).encode() for i in range(n)]
+    # chunks of 22 samples: 3 make a record of a fit's fewest or more (hysid.problem.MIN_SAMPLES)
+    return [json.dumps({"record_id": rid, "index": i, "count": n, "dt": 0.02, "ag": [value, 0.2] * 11,
+                        "channels": {"a[1]": [0.3, 0.4] * 11}}).encode() for i in range(n)]
 
 
 @pytest.fixture
@@ -302,13 +303,13 @@ def test_complete_stream_not_admitted_is_retried_until_its_deadline_then_refused
 
 def test_stream_limits_name_themselves(streams):
     st, store, sent = streams
-    st.limits = Limits(max_streams=2, max_samples=3)
+    st.limits = Limits(max_streams=2, max_samples=30)
     for rid in ("x1", "x2", "x3"):
         st.on_chunk("hysid/b1/stream/box1", _chunks(rid)[0])
     refused = [p for k, p in sent if k.endswith("receipt/box1")]
     assert len(refused) == 1 and refused[0]["code"] == "limit" and "max_streams = 2" in refused[0]["error"]
-    st.on_chunk("hysid/b1/stream/box1", _chunks("x1")[1])  # 4 samples in x1 now
-    assert "max_samples = 3" in sent[-1][1]["error"]
+    st.on_chunk("hysid/b1/stream/box1", _chunks("x1")[1])  # 44 samples in x1 now
+    assert "max_samples = 30" in sent[-1][1]["error"]
     events = [p for k, p in sent if k == "hysid/b1/status/events"]  # each refused chunk, with its code
     assert [e["code"] for e in events] == ["limit", "limit"] and "max_streams = 2" in events[0]["error"]
 

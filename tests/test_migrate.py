@@ -34,7 +34,7 @@ CREATE TABLE posteriors (structure TEXT PRIMARY KEY, data TEXT NOT NULL, updated
 
 
 def _record(rid: str) -> dict:
-    return {"record_id": rid, "dt": 0.02, "ag": [0.1, 0.2], "channels": {"a[1]": [0.3, 0.4]}}
+    return {"record_id": rid, "dt": 0.02, "ag": [0.1, 0.2] * 32, "channels": {"a[1]": [0.3, 0.4] * 32}}
 
 
 def test_a_database_of_the_earlier_service_is_brought_up_to_date_in_place(tmp_path):

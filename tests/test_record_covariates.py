@@ -33,7 +33,7 @@ COVARIATES = {"temperature": 12.5, "humidity": 0.8}
 
 
 def _record(rid: str = "r1", **extra) -> dict:
-    return dict({"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2, 0.1], "channels": {"a[1]": [0.3, 0.4, 0.2]}},
+    return dict({"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2, 0.1] * 22, "channels": {"a[1]": [0.3, 0.4, 0.2] * 22}},
                 **extra)
 
 
@@ -108,8 +108,9 @@ def test_every_bad_covariate_is_refused_naming_the_record_the_covariate_and_why(
 def test_non_finite_numbers_in_the_json_text_are_refused(cfg):
     """1e400 is valid JSON (it becomes inf): refused naming the covariate; NaN and Infinity are not JSON at all,
     refused by the parser as in any other field."""
-    data = parse_json(b'{"record_id": "r1", "dt": 0.02, "ag": [0, 1], "channels": {"a[1]": [0, 1]}, '
-                      b'"covariates": {"temperature": 1e400}}', Limits(), "record")
+    samples = b"[" + b", ".join([b"0", b"1"] * 32) + b"]"  # 64: a record's fewest (hysid.problem.MIN_SAMPLES)
+    data = parse_json(b'{"record_id": "r1", "dt": 0.02, "ag": ' + samples + b', "channels": {"a[1]": ' + samples +
+                      b'}, "covariates": {"temperature": 1e400}}', Limits(), "record")
     exc = _refusal(data, cfg)
     assert "record r1: covariate temperature is not a finite number" in str(exc)
     for constant in (b"NaN", b"Infinity", b"-Infinity"):
@@ -184,7 +185,8 @@ def _chunks(rid: str, n: int = 3, covariates: dict | None = None, later: dict | 
     """A streamed record's chunks, its first with `covariates`, the others with `later` (when given)."""
     out = []
     for i in range(n):
-        c = {"record_id": rid, "index": i, "count": n, "dt": 0.02, "ag": [0.1, 0.2], "channels": {"a[1]": [0.3, 0.4]}}
+        c = {"record_id": rid, "index": i, "count": n, "dt": 0.02, "ag": [0.1, 0.2] * 11,
+             "channels": {"a[1]": [0.3, 0.4] * 11}}  # 3 chunks of 22: a record of at least 64 samples
         extra = covariates if i == 0 else later
         if extra is not None:
             c["covariates"] = extra
@@ -212,7 +214,7 @@ def test_a_stream_s_covariates_come_with_its_first_chunk_and_reach_the_assembled
         stored = store.record("b1", rid)
         assert stored.get("covariates", {}) == expected
         rec = parse_record(stored, cfg, Limits(), validated=True)
-        assert rec.covariates == expected and rec.ag.size == 6
+        assert rec.covariates == expected and rec.ag.size == 66
     assert "covariates" not in store.record("b1", "s3")
 
 
@@ -370,7 +372,7 @@ def test_covariates_sent_and_streamed_to_a_running_service_are_stored_with_their
     from hysid_service.client import Client, ServiceError
     svc = ServiceProcess(tmp_path / "db.sqlite", "--gap-timeout", "2").start()
     try:
-        ag = 0.1 * np.sin(np.arange(50) / 5)
+        ag = 0.1 * np.sin(np.arange(80) / 5)
         with Client(svc.endpoint) as c:
             assert c.configure("b1", CONFIG)["ok"]
             sent = record_from_arrays("r1", 0.02, ag, {"a[1]": 2 * ag}, covariates=COVARIATES)
