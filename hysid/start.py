@@ -76,6 +76,10 @@ MODAL_CONDITION = 1e8
 #: the same for the Jacobian in closed form (its error grows as the eigenvalues' gap shrinks: 5e-3 of a column at
 #: 1 - 1e-7 of critical damping); beyond it, central differences of the discretization
 JACOBIAN_CONDITION = 1e3
+#: the stiffest and most damped story the records can tell from a rigid one: its own frequency sqrt(k / m) (the
+#: lightest level's mass) at most this many times the records' Nyquist frequency, its damping at most critical there.
+#: Beyond it the fit only stiffens the FMU's explicit steps (c[2] 2.7e9 N s/m on 500 kg: 7.9e6 steps of a 4 s run)
+NYQUIST_REACH = 2.0
 
 
 @dataclass(frozen=True)
@@ -239,6 +243,13 @@ def uniform(m: np.ndarray, frequency: float, damping: float) -> tuple[np.ndarray
     return k, 2 * damping / (2 * np.pi * frequency) * k
 
 
+def resolvable(m: np.ndarray, records: Sequence[GroundMotion]) -> tuple[float, float]:
+    """The largest story stiffness and damping the records resolve (NYQUIST_REACH)."""
+    w = NYQUIST_REACH * math.pi / min(float(r.dt) for r in records)
+    light = float(np.min(m))
+    return light * w * w, 2.0 * light * w
+
+
 # ---------------------------------------------------------------------------------------------- the linear start
 def _levels_of(channels: Sequence[str]) -> list[int]:
     return [output_level(c) - 1 for c in channels]
@@ -281,6 +292,17 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
             k0, method = k_modes, "modes"
             c0 = c_modes if np.all(c_modes > 0) else 2 * zeta1 / (2 * np.pi * first.frequency) * k_modes
     k, c, explained, rse = _fit_closed_form(m, k0, c0, records, measured)
+    if first is not None:
+        # the first mode found need not be the building's first (El Centro's 4 s hold under four cycles of the paper's
+        # 0.96 Hz: its 2.82 Hz mode was taken for the first, and the fit from there fell to floors decoupled by k 3.4
+        # and 2.7e8 N/m, explaining 13.7 %): the grid's uniform building is fitted too, and the better fit kept
+        f, zeta = _grid(m, records, measured)
+        fit = _fit_closed_form(m, *uniform(m, f, zeta), records, measured)
+        if fit[2] > explained:
+            k, c, explained, rse = fit
+            method = "frequency response"
+            notes.append(f"the closed form explains more from the uniform building of the grid ({f:.3g} Hz, "
+                         f"{100 * zeta:.2g} % damping) than from the first mode found")
     names = [f"k[{i + 1}]" for i in range(n)] + [f"c[{i + 1}]" for i in range(n)]
     undetermined = [nm for nm, e in zip(names, rse) if not e <= UNDETERMINED_RSE]
     if undetermined:
@@ -340,10 +362,18 @@ def _fit_closed_form(m: np.ndarray, k0: np.ndarray, c0: np.ndarray, records: Seq
     n = m.size
     residual, total = _weighted_residual(m, records, measured)
     q0 = np.log(np.r_[k0, c0])
+
+    def evaluate(q: np.ndarray):
+        return residual(np.exp(q[:n]), np.exp(q[n:]), jacobian=True)
     # log c may wander where the records say little of a story's damping: bounded to 1e-6..1e3 times the start
     # a bounded effort: one channel of five levels leaves directions flat, where the search would wander for minutes
-    fit, _ = least_squares(lambda q: residual(np.exp(q[:n]), np.exp(q[n:]), jacobian=True), q0, (q0 - 14, q0 + 7),
-                           MAX_EVALUATIONS)
+    fit, _ = least_squares(evaluate, q0, (q0 - 14, q0 + 7), MAX_EVALUATIONS)
+    k_max, c_max = resolvable(m, records)
+    cap = np.log(np.r_[np.full(n, k_max), np.full(n, c_max)])
+    if np.any(fit.x > cap):
+        # a story stiffer or more damped than the records resolve: the fit again below that (resolvable)
+        q0 = np.minimum(q0, cap - 1e-9)
+        fit, _ = least_squares(evaluate, q0, (q0 - 14, np.minimum(q0 + 7, cap)), MAX_EVALUATIONS)
     q = fit.x
     r = fit.fun
     explained = 1.0 - float(r @ r) / total
@@ -565,8 +595,8 @@ def fitted_parameters(building: Building) -> list[str]:
     return [n for n in default_parameters(building) if not n.startswith("n[")]
 
 
-def data_bounds(building: Building, bounds: dict | None = None, beta_floor: float = BETA_FLOOR
-                ) -> dict[str, tuple[float, float]]:
+def data_bounds(building: Building, bounds: dict | None = None, beta_floor: float = BETA_FLOOR,
+                records: Sequence[GroundMotion] | None = None) -> dict[str, tuple[float, float]]:
     """The bounds of a fit from the data start: the user's, of the parameters it identifies, and beta at least
     `beta_floor` of its start where the user gives none (beta = 0 leaves the Bouc-Wen law no margin against an
     overshoot past its saturation: the unloading branch runs away, and the FMU's step control stalled there on two
@@ -575,6 +605,12 @@ def data_bounds(building: Building, bounds: dict | None = None, beta_floor: floa
     given = {n: b for n, b in (bounds or {}).items() if n in names}
     for i in building.nonlinear_stories():
         given.setdefault(f"beta[{i + 1}]", (beta_floor * float(building.beta[i]), math.inf))
+    if records:
+        # no stiffer or more damped story than the records resolve (the start's own values where beyond)
+        k_max, c_max = resolvable(building.m, records)
+        for i in range(building.levels):
+            given.setdefault(f"k[{i + 1}]", (0.0, max(k_max, float(building.k[i]))))
+            given.setdefault(f"c[{i + 1}]", (0.0, max(c_max, float(building.c[i]))))
     return given
 
 
@@ -675,7 +711,7 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         building = starts[label]
         names = fitted_parameters(building)
         chosen = data_prior(names) if prior is None else prior
-        limits = data_bounds(building, bounds, SHARP_BETA_FLOOR if label == "sharp" else BETA_FLOOR)
+        limits = data_bounds(building, bounds, SHARP_BETA_FLOOR if label == "sharp" else BETA_FLOOR, records)
         return Problem.create(building, list(records), list(measured), names, limits, noise, prior=chosen)
 
     def candidate(label: str) -> tuple:

@@ -33,7 +33,8 @@ COVARIATES = {"temperature": 12.5, "humidity": 0.8}
 
 
 def _record(rid: str = "r1", **extra) -> dict:
-    return dict({"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2, 0.1] * 22, "channels": {"a[1]": [0.3, 0.4, 0.2] * 22}},
+    return dict({"record_id": rid, "dt": 0.02, "t0": 0.0, "ag": [0.1, 0.2, 0.1] * 22,
+                 "channels": {"a[1]": [0.3, 0.4, 0.2] * 22}},
                 **extra)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from hysid import Building, GroundMotion, Options, Problem, el_centro
+from hysid import Building, GroundMotion, Options, Problem, Status, el_centro
 from hysid.building import BuildingError, Masses, read_building_file
 from hysid.cli import main
 from hysid.departures import damping_matrix, natural_frequencies
@@ -177,6 +177,25 @@ def test_the_yielding_paper_case_from_its_masses_alone():
     for name, value in result.parameters.items():
         assert value == pytest.approx(true[name], rel=1e-6), name
     assert result.simulations < 800
+
+
+def test_two_floors_of_the_paper_building_from_the_masses_alone_converge_in_seconds():
+    """a[1] and a[5] of the paper's building under El Centro's 4 s (5 % noise), the masses alone: the record holds
+    under five cycles of its 0.96 Hz first mode, which the modal identification does not seek, and its 2.82 Hz mode
+    taken for the first once started the closed form 9x too stiff; the fit from there decoupled the floors (k 3.4 and
+    2.7e8 N/m, 13.7 % explained) and its shifted-input null refused genuine data as inconsistent; without noise it
+    crawled for minutes, k and c doubling per iteration into millions of FMU steps a run. The grid's uniform building
+    as a second start and stories no stiffer than the sampling resolves: converged, every stiffness within 3 %."""
+    truth, record = Building.paper(), el_centro(4.0)
+    with Simulator(5, outputs=["a[1]", "a[5]"]) as sim:
+        response = sim.run(truth, record)
+    measured = add_noise({c: response[c] for c in ("a[1]", "a[5]")}, 0.05, np.random.default_rng(1))
+    result, problem = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
+    assert result.status == Status.CONVERGED, result.reason
+    assert result.model_error.explained > 0.99
+    for i in range(1, 6):
+        assert result.parameters[f"k[{i}]"] == pytest.approx(truth.k[i - 1], rel=0.03), i
+    assert result.simulations < 400
 
 
 def test_the_hysteresis_earned_by_a_wide_margin_is_tested_against_the_linear_closed_form_without_its_fit():
