@@ -18,7 +18,7 @@ from hysid.options import DIFFERENCES
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
 from hysid.result import Status, plural, status_label
-from hysid.station import print_note
+from hysid.station import OUTPUT_NAME, print_note
 
 __all__ = ["main", "parser"]
 
@@ -300,9 +300,12 @@ def cmd_modal(args: argparse.Namespace) -> int:
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     out = []
     for spec, (record, measured) in zip(args.measured, pairs):
-        channels = accelerations(measured)
+        channels = {c: v for c, v in accelerations(measured).items() if OUTPUT_NAME.match(c)}
         if not channels:
             raise RecordError(f"{spec}: no absolute acceleration channel a[i] to identify modes from")
+        other = [c for c in measured if c not in channels]
+        if other:  # said, not dropped silently (a column A[2] was)
+            print(f"{spec}: left out, not absolute accelerations a[i] (i = 1, 2, ...): {', '.join(other)}")
         est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)
         print(f"{spec}: {plural(len(est.modes), 'mode')} between {est.fmin:.3g} and {est.fmax:.3g} Hz, model order "
               f"{est.order} ({est.rule}), {est.wall_time:.3f} s")
@@ -553,6 +556,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
+    except BrokenPipeError:
+        # the reader of the output went (`hysid ... | head`): nothing to say, and Python's own message on exit silenced
+        sys.stdout = None
+        return 0
     except Exception as exc:
         if not isinstance(exc, _input_errors()):
             raise

@@ -110,3 +110,20 @@ def test_a_bad_truth_file_is_refused_before_the_fit(response_csv, tmp_path, caps
                  "--out", str(tmp_path / "result.json"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert f"--truth {tmp_path / 'truth.toml'}" in err and not (tmp_path / "result.json").exists()
+
+
+def test_modal_names_the_columns_it_leaves_out_and_a_closed_pipe_is_no_error(response_csv, tmp_path):
+    """A column that is no absolute acceleration a[i] (a header's A[2]) is named as left out, not dropped silently;
+    a reader that goes (`hysid modal ... | head`) leaves no "hysid: error: [Errno 32] Broken pipe" behind."""
+    text = (response_csv / "ok.csv").read_text().splitlines()
+    text[0] = text[0].replace("a[2]", "A[2]")
+    csv = tmp_path / "A2.csv"
+    csv.write_text("\n".join(text) + "\n")
+    out = subprocess.run([sys.executable, "-m", "hysid.cli", "modal", "--measured", str(csv), "--out",
+                          str(tmp_path / "m.json")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "left out, not absolute accelerations a[i] (i = 1, 2, ...): A[2]" in out.stdout
+    p = subprocess.Popen([sys.executable, "-m", "hysid.cli", "modal", "--measured", str(csv), "--out",
+                          str(tmp_path / "m2.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader gone before the first line
+    err = p.communicate(timeout=120)[1].decode()
+    assert p.returncode == 0 and "Broken pipe" not in err and "Traceback" not in err, err
