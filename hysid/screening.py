@@ -244,6 +244,8 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
         if len(e.channels) > 1 and len(units) == len(e.channels) and \
                 len({round(math.log(abs(f.value)), 1) for f in units}) == 1:
             refused = f"{_where(problem, k)}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
+        elif predicted is not None:  # some channels' own checks may have found it, not every one's
+            refused = record_units(problem, k, predicted[k]) or refused
     dropped = list(dict.fromkeys((r, f.channel) for r, f in faults if f.kind in SIGNAL_DROPS + COMPARISON_DROPS))
     if refused is None:
         for k, e in enumerate(problem.experiments):
@@ -273,6 +275,37 @@ def _unrelated_instead(f: Fault, related: dict[str, dict]) -> Fault:
                  f"the input while {', '.join(others)} are (it reads {f.detail.split(': ', 1)[1].split(':')[0]}, "
                  "which a reversed or scaled sensor's response, still coherent with its input, would not): noise in "
                  "its place, another event's record, or a dead sensor at its noise floor", f.value)
+
+
+#: every channel's amplitude within this factor of one unit factor (and of one another) is the record's units
+RECORD_UNITS_TOLERANCE = math.log(1.3)
+
+
+def record_units(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> str | None:
+    """Why record `k` is refused where every channel (two or more) reads one unit factor (100, 9.81, ... :
+    hysid.faults.UNIT_FACTORS) times the start's predicted amplitude (RMS), whatever their correlation with it; None
+    elsewhere. A channel's own units check asks a correlation with the prediction too, which a start 20 % off does not
+    keep over 10 s (0.12-0.38 on a reviewer's record in cm/s^2, whose refusal then blamed noise); no start within
+    its prior of the truth is a hundred times off in amplitude on every floor at once."""
+    from hysid.faults import UNIT_FACTORS, ratio_text
+    e = problem.experiments[k]
+    if len(e.channels) < 2:
+        return None
+    ratios = []
+    for c in e.channels:
+        m, p = e.measured[c], predicted[c]
+        pp = float(p @ p)
+        if not pp > 0:
+            return None
+        ratios.append(math.sqrt(float(m @ m) / pp))
+    logs = np.log(ratios)
+    factor = min(UNIT_FACTORS, key=lambda f: abs(float(np.median(logs)) - math.log(f)))
+    if np.max(np.abs(logs - math.log(factor))) > RECORD_UNITS_TOLERANCE:
+        return None
+    got, expected = UNIT_FACTORS[factor]
+    return (f"{_where(problem, k)}every channel reads {ratio_text(factor)} the start's predicted amplitude (RMS ratios "
+            f"{min(ratios):.3g}-{max(ratios):.3g}): the floors in {got} where {expected} is expected, or the input "
+            f"ag in the other units; convert the channels and send the record again")
 
 
 def first_period(problem: Problem) -> float:

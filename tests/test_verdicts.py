@@ -80,6 +80,18 @@ def test_units_of_every_channel_are_named_with_their_factor(clean):
         assert unit in r.reason
 
 
+def test_every_channel_in_cm_per_s2_against_a_start_30_percent_off_is_named_the_records_units(clean):
+    """Every floor x100 against a start 30 % off: each channel's correlation with the start's prediction is too low
+    for its own units check (a reviewer's record: 0.12-0.38), and the refusal blamed noise; every channel reading 100x
+    the start's amplitude is the record's units, said so."""
+    truth, record, data = clean
+    guess = truth.with_values({n: v * (1.3 if i % 2 else 0.7) for i, (n, v) in
+                               enumerate(truth.parameters().items()) if n[0] in "kc"})
+    r = fit(truth, record, {c: 100 * v for c, v in noisy(data, 15).items()}, building=guess)
+    assert r.status == Status.INCONSISTENT and "every channel reads 100x the start's predicted amplitude" in r.reason
+    assert "cm/s^2 where m/s^2 is expected" in r.reason
+
+
 def test_a_flipped_channel_is_named_left_out_and_the_rest_fitted(clean):
     truth, record, data = clean
     m = noisy(data, 4)
