@@ -294,10 +294,10 @@ def record_units(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
     ratios = []
     for c in e.channels:
         m, p = e.measured[c], predicted[c]
-        pp = float(p @ p)
-        if not pp > 0:
+        pp, mm = float(p @ p), float(m @ m)
+        if not (pp > 0 and mm > 0):  # a dead channel or a model that does not move it: no factor to read
             return None
-        ratios.append(math.sqrt(float(m @ m) / pp))
+        ratios.append(math.sqrt(mm / pp))
     logs = np.log(ratios)
     factor = min(UNIT_FACTORS, key=lambda f: abs(float(np.median(logs)) - math.log(f)))
     if np.max(np.abs(logs - math.log(factor))) > RECORD_UNITS_TOLERANCE:
