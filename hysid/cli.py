@@ -18,7 +18,7 @@ from hysid.options import DIFFERENCES
 from hysid.problem import DEFAULT_PRIOR, ProblemError, default_parameters, parse_bounds, parse_noise
 from hysid.records import GroundMotion, RecordError, load_record
 from hysid.result import Status, plural, status_label
-from hysid.station import OUTPUT_NAME, print_note
+from hysid.station import print_note
 
 __all__ = ["main", "parser"]
 
@@ -300,7 +300,7 @@ def cmd_modal(args: argparse.Namespace) -> int:
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
     out = []
     for spec, (record, measured) in zip(args.measured, pairs):
-        channels = {c: v for c, v in accelerations(measured).items() if OUTPUT_NAME.match(c)}
+        channels = accelerations(measured)
         if not channels:
             raise RecordError(f"{spec}: no absolute acceleration channel a[i] to identify modes from")
         other = [c for c in measured if c not in channels]

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hysid.building import Building  # noqa: E402
+from hysid.building import Building, parameter_unit  # noqa: E402
 from hysid.covariates import published_interval  # noqa: E402
 from hysid.simulator import Response  # noqa: E402
 
@@ -153,9 +153,10 @@ def plot_errors(names: list[str], values, std, truth, path: str | Path, title: s
 
 #: parameter kinds, grouped as an engineer reads them
 KINDS = {"stiffness": ("k",), "damping": ("c",), "Bouc-Wen": ("alpha", "beta", "gamma", "n", "A"), "mass": ("m",)}
+
+
 def _titled(name: str) -> str:
     """A parameter's panel title: its name and unit (hysid.building.parameter_unit)."""
-    from hysid.building import parameter_unit
     unit = parameter_unit(name)
     return f"{name} [{unit}]" if unit else name
 

@@ -719,8 +719,10 @@ def _check_tolerance(tolerance: float) -> float:
 
 
 def accelerations(channels: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The absolute accelerations a[i] among a record's channels: what the modes are identified from."""
-    return {c: v for c, v in channels.items() if c.startswith("a[")}
+    """The absolute accelerations a[i] (i = 1, 2, ...: hysid.station.OUTPUT_NAME) among a record's channels: what the
+    modes are identified from."""
+    from hysid.station import OUTPUT_NAME
+    return {c: v for c, v in channels.items() if OUTPUT_NAME.match(c)}
 
 
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,

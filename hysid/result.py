@@ -53,6 +53,9 @@ STATUS_MESSAGES = {
     Status.INCONSISTENT: "the data cannot be this structure's response to this input",
 }
 CONVERGED_STATUSES = (Status.CONVERGED, Status.COLOURED_NOISE, Status.BEST_FIT)
+#: the command line's exit code of each status (docs/usage.md); 2 is bad input
+EXIT_CODES = {Status.CONVERGED: 0, Status.COLOURED_NOISE: 0, Status.BEST_FIT: 3, Status.INCONSISTENT: 4,
+              Status.LOCAL_MINIMUM: 1, Status.ITERATION_LIMIT: 1, Status.STUCK: 1}
 #: each status as a reader takes it, in a line: whether it converged, and to what
 STATUS_LABELS = {Status.CONVERGED: "converged", Status.COLOURED_NOISE: "converged (coloured noise)",
                  Status.BEST_FIT: "best fit (model error: its std is conditional on the model)",
@@ -67,9 +70,6 @@ def status_label(name: str | None, converged: bool | None = None) -> str:
     if name is not None and name.upper() in Status.__members__:
         return STATUS_LABELS[Status[name.upper()]]
     return "converged" if converged else "not converged"
-#: the command line's exit code of each status (docs/usage.md); 2 is bad input
-EXIT_CODES = {Status.CONVERGED: 0, Status.COLOURED_NOISE: 0, Status.BEST_FIT: 3, Status.INCONSISTENT: 4,
-              Status.LOCAL_MINIMUM: 1, Status.ITERATION_LIMIT: 1, Status.STUCK: 1}
 
 
 class Stop(Enum):

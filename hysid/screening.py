@@ -266,15 +266,22 @@ def _unrelated_instead(f: Fault, related: dict[str, dict]) -> Fault:
     response instead (incoherent). A reversed or scaled sensor's channel is still coherent with the input (the
     coherence does not see a sign or a gain); a channel that is not was read reversed by chance (another event's
     response correlates -0.62 with the model's prediction: a reviewer's)."""
-    if f.kind not in ("sign", "gain") or related.get(f.channel, {}).get("related", True):
+    if f.kind not in ("sign", "gain") or _related(related, f.channel, True):
         return f
-    others = [c for c, v in related.items() if c != f.channel and v.get("related", False)]
+    others = [c for c in related if c != f.channel and _related(related, c, False)]
     if not others:
         return f
+    reading = f"reversed, gain {f.value:.3g}" if f.kind == "sign" else f"{f.value:.3g}x the model"
     return Fault(f.channel, "incoherent", f"{f.channel} is no response to this ground motion: no test relates it to "
-                 f"the input while {', '.join(others)} are (it reads {f.detail.split(': ', 1)[1].split(':')[0]}, "
-                 "which a reversed or scaled sensor's response, still coherent with its input, would not): noise in "
-                 "its place, another event's record, or a dead sensor at its noise floor", f.value)
+                 f"the input while {', '.join(others)} are (it reads {reading} against the model, which a reversed or "
+                 "scaled sensor's response, still coherent with its input, would not): noise in its place, another "
+                 "event's record, or a dead sensor at its noise floor", f.value)
+
+
+def _related(related: dict[str, dict], channel: str, unknown: bool) -> bool:
+    """Whether the relation tests before the fit (Screening.coherence's channels) relate `channel` to the input;
+    `unknown` where they did not test it."""
+    return bool(related.get(channel, {}).get("related", unknown))
 
 
 #: every channel's amplitude within this factor of one unit factor (and of one another) is the record's units
@@ -400,15 +407,15 @@ def incoherent_channels(measured: dict[str, np.ndarray], fitted: dict[str, np.nd
     sk = skill(measured, fitted, ag)
     out = []
     for c in measured:
-        if c in taken or related.get(c, {}).get("related", True) or sk[c] > NO_SKILL:
+        if c in taken or _related(related, c, True) or sk[c] > NO_SKILL:
             continue
         others = [o for o in measured if o != c and o not in taken]
-        if not others or not all(sk[o] > NO_SKILL for o in others) or \
-                not any(related.get(o, {}).get("related", False) for o in others):
+        linked = [o for o in others if _related(related, o, False)]
+        if not others or not all(sk[o] > NO_SKILL for o in others) or not linked:
             continue
         share = 1.0 - float(np.sum((measured[c] - fitted[c]) ** 2)) / max(float(measured[c] @ measured[c]), 1e-300)
         out.append(Fault(c, "incoherent", f"{c} is no response to this ground motion: no test relates it to the input "
-                         f"while {', '.join(o for o in others if related.get(o, {}).get('related', False))} are, and "
+                         f"while {', '.join(linked)} are, and "
                          f"the fit explains nothing of it (skill {sk[c]:.2f}, {100 * share:.0f} % of its signal): "
                          "noise in its place, another event's record, or a dead sensor at its noise floor", sk[c]))
     return out

@@ -144,9 +144,10 @@ def _latest(snap: Snapshot, paths: dict[str, Path], by: str) -> list[str]:
         f"{_num(test.get('statistic'), '.3g')} against {_num(test.get('threshold'), '.3g')}, {outcome}"
     fit_test = (f"; fit test: {_e(test.get('test', ''))}: {against}; the fit explains "
                 f"{_num(test.get('explained'), '.3f')} of the signal" if test else "")
-    label = _e(status_label(getattr(est, "status_name", None), est.converged))
-    converged = label if getattr(est, "status_name", None) in ("converged", "coloured_noise") or \
-        (getattr(est, "status_name", None) is None and est.converged) else f"<b>{label}</b>"
+    label = _e(status_label(est.status_name, est.converged))
+    # a fit whose std holds as it is, plain; a best fit or no fit in bold
+    plain = est.status_name in ("converged", "coloured_noise") if est.status_name else est.converged
+    converged = label if plain else f"<b>{label}</b>"
     restarted = getattr(est, "restarted", None)
     restarted = f"; the change test started afresh at this record: {_e(restarted)}" if restarted else ""
     # masses alone: the model (its parameters, the start of its fits) was drawn from a record
