@@ -275,10 +275,13 @@ def exit_code(result, accept: bool = False) -> int:
     return 0 if accept and code == 3 else code
 
 
+def say(kind: str, text: str) -> None:
+    """A warning or an error on stderr, as every command words them."""
+    print(f"hysid: {kind}: {text}", file=sys.stderr)
+
+
 def verdict(result, code: int) -> None:
     """The verdict on stderr: what the status means, the data checks' findings, the parameters not to be taken."""
-    def say(kind: str, text: str) -> None:
-        print(f"hysid: {kind}: {text}", file=sys.stderr)
     screen = result.screening
     for line in (screen.summary() if screen is not None else []):
         say("warning", line)
@@ -296,9 +299,9 @@ def verdict(result, code: int) -> None:
 
 
 def cmd_modal(args: argparse.Namespace) -> int:
-    from hysid.modal import accelerations, identify_modes
+    from hysid.modal import UnrelatedRecord, accelerations, identify_modes
     pairs = [windowed(r, m, args.window) for r, m in measured_inputs(args.measured, args.station)]
-    out = []
+    out, refused = [], 0
     for spec, (record, measured) in zip(args.measured, pairs):
         channels = accelerations(measured)
         if not channels:
@@ -306,7 +309,16 @@ def cmd_modal(args: argparse.Namespace) -> int:
         other = [c for c in measured if c not in channels]
         if other:  # said, not dropped silently (a column A[2] was)
             print(f"{spec}: left out, not absolute accelerations a[i] (i = 1, 2, ...): {', '.join(other)}")
-        est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)
+        try:
+            est = identify_modes(record.ag, channels, record.dt, max_damping=args.max_damping)
+        except UnrelatedRecord as exc:
+            # the data refused, as hysid identify's exit 4; the other records are still identified
+            say("error", f"{spec}: {exc}")
+            out.append({"record": spec, "refused": str(exc)})
+            refused += 1
+            continue
+        for channel, why in est.left_out.items():
+            say("warning", f"{spec}: {channel} left out: {why}")
         print(f"{spec}: {plural(len(est.modes), 'mode')} between {est.fmin:.3g} and {est.fmax:.3g} Hz, model order "
               f"{est.order} ({est.rule}), {est.wall_time:.3f} s")
         for line in est.summary():
@@ -329,7 +341,7 @@ def cmd_modal(args: argparse.Namespace) -> int:
             print(f"  wrote {plot_frequency_amplitude(est, d / name, spec)}")
     Path(args.out).write_text(json.dumps(out if len(out) > 1 else out[0], indent=2) + "\n")
     print(f"wrote {args.out}")
-    return 0
+    return 4 if refused else 0
 
 
 def cmd_supports(args: argparse.Namespace) -> int:

@@ -136,6 +136,7 @@ class CoherenceCheck:
     level: float
     duration: float
     rate: float
+    predicted: bool = False  # whether a model's response was tested too
 
     @property
     def consistent(self) -> bool:
@@ -160,9 +161,9 @@ class CoherenceCheck:
             return (f"no channel is related to the input: no band of coherence between {self.band[0]:.3g} and "
                     f"{self.band[1]:.3g} Hz (highest: {best.channel} {best.peak:.2f} at {best.frequency:.3g} Hz; "
                     f"{where}), no linear input-output model (smallest ARX p {min(c.arx_p for c in self.channels):.2g})"
-                    f", the start model's response uncorrelated (smallest p "
-                    f"{min(c.model_p for c in self.channels):.2g}): the channels are not a response to this ground "
-                    "motion")
+                    + (f", the start model's response uncorrelated (smallest p "
+                       f"{min(c.model_p for c in self.channels):.2g})" if self.predicted else "")
+                    + ": the channels are not a response to this ground motion")
         bad = self.incoherent
         if bad:
             return (f"{', '.join(bad)}: not related to the input by any test ({where}), while the other channels "
@@ -255,7 +256,7 @@ def input_coherence(ag: np.ndarray, measured: Mapping[str, np.ndarray], dt: floa
         out.append(ChannelCoherence(c, peak, float(fi[j]) if ci.size else 0.0, _bands(fi, ci > threshold),
                                     arx_test(y, u, regressors=regressors), coherence_p(peak, n, dt, (lo, hi)),
                                     p_model, r, level))
-    return CoherenceCheck(out, threshold, (float(lo), float(hi)), level, n * dt, 1.0 / dt)
+    return CoherenceCheck(out, threshold, (float(lo), float(hi)), level, n * dt, 1.0 / dt, predicted is not None)
 
 
 __all__ = ["CoherenceCheck", "arx_test", "coherence_threshold", "input_coherence", "multitaper_coherence"]

@@ -216,7 +216,7 @@ def gap_fault(name: str, lost: np.ndarray, zeros: np.ndarray) -> Fault | None:
         return None
     said = []
     if bad:
-        said.append(f"{bad} NaN or inf samples ({100 * bad / lost.size:.1f} %): samples lost in transmission or "
+        said.append(f"{bad} NaN or inf samples ({100 * bad / lost.size:.2g} %): samples lost in transmission or "
                     "storage")
     if dropped:
         count = int(np.count_nonzero(np.diff(zeros.astype(int), prepend=0) == 1))

@@ -68,6 +68,15 @@ own with fewer block rows as its length allows and the stability tolerances WIND
 window's first mode is the one nearest in frequency to the record's first among those shaped like it (MAC at
 least WINDOW_MAC), its lowest where the record has none; a window without one is left out. A yielding
 structure's frequency falls in the strong part of a record: frequency against the window's peak input shows it.
+
+The channels are checked first (`left_out`, on by default): a channel that is no response corrupts every shape
+and can bring modes of its own. A channel is left out where its samples alone show it dead, stuck, clipped,
+spiky or gapped (hysid.faults, MODAL_DROPS; an offset or a drift is taken out by the detrending and the
+decimation's filter), or where no relation test (hysid.coherence: multitaper coherence, ARX) relates it to the
+input at RELATION_LEVEL while another channel is: white noise, another event's response or a sensor at its noise
+floor in a channel's place. The estimate names each channel left out and why; a record with no channel related
+to its input is refused (ModalError). Units cannot be judged here (a channel's gain scales its shape alone):
+hysid identify compares every channel with a model.
 """
 
 from __future__ import annotations
@@ -151,10 +160,21 @@ REFINE_EXPLAINED = 0.9
 REFINE_REACH = 0.05
 #: mode_responses' phi functions by their series where |lambda h| is below this
 SERIES_BELOW = 1e-2
+#: faults found on a channel's samples alone that leave it out (hysid.faults): each corrupts the shapes and the
+#: poles, where an offset or a drift is taken out by the detrending and the decimation's filter
+MODAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap")
+#: a channel is related to the input where some relation test reaches this level (hysid.screening.HINT: a genuine
+#: 6 s record of an isolated building can show no more than p 0.007)
+RELATION_LEVEL = 0.01
 
 
 class ModalError(ValueError):
     """Input that modal identification cannot use; the message names the problem."""
+
+
+class UnrelatedRecord(ModalError):
+    """A record none of whose channels is related to its input (or none is left to identify from): the data
+    are refused, the message says why."""
 
 
 @dataclass(frozen=True)
@@ -214,6 +234,7 @@ class ModalEstimate:
     refined: bool = False     # the modes' values from the output-error fit of the whole record (else the orders' mean)
     explained: float = math.nan  # the share of the record below fmax (channels weighted alike) the modes found explain
     fmin: float = math.nan    # [Hz] the band's lower end: a mode completes MIN_CYCLES cycles in the record
+    left_out: dict[str, str] = field(default_factory=dict)  # the channels left out (channels_left_out) and why
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -223,7 +244,8 @@ class ModalEstimate:
                 "rule": self.rule, "orders": list(self.orders), "windows": [w.to_dict() for w in self.windows],
                 "wall_time": self.wall_time, "fmax": clean(self.fmax), "decimation": self.decimation,
                 "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes),
-                "refined": self.refined, "explained": clean(self.explained), "fmin": clean(self.fmin)}
+                "refined": self.refined, "explained": clean(self.explained), "fmin": clean(self.fmin),
+                "left_out": dict(self.left_out)}
 
     def summary(self) -> list[str]:
         """One printable line per mode."""
@@ -256,8 +278,10 @@ class _Setup:
     channels: list[str]
 
 
-def _check(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The input and the outputs as float arrays, or ModalError naming the problem."""
+def _check(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float, samples: bool = True
+           ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The input and the outputs as float arrays, or ModalError naming the problem (with `samples` false, the
+    outputs' samples are not judged: channels_left_out does that)."""
     if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
         raise ModalError(f"dt must be a positive number of seconds, not {dt!r}")
     a = np.asarray(ag, dtype=float)
@@ -277,14 +301,14 @@ def _check(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> tupl
         columns.append(v)
         names.append(str(name))
     y = np.column_stack(columns)
-    for what, x in [("ag", a)] + list(zip(names, columns)):
+    for what, x in [("ag", a)] + (list(zip(names, columns)) if samples else []):
         bad = np.flatnonzero(~np.isfinite(x))
         if bad.size:
             raise ModalError(f"{what} has {bad.size} non-finite samples (the first at index {bad[0]}, t = "
                              f"{bad[0] * dt:g} s)")
     if np.ptp(a) == 0:
         raise ModalError("ag is constant: the record has no input to identify from")
-    for name, x in zip(names, columns):
+    for name, x in zip(names, columns) if samples else ():
         if np.ptp(x) == 0:
             raise ModalError(f"channel {name!r} is constant: a dead channel has no modes")
     return a, y, names
@@ -725,11 +749,38 @@ def accelerations(channels: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {c: v for c, v in channels.items() if OUTPUT_NAME.match(c)}
 
 
+def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> dict[str, str]:
+    """The channels a modal identification leaves out, each with why (the module's note: MODAL_DROPS found on its
+    samples, or no relation to the input while another channel has one); UnrelatedRecord where no channel is left
+    or none is related to the input."""
+    from hysid.coherence import input_coherence
+    from hysid.faults import signal_faults
+    a, _, names = _check(ag, outputs, dt, samples=False)
+    data = {name: np.asarray(outputs[name], float) for name in names}
+    out: dict[str, str] = {}
+    for f in signal_faults(data, dt, a):
+        if f.kind in MODAL_DROPS and f.channel in data:
+            out.setdefault(f.channel, f.detail)
+    if len(out) == len(data):
+        raise UnrelatedRecord("no channel to identify modes from: " + "; ".join(out.values()))
+    kept = {c: x for c, x in data.items() if c not in out}
+    check = input_coherence(a, kept, dt, level=RELATION_LEVEL)
+    if not check.consistent:
+        raise UnrelatedRecord(check.summary())
+    for c in check.incoherent:
+        out[c] = (f"{c} is not related to the input by any test at level {RELATION_LEVEL:g} while the other channels "
+                  "are: not a response to this ground motion (noise, another event's record, a sensor at its noise "
+                  "floor)")
+    return out
+
+
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
                    max_modes: int | None = None, windows: bool = True, window: float | None = None,
-                   max_damping: float = 0.3, tolerance: float = 1.0, refine: bool = True) -> ModalEstimate:
+                   max_damping: float = 0.3, tolerance: float = 1.0, refine: bool = True,
+                   check_channels: bool = True) -> ModalEstimate:
     """The modes of a structure from one record: ground acceleration `ag` and absolute accelerations `outputs`
-    (by channel name), sampled every `dt` s, in m/s2; with the first mode in moving windows (`windows`).
+    (by channel name), sampled every `dt` s, in m/s2; with the first mode in moving windows (`windows`). With
+    `check_channels`, the channels that are no response are left out first (channels_left_out).
 
     `tolerance` widens every stability tolerance by that factor (frequency, damping, 1 - MAC): the module's
     rules are for a linear structure under one input; a real record (a nonlinear structure, several supports)
@@ -740,6 +791,8 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     # the matrices are small (a few hundred columns): threaded BLAS gains nothing on them, and on a loaded
     # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
     with single_threaded_blas():
+        left_out = channels_left_out(ag, outputs, dt) if check_channels else {}
+        outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)
         modes, stable, orders, s = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,
                                              max_modes, max_damping, BLOCK_ROWS, 1.0, tolerance)
@@ -773,17 +826,22 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             if not found:
                 notes.append(f"no window of {length:g} s held a stable first mode")
     return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
-                         setup.q, s, float(length), notes, refined, explained, fmin)
+                         setup.q, s, float(length), notes, refined, explained, fmin, left_out)
 
 
 def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,
                    step: float | None = None, fmax: float | None = None, max_modes: int | None = None,
-                   max_damping: float = 0.3, tolerance: float = 1.0) -> list[WindowMode]:
+                   max_damping: float = 0.3, tolerance: float = 1.0, check_channels: bool = True
+                   ) -> list[WindowMode]:
     """The first mode in windows through the record (default length: `default_window` of the whole record's
-    first mode; default step half a window); windows without a stable mode are left out."""
+    first mode; default step half a window); windows without a stable mode are left out, and with
+    `check_channels` the channels that are no response (channels_left_out)."""
     max_modes = _check_options(max_modes, max_damping)
     tolerance = _check_tolerance(tolerance)
     with single_threaded_blas():   # as in identify_modes
+        if check_channels:
+            left_out = channels_left_out(ag, outputs, dt)
+            outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)
         # the whole record's first mode: the default window's length and the mode the windows follow
         modes, _, _, _ = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,

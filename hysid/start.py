@@ -265,8 +265,9 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
         if not meas or any(not OUTPUT_NAME.match(c) for c in meas):
             raise ProblemError("a start from the records (a building file of masses alone) needs measured absolute "
                                f"accelerations a[i] only, got {sorted(meas)}")
-    modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt) for r, meas in
-                                                   zip(records, measured)]
+    # the channels were checked with the problem (hysid.screening): the start keeps every level it was given
+    modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt, check_channels=False)
+                                                   for r, meas in zip(records, measured)]
     notes: list[str] = [f"record {k + 1}: {note}" if len(modal) > 1 else note for k, est in enumerate(modal)
                         for note in est.notes]
     first = modal[0].modes[0] if modal[0].modes else None

@@ -127,3 +127,32 @@ def test_modal_names_the_columns_it_leaves_out_and_a_closed_pipe_is_no_error(res
     p.stdout.close()  # the reader gone before the first line
     err = p.communicate(timeout=120)[1].decode()
     assert p.returncode == 0 and "Broken pipe" not in err and "Traceback" not in err, err
+
+
+def test_modal_leaves_out_a_channel_that_is_no_response_and_refuses_a_record_of_noise(response_csv, capsys, tmp_path):
+    """`hysid modal` checks the channels as `hysid identify` does: white noise in a[3]'s place is left out with a
+    warning naming it (exit 0, the modes from the other floors); a record of noise alone is refused with exit 4
+    naming why, and the other records given beside it are still identified and written."""
+    import json
+    lines = (response_csv / "ok.csv").read_text().splitlines()
+    rng = np.random.default_rng(3)
+    noisy = [lines[0]]
+    for row in lines[1:]:
+        v = row.split(",")
+        v[4] = repr(float(rng.standard_normal()))
+        noisy.append(",".join(v))
+    (tmp_path / "a3.csv").write_text("\n".join(noisy) + "\n")
+    noise = [lines[0]] + [",".join(row.split(",")[:2] + [repr(float(x)) for x in rng.standard_normal(5)])
+                          for row in lines[1:]]
+    (tmp_path / "noise.csv").write_text("\n".join(noise) + "\n")
+    out = tmp_path / "m.json"
+    assert main(["modal", "--measured", str(tmp_path / "a3.csv"), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "hysid: warning: " in err and "a[3] left out: a[3] is not related to the input by any test" in err, err
+    assert "a[3]" not in json.loads(out.read_text())["channels"]
+    assert main(["modal", "--measured", str(tmp_path / "noise.csv"), "--measured", str(response_csv / "ok.csv"),
+                 "--out", str(out)]) == 4
+    err = capsys.readouterr().err
+    assert f"hysid: error: {tmp_path / 'noise.csv'}: no channel is related to the input" in err, err
+    written = json.loads(out.read_text())
+    assert "no channel is related to the input" in written[0]["refused"] and written[1]["modes"]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hysid import Building
-from hysid.modal import ModalError, identify_modes, moving_windows
+from hysid.modal import ModalError, UnrelatedRecord, identify_modes, moving_windows
 from hysid.problem import add_noise
 from hysid.records import GroundMotion
 from hysid.simulator import Simulator
@@ -238,13 +238,60 @@ def test_moving_windows_of_a_yielding_isolator():
     assert [w.to_dict() for w in alone] == [w.to_dict() for w in est.windows]
 
 
-def test_noise_alone_has_no_modes():
-    """Outputs that are noise, unrelated to the input: no pole is stable and physical in enough orders."""
+def test_noise_alone_is_refused_and_unchecked_has_no_modes():
+    """Outputs that are noise, unrelated to the input: the channel checks refuse the record, naming why; unchecked,
+    no pole is stable and physical in enough orders (the subspace step's own rejection, independent of them)."""
     rng = np.random.default_rng(11)
     rec = kanai_tajimi(30.0, 0.01, rng, pga_g=0.2)
-    est = identify_modes(rec.ag, {f"a[{i}]": rng.standard_normal(rec.ag.size) for i in (1, 2, 3)}, rec.dt)
+    noise = {f"a[{i}]": rng.standard_normal(rec.ag.size) for i in (1, 2, 3)}
+    with pytest.raises(UnrelatedRecord, match="no channel is related to the input: no band of coherence .*"
+                                              "not a response to this ground motion"):
+        identify_modes(rec.ag, noise, rec.dt)
+    est = identify_modes(rec.ag, noise, rec.dt, check_channels=False)
     assert est.modes == [] and est.notes
     assert est.windows == []
+
+
+def _another_event(paper_response) -> np.ndarray:
+    """The paper building's second floor under another record of the same kind (seed 2): another event's response."""
+    b, rec, _ = paper_response
+    other = kanai_tajimi(30.0, 0.01, np.random.default_rng(2), pga_g=0.2)
+    with Simulator(b.levels, outputs=["a[2]"]) as sim:
+        return sim.run(b, other)["a[2]"]
+
+
+@pytest.mark.parametrize("fault, words", [
+    ("white noise", "not related to the input by any test"),
+    ("another event", "not related to the input by any test"),
+    ("noise floor", "not related to the input by any test"),
+    ("zeros", "holds one value (0) over all 3001 samples"),
+    ("stuck", "repeats one value"),
+])
+def test_a_channel_that_is_no_response_is_left_out_by_name_and_the_modes_stand(paper_response, fault, words):
+    """One floor replaced by what the field delivers in its place (5 % sensor noise on the others): the channel is
+    left out, named with its cause, and the five modes of the other floors are the closed form's (frequencies
+    within 0.5 %, shapes MAC > 0.99 at the floors kept). Before the checks, white noise in a[3] gave a shape of 0.03
+    there and a noise-floor a[4] one of 0.00, without a word."""
+    b, rec, clean = paper_response
+    measured = add_noise(clean, 0.05, np.random.default_rng(7))
+    rng = np.random.default_rng(5)
+    rms = float(np.sqrt(np.mean(clean["a[2]"] ** 2)))
+    bad = {"white noise": rms * rng.standard_normal(rec.ag.size),
+           "another event": _another_event(paper_response) if fault == "another event" else None,
+           "noise floor": 1e-4 * rms * rng.standard_normal(rec.ag.size),
+           "zeros": np.zeros(rec.ag.size),
+           "stuck": np.where(np.arange(rec.ag.size) > 1200, 0.37, clean["a[2]"])}[fault]
+    measured["a[2]"] = bad
+    est = identify_modes(rec.ag, measured, rec.dt, windows=False)
+    assert list(est.left_out) == ["a[2]"] and words in est.left_out["a[2]"], est.left_out
+    assert est.channels == ["a[1]", "a[3]", "a[4]", "a[5]"]
+    assert json.loads(json.dumps(est.to_dict()))["left_out"] == est.left_out
+    f_true, _, shapes = closed_form(b)
+    assert len(est.modes) == 5, est.summary()
+    kept = [0, 2, 3, 4]
+    for mode, f, shape in zip(est.modes, f_true, shapes.T):
+        assert mode.frequency == pytest.approx(f, rel=5e-3)
+        assert mac(np.array([mode.shape[c] for c in est.channels]), shape[kept]) > 0.99
 
 
 def test_estimate_is_json_ready_and_printable(paper_response):
@@ -266,18 +313,22 @@ def test_estimate_is_json_ready_and_printable(paper_response):
 @pytest.mark.parametrize("change, words", [
     (lambda ag, out, dt: (ag[:150], {k: v[:150] for k, v in out.items()}, dt), "too short a record"),
     (lambda ag, out, dt: (ag, {"a[1]": out["a[1]"][:-1]}, dt), "mismatched lengths: channel 'a[1]'"),
-    (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt),
+    (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt, False),
      "a[1] has 1 non-finite samples (the first at index 7"),
+    (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt),
+     "no channel to identify modes from: a[1] has 1 NaN or inf samples (0.033 %)"),
     (lambda ag, out, dt: (np.where(np.arange(ag.size) == 3, np.inf, ag), out, dt), "ag has 1 non-finite"),
     (lambda ag, out, dt: (ag, {}, dt), "no output channel"),
     (lambda ag, out, dt: (ag, out, 0.0), "dt must be a positive number"),
-    (lambda ag, out, dt: (ag, {"a[1]": np.zeros(ag.size)}, dt), "channel 'a[1]' is constant"),
+    (lambda ag, out, dt: (ag, {"a[1]": np.zeros(ag.size)}, dt, False), "channel 'a[1]' is constant"),
+    (lambda ag, out, dt: (ag, {"a[1]": np.zeros(ag.size)}, dt), "no channel to identify modes from: a[1] holds one"),
 ])
 def test_bad_input_is_named(paper_response, change, words):
+    """Checked or not (check_channels), bad input is named."""
     _, rec, clean = paper_response
-    ag, outputs, dt = change(rec.ag, clean, rec.dt)
-    with pytest.raises(ModalError, match=words.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
-        identify_modes(ag, outputs, dt)
+    ag, outputs, dt, *checked = change(rec.ag, clean, rec.dt)
+    with pytest.raises(ModalError, match=re.escape(words)):
+        identify_modes(ag, outputs, dt, check_channels=checked[0] if checked else True)
 
 
 def test_bad_options_are_named(paper_response):
