@@ -132,6 +132,17 @@ CLOCK_SEARCH, CLOCK_MIN_LAG, CLOCK_CORRELATION, CLOCK_MISFIT = 5.0, 2, 0.7, 0.25
 #: at the best lag; against the model itself, 0.999; an isolated building's isolator 6-12 % off reaches 0.98-0.99 at
 #: one lag, which drifts through the record: a frequency unlike the model's, not a delay)
 CLOCK_EXACT = 0.98
+#: the record's clock in the low band: below LOW_BAND x the start's first natural frequency f1 a structure's floors
+#: follow the ground (phase near zero whatever the stiffness: a start 20-30 % off moves it little; a 1-DOF's phase
+#: at f1 / 2 is 0.09 rad at 30 % damping, a delay of 0.03 / f1), so a lag shared by every channel there is the
+#: clock's. Least lag: LOW_CLOCK_LAG [s] or LOW_CLOCK_PERIODS of the first period, whichever is longer (healthy
+#: channels against a start 20 % off: at most 0.09 s on the paper's building, first period 1.04 s, and on a yielding
+#: one); largest spread of the channels' lags about their median (a share of it); the largest share of lag 0's
+#: misfit (1 - r^2, the channels' median) the lag may leave (a delay of 0.2 s: 0.70-0.72; healthy channels 0.99); and
+#: the least median correlation at the lag (a delay of 2 s, beyond the search, peaked at an alias of 0.41-0.55; delays
+#: within it at 0.80-0.99; healthy upper floors of a 10 s record reach 0.34 at lags of -0.26 s)
+LOW_BAND, LOW_CLOCK_LAG, LOW_CLOCK_PERIODS, LOW_CLOCK_SPREAD, LOW_CLOCK_MISFIT = 0.5, 0.15, 0.1, 0.5, 0.9
+LOW_CLOCK_CORRELATION = 0.7
 #: swapped by shape: corr with another channel's prediction above SWAP_CORRELATION (SWAP_PAIR_CORRELATION when
 #: both of a pair do) and SWAP_MARGIN above its own
 SWAP_CORRELATION, SWAP_PAIR_CORRELATION, SWAP_MARGIN = 0.9, 0.7, 0.2
@@ -441,6 +452,35 @@ def clock_lag(m: np.ndarray, p: np.ndarray, dt: float) -> tuple[float, float]:
         curve = y0 - 2 * y1 + y2
         shift = 0.5 * (y0 - y2) / curve if curve < 0 else 0.0
     return float((lags[k] + shift) * dt), float(rho[k])
+
+
+def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np.ndarray], dt: float,
+                  band: float) -> dict[str, tuple[float, float, float]]:
+    """Per channel, measured against predicted below `band` Hz (zero-phase Butterworth, order 4, trends out): the lag
+    [s] of the peak of their cross-correlation (measured late: positive; searched within half a period of `band`: a
+    clock shifts and does not reverse, and the next positive peak is a period away), the correlation there and at lag
+    0. A channel whose peak lies on the search's edge (a lag beyond it) is left out; empty where the band is not
+    below the Nyquist frequency or the record holds fewer than two of its periods."""
+    from scipy import signal
+    n = min(np.asarray(x).size for x in measured.values()) if measured else 0
+    if not (0 < band < 0.5 / dt) or n * dt * band < 2:
+        return {}
+    sos = signal.butter(4, band, fs=1 / dt, output="sos")
+    max_lag = int(min(0.5 / band, CLOCK_SEARCH) / dt)
+    out = {}
+    for c, m in measured.items():
+        if c not in predicted:
+            continue
+        lm, lp = (signal.sosfiltfilt(sos, detrend(np.asarray(x, float))) for x in (m, predicted[c]))
+        lags, rho = lag_correlation(lm, lp, max_lag)
+        k = int(np.argmax(rho))   # a clock shifts, it does not reverse: the largest positive correlation
+        if not 0 < k < rho.size - 1:
+            continue
+        y0, y1, y2 = rho[k - 1:k + 2]
+        curve = y0 - 2 * y1 + y2
+        shift = 0.5 * (y0 - y2) / curve if curve < 0 else 0.0
+        out[c] = (float((lags[k] + shift) * dt), float(rho[k]), float(rho[lags == 0][0]))
+    return out
 
 
 def unit_factor(g: float) -> float | None:

@@ -245,7 +245,8 @@ def before(problem: Problem, opts: Options, model: ResponseModel, compare: tuple
                 len({round(math.log(abs(f.value)), 1) for f in units}) == 1:
             refused = f"{_where(problem, k)}every channel reads {units[0].value:.4g}x the model: {units[0].detail}"
         elif predicted is not None:  # some channels' own checks may have found it, not every one's
-            refused = record_units(problem, k, predicted[k]) or refused
+            refused = record_units(problem, k, predicted[k]) or (None if clock else record_clock(
+                problem, k, predicted[k])) or refused
     dropped = list(dict.fromkeys((r, f.channel) for r, f in faults if f.kind in SIGNAL_DROPS + COMPARISON_DROPS))
     if refused is None:
         for k, e in enumerate(problem.experiments):
@@ -313,6 +314,40 @@ def record_units(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
     return (f"{_where(problem, k)}every channel reads {ratio_text(factor)} the start's predicted amplitude (RMS ratios "
             f"{min(ratios):.3g}-{max(ratios):.3g}): the floors in {got} where {expected} is expected, or the input "
             f"ag in the other units; convert the channels and send the record again")
+
+
+def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> str | None:
+    """Why record `k` is refused where every channel (two or more) lags the start's prediction by one delay in the
+    low band (hysid.faults.low_band_lags: below LOW_BAND of the start's first natural frequency, where the floors
+    follow the ground whatever the stiffness), of at least LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where
+    that is longer), the lags within LOW_CLOCK_SPREAD of their
+    median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least
+    LOW_CLOCK_CORRELATION there (the channels' medians); None elsewhere. The whole band's clock
+    check (comparison_faults) asks the prediction to be near exact, which a start 20 % off is not at resonance: a
+    reviewer's record 0.5 s late on every channel was fitted to a local minimum and blamed on the start."""
+    from hysid import faults
+    e = problem.experiments[k]
+    if len(e.channels) < 2:
+        return None
+    period = first_period(problem)
+    band = faults.LOW_BAND / period
+    lags = faults.low_band_lags(e.measured, predicted, e.record.dt, band)
+    if len(lags) < len(e.channels):
+        return None
+    values = np.array([lag for lag, _, _ in lags.values()])
+    median = float(np.median(values))
+    misfit = float(np.median([(1 - r * r) / max(1 - r0 * r0, 1e-12) for _, r, r0 in lags.values()]))
+    least = max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS * period, 2 * e.record.dt)
+    if abs(median) < least or np.max(np.abs(values - median)) > faults.LOW_CLOCK_SPREAD * abs(median) or \
+            misfit > faults.LOW_CLOCK_MISFIT or \
+            float(np.median([r for _, r, _ in lags.values()])) < faults.LOW_CLOCK_CORRELATION:
+        return None
+    side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
+    return (f"{_where(problem, k)}every channel runs {abs(median):.3g} s {side} the start's prediction below "
+            f"{band:.3g} Hz (lags {values.min():+.3g} to {values.max():+.3g} s), where a structure's floors follow the "
+            f"ground whatever its stiffness: the record's clock is off, most likely the ground channel ag's, "
+            f"{abs(median):.3g} s {ground} against every floor (a clock or trigger offset of its data box, or of the "
+            "floors' box if they share one): align ag and send the record again")
 
 
 def first_period(problem: Problem) -> float:

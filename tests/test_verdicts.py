@@ -205,6 +205,36 @@ def test_the_ground_a_tenth_of_a_second_late_against_a_start_30_percent_off_blam
     assert r.status != Status.CONVERGED, r.status
 
 
+@pytest.mark.parametrize("lag", [0.3, -0.3])
+def test_a_record_late_or_early_on_every_channel_against_a_start_30_percent_off_is_refused_naming_its_clock(lag):
+    """The floors 0.3 s behind (or ahead of) the ground on every channel, against an engineer's start 30 % off: the
+    whole band's clock check asks a near-exact prediction and the fit ended at a local minimum blamed on the start (a
+    reviewer's); below half the start's first frequency the floors follow the ground whatever the stiffness, and one
+    lag there on every channel is the record's clock, refused with its size and sign. Without the lag the same record
+    from the same start is fitted (not refused)."""
+    from hysid.demo import initial_guess
+    truth, record = Building.paper(5), el_centro(10.0)
+    with Simulator(5) as sim:
+        response = sim.run(truth, record)
+    shift = int(round(abs(lag) / record.dt))
+    rng = np.random.default_rng(4)
+
+    def moved(v: np.ndarray) -> np.ndarray:
+        return np.r_[np.zeros(shift), v[:-shift]] if lag > 0 else np.r_[v[shift:], np.zeros(shift)]
+    data = {f"a[{i}]": moved(response[f"a[{i}]"]) for i in range(1, 6)}
+    data = {c: v + 0.05 * np.std(v) * rng.standard_normal(v.size) for c, v in data.items()}
+    start = initial_guess(truth, np.random.default_rng(1))
+    r = identify(Problem.create(start, record, data, default_parameters(start), prior=0.3), Options(workers=2))
+    assert r.status == Status.INCONSISTENT and exit_code(r) == 4, r.reason
+    side = "behind" if lag > 0 else "ahead of"
+    assert "every channel runs 0.3" in r.reason and f"s {side} the start's prediction below" in r.reason, r.reason
+    assert "the record's clock is off" in r.reason and r.simulations < 5, r.reason
+    unmoved = {c: v + 0.05 * np.std(v) * rng.standard_normal(v.size) for c, v in
+               ((f"a[{i}]", response[f"a[{i}]"]) for i in range(1, 6))}
+    r = identify(Problem.create(start, record, unmoved, default_parameters(start), prior=0.3), Options(workers=2))
+    assert r.status != Status.INCONSISTENT and "clock" not in (r.reason or ""), r.reason
+
+
 def test_an_isolated_buildings_isolator_change_is_no_clock():
     """A building whose first mode dominates (the paper's, its upper stories 10 times stiffer and its isolator at 0.3):
     its isolator 6-12 % softer or 10 % stiffer, against the unchanged model, delays every floor by one lag at a
