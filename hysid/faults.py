@@ -454,6 +454,17 @@ def clock_lag(m: np.ndarray, p: np.ndarray, dt: float) -> tuple[float, float]:
     return float((lags[k] + shift) * dt), float(rho[k])
 
 
+def dominant_frequency(x: np.ndarray, dt: float, least: float = 0.1) -> float:
+    """The frequency [Hz] of the peak of a channel's periodogram (Hann window, trend out, smoothed over three bins)
+    above `least` Hz: where its response concentrates (a yielding structure's secant frequency, not its initial one);
+    inf for a record too short to hold a bin above `least`."""
+    from scipy import signal
+    f, p = signal.periodogram(np.asarray(x, float), fs=1 / dt, window="hann", detrend="linear")
+    p = np.convolve(p, np.ones(3) / 3, "same")
+    above = f >= least
+    return float(f[above][np.argmax(p[above])]) if above.any() else math.inf
+
+
 def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np.ndarray], dt: float,
                   band: float) -> dict[str, tuple[float, float, float]]:
     """Per channel, measured against predicted below `band` Hz (zero-phase Butterworth, order 4, trends out): the lag

@@ -318,19 +318,24 @@ def record_units(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
 
 def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> str | None:
     """Why record `k` is refused where every channel (two or more) lags the start's prediction by one delay in the
-    low band (hysid.faults.low_band_lags: below LOW_BAND of the start's first natural frequency, where the floors
-    follow the ground whatever the stiffness), of at least LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where
-    that is longer), the lags within LOW_CLOCK_SPREAD of their
-    median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least
-    LOW_CLOCK_CORRELATION there (the channels' medians); None elsewhere. The whole band's clock
-    check (comparison_faults) asks the prediction to be near exact, which a start 20 % off is not at resonance: a
-    reviewer's record 0.5 s late on every channel was fitted to a local minimum and blamed on the start."""
+    low band (hysid.faults.low_band_lags: below LOW_BAND of the start's first natural frequency or of the channels'
+    dominant frequency, the lower, where the floors follow the ground whatever the stiffness; a yielding isolator 20 %
+    off read 0.18 s on every floor in the band of its frequency at rest, its secant one half of that), of at least
+    LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where that is longer), the lags within LOW_CLOCK_SPREAD of
+    their median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least
+    LOW_CLOCK_CORRELATION there (the channels' medians); None elsewhere. The whole band's clock check
+    (comparison_faults) asks the prediction to be near exact, which a start 20 % off is not at resonance: a reviewer's
+    record 0.5 s late on every channel was fitted to a local minimum and blamed on the start."""
     from hysid import faults
     e = problem.experiments[k]
     if len(e.channels) < 2:
         return None
+    # below half the slowest of the start's first mode at rest and the channels' dominant frequencies (measured, which
+    # a clock does not move, and predicted): a yielding structure's secant frequency, not its initial one
     period = first_period(problem)
-    band = faults.LOW_BAND / period
+    slowest = min([1 / period] + [faults.dominant_frequency(x, e.record.dt)
+                                  for x in (*e.measured.values(), *predicted.values())])
+    band = faults.LOW_BAND * slowest
     lags = faults.low_band_lags(e.measured, predicted, e.record.dt, band)
     if len(lags) < len(e.channels):
         return None

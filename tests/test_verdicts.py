@@ -235,6 +235,39 @@ def test_a_record_late_or_early_on_every_channel_against_a_start_30_percent_off_
     assert r.status != Status.INCONSISTENT and "clock" not in (r.reason or ""), r.reason
 
 
+def test_a_yielding_isolators_secant_band_tells_its_phase_from_a_clock():
+    """A 4-level building whose isolator yields (post-yield ratio 0.15) under 20 s of 0.3 g, from a start 20 % off in
+    every value: in the band below half its first frequency at rest every floor lags the start by 0.13-0.23 s (the
+    yielded isolator's phase, no clock; bench/verdicts.py's good record of it was refused as late), below half its
+    dominant (secant) frequency by at most 0.18 s with no gain in correlation: no record is refused; the same records
+    0.3 s and 1 s late are, each with its lag (within 0.1 s or 20 %: the low band reads the yielded phase too)."""
+    from hysid import screening
+    from hysid.synthetic import kanai_tajimi
+    truth = Building(m=[900.0, 700.0, 600.0, 450.0], k=[150e3, 320e3, 260e3, 180e3], c=[120.0, 250.0, 200.0, 150.0],
+                     alpha=[0.15, 1, 1, 1], beta=[3000.0, 0.5, 0.5, 0.5], gamma=[3000.0, 0.5, 0.5, 0.5],
+                     n=[1.5, 2, 2, 2])
+    names = default_parameters(truth)
+    values = truth.parameters()
+    start = truth.with_values({n: values[n] * (1.2 if j % 2 == 0 else 0.85) for j, n in enumerate(names)})
+    channels = [f"a[{i}]" for i in range(1, 5)]
+    with Simulator(4, outputs=channels) as sim:
+        for seed in range(3):
+            rec = kanai_tajimi(20.0, 0.01, np.random.default_rng(2000 + seed), pga_g=0.3)
+            y, p = sim.run(truth, rec), sim.run(start, rec)
+            rng = np.random.default_rng(seed)
+            measured = {c: y[c] + 0.05 * np.std(y[c]) * rng.standard_normal(y[c].size) for c in channels}
+            predicted = {c: p[c] for c in channels}
+            problem = Problem.create(start, rec, measured, names, prior=0.3)
+            assert screening.record_clock(problem, 0, predicted) is None, seed
+            for lag in (0.3, 1.0):
+                n = int(round(lag / rec.dt))
+                late = {c: np.r_[np.zeros(n), v[:-n]] for c, v in measured.items()}
+                why = screening.record_clock(Problem.create(start, rec, late, names, prior=0.3), 0, predicted)
+                assert why is not None and "the record's clock is off" in why, (seed, lag)
+                found = float(why.split("every channel runs ")[1].split(" s")[0])
+                assert found == pytest.approx(lag, rel=0.2, abs=0.1), (seed, lag, why)
+
+
 def test_an_isolated_buildings_isolator_change_is_no_clock():
     """A building whose first mode dominates (the paper's, its upper stories 10 times stiffer and its isolator at 0.3):
     its isolator 6-12 % softer or 10 % stiffer, against the unchanged model, delays every floor by one lag at a
