@@ -167,8 +167,10 @@ def start_lines(start: dict) -> list[str]:
         chance = "" if test["passed"] else f": its gain is what {test['dof']} more parameters buy by chance"
         kept = "; the Bouc-Wen story is kept for the records after this one" if test.get("kept") else ""
         against = test.get("against", "linear fit")
-        lines.append(f"the hysteresis against the {against}: {test['statistic']:.1f} (2 log LR "
-                     f"{test['likelihood_ratio']:.1f} over {test['overlap']:.1f} samples per independent one) "
+        def tenths(x: float) -> str:
+            return f"{x if abs(x) >= 0.05 else 0.0:.1f}"   # no "-0.0" where the hysteresis gains nothing
+        lines.append(f"the hysteresis against the {against}: {tenths(test['statistic'])} (2 log LR "
+                     f"{tenths(test['likelihood_ratio'])} over {test['overlap']:.1f} samples per independent one) "
                      f"{verdict} chance's {test['threshold']:.1f}{chance}{kept}")
     if "won" in start:
         lines.append(f"the {start['won']} start won")

@@ -166,6 +166,11 @@ MODAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap")
 #: a channel is related to the input where some relation test reaches this level (hysid.screening.HINT: a genuine
 #: 6 s record of an isolated building can show no more than p 0.007)
 RELATION_LEVEL = 0.01
+#: a shear building's first mode grows with height (its story drifts, shear over stiffness, are all of one sign):
+#: a floor's first-mode amplitude below the one under it by more than this share of the two's larger is out of order
+SHAPE_ORDER_TOLERANCE = 0.1
+#: the least MPC of a first mode whose shape is read for the floors' order
+SHAPE_ORDER_MPC = 0.9
 
 
 class ModalError(ValueError):
@@ -774,6 +779,51 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     return out
 
 
+def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:
+    """An estimate holding modes and channels alone (what exchanged_by_shape reads)."""
+    return ModalEstimate(modes, channels, 0, "", [], [], 0.0)
+
+
+def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
+    """Two channels a[i], a[j] whose exchange alone puts the first mode's amplitudes in the order of their floors
+    (SHAPE_ORDER_TOLERANCE), and why, where that order is broken: (lower channel, upper channel, the sentence); None
+    where it holds, or where it cannot be read: fewer than three channels, no mode, a first mode whose shape changes
+    sign at the measured floors (a higher mode taken for the first, the first below the band), an MPC below
+    SHAPE_ORDER_MPC, or no single exchange that mends it. Needs no model: a start fitted to exchanged channels (from
+    the masses alone) predicts them exchanged."""
+    from hysid.station import output_level
+    if len(est.channels) < 3 or not est.modes:
+        return None
+    mode = est.modes[0]
+    channels = sorted(est.channels, key=output_level)
+    phi = np.array([mode.shape[c] for c in channels])
+    if mode.mpc < SHAPE_ORDER_MPC or not (np.all(phi > 0) or np.all(phi < 0)):
+        return None
+    phi = np.abs(phi) / np.max(np.abs(phi))
+
+    def ordered(x: np.ndarray) -> bool:
+        # each floor up at least the one below less the tolerance of the two's larger (not of the largest alone: one
+        # channel scaled 100 times leaves the others within an absolute tolerance of the mode's largest, in any order)
+        return bool(np.all(np.diff(x) > -SHAPE_ORDER_TOLERANCE * np.maximum(x[1:], x[:-1])))
+    if ordered(phi):
+        return None
+    mends = []
+    for i in range(phi.size):
+        for j in range(i + 1, phi.size):
+            y = phi.copy()
+            y[[i, j]] = y[[j, i]]
+            if ordered(y):
+                mends.append((i, j))
+    if len(mends) != 1:
+        return None
+    i, j = mends[0]
+    lower, upper = channels[i], channels[j]
+    return lower, upper, (f"{lower} and {upper} exchanged: the first mode ({mode.frequency:.3g} Hz) reads {phi[i]:.2f} "
+                          f"of its largest amplitude at {lower} and {phi[j]:.2f} at {upper}, a floor above it, where a "
+                          "shear building's first mode grows with height; exchanged, it grows at every floor measured: "
+                          "the two channels' cables or labels exchanged")
+
+
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
                    max_modes: int | None = None, windows: bool = True, window: float | None = None,
                    max_damping: float = 0.3, tolerance: float = 1.0, refine: bool = True,
@@ -809,6 +859,9 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         if not modes:
             notes.append("no mode is stable in enough orders: the record may not excite the structure above its "
                          "noise, or the input-output relation is not that of a linear structure under this input")
+        exchanged = exchanged_by_shape(_shapes_only(modes, setup.channels)) if check_channels else None
+        if exchanged:
+            notes.append(exchanged[2])
         duration = dt * (setup.ag.size - 1)
         fmin = MIN_CYCLES / duration
         if not (explained >= REFINE_EXPLAINED):

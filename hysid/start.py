@@ -29,6 +29,7 @@ from scipy.linalg import expm
 from hysid.blas import single_threaded
 from hysid.building import Building, Masses
 from hysid.departures import natural_frequencies, story_assembly
+from hysid.faults import Fault
 from hysid.leastsq import least_squares
 from hysid.modal import ModalEstimate, identify_modes, mode_responses
 from hysid.problem import Prior, Problem, ProblemError
@@ -701,6 +702,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     from hysid.simulator import SimulationError
 
     t0 = time.perf_counter()
+    exchanged = exchanged_channels(records, measured)
+    measured = [{c: v for c, v in meas.items() if (k, c) not in {(r, f.channel) for r, f in exchanged}}
+                for k, meas in enumerate(measured)]
     start = data_start(masses, records, measured)
     fitted: dict = {}
     null_start = shifted_linear_start(masses)
@@ -800,4 +804,39 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
               "simulations": r.simulations, "parameters": r.parameters} for label, (r, _) in fitted.items()]
     info = dict(start.to_dict(), won=won, tried=tried, hysteresis=hysteresis)
     return replace(best, start=info, simulations=sum(t["simulations"] for t in tried),
-                   wall_time=time.perf_counter() - t0), best_problem
+                   wall_time=time.perf_counter() - t0, screening=_with_exchanged(best.screening, exchanged)), \
+        best_problem
+
+
+def exchanged_channels(records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
+                       ) -> list[tuple[int, Fault]]:
+    """Per record, the two channels that its first mode's shape reads exchanged (hysid.modal.exchanged_by_shape), as
+    `swapped` faults: a start fitted to them from the masses alone predicts them exchanged, so no comparison with it
+    finds them (a reviewer's a[2] and a[5] of a yielding building ended a best fit at 31 % with no channel named)."""
+    from hysid.modal import ModalError, accelerations, exchanged_by_shape
+    out = []
+    for k, (record, meas) in enumerate(zip(records, measured)):
+        try:
+            est = identify_modes(record.ag, accelerations(meas), record.dt, windows=False)
+        except ModalError:   # the records' own checks (hysid.screening) say why, with the fit
+            continue
+        found = exchanged_by_shape(est)
+        if found:
+            lower, upper, why = found
+            out += [(k, Fault(lower, "swapped", why, est.modes[0].shape[lower], upper)),
+                    (k, Fault(upper, "swapped", f"{upper}: exchanged with {lower} (its first-mode amplitude "
+                              f"{est.modes[0].shape[upper]:.2f}, below {lower}'s)", est.modes[0].shape[upper], lower))]
+    return out
+
+
+def _with_exchanged(screen, exchanged: list[tuple[int, Fault]]):
+    """The fit's screening with the exchanged channels named and left out before it (None: no screening, none
+    found)."""
+    if not exchanged:
+        return screen
+    from hysid.screening import Screening
+    dropped = [(k, f.channel) for k, f in exchanged]
+    if screen is None:
+        return Screening(faults=list(exchanged), dropped=dropped)
+    return replace(screen, faults=list(exchanged) + list(screen.faults),
+                   dropped=list(dict.fromkeys(dropped + list(screen.dropped))))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hysid import Building
-from hysid.modal import ModalError, UnrelatedRecord, identify_modes, moving_windows
+from hysid.modal import ModalError, UnrelatedRecord, exchanged_by_shape, identify_modes, moving_windows
 from hysid.problem import add_noise
 from hysid.records import GroundMotion
 from hysid.simulator import Simulator
@@ -292,6 +292,25 @@ def test_a_channel_that_is_no_response_is_left_out_by_name_and_the_modes_stand(p
     for mode, f, shape in zip(est.modes, f_true, shapes.T):
         assert mode.frequency == pytest.approx(f, rel=5e-3)
         assert mac(np.array([mode.shape[c] for c in est.channels]), shape[kept]) > 0.99
+
+
+@pytest.mark.parametrize("pair", [("a[2]", "a[5]"), ("a[1]", "a[2]"), ("a[3]", "a[4]")])
+def test_two_channels_exchanged_are_read_from_the_first_modes_shape(paper_response, pair):
+    """A shear building's first mode grows with height (its drifts, shear over stiffness, all of one sign): two floors'
+    channels exchanged break that order and their exchange alone mends it (named, with a note in the estimate); the
+    floors in order, a channel 100 times too large (every other floor then within 0.01 of the largest, in any order)
+    and three floors of five break nothing."""
+    _, rec, clean = paper_response
+    measured = add_noise(clean, 0.05, np.random.default_rng(2))
+    swapped = dict(measured)
+    swapped[pair[0]], swapped[pair[1]] = measured[pair[1]], measured[pair[0]]
+    est = identify_modes(rec.ag, swapped, rec.dt, windows=False)
+    assert exchanged_by_shape(est)[:2] == pair
+    assert any(n.startswith(f"{pair[0]} and {pair[1]} exchanged: the first mode (0.95") for n in est.notes), est.notes
+    for good in (measured, {**measured, "a[2]": 100 * measured["a[2]"]},
+                 {c: measured[c] for c in ("a[1]", "a[3]", "a[5]")}):
+        est = identify_modes(rec.ag, good, rec.dt, windows=False)
+        assert exchanged_by_shape(est) is None and not any("exchanged" in n for n in est.notes)
 
 
 def test_estimate_is_json_ready_and_printable(paper_response):

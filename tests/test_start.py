@@ -198,6 +198,32 @@ def test_two_floors_of_the_paper_building_from_the_masses_alone_converge_in_seco
     assert result.simulations < 400
 
 
+@pytest.mark.parametrize("pair", [("a[2]", "a[5]"), ("a[1]", "a[2]")])
+def test_two_channels_exchanged_are_named_from_the_masses_alone_and_the_rest_fitted(pair):
+    """The yielding paper building, 10 s of El Centro, 5 % noise, two floors' channels exchanged, the masses alone:
+    the start fitted to them predicts them exchanged, so no comparison with it finds them (a reviewer's a[2] and a[5]
+    ended a best fit at 31 % with no channel named). The first mode's shape, which grows with height in a shear
+    building, names the pair; both are left out and the three others fitted to convergence. The same record
+    unexchanged names nothing."""
+    truth, record = Building.yielding(5), el_centro(10.0)
+    channels = [f"a[{i}]" for i in range(1, 6)]
+    with Simulator(5, outputs=channels) as sim:
+        response = sim.run(truth, record)
+    clean = add_noise({c: response[c] for c in channels}, 0.05, np.random.default_rng(3))
+    measured = dict(clean)
+    measured[pair[0]], measured[pair[1]] = clean[pair[1]], clean[pair[0]]
+    result, _ = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
+    found = [(f.kind, f.channel, f.other) for _, f in result.screening.faults]
+    assert found[:2] == [("swapped", pair[0], pair[1]), ("swapped", pair[1], pair[0])], found
+    why = result.screening.faults[0][1].detail
+    assert "exchanged" in why and "grows with height" in why, why
+    assert set(result.screening.dropped) == {(0, pair[0]), (0, pair[1])}
+    assert result.channels == [[c for c in channels if c not in pair]]
+    assert result.status == Status.CONVERGED, result.reason
+    result, _ = identify_from_data(Masses(truth.m), [record], [clean], Options(workers=2))
+    assert not [f for _, f in result.screening.faults if f.kind == "swapped"] and not result.screening.dropped
+
+
 def test_the_hysteresis_earned_by_a_wide_margin_is_tested_against_the_linear_closed_form_without_its_fit():
     """The paper's building with the yielding isolator at 5 % noise from its masses alone: the Bouc-Wen fit beats the
     linear closed form's response by far more than CLOSED_FORM_MARGIN times the threshold, so the linear FMU fit is
