@@ -63,6 +63,12 @@ SHARP_BETA_FLOOR = 0.0
 #: (Ferndale 2022 at Painter Street: 56 iterations to a fit explaining 55 %, where the limit of 50 left the linear
 #: fit's 32 %)
 DATA_ITERATIONS = 100
+#: the largest change of a scaled parameter in one iteration of the Bouc-Wen fits from there (Options.max_step,
+#: relative to max(|theta|, 1): 9 lets a value grow tenfold): the closed form leaves the damping of stories between
+#: unmeasured floors at ~0 where the truth is 1000 times more (an 8-level building measured at 4 floors: c[4] 0.53
+#: N s/m for 1040), and a growth capped at doubling took 44 iterations and 155 FMU runs (13 and 50 at 9, the same
+#: minimum; Painter Street's six events a median of 434 runs against 415: docs/performance.md)
+DATA_MAX_STEP = 9.0
 #: the Bouc-Wen story wins over the linear one where its fit explains more at this level: 2 log likelihood ratio of
 #: the two fits' data parts, in the effective samples of the direction the Bouc-Wen story adds (hysteresis_test),
 #: beyond chi-square on its parameters' excess (alpha, beta, gamma); else its gain is what any three more parameters
@@ -734,6 +740,9 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             opts = replace(base, continuation=0.0, max_iterations=limit)
             if label == "linear":
                 opts = replace(opts, restarts=0)
+            elif base.max_step == Options.max_step:
+                # the linear fit starts at the closed form's minimum; the Bouc-Wen fits from a generic story
+                opts = replace(opts, max_step=DATA_MAX_STEP)
             # whether the records are the input's response at all is a question of the data: the linear story's
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's
             # 1992 events: 89 FMU runs against 250), and where it passes the hysteretic fit takes it as its own
