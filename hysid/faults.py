@@ -141,8 +141,11 @@ CLOCK_EXACT = 0.98
 #: misfit (1 - r^2, the channels' median) the lag may leave (a delay of 0.2 s: 0.70-0.72; healthy channels 0.99); and
 #: the least median correlation at the lag (a delay of 2 s, beyond the search, peaked at an alias of 0.41-0.55; delays
 #: within it at 0.80-0.99; healthy upper floors of a 10 s record reach 0.34 at lags of -0.26 s)
-LOW_BAND, LOW_CLOCK_LAG, LOW_CLOCK_PERIODS, LOW_CLOCK_SPREAD, LOW_CLOCK_MISFIT = 0.5, 0.15, 0.1, 0.5, 0.9
+LOW_BAND, LOW_CLOCK_LAG, LOW_CLOCK_PERIODS, LOW_CLOCK_SPREAD, LOW_CLOCK_MISFIT = 0.5, 0.15, 0.1, 0.25, 0.9
 LOW_CLOCK_CORRELATION = 0.7
+#: the least number of the band's periods in the record: in 2-4 of them a reviewer's flexible buildings (first period
+#: 2-3 s, the band 0.1-0.2 Hz) read lags off by more than 20 % (0.3 s late as 1.44 s), and one healthy record as late
+LOW_CLOCK_CYCLES = 4.0
 #: swapped by shape: corr with another channel's prediction above SWAP_CORRELATION (SWAP_PAIR_CORRELATION when
 #: both of a pair do) and SWAP_MARGIN above its own
 SWAP_CORRELATION, SWAP_PAIR_CORRELATION, SWAP_MARGIN = 0.9, 0.7, 0.2
@@ -471,10 +474,10 @@ def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np
     [s] of the peak of their cross-correlation (measured late: positive; searched within half a period of `band`: a
     clock shifts and does not reverse, and the next positive peak is a period away), the correlation there and at lag
     0. A channel whose peak lies on the search's edge (a lag beyond it) is left out; empty where the band is not
-    below the Nyquist frequency or the record holds fewer than two of its periods."""
+    below the Nyquist frequency or the record holds fewer than LOW_CLOCK_CYCLES of its periods."""
     from scipy import signal
     n = min(np.asarray(x).size for x in measured.values()) if measured else 0
-    if not (0 < band < 0.5 / dt) or n * dt * band < 2:
+    if not (0 < band < 0.5 / dt) or n * dt * band < LOW_CLOCK_CYCLES:
         return {}
     sos = signal.butter(4, band, fs=1 / dt, output="sos")
     max_lag = int(min(0.5 / band, CLOCK_SEARCH) / dt)

@@ -69,14 +69,16 @@ window's first mode is the one nearest in frequency to the record's first among 
 least WINDOW_MAC), its lowest where the record has none; a window without one is left out. A yielding
 structure's frequency falls in the strong part of a record: frequency against the window's peak input shows it.
 
-The channels are checked first (`left_out`, on by default): a channel that is no response corrupts every shape
-and can bring modes of its own. A channel is left out where its samples alone show it dead, stuck, clipped,
-spiky or gapped (hysid.faults, MODAL_DROPS; an offset or a drift is taken out by the detrending and the
-decimation's filter), or where no relation test (hysid.coherence: multitaper coherence, ARX) relates it to the
-input at RELATION_LEVEL while another channel is: white noise, another event's response or a sensor at its noise
-floor in a channel's place. The estimate names each channel left out and why; a record with no channel related
-to its input is refused (ModalError). Units cannot be judged here (a channel's gain scales its shape alone):
-hysid identify compares every channel with a model.
+The channels are checked first (`check_channels`, on by default: channels_left_out): a channel that is no response
+corrupts every shape and can bring modes of its own. A channel is left out where its samples alone show it dead,
+stuck, clipped, spiky or gapped (hysid.faults, MODAL_DROPS; an offset or a drift is taken out by the detrending and
+the decimation's filter), or where no relation test (hysid.coherence: multitaper coherence, ARX) relates it to the
+input at RELATION_LEVEL while another channel is (white noise, another event's response or a sensor at its noise
+floor in a channel's place), such channels are a minority and the record holds RELATION_CYCLES cycles of the
+related channels' lowest dominant frequency (else it is kept with a note). The estimate names each channel left
+out and why; a record with no channel related to its input and no stable mode is refused (UnrelatedRecord).
+Units cannot be judged here (a channel's gain scales its shape alone): hysid identify compares every channel with
+a model. Two channels exchanged are read from the first two modes' shapes (exchanged_by_shape), in a note.
 """
 
 from __future__ import annotations
@@ -164,13 +166,17 @@ SERIES_BELOW = 1e-2
 #: poles, where an offset or a drift is taken out by the detrending and the decimation's filter
 MODAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap")
 #: a channel is related to the input where some relation test reaches this level (hysid.screening.HINT: a genuine
-#: 6 s record of an isolated building can show no more than p 0.007)
+#: 6 s record of an isolated building can show no more than p 0.007); one related by none is left out only where
+#: the record holds this many cycles of the related channels' lowest dominant frequency
 RELATION_LEVEL = 0.01
+RELATION_CYCLES = 8
 #: a shear building's first mode grows with height (its story drifts, shear over stiffness, are all of one sign):
 #: a floor's first-mode amplitude below the one under it by more than this share of the two's larger is out of order
 SHAPE_ORDER_TOLERANCE = 0.1
-#: the least MPC of a first mode whose shape is read for the floors' order
+#: the least MPC of a first and second mode whose shapes are read for the floors' order, and the least ratio of the
+#: second mode's frequency to the first's (a shear building's 2.6 and more; its third to its second 1.7)
 SHAPE_ORDER_MPC = 0.9
+SHAPE_SECOND_RATIO = 2.0
 
 
 class ModalError(ValueError):
@@ -754,12 +760,26 @@ def accelerations(channels: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {c: v for c, v in channels.items() if OUTPUT_NAME.match(c)}
 
 
-def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> dict[str, str]:
-    """The channels a modal identification leaves out, each with why (the module's note: MODAL_DROPS found on its
-    samples, or no relation to the input while another channel has one); UnrelatedRecord where no channel is left
-    or none is related to the input."""
+@dataclass(frozen=True)
+class ChannelCheck:
+    """What the channel checks before a modal identification found: the channels left out and why, notes on those
+    kept though no test relates them, and why the record would be refused where no channel is related (the modes
+    decide: a record none of whose channels a test relates but whose modes are stable is kept)."""
+
+    left_out: dict[str, str]
+    notes: list[str]
+    unrelated: str | None
+
+
+def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> ChannelCheck:
+    """The channel checks of a modal identification (the module's note): MODAL_DROPS found on a channel's samples
+    leave it out; a channel no relation test relates to the input while others are is left out where such channels
+    are a minority and the record holds RELATION_CYCLES cycles of the related channels' lowest dominant frequency (a
+    short record of a flexible, lightly damped structure leaves the tests little to go on: a reviewer's 84 of 798
+    healthy records lost channels, three of five on a 4 s record of the paper's building), else kept with a note.
+    UnrelatedRecord where every channel is left out."""
     from hysid.coherence import input_coherence
-    from hysid.faults import signal_faults
+    from hysid.faults import dominant_frequency, signal_faults
     a, _, names = _check(ag, outputs, dt, samples=False)
     data = {name: np.asarray(outputs[name], float) for name in names}
     out: dict[str, str] = {}
@@ -771,12 +791,28 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     kept = {c: x for c, x in data.items() if c not in out}
     check = input_coherence(a, kept, dt, level=RELATION_LEVEL)
     if not check.consistent:
-        raise UnrelatedRecord(check.summary())
-    for c in check.incoherent:
+        return ChannelCheck(out, [], check.summary())
+    unrelated = check.incoherent
+    related = [c for c in kept if c not in unrelated]
+    cycles = dt * (a.size - 1) * min(dominant_frequency(kept[c], dt) for c in related)
+    notes = []
+    if unrelated and (2 * len(unrelated) >= len(kept) or cycles < RELATION_CYCLES):
+        why = (f"the record holds {cycles:.2g} cycles of the related channels' dominant frequency, under "
+               f"{RELATION_CYCLES}" if cycles < RELATION_CYCLES else f"they are {len(unrelated)} of {len(kept)}")
+        notes.append(f"{', '.join(unrelated)}: related to the input by no test while the others are, but kept: {why}, "
+                     "too little to leave a channel out on (a short record of a flexible structure can fail the tests; "
+                     "noise in a channel's place does)")
+        unrelated = []
+    for c in unrelated:
         out[c] = (f"{c} is not related to the input by any test at level {RELATION_LEVEL:g} while the other channels "
                   "are: not a response to this ground motion (noise, another event's record, a sensor at its noise "
                   "floor)")
-    return out
+    return ChannelCheck(out, notes, None)
+
+
+def plural_modes(n: int) -> str:
+    """'1 mode is', '3 modes are'."""
+    return f"{n} mode is" if n == 1 else f"{n} modes are"
 
 
 def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:
@@ -789,8 +825,9 @@ def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     (SHAPE_ORDER_TOLERANCE), and why, where that order is broken: (lower channel, upper channel, the sentence); None
     where it holds, or where it cannot be read: fewer than three channels, no mode, a first mode whose shape changes
     sign at the measured floors (a higher mode taken for the first, the first below the band), an MPC below
-    SHAPE_ORDER_MPC, or no single exchange that mends it. Needs no model: a start fitted to exchanged channels (from
-    the masses alone) predicts them exchanged."""
+    SHAPE_ORDER_MPC, no single exchange that mends it, or a second mode that does not confirm it (below). Needs no
+    model: a start fitted to exchanged channels (from the masses alone) predicts them exchanged. Floors whose second
+    mode has one sign (a[1] and a[2] of most buildings) are not told exchanged from a gain error: not named."""
     from hysid.station import output_level
     if len(est.channels) < 3 or not est.modes:
         return None
@@ -817,11 +854,32 @@ def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     if len(mends) != 1:
         return None
     i, j = mends[0]
+    # the second mode confirms it: the exchange must also leave it the one change of sign a shear building's second
+    # mode has, where it showed more; and the first mode found must be the building's (the second found at least
+    # SHAPE_SECOND_RATIO times its frequency: a short record's second and third modes, its first not found, are 1.6
+    # apart and read as exchanged; a single channel at twice or half its gain breaks the first mode's order too, but
+    # no mode's signs)
+    second = est.modes[1] if len(est.modes) > 1 else None
+    if second is None or second.mpc < SHAPE_ORDER_MPC or second.frequency < SHAPE_SECOND_RATIO * mode.frequency:
+        return None
+    psi = np.array([second.shape[c] for c in channels])
+    swapped = psi.copy()
+    swapped[[i, j]] = swapped[[j, i]]
+    if not (_sign_changes(psi) > 1 >= _sign_changes(swapped)):
+        return None
     lower, upper = channels[i], channels[j]
     return lower, upper, (f"{lower} and {upper} exchanged: the first mode ({mode.frequency:.3g} Hz) reads {phi[i]:.2f} "
                           f"of its largest amplitude at {lower} and {phi[j]:.2f} at {upper}, a floor above it, where a "
-                          "shear building's first mode grows with height; exchanged, it grows at every floor measured: "
+                          "shear building's first mode grows with height, and the second mode "
+                          f"({second.frequency:.3g} Hz) changes sign {_sign_changes(psi)} times up the floors "
+                          "measured, where a shear building's changes once; exchanged, both are a shear building's: "
                           "the two channels' cables or labels exchanged")
+
+
+def _sign_changes(shape: np.ndarray) -> int:
+    """Changes of sign along a shape (by floor), its entries below a tenth of its largest left out (a node's)."""
+    big = shape[np.abs(shape) >= 0.1 * np.max(np.abs(shape))]
+    return int(np.count_nonzero(np.diff(np.sign(big)) != 0))
 
 
 def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, fmax: float | None = None,
@@ -841,7 +899,8 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     # the matrices are small (a few hundred columns): threaded BLAS gains nothing on them, and on a loaded
     # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
     with single_threaded_blas():
-        left_out = channels_left_out(ag, outputs, dt) if check_channels else {}
+        checked = channels_left_out(ag, outputs, dt) if check_channels else ChannelCheck({}, [], None)
+        left_out = checked.left_out
         outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)
         modes, stable, orders, s = _identify(setup.u, setup.y, setup.dt, setup.scale, setup.channels, setup.fmax,
@@ -849,7 +908,13 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         order, rule = _choose_order(stable, orders)
         if tolerance != 1:
             rule += f" (stability tolerances widened {tolerance:g} times)"
-        notes = []
+        if checked.unrelated and not modes:
+            # no test relates a channel to the input, and no mode is stable: the data are refused
+            raise UnrelatedRecord(checked.unrelated)
+        notes = list(checked.notes)
+        if checked.unrelated:
+            notes.append(f"no relation test relates a channel to the input ({checked.unrelated}), but "
+                         f"{plural_modes(len(modes))} stable: the record is kept")
         refined, explained = False, math.nan
         if modes and refine:
             modes, note, explained = _refine(setup, modes, max_damping)
@@ -893,7 +958,7 @@ def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     tolerance = _check_tolerance(tolerance)
     with single_threaded_blas():   # as in identify_modes
         if check_channels:
-            left_out = channels_left_out(ag, outputs, dt)
+            left_out = channels_left_out(ag, outputs, dt).left_out
             outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)
         # the whole record's first mode: the default window's length and the mode the windows follow

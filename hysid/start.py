@@ -740,8 +740,10 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
             opts = replace(base, continuation=0.0, max_iterations=limit)
             if label == "linear":
                 opts = replace(opts, restarts=0)
-            elif base.max_step == Options.max_step:
-                # the linear fit starts at the closed form's minimum; the Bouc-Wen fits from a generic story
+            elif label == "hysteretic" and base.max_step == Options.max_step:
+                # the generic Bouc-Wen story's fit; the linear fit starts at the closed form's minimum, the sharp one
+                # at the first Bouc-Wen fit's (from there a tenfold step took a noise-free record's sharp fit to its
+                # iteration limit, 2720 FMU runs against 1420)
                 opts = replace(opts, max_step=DATA_MAX_STEP)
             # whether the records are the input's response at all is a question of the data: the linear story's
             # shifted-input null answers it at a fraction of the hysteretic one's cost (aftershock 1 of Painter Street's

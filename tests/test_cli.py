@@ -130,18 +130,23 @@ def test_modal_names_the_columns_it_leaves_out_and_a_closed_pipe_is_no_error(res
 
 
 def test_modal_leaves_out_a_channel_that_is_no_response_and_refuses_a_record_of_noise(response_csv, capsys, tmp_path):
-    """`hysid modal` checks the channels as `hysid identify` does: white noise in a[3]'s place is left out with a
-    warning naming it (exit 0, the modes from the other floors); a record of noise alone is refused with exit 4
-    naming why, and the other records given beside it are still identified and written."""
+    """`hysid modal` checks the channels as `hysid identify` does: white noise in a[3]'s place on 10 s of the paper's
+    building is left out with a warning naming it (exit 0, the modes from the other floors); on the 4 s record
+    (four cycles of its first mode) it is kept with a note saying why (too short to leave a channel out on); a record
+    of noise alone is refused with exit 4 naming why, and the other records given beside it are still identified."""
     import json
-    lines = (response_csv / "ok.csv").read_text().splitlines()
     rng = np.random.default_rng(3)
-    noisy = [lines[0]]
-    for row in lines[1:]:
-        v = row.split(",")
-        v[4] = repr(float(rng.standard_normal()))
-        noisy.append(",".join(v))
-    (tmp_path / "a3.csv").write_text("\n".join(noisy) + "\n")
+    rec = el_centro(10.0)
+    with Simulator(5, outputs=[f"a[{i}]" for i in range(1, 6)]) as sim:
+        r = sim.run(Building.paper(), rec)
+    cols = {"t": rec.t, "ag": rec.ag, **{c: r[c] for c in r.names}}
+    cols["a[3]"] = float(np.std(r["a[3]"])) * rng.standard_normal(rec.ag.size)
+    (tmp_path / "a3.csv").write_text(",".join(cols) + "\n" + "\n".join(
+        ",".join(repr(float(v)) for v in row) for row in zip(*cols.values())) + "\n")
+    lines = (response_csv / "ok.csv").read_text().splitlines()
+    short = [lines[0]] + [",".join(row.split(",")[:4] + [repr(float(rng.standard_normal()))] + row.split(",")[5:])
+                          for row in lines[1:]]
+    (tmp_path / "short.csv").write_text("\n".join(short) + "\n")
     noise = [lines[0]] + [",".join(row.split(",")[:2] + [repr(float(x)) for x in rng.standard_normal(5)])
                           for row in lines[1:]]
     (tmp_path / "noise.csv").write_text("\n".join(noise) + "\n")
@@ -149,7 +154,12 @@ def test_modal_leaves_out_a_channel_that_is_no_response_and_refuses_a_record_of_
     assert main(["modal", "--measured", str(tmp_path / "a3.csv"), "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "hysid: warning: " in err and "a[3] left out: a[3] is not related to the input by any test" in err, err
-    assert "a[3]" not in json.loads(out.read_text())["channels"]
+    written = json.loads(out.read_text())
+    assert "a[3]" not in written["channels"] and written["modes"]
+    assert main(["modal", "--measured", str(tmp_path / "short.csv"), "--out", str(out)]) == 0
+    written = json.loads(out.read_text())
+    assert "a[3]" in written["channels"] and not written["left_out"]
+    assert any(n.startswith("a[3]: related to the input by no test") and "under 8" in n for n in written["notes"])
     assert main(["modal", "--measured", str(tmp_path / "noise.csv"), "--measured", str(response_csv / "ok.csv"),
                  "--out", str(out)]) == 4
     err = capsys.readouterr().err

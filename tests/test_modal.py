@@ -294,21 +294,28 @@ def test_a_channel_that_is_no_response_is_left_out_by_name_and_the_modes_stand(p
         assert mac(np.array([mode.shape[c] for c in est.channels]), shape[kept]) > 0.99
 
 
-@pytest.mark.parametrize("pair", [("a[2]", "a[5]"), ("a[1]", "a[2]"), ("a[3]", "a[4]")])
-def test_two_channels_exchanged_are_read_from_the_first_modes_shape(paper_response, pair):
-    """A shear building's first mode grows with height (its drifts, shear over stiffness, all of one sign): two floors'
-    channels exchanged break that order and their exchange alone mends it (named, with a note in the estimate); the
-    floors in order, a channel 100 times too large (every other floor then within 0.01 of the largest, in any order)
-    and three floors of five break nothing."""
+@pytest.mark.parametrize("pair", [("a[2]", "a[5]"), ("a[3]", "a[4]"), ("a[1]", "a[4]")])
+def test_two_channels_exchanged_are_read_from_the_first_two_modes_shapes(paper_response, pair):
+    """A shear building's first mode grows with height (its drifts, shear over stiffness, all of one sign) and its
+    second changes sign once: two floors' channels exchanged break both, and their exchange alone mends both (named,
+    with a note in the estimate). Not named: the floors in order; a channel 100 times too large (every other floor
+    then within 0.01 of the largest, in any order) or at twice or half its gain (the first mode's order broken, no
+    mode's signs: a reviewer's 17 of 40 such channels were read as exchanged before the second mode confirmed it);
+    three floors of five; and a[1] and a[2] exchanged, whose second mode has one sign (not told from a gain)."""
     _, rec, clean = paper_response
     measured = add_noise(clean, 0.05, np.random.default_rng(2))
-    swapped = dict(measured)
-    swapped[pair[0]], swapped[pair[1]] = measured[pair[1]], measured[pair[0]]
-    est = identify_modes(rec.ag, swapped, rec.dt, windows=False)
+
+    def exchanged(a: str, b: str) -> dict:
+        out = dict(measured)
+        out[a], out[b] = measured[b], measured[a]
+        return out
+    est = identify_modes(rec.ag, exchanged(*pair), rec.dt, windows=False)
     assert exchanged_by_shape(est)[:2] == pair
-    assert any(n.startswith(f"{pair[0]} and {pair[1]} exchanged: the first mode (0.95") for n in est.notes), est.notes
-    for good in (measured, {**measured, "a[2]": 100 * measured["a[2]"]},
-                 {c: measured[c] for c in ("a[1]", "a[3]", "a[5]")}):
+    assert any(n.startswith(f"{pair[0]} and {pair[1]} exchanged: the first mode (0.95") and "changes sign" in n
+               for n in est.notes), est.notes
+    for good in (measured, {**measured, "a[2]": 100 * measured["a[2]"]}, {**measured, "a[3]": 2 * measured["a[3]"]},
+                 {**measured, "a[4]": 0.5 * measured["a[4]"]}, {c: measured[c] for c in ("a[1]", "a[3]", "a[5]")},
+                 exchanged("a[1]", "a[2]")):
         est = identify_modes(rec.ag, good, rec.dt, windows=False)
         assert exchanged_by_shape(est) is None and not any("exchanged" in n for n in est.notes)
 

@@ -202,9 +202,10 @@ def test_two_floors_of_the_paper_building_from_the_masses_alone_converge_in_seco
 def test_two_channels_exchanged_are_named_from_the_masses_alone_and_the_rest_fitted(pair):
     """The yielding paper building, 10 s of El Centro, 5 % noise, two floors' channels exchanged, the masses alone:
     the start fitted to them predicts them exchanged, so no comparison with it finds them (a reviewer's a[2] and a[5]
-    ended a best fit at 31 % with no channel named). The first mode's shape, which grows with height in a shear
-    building, names the pair; both are left out and the three others fitted to convergence. The same record
-    unexchanged names nothing."""
+    ended a best fit at 31 % with no channel named). The first two modes' shapes (the first grows with height in a
+    shear building, the second changes sign once) name a[2] and a[5] before any fit; a[1] and a[2], whose second mode
+    has one sign, are named by the comparison with the start fitted to the rest. Both are left out and the three
+    others fitted to convergence. The same record unexchanged names nothing."""
     truth, record = Building.yielding(5), el_centro(10.0)
     channels = [f"a[{i}]" for i in range(1, 6)]
     with Simulator(5, outputs=channels) as sim:
@@ -213,10 +214,11 @@ def test_two_channels_exchanged_are_named_from_the_masses_alone_and_the_rest_fit
     measured = dict(clean)
     measured[pair[0]], measured[pair[1]] = clean[pair[1]], clean[pair[0]]
     result, _ = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2))
-    found = [(f.kind, f.channel, f.other) for _, f in result.screening.faults]
-    assert found[:2] == [("swapped", pair[0], pair[1]), ("swapped", pair[1], pair[0])], found
-    why = result.screening.faults[0][1].detail
-    assert "exchanged" in why and "grows with height" in why, why
+    found = {(f.kind, f.channel, f.other) for _, f in result.screening.faults}
+    assert {("swapped", pair[0], pair[1]), ("swapped", pair[1], pair[0])} <= found, found
+    if pair == ("a[2]", "a[5]"):   # named by the modes' shapes before any fit (a[1], a[2]: by the start's prediction)
+        why = result.screening.faults[0][1].detail
+        assert "exchanged" in why and "grows with height" in why, why
     assert set(result.screening.dropped) == {(0, pair[0]), (0, pair[1])}
     assert result.channels == [[c for c in channels if c not in pair]]
     assert result.status == Status.CONVERGED, result.reason

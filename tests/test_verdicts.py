@@ -236,7 +236,7 @@ def test_a_record_late_or_early_on_every_channel_against_a_start_30_percent_off_
 
 
 def test_a_yielding_isolators_secant_band_tells_its_phase_from_a_clock():
-    """A 4-level building whose isolator yields (post-yield ratio 0.15) under 20 s of 0.3 g, from a start 20 % off in
+    """A 4-level building whose isolator yields (post-yield ratio 0.15) under 30 s of 0.3 g, from a start 20 % off in
     every value: in the band below half its first frequency at rest every floor lags the start by 0.13-0.23 s (the
     yielded isolator's phase, no clock; bench/verdicts.py's good record of it was refused as late), below half its
     dominant (secant) frequency by at most 0.18 s with no gain in correlation: no record is refused; the same records
@@ -252,7 +252,7 @@ def test_a_yielding_isolators_secant_band_tells_its_phase_from_a_clock():
     channels = [f"a[{i}]" for i in range(1, 5)]
     with Simulator(4, outputs=channels) as sim:
         for seed in range(3):
-            rec = kanai_tajimi(20.0, 0.01, np.random.default_rng(2000 + seed), pga_g=0.3)
+            rec = kanai_tajimi(30.0, 0.01, np.random.default_rng(2000 + seed), pga_g=0.3)
             y, p = sim.run(truth, rec), sim.run(start, rec)
             rng = np.random.default_rng(seed)
             measured = {c: y[c] + 0.05 * np.std(y[c]) * rng.standard_normal(y[c].size) for c in channels}
