@@ -205,7 +205,14 @@ def _modal(snap: Snapshot, paths: dict[str, Path]) -> list[str]:
         out.append(f"<p>The modes of record {rid}:</p>")
         out.append(_table("modes", ["mode", "frequency [Hz]", "spread [Hz]", "damping [%]", "spread [%]", "MPC",
                                     "shape"], modes_rows(modal), {1, 2, 3, 4, 5}))
-    return out
+    return out + left_out_lines(modal, rid)
+
+
+def left_out_lines(modal: dict | None, rid: str) -> list[str]:
+    """The modal estimate's channels left out (hysid.modal.channels_left_out), one paragraph each with why; `rid`
+    escaped already."""
+    return [f"<p>{_e(channel)} left out of record {rid}'s modes: {_e(why)}</p>"
+            for channel, why in ((modal or {}).get("left_out") or {}).items()]
 
 
 def _alerts(snap: Snapshot, paths: dict[str, Path]) -> list[str]:

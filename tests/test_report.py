@@ -338,3 +338,13 @@ def test_sequence_figure_from_results_or_their_dicts(tmp_path, record):
     c = plot_sequence([t, t + 3600], results, tmp_path / "c.png", xlabel="time (UTC)", dates=True)
     assert png(c.read_bytes()).std() > 15 and c.read_bytes() != a.read_bytes()
     assert json.loads(json.dumps(results[0].to_dict()))["parameters"]["k[2]"] == pytest.approx(240e3, rel=0.02)
+
+
+def test_the_modal_panel_names_the_channels_left_out():
+    """A record's modal estimate that left a channel out (hysid.modal.channels_left_out) says which and why on the
+    page, escaped; none left out, nothing said."""
+    from hysid_service.report_html import left_out_lines
+    modal = {"modes": [], "left_out": {"a[3]": "a[3] is not related to the input by any test <b>"}}
+    (line,) = left_out_lines(modal, "r7")
+    assert line == "<p>a[3] left out of record r7's modes: a[3] is not related to the input by any test &lt;b&gt;</p>"
+    assert left_out_lines({"modes": []}, "r7") == [] and left_out_lines(None, "r7") == []
