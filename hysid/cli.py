@@ -168,7 +168,7 @@ def start_lines(start: dict) -> list[str]:
         kept = "; the Bouc-Wen story is kept for the records after this one" if test.get("kept") else ""
         against = test.get("against", "linear fit")
         def tenths(x: float) -> str:
-            return f"{x if abs(x) >= 0.05 else 0.0:.1f}"   # no "-0.0" where the hysteresis gains nothing
+            return f"{x if not abs(x) < 0.05 else 0.0:.1f}"   # no "-0.0" where the hysteresis gains nothing (NaN kept)
         lines.append(f"the hysteresis against the {against}: {tenths(test['statistic'])} (2 log LR "
                      f"{tenths(test['likelihood_ratio'])} over {test['overlap']:.1f} samples per independent one) "
                      f"{verdict} chance's {test['threshold']:.1f}{chance}{kept}")

@@ -132,7 +132,8 @@ CLOCK_SEARCH, CLOCK_MIN_LAG, CLOCK_CORRELATION, CLOCK_MISFIT = 5.0, 2, 0.7, 0.25
 #: at the best lag; against the model itself, 0.999; an isolated building's isolator 6-12 % off reaches 0.98-0.99 at
 #: one lag, which drifts through the record: a frequency unlike the model's, not a delay)
 CLOCK_EXACT = 0.98
-#: the record's clock in the low band: below LOW_BAND x the start's first natural frequency f1 a structure's floors
+#: the record's clock in the low band: below LOW_BAND x the start's first natural frequency f1 (or the measured or
+#: predicted channels' dominant frequency, the lowest: hysid.screening.record_clock) a structure's floors
 #: follow the ground (phase near zero whatever the stiffness: a start 20-30 % off moves it little; a 1-DOF's phase
 #: at f1 / 2 is 0.09 rad at 30 % damping, a delay of 0.03 / f1), so a lag shared by every channel there is the
 #: clock's. Least lag: LOW_CLOCK_LAG [s] or LOW_CLOCK_PERIODS of the first period, whichever is longer (healthy
@@ -230,7 +231,7 @@ def gap_fault(name: str, lost: np.ndarray, zeros: np.ndarray) -> Fault | None:
         return None
     said = []
     if bad:
-        said.append(f"{bad} NaN or inf samples ({100 * bad / lost.size:.2g} %): samples lost in transmission or "
+        said.append(f"{bad} NaN or inf samples ({100 * bad / lost.size:.3g} %): samples lost in transmission or "
                     "storage")
     if dropped:
         count = int(np.count_nonzero(np.diff(zeros.astype(int), prepend=0) == 1))
@@ -449,20 +450,29 @@ def clock_lag(m: np.ndarray, p: np.ndarray, dt: float) -> tuple[float, float]:
         return 0.0, correlation(m, p)
     lags, rho = lag_correlation(m, p, max_lag)
     k = int(np.argmax(np.abs(rho)))
-    shift = 0.0
-    if 0 < k < rho.size - 1:
-        y0, y1, y2 = np.abs(rho[k - 1:k + 2])
-        curve = y0 - 2 * y1 + y2
-        shift = 0.5 * (y0 - y2) / curve if curve < 0 else 0.0
-    return float((lags[k] + shift) * dt), float(rho[k])
+    return float((lags[k] + _vertex(np.abs(rho), k)) * dt), float(rho[k])
+
+
+def _vertex(y: np.ndarray, k: int) -> float:
+    """The sub-sample offset of the peak of y at k (the vertex of the parabola through y[k-1], y[k], y[k+1]); 0 at
+    an end or where the three do not curve down."""
+    if not 0 < k < y.size - 1:
+        return 0.0
+    y0, y1, y2 = y[k - 1:k + 2]
+    curve = y0 - 2 * y1 + y2
+    return float(0.5 * (y0 - y2) / curve) if curve < 0 else 0.0
 
 
 def dominant_frequency(x: np.ndarray, dt: float, least: float = 0.1) -> float:
     """The frequency [Hz] of the peak of a channel's periodogram (Hann window, trend out, smoothed over three bins)
-    above `least` Hz: where its response concentrates (a yielding structure's secant frequency, not its initial one);
-    inf for a record too short to hold a bin above `least`."""
+    above `least` Hz: where its response concentrates (a yielding structure's secant frequency, not its initial one).
+    The whole record's periodogram, not hysid.noise's Welch estimate of a residual: its 256-sample segments resolve
+    0.2 Hz at 50 Hz, too coarse for a 1 Hz structure's secant frequency. inf where fewer than three bins, or none
+    above `least`, are there to read."""
     from scipy import signal
     f, p = signal.periodogram(np.asarray(x, float), fs=1 / dt, window="hann", detrend="linear")
+    if p.size < 3:
+        return math.inf
     p = np.convolve(p, np.ones(3) / 3, "same")
     above = f >= least
     return float(f[above][np.argmax(p[above])]) if above.any() else math.inf
@@ -490,10 +500,7 @@ def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np
         k = int(np.argmax(rho))   # a clock shifts, it does not reverse: the largest positive correlation
         if not 0 < k < rho.size - 1:
             continue
-        y0, y1, y2 = rho[k - 1:k + 2]
-        curve = y0 - 2 * y1 + y2
-        shift = 0.5 * (y0 - y2) / curve if curve < 0 else 0.0
-        out[c] = (float((lags[k] + shift) * dt), float(rho[k]), float(rho[lags == 0][0]))
+        out[c] = (float((lags[k] + _vertex(rho, k)) * dt), float(rho[k]), float(rho[lags == 0][0]))
     return out
 
 

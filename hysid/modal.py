@@ -170,6 +170,8 @@ MODAL_DROPS = ("dead", "flat", "clipped", "spikes", "gap")
 #: the record holds this many cycles of the related channels' lowest dominant frequency
 RELATION_LEVEL = 0.01
 RELATION_CYCLES = 8
+#: the fewest samples the channel checks judge (the identification needs 64 per decimation step)
+MIN_CHECK_SAMPLES = 64
 #: a shear building's first mode grows with height (its story drifts, shear over stiffness, are all of one sign):
 #: a floor's first-mode amplitude below the one under it by more than this share of the two's larger is out of order
 SHAPE_ORDER_TOLERANCE = 0.1
@@ -781,6 +783,8 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     from hysid.coherence import input_coherence
     from hysid.faults import dominant_frequency, signal_faults
     a, _, names = _check(ag, outputs, dt, samples=False)
+    if a.size < MIN_CHECK_SAMPLES:   # the relation tests' tapers need samples; the identification would refuse it
+        raise ModalError(f"too short a record: {a.size} samples at {dt:g} s")
     data = {name: np.asarray(outputs[name], float) for name in names}
     out: dict[str, str] = {}
     for f in signal_faults(data, dt, a):
@@ -795,6 +799,7 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     unrelated = check.incoherent
     related = [c for c in kept if c not in unrelated]
     cycles = dt * (a.size - 1) * min(dominant_frequency(kept[c], dt) for c in related)
+    cycles = cycles if math.isfinite(cycles) else 0.0   # no frequency read: no cycles to judge by
     notes = []
     if unrelated and (2 * len(unrelated) >= len(kept) or cycles < RELATION_CYCLES):
         why = (f"the record holds {cycles:.2g} cycles of the related channels' dominant frequency, under "
@@ -810,11 +815,6 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     return ChannelCheck(out, notes, None)
 
 
-def plural_modes(n: int) -> str:
-    """'1 mode is', '3 modes are'."""
-    return f"{n} mode is" if n == 1 else f"{n} modes are"
-
-
 def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:
     """An estimate holding modes and channels alone (what exchanged_by_shape reads)."""
     return ModalEstimate(modes, channels, 0, "", [], [], 0.0)
@@ -828,9 +828,9 @@ def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     SHAPE_ORDER_MPC, no single exchange that mends it, or a second mode that does not confirm it (below). Needs no
     model: a start fitted to exchanged channels (from the masses alone) predicts them exchanged. Floors whose second
     mode has one sign (a[1] and a[2] of most buildings) are not told exchanged from a gain error: not named."""
-    from hysid.station import output_level
-    if len(est.channels) < 3 or not est.modes:
-        return None
+    from hysid.station import OUTPUT_NAME, output_level
+    if len(est.channels) < 3 or not est.modes or not all(OUTPUT_NAME.match(c) for c in est.channels):
+        return None   # floors' order needs floors: channels named otherwise have none
     mode = est.modes[0]
     channels = sorted(est.channels, key=output_level)
     phi = np.array([mode.shape[c] for c in channels])
@@ -913,8 +913,10 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             raise UnrelatedRecord(checked.unrelated)
         notes = list(checked.notes)
         if checked.unrelated:
+            from hysid.result import plural
             notes.append(f"no relation test relates a channel to the input ({checked.unrelated}), but "
-                         f"{plural_modes(len(modes))} stable: the record is kept")
+                         f"{plural(len(modes), 'mode')} {'is' if len(modes) == 1 else 'are'} stable: the record is "
+                         "kept")
         refined, explained = False, math.nan
         if modes and refine:
             modes, note, explained = _refine(setup, modes, max_damping)

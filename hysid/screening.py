@@ -318,8 +318,9 @@ def record_units(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
 
 def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> str | None:
     """Why record `k` is refused where every channel (two or more) lags the start's prediction by one delay in the
-    low band (hysid.faults.low_band_lags: below LOW_BAND of the start's first natural frequency or of the channels'
-    dominant frequency, the lower, where the floors follow the ground whatever the stiffness; a yielding isolator 20 %
+    low band (hysid.faults.low_band_lags: below LOW_BAND of the lowest of the start's first natural frequency and the
+    measured and predicted channels' dominant frequencies, where the floors follow the ground whatever the stiffness;
+    a yielding isolator 20 %
     off read 0.18 s on every floor in the band of its frequency at rest, its secant one half of that), of at least
     LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where that is longer), the lags within LOW_CLOCK_SPREAD of
     their median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -263,7 +263,7 @@ def _levels_of(channels: Sequence[str]) -> list[int]:
 
 
 def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
-                 modal: Sequence[ModalEstimate] | None = None) -> DataStart:
+                 modal: Sequence[ModalEstimate | None] | None = None) -> DataStart:
     """The linear shear model that reproduces the records: from the modes where every level is measured, then the
     closed-form response fitted to the records (acceleration channels a[i] only)."""
     m = np.asarray(masses.m, float)
@@ -272,9 +272,11 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
         if not meas or any(not OUTPUT_NAME.match(c) for c in meas):
             raise ProblemError("a start from the records (a building file of masses alone) needs measured absolute "
                                f"accelerations a[i] only, got {sorted(meas)}")
-    # the channels were checked with the problem (hysid.screening): the start keeps every level it was given
-    modal = list(modal) if modal is not None else [identify_modes(r.ag, meas, r.dt, check_channels=False)
-                                                   for r, meas in zip(records, measured)]
+    # the modes as given (identify_from_data's, their channels checked: checked_modes), else of every channel given
+    # (the fits' data checks, hysid.screening, judge the channels)
+    given = list(modal) if modal is not None else [None] * len(records)
+    modal = [est if est is not None else identify_modes(r.ag, meas, r.dt, check_channels=False)
+             for est, r, meas in zip(given, records, measured)]
     notes: list[str] = [f"record {k + 1}: {note}" if len(modal) > 1 else note for k, est in enumerate(modal)
                         for note in est.notes]
     first = modal[0].modes[0] if modal[0].modes else None
@@ -290,7 +292,8 @@ def linear_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequ
         k0, c0 = uniform(m, first.frequency, zeta1)
     method = "frequency response"
     channels0 = list(measured[0])
-    if first is not None and sorted(_levels_of(channels0)) == list(range(n)):
+    if first is not None and sorted(_levels_of(channels0)) == list(range(n)) and \
+            all(f"a[{i + 1}]" in modal[0].channels for i in range(n)):
         shapes = [(md.frequency, md.damping, np.array([md.shape[f"a[{i + 1}]"] for i in range(n)]))
                   for md in modal[0].modes[:n]]
         k_modes, c_modes = from_modes(m, shapes)
@@ -576,10 +579,11 @@ def replace_k(b: Building, k: np.ndarray) -> Building:
     return out
 
 
-def data_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
-               ) -> DataStart:
-    """The linear start and, where the first frequency moves with the amplitude, the hysteretic one."""
-    return hysteretic_start(linear_start(masses, records, measured), records, measured)
+def data_start(masses: Masses, records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]],
+               modal: Sequence[ModalEstimate | None] | None = None) -> DataStart:
+    """The linear start and, where the first frequency moves with the amplitude, the hysteretic one (from the
+    records' modal estimates where given, per record or None)."""
+    return hysteretic_start(linear_start(masses, records, measured, modal), records, measured)
 
 
 def data_prior(names: Sequence[str]) -> Prior:
@@ -708,10 +712,15 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
     from hysid.simulator import SimulationError
 
     t0 = time.perf_counter()
-    exchanged = exchanged_channels(records, measured)
-    measured = [{c: v for c, v in meas.items() if (k, c) not in {(r, f.channel) for r, f in exchanged}}
-                for k, meas in enumerate(measured)]
-    start = data_start(masses, records, measured)
+    modal, exchanged = checked_modes(records, measured)
+    gone = {(r, f.channel) for r, f in exchanged}
+    measured = [{c: v for c, v in meas.items() if (k, c) not in gone} for k, meas in enumerate(measured)]
+    if exchanged and noise is not None:
+        # the noise levels given, per record, of the channels still fitted (a level of a channel left out is refused)
+        each = [noise] * len(measured) if isinstance(noise, Mapping) else list(noise)
+        noise = [None if levels is None else {c: v for c, v in levels.items() if c in meas}
+                 for levels, meas in zip(each, measured)]
+    start = data_start(masses, records, measured, modal)
     fitted: dict = {}
     null_start = shifted_linear_start(masses)
 
@@ -819,25 +828,36 @@ def identify_from_data(masses: Masses, records: Sequence[GroundMotion], measured
         best_problem
 
 
-def exchanged_channels(records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
-                       ) -> list[tuple[int, Fault]]:
-    """Per record, the two channels that its first mode's shape reads exchanged (hysid.modal.exchanged_by_shape), as
-    `swapped` faults: a start fitted to them from the masses alone predicts them exchanged, so no comparison with it
-    finds them (a reviewer's a[2] and a[5] of a yielding building ended a best fit at 31 % with no channel named)."""
+def checked_modes(records: Sequence[GroundMotion], measured: Sequence[dict[str, np.ndarray]]
+                  ) -> tuple[list[ModalEstimate | None], list[tuple[int, Fault]]]:
+    """Per record its modal estimate with the channels checked (hysid.modal.identify_modes; None where it refuses the
+    record: the fits' own data checks then say why), and the channels its first two modes' shapes read exchanged
+    (hysid.modal.exchanged_by_shape) as `swapped` faults, the estimate then made again without them. A start fitted
+    to exchanged channels predicts them exchanged, so no comparison with it finds them (a reviewer's a[2] and a[5]
+    of a yielding building ended a best fit at 31 % with no channel named)."""
     from hysid.modal import ModalError, accelerations, exchanged_by_shape
+    estimates: list[ModalEstimate | None] = []
     out = []
     for k, (record, meas) in enumerate(zip(records, measured)):
         try:
-            est = identify_modes(record.ag, accelerations(meas), record.dt, windows=False)
-        except ModalError:   # the records' own checks (hysid.screening) say why, with the fit
+            est = identify_modes(record.ag, accelerations(meas), record.dt)
+        except ModalError:
+            estimates.append(None)
             continue
         found = exchanged_by_shape(est)
         if found:
             lower, upper, why = found
-            out += [(k, Fault(lower, "swapped", why, est.modes[0].shape[lower], upper)),
+            shape = est.modes[0].shape
+            out += [(k, Fault(lower, "swapped", why, shape[lower], upper)),
                     (k, Fault(upper, "swapped", f"{upper}: exchanged with {lower} (its first-mode amplitude "
-                              f"{est.modes[0].shape[upper]:.2f}, below {lower}'s)", est.modes[0].shape[upper], lower))]
-    return out
+                              f"{shape[upper]:.2f}, below {lower}'s)", shape[upper], lower))]
+            try:
+                est = identify_modes(record.ag, {c: v for c, v in accelerations(meas).items()
+                                                 if c not in (lower, upper)}, record.dt)
+            except ModalError:
+                est = None
+        estimates.append(est)
+    return estimates, out
 
 
 def _with_exchanged(screen, exchanged: list[tuple[int, Fault]]):

@@ -342,7 +342,7 @@ def test_estimate_is_json_ready_and_printable(paper_response):
     (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt, False),
      "a[1] has 1 non-finite samples (the first at index 7"),
     (lambda ag, out, dt: (ag, {"a[1]": np.where(np.arange(ag.size) == 7, np.nan, out["a[1]"])}, dt),
-     "no channel to identify modes from: a[1] has 1 NaN or inf samples (0.033 %)"),
+     "no channel to identify modes from: a[1] has 1 NaN or inf samples (0.0333 %)"),
     (lambda ag, out, dt: (np.where(np.arange(ag.size) == 3, np.inf, ag), out, dt), "ag has 1 non-finite"),
     (lambda ag, out, dt: (ag, {}, dt), "no output channel"),
     (lambda ag, out, dt: (ag, out, 0.0), "dt must be a positive number"),
@@ -355,6 +355,17 @@ def test_bad_input_is_named(paper_response, change, words):
     ag, outputs, dt, *checked = change(rec.ag, clean, rec.dt)
     with pytest.raises(ModalError, match=re.escape(words)):
         identify_modes(ag, outputs, dt, check_channels=checked[0] if checked else True)
+
+
+def test_the_channel_checks_take_any_names_and_refuse_a_few_samples_in_words(paper_response):
+    """Channels named otherwise than a[i] have no floors to order (no exchange read, no error: a reviewer's s1, s2, s3
+    raised ValueError); a record of 5 samples is too short in words, not the tapers' ValueError."""
+    _, rec, clean = paper_response
+    named = {f"s{i}": clean[f"a[{i}]"] for i in (1, 2, 3)}
+    est = identify_modes(rec.ag, named, rec.dt, windows=False)
+    assert est.modes and est.channels == ["s1", "s2", "s3"] and exchanged_by_shape(est) is None
+    with pytest.raises(ModalError, match="too short a record: 5 samples"):
+        identify_modes(rec.ag[:5], {c: v[:5] for c, v in clean.items()}, rec.dt)
 
 
 def test_bad_options_are_named(paper_response):

@@ -224,6 +224,11 @@ def test_two_channels_exchanged_are_named_from_the_masses_alone_and_the_rest_fit
     assert result.status == Status.CONVERGED, result.reason
     result, _ = identify_from_data(Masses(truth.m), [record], [clean], Options(workers=2))
     assert not [f for _, f in result.screening.faults if f.kind == "swapped"] and not result.screening.dropped
+    if pair == ("a[2]", "a[5]"):
+        # noise levels given for every channel, the exchanged ones too: theirs go with them (the whole fit was refused)
+        levels = {c: 0.05 * float(np.std(clean[c])) for c in channels}
+        result, _ = identify_from_data(Masses(truth.m), [record], [measured], Options(workers=2), noise=levels)
+        assert result.channels == [[c for c in channels if c not in pair]] and result.status == Status.CONVERGED
 
 
 def test_the_hysteresis_earned_by_a_wide_margin_is_tested_against_the_linear_closed_form_without_its_fit():

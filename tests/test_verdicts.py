@@ -266,6 +266,11 @@ def test_a_yielding_isolators_secant_band_tells_its_phase_from_a_clock():
                 assert why is not None and "the record's clock is off" in why, (seed, lag)
                 found = float(why.split("every channel runs ")[1].split(" s")[0])
                 assert found == pytest.approx(lag, rel=0.2, abs=0.1), (seed, lag, why)
+            # 10 s of it hold under four periods of the band (0.2 Hz): no lag is read there, none refused
+            from hysid import GroundMotion
+            short = Problem.create(start, GroundMotion(rec.ag[:1001], rec.dt),
+                                   {c: np.r_[np.zeros(30), v[:971]] for c, v in measured.items()}, names, prior=0.3)
+            assert screening.record_clock(short, 0, {c: v[:1001] for c, v in predicted.items()}) is None
 
 
 def test_an_isolated_buildings_isolator_change_is_no_clock():
