@@ -479,10 +479,11 @@ def dominant_frequency(x: np.ndarray, dt: float, least: float = 0.1) -> float:
 
 
 def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np.ndarray], dt: float,
-                  band: float) -> dict[str, tuple[float, float, float]]:
+                  band: float, reach: float = 0.5) -> dict[str, tuple[float, float, float]]:
     """Per channel, measured against predicted below `band` Hz (zero-phase Butterworth, order 4, trends out): the lag
-    [s] of the peak of their cross-correlation (measured late: positive; searched within half a period of `band`: a
-    clock shifts and does not reverse, and the next positive peak is a period away), the correlation there and at lag
+    [s] of the peak of their cross-correlation (measured late: positive; searched within `reach` periods of `band`:
+    a clock shifts and does not reverse, and the next positive peak is a period away; against the ground itself,
+    whose correlation with the floors is near one there, a whole period is safe), the correlation there and at lag
     0. A channel whose peak lies on the search's edge (a lag beyond it) is left out; empty where the band is not
     below the Nyquist frequency or the record holds fewer than LOW_CLOCK_CYCLES of its periods."""
     from scipy import signal
@@ -490,7 +491,7 @@ def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np
     if not (0 < band < 0.5 / dt) or n * dt * band < LOW_CLOCK_CYCLES:
         return {}
     sos = signal.butter(4, band, fs=1 / dt, output="sos")
-    max_lag = int(min(0.5 / band, CLOCK_SEARCH) / dt)
+    max_lag = int(min(reach / band, CLOCK_SEARCH) / dt)
     out = {}
     for c, m in measured.items():
         if c not in predicted:
@@ -502,6 +503,26 @@ def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np
             continue
         out[c] = (float((lags[k] + _vertex(rho, k)) * dt), float(rho[k]), float(rho[lags == 0][0]))
     return out
+
+
+def shared_low_band_lag(measured: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray], dt: float,
+                        band: float, least: float, reach: float = 0.5) -> tuple[float, np.ndarray] | None:
+    """The one lag [s] every channel (two or more) shows against `reference` below `band` Hz (low_band_lags), with
+    the channels' lags, where it is a clock's: at least `least` (and two samples), the lags within LOW_CLOCK_SPREAD
+    of their median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least
+    LOW_CLOCK_CORRELATION there (the channels' medians); None elsewhere."""
+    if len(measured) < 2:
+        return None
+    lags = low_band_lags(measured, reference, dt, band, reach)
+    if len(lags) < len(measured):
+        return None
+    values = np.array([lag for lag, _, _ in lags.values()])
+    median = float(np.median(values))
+    misfit = float(np.median([(1 - r * r) / max(1 - r0 * r0, 1e-12) for _, r, r0 in lags.values()]))
+    if abs(median) < max(least, 2 * dt) or np.max(np.abs(values - median)) > LOW_CLOCK_SPREAD * abs(median) or \
+            misfit > LOW_CLOCK_MISFIT or float(np.median([r for _, r, _ in lags.values()])) < LOW_CLOCK_CORRELATION:
+        return None
+    return median, values
 
 
 def unit_factor(g: float) -> float | None:

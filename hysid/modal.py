@@ -771,6 +771,7 @@ class ChannelCheck:
     left_out: dict[str, str]
     notes: list[str]
     unrelated: str | None
+    clock: str | None = None  # why the record is refused: every channel at one lag from the ground (record_clock)
 
 
 def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> ChannelCheck:
@@ -778,8 +779,8 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     leave it out; a channel no relation test relates to the input while others are is left out where such channels
     are a minority and the record holds RELATION_CYCLES cycles of the related channels' lowest dominant frequency (a
     short record of a flexible, lightly damped structure leaves the tests little to go on: a reviewer's 84 of 798
-    healthy records lost channels, three of five on a 4 s record of the paper's building), else kept with a note.
-    UnrelatedRecord where every channel is left out."""
+    healthy records lost channels, three of five on a 4 s record of the paper's building), else kept with a note;
+    and the record's clock against the ground (record_clock). UnrelatedRecord where every channel is left out."""
     from hysid.coherence import input_coherence
     from hysid.faults import dominant_frequency, signal_faults
     a, _, names = _check(ag, outputs, dt, samples=False)
@@ -793,6 +794,9 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     if len(out) == len(data):
         raise UnrelatedRecord("no channel to identify modes from: " + "; ".join(out.values()))
     kept = {c: x for c, x in data.items() if c not in out}
+    clock = record_clock(a, kept, dt)
+    if clock:   # a late record fails the relation tests too: its clock is the cause to name
+        return ChannelCheck(out, [], None, clock)
     check = input_coherence(a, kept, dt, level=RELATION_LEVEL)
     if not check.consistent:
         return ChannelCheck(out, [], check.summary())
@@ -813,6 +817,32 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
                   "are: not a response to this ground motion (noise, another event's record, a sensor at its noise "
                   "floor)")
     return ChannelCheck(out, notes, None)
+
+
+def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> str | None:
+    """Why a record is refused where every channel (two or more) runs one lag from the ground itself in the low band:
+    below half the channels' lowest dominant frequency a structure's floors follow the ground (a one-degree-of-freedom's
+    phase at f1 / 2 is 0.09 rad at 30 % damping), so the rules of hysid.screening.record_clock apply with ag as every
+    floor's prediction, no model needed, and the lag searched within a whole period of the band (healthy records of
+    the paper's and a yielding building: lags of -0.09 to +0.12 s at correlations of 0.67-0.99; 0.2-1.5 s late or
+    early read within 0.05 s, 2 s on 30 s records); None elsewhere."""
+    from hysid import faults
+    if len(outputs) < 2:
+        return None
+    slowest = min(faults.dominant_frequency(x, dt) for x in outputs.values())
+    if not math.isfinite(slowest):
+        return None
+    band = faults.LOW_BAND * slowest
+    found = faults.shared_low_band_lag(outputs, {c: ag for c in outputs}, dt, band,
+                                       max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS / slowest), reach=1.0)
+    if found is None:
+        return None
+    median, values = found
+    side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
+    return (f"every channel runs {abs(median):.3g} s {side} the ground below {band:.3g} Hz (lags {values.min():+.3g} "
+            f"to {values.max():+.3g} s), where a structure's floors follow the ground: the record's clock is off, most "
+            f"likely the ground channel ag's, {abs(median):.3g} s {ground} against every floor (a clock or trigger "
+            "offset of its data box, or of the floors' box if they share one): align ag and send the record again")
 
 
 def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:
@@ -900,6 +930,8 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
     with single_threaded_blas():
         checked = channels_left_out(ag, outputs, dt) if check_channels else ChannelCheck({}, [], None)
+        if checked.clock:
+            raise UnrelatedRecord(checked.clock)
         left_out = checked.left_out
         outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)

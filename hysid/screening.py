@@ -337,17 +337,11 @@ def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
     slowest = min([1 / period] + [faults.dominant_frequency(x, e.record.dt)
                                   for x in (*e.measured.values(), *predicted.values())])
     band = faults.LOW_BAND * slowest
-    lags = faults.low_band_lags(e.measured, predicted, e.record.dt, band)
-    if len(lags) < len(e.channels):
+    found = faults.shared_low_band_lag(e.measured, predicted, e.record.dt, band,
+                                       max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS * period))
+    if found is None:
         return None
-    values = np.array([lag for lag, _, _ in lags.values()])
-    median = float(np.median(values))
-    misfit = float(np.median([(1 - r * r) / max(1 - r0 * r0, 1e-12) for _, r, r0 in lags.values()]))
-    least = max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS * period, 2 * e.record.dt)
-    if abs(median) < least or np.max(np.abs(values - median)) > faults.LOW_CLOCK_SPREAD * abs(median) or \
-            misfit > faults.LOW_CLOCK_MISFIT or \
-            float(np.median([r for _, r, _ in lags.values()])) < faults.LOW_CLOCK_CORRELATION:
-        return None
+    median, values = found
     side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
     return (f"{_where(problem, k)}every channel runs {abs(median):.3g} s {side} the start's prediction below "
             f"{band:.3g} Hz (lags {values.min():+.3g} to {values.max():+.3g} s), where a structure's floors follow the "

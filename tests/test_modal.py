@@ -357,6 +357,22 @@ def test_bad_input_is_named(paper_response, change, words):
         identify_modes(ag, outputs, dt, check_channels=checked[0] if checked else True)
 
 
+@pytest.mark.parametrize("lag", [0.3, -0.3, 1.2])
+def test_a_record_late_or_early_on_every_channel_is_refused_naming_its_clock(paper_response, lag):
+    """Every floor shifted against the ground (5 % noise): below half the channels' dominant frequency the floors
+    follow the ground, and one lag there on every channel is the record's clock, refused with its size and sign, no
+    model needed (a 0.2 s late record gave five modes with exit 0; a 1 s late one its first mode's damping seven
+    times the model's)."""
+    _, rec, clean = paper_response
+    shift = int(round(abs(lag) / rec.dt))
+    moved = {c: np.r_[np.zeros(shift), v[:-shift]] if lag > 0 else np.r_[v[shift:], np.zeros(shift)]
+             for c, v in clean.items()}
+    with pytest.raises(UnrelatedRecord, match=f"every channel runs {abs(lag):g}[0-9]* s "
+                                              f"{'behind' if lag > 0 else 'ahead of'} the ground below .* Hz") as why:
+        identify_modes(rec.ag, add_noise(moved, 0.05, np.random.default_rng(4)), rec.dt)
+    assert "the record's clock is off" in str(why.value)
+
+
 def test_the_channel_checks_take_any_names_and_refuse_a_few_samples_in_words(paper_response):
     """Channels named otherwise than a[i] have no floors to order (no exchange read, no error: a reviewer's s1, s2, s3
     raised ValueError); a record of 5 samples is too short in words, not the tapers' ValueError."""
