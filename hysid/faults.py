@@ -525,6 +525,18 @@ def shared_low_band_lag(measured: Mapping[str, np.ndarray], reference: Mapping[s
     return median, values
 
 
+def low_band_clock(found: tuple[float, np.ndarray], band: float, against: str) -> str:
+    """The sentence of a record refused for its clock (shared_low_band_lag's lag and lags, read below `band` Hz
+    against `against`: "the ground", "the start's prediction")."""
+    median, values = found
+    side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
+    return (f"every channel runs {abs(median):.3g} s {side} {against} below {band:.3g} Hz (lags {values.min():+.3g} to "
+            f"{values.max():+.3g} s), where a structure's floors follow the ground whatever its stiffness: the "
+            f"record's clock is off, most likely the ground channel ag's, {abs(median):.3g} s {ground} against every "
+            "floor (a clock or trigger offset of its data box, or of the floors' box if they share one): align ag and "
+            "send the record again")
+
+
 def unit_factor(g: float) -> float | None:
     """The unit factor |g| is within UNIT_TOLERANCE of, if any."""
     if not g or not math.isfinite(g):

@@ -835,14 +835,7 @@ def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -
     band = faults.LOW_BAND * slowest
     found = faults.shared_low_band_lag(outputs, {c: ag for c in outputs}, dt, band,
                                        max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS / slowest), reach=1.0)
-    if found is None:
-        return None
-    median, values = found
-    side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
-    return (f"every channel runs {abs(median):.3g} s {side} the ground below {band:.3g} Hz (lags {values.min():+.3g} "
-            f"to {values.max():+.3g} s), where a structure's floors follow the ground: the record's clock is off, most "
-            f"likely the ground channel ag's, {abs(median):.3g} s {ground} against every floor (a clock or trigger "
-            "offset of its data box, or of the floors' box if they share one): align ag and send the record again")
+    return None if found is None else faults.low_band_clock(found, band, "the ground")
 
 
 def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:

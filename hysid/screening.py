@@ -339,15 +339,7 @@ def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
     band = faults.LOW_BAND * slowest
     found = faults.shared_low_band_lag(e.measured, predicted, e.record.dt, band,
                                        max(faults.LOW_CLOCK_LAG, faults.LOW_CLOCK_PERIODS * period))
-    if found is None:
-        return None
-    median, values = found
-    side, ground = ("behind", "early") if median > 0 else ("ahead of", "late")
-    return (f"{_where(problem, k)}every channel runs {abs(median):.3g} s {side} the start's prediction below "
-            f"{band:.3g} Hz (lags {values.min():+.3g} to {values.max():+.3g} s), where a structure's floors follow the "
-            f"ground whatever its stiffness: the record's clock is off, most likely the ground channel ag's, "
-            f"{abs(median):.3g} s {ground} against every floor (a clock or trigger offset of its data box, or of the "
-            "floors' box if they share one): align ag and send the record again")
+    return None if found is None else _where(problem, k) + faults.low_band_clock(found, band, "the start's prediction")
 
 
 def first_period(problem: Problem) -> float:
