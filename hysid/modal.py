@@ -771,7 +771,7 @@ class ChannelCheck:
     left_out: dict[str, str]
     notes: list[str]
     unrelated: str | None
-    clock: str | None = None  # why the record is refused: every channel at one lag from the ground (record_clock)
+    clock: str | None = None  # every channel at one lag from the ground (record_clock): the record's clock, likely
 
 
 def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> ChannelCheck:
@@ -780,7 +780,8 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     are a minority and the record holds RELATION_CYCLES cycles of the related channels' lowest dominant frequency (a
     short record of a flexible, lightly damped structure leaves the tests little to go on: a reviewer's 84 of 798
     healthy records lost channels, three of five on a 4 s record of the paper's building), else kept with a note;
-    and the record's clock against the ground (record_clock). UnrelatedRecord where every channel is left out."""
+    and the record's clock against the ground (record_clock), the likely cause where no channel is related, else a
+    note. UnrelatedRecord where every channel is left out."""
     from hysid.coherence import input_coherence
     from hysid.faults import dominant_frequency, signal_faults
     a, _, names = _check(ag, outputs, dt, samples=False)
@@ -794,12 +795,12 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     if len(out) == len(data):
         raise UnrelatedRecord("no channel to identify modes from: " + "; ".join(out.values()))
     kept = {c: x for c, x in data.items() if c not in out}
+    # a lag of every channel from the ground: the record's clock, or a heavily damped or yielding structure's own
+    # phase (a reviewer's 3 of 600 healthy records), which no model tells apart here: said, the record not refused
     clock = record_clock(a, kept, dt)
-    if clock:   # a late record fails the relation tests too: its clock is the cause to name
-        return ChannelCheck(out, [], None, clock)
     check = input_coherence(a, kept, dt, level=RELATION_LEVEL)
-    if not check.consistent:
-        return ChannelCheck(out, [], check.summary())
+    if not check.consistent:   # a late record fails the relation tests too: its clock is then the likely cause
+        return ChannelCheck(out, [], check.summary() + (f"; and {clock}" if clock else ""), clock)
     unrelated = check.incoherent
     related = [c for c in kept if c not in unrelated]
     cycles = dt * (a.size - 1) * min(dominant_frequency(kept[c], dt) for c in related)
@@ -816,16 +817,17 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
         out[c] = (f"{c} is not related to the input by any test at level {RELATION_LEVEL:g} while the other channels "
                   "are: not a response to this ground motion (noise, another event's record, a sensor at its noise "
                   "floor)")
-    return ChannelCheck(out, notes, None)
+    return ChannelCheck(out, notes, None, clock)
 
 
 def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> str | None:
-    """Why a record is refused where every channel (two or more) runs one lag from the ground itself in the low band:
+    """What a record's clock looks like where every channel (two or more) runs one lag from the ground in the low band:
     below half the channels' lowest dominant frequency a structure's floors follow the ground (a one-degree-of-freedom's
     phase at f1 / 2 is 0.09 rad at 30 % damping), so the rules of hysid.screening.record_clock apply with ag as every
     floor's prediction, no model needed, and the lag searched within a whole period of the band (healthy records of
     the paper's and a yielding building: lags of -0.09 to +0.12 s at correlations of 0.67-0.99; 0.2-1.5 s late or
-    early read within 0.05 s, 2 s on 30 s records); None elsewhere."""
+    early read within 0.05 s, 2 s on 30 s records; but 3 of a reviewer's 600 healthy records, heavily damped or
+    yielding, read 0.18-0.71 s: a note, not a refusal); None elsewhere."""
     from hysid import faults
     if len(outputs) < 2:
         return None
@@ -923,8 +925,6 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
     # machine its spinning threads made one QR 10 times slower (measured: 0.03 s alone, 0.1-0.5 s threaded)
     with single_threaded_blas():
         checked = channels_left_out(ag, outputs, dt) if check_channels else ChannelCheck({}, [], None)
-        if checked.clock:
-            raise UnrelatedRecord(checked.clock)
         left_out = checked.left_out
         outputs = {c: x for c, x in outputs.items() if c not in left_out}
         setup = _setup(ag, outputs, dt, fmax)
@@ -933,10 +933,14 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         order, rule = _choose_order(stable, orders)
         if tolerance != 1:
             rule += f" (stability tolerances widened {tolerance:g} times)"
-        if checked.unrelated and not modes:
-            # no test relates a channel to the input, and no mode is stable: the data are refused
+        if checked.unrelated and (not modes or checked.clock):
+            # no test relates a channel to the input, and no mode is stable or every channel runs one lag from the
+            # ground: the data are refused
             raise UnrelatedRecord(checked.unrelated)
         notes = list(checked.notes)
+        if checked.clock and not checked.unrelated:
+            notes.append(f"{checked.clock}; unless a heavily damped or yielding structure's own phase reads so, which "
+                         "no model tells apart here (hysid identify compares the start's prediction)")
         if checked.unrelated:
             from hysid.result import plural
             notes.append(f"no relation test relates a channel to the input ({checked.unrelated}), but "

@@ -358,19 +358,35 @@ def test_bad_input_is_named(paper_response, change, words):
 
 
 @pytest.mark.parametrize("lag", [0.3, -0.3, 1.2])
-def test_a_record_late_or_early_on_every_channel_is_refused_naming_its_clock(paper_response, lag):
+def test_a_record_late_or_early_on_every_channel_is_said_to_have_its_clock_off(paper_response, lag):
     """Every floor shifted against the ground (5 % noise): below half the channels' dominant frequency the floors
-    follow the ground, and one lag there on every channel is the record's clock, refused with its size and sign, no
-    model needed (a 0.2 s late record gave five modes with exit 0; a 1 s late one its first mode's damping seven
-    times the model's)."""
+    follow the ground, and one lag there on every channel is the record's clock's, said with its size and sign in a
+    note, no model needed (a 0.2 s late record gave five modes without a word); not a refusal while the channels are
+    related to the input, since a heavily damped or yielding structure's own phase can read so too (3 of a
+    reviewer's 600 healthy records)."""
     _, rec, clean = paper_response
     shift = int(round(abs(lag) / rec.dt))
     moved = {c: np.r_[np.zeros(shift), v[:-shift]] if lag > 0 else np.r_[v[shift:], np.zeros(shift)]
              for c, v in clean.items()}
-    with pytest.raises(UnrelatedRecord, match=f"every channel runs {abs(lag):g}[0-9]* s "
-                                              f"{'behind' if lag > 0 else 'ahead of'} the ground below .* Hz") as why:
-        identify_modes(rec.ag, add_noise(moved, 0.05, np.random.default_rng(4)), rec.dt)
-    assert "the record's clock is off" in str(why.value)
+    est = identify_modes(rec.ag, add_noise(moved, 0.05, np.random.default_rng(4)), rec.dt, windows=False)
+    said = [n for n in est.notes if n.startswith("every channel runs") and "the record's clock is off" in n]
+    assert said and re.search(f"runs {abs(lag):g}[0-9]* s {'behind' if lag > 0 else 'ahead of'} the ground", said[0])
+    assert "unless a heavily damped or yielding structure's own phase reads so" in said[0]
+    assert not any("clock" in n for n in identify_modes(rec.ag, clean, rec.dt, windows=False).notes)
+
+
+def test_a_late_record_no_channel_of_which_is_related_is_refused_naming_its_clock():
+    """The paper's building, 10 s of El Centro, every floor 1 s late: no relation test relates a channel to the input,
+    and every channel runs 1 s behind the ground: refused, the clock named as the likely cause (its modes, found
+    still, gave a first-mode damping seven times the model's, exit 0)."""
+    from hysid import el_centro
+    rec = el_centro(10.0)
+    with Simulator(5, outputs=FLOORS) as sim:
+        r = sim.run(Building.paper(), rec)
+    late = add_noise({c: np.r_[np.zeros(50), r[c][:-50]] for c in FLOORS}, 0.05, np.random.default_rng(1))
+    with pytest.raises(UnrelatedRecord, match="no channel is related to the input.*; and every channel runs "
+                                              r"(0\.9[5-9]|1\.0)[0-9]* s behind the ground"):
+        identify_modes(rec.ag, late, rec.dt)
 
 
 def test_the_channel_checks_take_any_names_and_refuse_a_few_samples_in_words(paper_response):
