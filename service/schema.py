@@ -173,7 +173,10 @@ JSON_SCHEMA = {
                         "windows": {"type": "array", "description": "the first mode in moving windows: start, end "
                                                                     "[s], frequency [Hz], amplitude (the window's "
                                                                     "peak |ag|, m/s2)", "items": {"type": "object"}},
-                        "notes": {"type": "array", "items": {"type": "string"}}}}]},
+                        "notes": {"type": "array", "items": {"type": "string"}},
+                        "left_out": {"type": "object", "description": "the channels the channel checks left out, "
+                                                                      "each with why (hysid.modal.channels_left_out)",
+                                     "additionalProperties": {"type": "string"}}}}]},
                 "reason": {"type": ["string", "null"], "description": "why there is no modal estimate"},
                 "delay": {"type": "number", "description": "seconds from the record's commit to this publication"},
             },

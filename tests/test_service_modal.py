@@ -78,7 +78,7 @@ def test_the_modal_estimate_is_published_for_the_record_and_its_estimate_carries
     assert modal["structure"] == "lin" and modal["record_id"] == "r1" and modal["reason"] is None
     first = modal["modal"]["modes"][0]
     assert first["frequency"] == pytest.approx(f1, rel=0.02) and 0 < first["damping"] < 0.3
-    assert modal["modal"]["channels"] == CHANNELS and modal["modal"]["windows"]
+    assert modal["modal"]["channels"] == CHANNELS and modal["modal"]["windows"] and modal["modal"]["left_out"] == {}
     jsonschema.validate(modal, {"$defs": JSON_SCHEMA["$defs"], "$ref": "#/$defs/modal"})  # as documented
     est = next(p for k, _, p in got if k == "estimate" and p["record_ids"][-1] == "r1")
     assert est["modal"]["modes"][0]["frequency"] == pytest.approx(first["frequency"], rel=1e-9)
