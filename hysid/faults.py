@@ -470,9 +470,12 @@ def dominant_frequency(x: np.ndarray, dt: float, least: float = 0.1) -> float:
     0.2 Hz at 50 Hz, too coarse for a 1 Hz structure's secant frequency. inf where fewer than three bins, or none
     above `least`, are there to read."""
     from scipy import signal
-    f, p = signal.periodogram(np.asarray(x, float), fs=1 / dt, window="hann", detrend="linear")
-    if p.size < 3:
+    x = np.asarray(x, float)
+    if x.size < 4:
         return math.inf
+    # scipy.signal.periodogram(x, window="hann", detrend="linear")'s peak, without its set-up (a third of its cost)
+    p = np.abs(np.fft.rfft(signal.detrend(x) * signal.get_window("hann", x.size))) ** 2
+    f = np.fft.rfftfreq(x.size, dt)
     p = np.convolve(p, np.ones(3) / 3, "same")
     above = f >= least
     return float(f[above][np.argmax(p[above])]) if above.any() else math.inf
@@ -493,10 +496,16 @@ def low_band_lags(measured: Mapping[str, np.ndarray], predicted: Mapping[str, np
     sos = signal.butter(4, band, fs=1 / dt, output="sos")
     max_lag = int(min(reach / band, CLOCK_SEARCH) / dt)
     out = {}
+    filtered: dict[int, np.ndarray] = {}   # one reference for every channel (the ground) is filtered once
+
+    def low(x: np.ndarray) -> np.ndarray:
+        if id(x) not in filtered:
+            filtered[id(x)] = signal.sosfiltfilt(sos, detrend(np.asarray(x, float)))
+        return filtered[id(x)]
     for c, m in measured.items():
         if c not in predicted:
             continue
-        lm, lp = (signal.sosfiltfilt(sos, detrend(np.asarray(x, float))) for x in (m, predicted[c]))
+        lm, lp = signal.sosfiltfilt(sos, detrend(np.asarray(m, float))), low(predicted[c])
         lags, rho = lag_correlation(lm, lp, max_lag)
         k = int(np.argmax(rho))   # a clock shifts, it does not reverse: the largest positive correlation
         if not 0 < k < rho.size - 1:

@@ -797,13 +797,14 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     kept = {c: x for c, x in data.items() if c not in out}
     # a lag of every channel from the ground: the record's clock, or a heavily damped or yielding structure's own
     # phase (a reviewer's 3 of 600 healthy records), which no model tells apart here: said, the record not refused
-    clock = record_clock(a, kept, dt)
+    dominant = {c: dominant_frequency(x, dt) for c, x in kept.items()}
+    clock = record_clock(a, kept, dt, min(dominant.values()))
     check = input_coherence(a, kept, dt, level=RELATION_LEVEL)
     if not check.consistent:   # a late record fails the relation tests too: its clock is then the likely cause
         return ChannelCheck(out, [], check.summary() + (f"; and {clock}" if clock else ""), clock)
     unrelated = check.incoherent
     related = [c for c in kept if c not in unrelated]
-    cycles = dt * (a.size - 1) * min(dominant_frequency(kept[c], dt) for c in related)
+    cycles = dt * (a.size - 1) * min(dominant[c] for c in related)
     cycles = cycles if math.isfinite(cycles) else 0.0   # no frequency read: no cycles to judge by
     notes = []
     if unrelated and (2 * len(unrelated) >= len(kept) or cycles < RELATION_CYCLES):
@@ -820,7 +821,8 @@ def channels_left_out(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: flo
     return ChannelCheck(out, notes, None, clock)
 
 
-def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -> str | None:
+def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float, slowest: float | None = None
+                 ) -> str | None:
     """What a record's clock looks like where every channel (two or more) runs one lag from the ground in the low band:
     below half the channels' lowest dominant frequency a structure's floors follow the ground (a one-degree-of-freedom's
     phase at f1 / 2 is 0.09 rad at 30 % damping), so the rules of hysid.screening.record_clock apply with ag as every
@@ -831,7 +833,8 @@ def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float) -
     from hysid import faults
     if len(outputs) < 2:
         return None
-    slowest = min(faults.dominant_frequency(x, dt) for x in outputs.values())
+    if slowest is None:   # the channels' lowest dominant frequency, unless the caller has it
+        slowest = min(faults.dominant_frequency(x, dt) for x in outputs.values())
     if not math.isfinite(slowest):
         return None
     band = faults.LOW_BAND * slowest
