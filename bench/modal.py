@@ -1,7 +1,8 @@
 """Linear modal identification of one record (hysid.modal, issue 22 point 1): its cost, its accuracy on data of
 the model, and what it finds on the Painter Street Overpass.
 
-- cost: identify_modes (moving windows included) on 30 s of Kanai-Tajimi ground motion (0.2 g) and the five floor
+- cost: identify_modes (moving windows and channel checks included, and alternated with it without the checks) on 30 s
+  of Kanai-Tajimi ground motion (0.2 g) and the five floor
   accelerations of the paper's building made linear, at dt 0.01 and 0.005 s, 5 % noise: CPU and wall seconds,
   median of `--repeat` runs;
 - accuracy: the same record at 0 and 5 % noise (16 noise seeds at 5 %) against the closed form (the eigenvalues
@@ -66,19 +67,25 @@ def cost(repeat: int) -> list[dict]:
         _, ag, clean = paper_data(dt)
         measured = add_noise(clean, 0.05, np.random.default_rng(2))
         identify_modes(ag, measured, dt)   # the first call pays for imports and caches
-        wall, cpu = [], []
+        wall, cpu, unchecked = [], [], []
         for _ in range(repeat):
             w0, c0 = time.perf_counter(), time.process_time()
             est = identify_modes(ag, measured, dt)
             wall.append(time.perf_counter() - w0)
             cpu.append(time.process_time() - c0)
+            # alternated in the same run: the channel checks' share (hysid.modal.channels_left_out)
+            c0 = time.process_time()
+            identify_modes(ag, measured, dt, check_channels=False)
+            unchecked.append(time.process_time() - c0)
         rows.append({"dt": dt, "samples": ag.size, "channels": len(measured), "wall_s": float(np.median(wall)),
-                     "cpu_s": float(np.median(cpu)), "decimation": est.decimation, "block_rows": est.block_rows,
+                     "cpu_s": float(np.median(cpu)), "unchecked_cpu_s": float(np.median(unchecked)),
+                     "decimation": est.decimation, "block_rows": est.block_rows,
                      "orders": len(est.orders), "windows": len(est.windows), "modes": len(est.modes)})
         r = rows[-1]
         print(f"  dt {dt:g} s, {r['samples']} samples x {r['channels']} channels: wall {r['wall_s']:.3f} s, "
               f"CPU {r['cpu_s']:.3f} s (median of {repeat}; decimation {r['decimation']}, {r['block_rows']} block "
-              f"rows, {r['orders']} orders, {r['windows']} windows, {r['modes']} modes)")
+              f"rows, {r['orders']} orders, {r['windows']} windows, {r['modes']} modes); without the channel "
+              f"checks {r['unchecked_cpu_s']:.3f} s, {r['cpu_s'] / r['unchecked_cpu_s']:.2f}x")
     return rows
 
 
