@@ -321,9 +321,8 @@ def cmd_modal(args: argparse.Namespace) -> int:
             continue
         for channel, why in est.left_out.items():
             say("warning", f"{spec}: {channel} left out: {why}")
-        for note in est.notes:
-            if note.startswith("every channel runs") and "the record's clock" in note:
-                say("warning", f"{spec}: {note}")
+        if est.clock:   # its note says it too, with the caveat
+            say("warning", f"{spec}: {est.clock}")
         print(f"{spec}: {plural(len(est.modes), 'mode')} between {est.fmin:.3g} and {est.fmax:.3g} Hz, model order "
               f"{est.order} ({est.rule}), {est.wall_time:.3f} s")
         for line in est.summary():

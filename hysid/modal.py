@@ -248,6 +248,7 @@ class ModalEstimate:
     explained: float = math.nan  # the share of the record below fmax (channels weighted alike) the modes found explain
     fmin: float = math.nan    # [Hz] the band's lower end: a mode completes MIN_CYCLES cycles in the record
     left_out: dict[str, str] = field(default_factory=dict)  # the channels left out (channels_left_out) and why
+    clock: str | None = None  # every channel at one lag from the ground (record_clock): the record's clock, likely
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -258,7 +259,7 @@ class ModalEstimate:
                 "wall_time": self.wall_time, "fmax": clean(self.fmax), "decimation": self.decimation,
                 "block_rows": self.block_rows, "window": clean(self.window), "notes": list(self.notes),
                 "refined": self.refined, "explained": clean(self.explained), "fmin": clean(self.fmin),
-                "left_out": dict(self.left_out)}
+                "left_out": dict(self.left_out), "clock": self.clock}
 
     def summary(self) -> list[str]:
         """One printable line per mode."""
@@ -843,11 +844,6 @@ def record_clock(ag: np.ndarray, outputs: Mapping[str, np.ndarray], dt: float, s
     return None if found is None else faults.low_band_clock(found, band, "the ground")
 
 
-def _shapes_only(modes: list[Mode], channels: list[str]) -> ModalEstimate:
-    """An estimate holding modes and channels alone (what exchanged_by_shape reads)."""
-    return ModalEstimate(modes, channels, 0, "", [], [], 0.0)
-
-
 def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     """Two channels a[i], a[j] whose exchange alone puts the first mode's amplitudes in the order of their floors
     (SHAPE_ORDER_TOLERANCE), and why, where that order is broken: (lower channel, upper channel, the sentence); None
@@ -856,11 +852,16 @@ def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     SHAPE_ORDER_MPC, no single exchange that mends it, or a second mode that does not confirm it (below). Needs no
     model: a start fitted to exchanged channels (from the masses alone) predicts them exchanged. Floors whose second
     mode has one sign (a[1] and a[2] of most buildings) are not told exchanged from a gain error: not named."""
+    return _exchanged(est.modes, est.channels)
+
+
+def _exchanged(modes: list[Mode], channels: list[str]) -> tuple[str, str, str] | None:
+    """exchanged_by_shape of these modes at these channels (identify_modes reads it before its estimate is made)."""
     from hysid.station import OUTPUT_NAME, output_level
-    if len(est.channels) < 3 or not est.modes or not all(OUTPUT_NAME.match(c) for c in est.channels):
+    if len(channels) < 3 or not modes or not all(OUTPUT_NAME.match(c) for c in channels):
         return None   # floors' order needs floors: channels named otherwise have none
-    mode = est.modes[0]
-    channels = sorted(est.channels, key=output_level)
+    mode = modes[0]
+    channels = sorted(channels, key=output_level)
     phi = np.array([mode.shape[c] for c in channels])
     if mode.mpc < SHAPE_ORDER_MPC or not (np.all(phi > 0) or np.all(phi < 0)):
         return None
@@ -887,7 +888,7 @@ def exchanged_by_shape(est: ModalEstimate) -> tuple[str, str, str] | None:
     # SHAPE_SECOND_RATIO times its frequency: a short record's second and third modes, its first not found, are 1.6
     # apart and read as exchanged; a single channel at twice or half its gain breaks the first mode's order too, but
     # no mode's signs)
-    second = est.modes[1] if len(est.modes) > 1 else None
+    second = modes[1] if len(modes) > 1 else None
     if second is None or second.mpc < SHAPE_ORDER_MPC or second.frequency < SHAPE_SECOND_RATIO * mode.frequency:
         return None
     psi = np.array([second.shape[c] for c in channels])
@@ -958,7 +959,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
         if not modes:
             notes.append("no mode is stable in enough orders: the record may not excite the structure above its "
                          "noise, or the input-output relation is not that of a linear structure under this input")
-        exchanged = exchanged_by_shape(_shapes_only(modes, setup.channels)) if check_channels else None
+        exchanged = _exchanged(modes, setup.channels) if check_channels else None
         if exchanged:
             notes.append(exchanged[2])
         duration = dt * (setup.ag.size - 1)
@@ -978,7 +979,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             if not found:
                 notes.append(f"no window of {length:g} s held a stable first mode")
     return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
-                         setup.q, s, float(length), notes, refined, explained, fmin, left_out)
+                         setup.q, s, float(length), notes, refined, explained, fmin, left_out, checked.clock)
 
 
 def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,

@@ -320,13 +320,13 @@ def record_clock(problem: Problem, k: int, predicted: dict[str, np.ndarray]) -> 
     """Why record `k` is refused where every channel (two or more) lags the start's prediction by one delay in the
     low band (hysid.faults.low_band_lags: below LOW_BAND of the lowest of the start's first natural frequency and the
     measured and predicted channels' dominant frequencies, where the floors follow the ground whatever the stiffness;
-    a yielding isolator 20 %
-    off read 0.18 s on every floor in the band of its frequency at rest, its secant one half of that), of at least
-    LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where that is longer), the lags within LOW_CLOCK_SPREAD of
-    their median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at least
-    LOW_CLOCK_CORRELATION there (the channels' medians); None elsewhere. The whole band's clock check
-    (comparison_faults) asks the prediction to be near exact, which a start 20 % off is not at resonance: a reviewer's
-    record 0.5 s late on every channel was fitted to a local minimum and blamed on the start."""
+    a yielding isolator 20 % off read 0.18 s on every floor in the band of its frequency at rest, its secant one half
+    of that), of at least LOW_CLOCK_LAG (LOW_CLOCK_PERIODS of the first period where that is longer), the lags within
+    LOW_CLOCK_SPREAD of their median, the shift leaving at most LOW_CLOCK_MISFIT of lag 0's misfit and correlating at
+    least LOW_CLOCK_CORRELATION there (the channels' medians: hysid.faults.shared_low_band_lag); None elsewhere. The
+    whole band's clock check (comparison_faults) asks the prediction to be near exact, which a start 20 % off is not
+    at resonance: a reviewer's record 0.5 s late on every channel was fitted to a local minimum and blamed on the
+    start."""
     from hysid import faults
     e = problem.experiments[k]
     if len(e.channels) < 2:

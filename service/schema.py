@@ -176,7 +176,10 @@ JSON_SCHEMA = {
                         "notes": {"type": "array", "items": {"type": "string"}},
                         "left_out": {"type": "object", "description": "the channels the channel checks left out, "
                                                                       "each with why (hysid.modal.channels_left_out)",
-                                     "additionalProperties": {"type": "string"}}}}]},
+                                     "additionalProperties": {"type": "string"}},
+                        "clock": {"type": ["string", "null"], "description": "every channel at one lag from the "
+                                                                          "ground: the record's clock, likely "
+                                                                          "(hysid.modal.record_clock)"}}}]},
                 "reason": {"type": ["string", "null"], "description": "why there is no modal estimate"},
                 "delay": {"type": "number", "description": "seconds from the record's commit to this publication"},
             },
