@@ -321,7 +321,7 @@ def cmd_modal(args: argparse.Namespace) -> int:
             continue
         for channel, why in est.left_out.items():
             say("warning", f"{spec}: {channel} left out: {why}")
-        if est.clock:   # its note says it too, with the caveat
+        if est.clock:   # a note too
             say("warning", f"{spec}: {est.clock}")
         print(f"{spec}: {plural(len(est.modes), 'mode')} between {est.fmin:.3g} and {est.fmax:.3g} Hz, model order "
               f"{est.order} ({est.rule}), {est.wall_time:.3f} s")

@@ -248,7 +248,7 @@ class ModalEstimate:
     explained: float = math.nan  # the share of the record below fmax (channels weighted alike) the modes found explain
     fmin: float = math.nan    # [Hz] the band's lower end: a mode completes MIN_CYCLES cycles in the record
     left_out: dict[str, str] = field(default_factory=dict)  # the channels left out (channels_left_out) and why
-    clock: str | None = None  # every channel at one lag from the ground (record_clock): the record's clock, likely
+    clock: str | None = None  # the note that every channel runs one lag from the ground: the record's clock, likely
 
     def to_dict(self) -> dict:
         """The estimate as JSON-ready values (NaN as None)."""
@@ -942,9 +942,11 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             # ground: the data are refused
             raise UnrelatedRecord(checked.unrelated)
         notes = list(checked.notes)
+        clock = None
         if checked.clock and not checked.unrelated:
-            notes.append(f"{checked.clock}; unless a heavily damped or yielding structure's own phase reads so, which "
-                         "no model tells apart here (hysid identify compares the start's prediction)")
+            clock = (f"{checked.clock}; unless a heavily damped or yielding structure's own phase reads so, which no "
+                     "model tells apart here (hysid identify compares the start's prediction)")
+            notes.append(clock)
         if checked.unrelated:
             from hysid.result import plural
             notes.append(f"no relation test relates a channel to the input ({checked.unrelated}), but "
@@ -979,7 +981,7 @@ def identify_modes(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *,
             if not found:
                 notes.append(f"no window of {length:g} s held a stable first mode")
     return ModalEstimate(modes, setup.channels, order, rule, orders, found, time.perf_counter() - t0, setup.fmax,
-                         setup.q, s, float(length), notes, refined, explained, fmin, left_out, checked.clock)
+                         setup.q, s, float(length), notes, refined, explained, fmin, left_out, clock)
 
 
 def moving_windows(ag: np.ndarray, outputs: dict[str, np.ndarray], dt: float, *, window: float | None = None,

@@ -372,7 +372,7 @@ def test_a_record_late_or_early_on_every_channel_is_said_to_have_its_clock_off(p
     said = [n for n in est.notes if n.startswith("every channel runs") and "the record's clock is off" in n]
     assert said and re.search(f"runs {abs(lag):g}[0-9]* s {'behind' if lag > 0 else 'ahead of'} the ground", said[0])
     assert "unless a heavily damped or yielding structure's own phase reads so" in said[0]
-    assert est.clock and said[0].startswith(est.clock)
+    assert est.clock == said[0]
     assert not any("clock" in n for n in identify_modes(rec.ag, clean, rec.dt, windows=False).notes)
 
 
